@@ -1,0 +1,1 @@
+"""The offline design chain: trim, linearization, LPV fit, partitions, polytopes, LMIs, artifact."""

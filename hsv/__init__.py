@@ -1,0 +1,1 @@
+"""The ``hsv`` command: one entry point with subcommands for every user-facing job."""

@@ -1,0 +1,54 @@
+"""``hsv``: the single command (subcommands: design, sim, up, plant, fc, gs, keygen, bench).
+
+Each area registers its own subcommands from a light module (heavy imports such as
+cvxpy happen inside the handlers), so that ``hsv fc`` never loads the design chain.
+Handlers return an exit status; errors a user can fix exit with status 2 and one
+clear line on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+# modules that define ``register(subparsers)``; each adds its own subcommands
+COMMAND_MODULES: tuple[str, ...] = (
+    "design.cli",
+)
+
+
+class UsageError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full ``hsv`` argument parser."""
+    parser = argparse.ArgumentParser(
+        prog="hsv",
+        description="Switched LPV control of a flexible hypersonic vehicle (Zhang et al. 2019).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse ``argv`` and run the chosen subcommand; return its exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args) or 0)
+    except UsageError as exc:
+        print(f"hsv: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hsv: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The message contract shared by every process: state order, units, envelope, artifact schema."""

@@ -1,0 +1,1 @@
+"""The nonlinear flexible hypersonic vehicle: parameters, model, integrators, plant process."""
