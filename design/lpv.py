@@ -61,7 +61,9 @@ class LPVModel:
     jac_a: NDArray[np.float64]
     jac_b: NDArray[np.float64]
 
-    def basis(self, velocity_ftps: float | NDArray[np.float64], altitude_ft: float | NDArray[np.float64]) -> NDArray[np.float64]:
+    def basis(
+        self, velocity_ftps: float | NDArray[np.float64], altitude_ft: float | NDArray[np.float64],
+    ) -> NDArray[np.float64]:
         """Regressor vector(s) at (V, H)."""
         v = (np.asarray(velocity_ftps, float) - self.v_center_ftps) / self.v_scale_ftps
         h = (np.asarray(altitude_ft, float) - self.h_center_ft) / self.h_scale_ft

@@ -112,7 +112,9 @@ def approximation_errors(
     scale = np.concatenate([np.max(np.abs(ja), axis=(0, 1)).ravel(), np.max(np.abs(jb), axis=(0, 1)).ravel()])
     scale = np.where(scale > 0, scale, 1.0)
 
-    def rel(a1: NDArray[np.float64], b1: NDArray[np.float64], a2: NDArray[np.float64], b2: NDArray[np.float64]) -> float:
+    def rel(
+        a1: NDArray[np.float64], b1: NDArray[np.float64], a2: NDArray[np.float64], b2: NDArray[np.float64],
+    ) -> float:
         diff = np.concatenate([(a1 - a2).ravel(), (b1 - b2).ravel()])
         return float(np.max(np.abs(diff) / scale))
 

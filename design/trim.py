@@ -57,7 +57,8 @@ class TrimPoint:
     def state(self) -> NDArray[np.float64]:
         """The trim state x_eq in the order of :mod:`interfaces.state`."""
         x = np.zeros(N_STATES)
-        x[0], x[IDX_V], x[IDX_ALPHA], x[IDX_THETA] = self.altitude_ft, self.velocity_ftps, self.alpha_rad, self.alpha_rad
+        x[0], x[IDX_V] = self.altitude_ft, self.velocity_ftps
+        x[IDX_ALPHA], x[IDX_THETA] = self.alpha_rad, self.alpha_rad
         x[IDX_ETA1], x[IDX_ETA2] = self.eta1, self.eta2
         return x
 
@@ -128,7 +129,7 @@ def trim(
     z = np.array(initial_guess, dtype=float)
     h_cs = 1e-30
     residual = math.inf
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # noqa: B007 (it is reported as TrimPoint.iterations)
         r = _residual3(p, velocity_ftps, altitude_ft, z).real
         jac = np.empty((3, 3))
         for j in range(3):
