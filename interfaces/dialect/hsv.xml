@@ -1,0 +1,82 @@
+<?xml version="1.0"?>
+<!--
+  MAVLink 2 dialect of the hsv-slpv service (Zhang et al. 2019 vehicle).
+  Standard HIL messages cannot carry hypersonic speeds (HIL_STATE_QUATERNION stores velocity as
+  int16 cm/s, max 327 m/s), so the plant state and the actuator command travel in private
+  messages (ids 52000+) with IEEE double fields: the service must reproduce the offline
+  simulation to floating-point round-off. Units follow interfaces/state.py (ft, ft/s, rad).
+  Every message carries the simulated time time_usec and the control step index it refers to.
+-->
+<mavlink>
+  <include>common.xml</include>
+  <version>1</version>
+  <dialect>52</dialect>
+  <enums>
+    <enum name="HSV_STATE_FLAGS" bitmask="true">
+      <description>Flags of HSV_VEHICLE_STATE.</description>
+      <entry value="1" name="HSV_STATE_FLAG_LOCKSTEP"><description>The plant waits for the command answering this step.</description></entry>
+      <entry value="2" name="HSV_STATE_FLAG_FINAL"><description>Last state of the flight: no command is expected.</description></entry>
+      <entry value="4" name="HSV_STATE_FLAG_INPUT_SATURATED"><description>The previous command was clipped to the actuator limits by the plant.</description></entry>
+    </enum>
+    <enum name="HSV_COMMAND_FLAGS" bitmask="true">
+      <description>Flags of HSV_ACTUATOR_COMMAND.</description>
+      <entry value="1" name="HSV_COMMAND_FLAG_SATURATED_PHI"><description>phi was clipped to its limits by the controller.</description></entry>
+      <entry value="2" name="HSV_COMMAND_FLAG_SATURATED_DELTA_E"><description>delta_e was clipped to its limits by the controller.</description></entry>
+    </enum>
+  </enums>
+  <messages>
+    <message id="52000" name="HSV_VEHICLE_STATE">
+      <description>Plant to controller: the full vehicle state x_k at control step k (paper eq. 1; the simulator stands in for navigation).</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulated time of the state since the start of the flight.</field>
+      <field type="uint32_t" name="step">Control step index k (0-based).</field>
+      <field type="uint32_t" name="plant_step">Plant integration step index at this state.</field>
+      <field type="double" name="t_s" units="s">Simulated time the plant integrates (exact; time_usec is its rounding).</field>
+      <field type="double" name="altitude_ft">Altitude H, ft.</field>
+      <field type="double" name="velocity_ftps">Velocity V, ft/s.</field>
+      <field type="double" name="alpha_rad">Angle of attack alpha, rad.</field>
+      <field type="double" name="theta_rad">Pitch angle theta, rad.</field>
+      <field type="double" name="pitch_rate_radps">Pitch rate Q, rad/s.</field>
+      <field type="double" name="eta1">First flexible mode amplitude eta1.</field>
+      <field type="double" name="eta1_dot_per_s">Rate of eta1, 1/s.</field>
+      <field type="double" name="eta2">Second flexible mode amplitude eta2.</field>
+      <field type="double" name="eta2_dot_per_s">Rate of eta2, 1/s.</field>
+      <field type="uint32_t" name="deadline_misses">Control steps so far whose command was late or missing (real-time mode).</field>
+      <field type="uint8_t" name="flags" enum="HSV_STATE_FLAGS">HSV_STATE_FLAGS bitmask.</field>
+    </message>
+    <message id="52001" name="HSV_ACTUATOR_COMMAND">
+      <description>Controller to plant: the input u_k answering HSV_VEHICLE_STATE step k, held for one control period (zero-order hold).</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulated time of the state this command answers.</field>
+      <field type="uint32_t" name="step">Control step index k this command answers.</field>
+      <field type="double" name="phi">Fuel-equivalence ratio phi (dimensionless).</field>
+      <field type="double" name="delta_e_rad">Elevator deflection delta_e, rad.</field>
+      <field type="float" name="compute_us" units="us">Wall time the controller spent from receiving the state to sending this command.</field>
+      <field type="uint8_t" name="mode">Active mode sigma (1-based).</field>
+      <field type="uint8_t" name="flags" enum="HSV_COMMAND_FLAGS">HSV_COMMAND_FLAGS bitmask.</field>
+    </message>
+    <message id="52002" name="HSV_CONTROLLER_STATUS">
+      <description>Controller to ground stations: switched-LPV law and dwell-time supervisor status (paper eqs. 14, 17).</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulated time of the last state processed.</field>
+      <field type="uint32_t" name="step">Control step index of the last state processed.</field>
+      <field type="float" name="sched_velocity_ftps">Scheduling point: velocity V, ft/s.</field>
+      <field type="float" name="sched_altitude_ft">Scheduling point: altitude H, ft.</field>
+      <field type="float" name="dwell_elapsed_s" units="s">Time spent in the active mode since the last switch (simulated).</field>
+      <field type="float" name="dwell_required_s" units="s">Dwell-time bound tau* of the active mode (Corollary 1).</field>
+      <field type="float[6]" name="weights">Bernstein tensor-product weights lambda_k (k = 2 i_V + j_H).</field>
+      <field type="float" name="lyapunov">Lyapunov function value V_sigma(x_cl).</field>
+      <field type="float" name="ref_altitude_ft">Altitude reference set by the operator, ft.</field>
+      <field type="float" name="ref_velocity_ftps">Velocity reference set by the operator, ft/s.</field>
+      <field type="float" name="cmd_altitude_ft">Altitude reference after the prefilter, ft.</field>
+      <field type="float" name="cmd_velocity_ftps">Velocity reference after the prefilter, ft/s.</field>
+      <field type="float" name="phi">Last fuel-equivalence ratio command.</field>
+      <field type="float" name="delta_e_rad">Last elevator command, rad.</field>
+      <field type="uint32_t" name="switches">Mode switches so far.</field>
+      <field type="uint32_t" name="deadline_misses">Plant-reported deadline misses so far.</field>
+      <field type="uint32_t" name="states_received">HSV_VEHICLE_STATE messages processed.</field>
+      <field type="uint32_t" name="commands_refused">Reference commands refused so far.</field>
+      <field type="uint8_t" name="mode">Active mode sigma (1-based).</field>
+      <field type="uint8_t" name="mode_proposed">Mode the scheduling point lies in (1-based); differs from mode while the supervisor waits.</field>
+      <field type="uint8_t" name="waiting">1 while a switch waits for the dwell time.</field>
+      <field type="uint8_t" name="plant_link">1 while the plant link is up.</field>
+    </message>
+  </messages>
+</mavlink>

@@ -1,0 +1,156 @@
+"""zenoh key expressions, payload layouts, rates and units of the service, in one place.
+
+Key expressions (``<vehicle>`` defaults to :data:`DEFAULT_VEHICLE`):
+
+``hsv/<vehicle>/fc/telemetry``
+    Flight controller, one sample per control step (100 Hz by default, up to 1 kHz), binary
+    little-endian record :data:`TELEMETRY_STRUCT` (:class:`TelemetrySample`), published with
+    congestion control BLOCK so that a recorder sees every step.
+``hsv/<vehicle>/fc/event``
+    Flight controller, on occurrence: UTF-8 JSON object with ``"kind"`` (``"statustext"``,
+    ``"command"``, ``"flight_end"``) and fields named with units.
+``hsv/<vehicle>/alive/<role>``
+    Liveliness tokens (``fc``, ``bridge``): a killed process disappears within milliseconds,
+    a hung one after one lease.
+``hsv/<vehicle>/bridge/rows``
+    Queryable of the rerun bridge: UTF-8 JSON ``{"rows": n, "last_step": k}``, the telemetry
+    samples it has logged so far (used to drain it before shutdown).
+
+Sessions use explicit TCP endpoints and multicast scouting off (SERVICE.md: zenoh 1.x peers do
+not relay for other peers; multicast does not cross docker networks).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import astuple, dataclass, fields
+from typing import Final
+
+from interfaces.state import N_STATES
+
+DEFAULT_VEHICLE: Final[str] = "hsv1"
+DEFAULT_ZENOH_PORT: Final[int] = 7447
+"""zenoh's conventional port: the router in compose, the flight controller's listener otherwise."""
+
+
+def telemetry_key(vehicle: str = DEFAULT_VEHICLE) -> str:
+    """Key expression of the per-control-step telemetry."""
+    return f"hsv/{vehicle}/fc/telemetry"
+
+
+def event_key(vehicle: str = DEFAULT_VEHICLE) -> str:
+    """Key expression of the controller's events (JSON)."""
+    return f"hsv/{vehicle}/fc/event"
+
+
+def liveliness_key(role: str, vehicle: str = DEFAULT_VEHICLE) -> str:
+    """Key expression of a process's liveliness token (``role`` is ``fc`` or ``bridge``)."""
+    return f"hsv/{vehicle}/alive/{role}"
+
+
+def bridge_rows_key(vehicle: str = DEFAULT_VEHICLE) -> str:
+    """Key expression of the rerun bridge's row-count queryable."""
+    return f"hsv/{vehicle}/bridge/rows"
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetrySample:
+    """One control step as the flight controller saw and answered it (simulated time).
+
+    Units are in the names; state order of :mod:`interfaces.state` (paper eq. 1). ``mode``
+    and ``mode_proposed`` are 1-based mode indices sigma; ``weights`` are the six Bernstein
+    tensor-product weights lambda_k (k = 2 i_V + j_H); ``lyapunov`` is V_sigma(x_cl).
+    """
+
+    t_s: float
+    step: int
+    altitude_ft: float
+    velocity_ftps: float
+    alpha_rad: float
+    theta_rad: float
+    pitch_rate_radps: float
+    eta1: float
+    eta1_dot_per_s: float
+    eta2: float
+    eta2_dot_per_s: float
+    phi: float
+    delta_e_rad: float
+    ref_altitude_ft: float
+    ref_velocity_ftps: float
+    cmd_altitude_ft: float
+    cmd_velocity_ftps: float
+    lyapunov: float
+    dwell_elapsed_s: float
+    dwell_required_s: float
+    w0: float
+    w1: float
+    w2: float
+    w3: float
+    w4: float
+    w5: float
+    compute_us: float
+    mode: int
+    mode_proposed: int
+    waiting: int
+    saturated: int
+    switches: int
+    deadline_misses: int
+
+    def pack(self) -> bytes:
+        """The binary payload (:data:`TELEMETRY_STRUCT`)."""
+        return TELEMETRY_STRUCT.pack(*astuple(self))
+
+    @classmethod
+    def unpack(cls, payload: bytes) -> TelemetrySample:
+        """Decode a payload; raises ``ValueError`` on a wrong size."""
+        if len(payload) != TELEMETRY_STRUCT.size:
+            raise ValueError(f"telemetry payload has {len(payload)} bytes, expected {TELEMETRY_STRUCT.size}")
+        return cls(*TELEMETRY_STRUCT.unpack(payload))
+
+    def is_finite(self) -> bool:
+        """True when every float field is finite."""
+        return all(math.isfinite(v) for v in astuple(self) if isinstance(v, float))
+
+
+TELEMETRY_STRUCT: Final[struct.Struct] = struct.Struct("<dI" + "d" * N_STATES + "dd" + "ddddd" + "ff" + "f" * 6 + "f" + "BBBB" + "II")
+"""Little-endian layout: t_s f64, step u32, 9 states f64, phi f64, delta_e f64, 4 references and
+the Lyapunov value f64, dwell elapsed/required f32, 6 weights f32, compute time f32 (us),
+mode u8, proposed mode u8, waiting u8, saturation bits u8 (1 phi, 2 delta_e), switches u32,
+deadline misses u32."""
+
+TELEMETRY_FIELDS: Final[tuple[str, ...]] = tuple(f.name for f in fields(TelemetrySample))
+
+SATURATED_PHI: Final[int] = 1
+SATURATED_DELTA_E: Final[int] = 2
+
+
+def encode_event(kind: str, **values: object) -> bytes:
+    """A JSON event payload for :func:`event_key`."""
+    return json.dumps({"kind": kind, **values}, sort_keys=True).encode()
+
+
+def zenoh_config_entries(*, mode: str = "peer", listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) -> dict[str, str]:
+    """JSON5 entries (path -> value) of a zenoh session config: explicit endpoints, no multicast.
+
+    Parameters
+    ----------
+    mode : str
+        ``"peer"``, ``"client"`` or ``"router"``.
+    listen, connect : tuple of str
+        Endpoints such as ``"tcp/127.0.0.1:7447"``.
+    """
+    if mode not in ("peer", "client", "router"):
+        raise ValueError(f"zenoh mode must be peer, client or router, not {mode!r}")
+    return {
+        "mode": json.dumps(mode),
+        "listen/endpoints": json.dumps(list(listen)),
+        "connect/endpoints": json.dumps(list(connect)),
+        "scouting/multicast/enabled": "false",
+    }
+
+
+def split_endpoints(text: str) -> tuple[str, ...]:
+    """Parse a comma-separated endpoint list (flag or environment variable)."""
+    return tuple(e.strip() for e in text.split(",") if e.strip())
