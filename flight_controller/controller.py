@@ -1,0 +1,282 @@
+"""The switched-LPV tracking controller: prefilter, supervisor, law, actuator filter, anti-windup.
+
+One :meth:`SwitchedLPVController.step` per control period h (default 10 ms):
+
+1. refuse a non-finite state (:class:`NonFiniteStateError`), never output NaN;
+2. the prefiltered reference (H_r, V_r) schedules the equilibrium x_eq, u_eq (the artifact's
+   trim table) and enters the integrator x_e' = y - y_r (paper eq. 3);
+3. the supervisor picks the mode from the measured (V, H) (hysteresis, dwell-time gate);
+4. the law gives the filter input v = K_i(rho) x_cl, x_cl = [x - x_eq, x_e, x_u] (eq. 14);
+5. the command to the plant is u_eq + (period average of the filter output), clipped to the
+   input limits (the plant clips too; the controller knows the limits);
+6. anti-windup by **conditional integration** (clamping): the integrator update of this
+   period is skipped when a channel is saturated and the update would push that channel's
+   filter input further into the saturated direction (dv_j = [K_i(rho)]_{j, x_e} dx_e has
+   the sign of the violated limit);
+7. the filter state advances by its exact ZOH discretisation, the prefilter by one period.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from flight_controller.law import SwitchedLPVLaw, discretise_filter
+from flight_controller.prefilter import PrefilterConfig, ReferencePrefilter
+from flight_controller.supervisor import Supervisor, SwitchingClass, SwitchingRule
+from flight_controller.switching import DwellParameters
+from interfaces.artifact import IDX_XE, IDX_XU, GainsArtifact
+from interfaces.state import N_STATES
+
+FloatArray = NDArray[np.float64]
+
+METHOD_RULES: dict[str, SwitchingClass] = {"pdt": "pdt", "mpdt": "mpdt", "arbitrary": "arbitrary", "lpv": "none"}
+"""The switching class each synthesis method certifies."""
+
+
+class NonFiniteStateError(ValueError):
+    """The state given to the controller holds NaN or infinity (the controller refuses it)."""
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Tunable settings of the controller.
+
+    Attributes
+    ----------
+    control_period_s : float
+        Period h of :meth:`SwitchedLPVController.step` (the filter is discretised for it).
+    prefilter : PrefilterConfig
+        Reference shaping.
+    anti_windup : bool
+        Conditional integration on saturation (True) or plain integration.
+    persistence_period_s : float
+        Period of persistence T of the PDT/MPDT gate. The certificate does not depend on T;
+        200 s covers the crossing of all three partitions in one T-portion and satisfies the
+        paper's condition T < tau_min Q (Remark 3: 222.5 s x 3).
+    initial_dwell_satisfied : bool
+        The vehicle is taken to have dwelled in its initial mode before the first step.
+    """
+
+    control_period_s: float = 0.01
+    prefilter: PrefilterConfig = field(default_factory=PrefilterConfig)
+    anti_windup: bool = True
+    persistence_period_s: float = 200.0
+    initial_dwell_satisfied: bool = True
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.control_period_s) and self.control_period_s > 0):
+            raise ValueError(f"control period must be positive, got {self.control_period_s!r}")
+        if not (math.isfinite(self.persistence_period_s) and self.persistence_period_s > 0):
+            raise ValueError(f"persistence period must be positive, got {self.persistence_period_s!r}")
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """What one control step returns (command plus status for telemetry).
+
+    Attributes
+    ----------
+    phi, delta_e_rad : float
+        The command to the plant (within the input limits).
+    mode, mode_proposed : int
+        Active mode, and the mode the partitions propose.
+    waiting : bool
+        Outside the active partition, but the dwell rule forbids the switch.
+    weights : tuple of 6 float
+        lambda_k of the active mode.
+    switches : int
+        Switches since reset.
+    dwell_elapsed_s : float
+        Time in the active mode.
+    lyapunov : float
+        x_cl' P_i x_cl with P_i = X_i^{-1} of the certificate (physical coordinates).
+    reference_altitude_ft, reference_velocity_ftps : float
+        The prefiltered reference used at this step.
+    commanded_altitude_ft, commanded_velocity_ftps : float
+        The operator's reference (prefilter target).
+    saturated_phi, saturated_delta_e : bool
+        Whether the command was clipped.
+    integrator_frozen : bool
+        Whether anti-windup skipped the integrator update.
+    filter_input : tuple of 2 float
+        v = K_i(rho) x_cl.
+    """
+
+    phi: float
+    delta_e_rad: float
+    mode: int
+    mode_proposed: int
+    waiting: bool
+    weights: tuple[float, ...]
+    switches: int
+    dwell_elapsed_s: float
+    lyapunov: float
+    reference_altitude_ft: float
+    reference_velocity_ftps: float
+    commanded_altitude_ft: float
+    commanded_velocity_ftps: float
+    saturated_phi: bool
+    saturated_delta_e: bool
+    integrator_frozen: bool = False
+    filter_input: tuple[float, float] = (0.0, 0.0)
+
+
+def switching_rule(artifact: GainsArtifact, config: ControllerConfig) -> SwitchingRule:
+    """The supervisor's rule for an artifact: its method's class, its tau_i and Q, the config's T."""
+    kind = METHOD_RULES[artifact.method]
+    params = DwellParameters(
+        dwell_time_s=tuple(artifact.dwell_time_s), period_s=config.persistence_period_s,
+        q_max=artifact.q_max, initial_dwell_satisfied=config.initial_dwell_satisfied,
+    )
+    return SwitchingRule(kind, params)
+
+
+class SwitchedLPVController:
+    """Switched-LPV tracking controller of Zhang et al. (2019), Fig. 4, flying a gains artifact.
+
+    Parameters
+    ----------
+    artifact : GainsArtifact
+        Certified gains, partitions, trim table, filter and input limits.
+    config : ControllerConfig
+        Control period, prefilter, anti-windup, persistence period.
+    """
+
+    def __init__(self, artifact: GainsArtifact, config: ControllerConfig | None = None) -> None:
+        self.artifact = artifact
+        self.config = config if config is not None else ControllerConfig()
+        h = self.config.control_period_s
+        self.law = SwitchedLPVLaw(artifact.gains_physical, artifact.domains)
+        filt = artifact.actuator_filter
+        self._a_d, self._b_d, self._c_avg, self._d_avg = discretise_filter(filt.a_u, filt.b_u, filt.c_u, h)
+        self.rule = switching_rule(artifact, self.config)
+        self.supervisor = Supervisor(artifact.partitions, self.rule)
+        self.prefilter = ReferencePrefilter(self.config.prefilter, h)
+        lim = artifact.input_limits
+        self._lo = (lim.phi_min, lim.delta_e_min_rad)
+        self._hi = (lim.phi_max, lim.delta_e_max_rad)
+        tt = artifact.trim_table
+        self._trim_norm = (tt.v_center_ftps, 1.0 / tt.v_scale_ftps, tt.h_center_ft, 1.0 / tt.h_scale_ft)
+        self._trim_coef = np.array(tt.coefficients, dtype=float)
+        cert = artifact.certificate
+        t_inv = np.linalg.inv(cert.scaling)
+        self._lyap = np.array([t_inv.T @ np.linalg.inv(x) @ t_inv for x in cert.x])
+        self._x_e = np.zeros(IDX_XU - IDX_XE)
+        self._x_u = np.zeros(self._a_d.shape[0])
+        self._x_cl = np.zeros(self.law.n_states)
+        self._trim_key: tuple[float, float] | None = None
+        self._x_eq = np.zeros(N_STATES)
+        self._u_eq = (0.0, 0.0)
+
+    # ------------------------------------------------------------------ reference
+
+    def equilibrium(self, velocity_ftps: float, altitude_ft: float) -> tuple[FloatArray, tuple[float, float]]:
+        """(x_eq, u_eq) at (V, H) from the artifact's trim table (same as ``GainsArtifact.trim_at``)."""
+        vc, iv, hc, ih = self._trim_norm
+        v = (velocity_ftps - vc) * iv
+        hh = (altitude_ft - hc) * ih
+        alpha, phi, de, eta1, eta2 = self._trim_coef @ np.array([1.0, v, v * v, hh, v * hh])
+        x = np.zeros(N_STATES)
+        x[0], x[1], x[2], x[3], x[5], x[7] = altitude_ft, velocity_ftps, alpha, alpha, eta1, eta2
+        return x, (float(phi), float(de))
+
+    def reset(self, t_s: float, x: Sequence[float] | FloatArray) -> None:
+        """Start at time ``t_s`` in state ``x``: reference at the current (H, V), filter and integrator at zero."""
+        xa = self._checked(x)
+        altitude_ft, velocity_ftps = float(xa[0]), float(xa[1])
+        self.prefilter.reset(altitude_ft, velocity_ftps)
+        self._x_e[:] = 0.0
+        self._x_u[:] = 0.0
+        self._trim_key = None
+        self.supervisor.reset(t_s, velocity_ftps, altitude_ft)
+
+    def set_reference(self, altitude_ft: float, velocity_ftps: float, *, rate_limited: bool = False) -> str | None:
+        """Command a new reference; None when accepted, else the reason (the reference is unchanged).
+
+        ``rate_limited`` shapes this command with the pure rate limiter instead of the
+        configured prefilter.
+        """
+        why = self.artifact.partitions.envelope.why_outside(velocity_ftps, altitude_ft)
+        if why is not None:
+            return why
+        self.prefilter.command(float(altitude_ft), float(velocity_ftps), rate_limited=rate_limited)
+        return None
+
+    # ------------------------------------------------------------------ step
+
+    @staticmethod
+    def _checked(x: Sequence[float] | FloatArray) -> FloatArray:
+        xa = np.asarray(x, dtype=float)
+        if xa.shape != (N_STATES,):
+            raise ValueError(f"state must have {N_STATES} entries, got shape {xa.shape}")
+        if not np.all(np.isfinite(xa)):
+            bad = [i for i in range(N_STATES) if not math.isfinite(float(xa[i]))]
+            raise NonFiniteStateError(f"state entries {bad} are not finite: {xa.tolist()}")
+        return xa
+
+    def step(self, t_s: float, x: Sequence[float] | FloatArray) -> ControlOutput:
+        """One control period at time ``t_s`` with measured state ``x``; see the module docstring."""
+        xa = self._checked(x)
+        altitude_ft, velocity_ftps = float(xa[0]), float(xa[1])
+        h_r, v_r = self.prefilter.value
+        key = (h_r, v_r)
+        if key != self._trim_key:
+            self._x_eq, self._u_eq = self.equilibrium(v_r, h_r)
+            self._trim_key = key
+        dec = self.supervisor.step(t_s, velocity_ftps, altitude_ft)
+        mode = dec.mode
+        lam = self.law.weights(mode, velocity_ftps, altitude_ft)
+        x_cl = self._x_cl
+        np.subtract(xa, self._x_eq, out=x_cl[:IDX_XE])
+        x_cl[IDX_XE:IDX_XU] = self._x_e
+        x_cl[IDX_XU:] = self._x_u
+        k = self.law.gain(mode, lam)
+        v = k @ x_cl
+        f_avg = self._c_avg @ self._x_u + self._d_avg @ v
+        u_phi = self._u_eq[0] + float(f_avg[0])
+        u_de = self._u_eq[1] + float(f_avg[1])
+        lo, hi = self._lo, self._hi
+        sat_hi = (u_phi > hi[0], u_de > hi[1])
+        sat_lo = (u_phi < lo[0], u_de < lo[1])
+        phi = min(max(u_phi, lo[0]), hi[0])
+        de = min(max(u_de, lo[1]), hi[1])
+        lyap = float(x_cl @ self._lyap[mode] @ x_cl)
+
+        h = self.config.control_period_s
+        dxe = np.array([(altitude_ft - h_r) * h, (velocity_ftps - v_r) * h])
+        frozen = False
+        if self.config.anti_windup and (sat_hi[0] or sat_hi[1] or sat_lo[0] or sat_lo[1]):
+            dv = k[:, IDX_XE:IDX_XU] @ dxe
+            for j in range(2):
+                if (sat_hi[j] and dv[j] > 0.0) or (sat_lo[j] and dv[j] < 0.0):
+                    frozen = True
+        if not frozen:
+            self._x_e += dxe
+        self._x_u = self._a_d @ self._x_u + self._b_d @ v
+        c_h, c_v = self.prefilter.target
+        self.prefilter.advance()
+        return ControlOutput(
+            phi=phi, delta_e_rad=de, mode=mode, mode_proposed=dec.proposed, waiting=dec.waiting,
+            weights=tuple(lam), switches=self.supervisor.switches, dwell_elapsed_s=dec.dwell_elapsed_s,
+            lyapunov=lyap, reference_altitude_ft=h_r, reference_velocity_ftps=v_r,
+            commanded_altitude_ft=c_h, commanded_velocity_ftps=c_v,
+            saturated_phi=sat_hi[0] or sat_lo[0], saturated_delta_e=sat_hi[1] or sat_lo[1],
+            integrator_frozen=frozen, filter_input=(float(v[0]), float(v[1])),
+        )
+
+    # ------------------------------------------------------------------ introspection
+
+    @property
+    def integrator(self) -> FloatArray:
+        """x_e = integral of (y - y_r), [ft s, ft]."""
+        return self._x_e.copy()
+
+    @property
+    def filter_state(self) -> FloatArray:
+        """x_u = [f_phi, f_phi_dot, f_de, f_de_dot]."""
+        return self._x_u.copy()

@@ -1,0 +1,185 @@
+"""Reference prefilter: shapes operator reference steps before the tracking law sees them.
+
+Two shapes, per channel (altitude, velocity), advanced once per control period:
+
+* ``"rate"``: a rate limiter, r_{k+1} = r_k + clip(r_c - r_k, +- rate_max * dt).
+* ``"second_order"``: a critically damped (by default) second-order filter
+  r'' = omega^2 (r_c - r) - 2 zeta omega r', discretised exactly (zero-order hold on r_c,
+  matrix exponential computed once), with the rate r' clipped to +- rate_max: a
+  rate-limited second-order command shaper. Its output is smooth (continuous rate), so
+  the trim (x_eq, u_eq) scheduled on it moves smoothly too.
+
+The filtered reference y_r enters the integrator x_e' = y - y_r (paper eq. 3) and the
+trim x_eq(V_r, H_r), u_eq(V_r, H_r) around which the law acts.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+PrefilterType = Literal["rate", "second_order"]
+
+
+@dataclass(frozen=True)
+class PrefilterConfig:
+    """Settings of the reference prefilter.
+
+    Attributes
+    ----------
+    kind : {"rate", "second_order"}
+        Shape used by a plain reference command.
+    velocity_rate_ftps2 : float
+        Largest rate of the filtered velocity reference, ft/s^2.
+    altitude_rate_ftps : float
+        Largest rate of the filtered altitude reference, ft/s.
+    omega_rad_s : float
+        Natural frequency of the second-order shape, rad/s.
+    zeta : float
+        Damping of the second-order shape.
+    """
+
+    kind: PrefilterType = "second_order"
+    velocity_rate_ftps2: float = 5.0
+    altitude_rate_ftps: float = 20.0
+    omega_rad_s: float = 0.15
+    zeta: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("rate", "second_order"):
+            raise ValueError(f"prefilter kind must be 'rate' or 'second_order', got {self.kind!r}")
+        for name in ("velocity_rate_ftps2", "altitude_rate_ftps", "omega_rad_s", "zeta"):
+            val = getattr(self, name)
+            if not (math.isfinite(val) and val > 0):
+                raise ValueError(f"prefilter {name} must be a positive finite number, got {val!r}")
+
+
+def _second_order_zoh(omega: float, zeta: float, dt: float) -> tuple[tuple[float, float, float, float],
+                                                                       tuple[float, float]]:
+    """Exact ZOH discretisation of [r, r']' = [[0, 1], [-w^2, -2 z w]] [r, r'] + [0, w^2] r_c.
+
+    Returns (Ad as a00, a01, a10, a11) and (Bd as b0, b1).
+    """
+    # eigen-decomposition-free closed form via a 2x2 matrix exponential (Cayley-Hamilton)
+    a = [[0.0, 1.0], [-omega * omega, -2.0 * zeta * omega]]
+    tr = a[0][0] + a[1][1]
+    det = a[0][0] * a[1][1] - a[0][1] * a[1][0]
+    m = tr / 2.0
+    disc = m * m - det
+    em = math.exp(m * dt)
+    if disc > 1e-14:
+        s = math.sqrt(disc)
+        c0 = em * (math.cosh(s * dt) - m * math.sinh(s * dt) / s)
+        c1 = em * math.sinh(s * dt) / s
+    elif disc < -1e-14:
+        s = math.sqrt(-disc)
+        c0 = em * (math.cos(s * dt) - m * math.sin(s * dt) / s)
+        c1 = em * math.sin(s * dt) / s
+    else:
+        c0 = em * (1.0 - m * dt)
+        c1 = em * dt
+    # e^{A dt} = c0 I + c1 A
+    a00 = c0 + c1 * a[0][0]
+    a01 = c1 * a[0][1]
+    a10 = c1 * a[1][0]
+    a11 = c0 + c1 * a[1][1]
+    # unity DC gain: Bd = (I - Ad) [1, 0]^T (the equilibrium for constant r_c is r = r_c, r' = 0)
+    return (a00, a01, a10, a11), (1.0 - a00, -a10)
+
+
+class ChannelPrefilter:
+    """One channel of the prefilter (see the module docstring).
+
+    Parameters
+    ----------
+    rate_max : float
+        Largest |r'| (unit per second).
+    omega_rad_s, zeta : float
+        Second-order shape.
+    dt_s : float
+        Control period.
+    """
+
+    def __init__(self, rate_max: float, omega_rad_s: float, zeta: float, dt_s: float) -> None:
+        self.rate_max = rate_max
+        self.dt_s = dt_s
+        self._ad, self._bd = _second_order_zoh(omega_rad_s, zeta, dt_s)
+        self.value = 0.0
+        self.rate = 0.0
+        self.target = 0.0
+        self.kind: PrefilterType = "second_order"
+
+    def reset(self, value: float) -> None:
+        """Rest at ``value`` (rate zero, target ``value``)."""
+        self.value = value
+        self.rate = 0.0
+        self.target = value
+
+    def command(self, target: float, kind: PrefilterType) -> None:
+        """New target, shaped by ``kind`` from the current value and rate."""
+        self.target = target
+        self.kind = kind
+
+    def advance(self) -> float:
+        """Advance one control period; return the new filtered value."""
+        if self.kind == "rate":
+            step = self.target - self.value
+            lim = self.rate_max * self.dt_s
+            step = min(max(step, -lim), lim)
+            self.value += step
+            self.rate = step / self.dt_s
+            return self.value
+        a00, a01, a10, a11 = self._ad
+        b0, b1 = self._bd
+        r, rd = self.value, self.rate
+        new_r = a00 * r + a01 * rd + b0 * self.target
+        new_rd = a10 * r + a11 * rd + b1 * self.target
+        if abs(new_rd) > self.rate_max:
+            # rate saturation: move at the limit over this period
+            new_rd = math.copysign(self.rate_max, new_rd)
+            new_r = r + 0.5 * (rd + new_rd) * self.dt_s
+        self.value, self.rate = new_r, new_rd
+        return new_r
+
+
+class ReferencePrefilter:
+    """Altitude and velocity prefilter advanced once per control period.
+
+    Parameters
+    ----------
+    config : PrefilterConfig
+        Rates and shape.
+    dt_s : float
+        Control period.
+    """
+
+    def __init__(self, config: PrefilterConfig, dt_s: float) -> None:
+        self.config = config
+        self.altitude = ChannelPrefilter(config.altitude_rate_ftps, config.omega_rad_s, config.zeta, dt_s)
+        self.velocity = ChannelPrefilter(config.velocity_rate_ftps2, config.omega_rad_s, config.zeta, dt_s)
+
+    def reset(self, altitude_ft: float, velocity_ftps: float) -> None:
+        """Rest at (H, V)."""
+        self.altitude.reset(altitude_ft)
+        self.velocity.reset(velocity_ftps)
+
+    def command(self, altitude_ft: float, velocity_ftps: float, *, rate_limited: bool = False) -> None:
+        """New targets; ``rate_limited`` selects the pure rate limiter for this command."""
+        kind: PrefilterType = "rate" if rate_limited else self.config.kind
+        self.altitude.command(altitude_ft, kind)
+        self.velocity.command(velocity_ftps, kind)
+
+    def advance(self) -> tuple[float, float]:
+        """Advance one period; return (H_r, V_r)."""
+        return self.altitude.advance(), self.velocity.advance()
+
+    @property
+    def value(self) -> tuple[float, float]:
+        """Current (H_r, V_r)."""
+        return self.altitude.value, self.velocity.value
+
+    @property
+    def target(self) -> tuple[float, float]:
+        """Commanded (H_c, V_c)."""
+        return self.altitude.target, self.velocity.target

@@ -1,0 +1,195 @@
+"""The on-line switching supervisor: partition mode with hysteresis, switches only when admissible.
+
+At each control step the supervisor
+
+1. *proposes* a mode: the current one while (V, H) stays inside the current mode's
+   polytope domain (its partition widened by the hysteresis overlap), otherwise the
+   partition whose core holds (V, H) (``PartitionSet.mode_of``);
+2. *decides* whether switching to the proposal keeps the realised switching sequence
+   admissible for the design's dwell-time class (:class:`SwitchingRule`);
+3. when it may not, it keeps the current mode and says it is *waiting*; the law then keeps
+   the current mode's polytope with weights clipped to its domain.
+
+For PDT/MPDT (Definition 2 of Zhang et al. 2019) the decision is the incremental form of
+:func:`flight_controller.switching.check_persistent_dwell_time`: a switch at time t out of
+mode i, entered at s, is admissible when either the current interval has become a
+tau-portion (t - s >= tau_i, or it is the first interval and the vehicle is taken to have
+dwelled before t0), or it can join the open T-portion: that portion's switches plus one
+stay within Q and its length plus (t - s) stays within T. With the paper's parameters
+(tau* of 222 to 400 s, longer than a flight) a flight sees one T-portion of at most Q
+switches; once the budget (Q switches, or T seconds after the first switch) is spent, the
+current mode must dwell its full tau before the next switch, and the vehicle flies on the
+current mode's gains with clipped weights (``waiting``) whenever it leaves that mode's
+domain in the meantime.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from flight_controller.switching import TIME_TOL_S, DwellParameters
+from interfaces.partitions import PartitionSet
+
+SwitchingClass = Literal["pdt", "mpdt", "arbitrary", "none"]
+
+
+@dataclass(frozen=True)
+class SwitchingRule:
+    """Which switches the design's certificate allows.
+
+    Attributes
+    ----------
+    kind : {"pdt", "mpdt", "arbitrary", "none"}
+        ``pdt``: tau = max_i tau_i for every mode; ``mpdt``: tau_i per mode; ``arbitrary``:
+        any switch (common Lyapunov function); ``none``: one mode only (single LPV design).
+    params : DwellParameters
+        tau_i, T and Q (ignored by ``arbitrary`` and ``none``).
+    """
+
+    kind: SwitchingClass
+    params: DwellParameters
+
+    def dwell_for(self, mode: int) -> float:
+        """The tau that the rule applies to ``mode``."""
+        if self.kind == "pdt":
+            return self.params.pdt_dwell_s
+        return self.params.dwell_time_s[mode]
+
+
+@dataclass(frozen=True)
+class SupervisorDecision:
+    """One supervisor step.
+
+    Attributes
+    ----------
+    mode : int
+        The active mode after this step.
+    proposed : int
+        The mode the partitions propose (equal to ``mode`` unless waiting).
+    waiting : bool
+        True when the vehicle is outside the active mode's domain but the rule forbids the switch.
+    switched : bool
+        True when this step switched.
+    dwell_elapsed_s : float
+        Time since the active mode was entered.
+    t_portion_switches : int
+        Switches counted in the open T-portion.
+    t_portion_elapsed_s : float
+        Length of the open T-portion's closed intervals (0 when none is open).
+    """
+
+    mode: int
+    proposed: int
+    waiting: bool
+    switched: bool
+    dwell_elapsed_s: float
+    t_portion_switches: int
+    t_portion_elapsed_s: float
+
+
+class Supervisor:
+    """Hysteresis mode proposal plus the dwell-time admissibility gate.
+
+    Parameters
+    ----------
+    partitions : PartitionSet
+        The modes (from the gains artifact).
+    rule : SwitchingRule
+        The switching class of the design.
+    """
+
+    def __init__(self, partitions: PartitionSet, rule: SwitchingRule) -> None:
+        self.partitions = partitions
+        self.rule = rule
+        self._mode = 0
+        self._entered_s = 0.0
+        self._first_interval = True
+        self._run_count = 0
+        self._run_len_s = 0.0
+        self._switches = 0
+
+    @property
+    def mode(self) -> int:
+        """The active mode."""
+        return self._mode
+
+    @property
+    def switches(self) -> int:
+        """Switches since the last reset."""
+        return self._switches
+
+    def reset(self, t_s: float, velocity_ftps: float, altitude_ft: float) -> int:
+        """Start a new record at ``t_s`` in the mode of the partition holding (V, H)."""
+        self._mode = self._nearest_mode(velocity_ftps, altitude_ft)
+        self._entered_s = t_s
+        self._first_interval = True
+        self._run_count = 0
+        self._run_len_s = 0.0
+        self._switches = 0
+        return self._mode
+
+    def _nearest_mode(self, velocity_ftps: float, altitude_ft: float) -> int:
+        mode = self.partitions.mode_of(velocity_ftps, altitude_ft)
+        if mode is not None:
+            return mode
+        # outside the envelope: the partition whose core is nearest (clipped point)
+        best, best_d = 0, float("inf")
+        for i, part in enumerate(self.partitions.partitions):
+            c = part.core
+            dv = max(c.velocity_lo_ftps - velocity_ftps, 0.0, velocity_ftps - c.velocity_hi_ftps)
+            dh = max(c.altitude_lo_ft - altitude_ft, 0.0, altitude_ft - c.altitude_hi_ft)
+            d = dv / (c.velocity_hi_ftps - c.velocity_lo_ftps) + dh / (c.altitude_hi_ft - c.altitude_lo_ft)
+            if d < best_d:
+                best, best_d = i, d
+        return best
+
+    def propose(self, velocity_ftps: float, altitude_ft: float) -> int:
+        """Mode proposed at (V, H): stay while inside the active domain (hysteresis), else the partition's."""
+        if self.partitions.partitions[self._mode].domain.contains(velocity_ftps, altitude_ft):
+            return self._mode
+        return self._nearest_mode(velocity_ftps, altitude_ft)
+
+    def may_switch(self, t_s: float) -> bool:
+        """Whether leaving the active mode at ``t_s`` keeps the record admissible under the rule."""
+        kind = self.rule.kind
+        if kind == "arbitrary":
+            return True
+        if kind == "none":
+            return False
+        held = t_s - self._entered_s
+        if self._first_interval and self.rule.params.initial_dwell_satisfied:
+            return True
+        if held >= self.rule.dwell_for(self._mode) + TIME_TOL_S:
+            return True
+        p = self.rule.params
+        return self._run_count + 1 <= p.q_max and self._run_len_s + held <= p.period_s - TIME_TOL_S
+
+    def step(self, t_s: float, velocity_ftps: float, altitude_ft: float) -> SupervisorDecision:
+        """Propose, gate and (maybe) switch at time ``t_s``."""
+        proposed = self.propose(velocity_ftps, altitude_ft)
+        switched = False
+        waiting = False
+        if proposed != self._mode:
+            if self.may_switch(t_s):
+                self._commit_switch(t_s, proposed)
+                switched = True
+            else:
+                waiting = True
+        return SupervisorDecision(self._mode, proposed, waiting, switched, t_s - self._entered_s,
+                                  self._run_count, self._run_len_s)
+
+    def _commit_switch(self, t_s: float, new_mode: int) -> None:
+        held = t_s - self._entered_s
+        tau_done = (self._first_interval and self.rule.params.initial_dwell_satisfied) or (
+            held >= self.rule.dwell_for(self._mode) + TIME_TOL_S)
+        if self.rule.kind in ("pdt", "mpdt"):
+            if tau_done:
+                self._run_count, self._run_len_s = 0, 0.0
+            else:
+                self._run_count += 1
+                self._run_len_s += held
+        self._mode = new_mode
+        self._entered_s = t_s
+        self._first_interval = False
+        self._switches += 1

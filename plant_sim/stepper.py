@@ -1,0 +1,104 @@
+"""Fixed-step plant stepper: the nonlinear vehicle advanced under a held, saturated command.
+
+Shared by the offline simulation (``hsv sim``) and the plant process (lockstep and real
+time), so that both integrate exactly the same way: classical RK4 at ``dt_s`` (default
+1 ms) with :meth:`plant_sim.model.ScalarModel.rk4_step`, the command held over the steps of
+one control period, the disturbances (w1 on H', w2 on V') evaluated at the start of each
+plant step and held over it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+from plant_sim.model import ScalarModel
+from plant_sim.params import VehicleParams
+
+Disturbance = Callable[[float], tuple[float, float]]
+
+
+def paper_disturbance(t_s: float) -> tuple[float, float]:
+    """The paper's disturbances (Section 4): w1 = 0.1 e^-0.001t sin(0.1t + pi), w2 = 0.2 e^-0.001t sin(0.1t + pi).
+
+    Returns
+    -------
+    (w1 (ft/s, on H'), w2 (ft/s^2, on V'))
+    """
+    s = math.exp(-0.001 * t_s) * math.sin(0.1 * t_s + math.pi)
+    return 0.1 * s, 0.2 * s
+
+
+class PlantStepper:
+    """The vehicle integrated at a fixed step under a held command.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The vehicle (its input limits saturate the command).
+    dt_s : float
+        Plant integration step.
+    x0 : sequence of 9 float
+        Initial state (order of :mod:`interfaces.state`).
+    disturbance : callable t_s -> (w1, w2), optional
+        Exogenous disturbances; None for none.
+    """
+
+    def __init__(self, params: VehicleParams, *, dt_s: float = 1e-3, x0: Sequence[float],
+                 disturbance: Disturbance | None = None) -> None:
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise ValueError(f"plant step must be positive, got {dt_s!r}")
+        if len(x0) != 9:
+            raise ValueError(f"initial state needs 9 entries, got {len(x0)}")
+        self.params = params
+        self.dt_s = dt_s
+        self._model = ScalarModel(params)
+        self._step = self._model.rk4_step
+        self._x = [float(v) for v in x0]
+        self._k = 0
+        self._disturbance = disturbance
+        self.saturated: tuple[bool, bool] = (False, False)
+
+    @property
+    def x(self) -> list[float]:
+        """Current state (a copy)."""
+        return list(self._x)
+
+    @property
+    def t_s(self) -> float:
+        """Current simulated time, ``step_index * dt_s``."""
+        return self._k * self.dt_s
+
+    @property
+    def step_index(self) -> int:
+        """Number of plant steps taken."""
+        return self._k
+
+    def saturate(self, phi: float, delta_e_rad: float) -> tuple[float, float]:
+        """Clip a command to the vehicle's input limits and record the flags in :attr:`saturated`."""
+        p = self.params
+        sp = not (p.phi_min <= phi <= p.phi_max)
+        sd = not (p.delta_e_min_rad <= delta_e_rad <= p.delta_e_max_rad)
+        self.saturated = (sp, sd)
+        return min(max(phi, p.phi_min), p.phi_max), min(max(delta_e_rad, p.delta_e_min_rad), p.delta_e_max_rad)
+
+    def advance(self, phi: float, delta_e_rad: float, n_steps: int) -> list[float]:
+        """Hold the (saturated) command over ``n_steps`` RK4 steps; return the new state (a copy)."""
+        if not (math.isfinite(phi) and math.isfinite(delta_e_rad)):
+            raise ValueError(f"non-finite command phi={phi!r}, delta_e={delta_e_rad!r}")
+        ph, de = self.saturate(phi, delta_e_rad)
+        x = self._x
+        step = self._step
+        dt = self.dt_s
+        dist = self._disturbance
+        k = self._k
+        if dist is None:
+            for _ in range(n_steps):
+                x = step(x, ph, de, 0.0, 0.0, dt)
+        else:
+            for i in range(n_steps):
+                w1, w2 = dist((k + i) * dt)
+                x = step(x, ph, de, w1, w2, dt)
+        self._x = x
+        self._k = k + n_steps
+        return list(x)
