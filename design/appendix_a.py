@@ -25,6 +25,7 @@ Entry names follow the paper: a_rc is A[r-1, c-1] (1-based row r, column c).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -153,7 +154,7 @@ class AppendixComparison:
         """Entries beyond the tolerance at some point."""
         return [e.name for e in self.entries if e.worst_relative_difference > self.tolerance]
 
-    def to_json(self) -> dict[str, object]:
+    def to_json(self) -> dict[str, Any]:
         """JSON-ready report."""
         return {
             "source": "Zhang et al. 2019, Appendix A (with MODEL.md's fixes, see design/appendix_a.py)",

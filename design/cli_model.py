@@ -273,7 +273,7 @@ def _cmd_polytopes(args: argparse.Namespace) -> int:
     p = _vehicle(args)
     parts = _partitions(args)
     lpv = _fit(args, p)
-    out = []
+    out: list[dict[str, Any]] = []
     for poly in build_polytopes(lpv, parts):
         part = poly.partition
         out.append({

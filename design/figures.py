@@ -27,8 +27,8 @@ def open_loop_poles(lpv: LPVModel) -> tuple[NDArray[np.complex128], NDArray[np.f
         The velocity of each point (for colouring).
     """
     nv, nh = lpv.jac_a.shape[:2]
-    poles = np.linalg.eigvals(lpv.jac_a.reshape(nv * nh, 9, 9))
-    vv = np.repeat(lpv.grid.velocities_ftps, nh)
+    poles = np.asarray(np.linalg.eigvals(lpv.jac_a.reshape(nv * nh, 9, 9)), dtype=np.complex128)
+    vv = np.repeat(np.asarray(lpv.grid.velocities_ftps, dtype=np.float64), nh)
     return poles, vv
 
 

@@ -72,7 +72,9 @@ def linearize(
         zm = zp.copy()
         zp[np.arange(nz), np.arange(nz)] += steps
         zm[np.arange(nz), np.arange(nz)] -= steps
-        jac = (derivatives_batch(p, zp[:n], zp[n:]) - derivatives_batch(p, zm[:n], zm[n:])) / (2 * steps)
+        f_plus = np.asarray(derivatives_batch(p, zp[:n], zp[n:]), dtype=np.float64)
+        f_minus = np.asarray(derivatives_batch(p, zm[:n], zm[n:]), dtype=np.float64)
+        jac = (f_plus - f_minus) / (2 * steps)
     else:  # pragma: no cover - guarded by the Literal type
         raise ValueError(f"unknown linearization method {method!r}")
     jac = np.asarray(jac, dtype=np.float64)

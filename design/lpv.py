@@ -170,6 +170,6 @@ def fit_lpv(
     phi = _basis(vv, hh).reshape(-1, N_TERMS)
     sol_a, *_ = np.linalg.lstsq(phi, ja.reshape(-1, N_STATES * N_STATES), rcond=None)
     sol_b, *_ = np.linalg.lstsq(phi, jb.reshape(-1, N_STATES * N_INPUTS), rcond=None)
-    coef_a = sol_a.T.reshape(N_STATES, N_STATES, N_TERMS)
-    coef_b = sol_b.T.reshape(N_STATES, N_INPUTS, N_TERMS)
+    coef_a = np.asarray(sol_a.T.reshape(N_STATES, N_STATES, N_TERMS), dtype=np.float64)
+    coef_b = np.asarray(sol_b.T.reshape(N_STATES, N_INPUTS, N_TERMS), dtype=np.float64)
     return LPVModel(coef_a, coef_b, vc, vsc, hc, hsc, grid, ja, jb)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -99,7 +100,7 @@ class ValidationResult:
         rel = np.where(size > 0, diff / np.where(size > 0, size, 1.0), 0.0)
         return {name: float(v) for name, v in zip(STATE_NAMES, rel, strict=True)}
 
-    def to_json(self) -> dict[str, object]:
+    def to_json(self) -> dict[str, Any]:
         """JSON-ready summary (no trajectories)."""
         return {
             "trim": self.trim.to_json(),
@@ -165,7 +166,7 @@ def validate_lpv(
         raise ValueError(f"no partition holds ({velocity_ftps:g} ft/s, {altitude_ft:g} ft)")
     poly = chosen[0]
     n = round(duration_s / dt_s)
-    time_s = np.arange(n + 1) * dt_s
+    time_s = np.arange(n + 1, dtype=np.float64) * dt_s
     x_eq, u_eq = tp.state, tp.input
     model = ScalarModel(p)
     x_nl = [float(c) for c in x_eq]
