@@ -364,7 +364,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     if not (args.duration > 0 and args.dt > 0 and args.dt <= args.duration):
         raise _usage_error("need 0 < --dt <= --duration")
     if parts.mode_of(args.velocity, args.altitude) is None:
-        raise _usage_error(f"({args.velocity:g} ft/s, {args.altitude:g} ft) is in no partition of {args.partitions}")
+        source = args.partitions or "the default partition file"
+        raise _usage_error(f"({args.velocity:g} ft/s, {args.altitude:g} ft) is in no partition of {source}")
     lpv = _fit(args, p)
     seq = StepSequence(phi_step=args.phi_step, elevator_step_rad=math.radians(args.elevator_step_deg))
     try:
