@@ -31,6 +31,7 @@ import hmac
 import os
 import stat
 import struct
+import sys
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
@@ -317,30 +318,53 @@ class SignatureGuard:
         return False
 
 
+class ClockedSigning:
+    """pymavlink's per-connection signing state, with a send timestamp that follows the clock.
+
+    Same attributes as the generated ``MAVLinkSigning`` (pymavlink reads and writes only these),
+    except that reading :attr:`timestamp` never returns less than the local clock. pymavlink
+    only adds 1 per signed frame to the timestamp set at setup, so after a long run its frames
+    fall behind the wall clock and a receiver that restarts rejects the stream as stale; the
+    MAVLink spec asks for the current time. The property covers every send path, including
+    ``msg.pack(mav)`` without ``mav.send``.
+    """
+
+    def __init__(self, clock_ticks: Callable[[], int]) -> None:
+        self.clock_ticks = clock_ticks
+        self._timestamp = 0
+        self.secret_key: bytes | None = None
+        self.link_id = 0
+        self.sign_outgoing = False
+        self.allow_unsigned_callback: Callable[[Any, int], bool] | None = None
+        self.stream_timestamps: dict[tuple[int, int, int], int] = {}
+        self.sig_count = 0
+        self.badsig_count = 0
+        self.goodsig_count = 0
+        self.unsigned_count = 0
+        self.reject_count = 0
+
+    @property
+    def timestamp(self) -> int:
+        """Next outgoing timestamp (10 µs ticks since 2015): ``max(stored, clock)``."""
+        return max(self._timestamp, self.clock_ticks())
+
+    @timestamp.setter
+    def timestamp(self, value: int) -> None:
+        self._timestamp = value
+
+
 class SecureSigningMixin:
-    """Replaces a generated ``MAVLink`` class's ``check_signature`` and keeps send timestamps current.
+    """Replaces a generated ``MAVLink`` class's ``check_signature`` (see :meth:`SignatureGuard.verify`).
 
     Use through :func:`secure_mavlink_class` / :func:`install_signing`; the dialect's own
     ``decode`` (CRC check, unpacking) is unchanged.
     """
 
     hsv_guard: SignatureGuard
-    signing: Any
 
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
-        """Signature check that cannot be used to lock out a sender (see :meth:`SignatureGuard.verify`)."""
+        """Signature check that cannot be used to lock out a sender."""
         return self.hsv_guard.verify(self, msgbuf, srcSystem, srcComponent)
-
-    def send(self, mavmsg: Any, force_mavlink1: bool = False) -> None:
-        """Send, signing with a timestamp no earlier than the local clock.
-
-        pymavlink only adds 1 per sent frame to the timestamp set at setup, so after a long run
-        its timestamps fall behind the wall clock and a restarted receiver would reject the
-        stream as stale; the MAVLink spec asks for the current time.
-        """
-        if self.signing.sign_outgoing:
-            self.signing.timestamp = max(self.signing.timestamp, self.hsv_guard.clock_ticks())
-        super().send(mavmsg, force_mavlink1=force_mavlink1)  # type: ignore[misc]
 
 
 _SECURE_CLASSES: dict[type[Any], type[Any]] = {}
@@ -380,8 +404,8 @@ def install_signing(
     """Turn on signing for a generated ``MAVLink`` instance, with the lock-out fix and counters.
 
     Converts ``mav`` in place to :func:`secure_mavlink_class` of its class (so a ``mavutil``
-    connection keeps using its ``.mav``), then sets pymavlink's signing fields the way
-    ``mavutil.mavfile.setup_signing`` does.
+    connection or any other owner keeps using the same object) and gives it a
+    :class:`ClockedSigning` state set the way ``mavutil.mavfile.setup_signing`` sets pymavlink's.
 
     Parameters
     ----------
@@ -406,22 +430,43 @@ def install_signing(
     Raises
     ------
     ValueError
-        Key not 32 bytes or link id outside 0..255.
+        Key not 32 bytes, link id outside 0..255, or a MAVLink 1 dialect (which cannot sign).
+
+    Notes
+    -----
+    A ``mavutil`` connection created with a MAVLink 1 dialect replaces its ``.mav`` when the first
+    MAVLink 2 frame arrives, dropping whatever was installed on it: create connections with a
+    MAVLink 2 dialect (``MAVLINK20=1`` before ``set_dialect``) — this function refuses a v1 one.
     """
     if len(key) != KEY_SIZE_BYTES:
         raise ValueError(f"signing key must be {KEY_SIZE_BYTES} bytes, got {len(key)}")
     if not 0 <= link_id <= 255:
         raise ValueError(f"link_id must be in 0..255, got {link_id}")
+    wire_version = _wire_protocol_version(type(mav))
+    if wire_version != "2.0":
+        raise ValueError(f"signing needs a MAVLink 2 dialect; {type(mav).__module__} speaks {wire_version}")
     mav.__class__ = secure_mavlink_class(type(mav))
     guard = SignatureGuard(policy=policy, clock_ticks=clock_ticks)
     mav.hsv_guard = guard
-    signing = mav.signing
+    signing = ClockedSigning(clock_ticks)
+    signing.timestamp = int(getattr(mav.signing, "timestamp", 0))
+    signing.stream_timestamps = dict(getattr(mav.signing, "stream_timestamps", {}))
     signing.secret_key = bytes(key)
     signing.sign_outgoing = sign_outgoing
     signing.link_id = link_id
     signing.allow_unsigned_callback = guard.allow_unsigned
-    signing.timestamp = max(signing.timestamp, clock_ticks())
+    mav.signing = signing
     return guard
+
+
+def _wire_protocol_version(cls: type[Any]) -> str | None:
+    """``WIRE_PROTOCOL_VERSION`` of the generated module that defines ``cls`` or a base of it."""
+    for klass in cls.__mro__:
+        module = sys.modules.get(klass.__module__)
+        version = getattr(module, "WIRE_PROTOCOL_VERSION", None)
+        if version is not None:
+            return str(version)
+    return None
 
 
 def setup_ground_station_signing(
