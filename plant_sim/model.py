@@ -27,18 +27,27 @@ RhsFn = Callable[[Sequence[float], float, float, float, float], ScalarState]
 StepFn = Callable[[Sequence[float], float, float, float, float, float], ScalarState]
 
 
-def _make_rhs(p: VehicleParams) -> RhsFn:
-    """Build the scalar right-hand side f(x, phi, delta_e, w1, w2) of eq. (1).
+def _make_scalar(p: VehicleParams) -> tuple[RhsFn, StepFn]:
+    """Build the scalar right-hand side and RK4 step of eq. (1) for one vehicle.
 
-    Constants are bound as closure locals so that one evaluation does no attribute
-    look-ups (the real-time loop evaluates it four times per RK4 step).
+    Constants are bound as closure locals so that an evaluation does no attribute
+    look-ups, and the terms that depend only on the held input (thrust coefficients,
+    the elevator parts of the coefficients) are formed once per step, not per stage.
+    The RK4 step unpacks the state into locals and only builds a list for its result:
+    the real-time loop calls it once per control period.
+
+    Returns
+    -------
+    rhs, rk4_step : callable
+        ``rhs(x, phi, delta_e, w1, w2) -> list`` and
+        ``rk4_step(x, phi, delta_e, w1, w2, dt) -> list`` (classical RK4, inputs held).
     """
     exp, sin, cos = math.exp, math.sin, math.cos
-    rho0, h0, hs = p.rho0_slug_per_ft3, p.h0_ft, p.hs_ft
+    h0, inv_hs = p.h0_ft, 1.0 / p.hs_ft
     mu_e, r_e = p.mu_earth_ft3_per_s2, p.r_earth_ft
-    half_s = 0.5 * p.area_ft2_per_ft
-    cbar, z_t = p.chord_ft, p.thrust_arm_ft
-    inv_m, inv_iyy = 1.0 / p.mass_slug_per_ft, 1.0 / p.iyy_slugft2_per_ft
+    qs0 = 0.5 * p.area_ft2_per_ft * p.rho0_slug_per_ft3
+    inv_m = 1.0 / p.mass_slug_per_ft
+    zt_iyy, cbar_iyy = p.thrust_arm_ft / p.iyy_slugft2_per_ft, p.chord_ft / p.iyy_slugft2_per_ft
     cla, clde, cl0 = p.cl_alpha, p.cl_de, p.cl_0
     cda2, cda, cdde2, cdde, cd0 = p.cd_alpha2, p.cd_alpha, p.cd_de2, p.cd_de, p.cd_0
     cma2, cma, cm0, cmde = p.cm_alpha2, p.cm_alpha, p.cm_0, p.cm_de
@@ -47,54 +56,78 @@ def _make_rhs(p: VehicleParams) -> RhsFn:
     c2, k2 = 2.0 * p.zeta2 * p.omega2_rad_per_s, p.omega2_rad_per_s**2
     n1a2, n1a, n10 = p.n1_alpha2, p.n1_alpha, p.n1_0
     n2a2, n2a, n2de, n20 = p.n2_alpha2, p.n2_alpha, p.n2_de, p.n2_0
-    inv_hs = 1.0 / hs
 
-    def rhs(x: Sequence[float], phi: float, de: float, w1: float, w2: float) -> ScalarState:
-        h, v, a, th, q, e1, e1d, e2, e2d = x
-        qs = half_s * rho0 * exp((h0 - h) * inv_hs) * v * v
+    def stage(
+        h: float, v: float, a: float, th: float, e1: float, e1d: float, e2: float, e2d: float,
+        t3: float, t2: float, t1: float, t0: float, cl_u: float, cd_u: float, cm_u: float, n2_u: float,
+        w1: float, w2: float,
+    ) -> tuple[float, float, float, float, float, float]:
+        """(H', V', alpha' - Q, Q', eta1'', eta2'') at one state; t*, *_u are the held-input terms."""
+        qs = qs0 * exp((h0 - h) * inv_hs) * v * v
         r = r_e + h
         g = mu_e / (r * r)
         a2 = a * a
-        lift = qs * (cla * a + clde * de + cl0)
-        drag = qs * (cda2 * a2 + cda * a + cdde2 * de * de + cdde * de + cd0)
-        thrust = (b1 * phi + b2) * a2 * a + (b3 * phi + b4) * a2 + (b5 * phi + b6) * a + (b7 * phi + b8)
-        moment = z_t * thrust + qs * cbar * (cma2 * a2 + cma * a + cm0 + cmde * de)
+        thrust = ((t3 * a + t2) * a + t1) * a + t0
         gam = th - a
         sg = sin(gam)
-        return [
+        return (
             v * sg + w1,
-            (thrust * cos(a) - drag) * inv_m - g * sg + w2,
-            (-thrust * sin(a) - lift) * inv_m / v + q + g * cos(gam) / v,
-            q,
-            moment * inv_iyy,
-            e1d,
+            (thrust * cos(a) - qs * ((cda2 * a + cda) * a + cd_u)) * inv_m - g * sg + w2,
+            ((-thrust * sin(a) - qs * (cla * a + cl_u)) * inv_m + g * cos(gam)) / v,
+            zt_iyy * thrust + cbar_iyy * qs * ((cma2 * a + cma) * a + cm_u),
             -c1 * e1d - k1 * e1 + n1a2 * a2 + n1a * a + n10,
-            e2d,
-            -c2 * e2d - k2 * e2 + n2a2 * a2 + n2a * a + n2de * de + n20,
-        ]
+            -c2 * e2d - k2 * e2 + n2a2 * a2 + n2a * a + n2_u,
+        )
 
-    return rhs
-
-
-def _make_rk4(rhs: RhsFn) -> StepFn:
-    """Build a classical fixed-step RK4 step with the inputs held over the step (ZOH)."""
+    def rhs(x: Sequence[float], phi: float, de: float, w1: float, w2: float) -> ScalarState:
+        h, v, a, th, q, e1, e1d, e2, e2d = x
+        dh, dv, da, dq, de1d, de2d = stage(
+            h, v, a, th, e1, e1d, e2, e2d,
+            b1 * phi + b2, b3 * phi + b4, b5 * phi + b6, b7 * phi + b8,
+            clde * de + cl0, (cdde2 * de + cdde) * de + cd0, cm0 + cmde * de, n2de * de + n20, w1, w2,
+        )
+        return [dh, dv, da + q, q, dq, e1d, de1d, e2d, de2d]
 
     def rk4_step(x: Sequence[float], phi: float, de: float, w1: float, w2: float, dt: float) -> ScalarState:
-        h2 = 0.5 * dt
-        k1 = rhs(x, phi, de, w1, w2)
-        x2 = [xi + h2 * ki for xi, ki in zip(x, k1, strict=True)]
-        k2 = rhs(x2, phi, de, w1, w2)
-        x3 = [xi + h2 * ki for xi, ki in zip(x, k2, strict=True)]
-        k3 = rhs(x3, phi, de, w1, w2)
-        x4 = [xi + dt * ki for xi, ki in zip(x, k3, strict=True)]
-        k4 = rhs(x4, phi, de, w1, w2)
+        if not dt > 0.0:
+            raise ValueError(f"step must be positive, got {dt}")
+        t3, t2, t1, t0 = b1 * phi + b2, b3 * phi + b4, b5 * phi + b6, b7 * phi + b8
+        cl_u, cd_u, cm_u, n2_u = clde * de + cl0, (cdde2 * de + cdde) * de + cd0, cm0 + cmde * de, n2de * de + n20
+        hd = 0.5 * dt
+        h, v, a, th, q, e1, e1d, e2, e2d = x
+        # stage 1 at x; the kinematic rows (theta' = Q, eta_i' = eta_i_dot) are read off the stage state
+        dh1, dv1, da1, dq1, dr1, ds1 = stage(h, v, a, th, e1, e1d, e2, e2d,
+                                             t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
+        da1 += q
+        q2, r2, s2 = q + hd * dq1, e1d + hd * dr1, e2d + hd * ds1
+        dh2, dv2, da2, dq2, dr2, ds2 = stage(h + hd * dh1, v + hd * dv1, a + hd * da1, th + hd * q,
+                                             e1 + hd * e1d, r2, e2 + hd * e2d, s2,
+                                             t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
+        da2 += q2
+        q3, r3, s3 = q + hd * dq2, e1d + hd * dr2, e2d + hd * ds2
+        dh3, dv3, da3, dq3, dr3, ds3 = stage(h + hd * dh2, v + hd * dv2, a + hd * da2, th + hd * q2,
+                                             e1 + hd * r2, r3, e2 + hd * s2, s3,
+                                             t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
+        da3 += q3
+        q4, r4, s4 = q + dt * dq3, e1d + dt * dr3, e2d + dt * ds3
+        dh4, dv4, da4, dq4, dr4, ds4 = stage(h + dt * dh3, v + dt * dv3, a + dt * da3, th + dt * q3,
+                                             e1 + dt * r3, r4, e2 + dt * s3, s4,
+                                             t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
+        da4 += q4
         s = dt / 6.0
         return [
-            xi + s * (a + 2.0 * b + 2.0 * c + d)
-            for xi, a, b, c, d in zip(x, k1, k2, k3, k4, strict=True)
+            h + s * (dh1 + 2.0 * dh2 + 2.0 * dh3 + dh4),
+            v + s * (dv1 + 2.0 * dv2 + 2.0 * dv3 + dv4),
+            a + s * (da1 + 2.0 * da2 + 2.0 * da3 + da4),
+            th + s * (q + 2.0 * q2 + 2.0 * q3 + q4),
+            q + s * (dq1 + 2.0 * dq2 + 2.0 * dq3 + dq4),
+            e1 + s * (e1d + 2.0 * r2 + 2.0 * r3 + r4),
+            e1d + s * (dr1 + 2.0 * dr2 + 2.0 * dr3 + dr4),
+            e2 + s * (e2d + 2.0 * s2 + 2.0 * s3 + s4),
+            e2d + s * (ds1 + 2.0 * ds2 + 2.0 * ds3 + ds4),
         ]
 
-    return rk4_step
+    return rhs, rk4_step
 
 
 class ScalarModel:
@@ -115,8 +148,9 @@ class ScalarModel:
 
     def __init__(self, params: VehicleParams) -> None:
         self.params = params
-        self.rhs: RhsFn = _make_rhs(params)
-        self.rk4_step: StepFn = _make_rk4(self.rhs)
+        self.rhs: RhsFn
+        self.rk4_step: StepFn
+        self.rhs, self.rk4_step = _make_scalar(params)
 
     def integrate(
         self, x0: Sequence[float], phi: float, delta_e_rad: float, dt_s: float, n_steps: int,
@@ -130,6 +164,131 @@ class ScalarModel:
         for _ in range(n_steps):
             x = step(x, phi, delta_e_rad, w1_ftps, w2_ftps2, dt_s)
         return x
+
+
+class _BatchKernel:
+    """Eq. (1) on a fixed batch size and dtype, with a preallocated workspace.
+
+    For N ~ 1000 the cost of numpy is mostly per call, so the kernel makes few, larger
+    calls, all writing into its workspace (``out=``):
+
+    * one small matrix product per evaluation forms every polynomial in alpha (thrust
+      split into its phi part and the rest, drag, lift, pitching moment), the flexible
+      modes' restoring terms, and adds the held-input offsets set once per step;
+    * sin and cos are taken once each on the stacked angles (-alpha, alpha - theta);
+    * V' and alpha' V are formed together as two rows,
+      ``T/m [cos a, -sin a] + qbar [-D, -L]/(m qbar) + g [-sin gamma, cos gamma]``,
+      with 1/m, S/2, rho0 exp(h0/hs), cbar/Iyy folded into the coefficients.
+
+    Parameters
+    ----------
+    p : VehicleParams
+        The vehicle.
+    n : int
+        Number of trajectories (columns).
+    dtype : numpy dtype
+        float64, or complex128 for complex-step differentiation.
+    """
+
+    def __init__(self, p: VehicleParams, n: int, dtype: np.dtype[np.inexact]) -> None:
+        inv_m = 1.0 / p.mass_slug_per_ft
+        # qbar = k_qbar exp(-H/hs) V^2, with S/2 and the 1/m or cbar/Iyy of its consumers folded in
+        k_qbar = 0.5 * p.area_ft2_per_ft * p.rho0_slug_per_ft3 * math.exp(p.h0_ft / p.hs_ft)
+        k_force, k_moment = k_qbar * inv_m, k_qbar * p.chord_ft / p.iyy_slugft2_per_ft
+        c1, k1 = 2.0 * p.zeta1 * p.omega1_rad_per_s, p.omega1_rad_per_s**2
+        c2, k2 = 2.0 * p.zeta2 * p.omega2_rad_per_s, p.omega2_rad_per_s**2
+        # basis rows: 1, a, a^2, a^3, eta1, eta1', eta2, eta2', then four held-input offsets
+        # product rows: T_phi/m, T_rest/m, -D/(m qbar), -L/(m qbar), M_aero/(Iyy qbar), eta1'', eta2''
+        coef = np.zeros((7, 12))
+        coef[0, :4] = (p.b7 * inv_m, p.b5 * inv_m, p.b3 * inv_m, p.b1 * inv_m)
+        coef[1, :4] = (p.b8 * inv_m, p.b6 * inv_m, p.b4 * inv_m, p.b2 * inv_m)
+        coef[2, 1:3] = (-k_force * p.cd_alpha, -k_force * p.cd_alpha2)
+        coef[3, 1] = -k_force * p.cl_alpha
+        coef[4, 1:3] = (k_moment * p.cm_alpha, k_moment * p.cm_alpha2)
+        coef[5, :6] = (p.n1_0, p.n1_alpha, p.n1_alpha2, 0.0, -k1, -c1)
+        coef[6, 1:3] = (p.n2_alpha, p.n2_alpha2)
+        coef[6, 6:8] = (-k2, -c2)
+        coef[2:5, 8:11] = np.eye(3)
+        coef[6, 11] = 1.0
+        # held-input offsets as polynomials in delta_e: rows of [1, de, de^2]
+        offsets = np.array([
+            [-k_force * p.cd_0, -k_force * p.cd_de, -k_force * p.cd_de2],
+            [-k_force * p.cl_0, -k_force * p.cl_de, 0.0],
+            [k_moment * p.cm_0, k_moment * p.cm_de, 0.0],
+            [p.n2_0, p.n2_de, 0.0],
+        ])
+        self.coef = coef.astype(dtype)
+        self.offsets = offsets.astype(dtype)
+        self.inv_hs = -1.0 / p.hs_ft
+        self.r_earth_ft, self.mu = p.r_earth_ft, p.mu_earth_ft3_per_s2
+        self.thrust_to_pitch = p.mass_slug_per_ft * p.thrust_arm_ft / p.iyy_slugft2_per_ft
+        self.basis = np.zeros((12, n), dtype=dtype)
+        self.basis[0] = 1.0
+        self.elevator = np.ones((3, n), dtype=dtype)
+        self.poly = np.empty((7, n), dtype=dtype)
+        self.angles = np.empty((2, n), dtype=dtype)
+        self.trig = np.empty((4, n), dtype=dtype)
+        self.forces = np.empty((3, n), dtype=dtype)
+        self.pair = np.empty((2, n), dtype=dtype)
+        self.qbar = np.empty(n, dtype=dtype)
+        self.g = np.empty(n, dtype=dtype)
+        self.thrust = np.empty(n, dtype=dtype)
+        self.phi = np.empty(n, dtype=dtype)
+        self.w: NDArray[np.inexact] | None = None
+
+    def set_inputs(self, u: NDArray[np.generic], w: NDArray[np.generic] | None) -> None:
+        """Hold inputs ``u`` (2, N) and disturbances ``w`` (2, N) or None for the next evaluations."""
+        self.phi[...] = u[0]
+        el = self.elevator
+        el[1] = u[1]
+        np.multiply(el[1], el[1], out=el[2])
+        np.matmul(self.offsets, el, out=self.basis[8:12])
+        self.w = None if w is None else np.broadcast_to(w, (2, self.phi.shape[0]))
+
+    def evaluate(self, x: NDArray[np.generic], out: NDArray[np.inexact]) -> None:
+        """Write f(x, u, w) into ``out`` (9, N) for the inputs of the last :meth:`set_inputs`."""
+        b, m, qbar, g, t = self.basis, self.poly, self.qbar, self.g, self.thrust
+        trig, forces, pair = self.trig, self.forces, self.pair
+        h, v, a = x[0], x[1], x[2]
+        b[1] = a
+        np.multiply(a, a, out=b[2])
+        np.multiply(b[2], a, out=b[3])
+        b[4:8] = x[5:9]
+        np.matmul(self.coef, b, out=m)
+        np.multiply(h, self.inv_hs, out=qbar)
+        np.exp(qbar, out=qbar)
+        qbar *= v
+        qbar *= v
+        np.add(h, self.r_earth_ft, out=g)
+        np.multiply(g, g, out=g)
+        np.divide(self.mu, g, out=g)
+        # trig rows: sin(-a), sin(a - theta) = -sin(gamma), cos(a), cos(gamma)
+        np.negative(a, out=self.angles[0])
+        np.subtract(a, x[3], out=self.angles[1])
+        np.sin(self.angles, out=trig[0:2])
+        np.cos(self.angles, out=trig[2:4])
+        np.multiply(m[0], self.phi, out=t)
+        t += m[1]
+        np.multiply(qbar, m[2:5], out=forces)
+        # [V', alpha' V] = T/m [cos a, -sin a] + [-D, -L]/m + g [-sin gamma, cos gamma]
+        np.multiply(t, trig[2::-2], out=out[1:3])
+        out[1:3] += forces[0:2]
+        np.multiply(g, trig[1::2], out=pair)
+        out[1:3] += pair
+        out[2] /= v
+        out[2] += x[4]
+        # H' = V sin(gamma)
+        np.multiply(v, trig[1], out=out[0])
+        np.negative(out[0], out=out[0])
+        # theta' = Q, eta_i' = eta_i_dot; eta_i'' from the product
+        out[3:8:2] = x[4:9:2]
+        out[6:9:2] = m[5:7]
+        # Q' = (zT T + M_aero)/Iyy
+        np.multiply(t, self.thrust_to_pitch, out=out[4])
+        out[4] += forces[2]
+        if self.w is not None:
+            out[0] += self.w[0]
+            out[1] += self.w[1]
 
 
 def derivatives_batch(
@@ -146,7 +305,7 @@ def derivatives_batch(
         The vehicle.
     x : ndarray, shape (9, N)
         States, one column per trajectory (real or complex).
-    u : ndarray, shape (2, N)
+    u : ndarray, shape (2, N) or (2, 1)
         Inputs [phi, delta_e].
     w : ndarray, shape (2, N), optional
         Disturbances [w1 (ft/s, on H'), w2 (ft/s^2, on V')].
@@ -156,39 +315,20 @@ def derivatives_batch(
     ndarray, shape (9, N)
         The derivatives, same dtype as the promoted inputs.
     """
-    h, v, a, th, q, e1, e1d, e2, e2d = x
-    phi, de = u
-    qs = (0.5 * p.area_ft2_per_ft * p.rho0_slug_per_ft3) * np.exp((p.h0_ft - h) / p.hs_ft) * v * v
-    r = p.r_earth_ft + h
-    g = p.mu_earth_ft3_per_s2 / (r * r)
-    a2 = a * a
-    lift = qs * (p.cl_alpha * a + p.cl_de * de + p.cl_0)
-    drag = qs * (p.cd_alpha2 * a2 + p.cd_alpha * a + p.cd_de2 * de * de + p.cd_de * de + p.cd_0)
-    thrust = ((p.b1 * phi + p.b2) * a + (p.b3 * phi + p.b4)) * a2 + (p.b5 * phi + p.b6) * a + (p.b7 * phi + p.b8)
-    moment = p.thrust_arm_ft * thrust + (qs * p.chord_ft) * (p.cm_alpha2 * a2 + p.cm_alpha * a + p.cm_0 + p.cm_de * de)
-    gam = th - a
-    sg = np.sin(gam)
-    inv_mv = 1.0 / (p.mass_slug_per_ft * v)
-    out = np.empty(np.broadcast_shapes(x.shape, (9, np.shape(phi)[-1] if np.ndim(phi) else 1)),
-                   dtype=np.result_type(x, u, float))
-    out[0] = v * sg
-    out[1] = (thrust * np.cos(a) - drag) / p.mass_slug_per_ft - g * sg
-    out[2] = (-thrust * np.sin(a) - lift) * inv_mv + q + g * np.cos(gam) / v
-    out[3] = q
-    out[4] = moment / p.iyy_slugft2_per_ft
-    out[5] = e1d
-    out[6] = (-2.0 * p.zeta1 * p.omega1_rad_per_s) * e1d - p.omega1_rad_per_s**2 * e1 + (p.n1_alpha2 * a + p.n1_alpha) * a + p.n1_0
-    out[7] = e2d
-    out[8] = ((-2.0 * p.zeta2 * p.omega2_rad_per_s) * e2d - p.omega2_rad_per_s**2 * e2
-              + (p.n2_alpha2 * a + p.n2_alpha) * a + p.n2_de * de + p.n2_0)
-    if w is not None:
-        out[0] += w[0]
-        out[1] += w[1]
+    x = np.asarray(x)
+    u = np.asarray(u)
+    dtype = np.result_type(x, u, float) if w is None else np.result_type(x, u, w, float)
+    kernel = _BatchKernel(p, x.shape[1], dtype)
+    kernel.set_inputs(u, w)
+    out = np.empty(x.shape, dtype=dtype)
+    kernel.evaluate(x, out)
     return out
 
 
 class BatchRK4:
     """Fixed-step RK4 over a batch of trajectories (state-major arrays, shape (9, N)).
+
+    The workspace for a batch size and dtype is allocated on first use and reused.
 
     Parameters
     ----------
@@ -198,23 +338,50 @@ class BatchRK4:
 
     def __init__(self, params: VehicleParams) -> None:
         self.params = params
+        self._kernels: dict[tuple[int, np.dtype[np.inexact]], tuple[_BatchKernel, NDArray[np.inexact]]] = {}
+
+    def _workspace(self, n: int, dtype: np.dtype[np.inexact]) -> tuple[_BatchKernel, NDArray[np.inexact]]:
+        key = (n, dtype)
+        ws = self._kernels.get(key)
+        if ws is None:
+            ws = (_BatchKernel(self.params, n, dtype), np.empty((3, 9, n), dtype=dtype))
+            self._kernels[key] = ws
+        return ws
 
     def step(
         self, x: NDArray[np.float64], u: NDArray[np.float64], dt_s: float,
         w: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
-        """Advance every column of ``x`` by one RK4 step of ``dt_s`` at held inputs ``u``."""
-        p = self.params
-        k1 = derivatives_batch(p, x, u, w)
-        k2 = derivatives_batch(p, x + (0.5 * dt_s) * k1, u, w)
-        k3 = derivatives_batch(p, x + (0.5 * dt_s) * k2, u, w)
-        k4 = derivatives_batch(p, x + dt_s * k3, u, w)
-        k2 += k3
-        k2 *= 2.0
-        k2 += k1
-        k2 += k4
-        k2 *= dt_s / 6.0
-        return np.asarray(x + k2, dtype=np.float64)
+        """Advance every column of ``x`` by one RK4 step of ``dt_s`` at held inputs ``u``.
+
+        Returns a new array (``x`` is not modified); float64 unless an argument is complex,
+        then complex (complex-step differentiation through a step).
+        """
+        if not dt_s > 0.0:
+            raise ValueError(f"step must be positive, got {dt_s}")
+        x, u = np.asarray(x), np.asarray(u)
+        dtype = np.result_type(x, u, float) if w is None else np.result_type(x, u, w, float)
+        kernel, (acc, k, y) = self._workspace(x.shape[1], dtype)
+        kernel.set_inputs(u, w)
+        half = 0.5 * dt_s
+        kernel.evaluate(x, acc)
+        np.multiply(acc, half, out=y)
+        y += x
+        kernel.evaluate(y, k)
+        acc += k
+        acc += k
+        np.multiply(k, half, out=y)
+        y += x
+        kernel.evaluate(y, k)
+        acc += k
+        acc += k
+        np.multiply(k, dt_s, out=y)
+        y += x
+        kernel.evaluate(y, k)
+        acc += k
+        acc *= dt_s / 6.0
+        result: NDArray[np.float64] = np.add(acc, x)
+        return result
 
     def integrate(
         self, x0: NDArray[np.float64], u: NDArray[np.float64], dt_s: float, n_steps: int,
