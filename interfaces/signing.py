@@ -31,8 +31,8 @@ import hmac
 import os
 import stat
 import struct
-import sys
 import time
+import types
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -460,12 +460,16 @@ def install_signing(
 
 
 def _wire_protocol_version(cls: type[Any]) -> str | None:
-    """``WIRE_PROTOCOL_VERSION`` of the generated module that defines ``cls`` or a base of it."""
+    """``WIRE_PROTOCOL_VERSION`` of the generated module that defines ``cls`` or a base of it.
+
+    Read from the globals of the generated ``decode`` (a dialect loaded from a file by
+    ``importlib`` need not be in ``sys.modules``).
+    """
     for klass in cls.__mro__:
-        module = sys.modules.get(klass.__module__)
-        version = getattr(module, "WIRE_PROTOCOL_VERSION", None)
-        if version is not None:
-            return str(version)
+        decode = klass.__dict__.get("decode")
+        if isinstance(decode, types.FunctionType):
+            version = decode.__globals__.get("WIRE_PROTOCOL_VERSION")
+            return None if version is None else str(version)
     return None
 
 

@@ -348,3 +348,34 @@ def test_timestamp_epoch_is_2015_in_10us_ticks() -> None:
     assert mavlink_timestamp_now(1_420_070_400.0) == 0
     assert mavlink_timestamp_now(1_420_070_401.5) == 150_000
     assert abs(mavlink_timestamp_now() - (time.time() - 1_420_070_400) * 1e5) < 1e5
+
+
+def test_plant_link_strict_policy_on_the_runtime_generated_project_dialect(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, clock: FakeClock
+) -> None:
+    """Signing both ways on the plant link, with the dialect mavgen builds at start (interfaces.mavlink)."""
+    from interfaces.mavlink import load_dialect
+    from interfaces.signing import PLANT_LINK_ID, STRICT_POLICY
+
+    monkeypatch.setenv("HSV_MAVLINK_CACHE", str(tmp_path))
+    dialect = load_dialect()
+    controller = dialect.MAVLink(None, srcSystem=1, srcComponent=1)
+    plant = dialect.MAVLink(None, srcSystem=1, srcComponent=200)
+    install_signing(controller, KEY, policy=STRICT_POLICY, link_id=PLANT_LINK_ID, sign_outgoing=True, clock_ticks=clock)
+    plant_guard = install_signing(
+        plant, KEY, policy=STRICT_POLICY, link_id=PLANT_LINK_ID, sign_outgoing=True, clock_ticks=clock
+    )
+    command = dialect.MAVLink_hsv_actuator_command_message(
+        time_usec=20_000, step=1, phi=0.2818, delta_e_rad=0.2005, compute_us=80.0, mode=2, flags=0
+    )
+    intake = FrameIntake(plant)
+    (msg,) = intake.feed(command.pack(controller))
+    assert msg.get_type() == "HSV_ACTUATOR_COMMAND" and is_authenticated(msg) and msg.phi == 0.2818
+    unsigned = dialect.MAVLink(None, srcSystem=1, srcComponent=1)
+    assert intake.feed(command.pack(unsigned)) == [] and intake.feed(heartbeat_frame(dialect)) == []
+    assert plant_guard.counters == SigningCounters(accepted_signed=1, unsigned=2)
+
+
+def heartbeat_frame(dialect: object) -> bytes:
+    mav = dialect.MAVLink(None, srcSystem=255, srcComponent=190)  # type: ignore[attr-defined]
+    return bytes(mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav))
