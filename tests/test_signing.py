@@ -283,9 +283,8 @@ def test_install_refuses_a_mavlink1_dialect() -> None:
 
 def test_keygen_writes_private_32_byte_key_and_never_prints_it(tmp_path: Path) -> None:
     out = tmp_path / "fleet.key"
-    proc = subprocess.run(
-        [sys.executable, "-m", "hsv.cli", "keygen", "--out", str(out)], capture_output=True, text=True, timeout=60
-    )
+    hsv = [str(Path(sys.executable).with_name("hsv")), "keygen", "--out", str(out)]  # the installed entry point
+    proc = subprocess.run(hsv, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     info = out.stat()
     assert stat.S_IMODE(info.st_mode) == 0o600 and info.st_size == 32
@@ -294,6 +293,9 @@ def test_keygen_writes_private_32_byte_key_and_never_prints_it(tmp_path: Path) -
     assert key.hex() not in text.lower() and key.hex().upper() not in text
     assert key_fingerprint(key) in proc.stdout and str(out) in proc.stdout
     assert load_key(out) == key
+    again = subprocess.run(hsv, capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and again.stderr.count("\n") == 1 and "already exists" in again.stderr
+    assert out.read_bytes() == key
 
 
 def test_keygen_refuses_overwrite_unless_forced_and_ignores_umask(
