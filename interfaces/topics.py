@@ -3,19 +3,20 @@
 Key expressions (``<vehicle>`` defaults to :data:`DEFAULT_VEHICLE`):
 
 ``hsv/<vehicle>/fc/telemetry``
-    Flight controller, one sample per control step (100 Hz by default, up to 1 kHz), binary
+    Flight controller, one sample per control step k (the state x_k it received and the command
+    u_k it answered) (100 Hz by default, up to 1 kHz), binary
     little-endian record :data:`TELEMETRY_STRUCT` (:class:`TelemetrySample`), published with
     congestion control BLOCK so that a recorder sees every step.
 ``hsv/<vehicle>/fc/event``
     Flight controller, on occurrence: UTF-8 JSON object with ``"kind"`` (``"statustext"``,
     ``"command"``, ``"flight_end"``) and fields named with units.
+``hsv/<vehicle>/fc/config``
+    Queryable of the flight controller: UTF-8 JSON with ``input_limits`` (``phi_min``,
+    ``phi_max``, ``delta_e_min_rad``, ``delta_e_max_rad``), ``envelope`` (ft, ft/s),
+    ``control_period_s``, ``method`` and ``dwell_time_s`` (per mode).
 ``hsv/<vehicle>/alive/<role>``
     Liveliness tokens (``fc``, ``bridge``): a killed process disappears within milliseconds,
     a hung one after one lease.
-``hsv/<vehicle>/bridge/rows``
-    Queryable of the rerun bridge: UTF-8 JSON ``{"rows": n, "last_step": k}``, the telemetry
-    samples it has logged so far (used to drain it before shutdown).
-
 Sessions use explicit TCP endpoints and multicast scouting off (SERVICE.md: zenoh 1.x peers do
 not relay for other peers; multicast does not cross docker networks).
 """
@@ -45,14 +46,14 @@ def event_key(vehicle: str = DEFAULT_VEHICLE) -> str:
     return f"hsv/{vehicle}/fc/event"
 
 
+def config_key(vehicle: str = DEFAULT_VEHICLE) -> str:
+    """Key expression of the controller's configuration queryable (JSON)."""
+    return f"hsv/{vehicle}/fc/config"
+
+
 def liveliness_key(role: str, vehicle: str = DEFAULT_VEHICLE) -> str:
     """Key expression of a process's liveliness token (``role`` is ``fc`` or ``bridge``)."""
     return f"hsv/{vehicle}/alive/{role}"
-
-
-def bridge_rows_key(vehicle: str = DEFAULT_VEHICLE) -> str:
-    """Key expression of the rerun bridge's row-count queryable."""
-    return f"hsv/{vehicle}/bridge/rows"
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,7 +61,8 @@ class TelemetrySample:
     """One control step as the flight controller saw and answered it (simulated time).
 
     Units are in the names; state order of :mod:`interfaces.state` (paper eq. 1). ``mode``
-    and ``mode_proposed`` are 1-based mode indices sigma; ``weights`` are the six Bernstein
+    and ``mode_proposed`` are 1-based mode indices sigma; ``reference_*`` is the prefiltered
+    reference the law tracks, ``commanded_*`` the operator's target; ``weights`` are the six Bernstein
     tensor-product weights lambda_k (k = 2 i_V + j_H); ``lyapunov`` is V_sigma(x_cl).
     """
 
@@ -77,10 +79,10 @@ class TelemetrySample:
     eta2_dot_per_s: float
     phi: float
     delta_e_rad: float
-    ref_altitude_ft: float
-    ref_velocity_ftps: float
-    cmd_altitude_ft: float
-    cmd_velocity_ftps: float
+    reference_altitude_ft: float
+    reference_velocity_ftps: float
+    commanded_altitude_ft: float
+    commanded_velocity_ftps: float
     lyapunov: float
     dwell_elapsed_s: float
     dwell_required_s: float
@@ -94,7 +96,7 @@ class TelemetrySample:
     mode: int
     mode_proposed: int
     waiting: int
-    saturated: int
+    flags: int
     switches: int
     deadline_misses: int
 
@@ -114,16 +116,22 @@ class TelemetrySample:
         return all(math.isfinite(v) for v in astuple(self) if isinstance(v, float))
 
 
-TELEMETRY_STRUCT: Final[struct.Struct] = struct.Struct("<dI" + "d" * N_STATES + "dd" + "ddddd" + "ff" + "f" * 6 + "f" + "BBBB" + "II")
+TELEMETRY_STRUCT: Final[struct.Struct] = struct.Struct(
+    "<dI" + "d" * N_STATES + "dd" + "ddddd" + "ff" + "f" * 6 + "f" + "BBBB" + "II"
+)
 """Little-endian layout: t_s f64, step u32, 9 states f64, phi f64, delta_e f64, 4 references and
 the Lyapunov value f64, dwell elapsed/required f32, 6 weights f32, compute time f32 (us),
-mode u8, proposed mode u8, waiting u8, saturation bits u8 (1 phi, 2 delta_e), switches u32,
+mode u8, proposed mode u8, waiting u8, flags u8 (:data:`FLAG_SATURATED_PHI`, ...), switches u32,
 deadline misses u32."""
 
 TELEMETRY_FIELDS: Final[tuple[str, ...]] = tuple(f.name for f in fields(TelemetrySample))
 
-SATURATED_PHI: Final[int] = 1
-SATURATED_DELTA_E: Final[int] = 2
+FLAG_SATURATED_PHI: Final[int] = 1
+"""``flags`` bit: the controller clipped phi to its limits."""
+FLAG_SATURATED_DELTA_E: Final[int] = 2
+"""``flags`` bit: the controller clipped delta_e to its limits."""
+FLAG_INTEGRATOR_FROZEN: Final[int] = 4
+"""``flags`` bit: anti-windup skipped the integrator update this step."""
 
 
 def encode_event(kind: str, **values: object) -> bytes:
@@ -131,7 +139,9 @@ def encode_event(kind: str, **values: object) -> bytes:
     return json.dumps({"kind": kind, **values}, sort_keys=True).encode()
 
 
-def zenoh_config_entries(*, mode: str = "peer", listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) -> dict[str, str]:
+def zenoh_config_entries(
+    *, mode: str = "peer", listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()
+) -> dict[str, str]:
     """JSON5 entries (path -> value) of a zenoh session config: explicit endpoints, no multicast.
 
     Parameters

@@ -16,6 +16,7 @@
       <description>Flags of HSV_VEHICLE_STATE.</description>
       <entry value="1" name="HSV_STATE_FLAG_LOCKSTEP"><description>The plant waits for the command answering this step.</description></entry>
       <entry value="2" name="HSV_STATE_FLAG_FINAL"><description>Last state of the flight: no command is expected.</description></entry>
+      <entry value="8" name="HSV_STATE_FLAG_INITIAL"><description>Initial state, sent once before the first control step: the controller resets on it and answers nothing.</description></entry>
       <entry value="4" name="HSV_STATE_FLAG_INPUT_SATURATED"><description>The previous command was clipped to the actuator limits by the plant.</description></entry>
     </enum>
     <enum name="HSV_COMMAND_FLAGS" bitmask="true">
@@ -63,10 +64,10 @@
       <field type="float" name="dwell_required_s" units="s">Dwell-time bound tau* of the active mode (Corollary 1).</field>
       <field type="float[6]" name="weights">Bernstein tensor-product weights lambda_k (k = 2 i_V + j_H).</field>
       <field type="float" name="lyapunov">Lyapunov function value V_sigma(x_cl).</field>
-      <field type="float" name="ref_altitude_ft">Altitude reference set by the operator, ft.</field>
-      <field type="float" name="ref_velocity_ftps">Velocity reference set by the operator, ft/s.</field>
-      <field type="float" name="cmd_altitude_ft">Altitude reference after the prefilter, ft.</field>
-      <field type="float" name="cmd_velocity_ftps">Velocity reference after the prefilter, ft/s.</field>
+      <field type="float" name="commanded_altitude_ft">Altitude commanded by the operator (prefilter target), ft.</field>
+      <field type="float" name="commanded_velocity_ftps">Velocity commanded by the operator (prefilter target), ft/s.</field>
+      <field type="float" name="reference_altitude_ft">Prefiltered altitude reference the law tracks, ft.</field>
+      <field type="float" name="reference_velocity_ftps">Prefiltered velocity reference the law tracks, ft/s.</field>
       <field type="float" name="phi">Last fuel-equivalence ratio command.</field>
       <field type="float" name="delta_e_rad">Last elevator command, rad.</field>
       <field type="uint32_t" name="switches">Mode switches so far.</field>

@@ -1,0 +1,706 @@
+"""The flight-controller process (``hsv fc``): a thin adapter around :class:`SwitchedLPVController`.
+
+Links (SERVICE.md, ARCHITECTURE.md):
+
+* **plant** -- MAVLink 2 over TCP, the controller connects to the plant (127.0.0.1:4560) and says
+  hello with a HEARTBEAT. Per ``HSV_VEHICLE_STATE`` of step k it calls
+  :meth:`SwitchedLPVController.step` (the law of eq. 14 and the dwell-time supervisor of
+  Corollary 1), checks the command is finite and answers ``HSV_ACTUATOR_COMMAND`` for step k
+  before anything else. The initial state (flag INITIAL) resets the controller; the final one
+  (flag FINAL) ends the flight.
+* **ground stations** -- MAVLink 2 over TCP, the controller listens on 127.0.0.1:5760 and serves
+  any number of stations at once (non-blocking sends: a slow station never stalls the loop; one
+  whose backlog passes 1 MiB is dropped). Streams (wall-clock rates): HEARTBEAT and SYS_STATUS
+  1 Hz; ATTITUDE, VFR_HUD (airspeed m/s, altitude m MSL) and HSV_CONTROLLER_STATUS at
+  ``gs_stream_hz``; STATUSTEXT on events. Commands: COMMAND_LONG 178/186 (DO_CHANGE_SPEED m/s,
+  DO_CHANGE_ALTITUDE m) and 43000/43001 (GUIDED_CHANGE_SPEED/ALTITUDE, rate-limited), answered
+  by COMMAND_ACK; a reference outside the envelope is DENIED, the reason goes out as STATUSTEXT
+  and the reference is unchanged. Parameters (PARAM_REQUEST_LIST/READ, PARAM_SET ->
+  PARAM_VALUE): :data:`PARAMETERS`.
+* **zenoh** -- one :class:`interfaces.topics.TelemetrySample` per control step, JSON events and a
+  liveliness token (:mod:`interfaces.topics`).
+
+MAVLink command parameters are float32 in SI units: converted references are rounded to
+:data:`REFERENCE_RESOLUTION` (0.01 ft, 0.01 ft/s; the float32 resolution is 0.0008 ft/s at
+9000 ft/s and 0.0064 ft at 90000 ft) so that a ground station commanding 9100 ft/s sets exactly
+9100 ft/s.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import selectors
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from interfaces.envelope import Envelope
+from interfaces.mavlink import (
+    COMPONENT_ID_AUTOPILOT,
+    MSG_ID_VEHICLE_STATE,
+    SYSTEM_ID_VEHICLE,
+    MavlinkStream,
+    load_dialect,
+)
+from interfaces.state import FT_PER_M, M_PER_FT
+from interfaces.topics import (
+    DEFAULT_VEHICLE,
+    FLAG_INTEGRATOR_FROZEN,
+    FLAG_SATURATED_DELTA_E,
+    FLAG_SATURATED_PHI,
+    TELEMETRY_FIELDS,
+    TelemetrySample,
+    config_key,
+    encode_event,
+    event_key,
+    liveliness_key,
+    telemetry_key,
+    zenoh_config_entries,
+)
+
+STATE_FLAG_LOCKSTEP = 1
+STATE_FLAG_FINAL = 2
+STATE_FLAG_INITIAL = 8
+
+MAV_CMD_DO_CHANGE_SPEED = 178
+MAV_CMD_DO_CHANGE_ALTITUDE = 186
+MAV_CMD_GUIDED_CHANGE_SPEED = 43000
+MAV_CMD_GUIDED_CHANGE_ALTITUDE = 43001
+REFERENCE_COMMANDS = (
+    MAV_CMD_DO_CHANGE_SPEED, MAV_CMD_DO_CHANGE_ALTITUDE, MAV_CMD_GUIDED_CHANGE_SPEED, MAV_CMD_GUIDED_CHANGE_ALTITUDE,
+)
+REFERENCE_RESOLUTION = 0.01
+"""Converted references are rounded to this many ft (ft/s)."""
+
+MAX_GS_BACKLOG_BYTES = 1 << 20
+
+
+class Controller(Protocol):
+    """What the process needs from :class:`flight_controller.controller.SwitchedLPVController`."""
+
+    def reset(self, t_s: float, x: list[float]) -> None: ...
+
+    def set_reference(self, altitude_ft: float, velocity_ftps: float, *, rate_limited: bool = False) -> str | None: ...
+
+    def step(self, t_s: float, x: list[float]) -> Any: ...
+
+
+@dataclass(frozen=True)
+class FlightControllerConfig:
+    """Configuration of the flight-controller process.
+
+    Parameters
+    ----------
+    plant_host, plant_port : str, int
+        Where the plant listens (PX4's simulator port 4560).
+    gs_host, gs_port : str, int
+        Ground-station listen address (ArduPilot SITL's 5760; 0 picks a free port).
+    vehicle : str
+        Vehicle name in the zenoh key expressions.
+    zenoh_mode, zenoh_listen, zenoh_connect : str, tuple of str, tuple of str
+        zenoh session (explicit TCP endpoints, multicast scouting off); ``zenoh_mode=""`` disables
+        zenoh.
+    envelope : Envelope
+        Flight envelope references must lie in (the artifact's).
+    dwell_required_s : callable
+        Dwell-time bound of a (0-based) mode, for telemetry.
+    connect_timeout_s : float
+        How long to retry connecting to the plant.
+    plant_timeout_s, gcs_timeout_s : float
+        Failsafe timeouts (wall clock, real-time flights): the plant link is declared lost (the
+        flight ends) and a ground station is reported lost (the reference holds).
+    heartbeat_period_s, gs_stream_hz : float
+        Heartbeat period and the rate of ATTITUDE/VFR_HUD/HSV_CONTROLLER_STATUS.
+    control_period_s : float
+        The controller's period; a state whose time is not ``step * period`` ends the flight.
+    log_path : Path or None
+        Flight log CSV: one row per control step, columns :data:`interfaces.topics.TELEMETRY_FIELDS`.
+    description : dict
+        JSON served on ``hsv/<vehicle>/fc/config`` (input limits, envelope, dwell times).
+    """
+
+    plant_host: str = "127.0.0.1"
+    plant_port: int = 4560
+    gs_host: str = "127.0.0.1"
+    gs_port: int = 5760
+    vehicle: str = DEFAULT_VEHICLE
+    zenoh_mode: str = "peer"
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh_connect: tuple[str, ...] = ()
+    envelope: Envelope = field(default_factory=Envelope)
+    dwell_required_s: Callable[[int], float] = lambda mode: 0.0
+    connect_timeout_s: float = 60.0
+    plant_timeout_s: float = 5.0
+    gcs_timeout_s: float = 5.0
+    heartbeat_period_s: float = 1.0
+    gs_stream_hz: float = 10.0
+    control_period_s: float = 0.01
+    log_path: Path | None = None
+    description: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Parameter:
+    """One tunable of the parameter protocol (a float with bounds and a unit)."""
+
+    name: str
+    value: float
+    minimum: float
+    maximum: float
+    unit: str
+    description: str
+
+
+@dataclass
+class FlightControllerSummary:
+    """Counters of one flight as the controller saw it."""
+
+    states_received: int = 0
+    commands_sent: int = 0
+    steps: int = 0
+    switches: int = 0
+    commands_accepted: int = 0
+    commands_refused: int = 0
+    deadline_misses: int = 0
+    gs_clients: int = 0
+    telemetry_published: int = 0
+    compute_us: list[float] = field(default_factory=list)
+    final_state: list[float] = field(default_factory=list)
+    end_reason: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON form (compute time percentiles in microseconds)."""
+        d = dataclasses.asdict(self)
+        lat = sorted(d.pop("compute_us"))
+        d["compute_us"] = {
+            "p50": lat[len(lat) // 2] if lat else None,
+            "p99": lat[min(len(lat) - 1, round(0.99 * (len(lat) - 1)))] if lat else None,
+            "max": lat[-1] if lat else None,
+        }
+        return d
+
+
+class _GroundStation:
+    """One connected ground station: parser, non-blocking output backlog, link health."""
+
+    def __init__(self, stream: MavlinkStream, now_s: float) -> None:
+        self.stream = stream
+        self.out = bytearray()
+        self.last_heard_s = now_s
+        self.lost_reported = False
+        stream.sock.setblocking(False)
+
+    def queue(self, data: bytes) -> bool:
+        """Queue bytes and send what the socket takes now; False when the station must be dropped."""
+        self.out += data
+        return self.flush()
+
+    def flush(self) -> bool:
+        """Send what the socket takes now; False when the station must be dropped."""
+        if self.out:
+            try:
+                sent = self.stream.sock.send(self.out)
+            except BlockingIOError:
+                sent = 0
+            except OSError:
+                return False
+            del self.out[:sent]
+        return len(self.out) <= MAX_GS_BACKLOG_BYTES
+
+
+class FlightControllerProcess:
+    """The event loop of ``hsv fc`` (see the module docstring).
+
+    Parameters
+    ----------
+    config : FlightControllerConfig
+        Addresses, timeouts, rates.
+    controller : Controller
+        The switched-LPV controller (pure code).
+    emit : callable
+        Receives one JSON-able dict per process event (``ready``, ``linked``, ``done``); ``hsv fc``
+        prints them as JSON lines for orchestrators.
+    """
+
+    def __init__(
+        self, config: FlightControllerConfig, controller: Controller, *, emit: Callable[[dict[str, Any]], None]
+    ) -> None:
+        self.config = config
+        self.controller = controller
+        self.emit = emit
+        self.dialect = load_dialect()
+        self.gs_mav: Any = self.dialect.MAVLink(None, srcSystem=SYSTEM_ID_VEHICLE, srcComponent=COMPONENT_ID_AUTOPILOT)
+        self.summary = FlightControllerSummary()
+        self.stations: dict[int, _GroundStation] = {}
+        self.sel = selectors.DefaultSelector()
+        self.rows: list[TelemetrySample] = []
+        self.last: TelemetrySample | None = None
+        self.last_out: Any = None
+        self.flying = False
+        self.linked = False
+        self.lockstep = False
+        self.plant_link_up = False
+        self.done = False
+        self.boot_s = time.monotonic()
+        self.params: dict[str, Parameter] = {}
+        self._init_parameters()
+        self._zenoh: Any = None
+        self._pub: Any = None
+        self._events: Any = None
+        self._token: Any = None
+        self._queryable: Any = None
+        self.plant: MavlinkStream | None = None
+        self._next_hb_s = 0.0
+        self._next_stream_s = 0.0
+        self._next_periodic_s = 0.0
+
+    # ------------------------------------------------------------------ parameters
+
+    def _init_parameters(self) -> None:
+        pre = getattr(self.controller, "prefilter", None)
+        cfg = self.config
+        items = [
+            Parameter("HSV_PLANT_TMO", cfg.plant_timeout_s, 0.1, 600.0, "s", "plant link loss timeout (real time)"),
+            Parameter("HSV_GCS_TMO", cfg.gcs_timeout_s, 0.5, 600.0, "s", "ground-station loss report timeout"),
+            Parameter("HSV_GS_RATE", cfg.gs_stream_hz, 0.1, 50.0, "Hz", "ATTITUDE/VFR_HUD/status stream rate"),
+        ]
+        if pre is not None:
+            items += [
+                Parameter("HSV_RATE_V", pre.velocity.rate_max, 0.1, 100.0, "ft/s^2", "prefilter velocity rate limit"),
+                Parameter("HSV_RATE_H", pre.altitude.rate_max, 0.1, 500.0, "ft/s", "prefilter altitude rate limit"),
+            ]
+        self.params = {p.name: p for p in items}
+
+    def _apply_parameter(self, name: str, value: float) -> None:
+        pre = getattr(self.controller, "prefilter", None)
+        if name == "HSV_RATE_V" and pre is not None:
+            pre.velocity.rate_max = value
+        elif name == "HSV_RATE_H" and pre is not None:
+            pre.altitude.rate_max = value
+        self.params[name].value = value
+
+    # ------------------------------------------------------------------ set-up
+
+    def _open_zenoh(self) -> None:
+        cfg = self.config
+        if not cfg.zenoh_mode:
+            return
+        import zenoh
+
+        zconf = zenoh.Config()
+        entries = zenoh_config_entries(mode=cfg.zenoh_mode, listen=cfg.zenoh_listen, connect=cfg.zenoh_connect)
+        for key, value in entries.items():
+            zconf.insert_json5(key, value)
+        self._zenoh = zenoh.open(zconf)
+        block = zenoh.CongestionControl.BLOCK
+        self._pub = self._zenoh.declare_publisher(
+            telemetry_key(cfg.vehicle), congestion_control=block, reliability=zenoh.Reliability.RELIABLE
+        )
+        self._events = self._zenoh.declare_publisher(event_key(cfg.vehicle), congestion_control=block)
+        self._token = self._zenoh.liveliness().declare_token(liveliness_key("fc", cfg.vehicle))
+        description = json.dumps(cfg.description, sort_keys=True).encode()
+        self._queryable = self._zenoh.declare_queryable(
+            config_key(cfg.vehicle), lambda query: query.reply(config_key(cfg.vehicle), description)
+        )
+
+    def _connect_plant(self) -> MavlinkStream:
+        cfg = self.config
+        deadline = time.monotonic() + cfg.connect_timeout_s
+        while True:
+            try:
+                sock = socket.create_connection((cfg.plant_host, cfg.plant_port), timeout=1.0)
+                break
+            except OSError as exc:
+                if time.monotonic() > deadline:
+                    raise ConnectionError(
+                        f"plant at {cfg.plant_host}:{cfg.plant_port} not reachable within {cfg.connect_timeout_s} s"
+                    ) from exc
+                self._serve_gs_for(0.05)  # keep serving ground stations while retrying
+        sock.settimeout(None)
+        stream = MavlinkStream(sock, self.dialect, source_system=SYSTEM_ID_VEHICLE,
+                               source_component=COMPONENT_ID_AUTOPILOT)
+        stream.send(self._heartbeat())  # the plant waits for our first message before it talks
+        return stream
+
+    # ------------------------------------------------------------------ main loop
+
+    def run(self) -> FlightControllerSummary:
+        """Serve one flight: returns after the final state or when the plant link is lost."""
+        cfg = self.config
+        gs_srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        gs_srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        gs_srv.bind((cfg.gs_host, cfg.gs_port))
+        gs_srv.listen(8)
+        gs_srv.setblocking(False)
+        self.gs_srv = gs_srv
+        self.sel.register(gs_srv, selectors.EVENT_READ, "accept")
+        try:
+            self._open_zenoh()
+            self.emit({"event": "ready", "gs_port": gs_srv.getsockname()[1], "zenoh": bool(self._zenoh)})
+            plant = self._connect_plant()
+            self.plant = plant
+            self.plant_link_up = True
+            self.sel.register(plant.sock, selectors.EVENT_READ, "plant")
+            self._loop()
+        finally:
+            self._shutdown()
+        return self.summary
+
+    def _serve_gs_for(self, duration_s: float) -> None:
+        end = time.monotonic() + duration_s
+        while True:
+            remaining = end - time.monotonic()
+            if remaining <= 0:
+                return
+            for key, _ in self.sel.select(remaining):
+                self._dispatch(key.data, key.fileobj)
+            self._periodic(time.monotonic())
+
+    def _loop(self) -> None:
+        last_state_s = time.monotonic()
+        while not self.done:
+            now = time.monotonic()
+            wait_s = max(0.0, min(self._next_periodic_s - now, 0.1))
+            events = self.sel.select(wait_s)
+            for key, _ in events:
+                if key.data == "plant":
+                    last_state_s = time.monotonic()
+                self._dispatch(key.data, key.fileobj)
+                if self.done:
+                    return
+            now = time.monotonic()
+            self._periodic(now)
+            if self.flying and not self.lockstep and now - last_state_s > self.params["HSV_PLANT_TMO"].value:
+                self._statustext(2, f"plant link lost: no state for {now - last_state_s:.1f} s")
+                self.summary.end_reason = "plant timeout"
+                return
+
+    def _dispatch(self, kind: str, fileobj: Any) -> None:
+        if kind == "accept":
+            self._accept()
+        elif kind == "plant" and self.plant is not None:
+            msgs = self.plant.read_available()
+            for msg in msgs:
+                if msg.get_msgId() == MSG_ID_VEHICLE_STATE:
+                    self._on_state(msg)
+                    if self.done:
+                        return
+            if self.plant.closed:
+                self.plant_link_up = False
+                self.summary.end_reason = self.summary.end_reason or "plant disconnected"
+                self.done = True
+        else:
+            station = self.stations.get(fileobj.fileno())
+            if station is not None:
+                self._on_gs_readable(station)
+
+    # ------------------------------------------------------------------ plant link
+
+    def _on_state(self, msg: Any) -> None:
+        t0 = time.perf_counter()
+        x = [msg.altitude_ft, msg.velocity_ftps, msg.alpha_rad, msg.theta_rad, msg.pitch_rate_radps,
+             msg.eta1, msg.eta1_dot_per_s, msg.eta2, msg.eta2_dot_per_s]
+        self.summary.states_received += 1
+        self.summary.deadline_misses = msg.deadline_misses
+        flags = msg.flags
+        self.lockstep = bool(flags & STATE_FLAG_LOCKSTEP)
+        if flags & STATE_FLAG_INITIAL:
+            self.controller.reset(msg.t_s, x)
+            self.linked = True
+            self.emit({"event": "linked", "t_s": msg.t_s, "lockstep": self.lockstep})
+            self._statustext(6, "plant linked, controller reset")
+            return
+        if flags & STATE_FLAG_FINAL:
+            self.summary.final_state = x
+            self.summary.end_reason = "flight complete"
+            self.done = True
+            return
+        self.flying = True
+        try:
+            expected_t_s = msg.step * self.config.control_period_s
+            if abs(msg.t_s - expected_t_s) > 1e-6 * max(1.0, expected_t_s):
+                raise ValueError(f"state time {msg.t_s} s at step {msg.step} does not match the control period "
+                                 f"{self.config.control_period_s} s")
+            out = self.controller.step(msg.t_s, x)
+            phi, de = float(out.phi), float(out.delta_e_rad)
+            if not (math.isfinite(phi) and math.isfinite(de)):
+                raise ValueError(f"non-finite command phi={phi!r} delta_e={de!r}")
+        except ValueError as exc:
+            self._statustext(0, f"controller failure at step {msg.step}: {exc}")
+            self.summary.end_reason = f"controller failure: {exc}"
+            self.done = True
+            return
+        sat = FLAG_SATURATED_PHI if out.saturated_phi else 0
+        sat |= FLAG_SATURATED_DELTA_E if out.saturated_delta_e else 0
+        compute_us = (time.perf_counter() - t0) * 1e6
+        plant = self.plant
+        if plant is None:
+            return
+        plant.send(
+            plant.mav.hsv_actuator_command_encode(msg.time_usec, msg.step, phi, de, compute_us, out.mode + 1, sat)
+        )
+        self.summary.commands_sent += 1
+        self.summary.steps += 1
+        self.summary.compute_us.append(compute_us)
+        self.summary.switches = out.switches
+        w = out.weights
+        sample = TelemetrySample(
+            msg.t_s, msg.step, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], phi, de,
+            out.reference_altitude_ft, out.reference_velocity_ftps,
+            out.commanded_altitude_ft, out.commanded_velocity_ftps,
+            float(out.lyapunov), float(out.dwell_elapsed_s), float(self.config.dwell_required_s(out.mode)),
+            float(w[0]), float(w[1]), float(w[2]), float(w[3]), float(w[4]), float(w[5]), compute_us,
+            out.mode + 1, out.mode_proposed + 1, int(out.waiting),
+            sat | (FLAG_INTEGRATOR_FROZEN if getattr(out, "integrator_frozen", False) else 0),
+            out.switches, msg.deadline_misses,
+        )
+        self.last = sample
+        self.last_out = out
+        self.rows.append(sample)
+        if self._pub is not None:
+            self._pub.put(sample.pack())
+            self.summary.telemetry_published += 1
+
+    # ------------------------------------------------------------------ ground stations
+
+    def _accept(self) -> None:
+        try:
+            sock, _ = self.gs_srv.accept()
+        except BlockingIOError:
+            return
+        stream = MavlinkStream(sock, self.dialect, source_system=SYSTEM_ID_VEHICLE,
+                               source_component=COMPONENT_ID_AUTOPILOT)
+        station = _GroundStation(stream, time.monotonic())
+        self.stations[sock.fileno()] = station
+        self.sel.register(sock, selectors.EVENT_READ, "gs")
+        self.summary.gs_clients += 1
+        self._send_to(station, self._heartbeat())
+
+    def _drop(self, station: _GroundStation) -> None:
+        fd = station.stream.fileno()
+        self.stations.pop(fd, None)
+        try:
+            self.sel.unregister(station.stream.sock)
+        except (KeyError, ValueError):
+            pass
+        station.stream.close()
+
+    def _send_to(self, station: _GroundStation, msg: Any) -> None:
+        if not station.queue(msg.pack(self.gs_mav)):
+            self._drop(station)
+
+    def _broadcast(self, msg: Any) -> None:
+        data = msg.pack(self.gs_mav)
+        for station in list(self.stations.values()):
+            if not station.queue(data):
+                self._drop(station)
+
+    def _on_gs_readable(self, station: _GroundStation) -> None:
+        msgs = station.stream.read_available()
+        if station.stream.closed:
+            self._drop(station)
+            return
+        station.last_heard_s = time.monotonic()
+        station.lost_reported = False
+        for msg in msgs:
+            kind = msg.get_type()
+            if kind == "COMMAND_LONG":
+                self._on_command(station, msg)
+            elif kind == "PARAM_REQUEST_LIST":
+                for i, p in enumerate(self.params.values()):
+                    self._send_to(station, self._param_value(p, i))
+            elif kind == "PARAM_REQUEST_READ":
+                self._on_param_read(station, msg)
+            elif kind == "PARAM_SET":
+                self._on_param_set(station, msg)
+
+    def _on_command(self, station: _GroundStation, msg: Any) -> None:
+        if msg.target_system not in (0, SYSTEM_ID_VEHICLE):
+            return
+        d = self.dialect
+        if msg.command not in REFERENCE_COMMANDS:
+            result, reason = d.MAV_RESULT_UNSUPPORTED, f"command {msg.command} unsupported"
+        else:
+            result, reason = self._reference_command(msg)
+        accepted = result == d.MAV_RESULT_ACCEPTED
+        if msg.command in REFERENCE_COMMANDS:
+            if accepted:
+                self.summary.commands_accepted += 1
+            else:
+                self.summary.commands_refused += 1
+        ack = self.gs_mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+        self._send_to(station, ack)
+        if reason:
+            self._statustext(4 if not accepted else 6, reason)
+        if self._events is not None:
+            self._events.put(encode_event("command", command=msg.command, confirmation=msg.confirmation,
+                                          accepted=accepted, reason=reason))
+
+    def _reference_command(self, msg: Any) -> tuple[int, str]:
+        """Apply a reference command; (MAV_RESULT, reason or acceptance note)."""
+        d = self.dialect
+        if not self.linked:
+            return d.MAV_RESULT_TEMPORARILY_REJECTED, "not linked to the plant yet"
+        pre = getattr(self.controller, "prefilter", None)
+        if pre is not None:
+            h_now, v_now = pre.target
+        elif self.last is not None:
+            h_now, v_now = self.last.commanded_altitude_ft, self.last.commanded_velocity_ftps
+        else:
+            return d.MAV_RESULT_TEMPORARILY_REJECTED, "no reference yet"
+        h_new, v_new = h_now, v_now
+        cmd = msg.command
+        if cmd in (MAV_CMD_DO_CHANGE_SPEED, MAV_CMD_GUIDED_CHANGE_SPEED):
+            speed_mps = msg.param2
+            if cmd == MAV_CMD_DO_CHANGE_SPEED and speed_mps == -1.0:
+                return d.MAV_RESULT_ACCEPTED, ""
+            v_new = round(speed_mps * FT_PER_M / REFERENCE_RESOLUTION) * REFERENCE_RESOLUTION
+        else:
+            alt_m = msg.param1 if cmd == MAV_CMD_DO_CHANGE_ALTITUDE else msg.param7
+            h_new = round(alt_m * FT_PER_M / REFERENCE_RESOLUTION) * REFERENCE_RESOLUTION
+        why = self.config.envelope.why_outside(v_new, h_new)
+        if why is None:
+            why = self.controller.set_reference(
+                h_new, v_new, rate_limited=cmd in (MAV_CMD_GUIDED_CHANGE_SPEED, MAV_CMD_GUIDED_CHANGE_ALTITUDE)
+            )
+        if why is not None:
+            return d.MAV_RESULT_DENIED, f"reference refused: {why}"
+        return d.MAV_RESULT_ACCEPTED, f"reference H={h_new:.2f} ft V={v_new:.2f} ft/s"
+
+    def _param_value(self, p: Parameter, index: int) -> Any:
+        return self.gs_mav.param_value_encode(
+            p.name.encode(), p.value, self.dialect.MAV_PARAM_TYPE_REAL32, len(self.params), index
+        )
+
+    def _param_name(self, raw: Any) -> str:
+        name = raw.decode(errors="replace") if isinstance(raw, bytes) else str(raw)
+        return name.rstrip("\x00")
+
+    def _on_param_read(self, station: _GroundStation, msg: Any) -> None:
+        names = list(self.params)
+        name = self._param_name(msg.param_id)
+        if name in self.params:
+            self._send_to(station, self._param_value(self.params[name], names.index(name)))
+        elif 0 <= msg.param_index < len(names):
+            self._send_to(station, self._param_value(self.params[names[msg.param_index]], msg.param_index))
+
+    def _on_param_set(self, station: _GroundStation, msg: Any) -> None:
+        name = self._param_name(msg.param_id)
+        p = self.params.get(name)
+        if p is None:
+            self._statustext(4, f"unknown parameter {name}")
+            return
+        value = float(msg.param_value)
+        if math.isfinite(value) and p.minimum <= value <= p.maximum:
+            self._apply_parameter(name, value)
+        else:
+            self._statustext(4, f"{name}={value:g} refused: outside [{p.minimum:g}, {p.maximum:g}] {p.unit}")
+        self._broadcast(self._param_value(p, list(self.params).index(name)))
+
+    # ------------------------------------------------------------------ telemetry
+
+    def _heartbeat(self) -> Any:
+        d = self.dialect
+        mode = self.last.mode if self.last is not None else 0
+        status = d.MAV_STATE_ACTIVE if self.flying else d.MAV_STATE_STANDBY
+        base = d.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | d.MAV_MODE_FLAG_GUIDED_ENABLED
+        return self.gs_mav.heartbeat_encode(d.MAV_TYPE_FIXED_WING, d.MAV_AUTOPILOT_GENERIC, base, mode, status)
+
+    def _statustext(self, severity: int, text: str) -> None:
+        data = text.encode()[:50 * 8]
+        chunks = [data[i:i + 50] for i in range(0, len(data), 50)] or [b""]
+        ident = (int(time.monotonic() * 1000) % 65535) + 1 if len(chunks) > 1 else 0
+        for seq, chunk in enumerate(chunks):
+            self._broadcast(self.gs_mav.statustext_encode(severity, chunk, ident, seq))
+        if self._events is not None:
+            self._events.put(encode_event("statustext", severity=severity, text=text))
+
+    def _periodic(self, now: float) -> None:
+        if now >= self._next_hb_s:
+            self._next_hb_s = now + self.config.heartbeat_period_s
+            hb = self._heartbeat()
+            self._broadcast(hb)
+            if self.plant is not None and self.plant_link_up:
+                self.plant.send(hb)
+            self._broadcast(self._sys_status())
+            for station in self.stations.values():
+                if not station.lost_reported and now - station.last_heard_s > self.params["HSV_GCS_TMO"].value:
+                    station.lost_reported = True
+                    self._statustext(4, "ground station silent: reference holds")
+        if now >= self._next_stream_s:
+            self._next_stream_s = now + 1.0 / self.params["HSV_GS_RATE"].value
+            if self.last is not None and self.stations:
+                for msg in self._stream_messages(self.last):
+                    self._broadcast(msg)
+        for station in list(self.stations.values()):
+            if not station.flush():
+                self._drop(station)
+        self._next_periodic_s = min(self._next_hb_s, self._next_stream_s)
+
+    def _sys_status(self) -> Any:
+        sensors = 0
+        return self.gs_mav.sys_status_encode(sensors, sensors, sensors, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0)
+
+    def _stream_messages(self, s: TelemetrySample) -> list[Any]:
+        mav = self.gs_mav
+        boot_ms = int((time.monotonic() - self.boot_s) * 1000) & 0xFFFFFFFF
+        gamma = s.theta_rad - s.alpha_rad
+        speed_mps = s.velocity_ftps * M_PER_FT
+        climb_mps = speed_mps * math.sin(gamma)
+        throttle = int(min(100.0, max(0.0, 100.0 * s.phi)))
+        return [
+            mav.attitude_encode(boot_ms, 0.0, s.theta_rad, 0.0, 0.0, s.pitch_rate_radps, 0.0),
+            mav.vfr_hud_encode(speed_mps, speed_mps, 0, throttle, s.altitude_ft * M_PER_FT, climb_mps),
+            mav.hsv_controller_status_encode(
+                round(s.t_s * 1e6), s.step, s.velocity_ftps, s.altitude_ft, s.dwell_elapsed_s, s.dwell_required_s,
+                [s.w0, s.w1, s.w2, s.w3, s.w4, s.w5], s.lyapunov,
+                s.commanded_altitude_ft, s.commanded_velocity_ftps, s.reference_altitude_ft, s.reference_velocity_ftps,
+                s.phi, s.delta_e_rad, s.switches, s.deadline_misses, self.summary.states_received,
+                self.summary.commands_refused, s.mode, s.mode_proposed, s.waiting, int(self.plant_link_up),
+            ),
+        ]
+
+    # ------------------------------------------------------------------ end
+
+    def _shutdown(self) -> None:
+        if self.config.log_path is not None:
+            write_flight_log(self.config.log_path, self.rows)
+        if self._events is not None:
+            self._events.put(encode_event("flight_end", steps=self.summary.steps, reason=self.summary.end_reason))
+        for station in list(self.stations.values()):
+            station.stream.sock.setblocking(True)
+            station.stream.sock.settimeout(1.0)
+            try:
+                station.stream.sock.sendall(bytes(station.out))
+            except OSError:
+                pass
+            self._drop(station)
+        if self.plant is not None:
+            self.plant.close()
+        self.gs_srv.close()
+        if self._zenoh is not None:
+            self._token.undeclare()
+            self._queryable.undeclare()
+            self._zenoh.close()
+        self.emit({"event": "done", "summary": self.summary.to_json()})
+
+
+def write_flight_log(path: Path, rows: list[TelemetrySample]) -> None:
+    """Write the flight log: one row per control step, :data:`TELEMETRY_FIELDS` columns, floats in repr."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(TELEMETRY_FIELDS)
+        for s in rows:
+            w.writerow([repr(v) for v in dataclasses.astuple(s)])
+
+
+def format_event(event: dict[str, Any]) -> str:
+    """One JSON line for stdout."""
+    return json.dumps(event, sort_keys=True)

@@ -1,0 +1,1 @@
+"""Ground station: reference commands and status over MAVLink, the zenoh -> rerun bridge."""

@@ -1,0 +1,288 @@
+"""zenoh -> rerun bridge (``hsv gs bridge``): live telemetry in the rerun viewer and a ``.rrd`` file.
+
+Subscribes to ``hsv/<vehicle>/fc/telemetry`` (one :class:`interfaces.topics.TelemetrySample` per
+control step) and logs it in batches with ``rr.send_columns`` (one call per entity per flush,
+``flush_period_s`` apart), which keeps up at 1 kHz where one ``rr.log`` per scalar would not
+(SERVICE.md: 35-47 us per ``rr.log``, 5-7 ms per 10,000 scalars with ``send_columns``). Time lines:
+``sim_time`` (simulated seconds) and ``step`` (control step index).
+
+Viewer: ``web`` (default) hosts a gRPC server and the web viewer and prints the URL; ``spawn``
+starts a native viewer; ``connect`` streams to a remote viewer (``rerun+http://host:9876/proxy``);
+``none`` only records. The recording is always written to ``rrd_path`` as well.
+
+The bridge ends when the controller's ``flight_end`` event has come and every step it announces
+has been logged (or on SIGINT/SIGTERM), after a final flush.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from interfaces.topics import (
+    DEFAULT_VEHICLE,
+    TELEMETRY_STRUCT,
+    TelemetrySample,
+    config_key,
+    event_key,
+    liveliness_key,
+    telemetry_key,
+    zenoh_config_entries,
+)
+
+SERIES: tuple[tuple[str, str], ...] = (
+    ("altitude/H_ft", "altitude_ft"),
+    ("altitude/H_ref_ft", "reference_altitude_ft"),
+    ("altitude/H_cmd_ft", "commanded_altitude_ft"),
+    ("velocity/V_ftps", "velocity_ftps"),
+    ("velocity/V_ref_ftps", "reference_velocity_ftps"),
+    ("velocity/V_cmd_ftps", "commanded_velocity_ftps"),
+    ("attitude/alpha_rad", "alpha_rad"),
+    ("attitude/theta_rad", "theta_rad"),
+    ("attitude/Q_radps", "pitch_rate_radps"),
+    ("flex/eta1", "eta1"),
+    ("flex/eta2", "eta2"),
+    ("inputs/phi/phi", "phi"),
+    ("inputs/delta_e/delta_e_rad", "delta_e_rad"),
+    ("mode/sigma", "mode"),
+    ("mode/proposed", "mode_proposed"),
+    ("mode/waiting", "waiting"),
+    ("dwell/elapsed_s", "dwell_elapsed_s"),
+    ("dwell/required_s", "dwell_required_s"),
+    ("weights/w0", "w0"),
+    ("weights/w1", "w1"),
+    ("weights/w2", "w2"),
+    ("weights/w3", "w3"),
+    ("weights/w4", "w4"),
+    ("weights/w5", "w5"),
+    ("lyapunov/V", "lyapunov"),
+    ("timing/compute_us", "compute_us"),
+    ("timing/deadline_misses", "deadline_misses"),
+)
+"""(entity path, TelemetrySample field) of every logged series."""
+
+COUNT_ENTITY = "altitude/H_ft"
+"""Entity whose row count equals the number of control steps logged."""
+
+
+def blueprint() -> Any:
+    """The viewer layout: H and V against references, attitude, flexible modes, inputs, mode, dwell, weights."""
+    import rerun.blueprint as rrb
+
+    def ts(name: str, origin: str) -> Any:
+        return rrb.TimeSeriesView(name=name, origin=origin)
+
+    return rrb.Blueprint(
+        rrb.Grid(
+            ts("Altitude H vs reference (ft)", "/altitude"),
+            ts("Velocity V vs reference (ft/s)", "/velocity"),
+            ts("alpha, theta (rad), Q (rad/s)", "/attitude"),
+            ts("Flexible modes eta1, eta2", "/flex"),
+            ts("phi against limits", "/inputs/phi"),
+            ts("delta_e against limits (rad)", "/inputs/delta_e"),
+            ts("Mode sigma", "/mode"),
+            ts("Dwell timers (s)", "/dwell"),
+            ts("Polytope weights", "/weights"),
+            ts("Lyapunov value", "/lyapunov"),
+        ),
+        collapse_panels=True,
+    )
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    """Configuration of the rerun bridge.
+
+    Parameters
+    ----------
+    rrd_path : Path
+        Recording written in every viewer mode.
+    viewer : {"web", "spawn", "connect", "none"}
+        Where the live stream goes besides the file.
+    connect_url : str
+        gRPC URL of a remote viewer (``viewer="connect"``).
+    grpc_port, web_port : int
+        Ports of the hosted gRPC server and web viewer (``viewer="web"``).
+    bind_ip : str
+        Address the hosted servers bind (0.0.0.0 in a container).
+    vehicle, zenoh_mode, zenoh_listen, zenoh_connect
+        zenoh session (explicit endpoints, multicast scouting off).
+    flush_period_s : float
+        Batching period of ``send_columns``.
+    fc_wait_s : float
+        How long to wait for the controller's liveliness token before giving up.
+    end_grace_s : float
+        After ``flight_end``, how long to wait for announced steps still in flight.
+    """
+
+    rrd_path: Path
+    viewer: str = "web"
+    connect_url: str = "rerun+http://127.0.0.1:9876/proxy"
+    grpc_port: int = 9876
+    web_port: int = 9090
+    bind_ip: str = "127.0.0.1"
+    vehicle: str = DEFAULT_VEHICLE
+    zenoh_mode: str = "peer"
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh_connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    flush_period_s: float = 0.1
+    fc_wait_s: float = 60.0
+    end_grace_s: float = 5.0
+
+
+class RerunBridge:
+    """Batching zenoh subscriber that logs telemetry to rerun (see the module docstring)."""
+
+    def __init__(self, config: BridgeConfig, *, emit: Callable[[dict[str, Any]], None]) -> None:
+        self.config = config
+        self.emit = emit
+        self.queue: deque[bytes] = deque()
+        self.flight_end: dict[str, Any] | None = None
+        self.rows = 0
+        self.bad_payloads = 0
+        self.last_step = -1
+        self.limits: dict[str, float] = {}
+        self.stop = threading.Event()
+        self.wake = threading.Event()
+
+    def _on_telemetry(self, sample: Any) -> None:
+        self.queue.append(sample.payload.to_bytes())
+
+    def _on_event(self, sample: Any) -> None:
+        try:
+            event = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            return
+        if event.get("kind") == "flight_end":
+            self.flight_end = event
+            self.wake.set()
+
+    def _init_rerun(self) -> str | None:
+        import rerun as rr
+
+        cfg = self.config
+        rr.init("hsv_slpv", spawn=False)
+        sinks: list[Any] = [rr.FileSink(str(cfg.rrd_path))]
+        url = None
+        if cfg.viewer == "web":
+            sinks.append(rr.GrpcServerSink(bind_ip=cfg.bind_ip, port=cfg.grpc_port))
+        elif cfg.viewer == "connect":
+            sinks.append(rr.GrpcSink(cfg.connect_url))
+        elif cfg.viewer == "spawn":
+            rr.spawn(port=cfg.grpc_port, connect=False)
+            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{cfg.grpc_port}/proxy"))
+        elif cfg.viewer != "none":
+            raise ValueError(f"viewer must be web, spawn, connect or none, not {cfg.viewer!r}")
+        rr.set_sinks(*sinks, default_blueprint=blueprint())
+        if cfg.viewer == "web":
+            grpc_url = f"rerun+http://127.0.0.1:{cfg.grpc_port}/proxy"
+            rr.serve_web_viewer(web_port=cfg.web_port, open_browser=False, connect_to=grpc_url)
+            url = f"http://127.0.0.1:{cfg.web_port}/?url={grpc_url}"
+        return url
+
+    LIMIT_SERIES: tuple[tuple[str, str], ...] = (
+        ("inputs/phi/min", "phi_min"), ("inputs/phi/max", "phi_max"),
+        ("inputs/delta_e/min_rad", "delta_e_min_rad"), ("inputs/delta_e/max_rad", "delta_e_max_rad"),
+    )
+
+    def flush(self) -> int:
+        """Log every queued sample with one ``send_columns`` per series; return the rows logged."""
+        import rerun as rr
+
+        raw: list[bytes] = []
+        while self.queue:
+            raw.append(self.queue.popleft())
+        if not raw:
+            return 0
+        good = [r for r in raw if len(r) == TELEMETRY_STRUCT.size]
+        self.bad_payloads += len(raw) - len(good)
+        if not good:
+            return 0
+        table = np.array([TELEMETRY_STRUCT.unpack(r) for r in good], dtype=float)
+        names = TelemetrySample.__dataclass_fields__
+        index = {name: i for i, name in enumerate(names)}
+        times = rr.TimeColumn("sim_time", duration=table[:, index["t_s"]])
+        steps = rr.TimeColumn("step", sequence=table[:, index["step"]].astype(np.int64))
+        for entity, name in SERIES:
+            rr.send_columns(entity, indexes=[times, steps], columns=rr.Scalars.columns(scalars=table[:, index[name]]))
+        for entity, key in self.LIMIT_SERIES:
+            if key in self.limits:
+                rr.send_columns(entity, indexes=[times, steps],
+                                columns=rr.Scalars.columns(scalars=np.full(len(good), float(self.limits[key]))))
+        self.rows += len(good)
+        self.last_step = int(table[-1, index["step"]])
+        return len(good)
+
+    def run(self) -> dict[str, Any]:
+        """Subscribe, log until the flight ends (or a signal), flush, and return counters."""
+        import rerun as rr
+        import zenoh
+
+        cfg = self.config
+        cfg.rrd_path.parent.mkdir(parents=True, exist_ok=True)
+        url = self._init_rerun()
+        zconf = zenoh.Config()
+        for key, value in zenoh_config_entries(mode=cfg.zenoh_mode, listen=cfg.zenoh_listen,
+                                               connect=cfg.zenoh_connect).items():
+            zconf.insert_json5(key, value)
+        session = zenoh.open(zconf)
+        try:
+            sub = session.declare_subscriber(telemetry_key(cfg.vehicle), self._on_telemetry)
+            ev = session.declare_subscriber(event_key(cfg.vehicle), self._on_event)
+            token = session.liveliness().declare_token(liveliness_key("bridge", cfg.vehicle))
+            if not self._wait_for_fc(session):
+                fc_key = liveliness_key("fc", cfg.vehicle)
+                raise TimeoutError(f"no flight controller ({fc_key}) within {cfg.fc_wait_s} s")
+            self.limits = self._query_config(session).get("input_limits", {})
+            self.emit({"event": "ready", "viewer_url": url, "rrd": str(cfg.rrd_path)})
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda *_: (self.stop.set(), self.wake.set()))
+            end_deadline: float | None = None
+            while not self.stop.is_set():
+                self.wake.wait(cfg.flush_period_s)
+                self.wake.clear()
+                self.flush()
+                if self.flight_end is not None:
+                    if self.rows >= int(self.flight_end.get("steps", 0)):
+                        break
+                    end_deadline = end_deadline or time.monotonic() + cfg.end_grace_s
+                    if time.monotonic() > end_deadline:
+                        break
+            self.flush()
+            sub.undeclare()
+            ev.undeclare()
+            token.undeclare()
+        finally:
+            session.close()
+            rr.disconnect()
+        expected = int(self.flight_end["steps"]) if self.flight_end else None
+        return {"rows": self.rows, "expected_rows": expected, "last_step": self.last_step,
+                "bad_payloads": self.bad_payloads, "rrd": str(cfg.rrd_path)}
+
+    def _wait_for_fc(self, session: Any) -> bool:
+        key = liveliness_key("fc", self.config.vehicle)
+        deadline = time.monotonic() + self.config.fc_wait_s
+        while time.monotonic() < deadline and not self.stop.is_set():
+            replies = list(session.liveliness().get(key, timeout=1.0))
+            if any(r.ok is not None for r in replies):
+                return True
+            time.sleep(0.05)  # poll period while the controller is not up yet
+        return False
+
+    def _query_config(self, session: Any) -> dict[str, Any]:
+        for reply in session.get(config_key(self.config.vehicle), timeout=2.0):
+            if reply.ok is not None:
+                try:
+                    return dict(json.loads(reply.ok.payload.to_bytes()))
+                except ValueError:
+                    return {}
+        return {}

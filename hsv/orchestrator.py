@@ -1,0 +1,429 @@
+"""``hsv up``: start plant, flight controller and rerun bridge as OS processes, fly, summarise.
+
+Bring-up order, each step waiting for the process's own ``ready`` line (never a fixed sleep):
+
+1. ``hsv plant`` (TCP listener, start gate; in lockstep also a hold at every reference time);
+2. ``hsv fc`` (artifact validated, ground-station port, zenoh listener on loopback, plant linked);
+3. ``hsv gs bridge`` (connects to the controller's zenoh endpoint, multicast scouting off, sees
+   its liveliness token);
+4. the ground-station client connects to the controller; the references at t = 0 go out as
+   MAVLink commands and the start gate opens.
+
+Lockstep: the plant holds before the first control step at or after each reference time and
+``hsv up`` sends that reference then (so the flight is that of :func:`hsv.sim.simulate` to the
+bit, whatever the speed). Real time: references go out at their wall-clock times.
+
+The run directory ``runs/<id>/`` (never overwritten) receives ``recording.rrd`` (bridge),
+``flight_log.csv`` (every control step, columns of :data:`hsv.sim.CSV_COLUMNS`), ``fc_log.csv``
+(the controller's telemetry, :data:`interfaces.topics.TELEMETRY_FIELDS`), ``plant_log.csv``
+(latency and deadline per control step), the processes' stderr and ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import os
+import queue
+import selectors
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from hsv.cli import UsageError
+
+
+@dataclass(frozen=True)
+class UpOptions:
+    """Options of ``hsv up`` (see ``hsv up --help``)."""
+
+    scenario: str = "paper"
+    duration_s: float | None = None
+    lockstep: bool = False
+    speed_factor: float | None = None
+    artifact: Path = Path("artifacts/gains-pdt.json")
+    runs_dir: Path = Path("runs")
+    viewer: str = "web"
+    plant_port: int = 4560
+    gs_port: int = 5760
+    zenoh_port: int = 7447
+    grpc_port: int = 9876
+    web_port: int = 9090
+    progress: bool = True
+    ready_timeout_s: float = 120.0
+
+
+class ChildFailed(RuntimeError):
+    """A child process exited or said it failed before it was done."""
+
+
+class Child:
+    """One ``hsv`` subprocess whose stdout carries JSON event lines."""
+
+    def __init__(self, name: str, argv: list[str], run_dir: Path, *, stdin: bool = False) -> None:
+        self.name = name
+        self.err_path = run_dir / f"{name}.stderr.log"
+        self._err: IO[str] = self.err_path.open("w")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "hsv.cli", *argv], stdout=subprocess.PIPE, stderr=self._err,
+            stdin=subprocess.PIPE if stdin else subprocess.DEVNULL, text=True, env=env,
+            start_new_session=True,  # Ctrl-C reaches hsv up only; it shuts the children down in order
+        )
+        self.events: queue.Queue[dict[str, Any]] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, name=f"{name}-stdout", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                self.events.put(json.loads(line))
+            except ValueError:
+                self.events.put({"event": "text", "text": line})
+        self.events.put({"event": "exit", "returncode": self.proc.wait()})
+
+    def next_event(self, timeout_s: float) -> dict[str, Any] | None:
+        """The next event line, or None after ``timeout_s``."""
+        try:
+            return self.events.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+    def wait_event(self, name: str, timeout_s: float) -> dict[str, Any]:
+        """Wait for event ``name``; raise :class:`ChildFailed` on exit, failure or timeout."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            ev = self.next_event(max(0.0, deadline - time.monotonic()))
+            if ev is None:
+                raise ChildFailed(f"{self.name}: no '{name}' within {timeout_s:.0f} s ({self.tail()})")
+            if ev.get("event") == name:
+                return ev
+            if ev.get("event") in ("exit", "failed"):
+                raise ChildFailed(f"{self.name} {ev.get('event')} before '{name}': {ev} ({self.tail()})")
+
+    def send_line(self, text: str = "") -> None:
+        """Write one line to the child's stdin (releases a plant hold)."""
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(text + "\n")
+        self.proc.stdin.flush()
+
+    def tail(self, n: int = 5) -> str:
+        """Last lines of the child's stderr."""
+        self._err.flush()
+        try:
+            lines = self.err_path.read_text().strip().splitlines()
+        except OSError:
+            return ""
+        return " | ".join(lines[-n:])
+
+    def stop(self, timeout_s: float = 10.0) -> int | None:
+        """SIGINT, then SIGTERM, then SIGKILL, each after ``timeout_s``; return the exit status."""
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if self.proc.poll() is not None:
+                break
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.send_signal(sig)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.wait(timeout_s)
+        if self.proc.stdin is not None:
+            with contextlib.suppress(OSError):
+                self.proc.stdin.close()
+        self._err.close()
+        return self.proc.poll()
+
+
+def new_run_dir(runs_dir: Path) -> Path:
+    """A fresh ``runs/<UTC time>-<n>`` directory (never an existing one)."""
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    for n in range(1000):
+        path = runs_dir / f"{stamp}-{n:03d}"
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            continue
+    raise RuntimeError(f"no free run directory under {runs_dir}")
+
+
+def _ensure_artifact(path: Path, progress: bool) -> None:
+    if path.exists():
+        return
+    if progress:
+        print(f"hsv up: {path} missing, synthesising the PDT gains ...", file=sys.stderr, flush=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    status = subprocess.call([sys.executable, "-m", "hsv.cli", "design", "synthesize", "--method", "pdt",
+                              "--out", str(path)], stdout=subprocess.DEVNULL if not progress else None)
+    if status != 0 or not path.exists():
+        raise UsageError(f"synthesis of {path} failed (exit status {status})")
+
+
+def up(options: UpOptions) -> dict[str, Any]:
+    """Bring the service up, fly the scenario, shut down, write and return ``summary.json``."""
+    from hsv.scenario import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(options.scenario)
+    except (ScenarioError, OSError) as exc:
+        raise UsageError(str(exc)) from exc
+    if options.duration_s is not None:
+        if not options.duration_s > 0:
+            raise UsageError(f"--duration must be positive, got {options.duration_s}")
+        scenario = scenario.with_duration(options.duration_s)
+    if options.speed_factor is not None and not (options.lockstep and options.speed_factor > 0):
+        raise UsageError("--speed-factor needs --lockstep and a positive value")
+    _ensure_artifact(options.artifact, options.progress)
+    run_dir = new_run_dir(options.runs_dir)
+    flight = _Flight(options, scenario, run_dir)
+    try:
+        return flight.run()
+    finally:
+        flight.stop_all()
+
+
+class _Flight:
+    def __init__(self, options: UpOptions, scenario: Any, run_dir: Path) -> None:
+        self.o = options
+        self.scenario = scenario
+        self.run_dir = run_dir
+        self.children: list[Child] = []
+        self.link: Any = None
+        self.accepted = 0
+        self.refused = 0
+        self.refusals: list[str] = []
+        self.interrupted = False
+
+    def _say(self, text: str) -> None:
+        if self.o.progress:
+            print(f"hsv up: {text}", file=sys.stderr, flush=True)
+
+    def _start(self) -> tuple[Child, Child, Child]:
+        o, sc = self.o, self.scenario
+        source = sc.source if sc.source and Path(sc.source).exists() else o.scenario
+        later = [r.t_s for r in sc.references if r.t_s > 1e-9]
+        plant_argv = ["plant", "--port", str(o.plant_port), "--scenario", str(source),
+                      "--duration", repr(sc.duration_s), "--start-gate",
+                      "--log", str(self.run_dir / "plant_log.csv")]
+        if o.lockstep:
+            plant_argv.append("--lockstep")
+            if later:
+                plant_argv += ["--hold-at", ",".join(repr(t) for t in later)]
+            if o.speed_factor:
+                plant_argv += ["--speed-factor", repr(o.speed_factor)]
+        plant = Child("plant", plant_argv, self.run_dir, stdin=True)
+        self.children.append(plant)
+        plant.wait_event("ready", o.ready_timeout_s)
+        self._say(f"plant ready on 127.0.0.1:{o.plant_port}")
+        zenoh_ep = f"tcp/127.0.0.1:{o.zenoh_port}"
+        fc = Child("fc", ["fc", "--artifact", str(o.artifact), "--plant-port", str(o.plant_port),
+                          "--gs-port", str(o.gs_port), "--control-period", repr(sc.control_period_s),
+                          "--zenoh-mode", "peer", "--zenoh-listen", zenoh_ep, "--zenoh-connect", "",
+                          "--log", str(self.run_dir / "fc_log.csv")], self.run_dir)
+        self.children.append(fc)
+        fc.wait_event("ready", o.ready_timeout_s)
+        fc.wait_event("linked", o.ready_timeout_s)
+        self._say(f"flight controller ready, ground stations on 127.0.0.1:{o.gs_port}")
+        bridge = Child("bridge", ["gs", "bridge", "--rrd", str(self.run_dir / "recording.rrd"),
+                                  "--viewer", o.viewer, "--grpc-port", str(o.grpc_port),
+                                  "--web-port", str(o.web_port), "--zenoh-mode", "peer",
+                                  "--zenoh-listen", "", "--zenoh-connect", zenoh_ep,
+                                  "--fc-wait", repr(o.ready_timeout_s)], self.run_dir)
+        self.children.append(bridge)
+        ev = bridge.wait_event("ready", o.ready_timeout_s)
+        if ev.get("viewer_url"):
+            self._say(f"rerun viewer: {ev['viewer_url']}")
+        return plant, fc, bridge
+
+    def _send_reference(self, ref: Any) -> None:
+        results = self.link.set_reference(velocity_ftps=ref.velocity_ftps, altitude_ft=ref.altitude_ft,
+                                          rate_limited=self.scenario.rate_limited)
+        for res in results:
+            if res.accepted:
+                self.accepted += 1
+            else:
+                self.refused += 1
+                self.refusals.append(f"t = {ref.t_s} s: {res.result_name} {res.reason}")
+        self._say(f"reference t = {ref.t_s:g} s: V = {ref.velocity_ftps:g} ft/s, H = {ref.altitude_ft:g} ft -> "
+                  + ", ".join(r.result_name for r in results))
+
+    def run(self) -> dict[str, Any]:
+        from ground_station.client import GroundStationLink
+
+        o, sc = self.o, self.scenario
+        t_wall0 = time.monotonic()
+        plant, fc, bridge = self._start()
+        self.link = GroundStationLink("127.0.0.1", o.gs_port, connect_timeout_s=o.ready_timeout_s)
+        refs = list(sc.references)
+        while refs and refs[0].t_s <= 1e-9:
+            self._send_reference(refs.pop(0))
+        plant.wait_event("hold", o.ready_timeout_s)  # the start gate
+        plant.send_line()
+        t_flight0 = time.monotonic()
+        self._say(f"flying '{sc.name}' for {sc.duration_s:g} s ({'lockstep' if o.lockstep else 'real time'})")
+        plant_done = self._fly(plant, refs, t_flight0)
+        fc_done = fc.wait_event("done", o.ready_timeout_s)
+        bridge_done = bridge.wait_event("done", o.ready_timeout_s)
+        self.link.close()
+        self.link = None
+        for child in self.children:
+            child.proc.wait(timeout=o.ready_timeout_s)
+        return self._summarise(plant_done["summary"], fc_done["summary"], bridge_done["summary"],
+                               time.monotonic() - t_wall0)
+
+    def _fly(self, plant: Child, refs: list[Any], t_flight0: float) -> dict[str, Any]:
+        o, sc = self.o, self.scenario
+        sel = selectors.DefaultSelector()
+        sel.register(self.link.stream.sock, selectors.EVENT_READ)
+        next_beat = time.monotonic() + 1.0
+        last_status: Any = None
+        while True:
+            timeout = 0.2
+            if not o.lockstep and refs:
+                timeout = max(0.0, min(timeout, t_flight0 + refs[0].t_s - time.monotonic()))
+            ev = plant.next_event(timeout)
+            if ev is not None:
+                kind = ev.get("event")
+                if kind == "hold":
+                    while refs and refs[0].t_s <= ev["t_s"] + 1e-9 * max(1.0, ev["t_s"]):
+                        self._send_reference(refs.pop(0))
+                    plant.send_line()
+                elif kind == "done":
+                    return ev
+                elif kind in ("exit", "failed"):
+                    raise ChildFailed(f"plant {kind}: {ev} ({plant.tail()})")
+            now = time.monotonic()
+            if not o.lockstep:
+                while refs and now >= t_flight0 + refs[0].t_s:
+                    self._send_reference(refs.pop(0))
+            for msg in self._drain(sel):
+                if msg.get_type() == "HSV_CONTROLLER_STATUS":
+                    last_status = msg
+            if now >= next_beat:
+                next_beat = now + 1.0
+                self.link.send_heartbeat()
+                if last_status is not None:
+                    s = last_status
+                    self._say(f"t = {s.time_usec / 1e6:7.2f}/{sc.duration_s:g} s  V = {s.sched_velocity_ftps:8.2f} "
+                              f"ft/s  H = {s.sched_altitude_ft:9.2f} ft  mode {s.mode}  "
+                              f"misses {s.deadline_misses}")
+
+    def _drain(self, sel: selectors.BaseSelector) -> list[Any]:
+        out: list[Any] = []
+        while sel.select(0):
+            msgs = self.link.stream.read_available()
+            out.extend(msgs)
+            if self.link.stream.closed or not msgs:
+                break
+        return out
+
+    def _summarise(self, plant: dict[str, Any], fc: dict[str, Any], bridge: dict[str, Any],
+                   wall_s: float) -> dict[str, Any]:
+        from hsv.sim import method_metrics, write_timeseries_csv
+        from interfaces.artifact import load_artifact
+
+        artifact = load_artifact(self.o.artifact)
+        result = flight_log_result(self.run_dir / "fc_log.csv", self.scenario, artifact.method, fc["final_state"])
+        write_timeseries_csv(result, self.run_dir / "flight_log.csv")
+        metrics = method_metrics(result, artifact, with_l2=False)
+        h_err = result.x[:, 0] - result.reference_altitude_ft
+        v_err = result.x[:, 1] - result.reference_velocity_ftps
+        summary: dict[str, Any] = {
+            "ok": bool(fc["end_reason"] == "flight complete" and plant["steps"] == fc["steps"]),
+            "scenario": self.scenario.name,
+            "mode": "lockstep" if self.o.lockstep else "realtime",
+            "speed_factor": self.o.speed_factor,
+            "steps": plant["steps"],
+            "duration_s": plant["duration_s"],
+            "wall_s": plant["wall_s"],
+            "realtime_factor": plant["realtime_factor"],
+            "deadline_misses": plant["deadline_misses"],
+            "late_commands": plant["late_commands"],
+            "latency_ms": plant["latency_ms"],
+            "controller_compute_us": fc["compute_us"],
+            "switches": fc["switches"],
+            "admissible": metrics["admissible"],
+            "tracks": metrics["tracks"],
+            "commands_accepted": self.accepted,
+            "commands_refused": self.refused,
+            "refusals": self.refusals,
+            "tracking": {
+                "altitude_ft": {"final_error": metrics["final_error_altitude_ft"],
+                                "rms_error": _rms(h_err), "max_abs_error": metrics["max_abs_tracking_error"]["altitude_ft"]},
+                "velocity_ftps": {"final_error": metrics["final_error_velocity_ftps"],
+                                  "rms_error": _rms(v_err),
+                                  "max_abs_error": metrics["max_abs_tracking_error"]["velocity_ftps"]},
+                "note": "final error against the operator's reference, RMS and max against the prefiltered one",
+            },
+            "messages": {
+                "plant_states_sent": plant["states_sent"], "plant_commands_received": plant["commands_received"],
+                "fc_states_received": fc["states_received"], "fc_commands_sent": fc["commands_sent"],
+                "fc_telemetry_published": fc["telemetry_published"], "rrd_rows": bridge["rows"],
+            },
+            "artifact": str(self.o.artifact),
+            "method": artifact.method,
+            "total_wall_s": wall_s,
+            "run_dir": str(self.run_dir),
+        }
+        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+        self._say(f"done: {summary['steps']} steps, real-time factor {summary['realtime_factor']:.1f}, "
+                  f"deadline misses {summary['deadline_misses']}, switches {summary['switches']}; {self.run_dir}")
+        return summary
+
+    def stop_all(self) -> None:
+        if self.link is not None:
+            self.link.close()
+        for child in reversed(self.children):
+            child.stop()
+
+
+def _rms(err: Any) -> float:
+    import numpy as np
+
+    return float(np.sqrt(np.mean(np.square(err)))) if len(err) else math.nan
+
+
+def flight_log_result(fc_log: Path, scenario: Any, method: str, final_state: list[float]) -> Any:
+    """Rebuild a :class:`hsv.sim.SimResult` from the controller's telemetry log (one row per step)."""
+    import numpy as np
+
+    from hsv.sim import SimResult
+    from interfaces.state import STATE_NAMES
+    from interfaces.topics import FLAG_INTEGRATOR_FROZEN, FLAG_SATURATED_DELTA_E, FLAG_SATURATED_PHI
+
+    with fc_log.open() as fh:
+        rows = list(csv.DictReader(fh))
+
+    def col(name: str) -> Any:
+        return np.array([float(r[name]) for r in rows])
+
+    def icol(name: str) -> Any:
+        return np.array([int(float(r[name])) for r in rows], dtype=np.int64)
+
+    flags = icol("flags")
+    t = col("t_s")
+    dist = scenario.disturbance_fn()
+    w = np.array([dist(tk) for tk in t]) if dist is not None else np.zeros((t.size, 2))
+    return SimResult(
+        method=method, scenario=scenario, t_s=t, x=np.column_stack([col(n) for n in STATE_NAMES]),
+        phi=col("phi"), delta_e_rad=col("delta_e_rad"), mode=icol("mode") - 1, mode_proposed=icol("mode_proposed") - 1,
+        switches=icol("switches"), waiting=icol("waiting").astype(bool),
+        saturated_phi=(flags & FLAG_SATURATED_PHI) != 0, saturated_delta_e=(flags & FLAG_SATURATED_DELTA_E) != 0,
+        integrator_frozen=(flags & FLAG_INTEGRATOR_FROZEN) != 0, dwell_elapsed_s=col("dwell_elapsed_s"),
+        lyapunov=col("lyapunov"), reference_altitude_ft=col("reference_altitude_ft"),
+        reference_velocity_ftps=col("reference_velocity_ftps"), commanded_altitude_ft=col("commanded_altitude_ft"),
+        commanded_velocity_ftps=col("commanded_velocity_ftps"), w=w.reshape(t.size, 2),
+        weights=np.column_stack([col(f"w{k}") for k in range(6)]) if rows else np.zeros((0, 6)),
+        final_state=np.array(final_state, dtype=float), wall_time_s=0.0, plant_dt_s=scenario.plant_dt_s,
+        control_period_s=scenario.control_period_s,
+    )

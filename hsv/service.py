@@ -1,0 +1,383 @@
+"""``hsv up``, ``hsv plant``, ``hsv fc``, ``hsv gs``: the three-process real-time service.
+
+``hsv plant``, ``hsv fc`` and ``hsv gs bridge`` each run one process, configured by flags and
+environment variables (``HSV_*``, used by docker-compose); they print one JSON object per line on
+stdout for orchestrators (``ready``, ``linked``, ``hold``, ``done``) and log to stderr. ``hsv up``
+starts them as separate OS processes on loopback, waits for each to say it is ready, flies a
+scenario whose reference schedule goes through the ground-station client as MAVLink commands,
+and writes ``runs/<id>/`` (see :func:`up`).
+
+Heavy imports (numpy, rerun, zenoh, design) happen inside the handlers; ``hsv fc`` never loads
+cvxpy or ``design``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from hsv.cli import UsageError
+
+DEFAULT_ARTIFACT = Path("artifacts/gains-pdt.json")
+
+
+def _env(name: str, default: str) -> str:
+    return os.environ.get(name, default)
+
+
+def _emit(event: dict[str, Any]) -> None:
+    print(json.dumps(event, sort_keys=True), flush=True)
+
+
+# ---------------------------------------------------------------------------------------- plant
+
+
+def _load_scenario(name: str, duration_s: float | None) -> Any:
+    from hsv.scenario import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(name)
+    except (ScenarioError, OSError) as exc:
+        raise UsageError(str(exc)) from exc
+    if duration_s is not None:
+        if not duration_s > 0:
+            raise UsageError(f"--duration must be positive, got {duration_s}")
+        scenario = scenario.with_duration(duration_s)
+    return scenario
+
+
+def _initial_trim(scenario: Any) -> tuple[list[float], tuple[float, float]]:
+    """Initial state (:func:`hsv.scenario.initial_state`, as ``hsv sim``) and the trim input."""
+    from design.trim import trim
+    from hsv.scenario import initial_state
+    from plant_sim.params import default_vehicle
+
+    params = default_vehicle()
+    tp = trim(params, scenario.initial_velocity_ftps, scenario.initial_altitude_ft)
+    return initial_state(scenario, params), (float(tp.input[0]), float(tp.input[1]))
+
+
+def cmd_plant(args: argparse.Namespace) -> int:
+    """``hsv plant``: serve one flight to one flight controller."""
+    from plant_sim.params import default_vehicle
+    from plant_sim.process import PlantConfig, PlantLinkError, run_plant
+    from plant_sim.stepper import PlantStepper
+
+    scenario = _load_scenario(args.scenario, args.duration)
+    x0, u0 = _initial_trim(scenario)
+    try:
+        holds = tuple(float(t) for t in args.hold_at.split(",") if t.strip()) if args.hold_at else ()
+    except ValueError as exc:
+        raise UsageError(f"--hold-at must be comma-separated seconds, got {args.hold_at!r}") from exc
+    if args.speed_factor is not None and not args.speed_factor > 0:
+        raise UsageError(f"--speed-factor must be positive, got {args.speed_factor}")
+    config = PlantConfig(
+        host=args.host, port=args.port, dt_s=scenario.plant_dt_s, control_period_s=scenario.control_period_s,
+        duration_s=scenario.duration_s, lockstep=args.lockstep, speed_factor=args.speed_factor,
+        deadline_fraction=args.deadline_fraction, initial_command=u0, hold_times_s=holds,
+        start_gate=args.start_gate, log_path=Path(args.log) if args.log else None,
+        accept_timeout_s=args.accept_timeout,
+    )
+    stepper = PlantStepper(default_vehicle(), dt_s=scenario.plant_dt_s, x0=x0, disturbance=scenario.disturbance_fn())
+
+    def hold(step: int, t_s: float) -> None:
+        _emit({"event": "hold", "step": step, "t_s": t_s})
+        if not sys.stdin.readline():
+            raise PlantLinkError("stdin closed during a hold")
+
+    try:
+        summary = run_plant(config, stepper, on_ready=lambda port: _emit({"event": "ready", "port": port}), hold=hold)
+    except PlantLinkError as exc:
+        print(f"hsv plant: {exc}", file=sys.stderr)
+        _emit({"event": "failed", "reason": str(exc)})
+        return 1
+    _emit({"event": "done", "summary": summary.to_json()})
+    return 0
+
+
+# ------------------------------------------------------------------------------- flight controller
+
+
+def cmd_fc(args: argparse.Namespace) -> int:
+    """``hsv fc``: load and validate the artifact, fly one flight, serve ground stations."""
+    from flight_controller.controller import ControllerConfig, SwitchedLPVController
+    from flight_controller.process import FlightControllerConfig, FlightControllerProcess
+    from interfaces.artifact import ArtifactError, load_artifact
+    from interfaces.topics import split_endpoints
+
+    try:
+        artifact = load_artifact(args.artifact)
+    except (ArtifactError, OSError) as exc:
+        raise UsageError(f"{args.artifact}: {exc}") from exc
+    controller = SwitchedLPVController(artifact, ControllerConfig(control_period_s=args.control_period))
+    lim = artifact.input_limits
+    env = artifact.partitions.envelope
+    description = {
+        "method": artifact.method,
+        "n_modes": artifact.n_modes,
+        "dwell_time_s": list(artifact.dwell_time_s),
+        "control_period_s": args.control_period,
+        "input_limits": {"phi_min": lim.phi_min, "phi_max": lim.phi_max,
+                         "delta_e_min_rad": lim.delta_e_min_rad, "delta_e_max_rad": lim.delta_e_max_rad},
+        "envelope": {"velocity_min_ftps": env.velocity_min_ftps, "velocity_max_ftps": env.velocity_max_ftps,
+                     "altitude_min_ft": env.altitude_min_ft, "altitude_max_ft": env.altitude_max_ft},
+    }
+    config = FlightControllerConfig(
+        plant_host=args.plant_host, plant_port=args.plant_port, gs_host=args.gs_host, gs_port=args.gs_port,
+        vehicle=args.vehicle, zenoh_mode="" if args.zenoh_mode == "off" else args.zenoh_mode,
+        zenoh_listen=split_endpoints(args.zenoh_listen), zenoh_connect=split_endpoints(args.zenoh_connect),
+        envelope=env, dwell_required_s=controller.rule.dwell_for, control_period_s=args.control_period,
+        log_path=Path(args.log) if args.log else None, description=description,
+        connect_timeout_s=args.connect_timeout,
+    )
+    process = FlightControllerProcess(config, controller, emit=_emit)
+    try:
+        summary = process.run()
+    except ConnectionError as exc:
+        print(f"hsv fc: {exc}", file=sys.stderr)
+        return 1
+    return 0 if summary.end_reason in ("flight complete", "plant disconnected") else 1
+
+
+# ------------------------------------------------------------------------------- ground station
+
+
+def cmd_gs_set_ref(args: argparse.Namespace) -> int:
+    """``hsv gs set-ref``: change the reference; exit 1 when refused, 3 when unanswered."""
+    from ground_station.client import GroundStationLink
+
+    if args.velocity is None and args.altitude is None:
+        raise UsageError("give --velocity FTPS and/or --altitude FT")
+    try:
+        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout)
+    except ConnectionError as exc:
+        print(f"hsv gs: {exc}", file=sys.stderr)
+        return 3
+    try:
+        results = link.set_reference(velocity_ftps=args.velocity, altitude_ft=args.altitude,
+                                     rate_limited=args.rate_limited, ack_timeout_s=args.ack_timeout,
+                                     retries=args.retries)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from exc
+    finally:
+        link.close()
+    status = 0
+    for res in results:
+        line = f"command {res.command}: {res.result_name} after {res.attempts} attempt(s)"
+        if res.reason:
+            line += f" -- {res.reason}"
+        print(line)
+        if res.result is None:
+            status = max(status, 3)
+        elif not res.accepted:
+            status = max(status, 1)
+    if args.json:
+        print(json.dumps([{"command": r.command, "result": r.result_name, "attempts": r.attempts,
+                           "reason": r.reason} for r in results]))
+    return status
+
+
+def cmd_gs_status(args: argparse.Namespace) -> int:
+    """``hsv gs status``: state, mode, references and link health."""
+    from ground_station.client import GroundStationLink
+
+    try:
+        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout)
+    except ConnectionError as exc:
+        print(json.dumps({"link": "down", "reason": str(exc)}) if args.json else f"link down: {exc}")
+        return 3
+    try:
+        status = link.status(timeout_s=args.timeout)
+    finally:
+        link.close()
+    if args.json:
+        print(json.dumps(status, sort_keys=True))
+    else:
+        c = status.get("controller") or {}
+        print(f"link up; t = {c.get('t_s', float('nan')):.2f} s, step {c.get('step')}")
+        print(f"V = {c.get('velocity_ftps', float('nan')):.2f} ft/s (ref {c.get('reference_velocity_ftps', 0):.2f}, "
+              f"commanded {c.get('commanded_velocity_ftps', 0):.2f})")
+        print(f"H = {c.get('altitude_ft', float('nan')):.2f} ft (ref {c.get('reference_altitude_ft', 0):.2f}, "
+              f"commanded {c.get('commanded_altitude_ft', 0):.2f})")
+        print(f"mode {c.get('mode')} (proposed {c.get('mode_proposed')}, waiting {c.get('waiting')}), "
+              f"dwell {c.get('dwell_elapsed_s', 0):.1f}/{c.get('dwell_required_s', 0):.1f} s, "
+              f"switches {c.get('switches')}, deadline misses {c.get('deadline_misses')}, "
+              f"plant link {c.get('plant_link')}")
+    return 0
+
+
+def cmd_gs_watch(args: argparse.Namespace) -> int:
+    """``hsv gs watch``: live telemetry lines (HSV_CONTROLLER_STATUS, STATUSTEXT)."""
+    from ground_station.client import GroundStationLink
+
+    try:
+        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout)
+    except ConnectionError as exc:
+        print(f"hsv gs: {exc}", file=sys.stderr)
+        return 3
+    shown = 0
+    try:
+        while args.count is None or shown < args.count:
+            msg = link.stream.recv_match(None, timeout_s=args.timeout)
+            if msg is None:
+                print("hsv gs: no telemetry", file=sys.stderr)
+                return 3
+            kind = msg.get_type()
+            if kind == "STATUSTEXT":
+                text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else msg.text.decode().rstrip("\x00")
+                print(f"[statustext sev {msg.severity}] {text}", flush=True)
+            elif kind == "HSV_CONTROLLER_STATUS":
+                print(f"t={msg.time_usec / 1e6:8.2f}s  V={msg.sched_velocity_ftps:8.2f} ft/s  "
+                      f"H={msg.sched_altitude_ft:9.2f} ft  mode={msg.mode}  Vr={msg.reference_velocity_ftps:8.2f}  "
+                      f"Hr={msg.reference_altitude_ft:9.2f}  dwell={msg.dwell_elapsed_s:6.1f}s  "
+                      f"misses={msg.deadline_misses}", flush=True)
+                shown += 1
+            elif kind == "HEARTBEAT":
+                link.send_heartbeat()
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        link.close()
+    return 0
+
+
+def cmd_gs_bridge(args: argparse.Namespace) -> int:
+    """``hsv gs bridge``: zenoh telemetry -> rerun (web viewer by default) and a .rrd file."""
+    from ground_station.rerun_bridge import BridgeConfig, RerunBridge
+    from interfaces.topics import split_endpoints
+
+    config = BridgeConfig(
+        rrd_path=Path(args.rrd), viewer=args.viewer, connect_url=args.connect_url, grpc_port=args.grpc_port,
+        web_port=args.web_port, bind_ip=args.bind, vehicle=args.vehicle, zenoh_mode=args.zenoh_mode,
+        zenoh_listen=split_endpoints(args.zenoh_listen), zenoh_connect=split_endpoints(args.zenoh_connect),
+        fc_wait_s=args.fc_wait,
+    )
+    bridge = RerunBridge(config, emit=_emit)
+    try:
+        result = bridge.run()
+    except TimeoutError as exc:
+        print(f"hsv gs bridge: {exc}", file=sys.stderr)
+        return 1
+    _emit({"event": "done", "summary": result})
+    return 0
+
+
+# ----------------------------------------------------------------------------------------- hsv up
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    """``hsv up``: bring up plant, controller and bridge; fly; write runs/<id>/."""
+    from hsv.orchestrator import UpOptions, up
+
+    options = UpOptions(
+        scenario=args.scenario, duration_s=args.duration, lockstep=args.lockstep, speed_factor=args.speed_factor,
+        artifact=Path(args.artifact), runs_dir=Path(args.runs_dir), viewer=args.viewer,
+        plant_port=args.plant_port, gs_port=args.gs_port, zenoh_port=args.zenoh_port,
+        grpc_port=args.grpc_port, web_port=args.web_port, progress=not args.json and not args.quiet,
+    )
+    summary = up(options)
+    if args.json:
+        print(json.dumps(summary, sort_keys=True, indent=2))
+    return 0 if summary.get("ok") else 1
+
+
+# ------------------------------------------------------------------------------------ registration
+
+
+def _add_zenoh(p: argparse.ArgumentParser, *, mode: str, listen: str, connect: str) -> None:
+    p.add_argument("--vehicle", default=_env("HSV_VEHICLE", "hsv1"), help="vehicle name in zenoh keys")
+    p.add_argument("--zenoh-mode", default=_env("HSV_ZENOH_MODE", mode), choices=["peer", "client", "off"],
+                   help="zenoh session mode ('off' disables zenoh)")
+    p.add_argument("--zenoh-listen", default=_env("HSV_ZENOH_LISTEN", listen),
+                   help="comma-separated zenoh listen endpoints (tcp/HOST:PORT)")
+    p.add_argument("--zenoh-connect", default=_env("HSV_ZENOH_CONNECT", connect),
+                   help="comma-separated zenoh connect endpoints (tcp/HOST:PORT; a router in compose)")
+
+
+def register(sub: Any) -> None:
+    """Add ``up``, ``plant``, ``fc`` and ``gs`` to the top-level subparsers."""
+    scenario_default = _env("HSV_SCENARIO", "paper")
+
+    p = sub.add_parser("up", help="bring up plant, flight controller and ground station; fly a scenario",
+                       description="Start the three processes on loopback, fly a scenario, write runs/<id>/.")
+    p.add_argument("--scenario", default=scenario_default, help="scenario name or TOML path (default paper)")
+    p.add_argument("--duration", type=float, default=None, help="cut the flight to S simulated seconds")
+    p.add_argument("--lockstep", action="store_true", help="deterministic lockstep, faster than real time")
+    p.add_argument("--speed-factor", type=float, default=None, help="lockstep pacing (default: as fast as possible)")
+    p.add_argument("--artifact", default=_env("HSV_ARTIFACT", str(DEFAULT_ARTIFACT)),
+                   help="gains artifact (synthesised with the PDT method when missing)")
+    p.add_argument("--runs-dir", default="runs", help="parent of the run directory")
+    p.add_argument("--viewer", default="web", choices=["web", "spawn", "connect", "none"],
+                   help="rerun viewer: web (default), spawn, connect or none (the .rrd is always written)")
+    p.add_argument("--plant-port", type=int, default=4560)
+    p.add_argument("--gs-port", type=int, default=5760)
+    p.add_argument("--zenoh-port", type=int, default=7447)
+    p.add_argument("--grpc-port", type=int, default=9876)
+    p.add_argument("--web-port", type=int, default=9090)
+    p.add_argument("--json", action="store_true", help="print summary.json on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(handler=cmd_up)
+
+    p = sub.add_parser("plant", help="run the plant simulator process (clock owner, TCP 4560)")
+    p.add_argument("--host", default=_env("HSV_PLANT_HOST", "127.0.0.1"))
+    p.add_argument("--port", type=int, default=int(_env("HSV_PLANT_PORT", "4560")))
+    p.add_argument("--scenario", default=scenario_default)
+    p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--lockstep", action="store_true", default=_env("HSV_LOCKSTEP", "0") == "1")
+    p.add_argument("--speed-factor", type=float, default=None)
+    p.add_argument("--deadline-fraction", type=float, default=0.9,
+                   help="real time: a command is on time within this fraction of the period")
+    p.add_argument("--hold-at", default="", help="lockstep: comma-separated times to hold at (stdin releases)")
+    p.add_argument("--start-gate", action="store_true", help="hold before step 0 until a line arrives on stdin")
+    p.add_argument("--accept-timeout", type=float, default=600.0, help="wait this long for the controller")
+    p.add_argument("--log", default=_env("HSV_PLANT_LOG", ""), help="plant log CSV (one row per control step)")
+    p.set_defaults(handler=cmd_plant)
+
+    p = sub.add_parser("fc", help="run the flight controller process (GS on TCP 5760)")
+    p.add_argument("--artifact", default=_env("HSV_ARTIFACT", str(DEFAULT_ARTIFACT)))
+    p.add_argument("--plant-host", default=_env("HSV_PLANT_HOST", "127.0.0.1"))
+    p.add_argument("--plant-port", type=int, default=int(_env("HSV_PLANT_PORT", "4560")))
+    p.add_argument("--gs-host", default=_env("HSV_GS_HOST", "127.0.0.1"))
+    p.add_argument("--gs-port", type=int, default=int(_env("HSV_GS_PORT", "5760")))
+    p.add_argument("--control-period", type=float, default=float(_env("HSV_CONTROL_PERIOD_S", "0.01")))
+    p.add_argument("--connect-timeout", type=float, default=600.0)
+    p.add_argument("--log", default=_env("HSV_FC_LOG", ""), help="flight log CSV (one row per control step)")
+    _add_zenoh(p, mode="peer", listen="tcp/127.0.0.1:7447", connect="")
+    p.set_defaults(handler=cmd_fc)
+
+    gs = sub.add_parser("gs", help="ground station: set-ref, status, watch, bridge")
+    gsub = gs.add_subparsers(dest="gs_command", metavar="ACTION")
+    gsub.required = True
+    for name, fn, help_text in (("set-ref", cmd_gs_set_ref, "change the reference (ft/s, ft)"),
+                                ("status", cmd_gs_status, "print state, mode, references and link health"),
+                                ("watch", cmd_gs_watch, "live telemetry in the terminal")):
+        q = gsub.add_parser(name, help=help_text)
+        q.add_argument("--host", default=_env("HSV_GS_HOST", "127.0.0.1"))
+        q.add_argument("--port", type=int, default=int(_env("HSV_GS_PORT", "5760")))
+        q.add_argument("--timeout", type=float, default=10.0, help="connect / telemetry timeout, s")
+        if name == "set-ref":
+            q.add_argument("--velocity", type=float, default=None, help="velocity reference, ft/s")
+            q.add_argument("--altitude", type=float, default=None, help="altitude reference, ft")
+            q.add_argument("--rate-limited", action="store_true", help="use MAV_CMD_GUIDED_CHANGE_* (43000/43001)")
+            q.add_argument("--ack-timeout", type=float, default=1.0, help="wait per attempt, s")
+            q.add_argument("--retries", type=int, default=3, help="resends with confirmation + 1")
+            q.add_argument("--json", action="store_true")
+        if name == "status":
+            q.add_argument("--json", action="store_true")
+        if name == "watch":
+            q.add_argument("--count", type=int, default=None, help="stop after N status lines")
+        q.set_defaults(handler=fn)
+    q = gsub.add_parser("bridge", help="zenoh telemetry -> rerun viewer and .rrd")
+    q.add_argument("--rrd", default=_env("HSV_RRD", "recording.rrd"))
+    q.add_argument("--viewer", default=_env("HSV_VIEWER", "web"), choices=["web", "spawn", "connect", "none"])
+    q.add_argument("--connect-url", default=_env("HSV_RERUN_URL", "rerun+http://127.0.0.1:9876/proxy"))
+    q.add_argument("--grpc-port", type=int, default=9876)
+    q.add_argument("--web-port", type=int, default=9090)
+    q.add_argument("--bind", default=_env("HSV_BIND", "127.0.0.1"))
+    q.add_argument("--fc-wait", type=float, default=600.0, help="wait this long for the controller's token")
+    _add_zenoh(q, mode="peer", listen="", connect="tcp/127.0.0.1:7447")
+    q.set_defaults(handler=cmd_gs_bridge)
