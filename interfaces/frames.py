@@ -114,6 +114,14 @@ class FrameIntake:
         self._buf = bytearray()
         self._in_garbage = False
 
+    def report(self) -> dict[str, dict[str, int]]:
+        """Counts for ``summary.json`` / status: ``frames`` and, when signing is installed, ``signing``."""
+        out = {"frames": self.counters.as_dict()}
+        guard = getattr(self.mav, "hsv_guard", None)
+        if guard is not None:
+            out["signing"] = guard.counters.as_dict()
+        return out
+
     @property
     def pending_bytes(self) -> int:
         """Bytes held back as the start of a frame not yet complete."""

@@ -137,6 +137,9 @@ def test_wrong_key_rejected_even_for_a_message_allowed_unsigned(
     # a signed frame that fails is never downgraded to "unsigned but allowed"
     assert intake.feed(heartbeat(forger)) == []
     assert counters == SigningCounters(bad_signature=2)
+    report = intake.report()
+    assert report["signing"]["bad_signature"] == 2 and report["signing"]["rejected"] == 2
+    assert report["frames"]["bad_signature"] == 2 and report["frames"]["accepted"] == 0
 
 
 def test_replayed_and_older_frames_rejected(controller: tuple[FrameIntake, SigningCounters]) -> None:
