@@ -26,6 +26,7 @@ environment variable (:func:`configured_key_path`).
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import hmac
 import os
@@ -159,6 +160,20 @@ def configured_key_path(cli_value: str | None, environ: Mapping[str, str] | None
     env = os.environ if environ is None else environ
     value = env.get(SIGNING_KEY_ENV, "")
     return Path(value) if value else None
+
+
+def add_signing_key_argument(parser: argparse.ArgumentParser) -> None:
+    """Add the common ``--signing-key PATH`` option (``hsv up``, ``hsv fc``, ``hsv gs``).
+
+    Read it back with ``load_configured_key(args.signing_key)``; turn a :class:`KeyFileError`
+    into a usage error (exit status 2).
+    """
+    parser.add_argument(
+        "--signing-key",
+        metavar="PATH",
+        default=None,
+        help=f"MAVLink 2 signing key file from 'hsv keygen' (default: ${SIGNING_KEY_ENV}; none: signing off)",
+    )
 
 
 def load_configured_key(cli_value: str | None, environ: Mapping[str, str] | None = None) -> bytes | None:

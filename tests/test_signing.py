@@ -6,6 +6,7 @@ the forger and the legitimate station), so the receiver is checked against the r
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import os
 import stat
@@ -29,6 +30,7 @@ from interfaces.signing import (
     TIMESTAMP_TICKS_PER_S,
     KeyFileError,
     SigningCounters,
+    add_signing_key_argument,
     configured_key_path,
     install_signing,
     is_authenticated,
@@ -347,6 +349,10 @@ def test_key_path_from_option_then_environment(tmp_path: Path) -> None:
     assert configured_key_path(None, {SIGNING_KEY_ENV: ""}) is None
     assert load_configured_key(None, env) == KEY
     assert load_configured_key(None, {}) is None
+    parser = argparse.ArgumentParser()
+    add_signing_key_argument(parser)
+    assert parser.parse_args([]).signing_key is None
+    assert load_configured_key(parser.parse_args(["--signing-key", str(key_file)]).signing_key, {}) == KEY
 
 
 def test_timestamp_epoch_is_2015_in_10us_ticks() -> None:
