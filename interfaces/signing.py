@@ -72,6 +72,9 @@ MSG_ID_PARAM_SET = 23
 MSG_ID_COMMAND_INT = 75
 MSG_ID_COMMAND_LONG = 76
 
+COMMAND_MESSAGE_IDS = frozenset({MSG_ID_SET_MODE, MSG_ID_PARAM_SET, MSG_ID_COMMAND_INT, MSG_ID_COMMAND_LONG})
+"""State-changing messages a controller acts on; :data:`COMMAND_LINK_POLICY` requires each to be signed."""
+
 _TIMESTAMP = struct.Struct("<IH")
 
 

@@ -24,9 +24,11 @@ from hsv.cli import main as hsv_main
 from interfaces.frames import FrameIntake
 from interfaces.signing import (
     COMMAND_LINK_POLICY,
+    COMMAND_MESSAGE_IDS,
     GROUND_STATION_LINK_ID,
     NEW_STREAM_WINDOW_TICKS,
     SIGNING_KEY_ENV,
+    STRICT_POLICY,
     TIMESTAMP_TICKS_PER_S,
     KeyFileError,
     SigningCounters,
@@ -127,7 +129,12 @@ def test_unsigned_heartbeat_allowed_but_not_authenticated(controller: tuple[Fram
     (msg,) = intake.feed(heartbeat(stock_station(None, 0)))
     assert msg.get_type() == "HEARTBEAT" and not is_authenticated(msg)
     assert counters == SigningCounters(accepted_unsigned=1)
-    assert COMMAND_LINK_POLICY.accepts_unsigned(0) and not COMMAND_LINK_POLICY.accepts_unsigned(76)
+    assert COMMAND_LINK_POLICY.accepts_unsigned(common.MAVLINK_MSG_ID_HEARTBEAT)
+    # ids checked against the generated dialect, not against our own constants
+    assert {common.MAVLINK_MSG_ID_COMMAND_LONG, common.MAVLINK_MSG_ID_COMMAND_INT} <= COMMAND_MESSAGE_IDS
+    assert {common.MAVLINK_MSG_ID_PARAM_SET, common.MAVLINK_MSG_ID_SET_MODE} <= COMMAND_MESSAGE_IDS
+    assert not any(COMMAND_LINK_POLICY.accepts_unsigned(i) for i in COMMAND_MESSAGE_IDS)
+    assert STRICT_POLICY.accepts_unsigned(common.MAVLINK_MSG_ID_HEARTBEAT) is False
 
 
 def test_wrong_key_rejected_even_for_a_message_allowed_unsigned(
@@ -366,7 +373,7 @@ def test_plant_link_strict_policy_on_the_runtime_generated_project_dialect(
 ) -> None:
     """Signing both ways on the plant link, with the dialect mavgen builds at start (interfaces.mavlink)."""
     from interfaces.mavlink import load_dialect
-    from interfaces.signing import PLANT_LINK_ID, STRICT_POLICY
+    from interfaces.signing import PLANT_LINK_ID
 
     monkeypatch.setenv("HSV_MAVLINK_CACHE", str(tmp_path))
     dialect = load_dialect()
