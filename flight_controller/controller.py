@@ -56,8 +56,8 @@ class ControllerConfig:
         Conditional integration on saturation (True) or plain integration.
     persistence_period_s : float
         Period of persistence T of the PDT/MPDT gate. The certificate does not depend on T;
-        200 s covers the crossing of all three partitions in one T-portion and satisfies the
-        paper's condition T < tau_min Q (Remark 3: 222.5 s x 3).
+        300 s covers the crossing of all three partitions in one T-portion and satisfies the
+        paper's condition T < tau_min Q (Remark 3: 222.5 s x 3 = 667 s).
     initial_dwell_satisfied : bool
         The vehicle is taken to have dwelled in its initial mode before the first step.
     """
@@ -65,7 +65,7 @@ class ControllerConfig:
     control_period_s: float = 0.01
     prefilter: PrefilterConfig = field(default_factory=PrefilterConfig)
     anti_windup: bool = True
-    persistence_period_s: float = 200.0
+    persistence_period_s: float = 300.0
     initial_dwell_satisfied: bool = True
 
     def __post_init__(self) -> None:

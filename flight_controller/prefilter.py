@@ -41,9 +41,9 @@ class PrefilterConfig:
     """
 
     kind: PrefilterType = "second_order"
-    velocity_rate_ftps2: float = 5.0
-    altitude_rate_ftps: float = 20.0
-    omega_rad_s: float = 0.15
+    velocity_rate_ftps2: float = 10.0
+    altitude_rate_ftps: float = 40.0
+    omega_rad_s: float = 0.2
     zeta: float = 1.0
 
     def __post_init__(self) -> None:

@@ -534,10 +534,10 @@ class FlightControllerProcess:
                 self.summary.commands_accepted += 1
             else:
                 self.summary.commands_refused += 1
+        if reason:  # the reason first, so that a station holding the ACK has it already
+            self._statustext(4 if not accepted else 6, reason)
         ack = self.gs_mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
         self._send_to(station, ack)
-        if reason:
-            self._statustext(4 if not accepted else 6, reason)
         if self._events is not None:
             self._events.put(encode_event("command", command=msg.command, confirmation=msg.confirmation,
                                           accepted=accepted, reason=reason))

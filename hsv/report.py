@@ -1,0 +1,252 @@
+"""Figures and ``report.md`` of ``hsv sim`` (the paper's Figs. 6-8 and its method comparison).
+
+Figures (PNG, matplotlib with the Agg backend):
+
+* ``fig6_poles.png`` -- open-loop poles of every vertex plant and closed-loop poles
+  A_ik + B_ik K_ik of every vertex, per method (paper Fig. 6);
+* ``fig7_tracking.png`` -- H and V of every method against the commanded and the
+  prefiltered references (Fig. 7);
+* ``fig8_inputs.png`` -- phi and delta_e with their limits (Fig. 8);
+* ``switching.png`` -- the realised switching signal sigma(t) per method, waiting spans shaded.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hsv.scenario import Scenario
+from hsv.sim import (
+    TOLERANCE_ALTITUDE_FT,
+    TOLERANCE_VELOCITY_FTPS,
+    SimResult,
+    physical_vertex_systems,
+)
+from interfaces.artifact import GainsArtifact
+
+COLORS = {"pdt": "tab:blue", "mpdt": "tab:red", "arbitrary": "tab:green", "lpv": "tab:purple"}
+LABELS = {"pdt": "PDT (Cor. 1)", "mpdt": "MPDT (Thm. 1)", "arbitrary": "arbitrary switching", "lpv": "single LPV"}
+
+
+def vertex_poles(artifact: GainsArtifact) -> tuple[np.ndarray, np.ndarray]:
+    """(open-loop poles of the 9-state vertex plants, closed-loop poles of the 15-state vertex loops)."""
+    a, b, _, _ = physical_vertex_systems(artifact)
+    k = artifact.gains_physical
+    open_loop = [np.linalg.eigvals(a[m, v, :9, :9]) for m in range(a.shape[0]) for v in range(a.shape[1])]
+    closed = [np.linalg.eigvals(a[m, v] + b[m, v] @ k[m, v]) for m in range(a.shape[0]) for v in range(a.shape[1])]
+    return np.concatenate(open_loop), np.concatenate(closed)
+
+
+def _figures(out: Path, scenario: Scenario, results: Sequence[SimResult], artifacts: Sequence[GainsArtifact]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    # Fig. 6: poles
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.5))
+    ol, _ = vertex_poles(artifacts[0])
+    ax0.plot(ol.real, ol.imag, "kx", ms=6)
+    ax0.set_title("(a) open-loop poles, every vertex")
+    for art in artifacts:
+        _, cl = vertex_poles(art)
+        ax1.plot(cl.real, cl.imag, "o", mfc="none", ms=5, color=COLORS.get(art.method), label=LABELS.get(art.method))
+    ax1.set_title("(b) closed-loop poles A + B K, every vertex")
+    for ax in (ax0, ax1):
+        ax.axvline(0.0, color="0.6", lw=0.8)
+        ax.set_xlabel("real part (1/s)")
+        ax.set_ylabel("imaginary part (rad/s)")
+        ax.grid(alpha=0.3)
+    ax1.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "fig6_poles.png", dpi=110)
+    plt.close(fig)
+
+    # Fig. 7: tracking
+    fig, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+    r0 = results[0]
+    for ax, idx, cmd, ref, unit in ((axes[0], 1, r0.commanded_velocity_ftps, r0.reference_velocity_ftps, "V (ft/s)"),
+                                    (axes[1], 0, r0.commanded_altitude_ft, r0.reference_altitude_ft, "H (ft)")):
+        ax.plot(r0.t_s, cmd, color="0.5", lw=1.0, ls=":", label="operator command")
+        ax.plot(r0.t_s, ref, color="k", lw=1.0, ls="--", label="prefiltered reference")
+        for r in results:
+            ax.plot(r.t_s, r.x[:, idx], color=COLORS.get(r.method), lw=1.2, label=LABELS.get(r.method))
+        ax.set_ylabel(unit)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, ncol=3)
+    axes[1].set_xlabel("t (s)")
+    axes[0].set_title(f"Tracking responses, scenario '{scenario.name}'")
+    fig.tight_layout()
+    fig.savefig(out / "fig7_tracking.png", dpi=110)
+    plt.close(fig)
+
+    # Fig. 8: inputs with limits
+    lim = artifacts[0].input_limits
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    for r in results:
+        axes[0].plot(r.t_s, r.phi, color=COLORS.get(r.method), lw=1.0, label=LABELS.get(r.method))
+        axes[1].plot(r.t_s, np.degrees(r.delta_e_rad), color=COLORS.get(r.method), lw=1.0)
+    for ax, lo, hi in ((axes[0], lim.phi_min, lim.phi_max),
+                       (axes[1], math.degrees(lim.delta_e_min_rad), math.degrees(lim.delta_e_max_rad))):
+        ax.axhline(lo, color="r", ls="--", lw=0.8)
+        ax.axhline(hi, color="r", ls="--", lw=0.8)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("phi (-)")
+    axes[1].set_ylabel("delta_e (deg)")
+    axes[1].set_xlabel("t (s)")
+    axes[0].legend(fontsize=8, ncol=4)
+    axes[0].set_title("Control inputs and their limits (dashed)")
+    fig.tight_layout()
+    fig.savefig(out / "fig8_inputs.png", dpi=110)
+    plt.close(fig)
+
+    # switching signal
+    fig, axes = plt.subplots(len(results), 1, figsize=(10, 1.6 * len(results) + 0.8), sharex=True, squeeze=False)
+    for ax, r in zip(axes[:, 0], results, strict=True):
+        ax.step(r.t_s, r.mode, where="post", color=COLORS.get(r.method), lw=1.4, label="sigma (active)")
+        ax.step(r.t_s, r.mode_proposed, where="post", color="0.5", lw=0.8, ls=":", label="proposed")
+        if np.any(r.waiting):
+            ax.fill_between(r.t_s, -0.3, 2.3, where=r.waiting, color="orange", alpha=0.25, step="post",
+                            label="waiting (dwell)")
+        ax.set_yticks(range(artifacts[0].partitions.n_modes if r.method != "lpv" else 1))
+        ax.set_ylabel(r.method)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
+    axes[-1, 0].set_xlabel("t (s)")
+    axes[0, 0].set_title("Switching signal sigma(t)")
+    fig.tight_layout()
+    fig.savefig(out / "switching.png", dpi=110)
+    plt.close(fig)
+
+
+def _fmt(v: Any, nd: int = 3) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        if math.isinf(v):
+            return "inf"
+        return f"{v:.{nd}g}"
+    return str(v)
+
+
+def ordering_verdict(metrics: dict[str, dict[str, Any]]) -> tuple[bool | None, str]:
+    """Whether the paper's speed ordering MPDT < PDT < {arbitrary, LPV} holds in these runs.
+
+    "Faster" is judged on the integral squared tracking error against the prefiltered
+    reference, normalised per output by the smallest value among the methods and summed
+    (the rise and settling times are dominated by the common prefilter). Returns
+    (holds or None when a method is missing, explanation).
+    """
+    need = {"pdt", "mpdt", "arbitrary", "lpv"}
+    if not need.issubset(metrics):
+        return None, "the ordering needs all four methods (run with --method all)"
+    ise_h = {m: metrics[m]["ise"]["altitude_ft2_s"] for m in need}
+    ise_v = {m: metrics[m]["ise"]["velocity_ft2_per_s"] for m in need}
+    h0 = min(ise_h.values()) or 1.0
+    v0 = min(ise_v.values()) or 1.0
+    score = {m: ise_h[m] / h0 + ise_v[m] / v0 for m in need}
+    order = sorted(need, key=lambda m: score[m])
+    holds = score["mpdt"] < score["pdt"] < min(score["arbitrary"], score["lpv"])
+    text = ("ranking by normalised ISE (lower is faster/tighter tracking): "
+            + " < ".join(f"{m} ({score[m]:.3g})" for m in order))
+    return holds, text
+
+
+def write_report(out: Path, scenario: Scenario, results: Sequence[SimResult], artifacts: Sequence[GainsArtifact],
+                 metrics: dict[str, dict[str, Any]]) -> Path:
+    """Write the figures and ``report.md`` into ``out``; return the report's path."""
+    out.mkdir(parents=True, exist_ok=True)
+    _figures(out, scenario, results, artifacts)
+    lines: list[str] = []
+    lines.append(f"# Closed-loop comparison, scenario `{scenario.name}`\n")
+    lines.append(f"{scenario.description}. Duration {scenario.duration_s:g} s, plant step "
+                 f"{results[0].plant_dt_s * 1e3:g} ms (RK4), control period {results[0].control_period_s * 1e3:g} ms, "
+                 f"disturbance `{scenario.disturbance}` (w1 = 0.1 e^-0.001t sin(0.1t + pi) on H', "
+                 f"w2 = 0.2 e^-0.001t sin(0.1t + pi) on V').\n")
+    lines.append("Reference steps (t, H, V): " + ", ".join(
+        f"({r.t_s:g} s, {r.altitude_ft:g} ft, {r.velocity_ftps:g} ft/s)" for r in scenario.references) + ".\n")
+    lines.append(f"Tolerance for *tracks*: final |V error| < {TOLERANCE_VELOCITY_FTPS:g} ft/s and final |H error| < "
+                 f"{TOLERANCE_ALTITUDE_FT:g} ft against the last operator command. *Inputs within limits*: the "
+                 f"controller never had to clip its command (the plant also clips).\n")
+    lines.append("Figures: `fig6_poles.png` (poles, Fig. 6), `fig7_tracking.png` (Fig. 7), `fig8_inputs.png` "
+                 "(Fig. 8), `switching.png` (sigma(t)); every control step is in `timeseries.csv`.\n")
+    rows = [
+        ("certified gamma0", lambda m: _fmt(m["gamma0"])),
+        ("certified gamma = beta gamma0", lambda m: _fmt(m["gamma"])),
+        ("measured L2 gain (linear LPV loop)", lambda m: _fmt(m.get("measured_l2_gain"))),
+        ("measured <= certified", lambda m: _fmt(m.get("l2_gain_within_certificate"))),
+        ("largest gain entry", lambda m: _fmt(m["max_gain"])),
+        ("tracks", lambda m: _fmt(m["tracks"])),
+        ("final error V (ft/s)", lambda m: _fmt(m["final_error_velocity_ftps"])),
+        ("final error H (ft)", lambda m: _fmt(m["final_error_altitude_ft"])),
+        ("rise time V (s, worst step)", lambda m: _fmt(m["rise_time_s"]["velocity_ftps"])),
+        ("rise time H (s, worst step)", lambda m: _fmt(m["rise_time_s"]["altitude_ft"])),
+        ("settling time V (s, 2 %)", lambda m: _fmt(m["settling_time_s"]["velocity_ftps"])),
+        ("settling time H (s, 2 %)", lambda m: _fmt(m["settling_time_s"]["altitude_ft"])),
+        ("overshoot V (%)", lambda m: _fmt(m["overshoot_pct"]["velocity_ftps"])),
+        ("overshoot H (%)", lambda m: _fmt(m["overshoot_pct"]["altitude_ft"])),
+        ("ISE V vs prefiltered ref (ft^2/s)", lambda m: _fmt(m["ise"]["velocity_ft2_per_s"])),
+        ("ISE H vs prefiltered ref (ft^2 s)", lambda m: _fmt(m["ise"]["altitude_ft2_s"])),
+        ("max |V - V_r| (ft/s)", lambda m: _fmt(m["max_abs_tracking_error"]["velocity_ftps"])),
+        ("max |H - H_r| (ft)", lambda m: _fmt(m["max_abs_tracking_error"]["altitude_ft"])),
+        ("phi min / max", lambda m: f"{m['phi_range'][0]:.3f} / {m['phi_range'][1]:.3f}"),
+        ("delta_e min / max (deg)", lambda m: f"{math.degrees(m['delta_e_range_rad'][0]):.2f} / "
+                                              f"{math.degrees(m['delta_e_range_rad'][1]):.2f}"),
+        ("inputs within limits (no clipping)", lambda m: _fmt(m["inputs_within_limits"])),
+        ("saturated steps", lambda m: _fmt(m["saturated_steps"])),
+        ("switches", lambda m: _fmt(m["switches"])),
+        ("switch times (s)", lambda m: ", ".join(f"{t:.2f}" for t in m["switch_times_s"]) or "-"),
+        ("time waiting for dwell (s)", lambda m: _fmt(m["waiting_time_s"])),
+        ("admissible under own class", lambda m: _fmt(m["admissible"])),
+        ("admissible DT / ADT / PDT / MPDT", lambda m: " / ".join(
+            _fmt(m["admissible_by_class"][c]) for c in ("dt", "adt", "pdt", "mpdt"))),
+    ]
+    names = list(metrics)
+    lines.append("## Metrics\n")
+    lines.append("| | " + " | ".join(LABELS.get(n, n) for n in names) + " |")
+    lines.append("|---|" + "---|" * len(names))
+    for label, fn in rows:
+        lines.append(f"| {label} | " + " | ".join(fn(metrics[n]) for n in names) + " |")
+    lines.append("")
+    lines.append("Definitions: rise time 10-90 % and settling time (2 % band of the step size) are measured "
+                 "from each operator step against the commanded value and the worst step is shown; ISE is the "
+                 "integral of the squared error against the prefiltered reference the law tracks. DT and ADT use "
+                 "tau = tau_a = the largest tau_i and N0 = 1 (the paper's remark); designs without dwell data "
+                 "(arbitrary, LPV) are checked against the paper's PDT tau for comparison only.\n")
+    lines.append("## Does the paper's ordering hold?\n")
+    holds, text = ordering_verdict(metrics)
+    if holds is None:
+        lines.append(text + ".\n")
+    else:
+        lines.append(f"The paper (Section 4) reports MPDT faster than PDT, and PDT faster than arbitrary switching "
+                     f"and the single LPV controller. Here: {text}. The ordering "
+                     f"**{'holds' if holds else 'does not hold'}** in this run.\n")
+        if not holds:
+            lines.append(_why_not(metrics))
+    report = out / "report.md"
+    report.write_text("\n".join(lines) + "\n")
+    return report
+
+
+def _why_not(metrics: dict[str, dict[str, Any]]) -> str:
+    """Reasons read off the numbers when the ordering fails (no tuning towards it)."""
+    parts = ["Why not, from the numbers above:"]
+    g = {m: metrics[m]["gamma0"] for m in metrics}
+    parts.append("- certified gamma0: " + ", ".join(f"{m} {g[m]:.3g}" for m in g)
+                 + ". The designs bound the gain (MODEL.md section 4), and with gamma0 near its floor of about 1 "
+                 "the four designs end up with loops of similar bandwidth: the Lyapunov class changes what is "
+                 "certified, not directly how fast the loop is.")
+    parts.append("- all methods share the same reference prefilter, which sets the rise times; differences between "
+                 "methods show in the tracking error against the prefiltered reference (ISE), which is small for all.")
+    sw = {m: metrics[m]["switches"] for m in metrics}
+    parts.append("- switches realised: " + ", ".join(f"{m} {sw[m]}" for m in sw)
+                 + ". MPDT can only be faster than PDT where its shorter tau_i lets it switch earlier; with tau_i of "
+                   "222-400 s and a flight of a few minutes the supervisor switches within one T-portion in both "
+                   "classes, so the two realise the same switching signal.")
+    return "\n".join(parts) + "\n"

@@ -1,0 +1,204 @@
+"""Simulation scenarios: initial trim, reference schedule, disturbances, duration, steps.
+
+A scenario is a TOML file; the shipped ones live in ``hsv/scenarios`` and are named by their
+stem (``paper``, ``rapid``). Layout::
+
+    name = "paper"
+    description = "..."
+    duration_s = 260.0
+    plant_dt_s = 0.001           # optional, default 1 ms
+    control_period_s = 0.01      # optional, default 10 ms
+    disturbance = "paper"        # "paper" | "none" | true (= "paper") | false (= "none")
+    rate_limited = false         # optional: shape the steps with the pure rate limiter
+
+    [initial]
+    velocity_ftps = 8400.0
+    altitude_ft = 85500.0
+
+    [[reference]]                # operator reference steps, applied at t_s
+    t_s = 5.0
+    velocity_ftps = 8900.0
+    altitude_ft = 85500.0
+
+The vehicle starts at the level-flight trim of ``[initial]``; the controller's reference
+starts there too, and each ``[[reference]]`` step is handed to the controller at its time
+(before the control step at that time) and shaped by its prefilter.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from interfaces.envelope import DEFAULT_ENVELOPE, Envelope
+from plant_sim.stepper import Disturbance, paper_disturbance
+
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+DISTURBANCES: dict[str, Disturbance | None] = {"paper": paper_disturbance, "none": None}
+"""Named disturbance signals a scenario may use."""
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used (names the file and the field)."""
+
+
+class ReferenceStep(NamedTuple):
+    """One operator reference step."""
+
+    t_s: float
+    altitude_ft: float
+    velocity_ftps: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One simulation scenario (see the module docstring).
+
+    Attributes
+    ----------
+    name, description : str
+    duration_s : float
+    initial_velocity_ftps, initial_altitude_ft : float
+    references : tuple of ReferenceStep
+        Sorted by time.
+    disturbance : str
+        A key of :data:`DISTURBANCES`.
+    plant_dt_s, control_period_s : float
+    rate_limited : bool
+        Whether the reference steps use the pure rate limiter instead of the configured prefilter.
+    source : str
+        The file it was read from.
+    """
+
+    name: str
+    description: str
+    duration_s: float
+    initial_velocity_ftps: float
+    initial_altitude_ft: float
+    references: tuple[ReferenceStep, ...]
+    disturbance: str = "paper"
+    plant_dt_s: float = 1e-3
+    control_period_s: float = 1e-2
+    rate_limited: bool = False
+    source: str = "<scenario>"
+
+    def disturbance_fn(self) -> Disturbance | None:
+        """The disturbance callable t_s -> (w1, w2), or None."""
+        return DISTURBANCES[self.disturbance]
+
+    def with_duration(self, duration_s: float) -> Scenario:
+        """The same scenario cut (or extended) to ``duration_s``."""
+        return replace(self, duration_s=float(duration_s))
+
+
+def _num(raw: dict[str, Any], key: str, where: str, default: float | None = None) -> float:
+    if key not in raw:
+        if default is not None:
+            return default
+        raise ScenarioError(f"{where}: missing field '{key}'")
+    val = raw[key]
+    if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
+        raise ScenarioError(f"{where}: field '{key}' must be a finite number, got {val!r}")
+    return float(val)
+
+
+def scenario_from_dict(raw: dict[str, Any], source: str = "<scenario>",
+                       envelope: Envelope = DEFAULT_ENVELOPE) -> Scenario:
+    """Validate a parsed scenario and build a :class:`Scenario`.
+
+    Raises
+    ------
+    ScenarioError
+        On a missing or bad field, a point outside the envelope, or periods that do not fit.
+    """
+    name = raw.get("name", Path(source).stem)
+    if not isinstance(name, str):
+        raise ScenarioError(f"{source}: field 'name' must be a string")
+    desc = raw.get("description", "")
+    if not isinstance(desc, str):
+        raise ScenarioError(f"{source}: field 'description' must be a string")
+    duration = _num(raw, "duration_s", source)
+    if duration <= 0:
+        raise ScenarioError(f"{source}: field 'duration_s' must be positive")
+    dt = _num(raw, "plant_dt_s", source, 1e-3)
+    period = _num(raw, "control_period_s", source, 1e-2)
+    if dt <= 0 or period <= 0:
+        raise ScenarioError(f"{source}: fields 'plant_dt_s' and 'control_period_s' must be positive")
+    ratio = period / dt
+    if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+        raise ScenarioError(f"{source}: field 'control_period_s' ({period}) must be a whole multiple of "
+                            f"'plant_dt_s' ({dt})")
+    dist = raw.get("disturbance", "paper")
+    if isinstance(dist, bool):
+        dist = "paper" if dist else "none"
+    if not isinstance(dist, str) or dist not in DISTURBANCES:
+        raise ScenarioError(f"{source}: field 'disturbance' must be one of {sorted(DISTURBANCES)} or a boolean, "
+                            f"got {dist!r}")
+    rate_limited = raw.get("rate_limited", False)
+    if not isinstance(rate_limited, bool):
+        raise ScenarioError(f"{source}: field 'rate_limited' must be true or false")
+    init = raw.get("initial")
+    if not isinstance(init, dict):
+        raise ScenarioError(f"{source}: missing table [initial]")
+    v0 = _num(init, "velocity_ftps", f"{source} [initial]")
+    h0 = _num(init, "altitude_ft", f"{source} [initial]")
+    why = envelope.why_outside(v0, h0)
+    if why is not None:
+        raise ScenarioError(f"{source} [initial]: {why}")
+    refs_raw = raw.get("reference", [])
+    if not isinstance(refs_raw, list):
+        raise ScenarioError(f"{source}: [[reference]] must be an array of tables")
+    refs: list[ReferenceStep] = []
+    for n, rr in enumerate(refs_raw):
+        where = f"{source} [[reference]] #{n + 1}"
+        if not isinstance(rr, dict):
+            raise ScenarioError(f"{where}: must be a table")
+        t = _num(rr, "t_s", where)
+        if not 0.0 <= t <= duration:
+            raise ScenarioError(f"{where}: field 't_s' = {t} outside [0, duration_s = {duration}]")
+        h = _num(rr, "altitude_ft", where)
+        v = _num(rr, "velocity_ftps", where)
+        why = envelope.why_outside(v, h)
+        if why is not None:
+            raise ScenarioError(f"{where}: {why}")
+        refs.append(ReferenceStep(t, h, v))
+    refs.sort(key=lambda r: r.t_s)
+    return Scenario(name, desc, duration, v0, h0, tuple(refs), dist, dt, period, rate_limited, source)
+
+
+def load_scenario(name_or_path: str | Path, envelope: Envelope = DEFAULT_ENVELOPE) -> Scenario:
+    """A shipped scenario by name (``paper``, ``rapid``) or a scenario file by path.
+
+    Raises
+    ------
+    ScenarioError
+        Unknown name, unreadable file, or a bad field (the message names file and field).
+    """
+    p = Path(name_or_path)
+    if not p.suffix and not p.exists():
+        p = SCENARIO_DIR / f"{name_or_path}.toml"
+        if not p.exists():
+            raise ScenarioError(f"unknown scenario {str(name_or_path)!r} (shipped: {', '.join(shipped_scenarios())})")
+    try:
+        raw = tomllib.loads(p.read_text())
+    except FileNotFoundError as exc:
+        raise ScenarioError(f"{p}: scenario file not found") from exc
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ScenarioError(f"{p}: not a readable TOML file: {exc}") from exc
+    return scenario_from_dict(raw, str(p), envelope)
+
+
+def shipped_scenarios() -> list[str]:
+    """Names of the scenarios shipped in ``hsv/scenarios``."""
+    return sorted(q.stem for q in SCENARIO_DIR.glob("*.toml"))
+
+
+def initial_state(scenario: Scenario, params: Any) -> list[float]:
+    """The level-flight trim state at the scenario's initial (V, H) (exact trim of ``design.trim``)."""
+    from design.trim import trim
+
+    tp = trim(params, scenario.initial_velocity_ftps, scenario.initial_altitude_ft)
+    return [float(v) for v in tp.state]
