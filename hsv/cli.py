@@ -16,6 +16,7 @@ from collections.abc import Sequence
 # modules that define ``register(subparsers)``; each adds its own subcommands
 COMMAND_MODULES: tuple[str, ...] = (
     "design.cli",
+    "hsv.sim",
     "hsv.keygen",
     "hsv.service",
 )
