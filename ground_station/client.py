@@ -31,6 +31,7 @@ MAV_CMD_GUIDED_CHANGE_SPEED = 43000
 MAV_CMD_GUIDED_CHANGE_ALTITUDE = 43001
 SPEED_TYPE_AIRSPEED = 0
 MAV_FRAME_GLOBAL = 0
+SEVERITY_WARNING = 4
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,8 @@ class GroundStationLink:
                 time.sleep(0.05)  # retry period of the connect poll, not a wait for readiness
         sock.settimeout(None)
         self.stream = MavlinkStream(sock, self.dialect, source_system=SYSTEM_ID_GCS, source_component=COMPONENT_ID_GCS)
-        self.status_texts: list[str] = []
+        self.status_texts: list[tuple[int, str]] = []
+        self._chunks: dict[int, list[str]] = {}
         self.heartbeat = self.wait_for("HEARTBEAT", timeout_s=max(0.1, deadline - time.monotonic()))
         if self.heartbeat is None:
             raise ConnectionError(f"{host}:{port} sent no HEARTBEAT within {connect_timeout_s} s")
@@ -87,7 +89,8 @@ class GroundStationLink:
     def wait_for(self, msg_type: str, *, timeout_s: float, where: Any = None) -> Any:
         """Next message of ``msg_type`` (matching ``where(msg)`` if given) within the timeout, else None.
 
-        STATUSTEXTs seen meanwhile are kept in :attr:`status_texts`.
+        STATUSTEXTs seen meanwhile are kept in :attr:`status_texts` as (severity, text), long ones
+        reassembled from their MAVLink 2 chunks (``id``, ``chunk_seq``).
         """
         deadline = time.monotonic() + timeout_s
         while True:
@@ -99,9 +102,20 @@ class GroundStationLink:
                 return None
             kind = msg.get_type()
             if kind == "STATUSTEXT":
-                self.status_texts.append(_text(msg.text))
+                self._on_statustext(msg)
             if kind == msg_type and (where is None or where(msg)):
                 return msg
+
+    def _on_statustext(self, msg: Any) -> None:
+        text = _text(msg.text)
+        ident = getattr(msg, "id", 0)
+        if not ident:
+            self.status_texts.append((msg.severity, text))
+            return
+        parts = self._chunks.setdefault(ident, [])
+        parts.append(text)
+        if len(text) < 50:  # the last chunk is shorter than the field (MAVLink STATUSTEXT chunking)
+            self.status_texts.append((msg.severity, "".join(self._chunks.pop(ident))))
 
     def command(self, command: int, params: tuple[float, ...], *, ack_timeout_s: float = 1.0,
                 retries: int = 3) -> CommandResult:
@@ -125,11 +139,10 @@ class GroundStationLink:
                 SYSTEM_ID_VEHICLE, COMPONENT_ID_AUTOPILOT, command, confirmation, *p))
             ack = self.wait_for("COMMAND_ACK", timeout_s=ack_timeout_s, where=lambda m: m.command == command)
             if ack is not None:
-                # the reason STATUSTEXT is sent right after the ACK: give it a moment to arrive
-                if ack.result != self.dialect.MAV_RESULT_ACCEPTED:
-                    self.wait_for("STATUSTEXT", timeout_s=ack_timeout_s)
+                # the vehicle sends the reason (a warning STATUSTEXT) before the ACK
                 name = self.dialect.enums["MAV_RESULT"][ack.result].name
-                reason = "; ".join(self.status_texts[seen:])
+                reason = "" if ack.result == self.dialect.MAV_RESULT_ACCEPTED else "; ".join(
+                    text for severity, text in self.status_texts[seen:] if severity <= SEVERITY_WARNING)
                 return CommandResult(command, ack.result, name, confirmation + 1, reason)
         return CommandResult(command, None, "NO_ACK", retries + 1, "no COMMAND_ACK")
 

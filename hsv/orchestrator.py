@@ -73,7 +73,7 @@ class Child:
         self._err: IO[str] = self.err_path.open("w")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hsv.cli", *argv], stdout=subprocess.PIPE, stderr=self._err,
+            [sys.executable, "-m", "hsv", *argv], stdout=subprocess.PIPE, stderr=self._err,
             stdin=subprocess.PIPE if stdin else subprocess.DEVNULL, text=True, env=env,
             start_new_session=True,  # Ctrl-C reaches hsv up only; it shuts the children down in order
         )
@@ -163,7 +163,7 @@ def _ensure_artifact(path: Path, progress: bool) -> None:
     if progress:
         print(f"hsv up: {path} missing, synthesising the PDT gains ...", file=sys.stderr, flush=True)
     path.parent.mkdir(parents=True, exist_ok=True)
-    status = subprocess.call([sys.executable, "-m", "hsv.cli", "design", "synthesize", "--method", "pdt",
+    status = subprocess.call([sys.executable, "-m", "hsv", "design", "synthesize", "--method", "pdt",
                               "--out", str(path)], stdout=subprocess.DEVNULL if not progress else None)
     if status != 0 or not path.exists():
         raise UsageError(f"synthesis of {path} failed (exit status {status})")
@@ -354,12 +354,13 @@ class _Flight:
             "switches": fc["switches"],
             "admissible": metrics["admissible"],
             "tracks": metrics["tracks"],
-            "commands_accepted": self.accepted,
-            "commands_refused": self.refused,
-            "refusals": self.refusals,
+            "commands_accepted": fc["commands_accepted"],
+            "commands_refused": fc["commands_refused"],
+            "schedule_refusals": self.refusals,
             "tracking": {
                 "altitude_ft": {"final_error": metrics["final_error_altitude_ft"],
-                                "rms_error": _rms(h_err), "max_abs_error": metrics["max_abs_tracking_error"]["altitude_ft"]},
+                                "rms_error": _rms(h_err),
+                                "max_abs_error": metrics["max_abs_tracking_error"]["altitude_ft"]},
                 "velocity_ftps": {"final_error": metrics["final_error_velocity_ftps"],
                                   "rms_error": _rms(v_err),
                                   "max_abs_error": metrics["max_abs_tracking_error"]["velocity_ftps"]},

@@ -270,7 +270,7 @@ def _fly(
     perf = time.perf_counter
     t0 = perf()
     for k in range(n_ctrl + 1):
-        t_s = stepper.t_s
+        t_s = k * period_s  # t_k exactly as the offline loop computes it (hsv.sim.simulate)
         while holds and holds[0] <= t_s + 1e-9 * period_s:
             holds.pop(0)
             hold(k, t_s)
