@@ -1,11 +1,14 @@
 """The nonlinear longitudinal model of the flexible hypersonic vehicle (Zhang et al. 2019, eq. 1).
 
-Two paths evaluate the same equations:
+Three paths evaluate the same equations (tests check they agree to round-off):
 
 * :class:`ScalarModel` -- plain Python floats, for the real-time loop (one state at a
   time; no numpy overhead). Its :meth:`ScalarModel.rk4_step` is the plant's integrator.
 * :func:`derivatives_batch` -- numpy, state-major arrays of shape (9, N), for Monte
   Carlo runs, grids and complex-step linearization (complex dtype is supported).
+* :class:`BatchRK4` -- fixed-step RK4 over (9, N) batches: a numba-compiled loop over the
+  columns for real batches (compiled on first use, cached on disk), the numpy kernel of
+  :func:`derivatives_batch` for complex ones.
 
 State and input order are those of :mod:`interfaces.state`. Disturbances w1, w2
 enter H' and V' additively (MODEL.md section 3). The flexible modes are driven by the
@@ -164,6 +167,10 @@ class ScalarModel:
         for _ in range(n_steps):
             x = step(x, phi, delta_e_rad, w1_ftps, w2_ftps2, dt_s)
         return x
+
+
+_SQRT_COS_LIMIT_RAD = 1.5
+"""Below this |angle| the compiled batch takes cos as sqrt(1 - sin^2) (exact to round-off up to pi/2)."""
 
 
 class _BatchKernel:
@@ -325,10 +332,127 @@ def derivatives_batch(
     return out
 
 
+def _column_constants(p: VehicleParams) -> NDArray[np.float64]:
+    """The constants of :func:`_stage_columns`, in the order it unpacks them."""
+    return np.array([
+        p.h0_ft, 1.0 / p.hs_ft, p.mu_earth_ft3_per_s2, p.r_earth_ft,
+        0.5 * p.area_ft2_per_ft * p.rho0_slug_per_ft3, 1.0 / p.mass_slug_per_ft,
+        p.thrust_arm_ft / p.iyy_slugft2_per_ft, p.chord_ft / p.iyy_slugft2_per_ft,
+        p.cl_alpha, p.cd_alpha2, p.cd_alpha, p.cm_alpha2, p.cm_alpha,
+        2.0 * p.zeta1 * p.omega1_rad_per_s, p.omega1_rad_per_s**2,
+        2.0 * p.zeta2 * p.omega2_rad_per_s, p.omega2_rad_per_s**2,
+        p.n1_alpha2, p.n1_alpha, p.n1_0, p.n2_alpha2, p.n2_alpha,
+        p.b1, p.b2, p.b3, p.b4, p.b5, p.b6, p.b7, p.b8,
+        p.cl_de, p.cl_0, p.cd_de2, p.cd_de, p.cd_0, p.cm_0, p.cm_de, p.n2_de, p.n2_0,
+    ])
+
+
+def _cos_from_sin(x: float, s: float) -> float:
+    """cos(x) given s = sin(x): sqrt(1 - s^2) on |x| < 1.5 rad (round-off of cos, a third of its cost)."""
+    if -_SQRT_COS_LIMIT_RAD < x < _SQRT_COS_LIMIT_RAD:
+        return math.sqrt(1.0 - s * s)
+    return math.cos(x)
+
+
+def _stage_columns(
+    c: NDArray[np.float64], h: float, v: float, a: float, th: float, e1: float, e1d: float, e2: float, e2d: float,
+    t3: float, t2: float, t1: float, t0: float, cl_u: float, cd_u: float, cm_u: float, n2_u: float,
+    w1: float, w2: float,
+) -> tuple[float, float, float, float, float, float]:
+    """The compiled twin of the scalar stage in :func:`_make_scalar` (same formulas, same order)."""
+    qs = c[4] * math.exp((c[0] - h) * c[1]) * v * v
+    r = c[3] + h
+    g = c[2] / (r * r)
+    a2 = a * a
+    thrust = ((t3 * a + t2) * a + t1) * a + t0
+    gam = th - a
+    sg = math.sin(gam)
+    sa = math.sin(a)
+    return (
+        v * sg + w1,
+        (thrust * _cos_from_sin_c(a, sa) - qs * ((c[9] * a + c[10]) * a + cd_u)) * c[5] - g * sg + w2,
+        ((-thrust * sa - qs * (c[8] * a + cl_u)) * c[5] + g * _cos_from_sin_c(gam, sg)) / v,
+        c[6] * thrust + c[7] * qs * ((c[11] * a + c[12]) * a + cm_u),
+        -c[13] * e1d - c[14] * e1 + c[17] * a2 + c[18] * a + c[19],
+        -c[15] * e2d - c[16] * e2 + c[20] * a2 + c[21] * a + n2_u,
+    )
+
+
+def _rk4_columns(
+    c: NDArray[np.float64], x: NDArray[np.float64], u: NDArray[np.float64], w: NDArray[np.float64],
+    dt: float, out: NDArray[np.float64],
+) -> None:
+    """One RK4 step of every column of ``x`` into ``out`` (compiled by numba; see :class:`BatchRK4`)."""
+    hd = 0.5 * dt
+    sixth = dt / 6.0
+    for j in range(x.shape[1]):
+        phi, de, w1, w2 = u[0, j], u[1, j], w[0, j], w[1, j]
+        t3, t2, t1, t0 = c[22] * phi + c[23], c[24] * phi + c[25], c[26] * phi + c[27], c[28] * phi + c[29]
+        cl_u, cd_u = c[30] * de + c[31], (c[32] * de + c[33]) * de + c[34]
+        cm_u, n2_u = c[35] + c[36] * de, c[37] * de + c[38]
+        h, v, a, th, q = x[0, j], x[1, j], x[2, j], x[3, j], x[4, j]
+        e1, e1d, e2, e2d = x[5, j], x[6, j], x[7, j], x[8, j]
+        dh1, dv1, da1, dq1, dr1, ds1 = _stage_columns_c(c, h, v, a, th, e1, e1d, e2, e2d,
+                                                        t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
+        da1 += q
+        q2, r2, s2 = q + hd * dq1, e1d + hd * dr1, e2d + hd * ds1
+        dh2, dv2, da2, dq2, dr2, ds2 = _stage_columns_c(c, h + hd * dh1, v + hd * dv1, a + hd * da1, th + hd * q,
+                                                        e1 + hd * e1d, r2, e2 + hd * e2d, s2,
+                                                        t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
+        da2 += q2
+        q3, r3, s3 = q + hd * dq2, e1d + hd * dr2, e2d + hd * ds2
+        dh3, dv3, da3, dq3, dr3, ds3 = _stage_columns_c(c, h + hd * dh2, v + hd * dv2, a + hd * da2, th + hd * q2,
+                                                        e1 + hd * r2, r3, e2 + hd * s2, s3,
+                                                        t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
+        da3 += q3
+        q4, r4, s4 = q + dt * dq3, e1d + dt * dr3, e2d + dt * ds3
+        dh4, dv4, da4, dq4, dr4, ds4 = _stage_columns_c(c, h + dt * dh3, v + dt * dv3, a + dt * da3, th + dt * q3,
+                                                        e1 + dt * r3, r4, e2 + dt * s3, s4,
+                                                        t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
+        da4 += q4
+        out[0, j] = h + sixth * (dh1 + 2.0 * dh2 + 2.0 * dh3 + dh4)
+        out[1, j] = v + sixth * (dv1 + 2.0 * dv2 + 2.0 * dv3 + dv4)
+        out[2, j] = a + sixth * (da1 + 2.0 * da2 + 2.0 * da3 + da4)
+        out[3, j] = th + sixth * (q + 2.0 * q2 + 2.0 * q3 + q4)
+        out[4, j] = q + sixth * (dq1 + 2.0 * dq2 + 2.0 * dq3 + dq4)
+        out[5, j] = e1 + sixth * (e1d + 2.0 * r2 + 2.0 * r3 + r4)
+        out[6, j] = e1d + sixth * (dr1 + 2.0 * dr2 + 2.0 * dr3 + dr4)
+        out[7, j] = e2 + sixth * (e2d + 2.0 * s2 + 2.0 * s3 + s4)
+        out[8, j] = e2d + sixth * (ds1 + 2.0 * ds2 + 2.0 * ds3 + ds4)
+
+
+_RK4Columns = Callable[
+    [NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float, NDArray[np.float64]],
+    None,
+]
+_compiled_rk4: _RK4Columns | None = None
+
+
+def _compiled_rk4_columns() -> _RK4Columns:
+    """Compile :func:`_rk4_columns` with numba on first use (cached on disk), so importing this
+    module does not import numba."""
+    global _compiled_rk4, _cos_from_sin_c, _stage_columns_c
+    if _compiled_rk4 is None:
+        import numba
+
+        _cos_from_sin_c = numba.njit(cache=True, inline="always")(_cos_from_sin)
+        _stage_columns_c = numba.njit(cache=True, inline="always")(_stage_columns)
+        _compiled_rk4 = numba.njit(cache=True)(_rk4_columns)
+    return _compiled_rk4
+
+
+# names the compiled kernel resolves at compile time (set by _compiled_rk4_columns)
+_cos_from_sin_c: Callable[[float, float], float] = _cos_from_sin
+_stage_columns_c: Callable[..., tuple[float, float, float, float, float, float]] = _stage_columns
+
+
 class BatchRK4:
     """Fixed-step RK4 over a batch of trajectories (state-major arrays, shape (9, N)).
 
-    The workspace for a batch size and dtype is allocated on first use and reused.
+    Real batches run a numba-compiled loop over the columns (:func:`_rk4_columns`, the same
+    stage formulas as the scalar path, compiled on first use and cached on disk); complex
+    batches (complex-step derivatives through a step) run the numpy kernel
+    :class:`_BatchKernel`, whose workspace for a batch size is allocated once and reused.
 
     Parameters
     ----------
@@ -338,7 +462,9 @@ class BatchRK4:
 
     def __init__(self, params: VehicleParams) -> None:
         self.params = params
+        self._constants = _column_constants(params)
         self._kernels: dict[tuple[int, np.dtype[np.inexact]], tuple[_BatchKernel, NDArray[np.inexact]]] = {}
+        self._no_disturbance: dict[int, NDArray[np.float64]] = {}
 
     def _workspace(self, n: int, dtype: np.dtype[np.inexact]) -> tuple[_BatchKernel, NDArray[np.inexact]]:
         key = (n, dtype)
@@ -361,6 +487,27 @@ class BatchRK4:
             raise ValueError(f"step must be positive, got {dt_s}")
         x, u = np.asarray(x), np.asarray(u)
         dtype = np.result_type(x, u, float) if w is None else np.result_type(x, u, w, float)
+        n = x.shape[1]
+        if dtype == np.float64:
+            out = np.empty((9, n))
+            if w is None:
+                w_held = self._no_disturbance.get(n)
+                if w_held is None:
+                    w_held = self._no_disturbance[n] = np.zeros((2, n))
+            else:
+                w_held = np.ascontiguousarray(np.broadcast_to(w, (2, n)), dtype=np.float64)
+            _compiled_rk4_columns()(
+                self._constants, np.ascontiguousarray(x, dtype=np.float64),
+                np.ascontiguousarray(np.broadcast_to(u, (2, n)), dtype=np.float64), w_held, float(dt_s), out,
+            )
+            return out
+        return self._step_numpy(x, u, dt_s, w, dtype)
+
+    def _step_numpy(
+        self, x: NDArray[np.generic], u: NDArray[np.generic], dt_s: float, w: NDArray[np.generic] | None,
+        dtype: np.dtype[np.inexact],
+    ) -> NDArray[np.float64]:
+        """RK4 step on the numpy kernel (any dtype; used for complex batches)."""
         kernel, (acc, k, y) = self._workspace(x.shape[1], dtype)
         kernel.set_inputs(u, w)
         half = 0.5 * dt_s

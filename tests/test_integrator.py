@@ -216,7 +216,8 @@ def test_batched_complex_dtype_gives_complex_step_derivatives(
     sc = stepper.step(x + 1j * h * dx, u + 1j * h * du, 1e-3)
     assert sc.dtype == np.complex128
     sd = (stepper.step(x + eps * dx, u + eps * du, 1e-3) - stepper.step(x - eps * dx, u - eps * du, 1e-3)) / (2 * eps)
-    np.testing.assert_array_equal(sc.real, stepper.step(x, u, 1e-3))
+    # (complex batches run the numpy kernel, real ones the compiled loop: equal to round-off)
+    np.testing.assert_allclose(sc.real, stepper.step(x, u, 1e-3), rtol=1e-14, atol=1e-15)
     scale = np.abs(sd).max(axis=1, keepdims=True)
     assert np.all(np.abs(sc.imag / h - sd) <= 1e-6 * scale), np.max(np.abs(sc.imag / h - sd) / scale)
 
