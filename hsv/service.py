@@ -245,6 +245,37 @@ def cmd_gs_watch(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_gs_schedule(args: argparse.Namespace) -> int:
+    """``hsv gs schedule``: send a scenario's reference steps at their simulated times (compose operator)."""
+    from ground_station.client import GroundStationLink
+
+    scenario = _load_scenario(args.scenario, None)
+    try:
+        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout)
+    except ConnectionError as exc:
+        print(f"hsv gs: {exc}", file=sys.stderr)
+        return 3
+    refused = 0
+    try:
+        for ref in scenario.references:
+            while True:  # the vehicle's simulated time comes with its status stream
+                status = link.wait_for("HSV_CONTROLLER_STATUS", timeout_s=args.timeout)
+                if status is None:
+                    print("hsv gs: the vehicle stopped reporting", file=sys.stderr)
+                    return 3
+                if status.time_usec / 1e6 >= ref.t_s - 1e-9:
+                    break
+                link.send_heartbeat()
+            results = link.set_reference(velocity_ftps=ref.velocity_ftps, altitude_ft=ref.altitude_ft,
+                                         rate_limited=scenario.rate_limited)
+            refused += sum(1 for r in results if not r.accepted)
+            print(json.dumps({"t_s": ref.t_s, "velocity_ftps": ref.velocity_ftps, "altitude_ft": ref.altitude_ft,
+                              "results": [r.result_name for r in results]}), flush=True)
+    finally:
+        link.close()
+    return 1 if refused else 0
+
+
 def cmd_gs_bridge(args: argparse.Namespace) -> int:
     """``hsv gs bridge``: zenoh telemetry -> rerun (web viewer by default) and a .rrd file."""
     from ground_station.rerun_bridge import BridgeConfig, RerunBridge
@@ -354,7 +385,8 @@ def register(sub: Any) -> None:
     gsub.required = True
     for name, fn, help_text in (("set-ref", cmd_gs_set_ref, "change the reference (ft/s, ft)"),
                                 ("status", cmd_gs_status, "print state, mode, references and link health"),
-                                ("watch", cmd_gs_watch, "live telemetry in the terminal")):
+                                ("watch", cmd_gs_watch, "live telemetry in the terminal"),
+                                ("schedule", cmd_gs_schedule, "send a scenario's references at their times")):
         q = gsub.add_parser(name, help=help_text)
         q.add_argument("--host", default=_env("HSV_GS_HOST", "127.0.0.1"))
         q.add_argument("--port", type=int, default=int(_env("HSV_GS_PORT", "5760")))
@@ -370,6 +402,8 @@ def register(sub: Any) -> None:
             q.add_argument("--json", action="store_true")
         if name == "watch":
             q.add_argument("--count", type=int, default=None, help="stop after N status lines")
+        if name == "schedule":
+            q.add_argument("--scenario", default=scenario_default, help="scenario whose references to send")
         q.set_defaults(handler=fn)
     q = gsub.add_parser("bridge", help="zenoh telemetry -> rerun viewer and .rrd")
     q.add_argument("--rrd", default=_env("HSV_RRD", "recording.rrd"))

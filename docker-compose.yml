@@ -1,0 +1,115 @@
+# The three-process service in containers (docs/service.md). No service relies on multicast
+# scouting: every zenoh session connects to the router by an explicit TCP endpoint.
+#
+#   docker compose up --build                 # fly the default scenario in real time
+#   open http://localhost:9090/?url=rerun%2Bhttp://localhost:9876/proxy   # live viewer
+#   docker compose run --rm gs hsv gs set-ref --velocity 9000 --altitude 87000
+#   docker compose run --rm gs hsv gs status
+#
+# A stock ground station (QGroundControl, MAVProxy) can connect to tcp:localhost:5760.
+# The same bring-up runs without Docker as plain processes: `hsv up` (see README).
+
+x-hsv: &hsv
+  image: hsv-slpv:latest
+  restart: "no"
+  environment: &hsv-env
+    HSV_VEHICLE: hsv1
+    HSV_SCENARIO: paper
+    HSV_ARTIFACT: /app/artifacts/gains-pdt.json
+
+services:
+  zenoh:
+    image: eclipse/zenoh:1.10.2
+    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting", "--rest-http-port", "8000"]
+    ports:
+      - "7447:7447"
+      - "8000:8000"
+
+  rerun:
+    <<: *hsv
+    build: .
+    command: ["rerun", "--serve-web", "--bind", "0.0.0.0", "--port", "9876", "--web-viewer-port", "9090"]
+    ports:
+      - "9876:9876"
+      - "9090:9090"
+    healthcheck:
+      test: ["CMD", "python", "-m", "hsv.healthcheck", "9876"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
+
+  plant:
+    <<: *hsv
+    command: ["hsv", "plant"]
+    environment:
+      <<: *hsv-env
+      HSV_PLANT_HOST: 0.0.0.0
+      HSV_PLANT_PORT: "4560"
+      HSV_PLANT_LOG: /runs/plant_log.csv
+    volumes:
+      - ./runs/compose:/runs
+    healthcheck:
+      test: ["CMD", "python", "-m", "hsv.healthcheck", "4560"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
+
+  fc:
+    <<: *hsv
+    command: ["hsv", "fc"]
+    environment:
+      <<: *hsv-env
+      HSV_PLANT_HOST: plant
+      HSV_PLANT_PORT: "4560"
+      HSV_GS_HOST: 0.0.0.0
+      HSV_GS_PORT: "5760"
+      HSV_ZENOH_MODE: peer
+      HSV_ZENOH_LISTEN: ""
+      HSV_ZENOH_CONNECT: tcp/zenoh:7447
+      HSV_FC_LOG: /runs/fc_log.csv
+    ports:
+      - "5760:5760"
+    volumes:
+      - ./runs/compose:/runs
+    depends_on:
+      plant:
+        condition: service_healthy
+      zenoh:
+        condition: service_started
+    healthcheck:
+      test: ["CMD", "python", "-m", "hsv.healthcheck", "5760"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
+
+  gs:
+    <<: *hsv
+    command: ["hsv", "gs", "bridge"]
+    environment:
+      <<: *hsv-env
+      HSV_GS_HOST: fc
+      HSV_GS_PORT: "5760"
+      HSV_VIEWER: connect
+      HSV_RERUN_URL: rerun+http://rerun:9876/proxy
+      HSV_RRD: /runs/recording.rrd
+      HSV_ZENOH_MODE: peer
+      HSV_ZENOH_LISTEN: ""
+      HSV_ZENOH_CONNECT: tcp/zenoh:7447
+    volumes:
+      - ./runs/compose:/runs
+    depends_on:
+      fc:
+        condition: service_healthy
+      rerun:
+        condition: service_healthy
+
+  operator:
+    <<: *hsv
+    command: ["hsv", "gs", "schedule"]
+    environment:
+      <<: *hsv-env
+      HSV_GS_HOST: fc
+      HSV_GS_PORT: "5760"
+    depends_on:
+      fc:
+        condition: service_healthy
