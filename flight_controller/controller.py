@@ -185,11 +185,19 @@ class SwitchedLPVController:
         x[0], x[1], x[2], x[3], x[5], x[7] = altitude_ft, velocity_ftps, alpha, alpha, eta1, eta2
         return x, (float(phi), float(de))
 
-    def reset(self, t_s: float, x: Sequence[float] | FloatArray) -> None:
-        """Start at time ``t_s`` in state ``x``: reference at the current (H, V), filter and integrator at zero."""
+    def reset(self, t_s: float, x: Sequence[float] | FloatArray, *,
+              reference: tuple[float, float] | None = None) -> None:
+        """Start at time ``t_s`` in state ``x``: filter and integrator at zero, mode from the partition.
+
+        The reference (prefilter state and target) starts at the current (H, V), or at
+        ``reference`` = (altitude_ft, velocity_ftps) when given (dispersed Monte Carlo starts).
+        """
         xa = self._checked(x)
         altitude_ft, velocity_ftps = float(xa[0]), float(xa[1])
-        self.prefilter.reset(altitude_ft, velocity_ftps)
+        if reference is None:
+            self.prefilter.reset(altitude_ft, velocity_ftps)
+        else:
+            self.prefilter.reset(float(reference[0]), float(reference[1]))
         self._x_e[:] = 0.0
         self._x_u[:] = 0.0
         self._trim_key = None
@@ -280,3 +288,87 @@ class SwitchedLPVController:
     def filter_state(self) -> FloatArray:
         """x_u = [f_phi, f_phi_dot, f_de, f_de_dot]."""
         return self._x_u.copy()
+
+
+class BatchSwitchedLPVController:
+    """:class:`SwitchedLPVController` over N trajectories sharing one reference (Monte Carlo runs).
+
+    Same law, filter, anti-windup and supervisor rule, vectorised with numpy; states are
+    state-major (9, N) as in :class:`plant_sim.model.BatchRK4`. Returns the commands (2, N).
+
+    Parameters
+    ----------
+    artifact : GainsArtifact
+    n : int
+        Number of trajectories.
+    config : ControllerConfig, optional
+    """
+
+    def __init__(self, artifact: GainsArtifact, n: int, config: ControllerConfig | None = None) -> None:
+        from flight_controller.supervisor import BatchSupervisor
+
+        self.artifact = artifact
+        self.n = n
+        self.config = config if config is not None else ControllerConfig()
+        self._scalar = SwitchedLPVController(artifact, self.config)  # reference, trim and filter data
+        self.supervisor = BatchSupervisor(artifact.partitions, self._scalar.rule, n)
+        g = artifact.gains_physical
+        self._k = g  # (modes, 6, 2, 15)
+        self._dom = np.array([[d.velocity_lo_ftps, d.velocity_hi_ftps, d.altitude_lo_ft, d.altitude_hi_ft]
+                              for d in artifact.domains])
+        self._x_e = np.zeros((2, n))
+        self._x_u = np.zeros((4, n))
+        lim = artifact.input_limits
+        self._lo = np.array([[lim.phi_min], [lim.delta_e_min_rad]])
+        self._hi = np.array([[lim.phi_max], [lim.delta_e_max_rad]])
+
+    def reset(self, t_s: float, x: FloatArray, reference_altitude_ft: float, reference_velocity_ftps: float) -> None:
+        """Start all trajectories (states (9, N)) with the reference at the given point."""
+        if not np.all(np.isfinite(x)):
+            raise NonFiniteStateError("batch state holds non-finite values")
+        self._scalar.prefilter.reset(reference_altitude_ft, reference_velocity_ftps)
+        self._x_e[:] = 0.0
+        self._x_u[:] = 0.0
+        self.supervisor.reset(t_s, x[1], x[0])
+
+    def set_reference(self, altitude_ft: float, velocity_ftps: float, *, rate_limited: bool = False) -> str | None:
+        """Command a new shared reference (as :meth:`SwitchedLPVController.set_reference`)."""
+        return self._scalar.set_reference(altitude_ft, velocity_ftps, rate_limited=rate_limited)
+
+    def weights(self, mode: NDArray[np.int64], velocity_ftps: FloatArray, altitude_ft: FloatArray) -> FloatArray:
+        """lambda_k per trajectory, shape (N, 6), with (V, H) clipped to each active domain."""
+        d = self._dom[mode]
+        t = np.clip((velocity_ftps - d[:, 0]) / (d[:, 1] - d[:, 0]), 0.0, 1.0)
+        s = np.clip((altitude_ft - d[:, 2]) / (d[:, 3] - d[:, 2]), 0.0, 1.0)
+        u, r = 1.0 - t, 1.0 - s
+        b0, b1, b2 = u * u, 2.0 * t * u, t * t
+        return np.stack([b0 * r, b0 * s, b1 * r, b1 * s, b2 * r, b2 * s], axis=1)
+
+    def step(self, t_s: float, x: FloatArray) -> FloatArray:
+        """One control period for every trajectory; returns the saturated commands (2, N)."""
+        if not np.all(np.isfinite(x)):
+            raise NonFiniteStateError("batch state holds non-finite values")
+        sc = self._scalar
+        h_r, v_r = sc.prefilter.value
+        x_eq, u_eq = sc.equilibrium(v_r, h_r)
+        mode, _ = self.supervisor.step(t_s, x[1], x[0])
+        lam = self.weights(mode, x[1], x[0])
+        k = np.einsum("nv,nvij->nij", lam, self._k[mode])          # (N, 2, 15)
+        x_cl = np.concatenate([x - x_eq[:, None], self._x_e, self._x_u], axis=0)  # (15, N)
+        v = np.einsum("nij,jn->in", k, x_cl)                          # (2, N)
+        f_avg = sc._c_avg @ self._x_u + sc._d_avg @ v
+        u = np.array(u_eq)[:, None] + f_avg
+        sat_hi = u > self._hi
+        sat_lo = u < self._lo
+        h = self.config.control_period_s
+        dxe = np.stack([x[0] - h_r, x[1] - v_r]) * h
+        if self.config.anti_windup and bool(np.any(sat_hi | sat_lo)):
+            dv = np.einsum("nij,jn->in", k[:, :, IDX_XE:IDX_XU], dxe)
+            frozen = np.any((sat_hi & (dv > 0.0)) | (sat_lo & (dv < 0.0)), axis=0)
+            self._x_e += np.where(frozen[None, :], 0.0, dxe)
+        else:
+            self._x_e += dxe
+        self._x_u = sc._a_d @ self._x_u + sc._b_d @ v
+        sc.prefilter.advance()
+        out: FloatArray = np.clip(u, self._lo, self._hi)
+        return out

@@ -28,6 +28,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
+from numpy.typing import NDArray
+
 from flight_controller.switching import TIME_TOL_S, DwellParameters
 from interfaces.partitions import PartitionSet
 
@@ -193,3 +196,84 @@ class Supervisor:
         self._entered_s = t_s
         self._first_interval = False
         self._switches += 1
+
+
+
+class BatchSupervisor:
+    """:class:`Supervisor` vectorised over N trajectories (Monte Carlo runs): same rule, same decisions.
+
+    Parameters
+    ----------
+    partitions : PartitionSet
+        The modes.
+    rule : SwitchingRule
+        The switching class.
+    n : int
+        Number of trajectories.
+    """
+
+    def __init__(self, partitions: PartitionSet, rule: SwitchingRule, n: int) -> None:
+        self.partitions = partitions
+        self.rule = rule
+        self.n = n
+        parts = partitions.partitions
+        self._dom = np.array([[p.domain.velocity_lo_ftps, p.domain.velocity_hi_ftps,
+                               p.domain.altitude_lo_ft, p.domain.altitude_hi_ft] for p in parts])
+        self._core = np.array([[p.core.velocity_lo_ftps, p.core.velocity_hi_ftps,
+                                p.core.altitude_lo_ft, p.core.altitude_hi_ft] for p in parts])
+        kinds_with_dwell = ("pdt", "mpdt")
+        self._tau = np.array([rule.dwell_for(i) if rule.kind in kinds_with_dwell else 0.0 for i in range(len(parts))])
+        self.mode: NDArray[np.int64] = np.zeros(n, dtype=np.int64)
+        self.entered_s: NDArray[np.float64] = np.zeros(n)
+        self.first: NDArray[np.bool_] = np.ones(n, dtype=bool)
+        self.run_count: NDArray[np.int64] = np.zeros(n, dtype=np.int64)
+        self.run_len_s: NDArray[np.float64] = np.zeros(n)
+        self.switches: NDArray[np.int64] = np.zeros(n, dtype=np.int64)
+
+    def _core_mode(self, v: NDArray[np.float64], h: NDArray[np.float64]) -> NDArray[np.int64]:
+        """First partition whose core holds (V, H), else the nearest core (as :class:`Supervisor`)."""
+        c = self._core
+        dv = np.maximum(np.maximum(c[None, :, 0] - v[:, None], 0.0), v[:, None] - c[None, :, 1])
+        dh = np.maximum(np.maximum(c[None, :, 2] - h[:, None], 0.0), h[:, None] - c[None, :, 3])
+        dist = dv / (c[None, :, 1] - c[None, :, 0]) + dh / (c[None, :, 3] - c[None, :, 2])
+        out: NDArray[np.int64] = np.argmin(dist, axis=1).astype(np.int64)
+        return out
+
+    def reset(self, t_s: float, velocity_ftps: NDArray[np.float64], altitude_ft: NDArray[np.float64]) -> None:
+        """Start every trajectory at ``t_s`` in the mode of its partition."""
+        self.mode = self._core_mode(velocity_ftps, altitude_ft)
+        self.entered_s[:] = t_s
+        self.first[:] = True
+        self.run_count[:] = 0
+        self.run_len_s[:] = 0.0
+        self.switches[:] = 0
+
+    def step(self, t_s: float, velocity_ftps: NDArray[np.float64], altitude_ft: NDArray[np.float64],
+             ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+        """Propose, gate and switch every trajectory; return (mode (N,), waiting (N,))."""
+        v, h = velocity_ftps, altitude_ft
+        d = self._dom[self.mode]
+        inside = (d[:, 0] <= v) & (v <= d[:, 1]) & (d[:, 2] <= h) & (h <= d[:, 3])
+        if bool(np.all(inside)):
+            return self.mode, np.zeros(self.n, dtype=bool)
+        proposed = np.where(inside, self.mode, self._core_mode(v, h))
+        want = proposed != self.mode
+        kind = self.rule.kind
+        if kind == "arbitrary":
+            allowed = want
+        elif kind == "none":
+            allowed = np.zeros(self.n, dtype=bool)
+        else:
+            held = t_s - self.entered_s
+            p = self.rule.params
+            tau_done = (self.first & p.initial_dwell_satisfied) | (held >= self._tau[self.mode] + TIME_TOL_S)
+            budget = (self.run_count + 1 <= p.q_max) & (self.run_len_s + held <= p.period_s - TIME_TOL_S)
+            allowed = want & (tau_done | budget)
+            joins = allowed & ~tau_done
+            self.run_count = np.where(allowed, np.where(joins, self.run_count + 1, 0), self.run_count)
+            self.run_len_s = np.where(allowed, np.where(joins, self.run_len_s + held, 0.0), self.run_len_s)
+        self.mode = np.where(allowed, proposed, self.mode)
+        self.entered_s = np.where(allowed, t_s, self.entered_s)
+        self.first = self.first & ~allowed
+        self.switches = self.switches + allowed
+        return self.mode, want & ~allowed

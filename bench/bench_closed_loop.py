@@ -1,0 +1,292 @@
+"""Benchmark of the closed loop (plant, law and supervisor) in one process (offline-simulation issue).
+
+Run as ``.venv/bin/python bench/bench_closed_loop.py [--artifact PATH] [--n-batch N]``; prints one
+JSON object.
+
+* **One trajectory**: the loop of ``hsv sim`` (:class:`plant_sim.stepper.PlantStepper` with the
+  scalar RK4, :class:`flight_controller.controller.SwitchedLPVController` every 10th plant step,
+  the paper's disturbances) on the first seconds of the ``paper`` scenario, in plant steps per
+  second. Baseline in the same run: a straightforward loop -- numpy RK4 on one (9,) state with
+  :func:`plant_sim.model.derivatives_batch`, and the law written directly from the artifact's
+  accessors (``GainsArtifact.gain_at``, ``trim_at``) with ``scipy.linalg.expm`` for the filter.
+* **Batched Monte Carlo**: N dispersed initial conditions (V +- 40 ft/s, H +- 200 ft, alpha
+  +- 0.1 deg, Q +- 0.1 deg/s around the trim; the reference stays at the nominal trim) flown together with
+  :class:`plant_sim.model.BatchRK4` and
+  :class:`flight_controller.controller.BatchSwitchedLPVController`, in trajectory-steps per second.
+  Baseline: the one-trajectory loop above run for each trajectory in turn.
+
+Targets: >= 50,000 plant steps/s for one trajectory; >= 2,000,000 trajectory-steps/s batched.
+One CPU, one BLAS thread; best of several repeats (the machine is shared).
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from flight_controller.controller import BatchSwitchedLPVController, SwitchedLPVController  # noqa: E402
+from hsv.scenario import initial_state, load_scenario  # noqa: E402
+from interfaces.artifact import GainsArtifact, load_artifact  # noqa: E402
+from plant_sim.model import BatchRK4, derivatives_batch  # noqa: E402
+from plant_sim.params import VehicleParams, default_vehicle  # noqa: E402
+from plant_sim.stepper import PlantStepper, paper_disturbance  # noqa: E402
+
+TARGET_SINGLE_PLANT_STEPS_PER_S = 50_000.0
+TARGET_BATCH_TRAJ_STEPS_PER_S = 2_000_000.0
+DT_S = 1e-3
+PERIOD_S = 1e-2
+RATIO = 10
+
+
+def pin_one_cpu() -> int | None:
+    """Pin to one CPU (the last allowed); return it or None."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    cpu = max(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cpu})
+    return cpu
+
+
+def fast_single(params: VehicleParams, art: GainsArtifact, x0: list[float],
+                horizon_s: float) -> tuple[float, list[float]]:
+    """The ``hsv sim`` loop; returns (wall seconds, final state)."""
+    sc = load_scenario("paper")
+    stepper = PlantStepper(params, dt_s=DT_S, x0=x0, disturbance=paper_disturbance)
+    ctrl = SwitchedLPVController(art)
+    ctrl.reset(0.0, x0)
+    refs = list(sc.references)
+    ri = 0
+    x = x0
+    n = round(horizon_s / PERIOD_S)
+    t0 = time.perf_counter()
+    for k in range(n):
+        t = k * PERIOD_S
+        while ri < len(refs) and refs[ri].t_s <= t + 1e-9:
+            ctrl.set_reference(refs[ri].altitude_ft, refs[ri].velocity_ftps)
+            ri += 1
+        o = ctrl.step(t, x)
+        x = stepper.advance(o.phi, o.delta_e_rad, RATIO)
+    return time.perf_counter() - t0, x
+
+
+def naive_single(params: VehicleParams, art: GainsArtifact, x0: list[float],
+                 horizon_s: float) -> tuple[float, list[float]]:
+    """Straightforward loop: numpy RK4 on (9,), law from the artifact accessors, scipy expm filter."""
+    from scipy.linalg import expm
+
+    sc = load_scenario("paper")
+    f = art.actuator_filter
+    m = np.zeros((6, 6))
+    m[:4, :4], m[:4, 4:] = f.a_u, f.b_u
+    e = expm(m * PERIOD_S)
+    a_d, b_d = e[:4, :4], e[:4, 4:]
+    x = np.array(x0, dtype=float)
+    x_e = np.zeros(2)
+    x_u = np.zeros(4)
+    ref_h, ref_v = x[0], x[1]
+    target_h, target_v = ref_h, ref_v
+    rate_v, rate_h = 10.0, 40.0
+    lim = art.input_limits
+    refs = list(sc.references)
+    ri = 0
+    mode = art.partitions.mode_of(x[1], x[0]) or 0
+    n = round(horizon_s / PERIOD_S)
+
+    def rhs(xx: np.ndarray, uu: np.ndarray, w: np.ndarray) -> np.ndarray:
+        return derivatives_batch(params, xx[:, None], uu[:, None], w[:, None])[:, 0]
+
+    t0 = time.perf_counter()
+    for k in range(n):
+        t = k * PERIOD_S
+        while ri < len(refs) and refs[ri].t_s <= t + 1e-9:
+            target_h, target_v = refs[ri].altitude_ft, refs[ri].velocity_ftps
+            ri += 1
+        if not art.partitions.partitions[mode].domain.contains(x[1], x[0]):
+            mode = art.partitions.mode_of(x[1], x[0]) or mode
+        x_eq, u_eq = art.trim_at(ref_v, ref_h)
+        k_rho = art.gain_at(mode, x[1], x[0])
+        x_cl = np.concatenate([x - x_eq, x_e, x_u])
+        v = k_rho @ x_cl
+        u = np.clip(u_eq + f.c_u @ x_u, [lim.phi_min, lim.delta_e_min_rad], [lim.phi_max, lim.delta_e_max_rad])
+        x_e = x_e + PERIOD_S * np.array([x[0] - ref_h, x[1] - ref_v])
+        x_u = a_d @ x_u + b_d @ v
+        ref_v += float(np.clip(target_v - ref_v, -rate_v * PERIOD_S, rate_v * PERIOD_S))
+        ref_h += float(np.clip(target_h - ref_h, -rate_h * PERIOD_S, rate_h * PERIOD_S))
+        for i in range(RATIO):
+            w = np.array(paper_disturbance((k * RATIO + i) * DT_S))
+            k1 = rhs(x, u, w)
+            k2 = rhs(x + 0.5 * DT_S * k1, u, w)
+            k3 = rhs(x + 0.5 * DT_S * k2, u, w)
+            k4 = rhs(x + DT_S * k3, u, w)
+            x = x + DT_S / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return time.perf_counter() - t0, x.tolist()
+
+
+def dispersed(x0: list[float], n: int, seed: int = 7) -> np.ndarray:
+    """N initial states scattered around the trim (state-major, (9, N))."""
+    rng = np.random.default_rng(seed)
+    x = np.repeat(np.array(x0)[:, None], n, axis=1)
+    x[0] += rng.uniform(-200.0, 200.0, n)
+    x[1] += rng.uniform(-40.0, 40.0, n)
+    x[2] += np.radians(rng.uniform(-0.1, 0.1, n))
+    x[4] += np.radians(rng.uniform(-0.1, 0.1, n))
+    return x
+
+
+def batch_run(params: VehicleParams, art: GainsArtifact, x0: np.ndarray, horizon_s: float) -> tuple[float, np.ndarray]:
+    """N trajectories with BatchRK4 and the batched law; returns (wall seconds, final states (9, N))."""
+    sc = load_scenario("paper")
+    n = x0.shape[1]
+    ctrl = BatchSwitchedLPVController(art, n)
+    ctrl.reset(0.0, x0, sc.initial_altitude_ft, sc.initial_velocity_ftps)
+    rk = BatchRK4(params)
+    refs = list(sc.references)
+    ri = 0
+    x = x0.copy()
+    w = np.zeros((2, n))
+    steps = round(horizon_s / PERIOD_S)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        t = k * PERIOD_S
+        while ri < len(refs) and refs[ri].t_s <= t + 1e-9:
+            ctrl.set_reference(refs[ri].altitude_ft, refs[ri].velocity_ftps)
+            ri += 1
+        u = ctrl.step(t, x)
+        for i in range(RATIO):
+            w[0], w[1] = paper_disturbance((k * RATIO + i) * DT_S)
+            x = rk.step(x, u, DT_S, w)
+    return time.perf_counter() - t0, x
+
+
+def sequential_run(params: VehicleParams, art: GainsArtifact, x0: np.ndarray, horizon_s: float) -> float:
+    """Baseline for the batch: the one-trajectory loop for each column in turn (wall seconds)."""
+    sc = load_scenario("paper")
+    t0 = time.perf_counter()
+    for j in range(x0.shape[1]):
+        xs = x0[:, j].tolist()
+        stepper = PlantStepper(params, dt_s=DT_S, x0=xs, disturbance=paper_disturbance)
+        ctrl = SwitchedLPVController(art)
+        ctrl.reset(0.0, xs, reference=(sc.initial_altitude_ft, sc.initial_velocity_ftps))
+        refs = list(sc.references)
+        ri = 0
+        x = xs
+        for k in range(round(horizon_s / PERIOD_S)):
+            t = k * PERIOD_S
+            while ri < len(refs) and refs[ri].t_s <= t + 1e-9:
+                ctrl.set_reference(refs[ri].altitude_ft, refs[ri].velocity_ftps)
+                ri += 1
+            o = ctrl.step(t, x)
+            x = stepper.advance(o.phi, o.delta_e_rad, RATIO)
+    return time.perf_counter() - t0
+
+
+def best(fn, repeats: int) -> float:  # type: ignore[no-untyped-def]
+    """Smallest wall time over ``repeats`` calls of ``fn`` (returns a (wall, ...) tuple or a wall time)."""
+    times = []
+    for _ in range(repeats):
+        r = fn()
+        times.append(r[0] if isinstance(r, tuple) else r)
+    return min(times)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--artifact", default="artifacts/gains-pdt.json", help="gains artifact to fly")
+    ap.add_argument("--n-batch", type=int, default=1000, help="Monte Carlo trajectories (>= 100)")
+    ap.add_argument("--horizon", type=float, default=10.0, help="simulated seconds per measurement")
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    cpu = pin_one_cpu()
+    params = default_vehicle()
+    art = load_artifact(args.artifact, expected_vehicle_sha256=params.sha256())
+    x0 = initial_state(load_scenario("paper"), params)
+    horizon = args.horizon
+    plant_steps = round(horizon / DT_S)
+
+    fast_s = best(lambda: fast_single(params, art, x0, horizon), args.repeats)
+    naive_h = min(horizon, 2.0)
+    naive_s = best(lambda: naive_single(params, art, x0, naive_h), 1)
+    _, xf_fast = fast_single(params, art, x0, naive_h)
+    _, xf_naive = naive_single(params, art, x0, naive_h)
+
+    xb = dispersed(x0, args.n_batch)
+    batch_s = best(lambda: batch_run(params, art, xb, horizon), args.repeats)
+    _, xb_final = batch_run(params, art, xb, horizon)
+    n_seq = min(10, args.n_batch)
+    seq_h = min(horizon, 2.0)
+    seq_s = sequential_run(params, art, xb[:, :n_seq], seq_h)
+    # agreement: the batched loop against the scalar loop on the first trajectory (same law, same steps)
+    _, xb_short = batch_run(params, art, xb[:, :1].copy(), 1.0)
+    st = PlantStepper(params, dt_s=DT_S, x0=xb[:, 0].tolist(), disturbance=paper_disturbance)
+    ctrl = SwitchedLPVController(art)
+    sc = load_scenario("paper")
+    ctrl.reset(0.0, xb[:, 0].tolist(), reference=(sc.initial_altitude_ft, sc.initial_velocity_ftps))
+    xs = xb[:, 0].tolist()
+    ri = 0
+    for k in range(100):
+        t = k * PERIOD_S
+        while ri < len(sc.references) and sc.references[ri].t_s <= t + 1e-9:
+            ctrl.set_reference(sc.references[ri].altitude_ft, sc.references[ri].velocity_ftps)
+            ri += 1
+        o = ctrl.step(t, xs)
+        xs = st.advance(o.phi, o.delta_e_rad, RATIO)
+    agree = float(np.max(np.abs(np.array(xs) - xb_short[:, 0]) / np.maximum(1.0, np.abs(xb_short[:, 0]))))
+
+    single = plant_steps / fast_s
+    single_naive = round(naive_h / DT_S) / naive_s
+    batch = plant_steps * args.n_batch / batch_s
+    seq = round(seq_h / DT_S) * n_seq / seq_s
+    out = {
+        "benchmark": "closed_loop",
+        "artifact": args.artifact,
+        "method": art.method,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "cpu_pinned": cpu,
+        "plant_dt_s": DT_S,
+        "control_period_s": PERIOD_S,
+        "single": {
+            "horizon_s": horizon,
+            "plant_steps_per_s": single,
+            "baseline_plant_steps_per_s": single_naive,
+            "speedup": single / single_naive,
+            "target_plant_steps_per_s": TARGET_SINGLE_PLANT_STEPS_PER_S,
+            "meets_target": single >= TARGET_SINGLE_PLANT_STEPS_PER_S,
+            "final_state_rel_diff_vs_baseline": float(np.max(np.abs(np.array(xf_fast) - np.array(xf_naive))
+                                                             / np.maximum(1.0, np.abs(np.array(xf_naive))))),
+            "baseline": "numpy RK4 on one (9,) state + law from GainsArtifact.gain_at/trim_at, scipy expm filter",
+        },
+        "batch": {
+            "n_trajectories": args.n_batch,
+            "horizon_s": horizon,
+            "trajectory_steps_per_s": batch,
+            "baseline_trajectory_steps_per_s": seq,
+            "speedup": batch / seq,
+            "target_trajectory_steps_per_s": TARGET_BATCH_TRAJ_STEPS_PER_S,
+            "meets_target": batch >= TARGET_BATCH_TRAJ_STEPS_PER_S,
+            "all_finite": bool(np.all(np.isfinite(xb_final))),
+            "final_velocity_spread_ftps": [float(np.min(xb_final[1])), float(np.max(xb_final[1]))],
+            "batch_vs_scalar_rel_diff_1s": agree,
+            "baseline": f"the one-trajectory loop run for {n_seq} trajectories in turn over {seq_h:g} s",
+        },
+    }
+    print(json.dumps(out, indent=1))
+    return 0 if math.isfinite(batch) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
