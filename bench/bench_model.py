@@ -12,6 +12,9 @@ baselines in the same run:
 * ``scipy.integrate.solve_ivp`` (RK45 and DOP853) on the same trajectories and horizon
   (for the batch: one ODE of 9 x 1,000 states), counted as trajectory-steps of 1 ms per second.
 
+The batched RK4 of real batches is numba-compiled; the numpy kernel (used for complex
+batches) is reported beside it, and so is the first step's time (numba load, compile or cache).
+
 Setup: trim at (9000 ft/s, 87500 ft); input = trim + (0.01 in phi, 0.5 deg elevator), small
 disturbances; horizon 1 s at dt = 1 ms (the open-loop unstable vehicle stays near the trim);
 the batch scatters the initial states around the trim. Pinned to one CPU, one BLAS thread.
@@ -191,11 +194,23 @@ def bench_batch(p: VehicleParams, x0: NDArray[np.float64], u: NDArray[np.float64
             x = stepper.step(x, u, DT_S, w)
         return x
 
+    t0 = time.perf_counter()
+    stepper.step(x0, u, DT_S, w)
+    first_step_s = time.perf_counter() - t0
     final = trajectory()
+
+    def numpy_kernel_trajectory() -> None:
+        # the numpy RK4 that complex batches use (BatchRK4's private path), for comparison
+        x = x0
+        for _ in range(n_steps):
+            x = stepper._step_numpy(x, u, DT_S, w, np.dtype(np.float64))
+
     out: dict[str, object] = {
         "n_trajectories": n,
         "trajectory_evals_per_s": rate(n_evals * n, best_time(evals)),
         "trajectory_steps_per_s": rate(n_steps * n, best_time(trajectory)),
+        "numpy_kernel_trajectory_steps_per_s": rate(n_steps * n, best_time(numpy_kernel_trajectory, 3)),
+        "first_step_s_including_numba_load": first_step_s,
         "final_state_finite": bool(np.all(np.isfinite(final))),
     }
     # per-step baseline: the naive numpy RK4 looped over trajectories (a subset, rates per trajectory-step)
