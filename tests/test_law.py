@@ -224,3 +224,30 @@ def test_prefilter_rate_and_second_order() -> None:
         _, r = slow.advance()
     t = 10.0
     assert r == pytest.approx(1.0 - (1.0 + 0.2 * t) * math.exp(-0.2 * t), rel=1e-9)
+
+
+def test_batch_controller_equals_scalar_controllers(partitions: PartitionSet) -> None:
+    from flight_controller.controller import BatchSwitchedLPVController
+
+    art = synthetic_artifact(partitions, seed=5, gain_scale=3e-3)
+    rng = np.random.default_rng(11)
+    n = 4
+    base = np.array([87000.0, 8700.0, 0.02, 0.02, 0.0, 0.01, 0.0, 0.002, 0.0])
+    xs = base[:, None] + rng.normal(size=(9, n)) * np.array([300.0, 60.0, 1e-3, 1e-3, 1e-3, 1e-3, 0, 1e-3, 0])[:, None]
+    batch = BatchSwitchedLPVController(art, n)
+    batch.reset(0.0, xs, 87000.0, 8700.0)
+    scalars = [SwitchedLPVController(art) for _ in range(n)]
+    for j, c in enumerate(scalars):
+        c.reset(0.0, xs[:, j], reference=(87000.0, 8700.0))
+    for k in range(300):
+        if k == 5:
+            assert batch.set_reference(87500.0, 8900.0) is None
+            for c in scalars:
+                c.set_reference(87500.0, 8900.0)
+        t = k * 0.01
+        x_k = xs + rng.normal(size=(9, n)) * np.array([1.0, 5.0, 1e-4, 1e-4, 1e-4, 0, 0, 0, 0])[:, None]
+        u = batch.step(t, x_k)
+        for j, c in enumerate(scalars):
+            o = c.step(t, x_k[:, j])
+            np.testing.assert_allclose(u[:, j], [o.phi, o.delta_e_rad], rtol=1e-12, atol=1e-14)
+        xs = xs + np.array([0.0, 1.0, 0, 0, 0, 0, 0, 0, 0])[:, None]  # drift across the low/mid boundary

@@ -134,3 +134,30 @@ def test_supervisor_output_always_admissible(vs: list[float], dt: float, taus: l
     for v, m, w in zip(vs, modes, waits, strict=True):
         if w:
             assert not partitions.partitions[m].domain.contains(v, H)
+
+
+@settings(max_examples=40, deadline=None)
+@given(walks=st.lists(scheduling_trajectories(), min_size=2, max_size=5), q=st.integers(0, 3),
+       kind=st.sampled_from(["pdt", "mpdt", "arbitrary", "none"]), period=st.floats(0.5, 20.0))
+def test_batch_supervisor_decides_as_the_scalar_one(walks: list[list[float]], q: int, kind: str, period: float,
+                                                    partitions: PartitionSet) -> None:
+    import numpy as np
+
+    from flight_controller.supervisor import BatchSupervisor
+
+    n_steps = min(len(w) for w in walks)
+    vs = np.array([w[:n_steps] for w in walks])  # (N, steps)
+    rule = SwitchingRule(kind, DwellParameters((3.0, 2.0, 1.0), period, q))  # type: ignore[arg-type]
+    batch = BatchSupervisor(partitions, rule, len(walks))
+    hs = np.full(len(walks), H)
+    batch.reset(0.0, vs[:, 0], hs)
+    scalars = [Supervisor(partitions, rule) for _ in walks]
+    for s, w in zip(scalars, walks, strict=True):
+        s.reset(0.0, w[0], H)
+    for k in range(n_steps):
+        t = k * 0.1
+        modes, waiting = batch.step(t, vs[:, k], hs)
+        for j, s in enumerate(scalars):
+            d = s.step(t, float(vs[j, k]), H)
+            assert (d.mode, d.waiting) == (int(modes[j]), bool(waiting[j]))
+    assert [s.switches for s in scalars] == batch.switches.tolist()
