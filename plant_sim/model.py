@@ -169,6 +169,12 @@ class ScalarModel:
         return x
 
 
+def _columns(a: NDArray[np.generic]) -> NDArray[np.generic]:
+    """An input or disturbance array as rows over the batch: (2,) becomes (2, 1)."""
+    a = np.asarray(a)
+    return a[:, None] if a.ndim == 1 else a
+
+
 _SQRT_COS_LIMIT_RAD = 1.5
 """Below this |angle| the compiled batch takes cos as sqrt(1 - sin^2) (exact to round-off up to pi/2)."""
 
@@ -244,13 +250,13 @@ class _BatchKernel:
         self.w: NDArray[np.inexact] | None = None
 
     def set_inputs(self, u: NDArray[np.generic], w: NDArray[np.generic] | None) -> None:
-        """Hold inputs ``u`` (2, N) and disturbances ``w`` (2, N) or None for the next evaluations."""
+        """Hold inputs ``u`` and disturbances ``w`` (2, N), (2, 1) or (2,); w None = none."""
         self.phi[...] = u[0]
         el = self.elevator
         el[1] = u[1]
         np.multiply(el[1], el[1], out=el[2])
         np.matmul(self.offsets, el, out=self.basis[8:12])
-        self.w = None if w is None else np.broadcast_to(w, (2, self.phi.shape[0]))
+        self.w = None if w is None else np.broadcast_to(_columns(w), (2, self.phi.shape[0]))
 
     def evaluate(self, x: NDArray[np.generic], out: NDArray[np.inexact]) -> None:
         """Write f(x, u, w) into ``out`` (9, N) for the inputs of the last :meth:`set_inputs`."""
@@ -485,7 +491,8 @@ class BatchRK4:
         """
         if not dt_s > 0.0:
             raise ValueError(f"step must be positive, got {dt_s}")
-        x, u = np.asarray(x), np.asarray(u)
+        x, u = np.asarray(x), _columns(u)
+        w = None if w is None else _columns(w)
         dtype = np.result_type(x, u, float) if w is None else np.result_type(x, u, w, float)
         n = x.shape[1]
         if dtype == np.float64:

@@ -191,6 +191,11 @@ def test_scalar_and_batched_rk4_steps_agree_to_roundoff(
     np.testing.assert_array_equal(stepper.integrate(x, u, 1e-3, 3),
                                   stepper.step(stepper.step(stepper.step(x, u, 1e-3), u, 1e-3), u, 1e-3))
     np.testing.assert_array_equal(x, x_copy)
+    # one input held for the whole batch may be given as (2,); disturbances likewise
+    u_same, w_same = np.repeat(u[:, :1], x.shape[1], axis=1), np.repeat(w[:, :1], x.shape[1], axis=1)
+    np.testing.assert_array_equal(stepper.step(x, u[:, 0], 1e-3, w[:, 0]), stepper.step(x, u_same, 1e-3, w_same))
+    np.testing.assert_array_equal(derivatives_batch(vehicle, x, u[:, 0], w[:, 0]),
+                                  derivatives_batch(vehicle, x, u_same, w_same))
     # the workspace is per batch size: a different N in between does not disturb the result
     np.testing.assert_array_equal(stepper.step(x[:, :5], u[:, :5], 1e-3), stepper.step(x, u, 1e-3)[:, :5])
 
