@@ -491,24 +491,25 @@ class BatchRK4:
         """
         if not dt_s > 0.0:
             raise ValueError(f"step must be positive, got {dt_s}")
-        x, u = np.asarray(x), _columns(u)
-        w = None if w is None else _columns(w)
-        dtype = np.result_type(x, u, float) if w is None else np.result_type(x, u, w, float)
+        x = np.asarray(x)
+        u_cols = _columns(u)
+        w_cols = None if w is None else _columns(w)
+        dtype = np.result_type(x, u_cols, float) if w_cols is None else np.result_type(x, u_cols, w_cols, float)
         n = x.shape[1]
         if dtype == np.float64:
             out = np.empty((9, n))
-            if w is None:
+            if w_cols is None:
                 w_held = self._no_disturbance.get(n)
                 if w_held is None:
                     w_held = self._no_disturbance[n] = np.zeros((2, n))
             else:
-                w_held = np.ascontiguousarray(np.broadcast_to(w, (2, n)), dtype=np.float64)
+                w_held = np.ascontiguousarray(np.broadcast_to(w_cols, (2, n)), dtype=np.float64)
             _compiled_rk4_columns()(
                 self._constants, np.ascontiguousarray(x, dtype=np.float64),
-                np.ascontiguousarray(np.broadcast_to(u, (2, n)), dtype=np.float64), w_held, float(dt_s), out,
+                np.ascontiguousarray(np.broadcast_to(u_cols, (2, n)), dtype=np.float64), w_held, float(dt_s), out,
             )
             return out
-        return self._step_numpy(x, u, dt_s, w, dtype)
+        return self._step_numpy(x, u_cols, dt_s, w_cols, dtype)
 
     def _step_numpy(
         self, x: NDArray[np.generic], u: NDArray[np.generic], dt_s: float, w: NDArray[np.generic] | None,
