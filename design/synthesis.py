@@ -1,0 +1,426 @@
+"""Certified switched-LPV gains under PDT / MPDT switching, and the paper's baselines.
+
+Entry point :func:`synthesize` (keyword-only). The design, for every method:
+
+1. Augment every vertex of every partition polytope (:mod:`design.augment`); for
+   ``"lpv"`` one polytope covers the whole envelope.
+2. Change state coordinates for the solver, x_phys = T x_solver with T diagonal
+   (:data:`STATE_SCALE`), keeping d and z in physical units so that gamma0 keeps its
+   meaning. The gain bound K X K^T <= kappa I is invariant under the change; the bound
+   X >= x_min I is stated in solver coordinates.
+3. Exploit the cascade structure of the default model (``structured=True``): the
+   flexible states are driven by the rigid body but feed nothing back and are not in z,
+   so the LMIs are solved on the 11 rigid/integrator/filter states with K = 0 on the
+   flexible states, and the certificate is lifted to all 15 states with
+   X = blockdiag(X_r, c P_f) (P_f from a 4 x 4 LMI, c grown until the full 15-state check
+   passes). The flexible modes then stay exactly where they are in open loop. When the
+   model has any coupling from the flexible states into the rest, the full 15-state
+   problem is solved instead.
+4. Two-step design (MODEL.md section 4): minimise g = gamma0^2 with the gain bounded by
+   ``kappa_cap`` (minimising gamma0 alone has no minimiser: its infimum, about 1, needs
+   unbounded gains); then fix gamma0 = ``gamma0_factor`` x that optimum and minimise kappa.
+5. Check the certificate with numpy (:mod:`design.certificate`); refuse it on failure.
+6. Dwell times and gamma (:mod:`design.dwell`), the trim table, and the artifact.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+from numpy.typing import NDArray
+
+from design.augment import AugmentedPolytope, FilterMatrices, actuator_filter, augment_polytope
+from design.certificate import CertificateReport, check_certificate
+from design.dwell import default_dwell_times, dwell_time_bounds, gamma_bound
+from design.lmi import GainBound, LMIData, LMISolution, PoleRegion, SolverOptions, solve_lmi
+from design.lpv import LPVModel, fit_lpv
+from design.polytope import build_polytope, build_polytopes
+from interfaces.artifact import (
+    METHODS,
+    N_CL_STATES,
+    TRIM_OUTPUTS,
+    ActuatorFilter,
+    Certificate,
+    Diagnostics,
+    GainsArtifact,
+    InputLimits,
+    SolverInfo,
+    TrimTable,
+)
+from interfaces.partitions import Partition, PartitionSet
+from interfaces.weights import PolytopeDomain
+from plant_sim.params import VehicleParams
+
+Progress = Callable[[str], None]
+
+STATE_SCALE: tuple[float, ...] = (
+    1.0, 1.0,                      # H ft, V ft/s: z is measured in these units
+    1e-4, 1e-4, 1e-4,              # alpha rad, theta rad, Q rad/s
+    1e-4, 1e-3, 1e-4, 1e-3,        # eta1, eta1_dot, eta2, eta2_dot
+    1.0, 1.0,                      # integrals of the H and V errors (ft s, ft)
+    1e-3, 1e-2, 5e-4, 5e-3,        # f_phi, f_phi_dot, f_de rad, f_de_dot rad/s
+)
+"""Solver unit of each closed-loop state, in physical units: the state change that a 1 ft
+(1 ft/s) tracking excursion typically produces (MODEL.md: the raw model spans ten
+orders of magnitude)."""
+
+RIGID = (0, 1, 2, 3, 4, 9, 10, 11, 12, 13, 14)
+"""x_cl indices of the rigid body, the integrators and the filter."""
+FLEX = (5, 6, 7, 8)
+"""x_cl indices of the flexible states."""
+
+
+class SynthesisError(RuntimeError):
+    """The design could not be certified (infeasible, or the certificate check failed)."""
+
+
+@dataclass(frozen=True)
+class DesignSettings:
+    """Everything that defines one design (defaults: the paper's parameters, our choices).
+
+    Attributes
+    ----------
+    method : {"pdt", "mpdt", "arbitrary", "lpv"}
+    alpha, mu : tuple of float
+        Per mode (PDT: equal values). Arbitrary and LPV use mu = 1 (one X).
+    q_max : int
+        Q_max of Lemma 1.
+    dwell_time_s : tuple of float or None
+        Dwell times at which gamma = beta gamma0 is evaluated; default twice the bounds.
+    gamma0_factor : float
+        Step 2 fixes gamma0 = gamma0_factor x the step-1 optimum.
+    kappa_cap : float
+        Gain bound K X K^T <= kappa_cap I during step 1 (solver coordinates).
+    x_min : float
+        X_i >= x_min I (solver coordinates).
+    pole_region : PoleRegion
+        Closed-loop pole region at every vertex.
+    structured : bool
+        Our formulation (scaling, cascade reduction, Schur fold) or the straightforward
+        one (physical coordinates, the full 15-state problem, 21 x 21 blocks).
+    solver : SolverOptions
+    interior_samples : int
+        Random interior points per mode in the certificate check.
+    """
+
+    method: str
+    alpha: tuple[float, ...]
+    mu: tuple[float, ...]
+    q_max: int = 3
+    dwell_time_s: tuple[float, ...] | None = None
+    gamma0_factor: float = 1.2
+    kappa_cap: float = 1.0
+    x_min: float = 1e-2
+    pole_region: PoleRegion = field(default_factory=lambda: PoleRegion(max_real_part=-0.01))
+    structured: bool = True
+    solver: SolverOptions = field(default_factory=SolverOptions)
+    interior_samples: int = 200
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready settings (stored in the artifact's diagnostics)."""
+        return {
+            "method": self.method, "alpha": list(self.alpha), "mu": list(self.mu), "q_max": self.q_max,
+            "dwell_time_s": None if self.dwell_time_s is None else list(self.dwell_time_s),
+            "gamma0_factor": self.gamma0_factor, "kappa_cap": self.kappa_cap, "x_min": self.x_min,
+            "pole_region": self.pole_region.to_json(), "structured": self.structured,
+            "solver": self.solver.name, "solver_margin": self.solver.margin,
+            "interior_samples": self.interior_samples, "state_scale": list(STATE_SCALE),
+        }
+
+
+def default_settings(method: str, n_modes: int = 3, **overrides: Any) -> DesignSettings:
+    """The paper's parameters: PDT alpha 0.005, mu 1.65; MPDT alpha [0.005, 0.007, 0.009]; Q_max 3.
+
+    Arbitrary switching and the single LPV controller use alpha = 0.005 and mu = 1.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "pdt":
+        alpha, mu = (0.005,) * n_modes, (1.65,) * n_modes
+    elif method == "mpdt":
+        base = (0.005, 0.007, 0.009)
+        alpha = base if n_modes == 3 else tuple(np.linspace(0.005, 0.009, n_modes).tolist())
+        mu = (1.65,) * n_modes
+    elif method == "arbitrary":
+        alpha, mu = (0.005,) * n_modes, (1.0,) * n_modes
+    else:
+        alpha, mu = (0.005,), (1.0,)
+    return dataclasses.replace(DesignSettings(method=method, alpha=alpha, mu=mu), **overrides)
+
+
+@dataclass(frozen=True)
+class SynthesisResult:
+    """A certified design: the artifact, its certificate report and the two solves."""
+
+    artifact: GainsArtifact
+    report: CertificateReport
+    step1: LMISolution
+    step2: LMISolution
+    total_time_s: float
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON printed by ``hsv design synthesize --json``."""
+        a = self.artifact
+        return {
+            "method": a.method, "n_modes": a.n_modes, "gamma0": a.gamma0, "gamma0_opt": self.step1.gamma0,
+            "gamma": a.gamma, "beta": a.beta, "alpha": list(a.alpha), "mu": list(a.mu), "q_max": a.q_max,
+            "dwell_time_s": list(a.dwell_time_s),
+            "dwell_time_used_s": a.diagnostics.settings.get("dwell_time_used_s"),
+            "certificate_min_margin": self.report.min_margin,
+            "interior_max_eig": self.report.interior_max_eig,
+            "solve_time_s": self.step1.solve_time_s + self.step2.solve_time_s,
+            "total_time_s": self.total_time_s,
+            "status": self.step2.status, "status_step1": self.step1.status, "solver": self.step2.solver,
+            "kappa": self.step2.kappa,
+            "max_gain": a.diagnostics.max_gain, "max_pole_modulus": a.diagnostics.max_pole_modulus_rad_per_s,
+            "max_closed_loop_real_part": float(self.report.closed_loop_max_real.max()),
+            "vehicle_sha256": a.vehicle_sha256,
+        }
+
+
+def envelope_partition_set(partitions: PartitionSet) -> PartitionSet:
+    """One partition covering the whole envelope (the single LPV controller)."""
+    e = partitions.envelope
+    box = PolytopeDomain(e.velocity_min_ftps, e.velocity_max_ftps, e.altitude_min_ft, e.altitude_max_ft)
+    return PartitionSet(e, (Partition("envelope", box, box),), 0.0, 0.0)
+
+
+def fit_trim_table(lpv: LPVModel) -> TrimTable:
+    """Least-squares fit of [alpha, phi, delta_e, eta1, eta2] on the LPV trim grid (paper form)."""
+    rows, targets = [], []
+    for i, v in enumerate(lpv.grid.velocities_ftps):
+        for j, h in enumerate(lpv.grid.altitudes_ft):
+            tp = lpv.grid.points[i][j]
+            rows.append(lpv.basis(float(v), float(h)))
+            targets.append([tp.alpha_rad, tp.phi, tp.delta_e_rad, tp.eta1, tp.eta2])
+    phi = np.array(rows)
+    y = np.array(targets)
+    coef, *_ = np.linalg.lstsq(phi, y, rcond=None)
+    err = np.max(np.abs(phi @ coef - y), axis=0)
+    assert len(TRIM_OUTPUTS) == y.shape[1]
+    return TrimTable(lpv.v_center_ftps, lpv.v_scale_ftps, lpv.h_center_ft, lpv.h_scale_ft, coef.T.copy(), err)
+
+
+def _lmi_data(augs: list[AugmentedPolytope], scale: NDArray[np.float64], s: DesignSettings) -> LMIData:
+    ti = 1.0 / scale
+    a = np.array([[ti[:, None] * ak * scale[None, :] for ak in ap.a] for ap in augs])
+    return LMIData(
+        a=a, b=ti[:, None] * augs[0].b, b1=ti[:, None] * augs[0].b1, c=augs[0].c * scale[None, :],
+        alpha=tuple(s.alpha), mu=tuple(s.mu), common_x=s.method == "arbitrary" or len(augs) == 1,
+    )
+
+
+def _restrict(data: LMIData, idx: tuple[int, ...]) -> LMIData:
+    ix = np.array(idx)
+    return dataclasses.replace(
+        data, a=data.a[:, :, ix][:, :, :, ix], b=data.b[ix], b1=data.b1[ix], c=data.c[:, ix],
+    )
+
+
+def is_cascade(data: LMIData) -> bool:
+    """True when nothing outside the flexible states depends on them (MODEL.md section 1 default)."""
+    r, f = np.array(RIGID), np.array(FLEX)
+    return bool(
+        np.all(data.a[:, :, r][:, :, :, f] == 0) and np.all(data.b[f] == 0)
+        and np.all(data.b1[f] == 0) and np.all(data.c[:, f] == 0)
+    )
+
+
+def _flex_lyapunov(data: LMIData, region: PoleRegion) -> NDArray[np.float64]:
+    """P_f >= I with He(A_ff P_f) + alpha_max P_f <= -I and the pole region, for every vertex.
+
+    The constraints are homogeneous in P_f; the unit margins keep it well conditioned.
+    """
+    margin = 1.0
+    f = np.array(FLEX)
+    nf = len(FLEX)
+    p = cp.Variable((nf, nf), symmetric=True)
+    cons: list[Any] = [p >> np.eye(nf)]
+    seen: list[NDArray[np.float64]] = []
+    for ai in data.a:
+        for ak in ai:
+            aff = ak[np.ix_(f, f)]
+            if any(np.array_equal(aff, s) for s in seen):
+                continue
+            seen.append(aff)
+            n_cl = aff @ p
+            cons.append(n_cl + n_cl.T + max(data.alpha) * p << -margin * np.eye(nf))
+            if region.max_real_part is not None:
+                cons.append(n_cl + n_cl.T - 2.0 * region.max_real_part * p << -margin * np.eye(nf))
+            if region.disk_radius is not None:
+                off = region.disk_center * p + n_cl
+                cons.append(cp.bmat([[-region.disk_radius * p, off], [off.T, -region.disk_radius * p]])
+                            << -margin * np.eye(2 * nf))
+    prob = cp.Problem(cp.Minimize(cp.trace(p)), cons)
+    prob.solve(solver="CLARABEL")
+    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or p.value is None:
+        raise SynthesisError(
+            f"the flexible modes are not inside the pole region {region.to_json()} (status {prob.status}); "
+            "widen the region or use the unstructured formulation"
+        )
+    out: NDArray[np.float64] = 0.5 * (p.value + p.value.T)
+    return out
+
+
+def _lift(
+    full: LMIData, sol: LMISolution, p_f: NDArray[np.float64], g: float, region: PoleRegion,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], CertificateReport]:
+    """X = blockdiag(X_r, c P_f), W = [W_r, 0]: grow c until the 15-state check passes."""
+    r, f = np.array(RIGID), np.array(FLEX)
+    nm, nv, m = full.n_modes, full.n_vertices, full.b.shape[1]
+    w = np.zeros((nm, nv, m, N_CL_STATES))
+    w[:, :, :, r] = sol.w
+    scale_c = max(1.0, float(np.max([np.abs(xi).max() for xi in sol.x])))
+    report: CertificateReport | None = None
+    for _ in range(40):
+        x = np.zeros((nm, N_CL_STATES, N_CL_STATES))
+        for i in range(nm):
+            x[i][np.ix_(r, r)] = sol.x[i]
+            x[i][np.ix_(f, f)] = scale_c * p_f
+        report = check_certificate(full, x, w, g, pole_region=region)
+        if report.passed:
+            return x, w, report
+        scale_c *= 4.0
+    assert report is not None
+    raise SynthesisError("could not lift the rigid-body certificate to 15 states: " + "; ".join(report.failures))
+
+
+def _solve_two_step(
+    full: LMIData, s: DesignSettings, say: Progress,
+) -> tuple[LMISolution, LMISolution, NDArray[np.float64], NDArray[np.float64], CertificateReport]:
+    region = s.pole_region
+    cascade = s.structured and is_cascade(full)
+    data = _restrict(full, RIGID) if cascade else full
+    opts = s.solver if s.structured else dataclasses.replace(
+        s.solver, tol_gap=1e-8, tol_feas=1e-8, iterative_refinement=True)
+    # the same bound in either coordinates: X_solver >= x_min I, i.e. X_phys >= x_min T T^T
+    idx = np.array(RIGID) if cascade else np.arange(N_CL_STATES)
+    t2 = (np.array(STATE_SCALE) ** 2)[idx]
+    floor = GainBound(x_min=s.x_min) if s.structured else GainBound(x_floor_diag=tuple(s.x_min * t2))
+    say(f"step 1: minimise gamma0 with K X K^T <= {s.kappa_cap:g} I "
+        f"({data.n_modes} mode(s) x {data.n_vertices} vertices, {data.a.shape[-1]} states)")
+    step1 = solve_lmi(data, objective="gamma", pole_region=region, structured=s.structured, options=opts,
+                      gain_bound=dataclasses.replace(floor, kappa_cap=s.kappa_cap))
+    g2 = (s.gamma0_factor * step1.gamma0) ** 2
+    say(f"  gamma0 optimum {step1.gamma0:.6g} ({step1.status}, {step1.solve_time_s:.2f} s); "
+        f"step 2: gamma0 = {math.sqrt(g2):.6g}, minimise kappa")
+    step2 = solve_lmi(data, objective="kappa", g_fixed=g2, pole_region=region,
+                      gain_bound=floor, structured=s.structured, options=opts)
+    say(f"  kappa {step2.kappa:.4g} ({step2.status}, {step2.solve_time_s:.2f} s); checking the certificate")
+    if cascade:
+        p_f = _flex_lyapunov(full, region)
+        x, w, _ = _lift(full, step2, p_f, g2, region)
+    else:
+        x, w = step2.x, step2.w
+    report = check_certificate(full, x, w, g2, pole_region=region, interior_samples=s.interior_samples)
+    return step1, step2, x, w, report
+
+
+def synthesize(
+    *,
+    vehicle: VehicleParams,
+    partitions: PartitionSet,
+    settings: DesignSettings,
+    lpv: LPVModel | None = None,
+    filt: FilterMatrices | None = None,
+    progress: Progress | None = None,
+) -> SynthesisResult:
+    """Design and certify switched-LPV gains (Theorem 1 / Corollary 1 of Zhang et al. 2019).
+
+    Parameters
+    ----------
+    vehicle : VehicleParams
+    partitions : PartitionSet
+        The modes (ignored for ``"lpv"``, which uses the whole envelope).
+    settings : DesignSettings
+        See :func:`default_settings`.
+    lpv : LPVModel, optional
+        A fitted model (fitted here when omitted).
+    filt : FilterMatrices, optional
+        The actuator filter (default omega_n 12 rad/s, zeta 0.8).
+    progress : callable, optional
+        Receives one line per stage.
+
+    Raises
+    ------
+    SynthesisError
+        Infeasible, or the certificate check failed (nothing is returned to write).
+    design.dwell.DwellTimeError
+        A requested dwell time below the bound.
+    """
+    say: Progress = progress if progress is not None else (lambda _msg: None)
+    t0 = time.perf_counter()
+    s = settings
+    if s.method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {s.method!r}")
+    parts = envelope_partition_set(partitions) if s.method == "lpv" else partitions
+    if len(s.alpha) != parts.n_modes or len(s.mu) != parts.n_modes:
+        raise ValueError(f"alpha and mu need {parts.n_modes} values for {parts.n_modes} modes")
+    if s.method in ("arbitrary", "lpv") and any(m != 1.0 for m in s.mu):
+        raise ValueError(f"method {s.method!r} uses one Lyapunov matrix: mu must be 1")
+    dwell_bounds = dwell_time_bounds(s.alpha, s.mu, s.q_max)
+    tau_used = s.dwell_time_s if s.dwell_time_s is not None else default_dwell_times(s.alpha, s.mu, s.q_max)
+    beta_val, _ = gamma_bound(1.0, s.alpha, s.mu, s.q_max, tau_used)  # checks tau before solving
+
+    if lpv is None:
+        say("fitting the LPV model")
+        lpv = fit_lpv(vehicle, envelope=parts.envelope)
+    f = filt if filt is not None else actuator_filter()
+    polys = [build_polytope(lpv, parts.partitions[0])] if s.method == "lpv" else build_polytopes(lpv, parts)
+    augs = [augment_polytope(p, f) for p in polys]
+    scale = np.array(STATE_SCALE) if s.structured else np.ones(N_CL_STATES)
+    full = _lmi_data(augs, scale, s)
+    try:
+        step1, step2, x, w, report = _solve_two_step(full, s, say)
+    except Exception as exc:
+        from design.lmi import LMIInfeasible
+
+        if isinstance(exc, LMIInfeasible):
+            raise SynthesisError(f"{s.method}: LMIs infeasible: {exc}") from exc
+        raise
+    if not report.passed:
+        raise SynthesisError(f"{s.method}: certificate check failed: " + "; ".join(report.failures))
+    say(f"  certificate passed: min margin {report.min_margin:.3g}, interior {report.interior_max_eig}")
+
+    k_solver = np.array([[w[i, k] @ np.linalg.inv(x[i]) for k in range(full.n_vertices)] for i in range(full.n_modes)])
+    k_phys = k_solver / scale[None, None, None, :]
+    g2 = step2.g
+    gamma0 = math.sqrt(g2)
+    gamma = beta_val * gamma0
+    n = full.n_modes
+    cert = Certificate(
+        x=x, w=w, a=full.a, b=np.broadcast_to(full.b, (n, full.n_vertices, *full.b.shape)).copy(),
+        c=np.broadcast_to(full.c, (n, full.n_vertices, *full.c.shape)).copy(), b1=full.b1,
+        alpha=tuple(s.alpha), mu=tuple(s.mu), gamma0=gamma0, scaling=np.diag(scale),
+        common_x=full.common_x, min_margin=report.min_margin,
+    )
+    total = time.perf_counter() - t0
+    diag_settings = s.to_json() | {
+        "dwell_time_used_s": list(tau_used), "kappa": step2.kappa, "gamma0_opt": step1.gamma0,
+        "cascade_reduction": s.structured and is_cascade(full),
+        "solve_time_step1_s": step1.solve_time_s, "solve_time_step2_s": step2.solve_time_s,
+    }
+    art = GainsArtifact(
+        method=s.method, created_utc=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        vehicle_name=vehicle.name, vehicle_sha256=vehicle.sha256(),
+        alpha=tuple(s.alpha), mu=tuple(s.mu), q_max=s.q_max, dwell_time_s=dwell_bounds,
+        gamma0=gamma0, beta=beta_val, gamma=gamma, partitions=parts,
+        domains=tuple(p.domain for p in parts.partitions), gains_physical=k_phys,
+        input_limits=InputLimits(vehicle.phi_min, vehicle.phi_max, vehicle.delta_e_min_rad, vehicle.delta_e_max_rad),
+        actuator_filter=ActuatorFilter(f.omega_n_rad_per_s, f.zeta, f.a_u, f.b_u, f.c_u),
+        trim_table=fit_trim_table(lpv), certificate=cert,
+        solver=SolverInfo(step2.solver, step2.status, step1.solve_time_s + step2.solve_time_s),
+        diagnostics=Diagnostics(
+            max_gain=float(np.abs(k_phys).max()), max_pole_modulus_rad_per_s=report.max_pole_modulus,
+            interior_max_eig=report.interior_max_eig, settings=diag_settings,
+        ),
+    )
+    return SynthesisResult(art, report, step1, step2, total)
