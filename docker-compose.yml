@@ -63,7 +63,7 @@ services:
       HSV_PLANT_PORT: "4560"
       HSV_GS_HOST: 0.0.0.0
       HSV_GS_PORT: "5760"
-      HSV_ZENOH_MODE: peer
+      HSV_ZENOH_MODE: client
       HSV_ZENOH_LISTEN: ""
       HSV_ZENOH_CONNECT: tcp/zenoh:7447
       HSV_FC_LOG: /runs/fc_log.csv
@@ -92,7 +92,7 @@ services:
       HSV_VIEWER: connect
       HSV_RERUN_URL: rerun+http://rerun:9876/proxy
       HSV_RRD: /runs/recording.rrd
-      HSV_ZENOH_MODE: peer
+      HSV_ZENOH_MODE: client
       HSV_ZENOH_LISTEN: ""
       HSV_ZENOH_CONNECT: tcp/zenoh:7447
     volumes:

@@ -297,6 +297,28 @@ def cmd_gs_bridge(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_router(args: argparse.Namespace) -> int:
+    """``hsv router``: a zenoh router in pure Python (split deployments without the eclipse/zenoh image)."""
+    import signal
+    import threading
+
+    import zenoh
+
+    from interfaces.topics import split_endpoints, zenoh_config_entries
+
+    conf = zenoh.Config()
+    for key, value in zenoh_config_entries(mode="router", listen=split_endpoints(args.listen)).items():
+        conf.insert_json5(key, value)
+    session = zenoh.open(conf)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    _emit({"event": "ready", "listen": args.listen})
+    stop.wait()
+    session.close()
+    return 0
+
+
 # ----------------------------------------------------------------------------------------- hsv up
 
 
@@ -380,7 +402,12 @@ def register(sub: Any) -> None:
     _add_zenoh(p, mode="peer", listen="tcp/127.0.0.1:7447", connect="")
     p.set_defaults(handler=cmd_fc)
 
-    gs = sub.add_parser("gs", help="ground station: set-ref, status, watch, bridge")
+    p = sub.add_parser("router", help="zenoh router in pure Python (explicit endpoints, no multicast)")
+    p.add_argument("--listen", default=_env("HSV_ZENOH_LISTEN", "tcp/127.0.0.1:7447"),
+                   help="comma-separated listen endpoints")
+    p.set_defaults(handler=cmd_router)
+
+    gs = sub.add_parser("gs", help="ground station: set-ref, status, watch, schedule, bridge")
     gsub = gs.add_subparsers(dest="gs_command", metavar="ACTION")
     gsub.required = True
     for name, fn, help_text in (("set-ref", cmd_gs_set_ref, "change the reference (ft/s, ft)"),

@@ -18,7 +18,10 @@ Key expressions (``<vehicle>`` defaults to :data:`DEFAULT_VEHICLE`):
     Liveliness tokens (``fc``, ``bridge``): a killed process disappears within milliseconds,
     a hung one after one lease.
 Sessions use explicit TCP endpoints and multicast scouting off (SERVICE.md: zenoh 1.x peers do
-not relay for other peers; multicast does not cross docker networks).
+not relay for other peers; multicast does not cross docker networks). Two topologies: without a
+router the flight controller's peer session listens and the bridge's peer session connects to it;
+with a router (compose) both are *clients* of the router (measured here: two peers attached to a
+router without listen endpoints of their own never see each other's publications or tokens).
 """
 
 from __future__ import annotations

@@ -1,0 +1,310 @@
+"""Integration: the three processes for real on loopback (ports chosen free, zenoh multicast off).
+
+* ``hsv up --lockstep`` flies a short scenario: summary keys, exact message counts, every control
+  step in the flight log, the flight equal to :func:`hsv.sim.simulate` bit for bit (and unchanged
+  by the speed factor), and a recording that passes ``rerun rrd verify`` with one row per step.
+* ``hsv plant`` / ``hsv fc`` / ``hsv gs bridge`` / ``hsv router`` started one by one in real time:
+  ``hsv gs set-ref`` mid-flight is ACCEPTED, an out-of-envelope reference is DENIED with its reason
+  and changes nothing, and a plain pymavlink client that knows only the common dialect reads
+  VFR_HUD with the vehicle's speed and altitude.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from interfaces.state import FT_PER_M, STATE_NAMES
+
+HSV = [sys.executable, "-m", "hsv"]
+RERUN = str(Path(sys.executable).with_name("rerun"))
+
+SHORT_SCENARIO = """
+name = "service-test"
+description = "two reference steps inside the low-velocity partition (service tests)"
+duration_s = {duration}
+disturbance = "paper"
+[initial]
+velocity_ftps = 8500.0
+altitude_ft = 86000.0
+[[reference]]
+t_s = 0.0
+velocity_ftps = 8520.0
+altitude_ft = 86000.0
+[[reference]]
+t_s = 2.0
+velocity_ftps = 8540.0
+altitude_ft = 86040.0
+[[reference]]
+t_s = 4.005
+velocity_ftps = 8540.0
+altitude_ft = 86080.0
+"""
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="session")
+def service_artifact(request: pytest.FixtureRequest) -> Path:
+    """The PDT gains artifact (session fixture ``gains_artifacts``; ``HSV_TEST_ARTIFACT`` overrides)."""
+    override = os.environ.get("HSV_TEST_ARTIFACT")
+    if override:
+        return Path(override)
+    return Path(request.getfixturevalue("gains_artifacts")["pdt"])
+
+
+def write_scenario(path: Path, duration_s: float) -> Path:
+    path.write_text(SHORT_SCENARIO.format(duration=duration_s))
+    return path
+
+
+def hsv_up(tmp: Path, scenario: Path, artifact: Path, *extra: str) -> dict[str, Any]:
+    argv = [*HSV, "up", "--lockstep", "--scenario", str(scenario), "--artifact", str(artifact), "--viewer", "none",
+            "--runs-dir", str(tmp / "runs"), "--plant-port", str(free_port()), "--gs-port", str(free_port()),
+            "--zenoh-port", str(free_port()), "--json", *extra]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return dict(json.loads(proc.stdout))
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory: pytest.TempPathFactory, service_artifact: Path) -> dict[str, Any]:
+    tmp = tmp_path_factory.mktemp("lockstep")
+    scenario = write_scenario(tmp / "short.toml", 6.0)
+    summary = hsv_up(tmp, scenario, service_artifact)
+    summary["_scenario"] = scenario
+    summary["_tmp"] = tmp
+    return summary
+
+
+def test_summary_keys_and_exact_message_counts(lockstep_run: dict[str, Any]) -> None:
+    s = lockstep_run
+    for key in ("steps", "duration_s", "realtime_factor", "deadline_misses", "latency_ms", "switches", "admissible",
+                "commands_accepted", "commands_refused", "tracking", "run_dir"):
+        assert key in s, key
+    assert set(s["latency_ms"]) >= {"p50", "p99", "max"}
+    steps = round(6.0 / 0.01)
+    assert s["steps"] == steps and s["duration_s"] == pytest.approx(6.0)
+    m = s["messages"]
+    # initial + one per step + final state; one command per step; one telemetry sample and rrd row per step
+    assert m["plant_states_sent"] == m["fc_states_received"] == steps + 2
+    assert m["plant_commands_received"] == m["fc_commands_sent"] == steps
+    assert m["fc_telemetry_published"] == m["rrd_rows"] == steps
+    assert s["deadline_misses"] == 0 and s["late_commands"] == 0
+    # three reference steps, each a DO_CHANGE_SPEED and a DO_CHANGE_ALTITUDE
+    assert s["commands_accepted"] == 6 and s["commands_refused"] == 0
+    assert s["ok"] is True and s["admissible"] is True
+    run_dir = Path(s["run_dir"])
+    assert json.loads((run_dir / "summary.json").read_text())["steps"] == steps
+
+
+def test_flight_log_has_every_control_step(lockstep_run: dict[str, Any]) -> None:
+    from hsv.sim import CSV_COLUMNS
+
+    rows = read_csv(Path(lockstep_run["run_dir"]) / "flight_log.csv")
+    assert tuple(rows[0].keys()) == CSV_COLUMNS
+    assert [int(r["step"]) for r in rows] == list(range(lockstep_run["steps"]))
+    t = np.array([float(r["t_s"]) for r in rows])
+    np.testing.assert_allclose(np.diff(t), 0.01, rtol=1e-9)
+
+
+def test_lockstep_equals_offline_simulation(lockstep_run: dict[str, Any], service_artifact: Path) -> None:
+    from hsv.scenario import load_scenario
+    from hsv.sim import simulate
+    from interfaces.artifact import load_artifact
+
+    offline = simulate(scenario=load_scenario(lockstep_run["_scenario"]), artifact=load_artifact(service_artifact))
+    rows = read_csv(Path(lockstep_run["run_dir"]) / "flight_log.csv")
+    x = np.array([[float(r[n]) for n in STATE_NAMES] for r in rows])
+    assert x.shape == offline.x.shape
+    # same code, same steps, doubles on the wire: equal to the bit (round-off would be allowed)
+    np.testing.assert_array_equal(x, offline.x)
+    np.testing.assert_array_equal([float(r["phi"]) for r in rows], offline.phi)
+    np.testing.assert_array_equal([float(r["delta_e_rad"]) for r in rows], offline.delta_e_rad)
+    np.testing.assert_array_equal([int(r["mode"]) for r in rows], offline.mode)
+    np.testing.assert_array_equal([float(r["commanded_velocity_ftps"]) for r in rows], offline.commanded_velocity_ftps)
+    np.testing.assert_array_equal([float(r["reference_altitude_ft"]) for r in rows], offline.reference_altitude_ft)
+    # tracking: the service's figures are the offline loop's, and the loop tracks the prefiltered reference
+    h_err = offline.x[:, 0] - offline.reference_altitude_ft
+    v_err = offline.x[:, 1] - offline.reference_velocity_ftps
+    trk = lockstep_run["tracking"]
+    assert trk["altitude_ft"]["rms_error"] == pytest.approx(float(np.sqrt(np.mean(h_err**2))), rel=1e-12)
+    assert trk["velocity_ftps"]["rms_error"] == pytest.approx(float(np.sqrt(np.mean(v_err**2))), rel=1e-12)
+    assert trk["altitude_ft"]["max_abs_error"] < 20.0
+    assert trk["velocity_ftps"]["max_abs_error"] < 5.0
+
+
+def test_speed_factor_does_not_change_the_flight(lockstep_run: dict[str, Any], service_artifact: Path) -> None:
+    paced = hsv_up(lockstep_run["_tmp"], lockstep_run["_scenario"], service_artifact, "--speed-factor", "5")
+    assert paced["run_dir"] != lockstep_run["run_dir"]  # a new run directory, the first one kept
+    first = (Path(lockstep_run["run_dir"]) / "flight_log.csv").read_text()
+    assert (Path(paced["run_dir"]) / "flight_log.csv").read_text() == first
+    assert paced["realtime_factor"] == pytest.approx(5.0, rel=0.2)
+
+
+def test_recording_verifies_and_has_one_row_per_step(lockstep_run: dict[str, Any]) -> None:
+    import rerun.chunk as rc
+
+    from ground_station.rerun_bridge import COUNT_ENTITY, SERIES
+
+    rrd = Path(lockstep_run["run_dir"]) / "recording.rrd"
+    verify = subprocess.run([RERUN, "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=60)
+    assert verify.returncode == 0, verify.stderr[-2000:]
+    rows: dict[str, int] = {}
+    for chunk in rc.RrdReader(rrd).store().stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    assert rows["/" + COUNT_ENTITY] == lockstep_run["steps"]
+    assert all(rows["/" + entity] == lockstep_run["steps"] for entity, _ in SERIES)
+
+
+# ------------------------------------------------------------------------------ real time, one by one
+
+
+class Proc:
+    """A child ``hsv`` process with JSON event lines on stdout."""
+
+    def __init__(self, argv: list[str], log: Path, *, stdin: bool = False) -> None:
+        self.log = log.open("w")
+        self.p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=self.log,
+                                  stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
+                                  text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+    def send_line(self) -> None:
+        assert self.p.stdin is not None
+        self.p.stdin.write("\n")
+        self.p.stdin.flush()
+
+    def wait_event(self, name: str, timeout_s: float = 60.0) -> dict[str, Any]:
+        import selectors
+
+        assert self.p.stdout is not None
+        deadline = time.monotonic() + timeout_s
+        with selectors.DefaultSelector() as sel:
+            sel.register(self.p.stdout, selectors.EVENT_READ)
+            while time.monotonic() < deadline:
+                if not sel.select(deadline - time.monotonic()):
+                    break
+                line = self.p.stdout.readline()
+                if not line:
+                    raise AssertionError(f"process exited waiting for {name}: rc {self.p.wait()}")
+                ev = json.loads(line)
+                if ev.get("event") == name:
+                    return dict(ev)
+        raise AssertionError(f"no {name} within {timeout_s} s")
+
+    def stop(self) -> None:
+        if self.p.poll() is None:
+            self.p.terminate()
+            try:
+                self.p.wait(10)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait()
+        self.log.close()
+
+
+@pytest.fixture(scope="module")
+def realtime_service(tmp_path_factory: pytest.TempPathFactory, service_artifact: Path) -> Iterator[dict[str, Any]]:
+    tmp = tmp_path_factory.mktemp("realtime")
+    scenario = write_scenario(tmp / "rt.toml", 12.0)
+    plant_port, gs_port, zenoh_port = free_port(), free_port(), free_port()
+    zenoh_ep = f"tcp/127.0.0.1:{zenoh_port}"
+    procs: list[Proc] = []
+    try:
+        router = Proc([*HSV, "router", "--listen", zenoh_ep], tmp / "router.log")
+        procs.append(router)
+        router.wait_event("ready")
+        plant = Proc([*HSV, "plant", "--port", str(plant_port), "--scenario", str(scenario), "--start-gate",
+                      "--log", str(tmp / "plant_log.csv")], tmp / "plant.log", stdin=True)
+        procs.append(plant)
+        plant.wait_event("ready")
+        fc = Proc([*HSV, "fc", "--artifact", str(service_artifact), "--plant-port", str(plant_port),
+                   "--gs-port", str(gs_port), "--zenoh-mode", "client", "--zenoh-listen", "", "--zenoh-connect", zenoh_ep,
+                   "--log", str(tmp / "fc_log.csv")], tmp / "fc.log")
+        procs.append(fc)
+        fc.wait_event("ready")
+        fc.wait_event("linked")
+        bridge = Proc([*HSV, "gs", "bridge", "--viewer", "none", "--rrd", str(tmp / "rt.rrd"), "--zenoh-mode", "client",
+                       "--zenoh-listen", "", "--zenoh-connect", zenoh_ep], tmp / "bridge.log")
+        procs.append(bridge)
+        bridge.wait_event("ready")
+        plant.wait_event("hold")  # the start gate: every process is up, the flight may begin
+        plant.send_line()
+        yield {"tmp": tmp, "gs_port": gs_port, "plant": plant, "fc": fc, "bridge": bridge}
+    finally:
+        for proc in reversed(procs):
+            proc.stop()
+
+
+def gs(port: int, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*HSV, "gs", *args, "--port", str(port)], capture_output=True, text=True, timeout=60)
+
+
+def test_reference_change_accepted_mid_flight_and_out_of_envelope_denied(realtime_service: dict[str, Any]) -> None:
+    from pymavlink.dialects.v20 import common as _common  # noqa: F401  (the stock dialect exists)
+    from pymavlink import mavutil
+
+    port = realtime_service["gs_port"]
+    # a stock client that knows only common.xml reads VFR_HUD (m/s, m) with the vehicle's speed and altitude
+    stock = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", dialect="common", source_system=254)
+    try:
+        hud = stock.recv_match(type="VFR_HUD", blocking=True, timeout=30)
+        assert hud is not None
+        v_ftps, h_ft = hud.airspeed * FT_PER_M, hud.alt * FT_PER_M
+        assert 8400.0 < v_ftps < 8650.0 and 85900.0 < h_ft < 86200.0
+    finally:
+        stock.close()
+    status = json.loads(gs(port, "status", "--json").stdout)["controller"]
+    assert abs(status["velocity_ftps"] - v_ftps) < 5.0 and abs(status["altitude_ft"] - h_ft) < 5.0
+    assert status["step"] > 0
+
+    ok = gs(port, "set-ref", "--velocity", "8560", "--altitude", "86100")
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    assert ok.stdout.count("MAV_RESULT_ACCEPTED") == 2
+
+    bad = gs(port, "set-ref", "--velocity", "12000", "--altitude", "86100")
+    assert bad.returncode == 1
+    assert "MAV_RESULT_DENIED" in bad.stdout and "outside the envelope" in bad.stdout
+
+    after = json.loads(gs(port, "status", "--json").stdout)["controller"]
+    assert after["commanded_velocity_ftps"] == pytest.approx(8560.0, abs=1e-3)
+    assert after["commanded_altitude_ft"] == pytest.approx(86100.0, abs=1e-2)
+    assert after["commands_refused"] == 1
+
+
+def test_realtime_flight_completes_with_every_step_logged(realtime_service: dict[str, Any]) -> None:
+    svc = realtime_service
+    done = svc["plant"].wait_event("done", timeout_s=60)["summary"]
+    fc_done = svc["fc"].wait_event("done", timeout_s=30)["summary"]
+    bridge_done = svc["bridge"].wait_event("done", timeout_s=30)["summary"]
+    steps = round(12.0 / 0.01)
+    assert done["steps"] == fc_done["commands_sent"] == steps
+    assert done["states_sent"] == fc_done["states_received"] == steps + 2
+    assert bridge_done["rows"] == steps
+    assert done["realtime_factor"] == pytest.approx(1.0, rel=0.02)  # absolute deadlines: no drift
+    assert done["deadline_misses"] <= steps // 20  # a loaded 2-core runner; the benchmark measures it properly
+    rows = read_csv(svc["tmp"] / "fc_log.csv")
+    assert [int(r["step"]) for r in rows] == list(range(steps))
+    commanded = {float(r["commanded_velocity_ftps"]) for r in rows}
+    assert 8560.0 in commanded and max(commanded) <= 8560.0  # the denied 12000 ft/s never became a reference
