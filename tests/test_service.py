@@ -240,7 +240,8 @@ def realtime_service(tmp_path_factory: pytest.TempPathFactory, service_artifact:
         procs.append(plant)
         plant.wait_event("ready")
         fc = Proc([*HSV, "fc", "--artifact", str(service_artifact), "--plant-port", str(plant_port),
-                   "--gs-port", str(gs_port), "--zenoh-mode", "client", "--zenoh-listen", "", "--zenoh-connect", zenoh_ep,
+                   "--gs-port", str(gs_port), "--zenoh-mode", "client", "--zenoh-listen", "",
+                   "--zenoh-connect", zenoh_ep,
                    "--log", str(tmp / "fc_log.csv")], tmp / "fc.log")
         procs.append(fc)
         fc.wait_event("ready")
@@ -262,7 +263,6 @@ def gs(port: int, *args: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_reference_change_accepted_mid_flight_and_out_of_envelope_denied(realtime_service: dict[str, Any]) -> None:
-    from pymavlink.dialects.v20 import common as _common  # noqa: F401  (the stock dialect exists)
     from pymavlink import mavutil
 
     port = realtime_service["gs_port"]
