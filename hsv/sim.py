@@ -297,28 +297,38 @@ def linear_l2_gain(result: SimResult, artifact: GainsArtifact, *, weight_tol: fl
     ])
     n = result.n_steps
     ns = a.shape[-1]
+    # control steps at which the discretisation is (re)computed: mode change or weight drift
+    modes = result.mode
+    lams = result.weights
+    recompute = np.zeros(n, dtype=bool)
+    recompute[0] = True
+    anchor = 0
+    for k in range(1, n):
+        if modes[k] != modes[anchor] or float(np.max(np.abs(lams[k] - lams[anchor]))) > weight_tol:
+            recompute[k] = True
+            anchor = k
     x = np.zeros(ns)
     z = np.zeros((n, c.shape[-2]))
     big = np.zeros((ns + 4, ns + 4))
     big[:ns, ns:] = b1 * h
-    last_mode = -1
-    last_lam = np.zeros(6)
     phi_d = gam_d = c_k = np.zeros(0)
-    for k in range(n):
-        m = int(result.mode[k])
-        lam = result.weights[k]
-        if m != last_mode or float(np.max(np.abs(lam - last_lam))) > weight_tol:
-            acl = (np.tensordot(lam, a[m], axes=1)
-                   + np.tensordot(lam, b[m], axes=1) @ np.tensordot(lam, k_gain[m], axes=1))
-            big[:ns, :ns] = acl * h
-            e = expm(big)
-            phi_d, gam_d = e[:ns, :ns], e[:ns, ns:]
-            c_k = np.tensordot(lam, c[m], axes=1)
-            last_mode, last_lam = m, lam.copy()
-        z[k] = c_k @ x
-        x = phi_d @ x + gam_d @ d[k]
-        if not np.all(np.isfinite(x)):
-            return LinearGainResult(math.inf, math.inf, float(np.trapezoid(np.sum(d * d, axis=1), dx=h)))
+    with np.errstate(over="ignore", invalid="ignore"):  # an unstable loop overflows to inf: reported as such
+        for k in range(n):
+            if recompute[k]:
+                m = int(modes[k])
+                lam = lams[k]
+                acl = (np.tensordot(lam, a[m], axes=1)
+                       + np.tensordot(lam, b[m], axes=1) @ np.tensordot(lam, k_gain[m], axes=1))
+                big[:ns, :ns] = acl * h
+                e = expm(big)
+                phi_d, gam_d = e[:ns, :ns], e[:ns, ns:]
+                c_k = np.tensordot(lam, c[m], axes=1)
+                if not np.all(np.isfinite(x)):
+                    break
+            z[k] = c_k @ x
+            x = phi_d @ x + gam_d @ d[k]
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(z))):
+        return LinearGainResult(math.inf, math.inf, float(np.trapezoid(np.sum(d * d, axis=1), dx=h)))
     zz = float(np.trapezoid(np.sum(z * z, axis=1), dx=h))
     dd = float(np.trapezoid(np.sum(d * d, axis=1), dx=h))
     return LinearGainResult(math.sqrt(zz / dd) if dd > 0 else 0.0, zz, dd)
