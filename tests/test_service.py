@@ -184,11 +184,11 @@ def test_recording_verifies_and_has_one_row_per_step(lockstep_run: dict[str, Any
 class Proc:
     """A child ``hsv`` process with JSON event lines on stdout."""
 
-    def __init__(self, argv: list[str], log: Path, *, stdin: bool = False) -> None:
+    def __init__(self, argv: list[str], log: Path, *, stdin: bool = False, env: dict[str, str] | None = None) -> None:
         self.log = log.open("w")
         self.p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=self.log,
                                   stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
-                                  text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                                  text=True, env=dict(env if env is not None else os.environ, PYTHONUNBUFFERED="1"))
 
     def send_line(self) -> None:
         assert self.p.stdin is not None
