@@ -2,12 +2,17 @@
 
 Two shapes, per channel (altitude, velocity), advanced once per control period:
 
-* ``"rate"``: a rate limiter, r_{k+1} = r_k + clip(r_c - r_k, +- rate_max * dt).
+* ``"rate"``: a rate limiter, r_{k+1} = r_k + clip(r_c - r_k, -rate_down * dt, rate_up * dt).
 * ``"second_order"``: a critically damped (by default) second-order filter
   r'' = omega^2 (r_c - r) - 2 zeta omega r', discretised exactly (zero-order hold on r_c,
-  matrix exponential computed once), with the rate r' clipped to +- rate_max: a
+  matrix exponential computed once), with the rate r' clipped to [-rate_down, rate_up]: a
   rate-limited second-order command shaper. Its output is smooth (continuous rate), so
   the trim (x_eq, u_eq) scheduled on it moves smoothly too.
+
+The velocity rates are asymmetric because the vehicle is: at the trim, full fuel
+(phi = 1.2) accelerates it at about 21 ft/s^2, the lowest fuel ratio (phi = 0.05)
+decelerates it at only about 5.5 ft/s^2 (drag alone) over the envelope. The defaults,
+10 ft/s^2 up and 3 ft/s^2 down, leave room for the tracking loop in both directions.
 
 The filtered reference y_r enters the integrator x_e' = y - y_r (paper eq. 3) and the
 trim x_eq(V_r, H_r), u_eq(V_r, H_r) around which the law acts.
@@ -31,7 +36,9 @@ class PrefilterConfig:
     kind : {"rate", "second_order"}
         Shape used by a plain reference command.
     velocity_rate_ftps2 : float
-        Largest rate of the filtered velocity reference, ft/s^2.
+        Largest rate of increase of the filtered velocity reference, ft/s^2.
+    velocity_decel_rate_ftps2 : float
+        Largest rate of decrease of the filtered velocity reference, ft/s^2.
     altitude_rate_ftps : float
         Largest rate of the filtered altitude reference, ft/s.
     omega_rad_s : float
@@ -42,6 +49,7 @@ class PrefilterConfig:
 
     kind: PrefilterType = "second_order"
     velocity_rate_ftps2: float = 10.0
+    velocity_decel_rate_ftps2: float = 3.0
     altitude_rate_ftps: float = 40.0
     omega_rad_s: float = 0.2
     zeta: float = 1.0
@@ -49,7 +57,8 @@ class PrefilterConfig:
     def __post_init__(self) -> None:
         if self.kind not in ("rate", "second_order"):
             raise ValueError(f"prefilter kind must be 'rate' or 'second_order', got {self.kind!r}")
-        for name in ("velocity_rate_ftps2", "altitude_rate_ftps", "omega_rad_s", "zeta"):
+        for name in ("velocity_rate_ftps2", "velocity_decel_rate_ftps2", "altitude_rate_ftps", "omega_rad_s",
+                     "zeta"):
             val = getattr(self, name)
             if not (math.isfinite(val) and val > 0):
                 raise ValueError(f"prefilter {name} must be a positive finite number, got {val!r}")
@@ -93,16 +102,19 @@ class ChannelPrefilter:
 
     Parameters
     ----------
-    rate_max : float
-        Largest |r'| (unit per second).
+    rate_up : float
+        Largest r' (unit per second).
+    rate_down : float
+        Largest -r' (unit per second).
     omega_rad_s, zeta : float
         Second-order shape.
     dt_s : float
         Control period.
     """
 
-    def __init__(self, rate_max: float, omega_rad_s: float, zeta: float, dt_s: float) -> None:
-        self.rate_max = rate_max
+    def __init__(self, rate_up: float, rate_down: float, omega_rad_s: float, zeta: float, dt_s: float) -> None:
+        self.rate_up = rate_up
+        self.rate_down = rate_down
         self.dt_s = dt_s
         self._ad, self._bd = _second_order_zoh(omega_rad_s, zeta, dt_s)
         self.value = 0.0
@@ -125,8 +137,7 @@ class ChannelPrefilter:
         """Advance one control period; return the new filtered value."""
         if self.kind == "rate":
             step = self.target - self.value
-            lim = self.rate_max * self.dt_s
-            step = min(max(step, -lim), lim)
+            step = min(max(step, -self.rate_down * self.dt_s), self.rate_up * self.dt_s)
             self.value += step
             self.rate = step / self.dt_s
             return self.value
@@ -135,9 +146,9 @@ class ChannelPrefilter:
         r, rd = self.value, self.rate
         new_r = a00 * r + a01 * rd + b0 * self.target
         new_rd = a10 * r + a11 * rd + b1 * self.target
-        if abs(new_rd) > self.rate_max:
+        if new_rd > self.rate_up or new_rd < -self.rate_down:
             # rate saturation: move at the limit over this period
-            new_rd = math.copysign(self.rate_max, new_rd)
+            new_rd = self.rate_up if new_rd > 0.0 else -self.rate_down
             new_r = r + 0.5 * (rd + new_rd) * self.dt_s
         self.value, self.rate = new_r, new_rd
         return new_r
@@ -156,8 +167,10 @@ class ReferencePrefilter:
 
     def __init__(self, config: PrefilterConfig, dt_s: float) -> None:
         self.config = config
-        self.altitude = ChannelPrefilter(config.altitude_rate_ftps, config.omega_rad_s, config.zeta, dt_s)
-        self.velocity = ChannelPrefilter(config.velocity_rate_ftps2, config.omega_rad_s, config.zeta, dt_s)
+        self.altitude = ChannelPrefilter(config.altitude_rate_ftps, config.altitude_rate_ftps, config.omega_rad_s,
+                                         config.zeta, dt_s)
+        self.velocity = ChannelPrefilter(config.velocity_rate_ftps2, config.velocity_decel_rate_ftps2,
+                                         config.omega_rad_s, config.zeta, dt_s)
 
     def reset(self, altitude_ft: float, velocity_ftps: float) -> None:
         """Rest at (H, V)."""

@@ -154,7 +154,7 @@ def ordering_verdict(metrics: dict[str, dict[str, Any]]) -> tuple[bool | None, s
     order = sorted(need, key=lambda m: score[m])
     holds = score["mpdt"] < score["pdt"] < min(score["arbitrary"], score["lpv"])
     text = ("ranking by normalised ISE (lower is faster/tighter tracking): "
-            + " < ".join(f"{m} ({score[m]:.3g})" for m in order))
+            + " < ".join(f"{m} ({score[m]:.5g})" for m in order))
     return holds, text
 
 
@@ -193,8 +193,8 @@ def write_report(out: Path, scenario: Scenario, results: Sequence[SimResult], ar
         ("overshoot H (%)", lambda m: _fmt(m["overshoot_pct"]["altitude_ft"])),
         ("ISE V vs prefiltered ref (ft^2/s)", lambda m: _fmt(m["ise"]["velocity_ft2_per_s"])),
         ("ISE H vs prefiltered ref (ft^2 s)", lambda m: _fmt(m["ise"]["altitude_ft2_s"])),
-        ("max |V - V_r| (ft/s)", lambda m: _fmt(m["max_abs_tracking_error"]["velocity_ftps"])),
-        ("max |H - H_r| (ft)", lambda m: _fmt(m["max_abs_tracking_error"]["altitude_ft"])),
+        ("max abs(V - V_r) (ft/s)", lambda m: _fmt(m["max_abs_tracking_error"]["velocity_ftps"])),
+        ("max abs(H - H_r) (ft)", lambda m: _fmt(m["max_abs_tracking_error"]["altitude_ft"])),
         ("phi min / max", lambda m: f"{m['phi_range'][0]:.3f} / {m['phi_range'][1]:.3f}"),
         ("delta_e min / max (deg)", lambda m: f"{math.degrees(m['delta_e_range_rad'][0]):.2f} / "
                                               f"{math.degrees(m['delta_e_range_rad'][1]):.2f}"),

@@ -197,7 +197,8 @@ def test_set_reference_outside_envelope_keeps_reference(partitions: PartitionSet
 
 
 def test_prefilter_rate_and_second_order() -> None:
-    cfg = PrefilterConfig(kind="second_order", velocity_rate_ftps2=10.0, altitude_rate_ftps=40.0, omega_rad_s=0.2)
+    cfg = PrefilterConfig(kind="second_order", velocity_rate_ftps2=10.0, velocity_decel_rate_ftps2=2.0,
+                          altitude_rate_ftps=40.0, omega_rad_s=0.2)
     pf = ReferencePrefilter(cfg, 0.01)
     pf.reset(85000.0, 8400.0)
     pf.command(86000.0, 8900.0)
@@ -211,13 +212,18 @@ def test_prefilter_rate_and_second_order() -> None:
     assert np.max(np.abs(dv)) <= 10.0 + 1e-9 and np.max(np.abs(dh)) <= 40.0 + 1e-9
     assert vs[-1] == pytest.approx(8900.0, abs=1e-6) and hs[-1] == pytest.approx(86000.0, abs=1e-6)
     assert max(vs) <= 8900.0 + 0.5  # critically damped: no real overshoot
-    # pure rate limiter: a straight ramp at the limit
+    # pure rate limiter: a straight ramp at the (deceleration) limit
     pf.command(86000.0, 8800.0, rate_limited=True)
     ramp = [pf.advance()[1] for _ in range(500)]
-    assert ramp[0] == pytest.approx(8900.0 - 0.1) and ramp[99] == pytest.approx(8890.0)
-    assert ramp[-1] == pytest.approx(8850.0)
+    assert ramp[0] == pytest.approx(8900.0 - 0.02) and ramp[99] == pytest.approx(8898.0)
+    assert ramp[-1] == pytest.approx(8890.0)
+    # second-order deceleration: the rate never goes below -2 ft/s^2
+    pf.command(86000.0, 8700.0)
+    down = [pf.advance()[1] for _ in range(20000)]
+    assert np.min(np.diff(down)) / 0.01 >= -2.0 - 1e-9 and down[-1] == pytest.approx(8700.0, abs=1e-6)
     # without rate saturation the second-order step follows the analytic critically damped response
-    slow = ReferencePrefilter(PrefilterConfig(omega_rad_s=0.2, velocity_rate_ftps2=1e9, altitude_rate_ftps=1e9), 0.01)
+    slow = ReferencePrefilter(PrefilterConfig(omega_rad_s=0.2, velocity_rate_ftps2=1e9, velocity_decel_rate_ftps2=1e9,
+                                              altitude_rate_ftps=1e9), 0.01)
     slow.reset(0.0, 0.0)
     slow.command(0.0, 1.0)
     for _ in range(1000):
