@@ -123,7 +123,7 @@ class MavlinkStream:
     Parameters
     ----------
     sock : socket.socket
-        A connected stream socket (TCP_NODELAY is set here).
+        A connected stream socket (TCP_NODELAY is set here on TCP sockets).
     dialect : ModuleType
         The generated dialect module (:func:`load_dialect`), or pymavlink's ``common``.
     source_system, source_component : int
@@ -132,7 +132,8 @@ class MavlinkStream:
 
     def __init__(self, sock: socket.socket, dialect: ModuleType, *, source_system: int, source_component: int) -> None:
         self.sock = sock
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        if sock.family in (socket.AF_INET, socket.AF_INET6):
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.mav: Any = dialect.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
         self.closed = False
