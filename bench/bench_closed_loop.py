@@ -32,7 +32,9 @@ import math  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -194,13 +196,9 @@ def sequential_run(params: VehicleParams, art: GainsArtifact, x0: np.ndarray, ho
     return time.perf_counter() - t0
 
 
-def best(fn, repeats: int) -> float:  # type: ignore[no-untyped-def]
-    """Smallest wall time over ``repeats`` calls of ``fn`` (returns a (wall, ...) tuple or a wall time)."""
-    times = []
-    for _ in range(repeats):
-        r = fn()
-        times.append(r[0] if isinstance(r, tuple) else r)
-    return min(times)
+def best(fn: Callable[[], tuple[float, Any]], repeats: int) -> float:
+    """Smallest wall time over ``repeats`` calls of ``fn`` (which returns (wall seconds, result))."""
+    return min(float(fn()[0]) for _ in range(repeats))
 
 
 def main() -> int:
@@ -228,7 +226,7 @@ def main() -> int:
     _, xb_final = batch_run(params, art, xb, horizon)
     n_seq = min(10, args.n_batch)
     seq_h = min(horizon, 2.0)
-    seq_s = sequential_run(params, art, xb[:, :n_seq], seq_h)
+    seq_s = best(lambda: (sequential_run(params, art, xb[:, :n_seq], seq_h), None), 1)
     # agreement: the batched loop against the scalar loop on the first trajectory (same law, same steps)
     _, xb_short = batch_run(params, art, xb[:, :1].copy(), 1.0)
     st = PlantStepper(params, dt_s=DT_S, x0=xb[:, 0].tolist(), disturbance=paper_disturbance)

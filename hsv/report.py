@@ -13,7 +13,7 @@ Figures (PNG, matplotlib with the Agg backend):
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -176,7 +176,7 @@ def write_report(out: Path, scenario: Scenario, results: Sequence[SimResult], ar
                  f"controller never had to clip its command (the plant also clips).\n")
     lines.append("Figures: `fig6_poles.png` (poles, Fig. 6), `fig7_tracking.png` (Fig. 7), `fig8_inputs.png` "
                  "(Fig. 8), `switching.png` (sigma(t)); every control step is in `timeseries.csv`.\n")
-    rows = [
+    rows: list[tuple[str, Callable[[dict[str, Any]], str]]] = [
         ("certified gamma0", lambda m: _fmt(m["gamma0"])),
         ("certified gamma = beta gamma0", lambda m: _fmt(m["gamma"])),
         ("measured L2 gain (linear LPV loop)", lambda m: _fmt(m.get("measured_l2_gain"))),
