@@ -262,27 +262,34 @@ class FlightControllerProcess:
 
     # ------------------------------------------------------------------ parameters
 
+    PREFILTER_PARAMETERS: tuple[tuple[str, str, str, float, str], ...] = (
+        ("HSV_RATE_V_UP", "velocity", "rate_up", 100.0, "ft/s^2"),
+        ("HSV_RATE_V_DN", "velocity", "rate_down", 100.0, "ft/s^2"),
+        ("HSV_RATE_H_UP", "altitude", "rate_up", 500.0, "ft/s"),
+        ("HSV_RATE_H_DN", "altitude", "rate_down", 500.0, "ft/s"),
+    )
+    """(parameter, prefilter channel, attribute, maximum, unit) of the reference prefilter's rate limits."""
+
     def _init_parameters(self) -> None:
-        pre = getattr(self.controller, "prefilter", None)
         cfg = self.config
         items = [
             Parameter("HSV_PLANT_TMO", cfg.plant_timeout_s, 0.1, 600.0, "s", "plant link loss timeout (real time)"),
             Parameter("HSV_GCS_TMO", cfg.gcs_timeout_s, 0.5, 600.0, "s", "ground-station loss report timeout"),
             Parameter("HSV_GS_RATE", cfg.gs_stream_hz, 0.1, 50.0, "Hz", "ATTITUDE/VFR_HUD/status stream rate"),
         ]
-        if pre is not None:
-            items += [
-                Parameter("HSV_RATE_V", pre.velocity.rate_max, 0.1, 100.0, "ft/s^2", "prefilter velocity rate limit"),
-                Parameter("HSV_RATE_H", pre.altitude.rate_max, 0.1, 500.0, "ft/s", "prefilter altitude rate limit"),
-            ]
+        pre = getattr(self.controller, "prefilter", None)
+        for name, channel, attr, maximum, unit in self.PREFILTER_PARAMETERS:
+            obj = getattr(pre, channel, None)
+            if obj is not None and hasattr(obj, attr):
+                items.append(Parameter(name, float(getattr(obj, attr)), 0.1, maximum, unit,
+                                       f"prefilter {channel} {attr.replace('_', ' ')} limit"))
         self.params = {p.name: p for p in items}
 
     def _apply_parameter(self, name: str, value: float) -> None:
         pre = getattr(self.controller, "prefilter", None)
-        if name == "HSV_RATE_V" and pre is not None:
-            pre.velocity.rate_max = value
-        elif name == "HSV_RATE_H" and pre is not None:
-            pre.altitude.rate_max = value
+        for pname, channel, attr, _, _ in self.PREFILTER_PARAMETERS:
+            if pname == name:
+                setattr(getattr(pre, channel), attr, value)
         self.params[name].value = value
 
     # ------------------------------------------------------------------ set-up
@@ -698,7 +705,7 @@ def write_flight_log(path: Path, rows: list[TelemetrySample]) -> None:
         w = csv.writer(fh)
         w.writerow(TELEMETRY_FIELDS)
         for s in rows:
-            w.writerow([repr(v) for v in dataclasses.astuple(s)])
+            w.writerow([repr(v) for v in s])
 
 
 def format_event(event: dict[str, Any]) -> str:

@@ -30,8 +30,8 @@ import numpy as np
 
 from interfaces.topics import (
     DEFAULT_VEHICLE,
+    TELEMETRY_FIELDS,
     TELEMETRY_STRUCT,
-    TelemetrySample,
     config_key,
     event_key,
     liveliness_key,
@@ -208,8 +208,7 @@ class RerunBridge:
         if not good:
             return 0
         table = np.array([TELEMETRY_STRUCT.unpack(r) for r in good], dtype=float)
-        names = TelemetrySample.__dataclass_fields__
-        index = {name: i for i, name in enumerate(names)}
+        index = {name: i for i, name in enumerate(TELEMETRY_FIELDS)}
         times = rr.TimeColumn("sim_time", duration=table[:, index["t_s"]])
         steps = rr.TimeColumn("step", sequence=table[:, index["step"]].astype(np.int64))
         for entity, name in SERIES:

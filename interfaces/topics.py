@@ -29,8 +29,7 @@ from __future__ import annotations
 import json
 import math
 import struct
-from dataclasses import astuple, dataclass, fields
-from typing import Final
+from typing import Final, NamedTuple
 
 from interfaces.state import N_STATES
 
@@ -59,9 +58,11 @@ def liveliness_key(role: str, vehicle: str = DEFAULT_VEHICLE) -> str:
     return f"hsv/{vehicle}/alive/{role}"
 
 
-@dataclass(frozen=True, slots=True)
-class TelemetrySample:
+class TelemetrySample(NamedTuple):
     """One control step as the flight controller saw and answered it (simulated time).
+
+    A named tuple: built and packed once per control step in the controller's loop (a frozen
+    dataclass costs about 60 us per sample there).
 
     Units are in the names; state order of :mod:`interfaces.state` (paper eq. 1). ``mode``
     and ``mode_proposed`` are 1-based mode indices sigma; ``reference_*`` is the prefiltered
@@ -105,7 +106,7 @@ class TelemetrySample:
 
     def pack(self) -> bytes:
         """The binary payload (:data:`TELEMETRY_STRUCT`)."""
-        return TELEMETRY_STRUCT.pack(*astuple(self))
+        return TELEMETRY_STRUCT.pack(*self)
 
     @classmethod
     def unpack(cls, payload: bytes) -> TelemetrySample:
@@ -116,7 +117,7 @@ class TelemetrySample:
 
     def is_finite(self) -> bool:
         """True when every float field is finite."""
-        return all(math.isfinite(v) for v in astuple(self) if isinstance(v, float))
+        return all(math.isfinite(v) for v in self if isinstance(v, float))
 
 
 TELEMETRY_STRUCT: Final[struct.Struct] = struct.Struct(
@@ -127,7 +128,7 @@ the Lyapunov value f64, dwell elapsed/required f32, 6 weights f32, compute time 
 mode u8, proposed mode u8, waiting u8, flags u8 (:data:`FLAG_SATURATED_PHI`, ...), switches u32,
 deadline misses u32."""
 
-TELEMETRY_FIELDS: Final[tuple[str, ...]] = tuple(f.name for f in fields(TelemetrySample))
+TELEMETRY_FIELDS: Final[tuple[str, ...]] = TelemetrySample._fields
 
 FLAG_SATURATED_PHI: Final[int] = 1
 """``flags`` bit: the controller clipped phi to its limits."""

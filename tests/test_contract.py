@@ -107,9 +107,9 @@ class FakeController:
     """Records references; refuses none itself (the process checks the envelope first)."""
 
     def __init__(self) -> None:
-        rate = SimpleNamespace(rate_max=5.0)
-        self.prefilter = SimpleNamespace(target=(86000.0, 8500.0), velocity=rate,
-                                         altitude=SimpleNamespace(rate_max=20.0))
+        self.prefilter = SimpleNamespace(target=(86000.0, 8500.0),
+                                         velocity=SimpleNamespace(rate_up=10.0, rate_down=3.0),
+                                         altitude=SimpleNamespace(rate_up=40.0, rate_down=40.0))
         self.calls: list[tuple[float, float, bool]] = []
 
     def set_reference(self, altitude_ft: float, velocity_ftps: float, *, rate_limited: bool = False) -> str | None:
@@ -185,14 +185,14 @@ def test_unsupported_command_and_parameters(fc_and_station: Any) -> None:
     proc, ctrl, station, reader = fc_and_station
     proc._on_command(station, command(400, 1))  # arm/disarm: not ours
     assert reader.recv_match("COMMAND_ACK", timeout_s=2.0).result == proc.dialect.MAV_RESULT_UNSUPPORTED
-    proc._on_param_set(station, SimpleNamespace(param_id=b"HSV_RATE_V", param_value=8.0))
-    assert ctrl.prefilter.velocity.rate_max == 8.0
+    proc._on_param_set(station, SimpleNamespace(param_id=b"HSV_RATE_V_DN", param_value=8.0))
+    assert ctrl.prefilter.velocity.rate_down == 8.0 and ctrl.prefilter.velocity.rate_up == 10.0
     pv = reader.recv_match("PARAM_VALUE", timeout_s=2.0)
-    assert pv.param_id == "HSV_RATE_V" and pv.param_value == 8.0
-    proc._on_param_set(station, SimpleNamespace(param_id=b"HSV_RATE_V", param_value=1e6))
-    assert ctrl.prefilter.velocity.rate_max == 8.0  # out of range: refused, current value echoed
+    assert pv.param_id == "HSV_RATE_V_DN" and pv.param_value == 8.0
+    proc._on_param_set(station, SimpleNamespace(param_id=b"HSV_RATE_V_DN", param_value=1e6))
+    assert ctrl.prefilter.velocity.rate_down == 8.0  # out of range: refused, current value echoed
     assert reader.recv_match("PARAM_VALUE", timeout_s=2.0).param_value == 8.0
-    assert {"HSV_PLANT_TMO", "HSV_GCS_TMO", "HSV_RATE_V", "HSV_RATE_H"} <= set(proc.params)
+    assert {"HSV_PLANT_TMO", "HSV_GCS_TMO", "HSV_RATE_V_UP", "HSV_RATE_H_DN"} <= set(proc.params)
 
 
 # ------------------------------------------------------------------ plant: real-time deadlines
