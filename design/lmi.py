@@ -99,10 +99,10 @@ class SolverOptions:
     """Solver name and tolerances (Clarabel names; others get their defaults)."""
 
     name: str = "CLARABEL"
-    margin: float = 1e-6
+    margin: float = 1e-5
     tol_gap: float = 1e-7
     tol_feas: float = 1e-7
-    iterative_refinement: bool = False
+    iterative_refinement: bool = True
     extra: dict[str, Any] = field(default_factory=dict)
 
     def solver_kwargs(self) -> dict[str, Any]:
@@ -198,6 +198,23 @@ class LMISolution:
         return out
 
 
+@dataclass(frozen=True)
+class FixedStates:
+    """States that the gains do not use, with a Lyapunov block of their own.
+
+    X_i = blockdiag(X_i,free, X_i,other) after permutation (no cross terms) and
+    W_ik = [W_ik,free, 0]: K_ik is zero on the other states.
+
+    Attributes
+    ----------
+    free : tuple of int
+        Indices of the states whose X block and gain columns are free; the other
+        states get a symmetric block of their own.
+    """
+
+    free: tuple[int, ...]
+
+
 def _sym(m: Any) -> Any:
     return 0.5 * (m + m.T)
 
@@ -211,6 +228,7 @@ def solve_lmi(
     gain_bound: GainBound | None = None,
     structured: bool = True,
     options: SolverOptions | None = None,
+    fixed: FixedStates | None = None,
 ) -> LMISolution:
     """Build and solve eq. (15)/(17) with the optional pole region and gain bound.
 
@@ -229,6 +247,9 @@ def solve_lmi(
         Schur-eliminate the disturbance channel when g is fixed (17 x 17 blocks).
     options : SolverOptions, optional
         Solver and tolerances (default: Clarabel).
+    fixed : FixedStates, optional
+        Restrict X_i to block-diagonal form and K_ik to zero on the non-free states:
+        fewer decision variables, the same full-size blocks.
 
     Raises
     ------
@@ -247,8 +268,23 @@ def solve_lmi(
     bound = gain_bound if gain_bound is not None else GainBound()
 
     n_x = 1 if data.common_x else data.n_modes
-    xs = [cp.Variable((n, n), symmetric=True, name=f"X{i}") for i in range(n_x)]
-    ws = [[cp.Variable((m, n), name=f"W{i}_{k}") for k in range(data.n_vertices)] for i in range(data.n_modes)]
+    if fixed is None:
+        xvars = [cp.Variable((n, n), symmetric=True, name=f"X{i}") for i in range(n_x)]
+        wvars = [[cp.Variable((m, n), name=f"W{i}_{k}") for k in range(data.n_vertices)]
+                 for i in range(data.n_modes)]
+        xs: list[Any] = list(xvars)
+        ws: list[list[Any]] = [list(row) for row in wvars]
+    else:
+        nr = len(fixed.free)
+        sel_r = np.eye(n)[:, list(fixed.free)]
+        sel_f = np.eye(n)[:, [q for q in range(n) if q not in fixed.free]]
+        nf = n - nr
+        xvars = [cp.Variable((nr, nr), symmetric=True, name=f"X{i}") for i in range(n_x)]
+        wvars = [[cp.Variable((m, nr), name=f"W{i}_{k}") for k in range(data.n_vertices)]
+                 for i in range(data.n_modes)]
+        xfs = [cp.Variable((nf, nf), symmetric=True, name=f"Xf{i}") for i in range(n_x)]
+        xs = [sel_r @ xv @ sel_r.T + sel_f @ xf @ sel_f.T for xv, xf in zip(xvars, xfs, strict=True)]
+        ws = [[wv @ sel_r.T for wv in row] for row in wvars]
     g: Any = cp.Variable(name="g", nonneg=True) if g_fixed is None else float(g_fixed)
     kappa: Any = None
     if objective == "kappa":
@@ -258,9 +294,17 @@ def solve_lmi(
 
     cons: list[Any] = []
     eye_n = np.eye(n)
-    floor = bound.floor(n, eps)
-    for x in xs:
-        cons.append(x >> floor)
+    if fixed is None:
+        floor = bound.floor(n, eps)
+        for x in xs:
+            cons.append(x >> floor)
+    else:
+        full_floor = bound.floor(n, eps)
+        others = [q for q in range(n) if q not in fixed.free]
+        for xv in xvars:
+            cons.append(xv >> full_floor[np.ix_(list(fixed.free), list(fixed.free))])
+        for xf in xfs:
+            cons.append(xf >> full_floor[np.ix_(others, others)])
     fold = structured and g_fixed is not None
     b1b1 = data.b1 @ data.b1.T / float(g_fixed) if fold and g_fixed is not None else None
     for i in range(data.n_modes):
@@ -309,7 +353,7 @@ def solve_lmi(
         raise LMIInfeasible(f"{opts.name} reports '{status}'")
     stats = prob.solver_stats
     x_val = np.array([xs[0 if data.common_x else i].value for i in range(data.n_modes)], dtype=float)
-    w_val = np.array([[w.value for w in row] for row in ws], dtype=float)
+    w_val = np.array([[np.asarray(w.value, dtype=float) for w in row] for row in ws], dtype=float)
     g_val = float(g.value) if g_fixed is None else float(g_fixed)
     k_val = None if kappa is None else float(kappa.value if objective == "kappa" else kappa)
     return LMISolution(

@@ -9,13 +9,13 @@ Entry point :func:`synthesize` (keyword-only). The design, for every method:
    meaning. The gain bound K X K^T <= kappa I is invariant under the change; the bound
    X >= x_min I is stated in solver coordinates.
 3. Exploit the cascade structure of the default model (``structured=True``): the
-   flexible states are driven by the rigid body but feed nothing back and are not in z,
-   so the LMIs are solved on the 11 rigid/integrator/filter states with K = 0 on the
-   flexible states, and the certificate is lifted to all 15 states with
-   X = blockdiag(X_r, c P_f) (P_f from a 4 x 4 LMI, c grown until the full 15-state check
-   passes). The flexible modes then stay exactly where they are in open loop. When the
-   model has any coupling from the flexible states into the rest, the full 15-state
-   problem is solved instead.
+   flexible states are driven by the rigid body but feed nothing back and are not in z.
+   We take K = 0 on the flexible states and X_i = blockdiag(X_i,rigid (11 x 11),
+   X_i,flex (4 x 4)) (:class:`design.lmi.FixedStates`): 76 instead of 120 unknowns per
+   X_i and 22 instead of 30 per W_ik, with the same 15-state blocks, so the result is a
+   certificate of eq. (15)/(17) as it stands. The flexible modes then stay exactly where
+   they are in open loop (their sensors are not needed either). When the model couples
+   the flexible states back into the rest, the full problem is solved instead.
 4. Two-step design (MODEL.md section 4): minimise g = gamma0^2 with the gain bounded by
    ``kappa_cap`` (minimising gamma0 alone has no minimiser: its infimum, about 1, needs
    unbounded gains); then fix gamma0 = ``gamma0_factor`` x that optimum and minimise kappa.
@@ -33,14 +33,13 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
 
-import cvxpy as cp
 import numpy as np
 from numpy.typing import NDArray
 
 from design.augment import AugmentedPolytope, FilterMatrices, actuator_filter, augment_polytope
 from design.certificate import CertificateReport, check_certificate
 from design.dwell import default_dwell_times, dwell_time_bounds, gamma_bound
-from design.lmi import GainBound, LMIData, LMISolution, PoleRegion, SolverOptions, solve_lmi
+from design.lmi import FixedStates, GainBound, LMIData, LMISolution, PoleRegion, SolverOptions, solve_lmi
 from design.lpv import LPVModel, fit_lpv
 from design.polytope import build_polytope, build_polytopes
 from interfaces.artifact import (
@@ -64,13 +63,21 @@ Progress = Callable[[str], None]
 STATE_SCALE: tuple[float, ...] = (
     1.0, 1.0,                      # H ft, V ft/s: z is measured in these units
     1e-4, 1e-4, 1e-4,              # alpha rad, theta rad, Q rad/s
-    1e-4, 1e-3, 1e-4, 1e-3,        # eta1, eta1_dot, eta2, eta2_dot
+    1e-3, 2e-2, 2e-4, 1e-2,        # eta1, eta1_dot, eta2, eta2_dot
     1.0, 1.0,                      # integrals of the H and V errors (ft s, ft)
     1e-3, 1e-2, 5e-4, 5e-3,        # f_phi, f_phi_dot, f_de rad, f_de_dot rad/s
 )
 """Solver unit of each closed-loop state, in physical units: the state change that a 1 ft
 (1 ft/s) tracking excursion typically produces (MODEL.md: the raw model spans ten
 orders of magnitude)."""
+
+SOLVER_BALANCE: tuple[float, ...] = (
+    1.0, 1.0, 32.0, 32.0, 128.0, 400.0, 400.0, 400.0, 400.0, 8.0, 8.0, 128.0, 128.0, 128.0, 128.0,
+)
+"""Extra diagonal equilibration of the solver coordinates (x_design = diag(SOLVER_BALANCE) x_solver),
+about sqrt(X_ii) of a typical solution in design coordinates, so that the solver sees X_ii ~ 1
+and the eigenvalue margins are meaningful. Pure numerics: the bound X >= x_min I stays stated in
+the design coordinates of :data:`STATE_SCALE`."""
 
 RIGID = (0, 1, 2, 3, 4, 9, 10, 11, 12, 13, 14)
 """x_cl indices of the rigid body, the integrators and the filter."""
@@ -119,7 +126,7 @@ class DesignSettings:
     gamma0_factor: float = 1.2
     kappa_cap: float = 1.0
     x_min: float = 1e-2
-    pole_region: PoleRegion = field(default_factory=lambda: PoleRegion(max_real_part=-0.01))
+    pole_region: PoleRegion = field(default_factory=lambda: PoleRegion(max_real_part=-0.1))
     structured: bool = True
     solver: SolverOptions = field(default_factory=SolverOptions)
     interior_samples: int = 200
@@ -133,6 +140,7 @@ class DesignSettings:
             "pole_region": self.pole_region.to_json(), "structured": self.structured,
             "solver": self.solver.name, "solver_margin": self.solver.margin,
             "interior_samples": self.interior_samples, "state_scale": list(STATE_SCALE),
+            "solver_balance": list(SOLVER_BALANCE),
         }
 
 
@@ -218,13 +226,6 @@ def _lmi_data(augs: list[AugmentedPolytope], scale: NDArray[np.float64], s: Desi
     )
 
 
-def _restrict(data: LMIData, idx: tuple[int, ...]) -> LMIData:
-    ix = np.array(idx)
-    return dataclasses.replace(
-        data, a=data.a[:, :, ix][:, :, :, ix], b=data.b[ix], b1=data.b1[ix], c=data.c[:, ix],
-    )
-
-
 def is_cascade(data: LMIData) -> bool:
     """True when nothing outside the flexible states depends on them (MODEL.md section 1 default)."""
     r, f = np.array(RIGID), np.array(FLEX)
@@ -234,92 +235,33 @@ def is_cascade(data: LMIData) -> bool:
     )
 
 
-def _flex_lyapunov(data: LMIData, region: PoleRegion) -> NDArray[np.float64]:
-    """P_f >= I with He(A_ff P_f) + alpha_max P_f <= -I and the pole region, for every vertex.
-
-    The constraints are homogeneous in P_f; the unit margins keep it well conditioned.
-    """
-    margin = 1.0
-    f = np.array(FLEX)
-    nf = len(FLEX)
-    p = cp.Variable((nf, nf), symmetric=True)
-    cons: list[Any] = [p >> np.eye(nf)]
-    seen: list[NDArray[np.float64]] = []
-    for ai in data.a:
-        for ak in ai:
-            aff = ak[np.ix_(f, f)]
-            if any(np.array_equal(aff, s) for s in seen):
-                continue
-            seen.append(aff)
-            n_cl = aff @ p
-            cons.append(n_cl + n_cl.T + max(data.alpha) * p << -margin * np.eye(nf))
-            if region.max_real_part is not None:
-                cons.append(n_cl + n_cl.T - 2.0 * region.max_real_part * p << -margin * np.eye(nf))
-            if region.disk_radius is not None:
-                off = region.disk_center * p + n_cl
-                cons.append(cp.bmat([[-region.disk_radius * p, off], [off.T, -region.disk_radius * p]])
-                            << -margin * np.eye(2 * nf))
-    prob = cp.Problem(cp.Minimize(cp.trace(p)), cons)
-    prob.solve(solver="CLARABEL")
-    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or p.value is None:
-        raise SynthesisError(
-            f"the flexible modes are not inside the pole region {region.to_json()} (status {prob.status}); "
-            "widen the region or use the unstructured formulation"
-        )
-    out: NDArray[np.float64] = 0.5 * (p.value + p.value.T)
-    return out
-
-
-def _lift(
-    full: LMIData, sol: LMISolution, p_f: NDArray[np.float64], g: float, region: PoleRegion,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], CertificateReport]:
-    """X = blockdiag(X_r, c P_f), W = [W_r, 0]: grow c until the 15-state check passes."""
-    r, f = np.array(RIGID), np.array(FLEX)
-    nm, nv, m = full.n_modes, full.n_vertices, full.b.shape[1]
-    w = np.zeros((nm, nv, m, N_CL_STATES))
-    w[:, :, :, r] = sol.w
-    scale_c = max(1.0, float(np.max([np.abs(xi).max() for xi in sol.x])))
-    report: CertificateReport | None = None
-    for _ in range(40):
-        x = np.zeros((nm, N_CL_STATES, N_CL_STATES))
-        for i in range(nm):
-            x[i][np.ix_(r, r)] = sol.x[i]
-            x[i][np.ix_(f, f)] = scale_c * p_f
-        report = check_certificate(full, x, w, g, pole_region=region)
-        if report.passed:
-            return x, w, report
-        scale_c *= 4.0
-    assert report is not None
-    raise SynthesisError("could not lift the rigid-body certificate to 15 states: " + "; ".join(report.failures))
-
-
 def _solve_two_step(
     full: LMIData, s: DesignSettings, say: Progress,
 ) -> tuple[LMISolution, LMISolution, NDArray[np.float64], NDArray[np.float64], CertificateReport]:
     region = s.pole_region
     cascade = s.structured and is_cascade(full)
-    data = _restrict(full, RIGID) if cascade else full
+    fixed = FixedStates(RIGID) if cascade else None
+    data = full
     opts = s.solver if s.structured else dataclasses.replace(
         s.solver, tol_gap=1e-8, tol_feas=1e-8, iterative_refinement=True)
     # the same bound in either coordinates: X_solver >= x_min I, i.e. X_phys >= x_min T T^T
-    idx = np.array(RIGID) if cascade else np.arange(N_CL_STATES)
-    t2 = (np.array(STATE_SCALE) ** 2)[idx]
-    floor = GainBound(x_min=s.x_min) if s.structured else GainBound(x_floor_diag=tuple(s.x_min * t2))
+    if s.structured:
+        floor = GainBound(x_floor_diag=tuple(s.x_min / np.array(SOLVER_BALANCE) ** 2))
+    else:
+        floor = GainBound(x_floor_diag=tuple(s.x_min * np.array(STATE_SCALE) ** 2))
     say(f"step 1: minimise gamma0 with K X K^T <= {s.kappa_cap:g} I "
         f"({data.n_modes} mode(s) x {data.n_vertices} vertices, {data.a.shape[-1]} states)")
-    step1 = solve_lmi(data, objective="gamma", pole_region=region, structured=s.structured, options=opts,
-                      gain_bound=dataclasses.replace(floor, kappa_cap=s.kappa_cap))
+    # step 1 only supplies the number gamma0_opt (its matrices are discarded): a looser gap suffices
+    opts1 = dataclasses.replace(opts, tol_gap=1e-5) if s.structured else opts
+    step1 = solve_lmi(data, objective="gamma", pole_region=region, structured=s.structured, options=opts1,
+                      gain_bound=dataclasses.replace(floor, kappa_cap=s.kappa_cap), fixed=fixed)
     g2 = (s.gamma0_factor * step1.gamma0) ** 2
     say(f"  gamma0 optimum {step1.gamma0:.6g} ({step1.status}, {step1.solve_time_s:.2f} s); "
         f"step 2: gamma0 = {math.sqrt(g2):.6g}, minimise kappa")
     step2 = solve_lmi(data, objective="kappa", g_fixed=g2, pole_region=region,
-                      gain_bound=floor, structured=s.structured, options=opts)
+                      gain_bound=floor, structured=s.structured, options=opts, fixed=fixed)
     say(f"  kappa {step2.kappa:.4g} ({step2.status}, {step2.solve_time_s:.2f} s); checking the certificate")
-    if cascade:
-        p_f = _flex_lyapunov(full, region)
-        x, w, _ = _lift(full, step2, p_f, g2, region)
-    else:
-        x, w = step2.x, step2.w
+    x, w = step2.x, step2.w
     report = check_certificate(full, x, w, g2, pole_region=region, interior_samples=s.interior_samples)
     return step1, step2, x, w, report
 
@@ -376,7 +318,7 @@ def synthesize(
     f = filt if filt is not None else actuator_filter()
     polys = [build_polytope(lpv, parts.partitions[0])] if s.method == "lpv" else build_polytopes(lpv, parts)
     augs = [augment_polytope(p, f) for p in polys]
-    scale = np.array(STATE_SCALE) if s.structured else np.ones(N_CL_STATES)
+    scale = np.array(STATE_SCALE) * np.array(SOLVER_BALANCE) if s.structured else np.ones(N_CL_STATES)
     full = _lmi_data(augs, scale, s)
     try:
         step1, step2, x, w, report = _solve_two_step(full, s, say)
