@@ -1,0 +1,201 @@
+"""``hsv design synthesize | table2``: the synthesis half of the design chain.
+
+Paper Section 3 (Zhang et al. 2019): the LMIs of Theorem 1 (MPDT, eq. 15) and
+Corollary 1 (PDT, eq. 17), the baselines (arbitrary switching, a single LPV controller),
+the certificate check, the dwell-time bounds (Lemmas 1-2) and Table 2.
+
+Imported whenever ``hsv`` builds its parser: only the standard library at module level;
+numpy, cvxpy and the design chain are imported inside the handlers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+METHOD_CHOICES = ("pdt", "mpdt", "arbitrary", "lpv")
+
+
+def _usage_error(message: str) -> Exception:
+    from hsv.cli import UsageError
+
+    return UsageError(message)
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(t) for t in text.split(",") if t.strip())
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from exc
+    if not vals:
+        raise argparse.ArgumentTypeError("expected at least one number")
+    return vals
+
+
+def _progress(message: str) -> None:
+    print(f"[synthesize] {message}", file=sys.stderr, flush=True)
+
+
+def _load_inputs(args: argparse.Namespace) -> tuple[Any, Any]:
+    from interfaces.partitions import PartitionFileError, load_partitions
+    from plant_sim.params import VehicleFileError, load_vehicle
+
+    try:
+        vehicle = load_vehicle(args.vehicle)
+    except VehicleFileError as exc:
+        raise _usage_error(str(exc)) from exc
+    try:
+        parts = load_partitions(args.partitions)
+    except PartitionFileError as exc:
+        raise _usage_error(str(exc)) from exc
+    return vehicle, parts
+
+
+def _per_mode(vals: tuple[float, ...] | None, n: int, name: str) -> tuple[float, ...] | None:
+    if vals is None:
+        return None
+    if len(vals) == 1:
+        return vals * n
+    if len(vals) != n:
+        raise _usage_error(f"--{name} needs 1 or {n} values (one per mode), got {len(vals)}")
+    return vals
+
+
+def _settings(args: argparse.Namespace, n_modes: int) -> Any:
+    import dataclasses
+
+    from design.lmi import PoleRegion, SolverOptions
+    from design.synthesis import default_settings
+
+    n = 1 if args.method == "lpv" else n_modes
+    s = default_settings(args.method, n)
+    over: dict[str, Any] = {}
+    for key, name in (("alpha", "alpha"), ("mu", "mu"), ("dwell_time_s", "dwell-time")):
+        vals = _per_mode(getattr(args, key), n, name)
+        if vals is not None:
+            over[key] = vals
+    if args.method == "pdt" and "alpha" in over and len(set(over["alpha"])) > 1:
+        raise _usage_error("--alpha: PDT (Corollary 1) has one alpha for all modes; use --method mpdt")
+    for key in ("q_max", "gamma0_factor", "kappa_cap", "x_min", "interior_samples"):
+        val = getattr(args, key)
+        if val is not None:
+            over[key] = val
+    if args.pole_max_real is not None or args.pole_disk_radius is not None or args.no_pole_region:
+        over["pole_region"] = PoleRegion(
+            max_real_part=None if args.no_pole_region else (
+                args.pole_max_real if args.pole_max_real is not None else s.pole_region.max_real_part),
+            disk_radius=args.pole_disk_radius, disk_center=args.pole_disk_center,
+        )
+    if args.straightforward:
+        over["structured"] = False
+    if args.solver != "CLARABEL":
+        over["solver"] = SolverOptions(name=args.solver)
+    try:
+        return dataclasses.replace(s, **over)
+    except (TypeError, ValueError) as exc:
+        raise _usage_error(str(exc)) from exc
+
+
+def _cmd_synthesize(args: argparse.Namespace) -> int:
+    from design.dwell import DwellTimeError
+    from design.lpv import fit_lpv
+    from design.synthesis import SynthesisError, synthesize
+    from interfaces.artifact import save_artifact
+
+    vehicle, parts = _load_inputs(args)
+    settings = _settings(args, parts.n_modes)
+    out = Path(args.out) if args.out is not None else Path("artifacts") / f"gains-{args.method}.json"
+    _progress("fitting the LPV model")
+    lpv = fit_lpv(vehicle, envelope=parts.envelope)
+    try:
+        res = synthesize(vehicle=vehicle, partitions=parts, settings=settings, lpv=lpv, progress=_progress)
+    except DwellTimeError as exc:
+        raise _usage_error(str(exc)) from exc
+    except ValueError as exc:
+        raise _usage_error(str(exc)) from exc
+    except SynthesisError as exc:
+        print(f"hsv: synthesis refused, nothing written: {exc}", file=sys.stderr)
+        return 1
+    save_artifact(res.artifact, out)
+    _progress(f"wrote {out}")
+    summary = res.summary() | {"artifact": str(out)}
+    if args.json:
+        print(json.dumps(summary, indent=2, allow_nan=False))
+    else:
+        print(f"{summary['method']}: gamma0 = {summary['gamma0']:.6g}, beta = {summary['beta']:.4g}, "
+              f"gamma = {summary['gamma']:.4g}, dwell time >= {[round(t, 1) for t in summary['dwell_time_s']]} s, "
+              f"certificate margin {summary['certificate_min_margin']:.3g}, max gain {summary['max_gain']:.4g}, "
+              f"max pole modulus {summary['max_pole_modulus']:.4g} rad/s -> {out}")
+    return 0
+
+
+def _cmd_table2(args: argparse.Namespace) -> int:
+    from design.lpv import fit_lpv
+    from design.synthesis import SynthesisError
+    from design.table2 import table2
+
+    vehicle, parts = _load_inputs(args)
+    _progress("fitting the LPV model")
+    lpv = fit_lpv(vehicle, envelope=parts.envelope)
+    try:
+        rows = table2(vehicle=vehicle, partitions=parts, lpv=lpv, alpha=args.alpha, progress=_progress)
+    except SynthesisError as exc:
+        print(f"hsv: table2: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps([r.to_json() for r in rows], indent=2, allow_nan=False))
+    else:
+        print(f"Table 2 (alpha = {args.alpha:g}; gamma = beta gamma0)")
+        print(f"{'mu':>5} {'Q_max':>5} {'tau s':>7} {'gamma0':>8} {'beta':>7} {'gamma':>7} {'paper':>6}")
+        for r in rows:
+            print(f"{r.mu:5.2f} {r.q_max:5d} {r.tau_s:7.2f} {r.gamma0:8.4f} {r.beta:7.4f} {r.gamma:7.3f} "
+                  f"{r.paper_gamma:6.2f}")
+    return 0
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--vehicle", metavar="TOML", default=None, help="vehicle parameter file (default: shipped)")
+    p.add_argument("--partitions", metavar="TOML", default=None, help="partition file (default: shipped)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def register(dsub: Any) -> None:
+    """Add ``synthesize`` and ``table2`` to the ``hsv design`` subparsers."""
+    p = dsub.add_parser(
+        "synthesize", help="certified switched-LPV gains (Theorem 1 / Corollary 1) -> gains artifact",
+        description="Solve the LMIs of Theorem 1 (MPDT) / Corollary 1 (PDT) or a baseline, check the "
+                    "certificate with numpy, write the gains artifact. Progress goes to stderr.",
+    )
+    p.add_argument("--method", choices=METHOD_CHOICES, default="pdt", help="switching framework (default pdt)")
+    p.add_argument("--out", metavar="PATH", default=None, help="artifact path (default artifacts/gains-METHOD.json)")
+    _common(p)
+    p.add_argument("--alpha", type=_floats, default=None, help="decay rate(s), 1/s (default: the paper's)")
+    p.add_argument("--mu", type=_floats, default=None, help="Lyapunov jump bound(s) (default 1.65)")
+    p.add_argument("--q-max", dest="q_max", type=int, default=None, help="Q_max (default 3)")
+    p.add_argument("--dwell-time", dest="dwell_time_s", type=_floats, default=None,
+                   help="dwell time(s) in s at which gamma is evaluated (default: twice the bound); "
+                        "a value below the (M)PDT bound is refused")
+    p.add_argument("--gamma0-factor", type=float, default=None, help="step 2: gamma0 = factor x optimum (1.2)")
+    p.add_argument("--kappa-cap", type=float, default=None, help="step 1 gain cap K X K^T <= cap I (1.0)")
+    p.add_argument("--x-min", type=float, default=None, help="X_i >= x_min I in design coordinates (1e-2)")
+    p.add_argument("--pole-max-real", type=float, default=None, help="pole half-plane Re(s) < value (-0.1)")
+    p.add_argument("--pole-disk-radius", type=float, default=None, help="pole disk radius, rad/s (none)")
+    p.add_argument("--pole-disk-center", type=float, default=0.0, help="pole disk centred at -value (0)")
+    p.add_argument("--no-pole-region", action="store_true", help="drop the half-plane constraint")
+    p.add_argument("--interior-samples", type=int, default=None, help="interior points per mode checked (200)")
+    p.add_argument("--straightforward", action="store_true",
+                   help="the straightforward formulation (no scaling, full 15-state problem), for comparison")
+    p.add_argument("--solver", choices=("CLARABEL", "SCS"), default="CLARABEL", help="conic solver (CLARABEL)")
+    p.set_defaults(handler=_cmd_synthesize)
+
+    t = dsub.add_parser(
+        "table2", help="the paper's Table 2 (gamma for mu, Q_max, tau) with our model",
+        description="gamma = beta gamma0 for the rows of Table 2 of Zhang et al. 2019, with the paper's gamma beside.",
+    )
+    _common(t)
+    t.add_argument("--alpha", type=float, default=0.2,
+                   help="decay rate used (the paper gives none; 0.2 fits its numbers, MODEL.md section 4)")
+    t.set_defaults(handler=_cmd_table2)
