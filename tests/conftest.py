@@ -5,6 +5,8 @@ Append fixtures here; do not rewrite the ones others use.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from design.lpv import LPVModel, fit_lpv
@@ -35,3 +37,24 @@ def partitions() -> PartitionSet:
 def polytopes(lpv_model: LPVModel, partitions: PartitionSet) -> list[PartitionPolytope]:
     """One tensor-product polytope per partition."""
     return build_polytopes(lpv_model, partitions)
+
+
+@pytest.fixture(scope="session")
+def gains_artifacts(
+    tmp_path_factory: pytest.TempPathFactory, vehicle: VehicleParams, lpv_model: LPVModel, partitions: PartitionSet,
+) -> dict[str, Path]:
+    """Certified gains artifacts of the four methods (pdt, mpdt, arbitrary, lpv), default settings.
+
+    Synthesised once per session (about 20-30 s on 2 cores) into a temporary directory;
+    maps the method name to the artifact path (load with ``interfaces.artifact.load_artifact``).
+    """
+    from design.synthesis import default_settings, synthesize
+    from interfaces.artifact import save_artifact
+
+    out = tmp_path_factory.mktemp("gains")
+    paths: dict[str, Path] = {}
+    for method in ("pdt", "mpdt", "arbitrary", "lpv"):
+        n = 1 if method == "lpv" else partitions.n_modes
+        res = synthesize(vehicle=vehicle, partitions=partitions, settings=default_settings(method, n), lpv=lpv_model)
+        paths[method] = save_artifact(res.artifact, out / f"gains-{method}.json")
+    return paths
