@@ -2,12 +2,18 @@
 
 Two shapes, per channel (altitude, velocity), advanced once per control period:
 
-* ``"rate"``: a rate limiter, r_{k+1} = r_k + clip(r_c - r_k, -rate_down * dt, rate_up * dt).
+* ``"rate"``: a trapezoidal ramp: the reference moves towards the target at the rate limit
+  (rate_up up, rate_down down), reaching it and stopping with the acceleration limited to
+  +- accel_max (the braking rate is sqrt(2 accel_max |r_c - r|)), so the ramp has no rate jump.
 * ``"second_order"``: a critically damped (by default) second-order filter
   r'' = omega^2 (r_c - r) - 2 zeta omega r', discretised exactly (zero-order hold on r_c,
-  matrix exponential computed once), with the rate r' clipped to [-rate_down, rate_up]: a
-  rate-limited second-order command shaper. Its output is smooth (continuous rate), so
-  the trim (x_eq, u_eq) scheduled on it moves smoothly too.
+  matrix exponential computed once), with the acceleration r'' clipped to +- accel_max and
+  the rate r' clipped to [-rate_down, rate_up]: a rate- and acceleration-limited
+  second-order command shaper. Its output is smooth (continuous rate), so the trim
+  (x_eq, u_eq) scheduled on it moves smoothly too. Without the acceleration limit the
+  linear filter starts a step of size D with r'' = omega^2 D: 60 ft/s^2 for a 1500 ft
+  altitude step at omega = 0.2 rad/s, a climb rate of 40 ft/s demanded within about one
+  second, which drives the elevator to its limit.
 
 The velocity rates are asymmetric because the vehicle is: at the trim, full fuel
 (phi = 1.2) accelerates it at about 21 ft/s^2, the lowest fuel ratio (phi = 0.05)
@@ -41,6 +47,10 @@ class PrefilterConfig:
         Largest rate of decrease of the filtered velocity reference, ft/s^2.
     altitude_rate_ftps : float
         Largest rate of the filtered altitude reference, ft/s.
+    velocity_accel_ftps3 : float
+        Largest |r''| of the second-order velocity shape (jerk of the reference), ft/s^3.
+    altitude_accel_ftps2 : float
+        Largest |r''| of the second-order altitude shape, ft/s^2.
     omega_rad_s : float
         Natural frequency of the second-order shape, rad/s.
     zeta : float
@@ -51,14 +61,16 @@ class PrefilterConfig:
     velocity_rate_ftps2: float = 10.0
     velocity_decel_rate_ftps2: float = 3.0
     altitude_rate_ftps: float = 40.0
+    velocity_accel_ftps3: float = 2.0
+    altitude_accel_ftps2: float = 2.0
     omega_rad_s: float = 0.2
     zeta: float = 1.0
 
     def __post_init__(self) -> None:
         if self.kind not in ("rate", "second_order"):
             raise ValueError(f"prefilter kind must be 'rate' or 'second_order', got {self.kind!r}")
-        for name in ("velocity_rate_ftps2", "velocity_decel_rate_ftps2", "altitude_rate_ftps", "omega_rad_s",
-                     "zeta"):
+        for name in ("velocity_rate_ftps2", "velocity_decel_rate_ftps2", "altitude_rate_ftps",
+                     "velocity_accel_ftps3", "altitude_accel_ftps2", "omega_rad_s", "zeta"):
             val = getattr(self, name)
             if not (math.isfinite(val) and val > 0):
                 raise ValueError(f"prefilter {name} must be a positive finite number, got {val!r}")
@@ -106,15 +118,19 @@ class ChannelPrefilter:
         Largest r' (unit per second).
     rate_down : float
         Largest -r' (unit per second).
+    accel_max : float
+        Largest |r''| of the second-order shape (unit per second squared).
     omega_rad_s, zeta : float
         Second-order shape.
     dt_s : float
         Control period.
     """
 
-    def __init__(self, rate_up: float, rate_down: float, omega_rad_s: float, zeta: float, dt_s: float) -> None:
+    def __init__(self, rate_up: float, rate_down: float, accel_max: float, omega_rad_s: float, zeta: float,
+                 dt_s: float) -> None:
         self.rate_up = rate_up
         self.rate_down = rate_down
+        self.accel_max = accel_max
         self.dt_s = dt_s
         self._ad, self._bd = _second_order_zoh(omega_rad_s, zeta, dt_s)
         self.value = 0.0
@@ -135,17 +151,27 @@ class ChannelPrefilter:
 
     def advance(self) -> float:
         """Advance one control period; return the new filtered value."""
+        dv_max = self.accel_max * self.dt_s
         if self.kind == "rate":
-            step = self.target - self.value
-            step = min(max(step, -self.rate_down * self.dt_s), self.rate_up * self.dt_s)
-            self.value += step
-            self.rate = step / self.dt_s
-            return self.value
+            r, rd = self.value, self.rate
+            err = self.target - r
+            brake = math.sqrt(2.0 * self.accel_max * abs(err))
+            want = min(self.rate_up, brake) if err >= 0.0 else -min(self.rate_down, brake)
+            new_rd = rd + min(max(want - rd, -dv_max), dv_max)
+            new_r = r + 0.5 * (rd + new_rd) * self.dt_s
+            if (self.target - new_r) * err <= 0.0:
+                new_r, new_rd = self.target, 0.0  # arrived: the braking rate is below one period's worth
+            self.value, self.rate = new_r, new_rd
+            return new_r
         a00, a01, a10, a11 = self._ad
         b0, b1 = self._bd
         r, rd = self.value, self.rate
         new_r = a00 * r + a01 * rd + b0 * self.target
         new_rd = a10 * r + a11 * rd + b1 * self.target
+        if abs(new_rd - rd) > dv_max:
+            # acceleration saturation: change the rate by the limit over this period
+            new_rd = rd + (dv_max if new_rd > rd else -dv_max)
+            new_r = r + 0.5 * (rd + new_rd) * self.dt_s
         if new_rd > self.rate_up or new_rd < -self.rate_down:
             # rate saturation: move at the limit over this period
             new_rd = self.rate_up if new_rd > 0.0 else -self.rate_down
@@ -167,10 +193,10 @@ class ReferencePrefilter:
 
     def __init__(self, config: PrefilterConfig, dt_s: float) -> None:
         self.config = config
-        self.altitude = ChannelPrefilter(config.altitude_rate_ftps, config.altitude_rate_ftps, config.omega_rad_s,
-                                         config.zeta, dt_s)
+        self.altitude = ChannelPrefilter(config.altitude_rate_ftps, config.altitude_rate_ftps,
+                                         config.altitude_accel_ftps2, config.omega_rad_s, config.zeta, dt_s)
         self.velocity = ChannelPrefilter(config.velocity_rate_ftps2, config.velocity_decel_rate_ftps2,
-                                         config.omega_rad_s, config.zeta, dt_s)
+                                         config.velocity_accel_ftps3, config.omega_rad_s, config.zeta, dt_s)
 
     def reset(self, altitude_ft: float, velocity_ftps: float) -> None:
         """Rest at (H, V)."""

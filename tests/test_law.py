@@ -210,13 +210,22 @@ def test_prefilter_rate_and_second_order() -> None:
     dv = np.diff(vs) / 0.01
     dh = np.diff(hs) / 0.01
     assert np.max(np.abs(dv)) <= 10.0 + 1e-9 and np.max(np.abs(dh)) <= 40.0 + 1e-9
+    assert np.max(np.abs(np.diff(dv))) / 0.01 <= 2.0 + 1e-6  # reference jerk limit (ft/s^3)
+    assert np.max(np.abs(np.diff(dh))) / 0.01 <= 2.0 + 1e-6  # altitude acceleration limit (ft/s^2)
     assert vs[-1] == pytest.approx(8900.0, abs=1e-6) and hs[-1] == pytest.approx(86000.0, abs=1e-6)
     assert max(vs) <= 8900.0 + 0.5  # critically damped: no real overshoot
-    # pure rate limiter: a straight ramp at the (deceleration) limit
+    # rate-limited (trapezoidal) ramp: accelerates at <= 2 ft/s^3, cruises at the deceleration limit, stops
     pf.command(86000.0, 8800.0, rate_limited=True)
-    ramp = [pf.advance()[1] for _ in range(500)]
-    assert ramp[0] == pytest.approx(8900.0 - 0.02) and ramp[99] == pytest.approx(8898.0)
-    assert ramp[-1] == pytest.approx(8890.0)
+    ramp = [8900.0] + [pf.advance()[1] for _ in range(6000)]
+    rates = np.diff(ramp) / 0.01
+    assert np.min(rates) == pytest.approx(-2.0, abs=1e-9)  # the deceleration limit of this config
+    arrive = int(np.flatnonzero(np.array(ramp) == 8800.0)[0])
+    # acceleration limit everywhere but the arrival step, which snaps the last few hundredths of a ft/s
+    assert np.max(np.abs(np.diff(rates[:arrive - 1]))) / 0.01 <= 2.0 + 1e-6
+    assert abs(ramp[arrive] - ramp[arrive - 1]) < 0.01
+    assert ramp[-1] == 8800.0 and min(ramp) >= 8800.0  # arrives without overshoot
+    cruise = np.flatnonzero(np.abs(rates + 2.0) < 1e-9)
+    assert cruise.size > 1000
     # second-order deceleration: the rate never goes below -2 ft/s^2
     pf.command(86000.0, 8700.0)
     down = [pf.advance()[1] for _ in range(20000)]
