@@ -1,0 +1,252 @@
+"""Service benchmark: lockstep speed over the real IPC path, real-time latency at 100 Hz and 1 kHz.
+
+Prints one JSON object. Every figure has its baseline measured in the same run:
+
+* ``baseline`` -- the in-process loop (:func:`hsv.sim.simulate`, no IPC) on the same scenario, the
+  plant's RK4 integration per control period, one ``controller.step``, and a bare MAVLink TCP round
+  trip between two processes (state message out, command back; pymavlink encode/parse included);
+* ``lockstep_no_telemetry`` / ``lockstep_with_telemetry`` -- ``hsv plant --lockstep`` and ``hsv fc``
+  as separate processes over TCP, without zenoh, then with zenoh and the rerun bridge recording
+  every step: steps per second, real-time factor (target >= 50 at 100 Hz control, 1 ms plant step),
+  and the telemetry overhead per step (difference of the two);
+* ``realtime_100hz`` / ``realtime_1khz`` -- real-time flights (default 120 s each) with telemetry on:
+  state-to-command latency p50/p99/max measured by the plant, deadline misses (target at 1 kHz:
+  p99 <= 0.5 ms, no misses);
+* ``bound`` -- the per-step budget of the lockstep loop split into plant integration, controller
+  step and the rest (IPC and message handling), from the measurements above.
+
+Usage: ``python bench/bench_service.py [--artifact artifacts/gains-pdt.json] [--realtime-s 120]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+from typing import Any
+
+from hsv.orchestrator import Child
+
+SCENARIO = """
+name = "bench"
+description = "service benchmark: hold the initial trim under the paper's disturbances"
+duration_s = {duration}
+plant_dt_s = 0.001
+control_period_s = {period}
+disturbance = "paper"
+[initial]
+velocity_ftps = 8400.0
+altitude_ft = 85500.0
+[[reference]]
+t_s = 0.0
+velocity_ftps = 8400.0
+altitude_ft = 85500.0
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def percentiles(values: list[float]) -> dict[str, float | None]:
+    if not values:
+        return {"p50": None, "p99": None, "max": None}
+    v = sorted(values)
+    return {"p50": v[len(v) // 2], "p99": v[min(len(v) - 1, round(0.99 * (len(v) - 1)))], "max": v[-1]}
+
+
+def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockstep: bool,
+        telemetry: bool) -> dict[str, Any]:
+    """One flight through separate processes; the plant's, controller's and bridge's summaries."""
+    run = Path(tempfile.mkdtemp(dir=tmp))
+    scenario = run / "bench.toml"
+    scenario.write_text(SCENARIO.format(duration=duration_s, period=period_s))
+    plant_port, gs_port, zenoh_port = free_port(), free_port(), free_port()
+    zenoh_ep = f"tcp/127.0.0.1:{zenoh_port}"
+    children: list[Child] = []
+    try:
+        plant = Child("plant", ["plant", "--port", str(plant_port), "--scenario", str(scenario), "--start-gate",
+                                *(["--lockstep"] if lockstep else [])], run, stdin=True)
+        children.append(plant)
+        plant.wait_event("ready", 120)
+        fc = Child("fc", ["fc", "--artifact", str(artifact), "--plant-port", str(plant_port), "--gs-port", str(gs_port),
+                          "--control-period", repr(period_s), "--zenoh-mode", "peer" if telemetry else "off",
+                          "--zenoh-listen", zenoh_ep, "--zenoh-connect", ""], run)
+        children.append(fc)
+        fc.wait_event("ready", 120)
+        fc.wait_event("linked", 120)
+        bridge = None
+        if telemetry:
+            bridge = Child("bridge", ["gs", "bridge", "--viewer", "none", "--rrd", str(run / "bench.rrd"),
+                                      "--zenoh-listen", "", "--zenoh-connect", zenoh_ep], run)
+            children.append(bridge)
+            bridge.wait_event("ready", 120)
+        plant.wait_event("hold", 120)
+        plant.send_line()
+        out = {"plant": plant.wait_event("done", duration_s * 20 + 120)["summary"],
+               "fc": fc.wait_event("done", 120)["summary"]}
+        if bridge is not None:
+            out["bridge"] = bridge.wait_event("done", 120)["summary"]
+        return out
+    finally:
+        for child in reversed(children):
+            child.stop()
+
+
+ECHO = textwrap.dedent("""
+    import socket, sys
+    from interfaces.mavlink import MavlinkStream, load_dialect
+    d = load_dialect()
+    srv = socket.create_server(("127.0.0.1", 0))
+    print(srv.getsockname()[1], flush=True)
+    conn, _ = srv.accept()
+    link = MavlinkStream(conn, d, source_system=1, source_component=1)
+    enc = link.mav.hsv_actuator_command_encode
+    while True:
+        msgs = link.read_available()
+        if link.closed:
+            break
+        for m in msgs:
+            link.send(enc(m.time_usec, m.step, 0.2, 0.1, 0.0, 1, 0))
+""")
+
+
+def mavlink_round_trip_us(n: int = 3000) -> dict[str, float | None]:
+    """Bare MAVLink state -> command round trip between two processes over TCP loopback."""
+    from interfaces.mavlink import MavlinkStream, load_dialect
+
+    d = load_dialect()
+    echo = subprocess.Popen([sys.executable, "-c", ECHO], stdout=subprocess.PIPE, text=True)
+    try:
+        assert echo.stdout is not None
+        port = int(echo.stdout.readline())
+        link = MavlinkStream(socket.create_connection(("127.0.0.1", port)), d, source_system=1, source_component=200)
+        enc = link.mav.hsv_vehicle_state_encode
+        x = [85500.0, 8400.0, 0.02, 0.02, 0.0, 0.2, 0.0, 0.02, 0.0]
+        rtt: list[float] = []
+        for k in range(n):
+            t0 = time.perf_counter()
+            link.send(enc(k * 10000, k, 10 * k, k * 0.01, *x, 0, 1))
+            if link.recv_match("HSV_ACTUATOR_COMMAND", timeout_s=5.0) is None:
+                break
+            rtt.append((time.perf_counter() - t0) * 1e6)
+        link.close()
+        return percentiles(rtt[100:])
+    finally:
+        echo.wait(10)
+
+
+def in_process_baseline(artifact: Path, duration_s: float) -> dict[str, Any]:
+    """The offline loop on the same scenario, and its two pure-code parts per control step."""
+    import tomllib
+
+    from flight_controller.controller import ControllerConfig, SwitchedLPVController
+    from hsv.scenario import initial_state, scenario_from_dict
+    from hsv.sim import simulate
+    from interfaces.artifact import load_artifact
+    from plant_sim.params import default_vehicle
+    from plant_sim.stepper import PlantStepper
+
+    scenario = scenario_from_dict(tomllib.loads(SCENARIO.format(duration=duration_s, period=0.01)), "bench")
+    art = load_artifact(artifact)
+    res = simulate(scenario=scenario, artifact=art)
+    params = default_vehicle()
+    x0 = initial_state(scenario, params)
+    stepper = PlantStepper(params, dt_s=0.001, x0=x0, disturbance=scenario.disturbance_fn())
+    n = 2000
+    t0 = time.perf_counter()
+    for _ in range(n):
+        stepper.advance(0.2, 0.1, 10)
+    advance_us = (time.perf_counter() - t0) / n * 1e6
+    ctrl = SwitchedLPVController(art, ControllerConfig(control_period_s=0.01))
+    ctrl.reset(0.0, x0)
+    t0 = time.perf_counter()
+    for k in range(n):
+        ctrl.step(k * 0.01, x0)
+    step_us = (time.perf_counter() - t0) / n * 1e6
+    return {
+        "inprocess_steps_per_s": res.n_steps / res.wall_time_s,
+        "inprocess_realtime_factor": scenario.duration_s / res.wall_time_s,
+        "plant_advance_us_per_control_step": advance_us,
+        "controller_step_us": step_us,
+    }
+
+
+def lockstep_figures(out: dict[str, Any]) -> dict[str, Any]:
+    p = out["plant"]
+    return {"steps": p["steps"], "wall_s": p["wall_s"], "steps_per_s": p["steps"] / p["wall_s"],
+            "realtime_factor": p["realtime_factor"], "latency_ms": p["latency_ms"],
+            "controller_compute_us": out["fc"]["compute_us"], "rrd_rows": out.get("bridge", {}).get("rows")}
+
+
+def realtime_figures(out: dict[str, Any]) -> dict[str, Any]:
+    p = out["plant"]
+    return {"steps": p["steps"], "duration_s": p["duration_s"], "wall_s": p["wall_s"],
+            "realtime_factor": p["realtime_factor"], "latency_ms": p["latency_ms"],
+            "deadline_misses": p["deadline_misses"], "late_commands": p["late_commands"],
+            "controller_compute_us": out["fc"]["compute_us"], "rrd_rows": out.get("bridge", {}).get("rows")}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--artifact", default="artifacts/gains-pdt.json")
+    ap.add_argument("--lockstep-s", type=float, default=60.0, help="simulated seconds of each lockstep flight")
+    ap.add_argument("--realtime-s", type=float, default=120.0, help="wall seconds of each real-time flight")
+    ap.add_argument("--skip-realtime", action="store_true")
+    args = ap.parse_args()
+    artifact = Path(args.artifact)
+    if not artifact.exists():
+        print(f"bench_service: {artifact} missing (hsv design synthesize --method pdt --out {artifact})",
+              file=sys.stderr)
+        return 2
+    result: dict[str, Any] = {"cpus": os.cpu_count(), "load_average_at_start": list(os.getloadavg())}
+    with tempfile.TemporaryDirectory() as tmpdir:
+        tmp = Path(tmpdir)
+        result["baseline"] = in_process_baseline(artifact, args.lockstep_s)
+        result["baseline"]["mavlink_tcp_round_trip_us"] = mavlink_round_trip_us()
+        bare = lockstep_figures(fly(tmp, artifact, period_s=0.01, duration_s=args.lockstep_s, lockstep=True,
+                                    telemetry=False))
+        full = lockstep_figures(fly(tmp, artifact, period_s=0.01, duration_s=args.lockstep_s, lockstep=True,
+                                    telemetry=True))
+        result["lockstep_no_telemetry"] = bare
+        result["lockstep_with_telemetry"] = full
+        result["telemetry_overhead_us_per_step"] = 1e6 / full["steps_per_s"] - 1e6 / bare["steps_per_s"]
+        step_us = 1e6 / bare["steps_per_s"]
+        base = result["baseline"]
+        compute = bare["controller_compute_us"]["p50"] or 0.0
+        result["bound"] = {
+            "lockstep_step_us": step_us,
+            "plant_integration_us": base["plant_advance_us_per_control_step"],
+            "controller_step_us_in_fc": compute,
+            "ipc_and_handling_us": step_us - base["plant_advance_us_per_control_step"] - compute,
+            "bare_mavlink_round_trip_us_p50": base["mavlink_tcp_round_trip_us"]["p50"],
+            "best_possible_realtime_factor": 1e4 / (base["plant_advance_us_per_control_step"] + compute
+                                                    + (base["mavlink_tcp_round_trip_us"]["p50"] or 0.0)),
+        }
+        if not args.skip_realtime:
+            result["realtime_100hz"] = realtime_figures(fly(tmp, artifact, period_s=0.01, duration_s=args.realtime_s,
+                                                            lockstep=False, telemetry=True))
+            result["realtime_1khz"] = realtime_figures(fly(tmp, artifact, period_s=0.001, duration_s=args.realtime_s,
+                                                           lockstep=False, telemetry=True))
+    targets: dict[str, Any] = {"lockstep_ge_50x": result["lockstep_no_telemetry"]["realtime_factor"] >= 50.0}
+    if "realtime_1khz" in result:
+        rt = result["realtime_1khz"]
+        targets["rt_1khz_p99_le_0_5_ms"] = (rt["latency_ms"]["p99"] or 1e9) <= 0.5
+        targets["rt_1khz_no_deadline_misses"] = rt["deadline_misses"] == 0
+    result["targets_met"] = targets
+    result["load_average_at_end"] = list(os.getloadavg())
+    print(json.dumps(result, indent=2, sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
