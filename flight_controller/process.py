@@ -418,6 +418,10 @@ class FlightControllerProcess:
         flags = msg.flags
         self.lockstep = bool(flags & STATE_FLAG_LOCKSTEP)
         if flags & STATE_FLAG_INITIAL:
+            # one throw-away step warms the law's code paths (the first real-time steps would miss
+            # their deadlines otherwise); reset then restores the controller's initial state
+            self.controller.reset(msg.t_s, x)
+            self.controller.step(msg.t_s, x)
             self.controller.reset(msg.t_s, x)
             self.linked = True
             self.emit({"event": "linked", "t_s": msg.t_s, "lockstep": self.lockstep})

@@ -20,6 +20,7 @@ import json
 import signal
 import threading
 import time
+import urllib.parse
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -186,7 +187,7 @@ class RerunBridge:
         if cfg.viewer == "web":
             grpc_url = f"rerun+http://127.0.0.1:{cfg.grpc_port}/proxy"
             rr.serve_web_viewer(web_port=cfg.web_port, open_browser=False, connect_to=grpc_url)
-            url = f"http://127.0.0.1:{cfg.web_port}/?url={grpc_url}"
+            url = f"http://127.0.0.1:{cfg.web_port}/?url={urllib.parse.quote(grpc_url, safe='')}"
         return url
 
     LIMIT_SERIES: tuple[tuple[str, str], ...] = (

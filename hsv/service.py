@@ -324,8 +324,17 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 def cmd_up(args: argparse.Namespace) -> int:
     """``hsv up``: bring up plant, controller and bridge; fly; write runs/<id>/."""
+    import signal
+
     from hsv.orchestrator import UpOptions, up
 
+    def interrupted(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    # Ctrl-C and SIGTERM both end the flight and shut the children down in order (a shell starts
+    # background jobs with SIGINT ignored, so install the handlers explicitly)
+    signal.signal(signal.SIGINT, interrupted)
+    signal.signal(signal.SIGTERM, interrupted)
     options = UpOptions(
         scenario=args.scenario, duration_s=args.duration, lockstep=args.lockstep, speed_factor=args.speed_factor,
         artifact=Path(args.artifact), runs_dir=Path(args.runs_dir), viewer=args.viewer,

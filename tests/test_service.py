@@ -308,3 +308,22 @@ def test_realtime_flight_completes_with_every_step_logged(realtime_service: dict
     assert [int(r["step"]) for r in rows] == list(range(steps))
     commanded = {float(r["commanded_velocity_ftps"]) for r in rows}
     assert 8560.0 in commanded and max(commanded) <= 8560.0  # the denied 12000 ft/s never became a reference
+
+
+def test_ctrl_c_shuts_every_process_down(tmp_path: Path, service_artifact: Path) -> None:
+    from hsv.healthcheck import listening
+
+    scenario = write_scenario(tmp_path / "long.toml", 60.0)
+    plant_port, gs_port, zenoh_port = free_port(), free_port(), free_port()
+    argv = [*HSV, "up", "--scenario", str(scenario), "--artifact", str(service_artifact), "--viewer", "none",
+            "--runs-dir", str(tmp_path / "runs"), "--plant-port", str(plant_port), "--gs-port", str(gs_port),
+            "--zenoh-port", str(zenoh_port)]
+    up = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    assert up.stderr is not None
+    for line in up.stderr:  # progress lines: wait until it flies
+        if "flying" in line:
+            break
+    assert listening(gs_port) and listening(zenoh_port)  # the controller's listeners
+    up.send_signal(2)  # SIGINT, as Ctrl-C
+    assert up.wait(60) == 130
+    assert not listening(gs_port) and not listening(zenoh_port)
