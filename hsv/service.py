@@ -326,7 +326,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     """``hsv up``: bring up plant, controller and bridge; fly; write runs/<id>/."""
     import signal
 
-    from hsv.orchestrator import UpOptions, up
+    from hsv.orchestrator import ChildFailed, UpOptions, up
 
     def interrupted(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
@@ -341,7 +341,11 @@ def cmd_up(args: argparse.Namespace) -> int:
         plant_port=args.plant_port, gs_port=args.gs_port, zenoh_port=args.zenoh_port,
         grpc_port=args.grpc_port, web_port=args.web_port, progress=not args.json and not args.quiet,
     )
-    summary = up(options)
+    try:
+        summary = up(options)
+    except ChildFailed as exc:
+        print(f"hsv up: {exc}", file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps(summary, sort_keys=True, indent=2))
     return 0 if summary.get("ok") else 1

@@ -273,11 +273,13 @@ def test_reference_change_accepted_mid_flight_and_out_of_envelope_denied(realtim
         assert hud is not None
         v_ftps, h_ft = hud.airspeed * FT_PER_M, hud.alt * FT_PER_M
         assert 8400.0 < v_ftps < 8650.0 and 85900.0 < h_ft < 86200.0
+        # a second station at the same time (hsv gs status) sees the same vehicle
+        status = json.loads(gs(port, "status", "--json").stdout)["controller"]
+        assert abs(status["velocity_ftps"] - v_ftps) < 5.0 and abs(status["altitude_ft"] - h_ft) < 5.0
+        assert status["step"] > 0
+        assert stock.recv_match(type="HEARTBEAT", blocking=True, timeout=5) is not None  # still served
     finally:
         stock.close()
-    status = json.loads(gs(port, "status", "--json").stdout)["controller"]
-    assert abs(status["velocity_ftps"] - v_ftps) < 5.0 and abs(status["altitude_ft"] - h_ft) < 5.0
-    assert status["step"] > 0
 
     ok = gs(port, "set-ref", "--velocity", "8560", "--altitude", "86100")
     assert ok.returncode == 0, ok.stdout + ok.stderr
