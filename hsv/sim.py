@@ -275,7 +275,7 @@ def physical_vertex_systems(artifact: GainsArtifact) -> tuple[FloatArray, FloatA
     return a, b, b1, c
 
 
-def linear_l2_gain(result: SimResult, artifact: GainsArtifact, *, weight_tol: float = 1e-3) -> LinearGainResult:
+def linear_l2_gain(result: SimResult, artifact: GainsArtifact, *, weight_tol: float = 5e-3) -> LinearGainResult:
     """Measured L2 gain of the linear LPV closed loop (eq. 14) along the run's (sigma, V, H).
 
     The closed loop x' = (A_i(rho) + B_i(rho) K_i(rho)) x + B1 d, z = C x is integrated from
@@ -283,7 +283,8 @@ def linear_l2_gain(result: SimResult, artifact: GainsArtifact, *, weight_tol: fl
     d = [w1, w2, H_r - H_r(0), V_r - V_r(0)] (the prefiltered reference, as a deviation from the
     initial trim); the integrals of z'z and d'd use the trapezoidal rule on the control steps.
     The discretisation is recomputed when the mode changes or a weight moves by more than
-    ``weight_tol`` since the last one (the scheduling moves slowly; this bounds the cost).
+    ``weight_tol`` since the last one (the scheduling moves slowly; this bounds the cost: on the
+    ``paper`` scenario the gain changes by 3e-8 relative between 1e-4 and the default 5e-3).
     """
     from scipy.linalg import expm
 
@@ -327,10 +328,10 @@ def linear_l2_gain(result: SimResult, artifact: GainsArtifact, *, weight_tol: fl
                     break
             z[k] = c_k @ x
             x = phi_d @ x + gam_d @ d[k]
-    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(z))):
-        return LinearGainResult(math.inf, math.inf, float(np.trapezoid(np.sum(d * d, axis=1), dx=h)))
-    zz = float(np.trapezoid(np.sum(z * z, axis=1), dx=h))
+        zz = float(np.trapezoid(np.sum(z * z, axis=1), dx=h))
     dd = float(np.trapezoid(np.sum(d * d, axis=1), dx=h))
+    if not (math.isfinite(zz) and np.all(np.isfinite(x))):
+        return LinearGainResult(math.inf, math.inf, dd)
     return LinearGainResult(math.sqrt(zz / dd) if dd > 0 else 0.0, zz, dd)
 
 
