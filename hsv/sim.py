@@ -494,24 +494,20 @@ def obtain_artifact(method: str, *, artifact_path: str | None, artifacts_dir: Pa
 
 
 def _synthesise(method: str, path: Path) -> None:
-    """Run the synthesis of ``design`` (issue 3) for one method and write its artifact."""
-    import importlib
-
+    """Run the synthesis of the design chain for one method (default settings) and write its artifact."""
+    from design.synthesis import SynthesisError, default_settings, synthesize
     from hsv.cli import UsageError
+    from interfaces.artifact import save_artifact
+    from interfaces.partitions import load_partitions
 
+    partitions = load_partitions()
+    n_modes = 1 if method == "lpv" else partitions.n_modes
     try:
-        synth = importlib.import_module("design.synthesis")
-    except ModuleNotFoundError as exc:
-        raise UsageError(f"no gains artifact at {path} and the synthesis module is not available: {exc}") from exc
-    fn = getattr(synth, "synthesize_to_file", None)
-    if fn is not None:
-        fn(method=method, out=path)
-        return
-    from hsv.cli import main as cli_main
-
-    status = cli_main(["design", "synthesize", "--method", method, "--out", str(path)])
-    if status != 0 or not path.exists():
-        raise UsageError(f"synthesis of the {method} gains failed (exit status {status})")
+        res = synthesize(vehicle=default_vehicle(), partitions=partitions, settings=default_settings(method, n_modes),
+                         progress=lambda msg: print(f"  {msg}", file=sys.stderr, flush=True))
+    except SynthesisError as exc:
+        raise UsageError(f"synthesis of the {method} gains failed: {exc}") from exc
+    save_artifact(res.artifact, path)
 
 
 def run_command(args: Any) -> int:
