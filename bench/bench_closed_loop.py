@@ -9,10 +9,14 @@ JSON object.
   second. Baseline in the same run: a straightforward loop -- numpy RK4 on one (9,) state with
   :func:`plant_sim.model.derivatives_batch`, and the law written directly from the artifact's
   accessors (``GainsArtifact.gain_at``, ``trim_at``) with ``scipy.linalg.expm`` for the filter.
-* **Batched Monte Carlo**: N dispersed initial conditions (V +- 40 ft/s, H +- 200 ft, alpha
-  +- 0.1 deg, Q +- 0.1 deg/s around the trim; the reference stays at the nominal trim) flown together with
+* **Batched Monte Carlo**: N dispersed initial conditions (V +- 5 ft/s, H +- 5 ft, alpha
+  +- 0.01 deg, Q +- 0.01 deg/s around the trim; the reference stays at the nominal trim). The
+  dispersion is small because the certified gains are high-gain on the flight-path angle: an
+  initial 20 ft altitude error or 0.05 deg in alpha saturates the elevator and the vehicle
+  departs (docs/control.md, 'What the gains can fly'). flown together with
   :class:`plant_sim.model.BatchRK4` and
-  :class:`flight_controller.controller.BatchSwitchedLPVController`, in trajectory-steps per second.
+  :class:`flight_controller.controller.BatchSwitchedLPVController`, regulating about the nominal
+  trim (no reference steps), in trajectory-steps per second.
   Baseline: the one-trajectory loop above run for each trajectory in turn.
 
 Targets: >= 50,000 plant steps/s for one trajectory; >= 2,000,000 trajectory-steps/s batched.
@@ -142,36 +146,34 @@ def dispersed(x0: list[float], n: int, seed: int = 7) -> np.ndarray:
     """N initial states scattered around the trim (state-major, (9, N))."""
     rng = np.random.default_rng(seed)
     x = np.repeat(np.array(x0)[:, None], n, axis=1)
-    x[0] += rng.uniform(-200.0, 200.0, n)
-    x[1] += rng.uniform(-40.0, 40.0, n)
-    x[2] += np.radians(rng.uniform(-0.1, 0.1, n))
-    x[4] += np.radians(rng.uniform(-0.1, 0.1, n))
+    x[0] += rng.uniform(-5.0, 5.0, n)
+    x[1] += rng.uniform(-5.0, 5.0, n)
+    x[2] += np.radians(rng.uniform(-0.01, 0.01, n))
+    x[4] += np.radians(rng.uniform(-0.01, 0.01, n))
     return x
 
 
-def batch_run(params: VehicleParams, art: GainsArtifact, x0: np.ndarray, horizon_s: float) -> tuple[float, np.ndarray]:
-    """N trajectories with BatchRK4 and the batched law; returns (wall seconds, final states (9, N))."""
+def batch_run(params: VehicleParams, art: GainsArtifact, x0: np.ndarray,
+              horizon_s: float) -> tuple[float, tuple[np.ndarray, tuple[float, float]]]:
+    """N trajectories with BatchRK4 and the batched law.
+
+    Returns (wall seconds, (final states (9, N), final prefiltered reference (H_r, V_r))).
+    """
     sc = load_scenario("paper")
     n = x0.shape[1]
     ctrl = BatchSwitchedLPVController(art, n)
     ctrl.reset(0.0, x0, sc.initial_altitude_ft, sc.initial_velocity_ftps)
     rk = BatchRK4(params)
-    refs = list(sc.references)
-    ri = 0
     x = x0.copy()
     w = np.zeros((2, n))
     steps = round(horizon_s / PERIOD_S)
     t0 = time.perf_counter()
     for k in range(steps):
-        t = k * PERIOD_S
-        while ri < len(refs) and refs[ri].t_s <= t + 1e-9:
-            ctrl.set_reference(refs[ri].altitude_ft, refs[ri].velocity_ftps)
-            ri += 1
-        u = ctrl.step(t, x)
+        u = ctrl.step(k * PERIOD_S, x)
         for i in range(RATIO):
             w[0], w[1] = paper_disturbance((k * RATIO + i) * DT_S)
             x = rk.step(x, u, DT_S, w)
-    return time.perf_counter() - t0, x
+    return time.perf_counter() - t0, (x, ctrl.reference)
 
 
 def sequential_run(params: VehicleParams, art: GainsArtifact, x0: np.ndarray, horizon_s: float) -> float:
@@ -183,15 +185,9 @@ def sequential_run(params: VehicleParams, art: GainsArtifact, x0: np.ndarray, ho
         stepper = PlantStepper(params, dt_s=DT_S, x0=xs, disturbance=paper_disturbance)
         ctrl = SwitchedLPVController(art)
         ctrl.reset(0.0, xs, reference=(sc.initial_altitude_ft, sc.initial_velocity_ftps))
-        refs = list(sc.references)
-        ri = 0
         x = xs
         for k in range(round(horizon_s / PERIOD_S)):
-            t = k * PERIOD_S
-            while ri < len(refs) and refs[ri].t_s <= t + 1e-9:
-                ctrl.set_reference(refs[ri].altitude_ft, refs[ri].velocity_ftps)
-                ri += 1
-            o = ctrl.step(t, x)
+            o = ctrl.step(k * PERIOD_S, x)
             x = stepper.advance(o.phi, o.delta_e_rad, RATIO)
     return time.perf_counter() - t0
 
@@ -223,24 +219,19 @@ def main() -> int:
 
     xb = dispersed(x0, args.n_batch)
     batch_s = best(lambda: batch_run(params, art, xb, horizon), args.repeats)
-    _, xb_final = batch_run(params, art, xb, horizon)
+    _, (xb_final, (h_ref, v_ref)) = batch_run(params, art, xb, horizon)
     n_seq = min(10, args.n_batch)
     seq_h = min(horizon, 2.0)
     seq_s = best(lambda: (sequential_run(params, art, xb[:, :n_seq], seq_h), None), 1)
     # agreement: the batched loop against the scalar loop on the first trajectory (same law, same steps)
-    _, xb_short = batch_run(params, art, xb[:, :1].copy(), 1.0)
+    _, (xb_short, _) = batch_run(params, art, xb[:, :1].copy(), 1.0)
     st = PlantStepper(params, dt_s=DT_S, x0=xb[:, 0].tolist(), disturbance=paper_disturbance)
     ctrl = SwitchedLPVController(art)
     sc = load_scenario("paper")
     ctrl.reset(0.0, xb[:, 0].tolist(), reference=(sc.initial_altitude_ft, sc.initial_velocity_ftps))
     xs = xb[:, 0].tolist()
-    ri = 0
     for k in range(100):
-        t = k * PERIOD_S
-        while ri < len(sc.references) and sc.references[ri].t_s <= t + 1e-9:
-            ctrl.set_reference(sc.references[ri].altitude_ft, sc.references[ri].velocity_ftps)
-            ri += 1
-        o = ctrl.step(t, xs)
+        o = ctrl.step(k * PERIOD_S, xs)
         xs = st.advance(o.phi, o.delta_e_rad, RATIO)
     agree = float(np.max(np.abs(np.array(xs) - xb_short[:, 0]) / np.maximum(1.0, np.abs(xb_short[:, 0]))))
 
@@ -277,6 +268,8 @@ def main() -> int:
             "target_trajectory_steps_per_s": TARGET_BATCH_TRAJ_STEPS_PER_S,
             "meets_target": batch >= TARGET_BATCH_TRAJ_STEPS_PER_S,
             "all_finite": bool(np.all(np.isfinite(xb_final))),
+            "fraction_regulated_within_1ftps_10ft": float(np.mean((np.abs(xb_final[1] - v_ref) < 1.0)
+                                                                  & (np.abs(xb_final[0] - h_ref) < 10.0))),
             "final_velocity_spread_ftps": [float(np.min(xb_final[1])), float(np.max(xb_final[1]))],
             "batch_vs_scalar_rel_diff_1s": agree,
             "baseline": f"the one-trajectory loop run for {n_seq} trajectories in turn over {seq_h:g} s",

@@ -166,9 +166,14 @@ class SwitchedLPVController:
         cert = artifact.certificate
         t_inv = np.linalg.inv(cert.scaling)
         self._lyap = np.array([t_inv.T @ np.linalg.inv(x) @ t_inv for x in cert.x])
-        self._x_e = np.zeros(IDX_XU - IDX_XE)
-        self._x_u = np.zeros(self._a_d.shape[0])
+        # x_cl = [x - x_eq, x_e, x_u]: the integrator and filter states live in its tail
         self._x_cl = np.zeros(self.law.n_states)
+        self._x_e = self._x_cl[IDX_XE:IDX_XU]
+        self._x_u = self._x_cl[IDX_XU:]
+        n_u = self._a_d.shape[0]
+        # one matrix for [f_avg; x_u(k+1)] = M [x_u; v]
+        self._filter_map = np.block([[self._c_avg, self._d_avg], [self._a_d, self._b_d]])
+        self._u_v = np.zeros(n_u + 2)
         self._trim_key: tuple[float, float] | None = None
         self._x_eq = np.zeros(N_STATES)
         self._u_eq = (0.0, 0.0)
@@ -219,12 +224,14 @@ class SwitchedLPVController:
 
     @staticmethod
     def _checked(x: Sequence[float] | FloatArray) -> FloatArray:
-        xa = np.asarray(x, dtype=float)
+        xa = np.array(x, dtype=float)
         if xa.shape != (N_STATES,):
             raise ValueError(f"state must have {N_STATES} entries, got shape {xa.shape}")
-        if not np.all(np.isfinite(xa)):
-            bad = [i for i in range(N_STATES) if not math.isfinite(float(xa[i]))]
-            raise NonFiniteStateError(f"state entries {bad} are not finite: {xa.tolist()}")
+        isfinite = math.isfinite
+        for v in xa.tolist():
+            if not isfinite(v):
+                bad = [i for i in range(N_STATES) if not isfinite(float(xa[i]))]
+                raise NonFiniteStateError(f"state entries {bad} are not finite: {xa.tolist()}")
         return xa
 
     def step(self, t_s: float, x: Sequence[float] | FloatArray) -> ControlOutput:
@@ -241,31 +248,34 @@ class SwitchedLPVController:
         lam = self.law.weights(mode, velocity_ftps, altitude_ft)
         x_cl = self._x_cl
         np.subtract(xa, self._x_eq, out=x_cl[:IDX_XE])
-        x_cl[IDX_XE:IDX_XU] = self._x_e
-        x_cl[IDX_XU:] = self._x_u
         k = self.law.gain(mode, lam)
         v = k @ x_cl
-        f_avg = self._c_avg @ self._x_u + self._d_avg @ v
-        u_phi = self._u_eq[0] + float(f_avg[0])
-        u_de = self._u_eq[1] + float(f_avg[1])
+        u_v = self._u_v
+        u_v[:-2] = self._x_u
+        u_v[-2:] = v
+        out = (self._filter_map @ u_v).tolist()
+        u_phi = self._u_eq[0] + out[0]
+        u_de = self._u_eq[1] + out[1]
         lo, hi = self._lo, self._hi
         sat_hi = (u_phi > hi[0], u_de > hi[1])
         sat_lo = (u_phi < lo[0], u_de < lo[1])
         phi = min(max(u_phi, lo[0]), hi[0])
         de = min(max(u_de, lo[1]), hi[1])
-        lyap = float(x_cl @ self._lyap[mode] @ x_cl)
+        lyap = float(x_cl @ (self._lyap[mode] @ x_cl))
 
         h = self.config.control_period_s
-        dxe = np.array([(altitude_ft - h_r) * h, (velocity_ftps - v_r) * h])
+        dxe_h = (altitude_ft - h_r) * h
+        dxe_v = (velocity_ftps - v_r) * h
         frozen = False
         if self.config.anti_windup and (sat_hi[0] or sat_hi[1] or sat_lo[0] or sat_lo[1]):
-            dv = k[:, IDX_XE:IDX_XU] @ dxe
             for j in range(2):
-                if (sat_hi[j] and dv[j] > 0.0) or (sat_lo[j] and dv[j] < 0.0):
+                dv = float(k[j, IDX_XE]) * dxe_h + float(k[j, IDX_XE + 1]) * dxe_v
+                if (sat_hi[j] and dv > 0.0) or (sat_lo[j] and dv < 0.0):
                     frozen = True
         if not frozen:
-            self._x_e += dxe
-        self._x_u = self._a_d @ self._x_u + self._b_d @ v
+            self._x_e[0] += dxe_h
+            self._x_e[1] += dxe_v
+        self._x_u[:] = out[2:]
         c_h, c_v = self.prefilter.target
         self.prefilter.advance()
         return ControlOutput(
@@ -330,6 +340,11 @@ class BatchSwitchedLPVController:
         self._x_e[:] = 0.0
         self._x_u[:] = 0.0
         self.supervisor.reset(t_s, x[1], x[0])
+
+    @property
+    def reference(self) -> tuple[float, float]:
+        """The current prefiltered reference (H_r, V_r)."""
+        return self._scalar.prefilter.value
 
     def set_reference(self, altitude_ft: float, velocity_ftps: float, *, rate_limited: bool = False) -> str | None:
         """Command a new shared reference (as :meth:`SwitchedLPVController.set_reference`)."""
