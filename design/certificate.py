@@ -82,7 +82,8 @@ def vertex_block(
     mid = np.hstack([b1.T, -g * np.eye(nd), np.zeros((nd, nz))])
     bot = np.hstack([c @ x, np.zeros((nz, nd)), -np.eye(nz)])
     m = np.vstack([top, mid, bot])
-    return 0.5 * (m + m.T)
+    out: NDArray[np.float64] = 0.5 * (m + m.T)
+    return out
 
 
 def region_blocks(
@@ -173,8 +174,8 @@ def check_certificate(
                 interior_re = max(interior_re, float(ev.real.max()))
     worst_lmi = float(lmi.max())
     if worst_lmi >= 0:
-        i, k = np.unravel_index(int(np.argmax(lmi)), lmi.shape)
-        failures.append(f"LMI (15)/(17) fails at mode {i}, vertex {k}: largest eigenvalue {worst_lmi:.3g}")
+        mode, vertex = (int(q) for q in np.unravel_index(int(np.argmax(lmi)), lmi.shape))
+        failures.append(f"LMI (15)/(17) fails at mode {mode}, vertex {vertex}: largest eigenvalue {worst_lmi:.3g}")
     worst_reg = float(reg.max())
     if worst_reg >= 0:
         failures.append(f"pole-region LMI fails: largest eigenvalue {worst_reg:.3g}")

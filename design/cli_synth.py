@@ -91,6 +91,7 @@ def _settings(args: argparse.Namespace, n_modes: int) -> Any:
         )
     if args.straightforward:
         over["structured"] = False
+        over["scaled"] = False
     if args.solver != "CLARABEL":
         over["solver"] = SolverOptions(name=args.solver)
     try:

@@ -105,14 +105,17 @@ class DesignSettings:
     gamma0_factor : float
         Step 2 fixes gamma0 = gamma0_factor x the step-1 optimum.
     kappa_cap : float
-        Gain bound K X K^T <= kappa_cap I during step 1 (solver coordinates).
+        Gain bound K X K^T <= kappa_cap I during step 1.
     x_min : float
-        X_i >= x_min I (solver coordinates).
+        X_i >= x_min I in the design coordinates of :data:`STATE_SCALE`.
     pole_region : PoleRegion
         Closed-loop pole region at every vertex.
     structured : bool
-        Our formulation (scaling, cascade reduction, Schur fold) or the straightforward
-        one (physical coordinates, the full 15-state problem, 21 x 21 blocks).
+        Exploit the structure (cascade reduction, Schur fold, solver settings) or solve the
+        full 15-state problem with 21 x 21 blocks and the solver's tight defaults.
+    scaled : bool
+        Solve in scaled, equilibrated coordinates or in physical ones. Ours: both True;
+        the straightforward formulation: both False.
     solver : SolverOptions
     interior_samples : int
         Random interior points per mode in the certificate check.
@@ -128,6 +131,7 @@ class DesignSettings:
     x_min: float = 1e-2
     pole_region: PoleRegion = field(default_factory=lambda: PoleRegion(max_real_part=-0.1))
     structured: bool = True
+    scaled: bool = True
     solver: SolverOptions = field(default_factory=SolverOptions)
     interior_samples: int = 200
 
@@ -137,7 +141,7 @@ class DesignSettings:
             "method": self.method, "alpha": list(self.alpha), "mu": list(self.mu), "q_max": self.q_max,
             "dwell_time_s": None if self.dwell_time_s is None else list(self.dwell_time_s),
             "gamma0_factor": self.gamma0_factor, "kappa_cap": self.kappa_cap, "x_min": self.x_min,
-            "pole_region": self.pole_region.to_json(), "structured": self.structured,
+            "pole_region": self.pole_region.to_json(), "structured": self.structured, "scaled": self.scaled,
             "solver": self.solver.name, "solver_margin": self.solver.margin,
             "interior_samples": self.interior_samples, "state_scale": list(STATE_SCALE),
             "solver_balance": list(SOLVER_BALANCE),
@@ -245,7 +249,7 @@ def _solve_two_step(
     opts = s.solver if s.structured else dataclasses.replace(
         s.solver, tol_gap=1e-8, tol_feas=1e-8, iterative_refinement=True)
     # the same bound in either coordinates: X_solver >= x_min I, i.e. X_phys >= x_min T T^T
-    if s.structured:
+    if s.scaled:
         floor = GainBound(x_floor_diag=tuple(s.x_min / np.array(SOLVER_BALANCE) ** 2))
     else:
         floor = GainBound(x_floor_diag=tuple(s.x_min * np.array(STATE_SCALE) ** 2))
@@ -318,7 +322,7 @@ def synthesize(
     f = filt if filt is not None else actuator_filter()
     polys = [build_polytope(lpv, parts.partitions[0])] if s.method == "lpv" else build_polytopes(lpv, parts)
     augs = [augment_polytope(p, f) for p in polys]
-    scale = np.array(STATE_SCALE) * np.array(SOLVER_BALANCE) if s.structured else np.ones(N_CL_STATES)
+    scale = np.array(STATE_SCALE) * np.array(SOLVER_BALANCE) if s.scaled else np.ones(N_CL_STATES)
     full = _lmi_data(augs, scale, s)
     try:
         step1, step2, x, w, report = _solve_two_step(full, s, say)
