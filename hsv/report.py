@@ -228,25 +228,46 @@ def write_report(out: Path, scenario: Scenario, results: Sequence[SimResult], ar
                      f"and the single LPV controller. Here: {text}. The ordering "
                      f"**{'holds' if holds else 'does not hold'}** in this run.\n")
         if not holds:
-            lines.append(_why_not(metrics))
+            lines.append(_why_not(metrics, results))
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n")
     return report
 
 
-def _why_not(metrics: dict[str, dict[str, Any]]) -> str:
+def _why_not(metrics: dict[str, dict[str, Any]], results: Sequence[SimResult]) -> str:
     """Reasons read off the numbers when the ordering fails (no tuning towards it)."""
+    from hsv.sim import _step_metrics
+
+    names = list(metrics)
     parts = ["Why not, from the numbers above:"]
-    g = {m: metrics[m]["gamma0"] for m in metrics}
-    parts.append("- certified gamma0: " + ", ".join(f"{m} {g[m]:.3g}" for m in g)
-                 + ". The designs bound the gain (MODEL.md section 4), and with gamma0 near its floor of about 1 "
-                 "the four designs end up with loops of similar bandwidth: the Lyapunov class changes what is "
-                 "certified, not directly how fast the loop is.")
-    parts.append("- all methods share the same reference prefilter, which sets the rise times; differences between "
-                 "methods show in the tracking error against the prefiltered reference (ISE), which is small for all.")
-    sw = {m: metrics[m]["switches"] for m in metrics}
-    parts.append("- switches realised: " + ", ".join(f"{m} {sw[m]}" for m in sw)
-                 + ". MPDT can only be faster than PDT where its shorter tau_i lets it switch earlier; with tau_i of "
-                   "222-400 s and a flight of a few minutes the supervisor switches within one T-portion in both "
-                   "classes, so the two realise the same switching signal.")
+    g0 = {m: metrics[m]["gamma0"] for m in names}
+    parts.append("- certified gamma0: " + ", ".join(f"{m} {g0[m]:.4g}" for m in names)
+                 + f" (spread {100 * (max(g0.values()) / min(g0.values()) - 1):.2g} %). The synthesis fixes gamma0 "
+                   "at a set factor above each method's own optimum and then minimises a gain bound (MODEL.md "
+                   "section 4); every optimum sits at the floor of about 1 that perfect tracking imposes (z holds the "
+                   "outputs, d the references), so the richer Lyapunov class of PDT/MPDT (one X_i per mode) has "
+                   "nothing left to buy over one common X: the four designs come out with loops of the same "
+                   "bandwidth.")
+    for key, label in (("velocity_ft2_per_s", "V"), ("altitude_ft2_s", "H")):
+        vals = {m: metrics[m]["ise"][key] for m in names}
+        parts.append(f"- ISE of {label} against the prefiltered reference differs by "
+                     f"{100 * (max(vals.values()) / min(vals.values()) - 1):.2g} % between the best and the worst "
+                     f"method ({min(vals, key=lambda m: vals[m])} best, {max(vals, key=lambda m: vals[m])} worst).")
+    r0 = results[0]
+    ref_v = _step_metrics(r0.t_s, r0.reference_velocity_ftps, r0.commanded_velocity_ftps)
+    ref_h = _step_metrics(r0.t_s, r0.reference_altitude_ft, r0.commanded_altitude_ft)
+    dev = [abs(metrics[m]["rise_time_s"][key] - ref.rise_time_s) for m in names
+           for key, ref in (("velocity_ftps", ref_v), ("altitude_ft", ref_h))
+           if metrics[m]["rise_time_s"][key] is not None and ref.rise_time_s is not None]
+    parts.append(f"- the shared reference prefilter alone has a worst-step rise time of {_fmt(ref_v.rise_time_s)} s "
+                 f"(V) and {_fmt(ref_h.rise_time_s)} s (H); the vehicles' rise times differ from it by at most "
+                 f"{_fmt(max(dev) if dev else None)} s, so rise and settling times measure the prefilter, not the "
+                 "method.")
+    sw = {m: metrics[m]["switch_times_s"] for m in names}
+    same = len({tuple(round(t, 1) for t in v) for m, v in sw.items() if m in ("pdt", "mpdt")}) == 1
+    parts.append("- switching: " + "; ".join(
+        f"{m} " + (("at " + ", ".join(f"{t:.1f}" for t in sw[m]) + " s") if sw[m] else "never") for m in names)
+                 + (". PDT and MPDT realise the same switching signal: with tau_i of 222-400 s and a flight of a few "
+                    "minutes both switch inside one T-portion, so MPDT's shorter tau_i never comes into play."
+                    if same else "."))
     return "\n".join(parts) + "\n"
