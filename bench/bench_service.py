@@ -11,7 +11,8 @@ Prints one JSON object. Every figure has its baseline measured in the same run:
   and the telemetry overhead per step (difference of the two);
 * ``realtime_100hz`` / ``realtime_1khz`` -- real-time flights (default 120 s each) with telemetry on:
   state-to-command latency p50/p99/max measured by the plant, deadline misses (target at 1 kHz:
-  p99 <= 0.5 ms, no misses);
+  p99 <= 0.5 ms, no misses); with ``--rt-priority N`` also 1 kHz with plant and controller at
+  SCHED_FIFO priority N, with and without telemetry;
 * ``bound`` -- the per-step budget of the lockstep loop split into plant integration, controller
   step and the rest (IPC and message handling), from the measurements above.
 
@@ -65,7 +66,7 @@ def percentiles(values: list[float]) -> dict[str, float | None]:
 
 
 def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockstep: bool,
-        telemetry: bool) -> dict[str, Any]:
+        telemetry: bool, rt_priority: int = 0) -> dict[str, Any]:
     """One flight through separate processes; the plant's, controller's and bridge's summaries."""
     run = Path(tempfile.mkdtemp(dir=tmp))
     scenario = run / "bench.toml"
@@ -75,12 +76,13 @@ def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockst
     children: list[Child] = []
     try:
         plant = Child("plant", ["plant", "--port", str(plant_port), "--scenario", str(scenario), "--start-gate",
-                                *(["--lockstep"] if lockstep else [])], run, stdin=True)
+                                "--rt-priority", str(rt_priority), *(["--lockstep"] if lockstep else [])],
+                      run, stdin=True)
         children.append(plant)
         plant.wait_event("ready", 120)
         fc = Child("fc", ["fc", "--artifact", str(artifact), "--plant-port", str(plant_port), "--gs-port", str(gs_port),
                           "--control-period", repr(period_s), "--zenoh-mode", "peer" if telemetry else "off",
-                          "--zenoh-listen", zenoh_ep, "--zenoh-connect", ""], run)
+                          "--zenoh-listen", zenoh_ep, "--zenoh-connect", "", "--rt-priority", str(rt_priority)], run)
         children.append(fc)
         fc.wait_event("ready", 120)
         fc.wait_event("linked", 120)
@@ -202,6 +204,8 @@ def main() -> int:
     ap.add_argument("--lockstep-s", type=float, default=60.0, help="simulated seconds of each lockstep flight")
     ap.add_argument("--realtime-s", type=float, default=120.0, help="wall seconds of each real-time flight")
     ap.add_argument("--skip-realtime", action="store_true")
+    ap.add_argument("--rt-priority", type=int, default=0,
+                    help="also fly 1 kHz with plant and controller at SCHED_FIFO priority N")
     args = ap.parse_args()
     artifact = Path(args.artifact)
     if not artifact.exists():
@@ -237,9 +241,17 @@ def main() -> int:
                                                             lockstep=False, telemetry=True))
             result["realtime_1khz"] = realtime_figures(fly(tmp, artifact, period_s=0.001, duration_s=args.realtime_s,
                                                            lockstep=False, telemetry=True))
+            if args.rt_priority > 0:
+                for telemetry in (True, False):
+                    key = "realtime_1khz_sched_fifo" + ("" if telemetry else "_no_telemetry")
+                    result[key] = realtime_figures(fly(tmp, artifact, period_s=0.001, duration_s=args.realtime_s,
+                                                       lockstep=False, telemetry=telemetry,
+                                                       rt_priority=args.rt_priority))
     targets: dict[str, Any] = {"lockstep_ge_50x": result["lockstep_no_telemetry"]["realtime_factor"] >= 50.0}
-    if "realtime_1khz" in result:
-        rt = result["realtime_1khz"]
+    best = "realtime_1khz_sched_fifo" if "realtime_1khz_sched_fifo" in result else "realtime_1khz"
+    if best in result:
+        rt = result[best]
+        targets["rt_1khz_run_judged"] = best
         targets["rt_1khz_p99_le_0_5_ms"] = (rt["latency_ms"]["p99"] or 1e9) <= 0.5
         targets["rt_1khz_no_deadline_misses"] = rt["deadline_misses"] == 0
     result["targets_met"] = targets

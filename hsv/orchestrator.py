@@ -57,6 +57,7 @@ class UpOptions:
     grpc_port: int = 9876
     web_port: int = 9090
     progress: bool = True
+    rt_priority: int = 0
     ready_timeout_s: float = 120.0
 
 
@@ -213,7 +214,7 @@ class _Flight:
         source = sc.source if sc.source and Path(sc.source).exists() else o.scenario
         later = [r.t_s for r in sc.references if r.t_s > 1e-9]
         plant_argv = ["plant", "--port", str(o.plant_port), "--scenario", str(source),
-                      "--duration", repr(sc.duration_s), "--start-gate",
+                      "--duration", repr(sc.duration_s), "--start-gate", "--rt-priority", str(o.rt_priority),
                       "--log", str(self.run_dir / "plant_log.csv")]
         if o.lockstep:
             plant_argv.append("--lockstep")
@@ -229,6 +230,7 @@ class _Flight:
         fc = Child("fc", ["fc", "--artifact", str(o.artifact), "--plant-port", str(o.plant_port),
                           "--gs-port", str(o.gs_port), "--control-period", repr(sc.control_period_s),
                           "--zenoh-mode", "peer", "--zenoh-listen", zenoh_ep, "--zenoh-connect", "",
+                          "--rt-priority", str(o.rt_priority),
                           "--log", str(self.run_dir / "fc_log.csv")], self.run_dir)
         self.children.append(fc)
         fc.wait_event("ready", o.ready_timeout_s)

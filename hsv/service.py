@@ -33,6 +33,17 @@ def _emit(event: dict[str, Any]) -> None:
     print(json.dumps(event, sort_keys=True), flush=True)
 
 
+def _set_rt_priority(priority: int, who: str) -> None:
+    """Ask for SCHED_FIFO at ``priority`` (HIL rigs run the loop at a real-time priority); warn if refused."""
+    if priority <= 0:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as exc:
+        print(f"hsv {who}: real-time priority {priority} refused ({exc}); running at normal priority",
+              file=sys.stderr)
+
+
 # ---------------------------------------------------------------------------------------- plant
 
 
@@ -83,6 +94,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
         accept_timeout_s=args.accept_timeout,
     )
     stepper = PlantStepper(default_vehicle(), dt_s=scenario.plant_dt_s, x0=x0, disturbance=scenario.disturbance_fn())
+    _set_rt_priority(args.rt_priority, "plant")
 
     def hold(step: int, t_s: float) -> None:
         _emit({"event": "hold", "step": step, "t_s": t_s})
@@ -135,6 +147,7 @@ def cmd_fc(args: argparse.Namespace) -> int:
         connect_timeout_s=args.connect_timeout,
     )
     process = FlightControllerProcess(config, controller, emit=_emit)
+    _set_rt_priority(args.rt_priority, "fc")
     try:
         summary = process.run()
     except ConnectionError as exc:
@@ -340,6 +353,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         artifact=Path(args.artifact), runs_dir=Path(args.runs_dir), viewer=args.viewer,
         plant_port=args.plant_port, gs_port=args.gs_port, zenoh_port=args.zenoh_port,
         grpc_port=args.grpc_port, web_port=args.web_port, progress=not args.json and not args.quiet,
+        rt_priority=args.rt_priority,
     )
     try:
         summary = up(options)
@@ -384,6 +398,8 @@ def register(sub: Any) -> None:
     p.add_argument("--zenoh-port", type=int, default=7447)
     p.add_argument("--grpc-port", type=int, default=9876)
     p.add_argument("--web-port", type=int, default=9090)
+    p.add_argument("--rt-priority", type=int, default=0,
+                   help="run plant and controller at SCHED_FIFO priority N (needs CAP_SYS_NICE)")
     p.add_argument("--json", action="store_true", help="print summary.json on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(handler=cmd_up)
@@ -401,6 +417,8 @@ def register(sub: Any) -> None:
     p.add_argument("--start-gate", action="store_true", help="hold before step 0 until a line arrives on stdin")
     p.add_argument("--accept-timeout", type=float, default=600.0, help="wait this long for the controller")
     p.add_argument("--log", default=_env("HSV_PLANT_LOG", ""), help="plant log CSV (one row per control step)")
+    p.add_argument("--rt-priority", type=int, default=int(_env("HSV_RT_PRIORITY", "0")),
+                   help="run at SCHED_FIFO priority N (needs CAP_SYS_NICE; 0 = normal scheduling)")
     p.set_defaults(handler=cmd_plant)
 
     p = sub.add_parser("fc", help="run the flight controller process (GS on TCP 5760)")
@@ -412,6 +430,8 @@ def register(sub: Any) -> None:
     p.add_argument("--control-period", type=float, default=float(_env("HSV_CONTROL_PERIOD_S", "0.01")))
     p.add_argument("--connect-timeout", type=float, default=600.0)
     p.add_argument("--log", default=_env("HSV_FC_LOG", ""), help="flight log CSV (one row per control step)")
+    p.add_argument("--rt-priority", type=int, default=int(_env("HSV_RT_PRIORITY", "0")),
+                   help="run at SCHED_FIFO priority N (needs CAP_SYS_NICE; 0 = normal scheduling)")
     _add_zenoh(p, mode="peer", listen="tcp/127.0.0.1:7447", connect="")
     p.set_defaults(handler=cmd_fc)
 

@@ -185,7 +185,7 @@ def _listen(host: str, port: int) -> socket.socket:
 
 def _wait_until(target_s: float) -> None:
     """Sleep, then spin, until ``time.perf_counter() >= target_s`` (sub-100-us wake-up)."""
-    spin_s = 3e-4
+    spin_s = 1e-4
     now = time.perf_counter()
     if target_s - now > spin_s:
         time.sleep(target_s - now - spin_s)
