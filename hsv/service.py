@@ -124,7 +124,7 @@ def cmd_fc(args: argparse.Namespace) -> int:
     try:
         artifact = load_artifact(args.artifact)
     except (ArtifactError, OSError) as exc:
-        raise UsageError(f"{args.artifact}: {exc}") from exc
+        raise UsageError(str(exc)) from exc
     controller = SwitchedLPVController(artifact, ControllerConfig(control_period_s=args.control_period))
     lim = artifact.input_limits
     env = artifact.partitions.envelope

@@ -316,3 +316,20 @@ def test_healthcheck_sees_listening_ports_without_connecting() -> None:
     assert listening(port)
     srv.close()
     assert not listening(port)
+
+
+def test_hsv_fc_never_loads_cvxpy_or_the_design_chain(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from hsv.cli import main\n"
+        f"rc = main(['fc', '--artifact', {str(tmp_path / 'missing.json')!r}])\n"
+        "heavy = sorted(m for m in sys.modules if m == 'cvxpy' or m.startswith('cvxpy.')\n"
+        "               or (m.startswith('design.') and not m.startswith('design.cli')))\n"
+        "print(rc, heavy)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip() == "2 []", out.stdout + out.stderr
+    assert "missing.json" in out.stderr  # the refusal names the file
