@@ -266,3 +266,14 @@ def test_batch_controller_equals_scalar_controllers(partitions: PartitionSet) ->
             o = c.step(t, x_k[:, j])
             np.testing.assert_allclose(u[:, j], [o.phi, o.delta_e_rad], rtol=1e-12, atol=1e-14)
         xs = xs + np.array([0.0, 1.0, 0, 0, 0, 0, 0, 0, 0])[:, None]  # drift across the low/mid boundary
+
+
+def test_flight_controller_imports_no_design_chain() -> None:
+    """The law, supervisor and checker load numpy and the contract only (never cvxpy, scipy or design)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, flight_controller.controller, flight_controller.switching, flight_controller.supervisor; "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'design', 'cvxpy', 'scipy', 'matplotlib'}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert out.stdout.strip() == "[]"
