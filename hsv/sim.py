@@ -561,7 +561,7 @@ def run_command(args: Any) -> int:
                   f"final errors V={met['final_error_velocity_ftps']:+.3g} ft/s "
                   f"H={met['final_error_altitude_ft']:+.3g} ft")
         print(f"outputs in {out_dir}")
-    ok = all(m["tracks"] and m["admissible"] for m in metrics.values())
+    ok = all(m["tracks"] and m["admissible"] and m["inputs_within_limits"] for m in metrics.values())
     return 0 if ok else 1
 
 
