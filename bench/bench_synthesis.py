@@ -5,7 +5,7 @@ and the certificate checked with numpy:
 
 * ``ours``: scaled and equilibrated coordinates, gains zero on the flexible states with a
   block-diagonal X (fewer unknowns), the disturbance channel Schur-folded in step 2,
-  Clarabel without iterative refinement and a looser gap in step 1;
+  Clarabel with the faer factorisation, no iterative refinement, a looser gap in step 1;
 * ``scaled_only``: our coordinates, but the full 15-state problem, 21 x 21 blocks in both
   steps, Clarabel with tight tolerances and iterative refinement (its defaults);
 * ``straightforward``: the same in physical coordinates (no scaling, no structure);
@@ -13,7 +13,7 @@ and the certificate checked with numpy:
 
 Prints one JSON document: per method and variant the wall time, solver time, certificate
 margin (negative: certified), gamma0, max gain and status, plus the totals and the speed-up
-of ours over the straightforward formulation. Usage::
+of ours over each other variant (a variant that is refused still has a time). Usage::
 
     .venv/bin/python bench/bench_synthesis.py [--methods pdt,lpv] [--skip scs]
 """
@@ -79,15 +79,19 @@ def run(methods: list[str], variants: list[str]) -> dict[str, Any]:
                   f"margin {row.get('certificate_min_margin')}", file=sys.stderr, flush=True)
             rows.append(row)
     totals = {v: sum(r["wall_time_s"] for r in rows if r["variant"] == v) for v in variants}
-    speedups: dict[str, float | None] = {}
-    if "ours" in variants and "straightforward" in variants:
-        for method in methods:
-            ours = next(r for r in rows if r["method"] == method and r["variant"] == "ours")
-            base = next(r for r in rows if r["method"] == method and r["variant"] == "straightforward")
-            speedups[method] = base["wall_time_s"] / ours["wall_time_s"] if ours["wall_time_s"] > 0 else None
+    speedups: dict[str, dict[str, float]] = {}
+    if "ours" in variants:
+        for base_name in ("scaled_only", "straightforward", "scs"):
+            if base_name not in variants:
+                continue
+            speedups[base_name] = {}
+            for method in methods:
+                ours = next(r for r in rows if r["method"] == method and r["variant"] == "ours")
+                base = next(r for r in rows if r["method"] == method and r["variant"] == base_name)
+                speedups[base_name][method] = base["wall_time_s"] / ours["wall_time_s"]
     return {
         "benchmark": "synthesis", "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
-        "rows": rows, "total_wall_time_s": totals, "speedup_ours_vs_straightforward": speedups,
+        "rows": rows, "total_wall_time_s": totals, "speedup_of_ours_over": speedups,
         "target": "ours: all four methods <= 10 s total; each >= 5x faster than straightforward at an equal or "
                   "better (more negative) margin",
     }

@@ -96,13 +96,18 @@ class GainBound:
 
 @dataclass(frozen=True)
 class SolverOptions:
-    """Solver name and tolerances (Clarabel names; others get their defaults)."""
+    """Solver name and tolerances (Clarabel names; others get their defaults).
+
+    Our defaults: Clarabel's supernodal ``faer`` factorisation (multi-threaded) without
+    iterative refinement; the certificate check, not the solver, decides acceptance.
+    """
 
     name: str = "CLARABEL"
     margin: float = 1e-5
     tol_gap: float = 1e-7
     tol_feas: float = 1e-7
-    iterative_refinement: bool = True
+    iterative_refinement: bool = False
+    direct_solve_method: str | None = "faer"
     extra: dict[str, Any] = field(default_factory=dict)
 
     def solver_kwargs(self) -> dict[str, Any]:
@@ -113,6 +118,8 @@ class SolverOptions:
             kw.setdefault("tol_gap_rel", self.tol_gap)
             kw.setdefault("tol_feas", self.tol_feas)
             kw.setdefault("iterative_refinement_enable", self.iterative_refinement)
+            if self.direct_solve_method is not None:
+                kw.setdefault("direct_solve_method", self.direct_solve_method)
         return kw
 
 

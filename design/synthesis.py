@@ -246,8 +246,9 @@ def _solve_two_step(
     cascade = s.structured and is_cascade(full)
     fixed = FixedStates(RIGID) if cascade else None
     data = full
+    # the unstructured variants use Clarabel's own defaults (qdldl, tolerances 1e-8, refinement)
     opts = s.solver if s.structured else dataclasses.replace(
-        s.solver, tol_gap=1e-8, tol_feas=1e-8, iterative_refinement=True)
+        s.solver, tol_gap=1e-8, tol_feas=1e-8, iterative_refinement=True, direct_solve_method=None)
     # the same bound in either coordinates: X_solver >= x_min I, i.e. X_phys >= x_min T T^T
     if s.scaled:
         floor = GainBound(x_floor_diag=tuple(s.x_min / np.array(SOLVER_BALANCE) ** 2))
