@@ -150,10 +150,11 @@ def _cmd_table2(args: argparse.Namespace) -> int:
         print(json.dumps([r.to_json() for r in rows], indent=2, allow_nan=False))
     else:
         print(f"Table 2 (alpha = {args.alpha:g}; gamma = beta gamma0)")
-        print(f"{'mu':>5} {'Q_max':>5} {'tau s':>7} {'gamma0':>8} {'beta':>7} {'gamma':>7} {'paper':>6}")
+        print(f"{'mu':>5} {'Q_max':>5} {'tau s':>7} {'gamma0':>8} {'beta':>7} {'gamma':>7} {'paper':>6} "
+              f"{'design gamma0':>13} {'design gamma':>12}")
         for r in rows:
             print(f"{r.mu:5.2f} {r.q_max:5d} {r.tau_s:7.2f} {r.gamma0:8.4f} {r.beta:7.4f} {r.gamma:7.3f} "
-                  f"{r.paper_gamma:6.2f}")
+                  f"{r.paper_gamma:6.2f} {r.gamma0_design:13.4f} {r.gamma_design:12.3f}")
     return 0
 
 

@@ -1,10 +1,14 @@
 """Table 2 of Zhang et al. 2019 with our model: gamma for (mu, Q_max, tau).
 
-gamma0 comes from the PDT design at each mu (Corollary 1, eq. 17; our two-step design:
-:mod:`design.synthesis`), beta from Lemma 2 / Remark 6 (:func:`design.dwell.beta`) at
-(mu, Q_max, tau), gamma = beta gamma0. The paper gives no alpha for this table; with its
-simulation value 0.005 none of the tau values meets the dwell-time bound, and its numbers
-are consistent with alpha of about 0.2 (MODEL.md section 4), which we use.
+gamma0 is the optimum of the PDT LMIs at each mu (Corollary 1, eq. 17, step 1 of our
+two-step design in :mod:`design.synthesis`: minimum gamma0 under the gain cap, like the
+paper's "optimal gamma0"), beta from Lemma 2 / Remark 6 (:func:`design.dwell.beta`) at
+(mu, Q_max, tau), gamma = beta gamma0. The certified design's gamma0 (step 2, a factor 1.2
+above the optimum, the one with bounded gains) and its gamma are reported beside.
+
+The paper gives no alpha for this table; with its simulation value 0.005 none of the tau
+values meets the dwell-time bound, and its numbers are consistent with alpha of about 0.2
+(MODEL.md section 4), which we use.
 """
 
 from __future__ import annotations
@@ -37,7 +41,8 @@ PAPER_TABLE2: tuple[tuple[float, int, float, float], ...] = (
 
 @dataclass(frozen=True)
 class Table2Row:
-    """One row: the paper's parameters, our gamma0, beta, gamma and the paper's gamma."""
+    """One row: the paper's parameters, our gamma0 (optimum), beta, gamma, the paper's gamma,
+    and the certified bounded-gain design's gamma0 and gamma."""
 
     mu: float
     q_max: int
@@ -45,10 +50,11 @@ class Table2Row:
     alpha: float
     dwell_bound_s: float
     gamma0: float
-    gamma0_opt: float
     beta: float
     gamma: float
     paper_gamma: float
+    gamma0_design: float
+    gamma_design: float
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready row."""
@@ -70,12 +76,13 @@ def table2(
             say(f"PDT design at alpha = {alpha:g}, mu = {mu:g}")
             s = default_settings("pdt", n, alpha=(alpha,) * n, mu=(mu,) * n, q_max=q_max, dwell_time_s=(tau,) * n)
             res = synthesize(vehicle=vehicle, partitions=partitions, settings=s, lpv=lpv, progress=say)
-            designs[mu] = (res.artifact.gamma0, res.step1.gamma0)
-        g0, g0_opt = designs[mu]
+            designs[mu] = (res.step1.gamma0, res.artifact.gamma0)
+        g0_opt, g0_design = designs[mu]
         alphas, mus = (alpha,) * n, (mu,) * n
         b = beta(alphas, mus, q_max, tau)
         out.append(Table2Row(
             mu=mu, q_max=q_max, tau_s=tau, alpha=alpha, dwell_bound_s=dwell_time_bounds(alphas, mus, q_max)[0],
-            gamma0=g0, gamma0_opt=g0_opt, beta=b, gamma=b * g0, paper_gamma=paper_gamma,
+            gamma0=g0_opt, beta=b, gamma=b * g0_opt, paper_gamma=paper_gamma,
+            gamma0_design=g0_design, gamma_design=b * g0_design,
         ))
     return out
