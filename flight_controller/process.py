@@ -17,8 +17,9 @@ Links (SERVICE.md, ARCHITECTURE.md):
   by COMMAND_ACK; a reference outside the envelope is DENIED, the reason goes out as STATUSTEXT
   and the reference is unchanged. Parameters (PARAM_REQUEST_LIST/READ, PARAM_SET ->
   PARAM_VALUE): :data:`PARAMETERS`.
-* **zenoh** -- one :class:`interfaces.topics.TelemetrySample` per control step, JSON events and a
-  liveliness token (:mod:`interfaces.topics`).
+* **zenoh** -- one :class:`interfaces.topics.TelemetrySample` per control step (published in
+  batches of up to 20 records or 20 ms), JSON events, a configuration queryable and a liveliness
+  token (:mod:`interfaces.topics`).
 
 MAVLink command parameters are float32 in SI units: converted references are rounded to
 :data:`REFERENCE_RESOLUTION` (0.01 ft, 0.01 ft/s; the float32 resolution is 0.0008 ft/s at
@@ -54,6 +55,8 @@ from interfaces.topics import (
     FLAG_INTEGRATOR_FROZEN,
     FLAG_SATURATED_DELTA_E,
     FLAG_SATURATED_PHI,
+    TELEMETRY_BATCH_MAX,
+    TELEMETRY_BATCH_PERIOD_S,
     TELEMETRY_FIELDS,
     TelemetrySample,
     config_key,
@@ -170,6 +173,7 @@ class FlightControllerSummary:
     deadline_misses: int = 0
     gs_clients: int = 0
     telemetry_published: int = 0
+    telemetry_puts: int = 0
     compute_us: list[float] = field(default_factory=list)
     final_state: list[float] = field(default_factory=list)
     end_reason: str = ""
@@ -255,6 +259,8 @@ class FlightControllerProcess:
         self._events: Any = None
         self._token: Any = None
         self._queryable: Any = None
+        self._batch: list[bytes] = []
+        self._batch_started_s = 0.0
         self.plant: MavlinkStream | None = None
         self._next_hb_s = 0.0
         self._next_stream_s = 0.0
@@ -475,8 +481,19 @@ class FlightControllerProcess:
         self.last_out = out
         self.rows.append(sample)
         if self._pub is not None:
-            self._pub.put(sample.pack())
-            self.summary.telemetry_published += 1
+            if not self._batch:
+                self._batch_started_s = time.monotonic()
+            self._batch.append(sample.pack())
+            if len(self._batch) >= TELEMETRY_BATCH_MAX:
+                self._publish_batch()
+
+    def _publish_batch(self) -> None:
+        """Put the pending telemetry records as one payload (:func:`interfaces.topics.unpack_batch`)."""
+        if self._batch and self._pub is not None:
+            self._pub.put(b"".join(self._batch))
+            self.summary.telemetry_published += len(self._batch)
+            self.summary.telemetry_puts += 1
+            self._batch.clear()
 
     # ------------------------------------------------------------------ ground stations
 
@@ -633,6 +650,8 @@ class FlightControllerProcess:
             self._events.put(encode_event("statustext", severity=severity, text=text))
 
     def _periodic(self, now: float) -> None:
+        if self._batch and now - self._batch_started_s >= TELEMETRY_BATCH_PERIOD_S:
+            self._publish_batch()
         if now >= self._next_hb_s:
             self._next_hb_s = now + self.config.heartbeat_period_s
             hb = self._heartbeat()
@@ -682,6 +701,7 @@ class FlightControllerProcess:
     def _shutdown(self) -> None:
         if self.config.log_path is not None:
             write_flight_log(self.config.log_path, self.rows)
+        self._publish_batch()
         if self._events is not None:
             self._events.put(encode_event("flight_end", steps=self.summary.steps, reason=self.summary.end_reason))
         for station in list(self.stations.values()):

@@ -1,7 +1,7 @@
 """zenoh -> rerun bridge (``hsv gs bridge``): live telemetry in the rerun viewer and a ``.rrd`` file.
 
 Subscribes to ``hsv/<vehicle>/fc/telemetry`` (one :class:`interfaces.topics.TelemetrySample` per
-control step) and logs it in batches with ``rr.send_columns`` (one call per entity per flush,
+control step, several per payload) and logs it in batches with ``rr.send_columns`` (one call per entity per flush,
 ``flush_period_s`` apart), which keeps up at 1 kHz where one ``rr.log`` per scalar would not
 (SERVICE.md: 35-47 us per ``rr.log``, 5-7 ms per 10,000 scalars with ``send_columns``). Time lines:
 ``sim_time`` (simulated seconds) and ``step`` (control step index).
@@ -204,11 +204,12 @@ class RerunBridge:
             raw.append(self.queue.popleft())
         if not raw:
             return 0
-        good = [r for r in raw if len(r) == TELEMETRY_STRUCT.size]
+        size = TELEMETRY_STRUCT.size
+        good = [r for r in raw if r and len(r) % size == 0]
         self.bad_payloads += len(raw) - len(good)
         if not good:
             return 0
-        table = np.array([TELEMETRY_STRUCT.unpack(r) for r in good], dtype=float)
+        table = np.array(list(TELEMETRY_STRUCT.iter_unpack(b"".join(good))), dtype=float)
         index = {name: i for i, name in enumerate(TELEMETRY_FIELDS)}
         times = rr.TimeColumn("sim_time", duration=table[:, index["t_s"]])
         steps = rr.TimeColumn("step", sequence=table[:, index["step"]].astype(np.int64))
@@ -217,10 +218,10 @@ class RerunBridge:
         for entity, key in self.LIMIT_SERIES:
             if key in self.limits:
                 rr.send_columns(entity, indexes=[times, steps],
-                                columns=rr.Scalars.columns(scalars=np.full(len(good), float(self.limits[key]))))
-        self.rows += len(good)
+                                columns=rr.Scalars.columns(scalars=np.full(len(table), float(self.limits[key]))))
+        self.rows += len(table)
         self.last_step = int(table[-1, index["step"]])
-        return len(good)
+        return len(table)
 
     def run(self) -> dict[str, Any]:
         """Subscribe, log until the flight ends (or a signal), flush, and return counters."""

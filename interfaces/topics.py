@@ -4,7 +4,9 @@ Key expressions (``<vehicle>`` defaults to :data:`DEFAULT_VEHICLE`):
 
 ``hsv/<vehicle>/fc/telemetry``
     Flight controller, one sample per control step k (the state x_k it received and the command
-    u_k it answered) (100 Hz by default, up to 1 kHz), binary
+    u_k it answered), batched: a payload is one or more records concatenated (at most
+    :data:`TELEMETRY_BATCH_MAX` records, at most :data:`TELEMETRY_BATCH_PERIOD_S` of wall time old;
+    :func:`unpack_batch`) (100 Hz by default, up to 1 kHz), binary
     little-endian record :data:`TELEMETRY_STRUCT` (:class:`TelemetrySample`), published with
     congestion control BLOCK so that a recorder sees every step.
 ``hsv/<vehicle>/fc/event``
@@ -129,6 +131,20 @@ mode u8, proposed mode u8, waiting u8, flags u8 (:data:`FLAG_SATURATED_PHI`, ...
 deadline misses u32."""
 
 TELEMETRY_FIELDS: Final[tuple[str, ...]] = TelemetrySample._fields
+
+TELEMETRY_BATCH_MAX: Final[int] = 20
+"""Most records in one telemetry payload (per-message costs dominate at 1 kHz and in lockstep)."""
+TELEMETRY_BATCH_PERIOD_S: Final[float] = 0.02
+"""A telemetry batch is published at the latest this long (wall clock) after its first record."""
+
+
+def unpack_batch(payload: bytes) -> list[TelemetrySample]:
+    """Decode a telemetry payload of one or more records; ``ValueError`` when its size is not a multiple."""
+    size = TELEMETRY_STRUCT.size
+    if not payload or len(payload) % size:
+        raise ValueError(f"telemetry payload has {len(payload)} bytes, not a multiple of {size}")
+    return [TelemetrySample(*rec) for rec in TELEMETRY_STRUCT.iter_unpack(payload)]
+
 
 FLAG_SATURATED_PHI: Final[int] = 1
 """``flags`` bit: the controller clipped phi to its limits."""

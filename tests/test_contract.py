@@ -23,7 +23,13 @@ from interfaces import mavlink as mav_mod
 from interfaces.envelope import Envelope
 from interfaces.mavlink import MavlinkStream, load_dialect
 from interfaces.state import M_PER_FT, STATE_NAMES
-from interfaces.topics import TELEMETRY_FIELDS, TELEMETRY_STRUCT, TelemetrySample, zenoh_config_entries
+from interfaces.topics import (
+    TELEMETRY_FIELDS,
+    TELEMETRY_STRUCT,
+    TelemetrySample,
+    unpack_batch,
+    zenoh_config_entries,
+)
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 
@@ -90,6 +96,10 @@ def test_telemetry_sample_round_trip(values: list[float]) -> None:
     with pytest.raises(ValueError, match="bytes"):
         TelemetrySample.unpack(payload[:-1])
     assert set(STATE_NAMES) <= set(TELEMETRY_FIELDS)
+    batch = unpack_batch(payload + sample._replace(step=8).pack() + sample._replace(step=9).pack())
+    assert [b.step for b in batch] == [7, 8, 9] and batch[0] == back
+    with pytest.raises(ValueError, match="multiple"):
+        unpack_batch(payload + b"x")
 
 
 def test_zenoh_config_turns_multicast_off_and_checks_the_mode() -> None:
