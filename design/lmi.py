@@ -20,11 +20,12 @@ Optional constraints:
 * a gain bound [[kappa I, W_ik], [W_ik^T, X_i]] >= 0, i.e. K_ik X_i K_ik^T <= kappa I,
   with X_i >= x_min I (:class:`GainBound`).
 
-Two formulations share this code. The *structured* one (ours) is used with g fixed
-(the second step of the two-step design) and Schur-eliminates the constant
-disturbance channel: with g fixed, the rows and columns of B1 and -g I fold into the
-constant term B1 B1^T / g, so each vertex LMI is 17 x 17 instead of 21 x 21. The
-*straightforward* one keeps the 21 x 21 blocks. The solver is always named.
+Two formulations share this code. The *structured* one (ours) Schur-eliminates the
+disturbance channel: the rows and columns of B1 and -g I fold into B1 B1^T / g, so each
+vertex LMI is 17 x 17 instead of 21 x 21. With g fixed (step 2 of the two-step design)
+that term is constant; with g free (step 1) it is linear in h = 1/g, and minimising g is
+solved as the equivalent problem of maximising h. The *straightforward* one keeps the
+21 x 21 blocks and minimises g directly. The solver is always named.
 """
 
 from __future__ import annotations
@@ -251,7 +252,7 @@ def solve_lmi(
         See :class:`PoleRegion`, :class:`GainBound`. With ``objective="kappa"`` the gain
         bound's kappa is the objective; with "gamma" its ``kappa_cap`` (if any) is fixed.
     structured : bool
-        Schur-eliminate the disturbance channel when g is fixed (17 x 17 blocks).
+        Schur-eliminate the disturbance channel (17 x 17 blocks; with g free, maximise 1/g).
     options : SolverOptions, optional
         Solver and tolerances (default: Clarabel).
     fixed : FixedStates, optional
@@ -292,7 +293,7 @@ def solve_lmi(
         xfs = [cp.Variable((nf, nf), symmetric=True, name=f"Xf{i}") for i in range(n_x)]
         xs = [sel_r @ xv @ sel_r.T + sel_f @ xf @ sel_f.T for xv, xf in zip(xvars, xfs, strict=True)]
         ws = [[wv @ sel_r.T for wv in row] for row in wvars]
-    g: Any = cp.Variable(name="g", nonneg=True) if g_fixed is None else float(g_fixed)
+    g: Any = cp.Variable(name="g", nonneg=True) if g_fixed is None and not structured else g_fixed
     kappa: Any = None
     if objective == "kappa":
         kappa = cp.Variable(name="kappa", nonneg=True)
@@ -312,8 +313,15 @@ def solve_lmi(
             cons.append(xv >> full_floor[np.ix_(list(fixed.free), list(fixed.free))])
         for xf in xfs:
             cons.append(xf >> full_floor[np.ix_(others, others)])
-    fold = structured and g_fixed is not None
-    b1b1 = data.b1 @ data.b1.T / float(g_fixed) if fold and g_fixed is not None else None
+    # structured: fold the -g I block by a Schur complement, B1 B1^T / g; with g free this is
+    # linear in h = 1/g, so "minimise g" becomes the equivalent "maximise h"
+    fold = structured
+    h_inv: Any = None
+    if fold and g_fixed is None:
+        h_inv = cp.Variable(name="h", nonneg=True)
+        b1b1: Any = h_inv * (data.b1 @ data.b1.T)
+    elif fold and g_fixed is not None:
+        b1b1 = data.b1 @ data.b1.T / float(g_fixed)
     for i in range(data.n_modes):
         x = xs[0 if data.common_x else i]
         alpha = data.alpha[i]
@@ -347,7 +355,10 @@ def solve_lmi(
                 if i != j:
                     cons.append(_sym(xs[j] - data.mu[j] * xs[i]) << -eps * eye_n)
 
-    obj = cp.Minimize(g if objective == "gamma" else kappa)
+    if objective == "gamma":
+        obj = cp.Maximize(h_inv) if h_inv is not None else cp.Minimize(g)
+    else:
+        obj = cp.Minimize(kappa)
     prob = cp.Problem(obj, cons)
     t0 = time.perf_counter()
     try:
@@ -361,7 +372,14 @@ def solve_lmi(
     stats = prob.solver_stats
     x_val = np.array([xs[0 if data.common_x else i].value for i in range(data.n_modes)], dtype=float)
     w_val = np.array([[np.asarray(w.value, dtype=float) for w in row] for row in ws], dtype=float)
-    g_val = float(g.value) if g_fixed is None else float(g_fixed)
+    if g_fixed is not None:
+        g_val = float(g_fixed)
+    elif h_inv is not None:
+        if h_inv.value is None or not float(h_inv.value) > 0:
+            raise LMIInfeasible(f"{opts.name}: no positive 1/gamma0^2 ('{status}')")
+        g_val = 1.0 / float(h_inv.value)
+    else:
+        g_val = float(g.value)
     k_val = None if kappa is None else float(kappa.value if objective == "kappa" else kappa)
     return LMISolution(
         x=0.5 * (x_val + np.swapaxes(x_val, -1, -2)), w=w_val, g=g_val, kappa=k_val, status=status,

@@ -32,7 +32,8 @@ def _hinf_norm_hamiltonian(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float
     return hi
 
 
-def test_bounded_real_lemma_matches_the_hamiltonian_hinf_norm() -> None:
+@pytest.mark.parametrize("structured", [True, False])  # maximise 1/g on 4 x 4 blocks, or minimise g on 6 x 6
+def test_bounded_real_lemma_matches_the_hamiltonian_hinf_norm(structured: bool) -> None:
     # a lightly damped stable system with two disturbances and two outputs
     a = np.array([[-0.2, 3.0, 0.0], [-3.0, -0.2, 1.0], [0.0, 0.0, -1.5]])
     b1 = np.array([[1.0, 0.0], [0.0, 0.5], [1.0, 1.0]])
@@ -40,7 +41,7 @@ def test_bounded_real_lemma_matches_the_hamiltonian_hinf_norm() -> None:
     reference = _hinf_norm_hamiltonian(a, b1, c)
     data = LMIData(a=a[None, None], b=np.zeros((3, 1)), b1=b1, c=c, alpha=(0.0,), mu=(1.0,), common_x=True)
     opts = SolverOptions(margin=1e-10, tol_gap=1e-10, tol_feas=1e-10)
-    sol = solve_lmi(data, objective="gamma", options=opts)
+    sol = solve_lmi(data, objective="gamma", options=opts, structured=structured)
     assert sol.gamma0 == pytest.approx(reference, rel=1e-4)
     assert reference > 1.0  # the test is not trivial: a resonance above unity gain
 
