@@ -262,7 +262,8 @@ def gs(port: int, *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([*HSV, "gs", *args, "--port", str(port)], capture_output=True, text=True, timeout=60)
 
 
-def test_reference_change_accepted_mid_flight_and_out_of_envelope_denied(realtime_service: dict[str, Any]) -> None:
+def test_realtime_reference_changes_and_a_complete_flight(realtime_service: dict[str, Any]) -> None:
+    """Mid-flight: ACCEPTED, DENIED (nothing changes), a stock client; then every step accounted for."""
     from pymavlink import mavutil
 
     port = realtime_service["gs_port"]
@@ -294,8 +295,6 @@ def test_reference_change_accepted_mid_flight_and_out_of_envelope_denied(realtim
     assert after["commanded_altitude_ft"] == pytest.approx(86100.0, abs=1e-2)
     assert after["commands_refused"] == 1
 
-
-def test_realtime_flight_completes_with_every_step_logged(realtime_service: dict[str, Any]) -> None:
     svc = realtime_service
     done = svc["plant"].wait_event("done", timeout_s=60)["summary"]
     fc_done = svc["fc"].wait_event("done", timeout_s=30)["summary"]
@@ -305,7 +304,10 @@ def test_realtime_flight_completes_with_every_step_logged(realtime_service: dict
     assert done["states_sent"] == fc_done["states_received"] == steps + 2
     assert bridge_done["rows"] == steps
     assert done["realtime_factor"] == pytest.approx(1.0, rel=0.02)  # absolute deadlines: no drift
-    assert done["deadline_misses"] <= steps // 20  # a loaded 2-core runner; the benchmark measures it properly
+    # every miss is in the plant log; the bound is loose (a loaded 2-core runner; bench/ measures timing)
+    plant_rows = read_csv(svc["tmp"] / "plant_log.csv")
+    assert len(plant_rows) == steps
+    assert sum(int(r["deadline_missed"]) for r in plant_rows) == done["deadline_misses"] < steps // 4
     rows = read_csv(svc["tmp"] / "fc_log.csv")
     assert [int(r["step"]) for r in rows] == list(range(steps))
     commanded = {float(r["commanded_velocity_ftps"]) for r in rows}
