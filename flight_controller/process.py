@@ -42,12 +42,21 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from interfaces.envelope import Envelope
+from interfaces.frames import FrameIntake, IntakeCounters
 from interfaces.mavlink import (
     COMPONENT_ID_AUTOPILOT,
+    MSG_ID_ACTUATOR_COMMAND,
     MSG_ID_VEHICLE_STATE,
     SYSTEM_ID_VEHICLE,
     MavlinkStream,
     load_dialect,
+)
+from interfaces.signing import (
+    PLANT_LINK_ID,
+    STRICT_POLICY,
+    install_signing,
+    is_authenticated,
+    setup_controller_command_signing,
 )
 from interfaces.state import FT_PER_M, M_PER_FT
 from interfaces.topics import (
@@ -70,6 +79,15 @@ from interfaces.topics import (
 STATE_FLAG_LOCKSTEP = 1
 STATE_FLAG_FINAL = 2
 STATE_FLAG_INITIAL = 8
+STATE_FLAG_RESUME = 16
+"""The plant re-joins a restarted controller: preceded by the plant's last applied command (bumpless start)."""
+
+FAILSAFE_STATE_LOST = 1
+"""SYS_STATUS ``errors_count3`` bit: no plant state for the state timeout; the last safe command holds."""
+FAILSAFE_GCS_LOST = 2
+"""SYS_STATUS ``errors_count3`` bit: no authenticated ground-station message for ``HSV_GCS_TMO``; reference holds."""
+FAILSAFE_STATE_REJECTED = 4
+"""SYS_STATUS ``errors_count3`` bit: the latest plant state was rejected (non-finite); the last safe command holds."""
 
 MAV_CMD_DO_CHANGE_SPEED = 178
 MAV_CMD_DO_CHANGE_ALTITUDE = 186
@@ -116,8 +134,21 @@ class FlightControllerConfig:
     connect_timeout_s : float
         How long to retry connecting to the plant.
     plant_timeout_s, gcs_timeout_s : float
-        Failsafe timeouts (wall clock, real-time flights): the plant link is declared lost (the
-        flight ends) and a ground station is reported lost (the reference holds).
+        Failsafe timeouts (wall clock): the plant link is declared lost in real time (the flight
+        ends), and the ground stations are reported lost (default five heartbeat periods; the
+        reference holds).
+    state_timeout_periods : int
+        Real time: no plant state for this many control periods -> the state-stream failsafe (the
+        last safe command holds, reported by STATUSTEXT, SYS_STATUS and a ``failsafe`` event).
+    lockstep_state_timeout_s : float
+        Lockstep: the same failsafe after this many wall seconds (the plant owns the clock and
+        may pause, e.g. while ``hsv up`` sends a reference at a hold point).
+    signing_key : bytes or None
+        MAVLink 2 signing key: with a key, every state-changing ground-station message must be
+        signed (:data:`interfaces.signing.COMMAND_LINK_POLICY`) and only authenticated messages
+        keep the ground-station link alive.
+    plant_signing_key : bytes or None
+        Sign the plant link too (:data:`interfaces.signing.STRICT_POLICY`, both directions).
     heartbeat_period_s, gs_stream_hz : float
         Heartbeat period and the rate of ATTITUDE/VFR_HUD/HSV_CONTROLLER_STATUS.
     control_period_s : float
@@ -141,6 +172,10 @@ class FlightControllerConfig:
     connect_timeout_s: float = 60.0
     plant_timeout_s: float = 5.0
     gcs_timeout_s: float = 5.0
+    state_timeout_periods: int = 10
+    lockstep_state_timeout_s: float = 2.0
+    signing_key: bytes | None = field(default=None, repr=False)
+    plant_signing_key: bytes | None = field(default=None, repr=False)
     heartbeat_period_s: float = 1.0
     gs_stream_hz: float = 10.0
     control_period_s: float = 0.01
@@ -174,6 +209,16 @@ class FlightControllerSummary:
     gs_clients: int = 0
     telemetry_published: int = 0
     telemetry_puts: int = 0
+    commands_unsupported: int = 0
+    commands_unauthenticated: int = 0
+    states_rejected: int = 0
+    state_losses: int = 0
+    gcs_losses: int = 0
+    resumes: int = 0
+    held_steps: int = 0
+    failsafe_events: list[dict[str, Any]] = field(default_factory=list)
+    gs_link: dict[str, dict[str, int]] = field(default_factory=dict)
+    plant_link: dict[str, dict[str, int]] = field(default_factory=dict)
     compute_us: list[float] = field(default_factory=list)
     final_state: list[float] = field(default_factory=list)
     end_reason: str = ""
@@ -193,10 +238,12 @@ class FlightControllerSummary:
 class _GroundStation:
     """One connected ground station: parser, non-blocking output backlog, link health."""
 
-    def __init__(self, stream: MavlinkStream, now_s: float) -> None:
+    def __init__(self, stream: MavlinkStream, intake: FrameIntake, now_s: float) -> None:
         self.stream = stream
+        self.intake = intake
         self.out = bytearray()
         self.last_heard_s = now_s
+        self.last_bytes_s = now_s
         self.lost_reported = False
         stream.sock.setblocking(False)
 
@@ -240,6 +287,15 @@ class FlightControllerProcess:
         self.emit = emit
         self.dialect = load_dialect()
         self.gs_mav: Any = self.dialect.MAVLink(None, srcSystem=SYSTEM_ID_VEHICLE, srcComponent=COMPONENT_ID_AUTOPILOT)
+        # one decoder for every station: its signing stream table outlives a reconnect (no replay
+        # after a station reconnects) and its counters are the link's
+        self.gs_rx_mav: Any = self.dialect.MAVLink(None, srcSystem=SYSTEM_ID_VEHICLE,
+                                                   srcComponent=COMPONENT_ID_AUTOPILOT)
+        self.signed = config.signing_key is not None
+        self.gs_guard = (setup_controller_command_signing(self.gs_rx_mav, config.signing_key)
+                         if config.signing_key is not None else None)
+        self.gs_counters = IntakeCounters()
+        self.plant_intake: FrameIntake | None = None
         self.summary = FlightControllerSummary()
         self.stations: dict[int, _GroundStation] = {}
         self.sel = selectors.DefaultSelector()
@@ -265,6 +321,12 @@ class FlightControllerProcess:
         self._next_hb_s = 0.0
         self._next_stream_s = 0.0
         self._next_periodic_s = 0.0
+        self.failsafe = 0
+        self.last_state_s = time.monotonic()
+        self.last_command: tuple[float, float] | None = None
+        self.last_step = -1
+        self._gcs_ever_heard = False
+        self._pending_resume: tuple[float, float] | None = None
 
     # ------------------------------------------------------------------ parameters
 
@@ -338,7 +400,11 @@ class FlightControllerProcess:
         sock.settimeout(None)
         stream = MavlinkStream(sock, self.dialect, source_system=SYSTEM_ID_VEHICLE,
                                source_component=COMPONENT_ID_AUTOPILOT)
+        if cfg.plant_signing_key is not None:
+            install_signing(stream.mav, cfg.plant_signing_key, policy=STRICT_POLICY, link_id=PLANT_LINK_ID,
+                            sign_outgoing=True)
         stream.send(self._heartbeat())  # the plant waits for our first message before it talks
+        self.plant_intake = FrameIntake(stream.mav)
         return stream
 
     # ------------------------------------------------------------------ main loop
@@ -375,35 +441,75 @@ class FlightControllerProcess:
                 self._dispatch(key.data, key.fileobj)
             self._periodic(time.monotonic())
 
+    @property
+    def state_timeout_s(self) -> float:
+        """Wall time without a plant state after which the state-stream failsafe engages."""
+        cfg = self.config
+        if self.lockstep:
+            return cfg.lockstep_state_timeout_s
+        return cfg.state_timeout_periods * cfg.control_period_s
+
     def _loop(self) -> None:
-        last_state_s = time.monotonic()
+        self.last_state_s = time.monotonic()
         while not self.done:
             now = time.monotonic()
             wait_s = max(0.0, min(self._next_periodic_s - now, 0.1))
+            if self.flying and not self.failsafe & FAILSAFE_STATE_LOST:
+                wait_s = min(wait_s, max(0.0, self.last_state_s + self.state_timeout_s - now))
             events = self.sel.select(wait_s)
             for key, _ in events:
-                if key.data == "plant":
-                    last_state_s = time.monotonic()
                 self._dispatch(key.data, key.fileobj)
                 if self.done:
                     return
             now = time.monotonic()
             self._periodic(now)
-            if self.flying and not self.lockstep and now - last_state_s > self.params["HSV_PLANT_TMO"].value:
-                self._statustext(2, f"plant link lost: no state for {now - last_state_s:.1f} s")
+            silent_s = now - self.last_state_s
+            if self.flying and not self.failsafe & FAILSAFE_STATE_LOST and silent_s > self.state_timeout_s:
+                self._engage(FAILSAFE_STATE_LOST, "state_lost", now, silent_s,
+                             f"state stream lost ({silent_s:.3f} s): holding last command "
+                             f"{self._command_text()}, controller state frozen")
+                self.summary.state_losses += 1
+            if self.flying and not self.lockstep and silent_s > self.params["HSV_PLANT_TMO"].value:
+                self._statustext(2, f"plant link lost: no state for {silent_s:.1f} s")
                 self.summary.end_reason = "plant timeout"
                 return
+
+    def _command_text(self) -> str:
+        if self.last_command is None:
+            return "(none yet: the plant holds its trim command)"
+        return f"phi={self.last_command[0]:.4f} delta_e={self.last_command[1]:.5f} rad"
+
+    def _engage(self, bit: int, kind: str, now: float, after_s: float, text: str) -> None:
+        """Set a failsafe bit; report it by STATUSTEXT, a stdout event and the summary."""
+        self.failsafe |= bit
+        event = {"event": "failsafe", "kind": kind, "monotonic_s": now, "after_s": after_s, "step": self.last_step}
+        self.summary.failsafe_events.append(event)
+        self.emit(event)
+        self._statustext(2 if bit != FAILSAFE_GCS_LOST else 4, text)
+
+    def _clear(self, bit: int, kind: str, now: float, text: str) -> None:
+        if not self.failsafe & bit:
+            return
+        self.failsafe &= ~bit
+        event = {"event": "failsafe_cleared", "kind": kind, "monotonic_s": now, "step": self.last_step}
+        self.summary.failsafe_events.append(event)
+        self.emit(event)
+        self._statustext(5, text)
 
     def _dispatch(self, kind: str, fileobj: Any) -> None:
         if kind == "accept":
             self._accept()
-        elif kind == "plant" and self.plant is not None:
-            msgs = self.plant.read_available()
-            for msg in msgs:
-                if msg.get_msgId() == MSG_ID_VEHICLE_STATE:
+        elif kind == "plant" and self.plant is not None and self.plant_intake is not None:
+            for msg in _receive(self.plant, self.plant_intake):
+                msg_id = msg.get_msgId()
+                if msg_id == MSG_ID_VEHICLE_STATE:
+                    self.last_state_s = time.monotonic()
                     self._on_state(msg)
                     if self.done:
                         return
+                elif msg_id == MSG_ID_ACTUATOR_COMMAND:
+                    # the plant's last applied command, sent before a RESUME state (restart)
+                    self._pending_resume = (float(msg.phi), float(msg.delta_e_rad))
             if self.plant.closed:
                 self.plant_link_up = False
                 self.summary.end_reason = self.summary.end_reason or "plant disconnected"
@@ -423,12 +529,20 @@ class FlightControllerProcess:
         self.summary.deadline_misses = msg.deadline_misses
         flags = msg.flags
         self.lockstep = bool(flags & STATE_FLAG_LOCKSTEP)
+        now = time.monotonic()
+        if self.failsafe & FAILSAFE_STATE_LOST:
+            self._clear(FAILSAFE_STATE_LOST, "state_lost", now,
+                        f"state stream back at step {msg.step}: resuming (integrator and filter kept)")
+        if flags & STATE_FLAG_RESUME and not self.linked:
+            self._resume(msg, x)
+            return
         if flags & STATE_FLAG_INITIAL:
             # one throw-away step warms the law's code paths (the first real-time steps would miss
             # their deadlines otherwise); reset then restores the controller's initial state
             self.controller.reset(msg.t_s, x)
-            self.controller.step(msg.t_s, x)
+            warm = self.controller.step(msg.t_s, x)
             self.controller.reset(msg.t_s, x)
+            self.last_command = (float(warm.phi), float(warm.delta_e_rad))  # = the command of step 0
             self.linked = True
             self.emit({"event": "linked", "t_s": msg.t_s, "lockstep": self.lockstep})
             self._statustext(6, "plant linked, controller reset")
@@ -439,20 +553,33 @@ class FlightControllerProcess:
             self.done = True
             return
         self.flying = True
-        try:
-            expected_t_s = msg.step * self.config.control_period_s
-            if abs(msg.t_s - expected_t_s) > 1e-6 * max(1.0, expected_t_s):
-                raise ValueError(f"state time {msg.t_s} s at step {msg.step} does not match the control period "
-                                 f"{self.config.control_period_s} s")
-            out = self.controller.step(msg.t_s, x)
-            phi, de = float(out.phi), float(out.delta_e_rad)
-            if not (math.isfinite(phi) and math.isfinite(de)):
-                raise ValueError(f"non-finite command phi={phi!r} delta_e={de!r}")
-        except ValueError as exc:
-            self._statustext(0, f"controller failure at step {msg.step}: {exc}")
-            self.summary.end_reason = f"controller failure: {exc}"
+        self.last_step = msg.step
+        expected_t_s = msg.step * self.config.control_period_s
+        if abs(msg.t_s - expected_t_s) > 1e-6 * max(1.0, expected_t_s):
+            self._statustext(0, f"state time {msg.t_s} s at step {msg.step} does not match the control period "
+                                f"{self.config.control_period_s} s")
+            self.summary.end_reason = "controller failure: state time does not match the control period"
             self.done = True
             return
+        if not all(math.isfinite(v) for v in [msg.t_s, *x]):
+            # a corrupt state never reaches the law (its state would be poisoned): hold the last
+            # safe command for this step and say so
+            self.summary.states_rejected += 1
+            if not self.failsafe & FAILSAFE_STATE_REJECTED:
+                self._engage(FAILSAFE_STATE_REJECTED, "state_rejected", now, 0.0,
+                             f"non-finite plant state at step {msg.step}: holding last command {self._command_text()}")
+            self._hold_step(msg, t0)
+            return
+        self._clear(FAILSAFE_STATE_REJECTED, "state_rejected", now, f"plant state finite again at step {msg.step}")
+        out = self.controller.step(msg.t_s, x)
+        phi, de = float(out.phi), float(out.delta_e_rad)
+        if not (math.isfinite(phi) and math.isfinite(de)):  # the law never gives one; never send it
+            self.summary.states_rejected += 1
+            self._engage(FAILSAFE_STATE_REJECTED, "command_nonfinite", now, 0.0,
+                         f"non-finite command at step {msg.step}: holding last command {self._command_text()}")
+            self._hold_step(msg, t0)
+            return
+        self.last_command = (phi, de)
         sat = FLAG_SATURATED_PHI if out.saturated_phi else 0
         sat |= FLAG_SATURATED_DELTA_E if out.saturated_delta_e else 0
         compute_us = (time.perf_counter() - t0) * 1e6
@@ -487,6 +614,40 @@ class FlightControllerProcess:
             if len(self._batch) >= TELEMETRY_BATCH_MAX:
                 self._publish_batch()
 
+    def _hold_step(self, msg: Any, t0: float) -> None:
+        """Answer step ``msg.step`` with the last safe command (the controller is not stepped)."""
+        plant = self.plant
+        if plant is None or self.last_command is None:
+            return
+        phi, de = self.last_command
+        compute_us = (time.perf_counter() - t0) * 1e6
+        plant.send(plant.mav.hsv_actuator_command_encode(msg.time_usec, msg.step, phi, de, compute_us,
+                                                         (self.last.mode if self.last is not None else 1), 0))
+        self.summary.commands_sent += 1
+        self.summary.steps += 1
+        self.summary.held_steps += 1
+        if self.last is not None:  # the flight log keeps one row per step; a held row repeats the last state
+            held = self.last._replace(t_s=msg.t_s, step=msg.step, phi=phi, delta_e_rad=de, compute_us=compute_us,
+                                      deadline_misses=msg.deadline_misses)
+            self.rows.append(held)
+            self.last = held
+
+    def _resume(self, msg: Any, x: list[float]) -> None:
+        """Re-join a running plant after a restart, without a jump in the command (bumpless start)."""
+        u_last = self._pending_resume
+        if not all(math.isfinite(v) for v in x):
+            self._statustext(0, f"cannot resume at step {msg.step}: non-finite plant state")
+            self.summary.end_reason = "controller failure: non-finite state at resume"
+            self.done = True
+            return
+        bumpless_reset(self.controller, msg.t_s, x, u_last)
+        self.last_command = u_last
+        self.linked = True
+        self.summary.resumes += 1
+        self.emit({"event": "linked", "t_s": msg.t_s, "lockstep": self.lockstep, "resumed_at_step": msg.step})
+        self._statustext(5, f"re-joined the plant at step {msg.step}, command continues from "
+                            f"{self._command_text()}; reference = current (H, V)")
+
     def _publish_batch(self) -> None:
         """Put the pending telemetry records as one payload (:func:`interfaces.topics.unpack_batch`)."""
         if self._batch and self._pub is not None:
@@ -504,7 +665,9 @@ class FlightControllerProcess:
             return
         stream = MavlinkStream(sock, self.dialect, source_system=SYSTEM_ID_VEHICLE,
                                source_component=COMPONENT_ID_AUTOPILOT)
-        station = _GroundStation(stream, time.monotonic())
+        intake = FrameIntake(self.gs_rx_mav)
+        intake.counters = self.gs_counters  # one count for the ground-station port
+        station = _GroundStation(stream, intake, time.monotonic())
         self.stations[sock.fileno()] = station
         self.sel.register(sock, selectors.EVENT_READ, "gs")
         self.summary.gs_clients += 1
@@ -530,23 +693,35 @@ class FlightControllerProcess:
                 self._drop(station)
 
     def _on_gs_readable(self, station: _GroundStation) -> None:
-        msgs = station.stream.read_available()
+        msgs = _receive(station.stream, station.intake)
         if station.stream.closed:
             self._drop(station)
             return
-        station.last_heard_s = time.monotonic()
-        station.lost_reported = False
+        now = time.monotonic()
+        station.last_bytes_s = now
         for msg in msgs:
-            kind = msg.get_type()
-            if kind == "COMMAND_LONG":
-                self._on_command(station, msg)
-            elif kind == "PARAM_REQUEST_LIST":
-                for i, p in enumerate(self.params.values()):
-                    self._send_to(station, self._param_value(p, i))
-            elif kind == "PARAM_REQUEST_READ":
-                self._on_param_read(station, msg)
-            elif kind == "PARAM_SET":
-                self._on_param_set(station, msg)
+            self._on_gs_message(station, msg, now)
+
+    def _on_gs_message(self, station: _GroundStation, msg: Any, now: float) -> None:
+        authentic = is_authenticated(msg) or not self.signed
+        if authentic:  # with a key, only a signed message proves the station is there
+            station.last_heard_s = now
+            station.lost_reported = False
+            self._gcs_ever_heard = True
+            self._clear(FAILSAFE_GCS_LOST, "gcs_lost", now, "ground station back")
+        kind = msg.get_type()
+        if kind in ("COMMAND_LONG", "COMMAND_INT", "PARAM_SET", "SET_MODE") and not authentic:
+            self.summary.commands_unauthenticated += 1  # the intake refuses these already; never act on one
+            return
+        if kind == "COMMAND_LONG":
+            self._on_command(station, msg)
+        elif kind == "PARAM_REQUEST_LIST":
+            for i, p in enumerate(self.params.values()):
+                self._send_to(station, self._param_value(p, i))
+        elif kind == "PARAM_REQUEST_READ":
+            self._on_param_read(station, msg)
+        elif kind == "PARAM_SET":
+            self._on_param_set(station, msg)
 
     def _on_command(self, station: _GroundStation, msg: Any) -> None:
         if msg.target_system not in (0, SYSTEM_ID_VEHICLE):
@@ -554,6 +729,7 @@ class FlightControllerProcess:
         d = self.dialect
         if msg.command not in REFERENCE_COMMANDS:
             result, reason = d.MAV_RESULT_UNSUPPORTED, f"command {msg.command} unsupported"
+            self.summary.commands_unsupported += 1
         else:
             result, reason = self._reference_command(msg)
         accepted = result == d.MAV_RESULT_ACCEPTED
@@ -659,10 +835,22 @@ class FlightControllerProcess:
             if self.plant is not None and self.plant_link_up:
                 self.plant.send(hb)
             self._broadcast(self._sys_status())
-            for station in self.stations.values():
-                if not station.lost_reported and now - station.last_heard_s > self.params["HSV_GCS_TMO"].value:
-                    station.lost_reported = True
-                    self._statustext(4, "ground station silent: reference holds")
+        gcs_tmo = self.params["HSV_GCS_TMO"].value
+        for station in list(self.stations.values()):
+            if not station.lost_reported and now - station.last_heard_s > gcs_tmo:
+                station.lost_reported = True
+                self._statustext(4, "ground station silent: reference holds")
+            if station.intake.pending_bytes and now - station.last_bytes_s > 0.1:
+                for msg in station.intake.flush():  # an idle stream with a false start held back
+                    self._on_gs_message(station, msg, now)
+        if self._gcs_ever_heard and not self.failsafe & FAILSAFE_GCS_LOST:
+            heard = [st.last_heard_s for st in self.stations.values() if not st.lost_reported]
+            if not heard:
+                last = max((st.last_heard_s for st in self.stations.values()), default=now - gcs_tmo)
+                self.summary.gcs_losses += 1
+                self._engage(FAILSAFE_GCS_LOST, "gcs_lost", now, now - last,
+                             f"ground station lost ({gcs_tmo:g} s without an authenticated message): "
+                             "holding the current reference")
         if now >= self._next_stream_s:
             self._next_stream_s = now + 1.0 / self.params["HSV_GS_RATE"].value
             if self.last is not None and self.stations:
@@ -674,8 +862,28 @@ class FlightControllerProcess:
         self._next_periodic_s = min(self._next_hb_s, self._next_stream_s)
 
     def _sys_status(self) -> Any:
+        """SYS_STATUS: ``errors_comm`` = frames rejected on the ground-station port, ``errors_count1`` =
+        signing rejections, ``errors_count2`` = plant-link frames rejected, ``errors_count3`` = failsafe
+        bits (:data:`FAILSAFE_STATE_LOST`, :data:`FAILSAFE_GCS_LOST`, :data:`FAILSAFE_STATE_REJECTED`),
+        ``errors_count4`` = plant states rejected (all saturating at 65535)."""
         sensors = 0
-        return self.gs_mav.sys_status_encode(sensors, sensors, sensors, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0)
+        sig = self.gs_guard.counters.rejected if self.gs_guard is not None else 0
+        plant_rej = self.plant_intake.counters.rejected if self.plant_intake is not None else 0
+
+        def u16(n: int) -> int:
+            return min(int(n), 0xFFFF)
+
+        return self.gs_mav.sys_status_encode(sensors, sensors, sensors, 0, 0, -1, -1, 0,
+                                             u16(self.gs_counters.rejected), u16(sig), u16(plant_rej),
+                                             u16(self.failsafe), u16(self.summary.states_rejected))
+
+    def link_report(self) -> None:
+        """Copy the links' rejection counts into the summary."""
+        self.summary.gs_link = {"frames": self.gs_counters.as_dict()}
+        if self.gs_guard is not None:
+            self.summary.gs_link["signing"] = self.gs_guard.counters.as_dict()
+        if self.plant_intake is not None:
+            self.summary.plant_link = self.plant_intake.report()
 
     def _stream_messages(self, s: TelemetrySample) -> list[Any]:
         mav = self.gs_mav
@@ -701,6 +909,7 @@ class FlightControllerProcess:
     def _shutdown(self) -> None:
         if self.config.log_path is not None:
             write_flight_log(self.config.log_path, self.rows)
+        self.link_report()
         self._publish_batch()
         if self._events is not None:
             self._events.put(encode_event("flight_end", steps=self.summary.steps, reason=self.summary.end_reason))
@@ -720,6 +929,57 @@ class FlightControllerProcess:
             self._queryable.undeclare()
             self._zenoh.close()
         self.emit({"event": "done", "summary": self.summary.to_json()})
+
+
+def _receive(stream: MavlinkStream, intake: FrameIntake) -> list[Any]:
+    """Read what the socket holds now through the never-raising intake; mark the stream closed at EOF."""
+    try:
+        data = stream.sock.recv(65536)
+    except (BlockingIOError, InterruptedError):
+        return []
+    except OSError:
+        stream.closed = True
+        return []
+    if not data:
+        stream.closed = True
+        return intake.flush()
+    msgs = intake.feed(data)
+    stream.messages_received += len(msgs)
+    return msgs
+
+
+def bumpless_reset(controller: Controller, t_s: float, x: list[float], u_last: tuple[float, float] | None) -> None:
+    """Reset the controller at ``(t_s, x)`` so that its next command continues ``u_last``.
+
+    After :meth:`SwitchedLPVController.reset` (reference = current (H, V), mode from the partition)
+    the actuator filter's output is set to ``u_last - u_eq`` with zero rates, and the integrator
+    ``x_e`` so that the filter input ``v = K x_cl`` equals that output (the filter starts in
+    equilibrium, eq. 14 with the closed-loop state ``x_cl = [x - x_eq, x_e, x_u]``): the command
+    neither jumps nor starts a transient. When ``u_last`` is unknown, or the integrator block of
+    the gain is singular, the plain reset is kept (filter and integrator at zero).
+    """
+    import numpy as np
+
+    from interfaces.artifact import IDX_XE, IDX_XU
+
+    controller.reset(t_s, x)
+    impl: Any = controller
+    if u_last is None or not hasattr(impl, "_x_u"):
+        return
+    altitude_ft, velocity_ftps = float(x[0]), float(x[1])
+    x_eq, u_eq = impl.equilibrium(velocity_ftps, altitude_ft)
+    f = np.array([u_last[0] - u_eq[0], u_last[1] - u_eq[1]])
+    x_u = np.array([f[0], 0.0, f[1], 0.0])
+    mode = impl.supervisor.mode
+    k = impl.law.gain(mode, impl.law.weights(mode, velocity_ftps, altitude_ft))
+    v_rest = k[:, :IDX_XE] @ (np.asarray(x, dtype=float) - x_eq) + k[:, IDX_XU:] @ x_u
+    try:
+        x_e = np.linalg.solve(k[:, IDX_XE:IDX_XU], f - v_rest)
+    except np.linalg.LinAlgError:
+        x_e = np.zeros(2)
+    impl._x_u[:] = x_u
+    if np.all(np.isfinite(x_e)):
+        impl._x_e[:] = x_e
 
 
 def write_flight_log(path: Path, rows: list[TelemetrySample]) -> None:

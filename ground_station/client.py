@@ -5,6 +5,10 @@ at the boundary. A reference change is ``COMMAND_LONG`` MAV_CMD_DO_CHANGE_SPEED 
 MAV_CMD_DO_CHANGE_ALTITUDE (186) (or the rate-limited 43000/43001), each answered by
 ``COMMAND_ACK``; without an answer the command is resent with ``confirmation`` incremented
 (MAVLink command protocol). A refusal comes with a STATUSTEXT giving the reason.
+
+With a signing key every frame this station sends is MAVLink 2 signed
+(:func:`interfaces.signing.setup_ground_station_signing`, with the lock-out fix); the vehicle's
+telemetry may arrive unsigned.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from interfaces.mavlink import (
     MavlinkStream,
     load_dialect,
 )
+from interfaces.signing import setup_ground_station_signing
 from interfaces.state import M_PER_FT
 
 MAV_CMD_DO_CHANGE_SPEED = 178
@@ -32,6 +37,8 @@ MAV_CMD_GUIDED_CHANGE_ALTITUDE = 43001
 SPEED_TYPE_AIRSPEED = 0
 MAV_FRAME_GLOBAL = 0
 SEVERITY_WARNING = 4
+FAILSAFE_NAMES = {1: "state_lost", 2: "gcs_lost", 4: "state_rejected"}
+"""SYS_STATUS ``errors_count3`` bits of the flight controller (``flight_controller.process.FAILSAFE_*``)."""
 
 
 @dataclass(frozen=True)
@@ -59,9 +66,14 @@ class GroundStationLink:
         The controller's ground-station listener (default 127.0.0.1:5760).
     connect_timeout_s : float
         How long to retry connecting and to wait for the first HEARTBEAT.
+    signing_key : bytes or None
+        Sign everything sent (commands, heartbeats) with this 32-byte key.
+    link_id : int
+        Signing link id (stations sharing a key use different ones).
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 5760, *, connect_timeout_s: float = 10.0) -> None:
+    def __init__(self, host: str = "127.0.0.1", port: int = 5760, *, connect_timeout_s: float = 10.0,
+                 signing_key: bytes | None = None, link_id: int = 1) -> None:
         self.dialect = load_dialect()
         deadline = time.monotonic() + connect_timeout_s
         while True:
@@ -74,6 +86,8 @@ class GroundStationLink:
                 time.sleep(0.05)  # retry period of the connect poll, not a wait for readiness
         sock.settimeout(None)
         self.stream = MavlinkStream(sock, self.dialect, source_system=SYSTEM_ID_GCS, source_component=COMPONENT_ID_GCS)
+        if signing_key is not None:
+            setup_ground_station_signing(self.stream.mav, signing_key, link_id=link_id)
         self.status_texts: list[tuple[int, str]] = []
         self._chunks: dict[int, list[str]] = {}
         self.heartbeat = self.wait_for("HEARTBEAT", timeout_s=max(0.1, deadline - time.monotonic()))
@@ -178,7 +192,15 @@ class GroundStationLink:
         """The latest HSV_CONTROLLER_STATUS, VFR_HUD and HEARTBEAT as one dict (ft, ft/s)."""
         status = self.wait_for("HSV_CONTROLLER_STATUS", timeout_s=timeout_s)
         hud = self.wait_for("VFR_HUD", timeout_s=timeout_s)
+        sys_status = self.wait_for("SYS_STATUS", timeout_s=max(timeout_s, 1.5))  # 1 Hz
         out: dict[str, Any] = {"link": "up", "heartbeat_system_status": self.heartbeat.system_status}
+        if sys_status is not None:
+            bits = sys_status.errors_count3
+            out["rejected"] = {
+                "ground_station_frames": sys_status.errors_comm, "signing": sys_status.errors_count1,
+                "plant_link_frames": sys_status.errors_count2, "plant_states": sys_status.errors_count4,
+            }
+            out["failsafe"] = [name for bit, name in FAILSAFE_NAMES.items() if bits & bit]
         if hud is not None:
             out["airspeed_mps"] = hud.airspeed
             out["altitude_m"] = hud.alt

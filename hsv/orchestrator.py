@@ -59,6 +59,10 @@ class UpOptions:
     progress: bool = True
     rt_priority: int = 0
     ready_timeout_s: float = 120.0
+    signing_key_path: str | None = None
+    state_timeout_periods: int = 10
+    gcs_timeout_s: float = 5.0
+    command_timeout_s: float = 10.0
 
 
 class ChildFailed(RuntimeError):
@@ -184,18 +188,34 @@ def up(options: UpOptions) -> dict[str, Any]:
         scenario = scenario.with_duration(options.duration_s)
     if options.speed_factor is not None and not (options.lockstep and options.speed_factor > 0):
         raise UsageError("--speed-factor needs --lockstep and a positive value")
+    from interfaces.signing import KeyFileError, configured_key_path, load_key
+
+    key_path = configured_key_path(options.signing_key_path)
+    try:
+        key = load_key(key_path) if key_path is not None else None
+    except KeyFileError as exc:
+        raise UsageError(str(exc)) from exc
     _ensure_artifact(options.artifact, options.progress)
     run_dir = new_run_dir(options.runs_dir)
-    flight = _Flight(options, scenario, run_dir)
+    flight = _Flight(options, scenario, run_dir, key_path, key)
     try:
         return flight.run()
+    except KeyboardInterrupt:
+        flight.interrupted = True
+        flight.stop_all()
+        flight.write_interrupted_summary()
+        raise
     finally:
         flight.stop_all()
 
 
 class _Flight:
-    def __init__(self, options: UpOptions, scenario: Any, run_dir: Path) -> None:
+    def __init__(self, options: UpOptions, scenario: Any, run_dir: Path, key_path: Path | None,
+                 key: bytes | None) -> None:
         self.o = options
+        self.key_path = key_path
+        self.key = key
+        self.stopped = False
         self.scenario = scenario
         self.run_dir = run_dir
         self.children: list[Child] = []
@@ -215,7 +235,7 @@ class _Flight:
         later = [r.t_s for r in sc.references if r.t_s > 1e-9]
         plant_argv = ["plant", "--port", str(o.plant_port), "--scenario", str(source),
                       "--duration", repr(sc.duration_s), "--start-gate", "--rt-priority", str(o.rt_priority),
-                      "--log", str(self.run_dir / "plant_log.csv")]
+                      "--log", str(self.run_dir / "plant_log.csv"), "--command-timeout", repr(o.command_timeout_s)]
         if o.lockstep:
             plant_argv.append("--lockstep")
             if later:
@@ -231,6 +251,9 @@ class _Flight:
                           "--gs-port", str(o.gs_port), "--control-period", repr(sc.control_period_s),
                           "--zenoh-mode", "peer", "--zenoh-listen", zenoh_ep, "--zenoh-connect", "",
                           "--rt-priority", str(o.rt_priority),
+                          "--state-timeout-periods", str(o.state_timeout_periods),
+                          "--gcs-timeout", repr(o.gcs_timeout_s),
+                          *(["--signing-key", str(self.key_path)] if self.key_path is not None else []),
                           "--log", str(self.run_dir / "fc_log.csv")], self.run_dir)
         self.children.append(fc)
         fc.wait_event("ready", o.ready_timeout_s)
@@ -265,7 +288,8 @@ class _Flight:
         o, sc = self.o, self.scenario
         t_wall0 = time.monotonic()
         plant, fc, bridge = self._start()
-        self.link = GroundStationLink("127.0.0.1", o.gs_port, connect_timeout_s=o.ready_timeout_s)
+        self.link = GroundStationLink("127.0.0.1", o.gs_port, connect_timeout_s=o.ready_timeout_s,
+                                      signing_key=self.key)
         refs = list(sc.references)
         while refs and refs[0].t_s <= 1e-9:
             self._send_reference(refs.pop(0))
@@ -358,6 +382,10 @@ class _Flight:
             "tracks": metrics["tracks"],
             "commands_accepted": fc["commands_accepted"],
             "commands_refused": fc["commands_refused"],
+            "signing": "required for commands" if self.key is not None else "off",
+            "rejected": rejection_report(plant, fc),
+            "failsafe": failsafe_report(plant, fc),
+            "interrupted": False,
             "schedule_refusals": self.refusals,
             "tracking": {
                 "altitude_ft": {"final_error": metrics["final_error_altitude_ft"],
@@ -384,10 +412,61 @@ class _Flight:
         return summary
 
     def stop_all(self) -> None:
+        if self.stopped:
+            return
+        self.stopped = True
         if self.link is not None:
             self.link.close()
+            self.link = None
         for child in reversed(self.children):
             child.stop()
+
+    def write_interrupted_summary(self) -> None:
+        """``summary.json`` of an interrupted run: what the children reported when they were stopped."""
+        done: dict[str, dict[str, Any]] = {}
+        for child in self.children:
+            while True:
+                ev = child.next_event(0.0)
+                if ev is None:
+                    break
+                if ev.get("event") in ("done", "failed") and "summary" in ev:
+                    done[child.name] = ev["summary"]
+        plant, fc = done.get("plant", {}), done.get("fc", {})
+        summary = {
+            "ok": False, "interrupted": True, "scenario": self.scenario.name,
+            "mode": "lockstep" if self.o.lockstep else "realtime",
+            "steps": plant.get("steps"), "duration_s": plant.get("duration_s"),
+            "deadline_misses": plant.get("deadline_misses"), "latency_ms": plant.get("latency_ms"),
+            "commands_accepted": fc.get("commands_accepted"), "commands_refused": fc.get("commands_refused"),
+            "rejected": rejection_report(plant, fc), "failsafe": failsafe_report(plant, fc),
+            "logs": sorted(p.name for p in self.run_dir.iterdir()), "run_dir": str(self.run_dir),
+        }
+        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+
+
+def rejection_report(plant: dict[str, Any], fc: dict[str, Any]) -> dict[str, Any]:
+    """Every rejection of the run, by link and reason (docs/security.md)."""
+    return {
+        "ground_station_link": fc.get("gs_link", {}),
+        "plant_link_at_fc": fc.get("plant_link", {}),
+        "command_link_at_plant": plant.get("link", {}),
+        "commands_refused": fc.get("commands_refused", 0),
+        "commands_unsupported": fc.get("commands_unsupported", 0),
+        "commands_unauthenticated": fc.get("commands_unauthenticated", 0),
+        "plant_states_rejected": fc.get("states_rejected", 0),
+    }
+
+
+def failsafe_report(plant: dict[str, Any], fc: dict[str, Any]) -> dict[str, Any]:
+    """Failsafe activity of the run (controller events, plant holds)."""
+    return {
+        "controller_events": fc.get("failsafe_events", []),
+        "controller_held_steps": fc.get("held_steps", 0),
+        "state_losses": fc.get("state_losses", 0), "gcs_losses": fc.get("gcs_losses", 0),
+        "plant_held_steps": plant.get("held_steps", 0), "plant_trim_steps": plant.get("trim_steps", 0),
+        "controller_losses": plant.get("controller_losses", 0), "rejoins": plant.get("rejoins", 0),
+        "gaps": plant.get("gaps", []), "clock_slips": plant.get("clock_slips", 0),
+    }
 
 
 def _rms(err: Any) -> float:

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from hsv.cli import UsageError
+from interfaces.signing import add_signing_key_argument
 
 DEFAULT_ARTIFACT = Path("artifacts/gains-pdt.json")
 
@@ -31,6 +32,28 @@ def _env(name: str, default: str) -> str:
 
 def _emit(event: dict[str, Any]) -> None:
     print(json.dumps(event, sort_keys=True), flush=True)
+
+
+def _signing_key(args: argparse.Namespace, attr: str = "signing_key") -> bytes | None:
+    """The configured signing key (``--signing-key`` or ``$HSV_SIGNING_KEY``); a bad key file is exit 2."""
+    from interfaces.signing import KeyFileError, load_configured_key
+
+    try:
+        return load_configured_key(getattr(args, attr, None))
+    except KeyFileError as exc:
+        raise UsageError(str(exc)) from exc
+
+
+def _terminate_as_interrupt() -> None:
+    """SIGTERM (and SIGINT, even when started in the background) end the process like Ctrl-C:
+    ``finally`` blocks run, so logs are flushed and the ``done`` summary is emitted."""
+    import signal
+
+    def interrupted(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupted)
+    signal.signal(signal.SIGINT, interrupted)
 
 
 def _set_rt_priority(priority: int, who: str) -> None:
@@ -75,7 +98,7 @@ def _initial_trim(scenario: Any) -> tuple[list[float], tuple[float, float]]:
 def cmd_plant(args: argparse.Namespace) -> int:
     """``hsv plant``: serve one flight to one flight controller."""
     from plant_sim.params import default_vehicle
-    from plant_sim.process import PlantConfig, PlantLinkError, run_plant
+    from plant_sim.process import PlantConfig, PlantLinkError, PlantSummary, run_plant
     from plant_sim.stepper import PlantStepper
 
     scenario = _load_scenario(args.scenario, args.duration)
@@ -91,8 +114,13 @@ def cmd_plant(args: argparse.Namespace) -> int:
         duration_s=scenario.duration_s, lockstep=args.lockstep, speed_factor=args.speed_factor,
         deadline_fraction=args.deadline_fraction, initial_command=u0, hold_times_s=holds,
         start_gate=args.start_gate, log_path=Path(args.log) if args.log else None,
-        accept_timeout_s=args.accept_timeout,
+        accept_timeout_s=args.accept_timeout, command_timeout_s=args.command_timeout,
+        hold_periods=args.hold_periods, trim_after_periods=args.trim_after_periods,
+        signing_key=_signing_key(args),
     )
+    for name in ("command_timeout", "accept_timeout"):
+        if not getattr(args, name) > 0:
+            raise UsageError(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
     stepper = PlantStepper(default_vehicle(), dt_s=scenario.plant_dt_s, x0=x0, disturbance=scenario.disturbance_fn())
     _set_rt_priority(args.rt_priority, "plant")
 
@@ -101,12 +129,21 @@ def cmd_plant(args: argparse.Namespace) -> int:
         if not sys.stdin.readline():
             raise PlantLinkError("stdin closed during a hold")
 
+    summary = PlantSummary()
+    _terminate_as_interrupt()
     try:
-        summary = run_plant(config, stepper, on_ready=lambda port: _emit({"event": "ready", "port": port}), hold=hold)
+        run_plant(config, stepper, on_ready=lambda port: _emit({"event": "ready", "port": port}), hold=hold,
+                  on_event=_emit, summary=summary)
     except PlantLinkError as exc:
         print(f"hsv plant: {exc}", file=sys.stderr)
-        _emit({"event": "failed", "reason": str(exc)})
+        summary.end_reason = str(exc)
+        _emit({"event": "failed", "reason": str(exc), "summary": summary.to_json()})
         return 1
+    except KeyboardInterrupt:
+        summary.interrupted = True
+        summary.end_reason = "interrupted"
+        _emit({"event": "done", "summary": summary.to_json()})
+        return 130
     _emit({"event": "done", "summary": summary.to_json()})
     return 0
 
@@ -144,15 +181,26 @@ def cmd_fc(args: argparse.Namespace) -> int:
         zenoh_listen=split_endpoints(args.zenoh_listen), zenoh_connect=split_endpoints(args.zenoh_connect),
         envelope=env, dwell_required_s=controller.rule.dwell_for, control_period_s=args.control_period,
         log_path=Path(args.log) if args.log else None, description=description,
-        connect_timeout_s=args.connect_timeout,
+        connect_timeout_s=args.connect_timeout, signing_key=_signing_key(args),
+        plant_signing_key=_signing_key(args, "plant_signing_key"),
+        state_timeout_periods=args.state_timeout_periods, lockstep_state_timeout_s=args.lockstep_state_timeout,
+        gcs_timeout_s=args.gcs_timeout, plant_timeout_s=args.plant_timeout,
     )
+    if args.state_timeout_periods < 1:
+        raise UsageError(f"--state-timeout-periods must be at least 1, got {args.state_timeout_periods}")
+    for name in ("lockstep_state_timeout", "gcs_timeout", "plant_timeout"):
+        if not getattr(args, name) > 0:
+            raise UsageError(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
     process = FlightControllerProcess(config, controller, emit=_emit)
     _set_rt_priority(args.rt_priority, "fc")
+    _terminate_as_interrupt()
     try:
         summary = process.run()
     except ConnectionError as exc:
         print(f"hsv fc: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        return 130
     return 0 if summary.end_reason in ("flight complete", "plant disconnected") else 1
 
 
@@ -166,7 +214,8 @@ def cmd_gs_set_ref(args: argparse.Namespace) -> int:
     if args.velocity is None and args.altitude is None:
         raise UsageError("give --velocity FTPS and/or --altitude FT")
     try:
-        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout)
+        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout,
+                                 signing_key=_signing_key(args))
     except ConnectionError as exc:
         print(f"hsv gs: {exc}", file=sys.stderr)
         return 3
@@ -199,7 +248,8 @@ def cmd_gs_status(args: argparse.Namespace) -> int:
     from ground_station.client import GroundStationLink
 
     try:
-        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout)
+        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout,
+                                 signing_key=_signing_key(args))
     except ConnectionError as exc:
         print(json.dumps({"link": "down", "reason": str(exc)}) if args.json else f"link down: {exc}")
         return 3
@@ -220,6 +270,8 @@ def cmd_gs_status(args: argparse.Namespace) -> int:
               f"dwell {c.get('dwell_elapsed_s', 0):.1f}/{c.get('dwell_required_s', 0):.1f} s, "
               f"switches {c.get('switches')}, deadline misses {c.get('deadline_misses')}, "
               f"plant link {c.get('plant_link')}")
+        if "rejected" in status:
+            print(f"rejected: {status['rejected']}; failsafe: {', '.join(status['failsafe']) or 'none'}")
     return 0
 
 
@@ -228,7 +280,8 @@ def cmd_gs_watch(args: argparse.Namespace) -> int:
     from ground_station.client import GroundStationLink
 
     try:
-        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout)
+        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout,
+                                 signing_key=_signing_key(args))
     except ConnectionError as exc:
         print(f"hsv gs: {exc}", file=sys.stderr)
         return 3
@@ -264,7 +317,8 @@ def cmd_gs_schedule(args: argparse.Namespace) -> int:
 
     scenario = _load_scenario(args.scenario, None)
     try:
-        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout)
+        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout,
+                                 signing_key=_signing_key(args))
     except ConnectionError as exc:
         print(f"hsv gs: {exc}", file=sys.stderr)
         return 3
@@ -353,7 +407,9 @@ def cmd_up(args: argparse.Namespace) -> int:
         artifact=Path(args.artifact), runs_dir=Path(args.runs_dir), viewer=args.viewer,
         plant_port=args.plant_port, gs_port=args.gs_port, zenoh_port=args.zenoh_port,
         grpc_port=args.grpc_port, web_port=args.web_port, progress=not args.json and not args.quiet,
-        rt_priority=args.rt_priority,
+        rt_priority=args.rt_priority, signing_key_path=args.signing_key,
+        state_timeout_periods=args.state_timeout_periods, gcs_timeout_s=args.gcs_timeout,
+        command_timeout_s=args.command_timeout,
     )
     try:
         summary = up(options)
@@ -366,6 +422,23 @@ def cmd_up(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------------ registration
+
+
+def _add_failsafe_timeouts(p: argparse.ArgumentParser, *, fc: bool, plant: bool) -> None:
+    """The failsafe timeouts (docs/security.md); ``hsv up`` passes them on to its children."""
+    if fc:
+        p.add_argument("--state-timeout-periods", type=int, default=10,
+                       help="real time: controller failsafe after N control periods without a plant state")
+        p.add_argument("--gcs-timeout", type=float, default=5.0,
+                       help="ground station lost after S s without an (authenticated) message (5 heartbeats)")
+    if plant:
+        p.add_argument("--command-timeout", type=float, default=10.0,
+                       help="lockstep: controller lost after S wall seconds without its command")
+    if plant and not fc:
+        p.add_argument("--hold-periods", type=int, default=5,
+                       help="real time: controller lost after N periods without a command (last one holds)")
+        p.add_argument("--trim-after-periods", type=int, default=20,
+                       help="real time: after N periods without a command the trim command is applied")
 
 
 def _add_zenoh(p: argparse.ArgumentParser, *, mode: str, listen: str, connect: str) -> None:
@@ -402,6 +475,8 @@ def register(sub: Any) -> None:
                    help="run plant and controller at SCHED_FIFO priority N (needs CAP_SYS_NICE)")
     p.add_argument("--json", action="store_true", help="print summary.json on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    add_signing_key_argument(p)
+    _add_failsafe_timeouts(p, fc=True, plant=True)
     p.set_defaults(handler=cmd_up)
 
     p = sub.add_parser("plant", help="run the plant simulator process (clock owner, TCP 4560)")
@@ -419,6 +494,9 @@ def register(sub: Any) -> None:
     p.add_argument("--log", default=_env("HSV_PLANT_LOG", ""), help="plant log CSV (one row per control step)")
     p.add_argument("--rt-priority", type=int, default=int(_env("HSV_RT_PRIORITY", "0")),
                    help="run at SCHED_FIFO priority N (needs CAP_SYS_NICE; 0 = normal scheduling)")
+    p.add_argument("--signing-key", metavar="PATH", default=None,
+                   help="sign the plant link with this key (default: $HSV_SIGNING_KEY; unsigned loopback if none)")
+    _add_failsafe_timeouts(p, fc=False, plant=True)
     p.set_defaults(handler=cmd_plant)
 
     p = sub.add_parser("fc", help="run the flight controller process (GS on TCP 5760)")
@@ -433,6 +511,14 @@ def register(sub: Any) -> None:
     p.add_argument("--rt-priority", type=int, default=int(_env("HSV_RT_PRIORITY", "0")),
                    help="run at SCHED_FIFO priority N (needs CAP_SYS_NICE; 0 = normal scheduling)")
     _add_zenoh(p, mode="peer", listen="tcp/127.0.0.1:7447", connect="")
+    add_signing_key_argument(p)
+    p.add_argument("--plant-signing-key", metavar="PATH", default=None,
+                   help="sign the plant link too (the plant's --signing-key must be the same key)")
+    _add_failsafe_timeouts(p, fc=True, plant=False)
+    p.add_argument("--lockstep-state-timeout", type=float, default=2.0,
+                   help="lockstep: state-stream failsafe after S wall seconds without a state")
+    p.add_argument("--plant-timeout", type=float, default=5.0,
+                   help="real time: the flight ends after S seconds without a state")
     p.set_defaults(handler=cmd_fc)
 
     p = sub.add_parser("router", help="zenoh router in pure Python (explicit endpoints, no multicast)")
@@ -458,6 +544,7 @@ def register(sub: Any) -> None:
             q.add_argument("--ack-timeout", type=float, default=1.0, help="wait per attempt, s")
             q.add_argument("--retries", type=int, default=3, help="resends with confirmation + 1")
             q.add_argument("--json", action="store_true")
+        add_signing_key_argument(q)
         if name == "status":
             q.add_argument("--json", action="store_true")
         if name == "watch":

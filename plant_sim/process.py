@@ -15,8 +15,11 @@ of control step k and then
 Before step 0 the plant sends the initial state flagged ``HSV_STATE_FLAG_INITIAL`` (the
 controller resets on it); after the last step, the final state flagged ``HSV_STATE_FLAG_FINAL``
 (no answer expected either): ``steps + 2`` state messages, ``steps`` commands per flight.
-The plant log has one row per control step (not per plant step): state-to-command
-latency, whether the deadline was missed, and the command held. The processes are thin: the
+The plant log has one row per control step, not per plant step (a documented decimation: each
+row stands for ``period / dt`` RK4 steps under the same zero-order-hold command, and
+``plant_steps == steps * period / dt`` is checked by the tests): state-to-command latency,
+whether the deadline was missed, the command held, and the wall-clock gap when a restarted
+controller re-joined at that step. The processes are thin: the
 physics is :class:`plant_sim.stepper.PlantStepper`, the same object the offline simulation uses.
 """
 
@@ -32,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from interfaces.frames import FrameIntake
 from interfaces.mavlink import (
     COMPONENT_ID_SIMULATOR,
     MSG_ID_ACTUATOR_COMMAND,
@@ -39,11 +43,14 @@ from interfaces.mavlink import (
     MavlinkStream,
     load_dialect,
 )
+from interfaces.signing import PLANT_LINK_ID, STRICT_POLICY, install_signing
 
 STATE_FLAG_LOCKSTEP = 1
 STATE_FLAG_FINAL = 2
 STATE_FLAG_INPUT_SATURATED = 4
 STATE_FLAG_INITIAL = 8
+STATE_FLAG_RESUME = 16
+"""First state sent to a controller that re-joins a running flight (after the plant's last applied command)."""
 
 
 class Stepper(Protocol):
@@ -89,8 +96,21 @@ class PlantConfig:
     initial_command : tuple of float
         (phi, delta_e_rad) held until the first command arrives (real time), usually the trim input.
     accept_timeout_s, command_timeout_s : float
-        Wall-clock failsafe timeouts: waiting for the controller to connect, and (lockstep) for
-        one command. The lockstep timeout is a link-loss detector, independent of the speed factor.
+        Wall-clock failsafe timeouts: waiting for the controller to connect (also a restarted one),
+        and (lockstep) for one command. Lockstep: after ``command_timeout_s`` without the command
+        (or at once when the controller disconnects) the controller is declared lost, the vehicle
+        stays frozen in simulated time and the plant waits up to ``accept_timeout_s`` for a
+        controller to re-join (:data:`STATE_FLAG_RESUME`).
+    hold_periods, trim_after_periods : int
+        Real time: after ``hold_periods`` consecutive steps without a command the controller is
+        declared lost (a ``failsafe`` event); the last command is held for ``trim_after_periods``
+        consecutive missed steps, then the trim command (``initial_command``) is applied.
+    max_lag_periods : int
+        Real time: when the plant itself fell more than this many periods behind its schedule
+        (it was stopped or starved), the schedule is re-anchored at now (a ``clock_slip``) instead
+        of rushing through the missed steps without commands.
+    signing_key : bytes or None
+        Sign the plant link (:data:`interfaces.signing.STRICT_POLICY`, both directions).
     hold_times_s : tuple of float
         Lockstep only: before sending the first control step with ``t >= T`` for each T, call the
         ``hold`` callback (``hsv up`` changes the reference there, so the flight does not depend on
@@ -113,6 +133,10 @@ class PlantConfig:
     initial_command: tuple[float, float] = (0.0, 0.0)
     accept_timeout_s: float = 60.0
     command_timeout_s: float = 10.0
+    hold_periods: int = 5
+    trim_after_periods: int = 20
+    max_lag_periods: int = 10
+    signing_key: bytes | None = field(default=None, repr=False)
     hold_times_s: tuple[float, ...] = ()
     start_gate: bool = False
     log_path: Path | None = None
@@ -146,6 +170,15 @@ class PlantSummary:
     commands_received: int = 0
     latency_us: list[float] = field(default_factory=list)
     lockstep: bool = False
+    held_steps: int = 0
+    trim_steps: int = 0
+    controller_losses: int = 0
+    rejoins: int = 0
+    clock_slips: int = 0
+    gaps: list[dict[str, Any]] = field(default_factory=list)
+    link: dict[str, dict[str, int]] = field(default_factory=dict)
+    interrupted: bool = False
+    end_reason: str = ""
 
     def to_json(self) -> dict[str, Any]:
         """JSON form with latency percentiles in ms and the real-time factor."""
@@ -168,6 +201,15 @@ class PlantSummary:
             "commands_received": self.commands_received,
             "latency_ms": {"p50": pct(0.5), "p99": pct(0.99), "max": lat[-1] / 1000.0 if lat else None},
             "lockstep": self.lockstep,
+            "held_steps": self.held_steps,
+            "trim_steps": self.trim_steps,
+            "controller_losses": self.controller_losses,
+            "rejoins": self.rejoins,
+            "clock_slips": self.clock_slips,
+            "gaps": self.gaps,
+            "link": self.link,
+            "interrupted": self.interrupted,
+            "end_reason": self.end_reason,
         }
 
 
@@ -199,13 +241,15 @@ def run_plant(
     *,
     on_ready: Callable[[int], None] = lambda port: None,
     hold: Callable[[int, float], None] = lambda step, t_s: None,
+    on_event: Callable[[dict[str, Any]], None] = lambda event: None,
+    summary: PlantSummary | None = None,
 ) -> PlantSummary:
-    """Serve one flight to one flight controller and return what was measured.
+    """Serve one flight to one flight controller (or, lockstep, to its restarts) and return what was measured.
 
     Parameters
     ----------
     config : PlantConfig
-        Addresses, clock and mode.
+        Addresses, clock, mode and failsafe timeouts.
     stepper : Stepper
         The plant (state x_k at step 0 is the initial state); advanced in place.
     on_ready : callable
@@ -213,153 +257,272 @@ def run_plant(
     hold : callable
         Lockstep hold points (:attr:`PlantConfig.hold_times_s`): called with (step, t_s) and
         returns when the flight may go on.
+    on_event : callable
+        Receives failsafe events (``failsafe`` with ``kind`` and ``monotonic_s``, ``rejoined``).
+    summary : PlantSummary, optional
+        Filled in place (so a caller interrupted by a signal still has the counts); the plant log
+        is written however the flight ends.
 
     Raises
     ------
     PlantLinkError
-        When the controller does not connect, disconnects or (lockstep) stops answering.
+        When the controller does not connect, or is lost in real time.
     """
-    dialect = load_dialect()
-    n_sub = config.plant_steps_per_control
-    n_ctrl = config.control_steps
+    summary = summary if summary is not None else PlantSummary()
+    flight = _Flight(config, stepper, hold, on_event, summary)
     srv = _listen(config.host, config.port)
+    flight.srv = srv
     on_ready(srv.getsockname()[1])
-    srv.settimeout(config.accept_timeout_s)
     try:
-        conn, _ = srv.accept()
-    except TimeoutError as exc:
-        raise PlantLinkError(f"no flight controller connected within {config.accept_timeout_s} s") from exc
+        flight.fly()
     finally:
         srv.close()
-    link = MavlinkStream(conn, dialect, source_system=SYSTEM_ID_VEHICLE, source_component=COMPONENT_ID_SIMULATOR)
-    try:
-        return _fly(config, stepper, link, n_sub, n_ctrl, hold)
-    finally:
-        link.close()
-
-
-def _fly(
-    config: PlantConfig,
-    stepper: Stepper,
-    link: MavlinkStream,
-    n_sub: int,
-    n_ctrl: int,
-    hold: Callable[[int, float], None],
-) -> PlantSummary:
-    if link.recv_match("HEARTBEAT", timeout_s=config.accept_timeout_s) is None:
-        raise PlantLinkError("the flight controller connected but sent no HEARTBEAT")
-    summary = PlantSummary(lockstep=config.lockstep)
-    mav = link.mav
-    encode_state = mav.hsv_vehicle_state_encode
-    sel = selectors.DefaultSelector()
-    sel.register(link.sock, selectors.EVENT_READ)
-    period_s = config.control_period_s
-    pace_s = period_s / config.speed_factor if (config.lockstep and config.speed_factor) else None
-    holds = sorted(config.hold_times_s) if config.lockstep else []
-    phi, delta_e = config.initial_command
-    x = stepper.x
-    link.send(
-        encode_state(0, 0, stepper.step_index, stepper.t_s, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8],
-                     0, STATE_FLAG_INITIAL | (STATE_FLAG_LOCKSTEP if config.lockstep else 0))
-    )
-    summary.states_sent += 1
-    if config.start_gate:
-        hold(0, stepper.t_s)
-    rows: list[tuple[int, float, float, int, float, float]] = []
-    backlog: list[Any] = []
-    perf = time.perf_counter
-    t0 = perf()
-    for k in range(n_ctrl + 1):
-        t_s = k * period_s  # t_k exactly as the offline loop computes it (hsv.sim.simulate)
-        while holds and holds[0] <= t_s + 1e-9 * period_s:
-            holds.pop(0)
-            hold(k, t_s)
-            t0 = perf() - (k * pace_s if pace_s else 0.0)  # a hold does not count against the pace
-        if not config.lockstep:
-            _wait_until(t0 + k * period_s)
-        elif pace_s:
-            _wait_until(t0 + k * pace_s)
-        final = k == n_ctrl
-        flags = (STATE_FLAG_LOCKSTEP if config.lockstep else 0) | (STATE_FLAG_FINAL if final else 0)
-        if any(stepper.saturated):
-            flags |= STATE_FLAG_INPUT_SATURATED
-        x = stepper.x
-        sent_s = perf()
-        link.send(
-            encode_state(
-                round(t_s * 1e6), k, stepper.step_index, t_s, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8],
-                summary.deadline_misses, flags,
-            )
-        )
-        summary.states_sent += 1
-        if final:
-            break
-        due_s = None if config.lockstep else t0 + k * period_s + config.deadline_fraction * period_s
-        cmd, late = _await_command(link, sel, backlog, k, due_s, config.command_timeout_s, summary)
-        if cmd is None:
-            summary.deadline_misses += 1
-            latency_us = math.nan
-            if late is not None:
-                phi, delta_e = late.phi, late.delta_e_rad
-        else:
-            latency_us = (perf() - sent_s) * 1e6
-            summary.latency_us.append(latency_us)
-            phi, delta_e = cmd.phi, cmd.delta_e_rad
-        stepper.advance(phi, delta_e, n_sub)
-        rows.append((k, t_s, latency_us, int(cmd is None), phi, delta_e))
-    summary.wall_s = perf() - t0
-    summary.steps = n_ctrl
-    summary.plant_steps = stepper.step_index
-    summary.duration_s = stepper.t_s
-    sel.close()
-    if config.log_path is not None:
-        _write_log(config.log_path, rows)
+        flight.finish()
     return summary
 
 
-def _await_command(
-    link: MavlinkStream,
-    sel: selectors.BaseSelector,
-    backlog: list[Any],
-    step: int,
-    due_s: float | None,
-    timeout_s: float,
-    summary: PlantSummary,
-) -> tuple[Any, Any]:
-    """Return (the command answering ``step`` or None when ``due_s`` passes first, latest late one).
+class _Flight:
+    """The state of one flight across controller (re)connections."""
 
-    Commands for earlier steps that arrive late are counted (``late_commands``); in real time
-    the latest of them is held when the command of ``step`` misses its deadline. Other messages
-    (heartbeats) are ignored.
-    """
-    perf = time.perf_counter
-    limit_s = due_s if due_s is not None else perf() + timeout_s
-    late = None
-    while True:
-        while backlog:
-            msg = backlog.pop(0)
-            if msg.get_msgId() != MSG_ID_ACTUATOR_COMMAND:
-                continue
-            summary.commands_received += 1
-            if msg.step == step:
-                return msg, late
-            summary.late_commands += 1
-            late = msg
-        remaining = limit_s - perf()
-        if remaining <= 0:
-            if due_s is None:
-                raise PlantLinkError(f"no command for step {step} within {timeout_s} s")
-            return None, late
-        if sel.select(remaining):
-            backlog.extend(link.read_available())
+    def __init__(self, config: PlantConfig, stepper: Stepper, hold: Callable[[int, float], None],
+                 on_event: Callable[[dict[str, Any]], None], summary: PlantSummary) -> None:
+        self.config = config
+        self.stepper = stepper
+        self.hold = hold
+        self.on_event = on_event
+        self.summary = summary
+        summary.lockstep = config.lockstep
+        self.dialect = load_dialect()
+        self.srv: socket.socket | None = None
+        self.link: MavlinkStream | None = None
+        self.intake: FrameIntake | None = None
+        self.sel: selectors.BaseSelector | None = None
+        self.rows: list[tuple[int, float, float, int, float, float, str]] = []
+        self.command = config.initial_command
+        self.t0 = 0.0
+
+    # ------------------------------------------------------------------ link
+
+    def _accept(self, why: str) -> None:
+        """Wait for a controller; it says hello with a HEARTBEAT."""
+        cfg = self.config
+        assert self.srv is not None
+        self.srv.settimeout(cfg.accept_timeout_s)
+        try:
+            conn, _ = self.srv.accept()
+        except TimeoutError as exc:
+            raise PlantLinkError(f"no flight controller connected within {cfg.accept_timeout_s} s ({why})") from exc
+        link = MavlinkStream(conn, self.dialect, source_system=SYSTEM_ID_VEHICLE,
+                             source_component=COMPONENT_ID_SIMULATOR)
+        if cfg.signing_key is not None:
+            install_signing(link.mav, cfg.signing_key, policy=STRICT_POLICY, link_id=PLANT_LINK_ID,
+                            sign_outgoing=True)
+        self.intake = FrameIntake(link.mav)
+        self.link = link
+        self.sel = selectors.DefaultSelector()
+        self.sel.register(link.sock, selectors.EVENT_READ)
+        deadline = time.monotonic() + cfg.accept_timeout_s
+        while time.monotonic() < deadline:
+            if any(m.get_type() == "HEARTBEAT" for m in self._read(deadline - time.monotonic())):
+                return
             if link.closed:
-                raise PlantLinkError(f"the flight controller disconnected at step {step}")
+                break
+        raise PlantLinkError("the flight controller connected but sent no HEARTBEAT")
+
+    def _close_link(self) -> None:
+        if self.intake is not None:
+            rep = self.intake.report()
+            for section, counts in rep.items():  # accumulate over the controller's connections
+                acc = self.summary.link.setdefault(section, {})
+                for key, value in counts.items():
+                    acc[key] = acc.get(key, 0) + value
+            self.intake = None
+        if self.sel is not None:
+            self.sel.close()
+            self.sel = None
+        if self.link is not None:
+            self.link.close()
+            self.link = None
+
+    def _read(self, timeout_s: float) -> list[Any]:
+        """Messages that arrive within ``timeout_s`` (empty on timeout); through the never-raising intake."""
+        assert self.sel is not None and self.link is not None and self.intake is not None
+        if not self.sel.select(max(0.0, timeout_s)):
+            return []
+        try:
+            data = self.link.sock.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return []
+        except OSError:
+            data = b""
+        if not data:
+            self.link.closed = True
+            return self.intake.flush()
+        return self.intake.feed(data)
+
+    def _send_state(self, k: int, t_s: float, flags: int) -> None:
+        assert self.link is not None
+        x = self.stepper.x
+        self.link.send(self.link.mav.hsv_vehicle_state_encode(
+            round(t_s * 1e6), k, self.stepper.step_index, t_s, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8],
+            self.summary.deadline_misses, flags))
+        self.summary.states_sent += 1
+
+    def _event(self, kind: str, **extra: Any) -> None:
+        event = {"event": "failsafe", "kind": kind, "monotonic_s": time.monotonic(), **extra}
+        self.on_event(event)
+
+    # ------------------------------------------------------------------ flight
+
+    def fly(self) -> None:
+        cfg, st, summary = self.config, self.stepper, self.summary
+        self._accept("start")
+        lock_flag = STATE_FLAG_LOCKSTEP if cfg.lockstep else 0
+        self._send_state(st.step_index // cfg.plant_steps_per_control, st.t_s, STATE_FLAG_INITIAL | lock_flag)
+        if cfg.start_gate:
+            self.hold(0, st.t_s)
+        n_sub = cfg.plant_steps_per_control
+        n_ctrl = cfg.control_steps
+        period_s = cfg.control_period_s
+        pace_s = period_s / cfg.speed_factor if (cfg.lockstep and cfg.speed_factor) else None
+        holds = sorted(cfg.hold_times_s) if cfg.lockstep else []
+        perf = time.perf_counter
+        self.t0 = perf()
+        missed_in_row = 0
+        for k in range(n_ctrl + 1):
+            t_s = k * period_s  # t_k exactly as the offline loop computes it (hsv.sim.simulate)
+            while holds and holds[0] <= t_s + 1e-9 * period_s:
+                holds.pop(0)
+                self.hold(k, t_s)
+                self.t0 = perf() - (k * pace_s if pace_s else 0.0)  # a hold does not count against the pace
+            if not cfg.lockstep:
+                lag_s = perf() - (self.t0 + k * period_s)
+                if lag_s > cfg.max_lag_periods * period_s:
+                    # the plant itself was stopped or starved: re-anchor instead of rushing blind
+                    summary.clock_slips += 1
+                    self._event("clock_slip", step=k, lag_s=lag_s)
+                    self.t0 = perf() - k * period_s
+                _wait_until(self.t0 + k * period_s)
+            elif pace_s:
+                _wait_until(self.t0 + k * pace_s)
+            final = k == n_ctrl
+            flags = lock_flag | (STATE_FLAG_FINAL if final else 0)
+            if any(st.saturated):
+                flags |= STATE_FLAG_INPUT_SATURATED
+            sent_s = perf()
+            self._send_state(k, t_s, flags)
+            if final:
+                break
+            gap = ""
+            if cfg.lockstep:
+                cmd, gap_s = self._lockstep_command(k, t_s, flags)
+                if gap_s is not None:
+                    gap = f"{gap_s:.3f}"
+                late = None
+            else:
+                due_s = self.t0 + k * period_s + cfg.deadline_fraction * period_s
+                cmd, late = self._await_command(k, due_s)
+            if cmd is None:
+                summary.deadline_misses += 1
+                missed_in_row += 1
+                latency_us = math.nan
+                if late is not None:
+                    self.command = (late.phi, late.delta_e_rad)
+                if missed_in_row == cfg.hold_periods:
+                    summary.controller_losses += 1
+                    self._event("command_lost", step=k, periods=missed_in_row)
+                if missed_in_row > cfg.trim_after_periods:
+                    self.command = cfg.initial_command  # the trim command
+                    summary.trim_steps += 1
+                else:
+                    summary.held_steps += 1
+            else:
+                missed_in_row = 0
+                latency_us = (perf() - sent_s) * 1e6
+                summary.latency_us.append(latency_us)
+                self.command = (cmd.phi, cmd.delta_e_rad)
+            phi, delta_e = self.command
+            st.advance(phi, delta_e, n_sub)
+            summary.steps = k + 1
+            self.rows.append((k, t_s, latency_us, int(cmd is None), phi, delta_e, gap))
+        summary.end_reason = "flight complete"
+
+    def _lockstep_command(self, k: int, t_s: float, flags: int) -> tuple[Any, float | None]:
+        """The command answering step ``k``; a lost controller is waited for (the clock stops)."""
+        cmd, _ = self._await_command(k, None)
+        if cmd is not None:
+            return cmd, None
+        lost_s = time.monotonic()
+        self.summary.controller_losses += 1
+        self._close_link()
+        self._accept(f"re-join at step {k}")
+        assert self.link is not None
+        # the plant's last applied command first, so the controller can start bumpless
+        self.link.send(self.link.mav.hsv_actuator_command_encode(
+            round(t_s * 1e6), k - 1, self.command[0], self.command[1], 0.0, 0, 0))
+        self._send_state(k, t_s, (flags & ~STATE_FLAG_FINAL) | STATE_FLAG_RESUME)
+        gap_s = time.monotonic() - lost_s
+        self.summary.rejoins += 1
+        self.summary.gaps.append({"step": k, "t_s": t_s, "wall_s": gap_s})
+        self.on_event({"event": "rejoined", "step": k, "t_s": t_s, "gap_wall_s": gap_s,
+                       "monotonic_s": time.monotonic()})
+        cmd, _ = self._await_command(k, None)
+        if cmd is None:
+            raise PlantLinkError(f"the re-joined controller did not answer step {k}")
+        return cmd, gap_s
+
+    def _await_command(self, step: int, due_s: float | None) -> tuple[Any, Any]:
+        """(the command answering ``step`` or None, latest late one).
+
+        Real time (``due_s`` given): None when the deadline passes first; commands for earlier
+        steps that arrive late are counted (``late_commands``) and the latest is returned.
+        Lockstep: None when the controller disconnects or stays silent for ``command_timeout_s``
+        (a ``failsafe`` event). Other messages (heartbeats) are ignored.
+        """
+        perf = time.perf_counter
+        cfg, summary = self.config, self.summary
+        limit_s = due_s if due_s is not None else perf() + cfg.command_timeout_s
+        late = None
+        backlog: list[Any] = []
+        while True:
+            while backlog:
+                msg = backlog.pop(0)
+                if msg.get_msgId() != MSG_ID_ACTUATOR_COMMAND:
+                    continue
+                summary.commands_received += 1
+                if msg.step == step:
+                    return msg, late
+                summary.late_commands += 1
+                late = msg
+            assert self.link is not None
+            if self.link.closed:
+                self._event("controller_disconnected", step=step)
+                if due_s is not None:
+                    raise PlantLinkError(f"the flight controller disconnected at step {step}")
+                return None, late
+            remaining = limit_s - perf()
+            if remaining <= 0:
+                if due_s is None:
+                    self._event("command_timeout", step=step, timeout_s=cfg.command_timeout_s)
+                return None, late
+            backlog.extend(self._read(remaining))
+
+    def finish(self) -> None:
+        """Close the link, fill the summary and write the plant log (however the flight ended)."""
+        self._close_link()
+        st, summary = self.stepper, self.summary
+        summary.wall_s = time.perf_counter() - self.t0 if self.t0 else 0.0
+        summary.plant_steps = st.step_index
+        summary.duration_s = st.t_s
+        if self.config.log_path is not None:
+            _write_log(self.config.log_path, self.rows)
 
 
-def _write_log(path: Path, rows: list[tuple[int, float, float, int, float, float]]) -> None:
+def _write_log(path: Path, rows: list[tuple[int, float, float, int, float, float, str]]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["step", "t_s", "latency_us", "deadline_missed", "phi_held", "delta_e_rad_held"])
-        for k, t_s, lat, miss, phi, de in rows:
-            w.writerow([k, repr(t_s), "" if math.isnan(lat) else f"{lat:.1f}", miss, repr(phi), repr(de)])
+        w.writerow(["step", "t_s", "latency_us", "deadline_missed", "phi_held", "delta_e_rad_held",
+                    "controller_gap_s"])
+        for k, t_s, lat, miss, phi, de, gap in rows:
+            w.writerow([k, repr(t_s), "" if math.isnan(lat) else f"{lat:.1f}", miss, repr(phi), repr(de), gap])
