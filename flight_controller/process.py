@@ -36,6 +36,7 @@ import math
 import selectors
 import socket
 import time
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -219,7 +220,7 @@ class FlightControllerSummary:
     failsafe_events: list[dict[str, Any]] = field(default_factory=list)
     gs_link: dict[str, dict[str, int]] = field(default_factory=dict)
     plant_link: dict[str, dict[str, int]] = field(default_factory=dict)
-    compute_us: list[float] = field(default_factory=list)
+    compute_us: array[float] = field(default_factory=lambda: array("d"))
     final_state: list[float] = field(default_factory=list)
     end_reason: str = ""
 
@@ -227,6 +228,7 @@ class FlightControllerSummary:
         """JSON form (compute time percentiles in microseconds)."""
         d = dataclasses.asdict(self)
         lat = sorted(d.pop("compute_us"))
+        d["log_rows"] = self.steps
         d["compute_us"] = {
             "p50": lat[len(lat) // 2] if lat else None,
             "p99": lat[min(len(lat) - 1, round(0.99 * (len(lat) - 1)))] if lat else None,
@@ -299,7 +301,7 @@ class FlightControllerProcess:
         self.summary = FlightControllerSummary()
         self.stations: dict[int, _GroundStation] = {}
         self.sel = selectors.DefaultSelector()
-        self.rows: list[TelemetrySample] = []
+        self._log: FlightLogWriter | None = None
         self.last: TelemetrySample | None = None
         self.last_out: Any = None
         self.flying = False
@@ -419,6 +421,8 @@ class FlightControllerProcess:
         gs_srv.setblocking(False)
         self.gs_srv = gs_srv
         self.sel.register(gs_srv, selectors.EVENT_READ, "accept")
+        if cfg.log_path is not None:
+            self._log = FlightLogWriter(cfg.log_path)
         try:
             self._open_zenoh()
             self.emit({"event": "ready", "gs_port": gs_srv.getsockname()[1], "zenoh": bool(self._zenoh)})
@@ -606,7 +610,8 @@ class FlightControllerProcess:
         )
         self.last = sample
         self.last_out = out
-        self.rows.append(sample)
+        if self._log is not None:
+            self._log.write(sample)
         if self._pub is not None:
             if not self._batch:
                 self._batch_started_s = time.monotonic()
@@ -629,7 +634,8 @@ class FlightControllerProcess:
         if self.last is not None:  # the flight log keeps one row per step; a held row repeats the last state
             held = self.last._replace(t_s=msg.t_s, step=msg.step, phi=phi, delta_e_rad=de, compute_us=compute_us,
                                       deadline_misses=msg.deadline_misses)
-            self.rows.append(held)
+            if self._log is not None:
+                self._log.write(held)
             self.last = held
 
     def _resume(self, msg: Any, x: list[float]) -> None:
@@ -859,6 +865,8 @@ class FlightControllerProcess:
         for station in list(self.stations.values()):
             if not station.flush():
                 self._drop(station)
+        if self._log is not None:
+            self._log.flush_every(now, 1.0)
         self._next_periodic_s = min(self._next_hb_s, self._next_stream_s)
 
     def _sys_status(self) -> Any:
@@ -907,8 +915,8 @@ class FlightControllerProcess:
     # ------------------------------------------------------------------ end
 
     def _shutdown(self) -> None:
-        if self.config.log_path is not None:
-            write_flight_log(self.config.log_path, self.rows)
+        if self._log is not None:
+            self._log.close()
         self.link_report()
         self._publish_batch()
         if self._events is not None:
@@ -982,14 +990,47 @@ def bumpless_reset(controller: Controller, t_s: float, x: list[float], u_last: t
         impl._x_e[:] = x_e
 
 
+class FlightLogWriter:
+    """The flight log, written as the flight goes (constant memory over a long flight).
+
+    One row per control step, :data:`TELEMETRY_FIELDS` columns, floats in ``repr`` (exact); the
+    file is flushed at least every second and closed on any exit of the process loop (including
+    SIGTERM and Ctrl-C), so at most the last second is lost on SIGKILL.
+    """
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = path.open("w", newline="")
+        self._w = csv.writer(self._fh)
+        self._w.writerow(TELEMETRY_FIELDS)
+        self._flushed_s = time.monotonic()
+        self.rows = 0
+
+    def write(self, sample: TelemetrySample) -> None:
+        """Append one row."""
+        self._w.writerow([repr(v) for v in sample])
+        self.rows += 1
+
+    def flush_every(self, now_s: float, period_s: float) -> None:
+        """Flush when the last flush is ``period_s`` old."""
+        if now_s - self._flushed_s >= period_s:
+            self._fh.flush()
+            self._flushed_s = now_s
+
+    def close(self) -> None:
+        """Flush and close."""
+        if not self._fh.closed:
+            self._fh.close()
+
+
 def write_flight_log(path: Path, rows: list[TelemetrySample]) -> None:
-    """Write the flight log: one row per control step, :data:`TELEMETRY_FIELDS` columns, floats in repr."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(TELEMETRY_FIELDS)
+    """Write a whole flight log at once (same format as :class:`FlightLogWriter`)."""
+    log = FlightLogWriter(path)
+    try:
         for s in rows:
-            w.writerow([repr(v) for v in s])
+            log.write(s)
+    finally:
+        log.close()
 
 
 def format_event(event: dict[str, Any]) -> str:

@@ -30,6 +30,7 @@ import math
 import selectors
 import socket
 import time
+from array import array
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -168,7 +169,7 @@ class PlantSummary:
     late_commands: int = 0
     states_sent: int = 0
     commands_received: int = 0
-    latency_us: list[float] = field(default_factory=list)
+    latency_us: array[float] = field(default_factory=lambda: array("d"))
     lockstep: bool = False
     held_steps: int = 0
     trim_steps: int = 0
@@ -297,7 +298,7 @@ class _Flight:
         self.link: MavlinkStream | None = None
         self.intake: FrameIntake | None = None
         self.sel: selectors.BaseSelector | None = None
-        self.rows: list[tuple[int, float, float, int, float, float, str]] = []
+        self.log: _PlantLog | None = _PlantLog(config.log_path) if config.log_path is not None else None
         self.command = config.initial_command
         self.t0 = 0.0
 
@@ -444,7 +445,8 @@ class _Flight:
             phi, delta_e = self.command
             st.advance(phi, delta_e, n_sub)
             summary.steps = k + 1
-            self.rows.append((k, t_s, latency_us, int(cmd is None), phi, delta_e, gap))
+            if self.log is not None:
+                self.log.write(k, t_s, latency_us, int(cmd is None), phi, delta_e, gap)
         summary.end_reason = "flight complete"
 
     def _lockstep_command(self, k: int, t_s: float, flags: int) -> tuple[Any, float | None]:
@@ -514,15 +516,28 @@ class _Flight:
         summary.wall_s = time.perf_counter() - self.t0 if self.t0 else 0.0
         summary.plant_steps = st.step_index
         summary.duration_s = st.t_s
-        if self.config.log_path is not None:
-            _write_log(self.config.log_path, self.rows)
+        if self.log is not None:
+            self.log.close()
 
 
-def _write_log(path: Path, rows: list[tuple[int, float, float, int, float, float, str]]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["step", "t_s", "latency_us", "deadline_missed", "phi_held", "delta_e_rad_held",
-                    "controller_gap_s"])
-        for k, t_s, lat, miss, phi, de, gap in rows:
-            w.writerow([k, repr(t_s), "" if math.isnan(lat) else f"{lat:.1f}", miss, repr(phi), repr(de), gap])
+class _PlantLog:
+    """The plant log, written as the flight goes (constant memory), flushed every second and on exit."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = path.open("w", newline="")
+        self._w = csv.writer(self._fh)
+        self._w.writerow(["step", "t_s", "latency_us", "deadline_missed", "phi_held", "delta_e_rad_held",
+                          "controller_gap_s"])
+        self._flushed_s = time.monotonic()
+
+    def write(self, k: int, t_s: float, lat: float, miss: int, phi: float, de: float, gap: str) -> None:
+        self._w.writerow([k, repr(t_s), "" if math.isnan(lat) else f"{lat:.1f}", miss, repr(phi), repr(de), gap])
+        now = time.monotonic()
+        if now - self._flushed_s >= 1.0:
+            self._fh.flush()
+            self._flushed_s = now
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()

@@ -1,0 +1,208 @@
+"""Soak benchmark: N minutes (default 10) of real-time flight at 1 kHz control, telemetry on, signing on.
+
+Three processes as ``hsv up`` starts them (``hsv plant`` real time, ``hsv fc`` with a signing key,
+``hsv gs bridge`` recording every step), plus a signed ground station that heartbeats at 1 Hz,
+changes the reference every minute (small steps inside the low-velocity partition) and, every
+10 s, fires hostile input at the controller's ground-station port: an unsigned command, a command
+signed with another key, a replay of a captured signed command and a burst of random bytes.
+
+Prints one JSON object: deadline misses, late commands, state-to-command latency p50/p99/max
+(measured by the plant), the controller's compute time, RSS of each process at the start (after
+``--warmup-s``) and at the end with the growth in percent, the rejection counts of every link,
+and the targets of issue 6 (no deadline misses, memory growth <= 5 %). The baseline in the same
+run is the first minute's RSS and latency against the last minute's.
+
+Usage: ``python bench/bench_soak.py [--minutes 10] [--artifact artifacts/gains-pdt.json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from hsv.orchestrator import Child
+
+SCENARIO = """
+name = "soak"
+description = "soak: hold the trim at 1 kHz control under the paper's disturbances"
+duration_s = {duration}
+plant_dt_s = 0.001
+control_period_s = 0.001
+disturbance = "paper"
+[initial]
+velocity_ftps = 8400.0
+altitude_ft = 85500.0
+[[reference]]
+t_s = 0.0
+velocity_ftps = 8400.0
+altitude_ft = 85500.0
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def rss_kib(pid: int) -> int | None:
+    """Resident set size of ``pid`` in KiB (``VmRSS`` of /proc/PID/status)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def hostile_burst(port: int, other_key: bytes, captured: bytes | None, rng: random.Random) -> None:
+    """Unsigned command, wrong-key command, a replay and random bytes on a fresh connection."""
+    from interfaces.mavlink import load_dialect
+    from interfaces.signing import setup_ground_station_signing
+
+    d = load_dialect()
+    with socket.create_connection(("127.0.0.1", port), timeout=5) as sock:
+        plain = d.MAVLink(None, srcSystem=200, srcComponent=190)
+        cmd = plain.command_long_encode(1, 1, 178, 0, 0, 9999.0 * 0.3048, -1, 0, 0, 0, 0)
+        sock.sendall(cmd.pack(plain))
+        forger = d.MAVLink(None, srcSystem=255, srcComponent=190)
+        setup_ground_station_signing(forger, other_key)
+        sock.sendall(cmd.pack(forger))
+        if captured:
+            sock.sendall(captured)
+        sock.sendall(bytes(rng.getrandbits(8) for _ in range(2000)))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--artifact", default="artifacts/gains-pdt.json")
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--warmup-s", type=float, default=20.0, help="RSS at start is sampled this long into the flight")
+    ap.add_argument("--rt-priority", type=int, default=0)
+    args = ap.parse_args()
+    artifact = Path(args.artifact)
+    if not artifact.exists():
+        print(f"bench_soak: {artifact} missing (hsv design synthesize --method pdt --out {artifact})", file=sys.stderr)
+        return 2
+    from ground_station.client import GroundStationLink
+    from interfaces.signing import load_key
+
+    duration_s = args.minutes * 60.0
+    rng = random.Random(6)
+    result: dict[str, Any] = {"cpus": os.cpu_count(), "load_average_at_start": list(os.getloadavg()),
+                              "minutes": args.minutes, "control_hz": 1000, "telemetry": True, "signing": True}
+    with tempfile.TemporaryDirectory() as tmpdir:
+        run = Path(tmpdir)
+        key_path = run / "soak.key"
+        fd = os.open(key_path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
+        os.write(fd, os.urandom(32))
+        os.close(fd)
+        key = load_key(key_path)
+        scenario = run / "soak.toml"
+        scenario.write_text(SCENARIO.format(duration=duration_s))
+        plant_port, gs_port, zenoh_port = free_port(), free_port(), free_port()
+        zenoh_ep = f"tcp/127.0.0.1:{zenoh_port}"
+        children: list[Child] = []
+        try:
+            plant = Child("plant", ["plant", "--port", str(plant_port), "--scenario", str(scenario), "--start-gate",
+                                    "--rt-priority", str(args.rt_priority), "--log", str(run / "plant_log.csv")],
+                          run, stdin=True)
+            children.append(plant)
+            plant.wait_event("ready", 120)
+            fc = Child("fc", ["fc", "--artifact", str(artifact), "--plant-port", str(plant_port),
+                              "--gs-port", str(gs_port), "--control-period", "0.001", "--zenoh-mode", "peer",
+                              "--zenoh-listen", zenoh_ep, "--zenoh-connect", "", "--signing-key", str(key_path),
+                              "--rt-priority", str(args.rt_priority)], run)
+            children.append(fc)
+            fc.wait_event("ready", 120)
+            fc.wait_event("linked", 120)
+            bridge = Child("bridge", ["gs", "bridge", "--viewer", "none", "--rrd", str(run / "soak.rrd"),
+                                      "--zenoh-listen", "", "--zenoh-connect", zenoh_ep], run)
+            children.append(bridge)
+            bridge.wait_event("ready", 120)
+            station = GroundStationLink("127.0.0.1", gs_port, connect_timeout_s=60, signing_key=key)
+            plant.wait_event("hold", 120)
+            plant.send_line()
+            t0 = time.monotonic()
+            rss: dict[str, list[tuple[float, int | None]]] = {c.name: [] for c in children}
+            captured: bytes | None = None
+            next_beat = next_hostile = next_ref = next_rss = t0
+            ref_high = False
+            accepted = refused = bursts = 0
+            while time.monotonic() - t0 < duration_s - 2.0:
+                now = time.monotonic()
+                if now >= next_rss:
+                    next_rss = now + 10.0
+                    for c in children:
+                        rss[c.name].append((now - t0, rss_kib(c.proc.pid)))
+                if now >= next_beat:
+                    next_beat = now + 1.0
+                    station.send_heartbeat()
+                if now >= next_ref and now - t0 > 5.0:
+                    next_ref = now + 60.0
+                    ref_high = not ref_high
+                    results = station.set_reference(velocity_ftps=8410.0 if ref_high else 8400.0)
+                    accepted += sum(r.accepted for r in results)
+                    refused += sum(not r.accepted for r in results)
+                    if captured is None:  # keep a genuine signed command to replay later
+                        m = station.stream.mav.command_long_encode(1, 1, 178, 0, 0, 8400.0 * 0.3048, -1, 0, 0, 0, 0)
+                        captured = m.pack(station.stream.mav)
+                        station.stream.send_bytes(captured)
+                if now >= next_hostile and now - t0 > 10.0:
+                    next_hostile = now + 10.0
+                    hostile_burst(gs_port, os.urandom(32), captured, rng)
+                    bursts += 1
+                station.wait_for("COMMAND_ACK", timeout_s=0.2)  # drains telemetry, keeps STATUSTEXTs
+            status = station.status(timeout_s=5)
+            station.close()
+            for c in children:
+                rss[c.name].append((time.monotonic() - t0, rss_kib(c.proc.pid)))
+            plant_done = plant.wait_event("done", 300)["summary"]
+            fc_done = fc.wait_event("done", 120)["summary"]
+            bridge_done = bridge.wait_event("done", 120)["summary"]
+        finally:
+            for child in reversed(children):
+                child.stop()
+    memory: dict[str, Any] = {}
+    for name, samples in rss.items():
+        valid = [(t, v) for t, v in samples if v is not None]
+        start = next((v for t, v in valid if t >= args.warmup_s), None)
+        end = valid[-1][1] if valid else None
+        memory[name] = {"rss_start_kib": start, "rss_end_kib": end,
+                        "growth_percent": 100.0 * (end - start) / start if start and end else None,
+                        "samples_kib": [v for _, v in valid]}
+    result.update({
+        "steps": plant_done["steps"], "duration_s": plant_done["duration_s"], "wall_s": plant_done["wall_s"],
+        "realtime_factor": plant_done["realtime_factor"], "deadline_misses": plant_done["deadline_misses"],
+        "late_commands": plant_done["late_commands"], "latency_ms": plant_done["latency_ms"],
+        "controller_compute_us": fc_done["compute_us"], "rrd_rows": bridge_done["rows"],
+        "bridge_bad_payloads": bridge_done.get("bad_payloads"), "memory": memory,
+        "commands": {"accepted": accepted, "refused": refused, "hostile_bursts": bursts},
+        "rejected": {"ground_station_link": fc_done["gs_link"], "plant_link_at_fc": fc_done["plant_link"],
+                     "command_link_at_plant": plant_done["link"],
+                     "commands_unsupported": fc_done["commands_unsupported"],
+                     "states_rejected": fc_done["states_rejected"]},
+        "failsafe": {"controller_events": len(fc_done["failsafe_events"]),
+                     "plant_held_steps": plant_done["held_steps"], "plant_trim_steps": plant_done["trim_steps"],
+                     "clock_slips": plant_done["clock_slips"]},
+        "gs_status_at_end": status,
+    })
+    growth = [m["growth_percent"] for m in memory.values() if m["growth_percent"] is not None]
+    result["targets_met"] = {"no_deadline_misses": plant_done["deadline_misses"] == 0,
+                             "memory_growth_le_5_percent": bool(growth) and max(growth) <= 5.0}
+    result["load_average_at_end"] = list(os.getloadavg())
+    print(json.dumps(result, indent=2, sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
