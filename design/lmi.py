@@ -99,8 +99,10 @@ class GainBound:
 class SolverOptions:
     """Solver name and tolerances (Clarabel names; others get their defaults).
 
-    Our defaults: Clarabel's supernodal ``faer`` factorisation (multi-threaded) without
-    iterative refinement; the certificate check, not the solver, decides acceptance.
+    Our defaults: Clarabel's supernodal ``faer`` factorisation without iterative refinement,
+    on one thread (a multi-threaded factorisation sums in a varying order, and two runs then
+    differ in gamma0 by about 1e-5 relative; one thread is as fast here and repeatable); the
+    certificate check, not the solver, decides acceptance.
     """
 
     name: str = "CLARABEL"
@@ -109,6 +111,7 @@ class SolverOptions:
     tol_feas: float = 1e-7
     iterative_refinement: bool = False
     direct_solve_method: str | None = "faer"
+    max_threads: int = 1
     extra: dict[str, Any] = field(default_factory=dict)
 
     def solver_kwargs(self) -> dict[str, Any]:
@@ -121,6 +124,7 @@ class SolverOptions:
             kw.setdefault("iterative_refinement_enable", self.iterative_refinement)
             if self.direct_solve_method is not None:
                 kw.setdefault("direct_solve_method", self.direct_solve_method)
+            kw.setdefault("max_threads", self.max_threads)
         return kw
 
 
