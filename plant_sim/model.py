@@ -338,6 +338,19 @@ def derivatives_batch(
     return out
 
 
+def paper_disturbance(t_s: float) -> tuple[float, float]:
+    """The paper's disturbances (Section 4): w1 = 0.1 e^-0.001t sin(0.1t + pi), w2 = 0.2 e^-0.001t sin(0.1t + pi).
+
+    Also compiled (numba) into :meth:`HeldRK4.advance_paper_disturbance`, equal to the bit.
+
+    Returns
+    -------
+    (w1 (ft/s, on H'), w2 (ft/s^2, on V'))
+    """
+    s = math.exp(-0.001 * t_s) * math.sin(0.1 * t_s + math.pi)
+    return 0.1 * s, 0.2 * s
+
+
 def _column_constants(p: VehicleParams) -> NDArray[np.float64]:
     """The constants of :func:`_stage_columns`, in the order it unpacks them."""
     return np.array([
@@ -363,9 +376,13 @@ def _cos_from_sin(x: float, s: float) -> float:
 def _stage_columns(
     c: NDArray[np.float64], h: float, v: float, a: float, th: float, e1: float, e1d: float, e2: float, e2d: float,
     t3: float, t2: float, t1: float, t0: float, cl_u: float, cd_u: float, cm_u: float, n2_u: float,
-    w1: float, w2: float,
+    w1: float, w2: float, exact_cos: bool,
 ) -> tuple[float, float, float, float, float, float]:
-    """The compiled twin of the scalar stage in :func:`_make_scalar` (same formulas, same order)."""
+    """The compiled twin of the scalar stage in :func:`_make_scalar` (same formulas, same order).
+
+    ``exact_cos`` takes ``math.cos`` (then every operation is the scalar path's: equal to the
+    bit); otherwise cos comes from the sine already taken (:func:`_cos_from_sin`, round-off).
+    """
     qs = c[4] * math.exp((c[0] - h) * c[1]) * v * v
     r = c[3] + h
     g = c[2] / (r * r)
@@ -374,13 +391,56 @@ def _stage_columns(
     gam = th - a
     sg = math.sin(gam)
     sa = math.sin(a)
+    if exact_cos:
+        ca, cg = math.cos(a), math.cos(gam)
+    else:
+        ca, cg = _cos_from_sin_c(a, sa), _cos_from_sin_c(gam, sg)
     return (
         v * sg + w1,
-        (thrust * _cos_from_sin_c(a, sa) - qs * ((c[9] * a + c[10]) * a + cd_u)) * c[5] - g * sg + w2,
-        ((-thrust * sa - qs * (c[8] * a + cl_u)) * c[5] + g * _cos_from_sin_c(gam, sg)) / v,
+        (thrust * ca - qs * ((c[9] * a + c[10]) * a + cd_u)) * c[5] - g * sg + w2,
+        ((-thrust * sa - qs * (c[8] * a + cl_u)) * c[5] + g * cg) / v,
         c[6] * thrust + c[7] * qs * ((c[11] * a + c[12]) * a + cm_u),
         -c[13] * e1d - c[14] * e1 + c[17] * a2 + c[18] * a + c[19],
         -c[15] * e2d - c[16] * e2 + c[20] * a2 + c[21] * a + n2_u,
+    )
+
+
+def _rk4_point(
+    c: NDArray[np.float64], h: float, v: float, a: float, th: float, q: float, e1: float, e1d: float, e2: float,
+    e2d: float, t3: float, t2: float, t1: float, t0: float, cl_u: float, cd_u: float, cm_u: float, n2_u: float,
+    w1: float, w2: float, dt: float, exact_cos: bool,
+) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """One RK4 step of one state (the compiled twin of the scalar ``rk4_step``, same order of operations)."""
+    hd = 0.5 * dt
+    sixth = dt / 6.0
+    dh1, dv1, da1, dq1, dr1, ds1 = _stage_columns_c(c, h, v, a, th, e1, e1d, e2, e2d,
+                                                    t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, exact_cos)
+    da1 += q
+    q2, r2, s2 = q + hd * dq1, e1d + hd * dr1, e2d + hd * ds1
+    dh2, dv2, da2, dq2, dr2, ds2 = _stage_columns_c(c, h + hd * dh1, v + hd * dv1, a + hd * da1, th + hd * q,
+                                                    e1 + hd * e1d, r2, e2 + hd * e2d, s2,
+                                                    t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, exact_cos)
+    da2 += q2
+    q3, r3, s3 = q + hd * dq2, e1d + hd * dr2, e2d + hd * ds2
+    dh3, dv3, da3, dq3, dr3, ds3 = _stage_columns_c(c, h + hd * dh2, v + hd * dv2, a + hd * da2, th + hd * q2,
+                                                    e1 + hd * r2, r3, e2 + hd * s2, s3,
+                                                    t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, exact_cos)
+    da3 += q3
+    q4, r4, s4 = q + dt * dq3, e1d + dt * dr3, e2d + dt * ds3
+    dh4, dv4, da4, dq4, dr4, ds4 = _stage_columns_c(c, h + dt * dh3, v + dt * dv3, a + dt * da3, th + dt * q3,
+                                                    e1 + dt * r3, r4, e2 + dt * s3, s4,
+                                                    t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, exact_cos)
+    da4 += q4
+    return (
+        h + sixth * (dh1 + 2.0 * dh2 + 2.0 * dh3 + dh4),
+        v + sixth * (dv1 + 2.0 * dv2 + 2.0 * dv3 + dv4),
+        a + sixth * (da1 + 2.0 * da2 + 2.0 * da3 + da4),
+        th + sixth * (q + 2.0 * q2 + 2.0 * q3 + q4),
+        q + sixth * (dq1 + 2.0 * dq2 + 2.0 * dq3 + dq4),
+        e1 + sixth * (e1d + 2.0 * r2 + 2.0 * r3 + r4),
+        e1d + sixth * (dr1 + 2.0 * dr2 + 2.0 * dr3 + dr4),
+        e2 + sixth * (e2d + 2.0 * s2 + 2.0 * s3 + s4),
+        e2d + sixth * (ds1 + 2.0 * ds2 + 2.0 * ds3 + ds4),
     )
 
 
@@ -389,67 +449,120 @@ def _rk4_columns(
     dt: float, out: NDArray[np.float64],
 ) -> None:
     """One RK4 step of every column of ``x`` into ``out`` (compiled by numba; see :class:`BatchRK4`)."""
-    hd = 0.5 * dt
-    sixth = dt / 6.0
     for j in range(x.shape[1]):
-        phi, de, w1, w2 = u[0, j], u[1, j], w[0, j], w[1, j]
-        t3, t2, t1, t0 = c[22] * phi + c[23], c[24] * phi + c[25], c[26] * phi + c[27], c[28] * phi + c[29]
-        cl_u, cd_u = c[30] * de + c[31], (c[32] * de + c[33]) * de + c[34]
-        cm_u, n2_u = c[35] + c[36] * de, c[37] * de + c[38]
-        h, v, a, th, q = x[0, j], x[1, j], x[2, j], x[3, j], x[4, j]
-        e1, e1d, e2, e2d = x[5, j], x[6, j], x[7, j], x[8, j]
-        dh1, dv1, da1, dq1, dr1, ds1 = _stage_columns_c(c, h, v, a, th, e1, e1d, e2, e2d,
-                                                        t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
-        da1 += q
-        q2, r2, s2 = q + hd * dq1, e1d + hd * dr1, e2d + hd * ds1
-        dh2, dv2, da2, dq2, dr2, ds2 = _stage_columns_c(c, h + hd * dh1, v + hd * dv1, a + hd * da1, th + hd * q,
-                                                        e1 + hd * e1d, r2, e2 + hd * e2d, s2,
-                                                        t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
-        da2 += q2
-        q3, r3, s3 = q + hd * dq2, e1d + hd * dr2, e2d + hd * ds2
-        dh3, dv3, da3, dq3, dr3, ds3 = _stage_columns_c(c, h + hd * dh2, v + hd * dv2, a + hd * da2, th + hd * q2,
-                                                        e1 + hd * r2, r3, e2 + hd * s2, s3,
-                                                        t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
-        da3 += q3
-        q4, r4, s4 = q + dt * dq3, e1d + dt * dr3, e2d + dt * ds3
-        dh4, dv4, da4, dq4, dr4, ds4 = _stage_columns_c(c, h + dt * dh3, v + dt * dv3, a + dt * da3, th + dt * q3,
-                                                        e1 + dt * r3, r4, e2 + dt * s3, s4,
-                                                        t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
-        da4 += q4
-        out[0, j] = h + sixth * (dh1 + 2.0 * dh2 + 2.0 * dh3 + dh4)
-        out[1, j] = v + sixth * (dv1 + 2.0 * dv2 + 2.0 * dv3 + dv4)
-        out[2, j] = a + sixth * (da1 + 2.0 * da2 + 2.0 * da3 + da4)
-        out[3, j] = th + sixth * (q + 2.0 * q2 + 2.0 * q3 + q4)
-        out[4, j] = q + sixth * (dq1 + 2.0 * dq2 + 2.0 * dq3 + dq4)
-        out[5, j] = e1 + sixth * (e1d + 2.0 * r2 + 2.0 * r3 + r4)
-        out[6, j] = e1d + sixth * (dr1 + 2.0 * dr2 + 2.0 * dr3 + dr4)
-        out[7, j] = e2 + sixth * (e2d + 2.0 * s2 + 2.0 * s3 + s4)
-        out[8, j] = e2d + sixth * (ds1 + 2.0 * ds2 + 2.0 * ds3 + ds4)
+        phi, de = u[0, j], u[1, j]
+        out[0, j], out[1, j], out[2, j], out[3, j], out[4, j], out[5, j], out[6, j], out[7, j], out[8, j] = (
+            _rk4_point_c(c, x[0, j], x[1, j], x[2, j], x[3, j], x[4, j], x[5, j], x[6, j], x[7, j], x[8, j],
+                         c[22] * phi + c[23], c[24] * phi + c[25], c[26] * phi + c[27], c[28] * phi + c[29],
+                         c[30] * de + c[31], (c[32] * de + c[33]) * de + c[34], c[35] + c[36] * de,
+                         c[37] * de + c[38], w[0, j], w[1, j], dt, False))
+
+
+def _rk4_held(
+    c: NDArray[np.float64], x: NDArray[np.float64], phi: float, de: float, w: NDArray[np.float64], dt: float,
+) -> None:
+    """``w.shape[0]`` RK4 steps of one state ``x`` (9,), in place, at held inputs; step i with
+    the disturbances ``w[i]`` (compiled by numba; see :class:`HeldRK4`). Exact cos: the result
+    equals that many :meth:`ScalarModel.rk4_step` calls to the bit."""
+    t3, t2, t1, t0 = c[22] * phi + c[23], c[24] * phi + c[25], c[26] * phi + c[27], c[28] * phi + c[29]
+    cl_u, cd_u = c[30] * de + c[31], (c[32] * de + c[33]) * de + c[34]
+    cm_u, n2_u = c[35] + c[36] * de, c[37] * de + c[38]
+    h, v, a, th, q, e1, e1d, e2, e2d = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8]
+    for i in range(w.shape[0]):
+        h, v, a, th, q, e1, e1d, e2, e2d = _rk4_point_c(c, h, v, a, th, q, e1, e1d, e2, e2d, t3, t2, t1, t0,
+                                                        cl_u, cd_u, cm_u, n2_u, w[i, 0], w[i, 1], dt, True)
+    x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8] = h, v, a, th, q, e1, e1d, e2, e2d
+
+
+def _rk4_held_paper(
+    c: NDArray[np.float64], x: NDArray[np.float64], phi: float, de: float, first_step: int, n_steps: int, dt: float,
+) -> None:
+    """As :func:`_rk4_held`, step i with :func:`paper_disturbance` at t = (first_step + i) dt."""
+    t3, t2, t1, t0 = c[22] * phi + c[23], c[24] * phi + c[25], c[26] * phi + c[27], c[28] * phi + c[29]
+    cl_u, cd_u = c[30] * de + c[31], (c[32] * de + c[33]) * de + c[34]
+    cm_u, n2_u = c[35] + c[36] * de, c[37] * de + c[38]
+    h, v, a, th, q, e1, e1d, e2, e2d = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8]
+    for i in range(n_steps):
+        w1, w2 = _paper_disturbance_c((first_step + i) * dt)
+        h, v, a, th, q, e1, e1d, e2, e2d = _rk4_point_c(c, h, v, a, th, q, e1, e1d, e2, e2d, t3, t2, t1, t0,
+                                                        cl_u, cd_u, cm_u, n2_u, w1, w2, dt, True)
+    x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8] = h, v, a, th, q, e1, e1d, e2, e2d
 
 
 _RK4Columns = Callable[
     [NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float, NDArray[np.float64]],
     None,
 ]
-_compiled_rk4: _RK4Columns | None = None
+_RK4Held = Callable[[NDArray[np.float64], NDArray[np.float64], float, float, NDArray[np.float64], float], None]
+_RK4HeldPaper = Callable[[NDArray[np.float64], NDArray[np.float64], float, float, int, int, float], None]
+_compiled: tuple[_RK4Columns, _RK4Held, _RK4HeldPaper] | None = None
 
 
-def _compiled_rk4_columns() -> _RK4Columns:
-    """Compile :func:`_rk4_columns` with numba on first use (cached on disk), so importing this
-    module does not import numba."""
-    global _compiled_rk4, _cos_from_sin_c, _stage_columns_c
-    if _compiled_rk4 is None:
+def _compiled_kernels() -> tuple[_RK4Columns, _RK4Held, _RK4HeldPaper]:
+    """Compile :func:`_rk4_columns`, :func:`_rk4_held` and :func:`_rk4_held_paper` with numba on
+    first use (cached on disk), so importing this module does not import numba."""
+    global _compiled, _cos_from_sin_c, _stage_columns_c, _rk4_point_c, _paper_disturbance_c
+    if _compiled is None:
         import numba
 
         _cos_from_sin_c = numba.njit(cache=True, inline="always")(_cos_from_sin)
         _stage_columns_c = numba.njit(cache=True, inline="always")(_stage_columns)
-        _compiled_rk4 = numba.njit(cache=True)(_rk4_columns)
-    return _compiled_rk4
+        _rk4_point_c = numba.njit(cache=True, inline="always")(_rk4_point)
+        _paper_disturbance_c = numba.njit(cache=True, inline="always")(paper_disturbance)
+        _compiled = (numba.njit(cache=True)(_rk4_columns), numba.njit(cache=True)(_rk4_held),
+                     numba.njit(cache=True)(_rk4_held_paper))
+    return _compiled
 
 
-# names the compiled kernel resolves at compile time (set by _compiled_rk4_columns)
+# names the compiled kernels resolve at compile time (set by _compiled_kernels)
 _cos_from_sin_c: Callable[[float, float], float] = _cos_from_sin
 _stage_columns_c: Callable[..., tuple[float, float, float, float, float, float]] = _stage_columns
+_rk4_point_c: Callable[..., tuple[float, float, float, float, float, float, float, float, float]] = _rk4_point
+_paper_disturbance_c: Callable[[float], tuple[float, float]] = paper_disturbance
+
+
+class HeldRK4:
+    """Several RK4 steps of one state at a held input, in one compiled call (the plant's integrator).
+
+    The numba-compiled loop :func:`_rk4_held` runs the scalar path's formulas in the scalar
+    path's order with ``math.cos``, so ``n`` steps equal ``n`` calls of
+    :meth:`ScalarModel.rk4_step` to the bit, at a fraction of the cost: one call replaces a
+    control period's worth of Python-level steps.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The vehicle.
+    """
+
+    def __init__(self, params: VehicleParams) -> None:
+        self.params = params
+        self._constants = _column_constants(params)
+        _, self._kernel, self._kernel_paper = _compiled_kernels()
+        # the first call compiles or loads the machine code (0.1 s to seconds): do it now, not in a real-time step
+        x = np.array([87500.0, 9000.0, 0.02, 0.02, 0.0, 0.0, 0.0, 0.0, 0.0])
+        self._kernel(self._constants, x, 0.3, 0.2, np.zeros((1, 2)), 1e-3)
+        self._kernel_paper(self._constants, x, 0.3, 0.2, 0, 1, 1e-3)
+
+    def advance(self, x: NDArray[np.float64], phi: float, delta_e_rad: float, w: NDArray[np.float64],
+                dt_s: float) -> None:
+        """Advance ``x`` (float64, shape (9,), C order) in place by ``len(w)`` steps of ``dt_s``.
+
+        Step i holds the disturbances ``w[i] = (w1_ftps, w2_ftps2)``; ``w`` is float64 of shape (n, 2).
+        """
+        if not dt_s > 0.0:
+            raise ValueError(f"step must be positive, got {dt_s}")
+        self._kernel(self._constants, x, float(phi), float(delta_e_rad), w, dt_s)
+
+    def advance_paper_disturbance(self, x: NDArray[np.float64], phi: float, delta_e_rad: float, first_step: int,
+                                  n_steps: int, dt_s: float) -> None:
+        """As :meth:`advance`, step i holding :func:`paper_disturbance` at t = (first_step + i) dt_s.
+
+        The disturbance is evaluated in the compiled loop (same bits as the Python function).
+        """
+        if not dt_s > 0.0:
+            raise ValueError(f"step must be positive, got {dt_s}")
+        self._kernel_paper(self._constants, x, float(phi), float(delta_e_rad), int(first_step), int(n_steps), dt_s)
 
 
 class BatchRK4:
@@ -504,7 +617,7 @@ class BatchRK4:
                     w_held = self._no_disturbance[n] = np.zeros((2, n))
             else:
                 w_held = np.ascontiguousarray(np.broadcast_to(w_cols, (2, n)), dtype=np.float64)
-            _compiled_rk4_columns()(
+            _compiled_kernels()[0](
                 self._constants, np.ascontiguousarray(x, dtype=np.float64),
                 np.ascontiguousarray(np.broadcast_to(u_cols, (2, n)), dtype=np.float64), w_held, float(dt_s), out,
             )

@@ -2,9 +2,16 @@
 
 Shared by the offline simulation (``hsv sim``) and the plant process (lockstep and real
 time), so that both integrate exactly the same way: classical RK4 at ``dt_s`` (default
-1 ms) with :meth:`plant_sim.model.ScalarModel.rk4_step`, the command held over the steps of
-one control period, the disturbances (w1 on H', w2 on V') evaluated at the start of each
-plant step and held over it.
+1 ms), the command held over the steps of one control period, the disturbances (w1 on H',
+w2 on V') evaluated at the start of each plant step and held over it.
+
+The steps of one :meth:`PlantStepper.advance` run as one compiled call
+(:class:`plant_sim.model.HeldRK4`, numba), equal to the bit to as many calls of the
+pure-Python :meth:`plant_sim.model.ScalarModel.rk4_step` (``compiled=False`` runs those):
+a control period of ten 1 ms steps costs a few microseconds instead of about 60 to 90.
+The paper's disturbances are evaluated inside the compiled loop (the same bits as
+:func:`paper_disturbance`); any other disturbance callable is called from Python, once per
+plant step, before the compiled call.
 """
 
 from __future__ import annotations
@@ -12,21 +19,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 
-from plant_sim.model import ScalarModel
+import numpy as np
+
+from plant_sim.model import HeldRK4, ScalarModel, paper_disturbance
 from plant_sim.params import VehicleParams
 
+__all__ = ["Disturbance", "PlantStepper", "paper_disturbance"]
+
 Disturbance = Callable[[float], tuple[float, float]]
-
-
-def paper_disturbance(t_s: float) -> tuple[float, float]:
-    """The paper's disturbances (Section 4): w1 = 0.1 e^-0.001t sin(0.1t + pi), w2 = 0.2 e^-0.001t sin(0.1t + pi).
-
-    Returns
-    -------
-    (w1 (ft/s, on H'), w2 (ft/s^2, on V'))
-    """
-    s = math.exp(-0.001 * t_s) * math.sin(0.1 * t_s + math.pi)
-    return 0.1 * s, 0.2 * s
 
 
 class PlantStepper:
@@ -42,10 +42,13 @@ class PlantStepper:
         Initial state (order of :mod:`interfaces.state`).
     disturbance : callable t_s -> (w1, w2), optional
         Exogenous disturbances; None for none.
+    compiled : bool
+        Integrate with the compiled :class:`plant_sim.model.HeldRK4` (default), or step the
+        pure-Python :meth:`plant_sim.model.ScalarModel.rk4_step` (the reference; same bits).
     """
 
     def __init__(self, params: VehicleParams, *, dt_s: float = 1e-3, x0: Sequence[float],
-                 disturbance: Disturbance | None = None) -> None:
+                 disturbance: Disturbance | None = None, compiled: bool = True) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ValueError(f"plant step must be positive, got {dt_s!r}")
         if len(x0) != 9:
@@ -54,9 +57,12 @@ class PlantStepper:
         self.dt_s = dt_s
         self._model = ScalarModel(params)
         self._step = self._model.rk4_step
+        self._held = HeldRK4(params) if compiled else None
         self._x = [float(v) for v in x0]
+        self._xa = np.array(self._x)
         self._k = 0
         self._disturbance = disturbance
+        self._no_disturbance: dict[int, np.ndarray] = {}
         self.saturated: tuple[bool, bool] = (False, False)
 
     @property
@@ -87,18 +93,33 @@ class PlantStepper:
         if not (math.isfinite(phi) and math.isfinite(delta_e_rad)):
             raise ValueError(f"non-finite command phi={phi!r}, delta_e={delta_e_rad!r}")
         ph, de = self.saturate(phi, delta_e_rad)
-        x = self._x
-        step = self._step
         dt = self.dt_s
         dist = self._disturbance
         k = self._k
-        if dist is None:
-            for _ in range(n_steps):
-                x = step(x, ph, de, 0.0, 0.0, dt)
+        held = self._held
+        if held is not None:
+            if n_steps > 0:
+                if dist is paper_disturbance:
+                    held.advance_paper_disturbance(self._xa, ph, de, k, n_steps, dt)
+                elif dist is None:
+                    w = self._no_disturbance.get(n_steps)
+                    if w is None:
+                        w = self._no_disturbance[n_steps] = np.zeros((n_steps, 2))
+                    held.advance(self._xa, ph, de, w, dt)
+                else:
+                    w = np.array([dist((k + i) * dt) for i in range(n_steps)], dtype=float)
+                    held.advance(self._xa, ph, de, w, dt)
+                self._x = self._xa.tolist()
         else:
-            for i in range(n_steps):
-                w1, w2 = dist((k + i) * dt)
-                x = step(x, ph, de, w1, w2, dt)
-        self._x = x
+            x = self._x
+            step = self._step
+            if dist is None:
+                for _ in range(n_steps):
+                    x = step(x, ph, de, 0.0, 0.0, dt)
+            else:
+                for i in range(n_steps):
+                    w1, w2 = dist((k + i) * dt)
+                    x = step(x, ph, de, w1, w2, dt)
+            self._x = x
         self._k = k + n_steps
-        return list(x)
+        return list(self._x)
