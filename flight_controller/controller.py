@@ -19,6 +19,7 @@ One :meth:`SwitchedLPVController.step` per control period h (default 10 ms):
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -31,6 +32,7 @@ from flight_controller.supervisor import Supervisor, SwitchingClass, SwitchingRu
 from flight_controller.switching import DwellParameters
 from interfaces.artifact import IDX_XE, IDX_XU, GainsArtifact
 from interfaces.state import N_STATES
+from interfaces.weights import N_VERTICES
 
 FloatArray = NDArray[np.float64]
 
@@ -163,32 +165,64 @@ class SwitchedLPVController:
         tt = artifact.trim_table
         self._trim_norm = (tt.v_center_ftps, 1.0 / tt.v_scale_ftps, tt.h_center_ft, 1.0 / tt.h_scale_ft)
         self._trim_coef = np.array(tt.coefficients, dtype=float)
+        self._trim_rows = [tuple(row) for row in self._trim_coef.tolist()]
         cert = artifact.certificate
         t_inv = np.linalg.inv(cert.scaling)
         self._lyap = np.array([t_inv.T @ np.linalg.inv(x) @ t_inv for x in cert.x])
-        # x_cl = [x - x_eq, x_e, x_u]: the integrator and filter states live in its tail
-        self._x_cl = np.zeros(self.law.n_states)
-        self._x_e = self._x_cl[IDX_XE:IDX_XU]
-        self._x_u = self._x_cl[IDX_XU:]
+        self._stacks, self._filter_v, self._k_xe = self._fused_matrices()
+        # rows of the fused matrices: 2 per vertex, then the filter's [f_avg; x_u(k+1)], then P_i
+        self._filter_row = N_VERTICES * self.law.n_inputs
+        self._lyap_row = self._stacks[0].shape[0] - self.law.n_states
         n_u = self._a_d.shape[0]
-        # one matrix for [f_avg; x_u(k+1)] = M [x_u; v]
-        self._filter_map = np.block([[self._c_avg, self._d_avg], [self._a_d, self._b_d]])
-        self._u_v = np.zeros(n_u + 2)
+        # x_e = integral of (y - y_r), x_u = actuator filter state: Python floats (the law's tail of x_cl)
+        self._xe = [0.0, 0.0]
+        self._xu = [0.0] * n_u
         self._trim_key: tuple[float, float] | None = None
-        self._x_eq = np.zeros(N_STATES)
+        self._eq = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._u_eq = (0.0, 0.0)
+
+    def _fused_matrices(self) -> tuple[list[FloatArray], list[tuple[float, float]],
+                                       list[tuple[tuple[float, ...], ...]]]:
+        """Per mode, everything of one step that is linear in x_cl as one matrix (one product per step).
+
+        Rows of mode i's (12 + 2 + n_u + 15, 15) matrix: the six vertex gains K_ik (row 2k + j:
+        input j of vertex k; the law weighs these six products, eq. 14), the filter's response
+        to its own state ([C_avg; A_d] x_u of [f_avg; x_u(k+1)] = [C_avg D_avg; A_d B_d] [x_u; v]),
+        and P_i (the Lyapunov value x_cl' P_i x_cl). Also returns the filter's response to v
+        per row ([D_avg; B_d] as pairs) and, per mode, the six vertex gains of (input j, integrator
+        state c) for (j, c) = (0, H), (0, V), (1, H), (1, V) (the anti-windup test).
+        """
+        n_u = self._a_d.shape[0]
+        gains = self.law.gains  # (modes, 6, 2, 15)
+        n_modes, n_vert, n_in, n_cl = gains.shape
+        x_part = np.zeros((n_in + n_u, n_cl))
+        x_part[:n_in, IDX_XU:] = self._c_avg
+        x_part[n_in:, IDX_XU:] = self._a_d
+        v_part = np.vstack([self._d_avg, self._b_d])
+        stacks = [np.ascontiguousarray(np.vstack([gains[i].reshape(n_vert * n_in, n_cl), x_part, self._lyap[i]]))
+                  for i in range(n_modes)]
+        k_xe = [tuple(tuple(gains[i, :, j, c].tolist()) for j in range(n_in) for c in (IDX_XE, IDX_XE + 1))
+                for i in range(n_modes)]
+        return stacks, [(float(r[0]), float(r[1])) for r in v_part], k_xe
 
     # ------------------------------------------------------------------ reference
 
     def equilibrium(self, velocity_ftps: float, altitude_ft: float) -> tuple[FloatArray, tuple[float, float]]:
         """(x_eq, u_eq) at (V, H) from the artifact's trim table (same as ``GainsArtifact.trim_at``)."""
+        alpha, phi, de, eta1, eta2 = self._trim(velocity_ftps, altitude_ft)
+        x = np.zeros(N_STATES)
+        x[0], x[1], x[2], x[3], x[5], x[7] = altitude_ft, velocity_ftps, alpha, alpha, eta1, eta2
+        return x, (phi, de)
+
+    def _trim(self, velocity_ftps: float, altitude_ft: float) -> tuple[float, float, float, float, float]:
+        """[alpha_rad, phi, delta_e_rad, eta1, eta2] of the trim table at (V, H), as Python floats."""
         vc, iv, hc, ih = self._trim_norm
         v = (velocity_ftps - vc) * iv
         hh = (altitude_ft - hc) * ih
-        alpha, phi, de, eta1, eta2 = self._trim_coef @ np.array([1.0, v, v * v, hh, v * hh])
-        x = np.zeros(N_STATES)
-        x[0], x[1], x[2], x[3], x[5], x[7] = altitude_ft, velocity_ftps, alpha, alpha, eta1, eta2
-        return x, (float(phi), float(de))
+        v2, vh = v * v, v * hh
+        alpha, phi, de, eta1, eta2 = [c0 + c1 * v + c2 * v2 + c3 * hh + c4 * vh
+                                      for c0, c1, c2, c3, c4 in self._trim_rows]
+        return alpha, phi, de, eta1, eta2
 
     def reset(self, t_s: float, x: Sequence[float] | FloatArray, *,
               reference: tuple[float, float] | None = None) -> None:
@@ -197,14 +231,14 @@ class SwitchedLPVController:
         The reference (prefilter state and target) starts at the current (H, V), or at
         ``reference`` = (altitude_ft, velocity_ftps) when given (dispersed Monte Carlo starts).
         """
-        xa = self._checked(x)
-        altitude_ft, velocity_ftps = float(xa[0]), float(xa[1])
+        xs = self._checked(x)
+        altitude_ft, velocity_ftps = xs[0], xs[1]
         if reference is None:
             self.prefilter.reset(altitude_ft, velocity_ftps)
         else:
             self.prefilter.reset(float(reference[0]), float(reference[1]))
-        self._x_e[:] = 0.0
-        self._x_u[:] = 0.0
+        self._xe = [0.0, 0.0]
+        self._xu = [0.0] * len(self._xu)
         self._trim_key = None
         self.supervisor.reset(t_s, velocity_ftps, altitude_ft)
 
@@ -223,37 +257,54 @@ class SwitchedLPVController:
     # ------------------------------------------------------------------ step
 
     @staticmethod
-    def _checked(x: Sequence[float] | FloatArray) -> FloatArray:
-        xa = np.array(x, dtype=float)
-        if xa.shape != (N_STATES,):
-            raise ValueError(f"state must have {N_STATES} entries, got shape {xa.shape}")
-        isfinite = math.isfinite
-        for v in xa.tolist():
-            if not isfinite(v):
-                bad = [i for i in range(N_STATES) if not isfinite(float(xa[i]))]
-                raise NonFiniteStateError(f"state entries {bad} are not finite: {xa.tolist()}")
-        return xa
+    def _checked(x: Sequence[float] | FloatArray) -> list[float]:
+        """The state as 9 Python floats; refuses a wrong length and NaN or infinity."""
+        if isinstance(x, np.ndarray):
+            if x.shape != (N_STATES,):
+                raise ValueError(f"state must have {N_STATES} entries, got shape {x.shape}")
+            xs = list(map(float, x.tolist()))
+        else:
+            xs = list(map(float, x))
+            if len(xs) != N_STATES:
+                raise ValueError(f"state must have {N_STATES} entries, got shape ({len(xs)},)")
+        # a sum of finite numbers is finite unless it overflows: the entry-wise check runs only then
+        if not math.isfinite(sum(xs)):
+            bad = [i for i, v in enumerate(xs) if not math.isfinite(v)]
+            if bad:
+                raise NonFiniteStateError(f"state entries {bad} are not finite: {xs}")
+        return xs
 
     def step(self, t_s: float, x: Sequence[float] | FloatArray) -> ControlOutput:
-        """One control period at time ``t_s`` with measured state ``x``; see the module docstring."""
-        xa = self._checked(x)
-        altitude_ft, velocity_ftps = float(xa[0]), float(xa[1])
+        """One control period at time ``t_s`` with measured state ``x``; see the module docstring.
+
+        The products linear in x_cl (the six vertex gains, the filter's own response, P_i x_cl)
+        are one matrix-vector product (:meth:`_fused_matrices`); the rest is scalar arithmetic
+        on Python floats, which for a handful of numbers costs less than numpy's per-call overhead.
+        """
+        xs = self._checked(x)
+        altitude_ft, velocity_ftps = xs[0], xs[1]
         h_r, v_r = self.prefilter.value
         key = (h_r, v_r)
         if key != self._trim_key:
-            self._x_eq, self._u_eq = self.equilibrium(v_r, h_r)
+            alpha, phi_eq, de_eq, eta1, eta2 = self._trim(v_r, h_r)
+            self._eq = (h_r, v_r, alpha, alpha, eta1, eta2)
+            self._u_eq = (phi_eq, de_eq)
             self._trim_key = key
         dec = self.supervisor.step(t_s, velocity_ftps, altitude_ft)
         mode = dec.mode
         lam = self.law.weights(mode, velocity_ftps, altitude_ft)
-        x_cl = self._x_cl
-        np.subtract(xa, self._x_eq, out=x_cl[:IDX_XE])
-        k = self.law.gain(mode, lam)
-        v = k @ x_cl
-        u_v = self._u_v
-        u_v[:-2] = self._x_u
-        u_v[-2:] = v
-        out = (self._filter_map @ u_v).tolist()
+        eh, ev, ea, et, e1, e2 = self._eq
+        xe, xu = self._xe, self._xu
+        x_cl = [altitude_ft - eh, velocity_ftps - ev, xs[2] - ea, xs[3] - et, xs[4], xs[5] - e1, xs[6], xs[7] - e2,
+                xs[8], *xe, *xu]
+        y = (self._stacks[mode] @ np.array(x_cl)).tolist()
+        l0, l1, l2, l3, l4, l5 = lam
+        v0 = l0 * y[0] + l1 * y[2] + l2 * y[4] + l3 * y[6] + l4 * y[8] + l5 * y[10]
+        v1 = l0 * y[1] + l1 * y[3] + l2 * y[5] + l3 * y[7] + l4 * y[9] + l5 * y[11]
+        # [f_avg; x_u(k+1)] = [C_avg; A_d] x_u (rows 12..) + [D_avg; B_d] v
+        n_v, n_p = self._filter_row, self._lyap_row
+        out = [yr + d0 * v0 + d1 * v1 for yr, (d0, d1) in zip(y[n_v:n_p], self._filter_v, strict=True)]
+        lyap = sum(map(operator.mul, x_cl, y[n_p:]))
         u_phi = self._u_eq[0] + out[0]
         u_de = self._u_eq[1] + out[1]
         lo, hi = self._lo, self._hi
@@ -261,21 +312,20 @@ class SwitchedLPVController:
         sat_lo = (u_phi < lo[0], u_de < lo[1])
         phi = min(max(u_phi, lo[0]), hi[0])
         de = min(max(u_de, lo[1]), hi[1])
-        lyap = float(x_cl @ (self._lyap[mode] @ x_cl))
 
         h = self.config.control_period_s
         dxe_h = (altitude_ft - h_r) * h
         dxe_v = (velocity_ftps - v_r) * h
         frozen = False
         if self.config.anti_windup and (sat_hi[0] or sat_hi[1] or sat_lo[0] or sat_lo[1]):
-            for j in range(2):
-                dv = float(k[j, IDX_XE]) * dxe_h + float(k[j, IDX_XE + 1]) * dxe_v
+            # dv_j = [K_i(rho)]_{j, x_e} dx_e with K_i(rho) = sum_k lambda_k K_ik
+            k0h, k0v, k1h, k1v = (sum(map(operator.mul, lam, col)) for col in self._k_xe[mode])
+            for j, dv in enumerate((k0h * dxe_h + k0v * dxe_v, k1h * dxe_h + k1v * dxe_v)):
                 if (sat_hi[j] and dv > 0.0) or (sat_lo[j] and dv < 0.0):
                     frozen = True
         if not frozen:
-            self._x_e[0] += dxe_h
-            self._x_e[1] += dxe_v
-        self._x_u[:] = out[2:]
+            self._xe = [xe[0] + dxe_h, xe[1] + dxe_v]
+        self._xu = out[2:]
         c_h, c_v = self.prefilter.target
         self.prefilter.advance()
         return ControlOutput(
@@ -284,7 +334,7 @@ class SwitchedLPVController:
             lyapunov=lyap, reference_altitude_ft=h_r, reference_velocity_ftps=v_r,
             commanded_altitude_ft=c_h, commanded_velocity_ftps=c_v,
             saturated_phi=sat_hi[0] or sat_lo[0], saturated_delta_e=sat_hi[1] or sat_lo[1],
-            integrator_frozen=frozen, filter_input=(float(v[0]), float(v[1])),
+            integrator_frozen=frozen, filter_input=(v0, v1),
         )
 
     # ------------------------------------------------------------------ introspection
@@ -292,12 +342,12 @@ class SwitchedLPVController:
     @property
     def integrator(self) -> FloatArray:
         """x_e = integral of (y - y_r), [ft s, ft]."""
-        return self._x_e.copy()
+        return np.array(self._xe)
 
     @property
     def filter_state(self) -> FloatArray:
         """x_u = [f_phi, f_phi_dot, f_de, f_de_dot]."""
-        return self._x_u.copy()
+        return np.array(self._xu)
 
 
 class BatchSwitchedLPVController:

@@ -110,7 +110,9 @@ class SwitchedLPVLaw:
         self.n_modes = g.shape[0]
         self.n_inputs = g.shape[2]
         self.n_states = g.shape[3]
-        self._flat = g.reshape(self.n_modes, N_VERTICES, self.n_inputs * self.n_states).copy()
+        self.gains: FloatArray = g.copy()
+        """K_ik, shape (n_modes, 6, n_inputs, n_states) (a copy of the argument)."""
+        self._flat = self.gains.reshape(self.n_modes, N_VERTICES, self.n_inputs * self.n_states)
         self.domains = tuple(domains)
         self._boxes = [(d.velocity_lo_ftps, 1.0 / (d.velocity_hi_ftps - d.velocity_lo_ftps),
                         d.altitude_lo_ft, 1.0 / (d.altitude_hi_ft - d.altitude_lo_ft)) for d in self.domains]
