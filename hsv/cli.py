@@ -19,6 +19,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "hsv.sim",
     "hsv.keygen",
     "hsv.service",
+    "hsv.bench",
 )
 
 
