@@ -19,6 +19,13 @@ JSON object.
   trim (no reference steps), in trajectory-steps per second.
   Baseline: the one-trajectory loop above run for each trajectory in turn.
 
+* **Parts of one control step** (``parts``): ``PlantStepper.advance`` over one control period
+  (10 RK4 steps at 1 ms with the paper's disturbances) on the compiled path (the default, as in
+  ``hsv sim`` and the plant process) and, as its baseline in the same run, on the pure-Python
+  scalar path (``compiled=False``; both final states must be equal to the bit), and one
+  ``SwitchedLPVController.step`` while the prefilter moves the reference (trim re-evaluated
+  every step).
+
 Targets: >= 50,000 plant steps/s for one trajectory; >= 2,000,000 trajectory-steps/s batched.
 One CPU, one BLAS thread; best of several repeats (the machine is shared).
 """
@@ -192,6 +199,37 @@ def sequential_run(params: VehicleParams, art: GainsArtifact, x0: np.ndarray, ho
     return time.perf_counter() - t0
 
 
+def step_parts(params: VehicleParams, art: GainsArtifact, x0: list[float], n: int,
+               repeats: int) -> dict[str, Any]:
+    """Microseconds per call of the two parts of a control step (best of ``repeats`` runs of ``n`` calls)."""
+    finals = []
+    timing: dict[str, float] = {}
+    for name, compiled in (("plant_advance_us", True), ("plant_advance_python_us", False)):
+        stepper = PlantStepper(params, dt_s=DT_S, x0=x0, disturbance=paper_disturbance, compiled=compiled)
+
+        def advance(st: PlantStepper = stepper) -> tuple[float, None]:
+            t0 = time.perf_counter()
+            for _ in range(n):
+                st.advance(0.29, 0.2, RATIO)
+            return time.perf_counter() - t0, None
+
+        timing[name] = best(advance, repeats) / n * 1e6
+        finals.append(stepper.x)
+    ctrl = SwitchedLPVController(art)
+    ctrl.reset(0.0, x0)
+    ctrl.set_reference(x0[0] + 500.0, x0[1] + 100.0)
+
+    def control() -> tuple[float, None]:
+        t0 = time.perf_counter()
+        for k in range(n):
+            ctrl.step(k * PERIOD_S, x0)
+        return time.perf_counter() - t0, None
+
+    timing["controller_step_us"] = best(control, repeats) / n * 1e6
+    return {**timing, "plant_speedup": timing["plant_advance_python_us"] / timing["plant_advance_us"],
+            "plant_paths_equal_to_the_bit": finals[0] == finals[1], "calls_per_measurement": n}
+
+
 def best(fn: Callable[[], tuple[float, Any]], repeats: int) -> float:
     """Smallest wall time over ``repeats`` calls of ``fn`` (which returns (wall seconds, result))."""
     return min(float(fn()[0]) for _ in range(repeats))
@@ -211,6 +249,7 @@ def main() -> int:
     horizon = args.horizon
     plant_steps = round(horizon / DT_S)
 
+    parts = step_parts(params, art, x0, 2000, args.repeats)
     fast_s = best(lambda: fast_single(params, art, x0, horizon), args.repeats)
     naive_h = min(horizon, 2.0)
     naive_s = best(lambda: naive_single(params, art, x0, naive_h), 1)
@@ -259,6 +298,7 @@ def main() -> int:
                                                              / np.maximum(1.0, np.abs(np.array(xf_naive))))),
             "baseline": "numpy RK4 on one (9,) state + law from GainsArtifact.gain_at/trim_at, scipy expm filter",
         },
+        "parts": parts,
         "batch": {
             "n_trajectories": args.n_batch,
             "horizon_s": horizon,
