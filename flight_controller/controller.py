@@ -173,10 +173,11 @@ class SwitchedLPVController:
         # rows of the fused matrices: 2 per vertex, then the filter's [f_avg; x_u(k+1)], then P_i
         self._filter_row = N_VERTICES * self.law.n_inputs
         self._lyap_row = self._stacks[0].shape[0] - self.law.n_states
-        n_u = self._a_d.shape[0]
-        # x_e = integral of (y - y_r), x_u = actuator filter state: Python floats (the law's tail of x_cl)
-        self._xe = [0.0, 0.0]
-        self._xu = [0.0] * n_u
+        # the tail of x_cl: x_e = integral of (y - y_r) and x_u = actuator filter state, with views
+        # _x_e and _x_u (written in place by flight_controller.process.bumpless_reset)
+        self._tail = np.zeros(self.law.n_states - IDX_XE)
+        self._x_e = self._tail[:IDX_XU - IDX_XE]
+        self._x_u = self._tail[IDX_XU - IDX_XE:]
         self._trim_key: tuple[float, float] | None = None
         self._eq = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._u_eq = (0.0, 0.0)
@@ -237,8 +238,7 @@ class SwitchedLPVController:
             self.prefilter.reset(altitude_ft, velocity_ftps)
         else:
             self.prefilter.reset(float(reference[0]), float(reference[1]))
-        self._xe = [0.0, 0.0]
-        self._xu = [0.0] * len(self._xu)
+        self._tail[:] = 0.0
         self._trim_key = None
         self.supervisor.reset(t_s, velocity_ftps, altitude_ft)
 
@@ -294,9 +294,9 @@ class SwitchedLPVController:
         mode = dec.mode
         lam = self.law.weights(mode, velocity_ftps, altitude_ft)
         eh, ev, ea, et, e1, e2 = self._eq
-        xe, xu = self._xe, self._xu
+        tail = self._tail.tolist()
         x_cl = [altitude_ft - eh, velocity_ftps - ev, xs[2] - ea, xs[3] - et, xs[4], xs[5] - e1, xs[6], xs[7] - e2,
-                xs[8], *xe, *xu]
+                xs[8], *tail]
         y = (self._stacks[mode] @ np.array(x_cl)).tolist()
         l0, l1, l2, l3, l4, l5 = lam
         v0 = l0 * y[0] + l1 * y[2] + l2 * y[4] + l3 * y[6] + l4 * y[8] + l5 * y[10]
@@ -324,8 +324,10 @@ class SwitchedLPVController:
                 if (sat_hi[j] and dv > 0.0) or (sat_lo[j] and dv < 0.0):
                     frozen = True
         if not frozen:
-            self._xe = [xe[0] + dxe_h, xe[1] + dxe_v]
-        self._xu = out[2:]
+            tail[0] += dxe_h
+            tail[1] += dxe_v
+        tail[IDX_XU - IDX_XE:] = out[2:]
+        self._tail[:] = tail
         c_h, c_v = self.prefilter.target
         self.prefilter.advance()
         return ControlOutput(
@@ -342,12 +344,12 @@ class SwitchedLPVController:
     @property
     def integrator(self) -> FloatArray:
         """x_e = integral of (y - y_r), [ft s, ft]."""
-        return np.array(self._xe)
+        return self._x_e.copy()
 
     @property
     def filter_state(self) -> FloatArray:
         """x_u = [f_phi, f_phi_dot, f_de, f_de_dot]."""
-        return np.array(self._xu)
+        return self._x_u.copy()
 
 
 class BatchSwitchedLPVController:
