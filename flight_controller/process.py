@@ -102,6 +102,9 @@ REFERENCE_RESOLUTION = 0.01
 
 MAX_GS_BACKLOG_BYTES = 1 << 20
 
+IDLE_FLUSH_S = 0.002
+"""A link idle this long with a partial frame held back is flushed (:meth:`FrameIntake.flush`)."""
+
 
 class Controller(Protocol):
     """What the process needs from :class:`flight_controller.controller.SwitchedLPVController`."""
@@ -460,7 +463,16 @@ class FlightControllerProcess:
             wait_s = max(0.0, min(self._next_periodic_s - now, 0.1))
             if self.flying and not self.failsafe & FAILSAFE_STATE_LOST:
                 wait_s = min(wait_s, max(0.0, self.last_state_s + self.state_timeout_s - now))
+            intake = self.plant_intake
+            if intake is not None and intake.pending_bytes:
+                wait_s = min(wait_s, IDLE_FLUSH_S)
             events = self.sel.select(wait_s)
+            if not events and intake is not None and intake.pending_bytes:
+                # the plant link went idle with a partial frame held back (a stray start marker may
+                # hide a real state behind it): release it
+                self._on_plant_messages(intake.flush())
+                if self.done:
+                    return
             for key, _ in events:
                 self._dispatch(key.data, key.fileobj)
                 if self.done:
@@ -504,16 +516,9 @@ class FlightControllerProcess:
         if kind == "accept":
             self._accept()
         elif kind == "plant" and self.plant is not None and self.plant_intake is not None:
-            for msg in _receive(self.plant, self.plant_intake):
-                msg_id = msg.get_msgId()
-                if msg_id == MSG_ID_VEHICLE_STATE:
-                    self.last_state_s = time.monotonic()
-                    self._on_state(msg)
-                    if self.done:
-                        return
-                elif msg_id == MSG_ID_ACTUATOR_COMMAND:
-                    # the plant's last applied command, sent before a RESUME state (restart)
-                    self._pending_resume = (float(msg.phi), float(msg.delta_e_rad))
+            self._on_plant_messages(_receive(self.plant, self.plant_intake))
+            if self.done:
+                return
             if self.plant.closed:
                 self.plant_link_up = False
                 self.summary.end_reason = self.summary.end_reason or "plant disconnected"
@@ -524,6 +529,18 @@ class FlightControllerProcess:
                 self._on_gs_readable(station)
 
     # ------------------------------------------------------------------ plant link
+
+    def _on_plant_messages(self, msgs: list[Any]) -> None:
+        for msg in msgs:
+            msg_id = msg.get_msgId()
+            if msg_id == MSG_ID_VEHICLE_STATE:
+                self.last_state_s = time.monotonic()
+                self._on_state(msg)
+                if self.done:
+                    return
+            elif msg_id == MSG_ID_ACTUATOR_COMMAND:
+                # the plant's last applied command, sent before a RESUME state (restart)
+                self._pending_resume = (float(msg.phi), float(msg.delta_e_rad))
 
     def _on_state(self, msg: Any) -> None:
         t0 = time.perf_counter()
@@ -766,6 +783,8 @@ class FlightControllerProcess:
             return d.MAV_RESULT_TEMPORARILY_REJECTED, "no reference yet"
         h_new, v_new = h_now, v_now
         cmd = msg.command
+        if not all(math.isfinite(p) for p in (msg.param1, msg.param2, msg.param7)):
+            return d.MAV_RESULT_DENIED, "reference refused: a parameter is not finite"
         if cmd in (MAV_CMD_DO_CHANGE_SPEED, MAV_CMD_GUIDED_CHANGE_SPEED):
             speed_mps = msg.param2
             if cmd == MAV_CMD_DO_CHANGE_SPEED and speed_mps == -1.0:

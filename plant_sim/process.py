@@ -50,6 +50,9 @@ STATE_FLAG_LOCKSTEP = 1
 STATE_FLAG_FINAL = 2
 STATE_FLAG_INPUT_SATURATED = 4
 STATE_FLAG_INITIAL = 8
+IDLE_FLUSH_S = 0.002
+"""A link idle this long with a partial frame held back is flushed (:meth:`FrameIntake.flush`)."""
+
 STATE_FLAG_RESUME = 16
 """First state sent to a controller that re-joins a running flight (after the plant's last applied command)."""
 
@@ -348,7 +351,12 @@ class _Flight:
     def _read(self, timeout_s: float) -> list[Any]:
         """Messages that arrive within ``timeout_s`` (empty on timeout); through the never-raising intake."""
         assert self.sel is not None and self.link is not None and self.intake is not None
-        if not self.sel.select(max(0.0, timeout_s)):
+        if self.intake.pending_bytes:
+            # a false start (a stray start marker) may hold a real frame back until more bytes come;
+            # a stream idle for IDLE_FLUSH_S releases it (in lockstep nothing else would come)
+            if not self.sel.select(max(0.0, min(timeout_s, IDLE_FLUSH_S))):
+                return self.intake.flush()
+        elif not self.sel.select(max(0.0, timeout_s)):
             return []
         try:
             data = self.link.sock.recv(65536)
