@@ -1,9 +1,13 @@
 """The nonlinear longitudinal model of the flexible hypersonic vehicle (Zhang et al. 2019, eq. 1).
 
-Three paths evaluate the same equations (tests check they agree to round-off):
+Four paths evaluate the same equations (tests check they agree to round-off, the first two
+to the bit):
 
-* :class:`ScalarModel` -- plain Python floats, for the real-time loop (one state at a
-  time; no numpy overhead). Its :meth:`ScalarModel.rk4_step` is the plant's integrator.
+* :class:`ScalarModel` -- plain Python floats, one state at a time: the pure-Python
+  reference of the plant's integrator (:meth:`ScalarModel.rk4_step`).
+* :class:`HeldRK4` -- the plant's integrator: the RK4 steps of one control period (input
+  held, per-step disturbances) as one numba-compiled call with the scalar path's formulas in
+  its order of operations and ``math.cos``, equal to it to the bit.
 * :func:`derivatives_batch` -- numpy, state-major arrays of shape (9, N), for Monte
   Carlo runs, grids and complex-step linearization (complex dtype is supported).
 * :class:`BatchRK4` -- fixed-step RK4 over (9, N) batches: a numba-compiled loop over the
