@@ -153,6 +153,8 @@ class FlightControllerConfig:
         keep the ground-station link alive.
     plant_signing_key : bytes or None
         Sign the plant link too (:data:`interfaces.signing.STRICT_POLICY`, both directions).
+    zenoh_lease_ms : int
+        zenoh lease: a hung controller's liveliness token disappears for the others within it.
     heartbeat_period_s, gs_stream_hz : float
         Heartbeat period and the rate of ATTITUDE/VFR_HUD/HSV_CONTROLLER_STATUS.
     control_period_s : float
@@ -180,6 +182,7 @@ class FlightControllerConfig:
     lockstep_state_timeout_s: float = 2.0
     signing_key: bytes | None = field(default=None, repr=False)
     plant_signing_key: bytes | None = field(default=None, repr=False)
+    zenoh_lease_ms: int = 10000
     heartbeat_period_s: float = 1.0
     gs_stream_hz: float = 10.0
     control_period_s: float = 0.01
@@ -377,6 +380,9 @@ class FlightControllerProcess:
         entries = zenoh_config_entries(mode=cfg.zenoh_mode, listen=cfg.zenoh_listen, connect=cfg.zenoh_connect)
         for key, value in entries.items():
             zconf.insert_json5(key, value)
+        # the lease bounds how long the others take to see this process gone when it hangs
+        # (a killed one closes its TCP links and is seen at once)
+        zconf.insert_json5("transport/link/tx/lease", str(int(cfg.zenoh_lease_ms)))
         self._zenoh = zenoh.open(zconf)
         block = zenoh.CongestionControl.BLOCK
         self._pub = self._zenoh.declare_publisher(
@@ -555,8 +561,9 @@ class FlightControllerProcess:
             self._clear(FAILSAFE_STATE_LOST, "state_lost", now,
                         f"state stream back at step {msg.step}: resuming (integrator and filter kept)")
         if flags & STATE_FLAG_RESUME and not self.linked:
-            self._resume(msg, x)
-            return
+            self._resume(msg, x)  # then answer this step like any other
+            if self.done:
+                return
         if flags & STATE_FLAG_INITIAL:
             # one throw-away step warms the law's code paths (the first real-time steps would miss
             # their deadlines otherwise); reset then restores the controller's initial state

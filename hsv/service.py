@@ -184,7 +184,7 @@ def cmd_fc(args: argparse.Namespace) -> int:
         connect_timeout_s=args.connect_timeout, signing_key=_signing_key(args),
         plant_signing_key=_signing_key(args, "plant_signing_key"),
         state_timeout_periods=args.state_timeout_periods, lockstep_state_timeout_s=args.lockstep_state_timeout,
-        gcs_timeout_s=args.gcs_timeout, plant_timeout_s=args.plant_timeout,
+        gcs_timeout_s=args.gcs_timeout, plant_timeout_s=args.plant_timeout, zenoh_lease_ms=args.zenoh_lease_ms,
     )
     if args.state_timeout_periods < 1:
         raise UsageError(f"--state-timeout-periods must be at least 1, got {args.state_timeout_periods}")
@@ -519,6 +519,8 @@ def register(sub: Any) -> None:
                    help="lockstep: state-stream failsafe after S wall seconds without a state")
     p.add_argument("--plant-timeout", type=float, default=5.0,
                    help="real time: the flight ends after S seconds without a state")
+    p.add_argument("--zenoh-lease-ms", type=int, default=int(_env("HSV_ZENOH_LEASE_MS", "10000")),
+                   help="zenoh lease: a hung controller disappears for the others within it")
     p.set_defaults(handler=cmd_fc)
 
     p = sub.add_parser("router", help="zenoh router in pure Python (explicit endpoints, no multicast)")
