@@ -370,6 +370,7 @@ class _Flight:
             "mode": "lockstep" if self.o.lockstep else "realtime",
             "speed_factor": self.o.speed_factor,
             "steps": plant["steps"],
+            "plant_steps": plant["plant_steps"],
             "duration_s": plant["duration_s"],
             "wall_s": plant["wall_s"],
             "realtime_factor": plant["realtime_factor"],

@@ -470,3 +470,20 @@ def test_sigterm_of_hsv_up_flushes_logs_and_marks_the_summary_interrupted(tmp_pa
     assert [int(r["step"]) for r in plant_rows] == list(range(len(plant_rows)))
     # the controller answered every step the plant applied (a last command may be in flight)
     assert len(plant_rows) - 1 <= len(fc_rows) <= len(plant_rows) + 1
+
+
+def test_hsv_up_with_a_signing_key_from_the_environment(tmp_path: Path, service_artifact: Path) -> None:
+    """``hsv up`` signs its schedule's commands with ``$HSV_SIGNING_KEY``; summary.json counts them."""
+    key_path = write_key(tmp_path / "up.key")
+    scenario = write_scenario(tmp_path / "s.toml", 5.0)
+    argv = [*HSV, "up", "--lockstep", "--scenario", str(scenario), "--artifact", str(service_artifact),
+            "--viewer", "none", "--runs-dir", str(tmp_path / "runs"), "--plant-port", str(free_port()),
+            "--gs-port", str(free_port()), "--zenoh-port", str(free_port()), "--json"]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, HSV_SIGNING_KEY=str(key_path)))
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads(r.stdout)
+    assert s["signing"] == "required for commands" and s["commands_accepted"] == 6
+    sig = s["rejected"]["ground_station_link"]["signing"]
+    assert sig["accepted_signed"] >= 6 and sig["rejected"] == 0
+    assert key_path.read_bytes().hex() not in (Path(s["run_dir"]) / "fc.stderr.log").read_text() + r.stdout

@@ -163,6 +163,38 @@ def test_speed_factor_does_not_change_the_flight(lockstep_run: dict[str, Any], s
     assert paced["realtime_factor"] == pytest.approx(5.0, rel=0.2)
 
 
+def test_two_lockstep_runs_give_identical_flight_logs(lockstep_run: dict[str, Any], service_artifact: Path) -> None:
+    again = hsv_up(lockstep_run["_tmp"], lockstep_run["_scenario"], service_artifact)
+    assert again["run_dir"] != lockstep_run["run_dir"]
+    for name in ("flight_log.csv", "fc_log.csv"):
+        first = (Path(lockstep_run["run_dir"]) / name).read_text()
+        second = (Path(again["run_dir"]) / name).read_text()
+        if name == "fc_log.csv":  # the controller's compute time is wall-clock: compare everything else
+            first, second = _without_column(first, "compute_us"), _without_column(second, "compute_us")
+        assert second == first, name
+    # and the first run's files are untouched (a run directory is never overwritten)
+    kept = json.loads((Path(lockstep_run["run_dir"]) / "summary.json").read_text())
+    assert kept["run_dir"] == lockstep_run["run_dir"]
+
+
+def _without_column(text: str, column: str) -> list[list[str]]:
+    rows = list(csv.reader(text.splitlines()))
+    i = rows[0].index(column)
+    return [r[:i] + r[i + 1:] for r in rows]
+
+
+def test_every_plant_step_is_accounted_for(lockstep_run: dict[str, Any]) -> None:
+    """The plant log is decimated to one row per control step (docs/service.md): every row stands for
+    period / dt plant steps, and the plant's step count is exactly steps * period / dt."""
+    s = lockstep_run
+    rows = read_csv(Path(s["run_dir"]) / "plant_log.csv")
+    assert [int(r["step"]) for r in rows] == list(range(s["steps"]))
+    assert s["plant_steps"] == s["steps"] * 10  # dt 1 ms, control period 10 ms
+    assert s["messages"]["rrd_rows"] == len(rows) == len(read_csv(Path(s["run_dir"]) / "flight_log.csv"))
+    assert s["rejected"]["ground_station_link"]["frames"]["rejected"] == 0
+    assert s["interrupted"] is False and s["signing"] == "off"
+
+
 def test_recording_verifies_and_has_one_row_per_step(lockstep_run: dict[str, Any]) -> None:
     import rerun.chunk as rc
 
@@ -224,10 +256,15 @@ class Proc:
         self.log.close()
 
 
+REALTIME_S = 25.0
+"""Real-time flight of the one-by-one test: long enough for four ``hsv gs`` commands on a loaded machine
+(each starts a Python process); the test checks the flight was still going when they were answered."""
+
+
 @pytest.fixture(scope="module")
 def realtime_service(tmp_path_factory: pytest.TempPathFactory, service_artifact: Path) -> Iterator[dict[str, Any]]:
     tmp = tmp_path_factory.mktemp("realtime")
-    scenario = write_scenario(tmp / "rt.toml", 12.0)
+    scenario = write_scenario(tmp / "rt.toml", REALTIME_S)
     plant_port, gs_port, zenoh_port = free_port(), free_port(), free_port()
     zenoh_ep = f"tcp/127.0.0.1:{zenoh_port}"
     procs: list[Proc] = []
@@ -294,20 +331,25 @@ def test_realtime_reference_changes_and_a_complete_flight(realtime_service: dict
     assert after["commanded_velocity_ftps"] == pytest.approx(8560.0, abs=1e-3)
     assert after["commanded_altitude_ft"] == pytest.approx(86100.0, abs=1e-2)
     assert after["commands_refused"] == 1
+    assert after["t_s"] < REALTIME_S  # all of it happened mid-flight
 
     svc = realtime_service
     done = svc["plant"].wait_event("done", timeout_s=60)["summary"]
     fc_done = svc["fc"].wait_event("done", timeout_s=30)["summary"]
     bridge_done = svc["bridge"].wait_event("done", timeout_s=30)["summary"]
-    steps = round(12.0 / 0.01)
+    steps = round(REALTIME_S / 0.01)
     assert done["steps"] == fc_done["commands_sent"] == steps
     assert done["states_sent"] == fc_done["states_received"] == steps + 2
     assert bridge_done["rows"] == steps
-    assert done["realtime_factor"] == pytest.approx(1.0, rel=0.02)  # absolute deadlines: no drift
-    # every miss is in the plant log; the bound is loose (a loaded 2-core runner; bench/ measures timing)
+    # absolute deadlines: no drift, unless the plant itself was starved and re-anchored (a counted clock slip)
+    assert done["realtime_factor"] <= 1.02
+    if done["clock_slips"] == 0:
+        assert done["realtime_factor"] == pytest.approx(1.0, rel=0.02)
+    # every miss is in the plant log (how many is timing on a shared runner: bench/ measures that)
     plant_rows = read_csv(svc["tmp"] / "plant_log.csv")
     assert len(plant_rows) == steps
-    assert sum(int(r["deadline_missed"]) for r in plant_rows) == done["deadline_misses"] < steps // 4
+    assert sum(int(r["deadline_missed"]) for r in plant_rows) == done["deadline_misses"]
+    assert done["plant_steps"] == steps * 10
     rows = read_csv(svc["tmp"] / "fc_log.csv")
     assert [int(r["step"]) for r in rows] == list(range(steps))
     commanded = {float(r["commanded_velocity_ftps"]) for r in rows}
