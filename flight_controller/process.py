@@ -246,12 +246,13 @@ class FlightControllerSummary:
 class _GroundStation:
     """One connected ground station: parser, non-blocking output backlog, link health."""
 
-    def __init__(self, stream: MavlinkStream, intake: FrameIntake, now_s: float) -> None:
+    def __init__(self, stream: MavlinkStream, now_s: float, intake: FrameIntake | None = None) -> None:
         self.stream = stream
-        self.intake = intake
+        self.intake = intake if intake is not None else FrameIntake(stream.mav)
         self.out = bytearray()
         self.last_heard_s = now_s
         self.last_bytes_s = now_s
+        self.heard = False  # an (authenticated) message came from this station
         self.lost_reported = False
         stream.sock.setblocking(False)
 
@@ -334,6 +335,7 @@ class FlightControllerProcess:
         self.last_command: tuple[float, float] | None = None
         self.last_step = -1
         self._gcs_ever_heard = False
+        self._gcs_last_heard_s = 0.0
         self._pending_resume: tuple[float, float] | None = None
 
     # ------------------------------------------------------------------ parameters
@@ -697,7 +699,7 @@ class FlightControllerProcess:
                                source_component=COMPONENT_ID_AUTOPILOT)
         intake = FrameIntake(self.gs_rx_mav)
         intake.counters = self.gs_counters  # one count for the ground-station port
-        station = _GroundStation(stream, intake, time.monotonic())
+        station = _GroundStation(stream, time.monotonic(), intake)
         self.stations[sock.fileno()] = station
         self.sel.register(sock, selectors.EVENT_READ, "gs")
         self.summary.gs_clients += 1
@@ -736,6 +738,8 @@ class FlightControllerProcess:
         authentic = is_authenticated(msg) or not self.signed
         if authentic:  # with a key, only a signed message proves the station is there
             station.last_heard_s = now
+            station.heard = True
+            self._gcs_last_heard_s = now
             station.lost_reported = False
             self._gcs_ever_heard = True
             self._clear(FAILSAFE_GCS_LOST, "gcs_lost", now, "ground station back")
@@ -876,9 +880,9 @@ class FlightControllerProcess:
                 for msg in station.intake.flush():  # an idle stream with a false start held back
                     self._on_gs_message(station, msg, now)
         if self._gcs_ever_heard and not self.failsafe & FAILSAFE_GCS_LOST:
-            heard = [st.last_heard_s for st in self.stations.values() if not st.lost_reported]
+            heard = [st.last_heard_s for st in self.stations.values() if st.heard and not st.lost_reported]
             if not heard:
-                last = max((st.last_heard_s for st in self.stations.values()), default=now - gcs_tmo)
+                last = self._gcs_last_heard_s
                 self.summary.gcs_losses += 1
                 self._engage(FAILSAFE_GCS_LOST, "gcs_lost", now, now - last,
                              f"ground station lost ({gcs_tmo:g} s without an authenticated message): "
@@ -943,6 +947,8 @@ class FlightControllerProcess:
     def _shutdown(self) -> None:
         if self._log is not None:
             self._log.close()
+        for station in self.stations.values():
+            station.intake.flush()  # a partial frame held back at the end is counted, not pending
         self.link_report()
         self._publish_batch()
         if self._events is not None:

@@ -69,12 +69,14 @@ def start_realtime_pair(tmp: Path, artifact: Path, duration_s: float, *fc_extra:
                         plant_extra: tuple[str, ...] = ()) -> tuple[Proc, Proc, int]:
     """``hsv plant`` (real time, start gate) and ``hsv fc`` (zenoh off), linked and flying."""
     scenario = write_scenario(tmp / "rt.toml", duration_s)
-    plant_port, gs_port = free_port(), free_port()
-    plant = Proc([*HSV, "plant", "--port", str(plant_port), "--scenario", str(scenario), "--start-gate",
+    plant = Proc([*HSV, "plant", "--port", "0", "--scenario", str(scenario), "--start-gate",
                   "--log", str(tmp / "plant_log.csv"), *plant_extra], tmp / "plant.log", stdin=True)
+    plant_port = int(plant.wait_event("ready")["port"])
+    gs_port = free_port()
+    while gs_port == plant_port:
+        gs_port = free_port()
     fc = Proc([*HSV, "fc", "--artifact", str(artifact), "--plant-port", str(plant_port), "--gs-port", str(gs_port),
                "--zenoh-mode", "off", "--log", str(tmp / "fc_log.csv"), *fc_extra], tmp / "fc.log")
-    plant.wait_event("ready")
     fc.wait_event("ready")
     fc.wait_event("linked")
     plant.wait_event("hold")
@@ -390,6 +392,11 @@ def test_bridge_counts_zenoh_payloads_of_the_wrong_size(tmp_path: Path) -> None:
         token = session.liveliness().declare_token(liveliness_key("fc", "hsv1"))
         bridge.wait_event("ready")
         pub = session.declare_publisher(telemetry_key("hsv1"))
+        events = session.declare_publisher(event_key("hsv1"))
+        deadline = time.monotonic() + 30.0  # the bridge's subscriptions reach this session: poll
+        while not (pub.matching_status.matching and events.matching_status.matching):
+            assert time.monotonic() < deadline, "the bridge never subscribed"
+            time.sleep(0.02)
         ints = {"step", "mode", "mode_proposed", "waiting", "flags", "switches", "deadline_misses"}
         sample = TelemetrySample(*[1 if f in ints else 1.0 for f in TelemetrySample._fields])
         packed = sample.pack()
@@ -399,7 +406,7 @@ def test_bridge_counts_zenoh_payloads_of_the_wrong_size(tmp_path: Path) -> None:
                 pub.put(payload)
         for k in range(5):
             pub.put(sample._replace(step=k).pack())
-        session.put(event_key("hsv1"), encode_event("flight_end", steps=5, reason="test"))
+        events.put(encode_event("flight_end", steps=5, reason="test"))
         summary = bridge.wait_event("done", timeout_s=60)["summary"]
         token.undeclare()
     finally:
