@@ -34,12 +34,23 @@ def _emit(event: dict[str, Any]) -> None:
     print(json.dumps(event, sort_keys=True), flush=True)
 
 
-def _signing_key(args: argparse.Namespace, attr: str = "signing_key") -> bytes | None:
-    """The configured signing key (``--signing-key`` or ``$HSV_SIGNING_KEY``); a bad key file is exit 2."""
-    from interfaces.signing import KeyFileError, load_configured_key
+PLANT_SIGNING_KEY_ENV = "HSV_PLANT_SIGNING_KEY"
+"""Environment variable of the plant-link key (separate from ``HSV_SIGNING_KEY``: both ends must agree)."""
 
+
+def _signing_key(args: argparse.Namespace, attr: str = "signing_key") -> bytes | None:
+    """The configured signing key; a bad key file is exit 2.
+
+    ``signing_key``: ``--signing-key`` or ``$HSV_SIGNING_KEY`` (ground-station commands);
+    ``plant_signing_key``: ``--plant-signing-key`` or ``$HSV_PLANT_SIGNING_KEY`` (the plant link).
+    """
+    from interfaces.signing import SIGNING_KEY_ENV, KeyFileError, load_configured_key
+
+    environ = None
+    if attr == "plant_signing_key":
+        environ = {SIGNING_KEY_ENV: os.environ.get(PLANT_SIGNING_KEY_ENV, "")}
     try:
-        return load_configured_key(getattr(args, attr, None))
+        return load_configured_key(getattr(args, attr, None), environ)
     except KeyFileError as exc:
         raise UsageError(str(exc)) from exc
 
@@ -116,7 +127,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
         start_gate=args.start_gate, log_path=Path(args.log) if args.log else None,
         accept_timeout_s=args.accept_timeout, command_timeout_s=args.command_timeout,
         hold_periods=args.hold_periods, trim_after_periods=args.trim_after_periods,
-        signing_key=_signing_key(args),
+        signing_key=_signing_key(args, "plant_signing_key"),
     )
     for name in ("command_timeout", "accept_timeout"):
         if not getattr(args, name) > 0:
@@ -494,8 +505,8 @@ def register(sub: Any) -> None:
     p.add_argument("--log", default=_env("HSV_PLANT_LOG", ""), help="plant log CSV (one row per control step)")
     p.add_argument("--rt-priority", type=int, default=int(_env("HSV_RT_PRIORITY", "0")),
                    help="run at SCHED_FIFO priority N (needs CAP_SYS_NICE; 0 = normal scheduling)")
-    p.add_argument("--signing-key", metavar="PATH", default=None,
-                   help="sign the plant link with this key (default: $HSV_SIGNING_KEY; unsigned loopback if none)")
+    p.add_argument("--plant-signing-key", metavar="PATH", default=None,
+                   help="sign the plant link with this key (default: $HSV_PLANT_SIGNING_KEY; none: unsigned)")
     _add_failsafe_timeouts(p, fc=False, plant=True)
     p.set_defaults(handler=cmd_plant)
 
@@ -513,7 +524,7 @@ def register(sub: Any) -> None:
     _add_zenoh(p, mode="peer", listen="tcp/127.0.0.1:7447", connect="")
     add_signing_key_argument(p)
     p.add_argument("--plant-signing-key", metavar="PATH", default=None,
-                   help="sign the plant link too (the plant's --signing-key must be the same key)")
+                   help="sign the plant link (default: $HSV_PLANT_SIGNING_KEY; the plant needs the same key)")
     _add_failsafe_timeouts(p, fc=True, plant=False)
     p.add_argument("--lockstep-state-timeout", type=float, default=2.0,
                    help="lockstep: state-stream failsafe after S wall seconds without a state")

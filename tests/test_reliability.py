@@ -494,3 +494,26 @@ def test_hsv_up_with_a_signing_key_from_the_environment(tmp_path: Path, service_
     sig = s["rejected"]["ground_station_link"]["signing"]
     assert sig["accepted_signed"] >= 6 and sig["rejected"] == 0
     assert key_path.read_bytes().hex() not in (Path(s["run_dir"]) / "fc.stderr.log").read_text() + r.stdout
+
+
+def test_signed_plant_link_flies_with_every_frame_signed(tmp_path: Path, service_artifact: Path) -> None:
+    """``--plant-signing-key`` / ``$HSV_PLANT_SIGNING_KEY`` on both ends: the lockstep flight completes
+    and every frame on the plant link, both ways, verified against the key."""
+    key_path = write_key(tmp_path / "plant.key")
+    scenario = write_scenario(tmp_path / "s.toml", 5.0)
+    plant = Proc([*HSV, "plant", "--lockstep", "--port", "0", "--scenario", str(scenario)], tmp_path / "plant.log",
+                 env=dict(os.environ, HSV_PLANT_SIGNING_KEY=str(key_path)))
+    fc = None
+    try:
+        port = plant.wait_event("ready")["port"]
+        fc = Proc([*HSV, "fc", "--artifact", str(service_artifact), "--plant-port", str(port), "--gs-port",
+                   str(free_port()), "--zenoh-mode", "off", "--plant-signing-key", str(key_path)], tmp_path / "fc.log")
+        done = plant.wait_event("done", timeout_s=60)["summary"]
+        fc_done = fc.wait_event("done", timeout_s=30)["summary"]
+    finally:
+        plant.stop()
+        if fc is not None:
+            fc.stop()
+    assert done["steps"] == fc_done["steps"] == 500 and done["deadline_misses"] == 0
+    assert done["link"]["signing"]["accepted_signed"] >= 501 and done["link"]["signing"]["rejected"] == 0
+    assert fc_done["plant_link"]["signing"]["accepted_signed"] == 502
