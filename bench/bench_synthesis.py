@@ -4,18 +4,27 @@ For every method (pdt, mpdt, arbitrary, lpv) and every variant the two-step desi
 and the certificate checked with numpy:
 
 * ``ours``: scaled and equilibrated coordinates, gains zero on the flexible states with a
-  block-diagonal X (fewer unknowns), the disturbance channel Schur-folded in step 2,
-  Clarabel with the faer factorisation, no iterative refinement, a looser gap in step 1;
+  block-diagonal X (fewer unknowns), the disturbance channel Schur-folded, the conic data
+  written directly for Clarabel (no cvxpy), Clarabel with the faer factorisation on one
+  thread, no iterative refinement, a looser gap in step 1. The four designs run in a pool
+  of ``--jobs`` worker processes (default 2, the machine's cores): their total is the wall
+  time of the pool, from submitting the four designs to the last result;
+* ``ours_serial``: the same designs one after the other in this process (the per-design
+  times without a sibling process competing for the cores; the speed-ups use these);
 * ``scaled_only``: our coordinates, but the full 15-state problem, 21 x 21 blocks in both
-  steps, Clarabel with tight tolerances and iterative refinement (its defaults);
-* ``straightforward``: the same in physical coordinates (no scaling, no structure);
-* ``scs``: our formulation solved by SCS.
+  steps, modelled in cvxpy, Clarabel with tight tolerances and iterative refinement (its
+  defaults): the first variant that certifies;
+* ``straightforward``: the same in physical coordinates (no scaling, no structure): the
+  target's reference, which never certifies (Clarabel stops with a numerical error);
+* ``scs``: our formulation (modelled in cvxpy) solved by SCS.
 
-Prints one JSON document: per method and variant the wall time, solver time, certificate
-margin (negative: certified), gamma0, max gain and status, plus the totals and the speed-up
-of ours over each other variant (a variant that is refused still has a time). Usage::
+Prints one JSON document: per method and variant the wall and CPU time, per step the time
+spent building the solver's data (cvxpy: its compilation) and solving (as the solver reports
+it) and the iterations, the certificate margin (negative: certified), gamma0 and max gain;
+then the totals, the speed-ups and the targets. The LPV fit (shared by every design) is timed
+apart. Usage::
 
-    .venv/bin/python bench/bench_synthesis.py [--methods pdt,lpv] [--skip scs]
+    .venv/bin/python bench/bench_synthesis.py [--methods pdt,lpv] [--skip scs,straightforward] [--jobs 2]
 """
 
 from __future__ import annotations
@@ -29,17 +38,22 @@ import sys
 import time
 from typing import Any
 
-from design.lmi import SolverOptions
+from design.lmi import LMISolution, SolverOptions
 from design.lpv import fit_lpv
-from design.synthesis import SynthesisError, default_settings, synthesize
-from interfaces.partitions import load_partitions
-from plant_sim.params import default_vehicle
+from design.synthesis import DesignSettings, SynthesisError, SynthesisResult, default_settings, synthesize_methods
+from interfaces.partitions import PartitionSet, load_partitions
+from plant_sim.params import VehicleParams, default_vehicle
 
-VARIANTS = ("ours", "scaled_only", "straightforward", "scs")
+VARIANTS = ("ours", "ours_serial", "scaled_only", "straightforward", "scs")
 SCS_MAX_ITERS = 5000
+TOTAL_TARGET_S = 10.0
+SPEEDUP_TARGET = 5.0
+MARGIN_RTOL = 0.05
+"""Margins within 5 % count as equal: every certified variant ends at the imposed eps = 1e-5 (the
+constraints are active), to within the solver's accuracy."""
 
 
-def _settings(method: str, variant: str, n_modes: int) -> Any:
+def _settings(method: str, variant: str, n_modes: int) -> DesignSettings:
     n = 1 if method == "lpv" else n_modes
     s = default_settings(method, n)
     if variant == "straightforward":
@@ -53,47 +67,110 @@ def _settings(method: str, variant: str, n_modes: int) -> Any:
     return s
 
 
-def run(methods: list[str], variants: list[str]) -> dict[str, Any]:
+def _margin_ok(ours: float | None, base: float | None) -> bool:
+    """Ours certified, and the baseline refused or its margin not better than ours by more than MARGIN_RTOL."""
+    if ours is None or ours >= 0:
+        return False
+    return base is None or ours <= base * (1.0 - MARGIN_RTOL)
+
+
+def _step(sol: LMISolution) -> dict[str, Any]:
+    return {"build_time_s": sol.build_time_s, "solve_time_s": sol.solve_time_s, "wall_time_s": sol.wall_time_s,
+            "iterations": sol.iterations, "status": sol.status}
+
+
+def _row(method: str, variant: str, res: SynthesisResult | SynthesisError) -> dict[str, Any]:
+    row: dict[str, Any] = {"method": method, "variant": variant}
+    if isinstance(res, SynthesisError):
+        return row | {"certified": False, "error": str(res)[:300]}
+    return row | {
+        "certified": True, "certificate_min_margin": res.report.min_margin, "gamma0": res.artifact.gamma0,
+        "gamma0_opt": res.step1.gamma0, "kappa": res.step2.kappa, "max_gain": res.artifact.diagnostics.max_gain,
+        "wall_time_s": res.total_time_s, "cpu_time_s": res.cpu_time_s,
+        "step1": _step(res.step1), "step2": _step(res.step2),
+    }
+
+
+def _variant(methods: list[str], variant: str, vehicle: VehicleParams, parts: PartitionSet, lpv: Any,
+             jobs: int) -> tuple[list[dict[str, Any]], float]:
+    settings = [_settings(m, variant, parts.n_modes) for m in methods]
+    t0 = time.perf_counter()
+    results = synthesize_methods(vehicle=vehicle, partitions=parts, settings=settings, lpv=lpv, jobs=jobs)
+    wall = time.perf_counter() - t0
+    rows = []
+    for method, res in zip(methods, results, strict=True):
+        row = _row(method, variant, res)
+        if "wall_time_s" not in row:  # refused: no result to time, so the share of the batch
+            row["wall_time_s"] = None
+        rows.append(row)
+        print(f"[bench] {method:9s} {variant:15s} {row['wall_time_s'] or float('nan'):7.2f} s  "
+              f"margin {row.get('certificate_min_margin')}", file=sys.stderr, flush=True)
+    return rows, wall
+
+
+def run(methods: list[str], variants: list[str], jobs: int) -> dict[str, Any]:
     """Run every (method, variant) and collect the figures."""
     vehicle = default_vehicle()
     parts = load_partitions()
+    t0 = time.perf_counter()
     lpv = fit_lpv(vehicle)
+    lpv_fit_s = time.perf_counter() - t0
+    load_start = os.getloadavg()
     rows: list[dict[str, Any]] = []
-    for method in methods:
-        for variant in variants:
-            t0 = time.perf_counter()
-            row: dict[str, Any] = {"method": method, "variant": variant}
-            try:
-                res = synthesize(vehicle=vehicle, partitions=parts, settings=_settings(method, variant, parts.n_modes),
-                                 lpv=lpv)
-                row |= {
-                    "certified": True, "certificate_min_margin": res.report.min_margin,
-                    "gamma0": res.artifact.gamma0, "max_gain": res.artifact.diagnostics.max_gain,
-                    "solve_time_s": res.step1.solve_time_s + res.step2.solve_time_s,
-                    "status": [res.step1.status, res.step2.status],
-                }
-            except SynthesisError as exc:
-                row |= {"certified": False, "error": str(exc)[:300]}
-            row["wall_time_s"] = time.perf_counter() - t0
-            print(f"[bench] {method:9s} {variant:15s} {row['wall_time_s']:7.2f} s  "
-                  f"margin {row.get('certificate_min_margin')}", file=sys.stderr, flush=True)
-            rows.append(row)
-    totals = {v: sum(r["wall_time_s"] for r in rows if r["variant"] == v) for v in variants}
-    speedups: dict[str, dict[str, float]] = {}
-    if "ours" in variants:
-        for base_name in ("scaled_only", "straightforward", "scs"):
-            if base_name not in variants:
-                continue
-            speedups[base_name] = {}
+    batch_wall: dict[str, float] = {}
+    for variant in variants:
+        # the baselines fail by a solver error after a while: time them one by one, in this process
+        if variant in ("ours", "ours_serial"):
+            got, wall = _variant(methods, variant, vehicle, parts, lpv, jobs if variant == "ours" else 1)
+            rows += got
+            batch_wall[variant] = wall
+        else:
+            wall = 0.0
             for method in methods:
-                ours = next(r for r in rows if r["method"] == method and r["variant"] == "ours")
-                base = next(r for r in rows if r["method"] == method and r["variant"] == base_name)
-                speedups[base_name][method] = base["wall_time_s"] / ours["wall_time_s"]
+                t1 = time.perf_counter()
+                got, _ = _variant([method], variant, vehicle, parts, lpv, 1)
+                got[0]["wall_time_s"] = got[0]["wall_time_s"] or time.perf_counter() - t1
+                rows += got
+                wall += time.perf_counter() - t1
+            batch_wall[variant] = wall
+
+    def find(method: str, variant: str) -> dict[str, Any] | None:
+        return next((r for r in rows if r["method"] == method and r["variant"] == variant), None)
+
+    ref = "ours_serial" if "ours_serial" in variants else "ours"
+    speedups: dict[str, dict[str, Any]] = {}
+    for base_name in ("scaled_only", "straightforward", "scs"):
+        if base_name not in variants or ref not in variants:
+            continue
+        speedups[base_name] = {}
+        for method in methods:
+            ours, base = find(method, ref), find(method, base_name)
+            assert ours is not None and base is not None
+            speedups[base_name][method] = {
+                "speedup": base["wall_time_s"] / ours["wall_time_s"], "baseline_certified": base["certified"],
+                "margin_ours": ours.get("certificate_min_margin"),
+                "margin_baseline": base.get("certificate_min_margin"),
+            }
+    targets: dict[str, Any] = {}
+    if "ours" in variants:
+        targets["all_four_total_s"] = batch_wall["ours"]
+        targets["total_met"] = batch_wall["ours"] <= TOTAL_TARGET_S
+    for base_name in ("straightforward", "scaled_only"):
+        if base_name in speedups:
+            targets[f"speedup_{SPEEDUP_TARGET:g}x_vs_{base_name}_met"] = {
+                m: v["speedup"] >= SPEEDUP_TARGET and _margin_ok(v["margin_ours"], v["margin_baseline"])
+                for m, v in speedups[base_name].items()
+            }
     return {
-        "benchmark": "synthesis", "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
-        "rows": rows, "total_wall_time_s": totals, "speedup_of_ours_over": speedups,
-        "target": "ours: all four methods <= 10 s total; each >= 5x faster than straightforward at an equal or "
-                  "better (more negative) margin",
+        "benchmark": "synthesis",
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "loadavg_start": load_start,
+                    "loadavg_end": os.getloadavg()},
+        "parallel": (f"ours: the designs in a pool of {jobs} worker processes (fork), each design one process with "
+                     "Clarabel on one thread; every other variant one design after the other in one process"),
+        "lpv_fit_s": lpv_fit_s, "rows": rows, "batch_wall_time_s": batch_wall, "speedup_of_ours_over": speedups,
+        "speedup_reference": ref, "targets": targets,
+        "target": f"ours: all four methods <= {TOTAL_TARGET_S:g} s total; each >= {SPEEDUP_TARGET:g}x faster than "
+                  "straightforward at an equal or better (more negative) margin",
     }
 
 
@@ -102,9 +179,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--methods", default="pdt,mpdt,arbitrary,lpv")
     ap.add_argument("--skip", default="", help="comma-separated variants to skip")
+    ap.add_argument("--jobs", type=int, default=2, help="worker processes for 'ours' (default 2)")
     args = ap.parse_args()
     skip = {v for v in args.skip.split(",") if v}
-    out = run([m for m in args.methods.split(",") if m], [v for v in VARIANTS if v not in skip])
+    out = run([m for m in args.methods.split(",") if m], [v for v in VARIANTS if v not in skip], args.jobs)
     print(json.dumps(out, indent=2))
     return 0
 

@@ -26,6 +26,16 @@ vertex LMI is 17 x 17 instead of 21 x 21. With g fixed (step 2 of the two-step d
 that term is constant; with g free (step 1) it is linear in h = 1/g, and minimising g is
 solved as the equivalent problem of maximising h. The *straightforward* one keeps the
 21 x 21 blocks and minimises g directly. The solver is always named.
+
+Two builders produce the solver's problem. With Clarabel and the structured formulation
+(ours), :func:`solve_lmi` writes the conic data ``min c^T x, A x + s = b, s in K`` itself:
+every block is an affine matrix function of the stacked entries of X_i, W_ik and the
+scalar (h or kappa), its coefficient matrices are formed with numpy for all entries at
+once, and Clarabel receives them in its packed form (upper triangle, column by column,
+off-diagonals times sqrt 2). This is the problem cvxpy would build from the same
+constraints, in the same cone order, without its canonicalisation (about 0.2 to 1 s per
+solve here, and 1.4 s to import cvxpy). Every other case (the unstructured variants, SCS)
+is modelled in cvxpy, imported only then.
 """
 
 from __future__ import annotations
@@ -35,8 +45,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-import cvxpy as cp
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import NDArray
 
 Objective = Literal["gamma", "kappa"]
@@ -181,8 +191,10 @@ class LMISolution:
     solve_time_s : float
         Solver time as reported by the solver.
     wall_time_s : float
-        Including cvxpy compilation.
+        Building (our conic data, or cvxpy compilation) and solving.
     iterations : int or None
+    build_time_s : float
+        Of ``wall_time_s``: building the solver's data (cvxpy: its compilation time).
     """
 
     x: NDArray[np.float64]
@@ -194,6 +206,7 @@ class LMISolution:
     solve_time_s: float
     wall_time_s: float
     iterations: int | None
+    build_time_s: float = 0.0
 
     @property
     def gamma0(self) -> float:
@@ -227,57 +240,261 @@ class FixedStates:
     free: tuple[int, ...]
 
 
+_CLARABEL_STATUS = {
+    "Solved": "optimal", "AlmostSolved": "optimal_inaccurate", "PrimalInfeasible": "infeasible",
+    "AlmostPrimalInfeasible": "infeasible_inaccurate", "DualInfeasible": "unbounded",
+    "AlmostDualInfeasible": "unbounded_inaccurate", "MaxIterations": "user_limit", "MaxTime": "user_limit",
+}
+"""Clarabel's status names -> the cvxpy names used everywhere else (anything else: "solver_error")."""
+_ACCEPTED = ("optimal", "optimal_inaccurate")
+
+
+def _svec_pattern(d: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+    """Rows, columns and weights of Clarabel's packed PSD triangle (upper, column by column, sqrt 2)."""
+    rows = np.array([i for j in range(d) for i in range(j + 1)], dtype=np.intp)
+    cols = np.array([j for j in range(d) for _ in range(j + 1)], dtype=np.intp)
+    return rows, cols, np.where(rows == cols, 1.0, math.sqrt(2.0))
+
+
+def _svec(m: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Pack the last two (symmetric) axes, shape (..., d, d) -> (..., d (d + 1) / 2)."""
+    rows, cols, weight = _svec_pattern(m.shape[-1])
+    out: NDArray[np.float64] = m[..., rows, cols] * weight
+    return out
+
+
+def _sym_basis(n: int, idx: tuple[int, ...]) -> NDArray[np.float64]:
+    """Coefficient matrices of the free entries (p <= q) of a symmetric block on the states ``idx``.
+
+    Entry order: column by column of the block's upper triangle. Shape (len(idx) (len(idx) + 1) / 2, n, n).
+    """
+    rows, cols, _ = _svec_pattern(len(idx))
+    out = np.zeros((rows.size, n, n))
+    pos = np.arange(rows.size)
+    r, c = np.asarray(idx)[rows], np.asarray(idx)[cols]
+    out[pos, r, c] = 1.0
+    out[pos, c, r] = 1.0
+    return out
+
+
+def _with_border(top: NDArray[np.float64], d: int) -> NDArray[np.float64]:
+    """Embed (..., n, n) coefficient matrices in the top-left corner of (..., d, d) zeros."""
+    out = np.zeros((*top.shape[:-2], d, d))
+    n = top.shape[-1]
+    out[..., :n, :n] = top
+    return out
+
+
+class _ConicData:
+    """Clarabel's ``A x + s = b, s in K`` assembled cone by cone.
+
+    Each PSD cone is G(x) = G0 + sum_j x_j G_j >= 0 with s = svec(G(x)): its rows of b are
+    svec(G0) and its rows of A are -svec(G_j). One nonnegative row (the scalar variable >= 0)
+    comes first, as cvxpy orders its cones.
+    """
+
+    def __init__(self, n_var: int, nonneg_col: int | None) -> None:
+        self.n_var = n_var
+        self.rows: list[NDArray[np.intp]] = []
+        self.cols: list[NDArray[np.intp]] = []
+        self.vals: list[NDArray[np.float64]] = []
+        self.b: list[NDArray[np.float64]] = []
+        self.psd_dims: list[int] = []
+        self.n_rows = 0
+        self.nonneg = nonneg_col is not None
+        if nonneg_col is not None:
+            self.rows.append(np.array([0], dtype=np.intp))
+            self.cols.append(np.array([nonneg_col], dtype=np.intp))
+            self.vals.append(np.array([-1.0]))
+            self.b.append(np.zeros(1))
+            self.n_rows = 1
+
+    def psd(self, const: NDArray[np.float64], terms: list[tuple[NDArray[np.intp], NDArray[np.float64]]]) -> None:
+        """Append G0 + sum x_j G_j >= 0; ``terms``: (columns (k,), coefficient matrices (k, d, d))."""
+        d = const.shape[0]
+        self.b.append(_svec(const))
+        for cols, coef in terms:
+            packed = -_svec(coef)
+            j, r = np.nonzero(packed)
+            self.rows.append(self.n_rows + r)
+            self.cols.append(cols[j])
+            self.vals.append(packed[j, r])
+        self.n_rows += d * (d + 1) // 2
+        self.psd_dims.append(d)
+
+    def matrices(self) -> tuple[Any, NDArray[np.float64]]:
+        """(A as CSC, b)."""
+        a = sp.csc_matrix((np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
+                          shape=(self.n_rows, self.n_var))
+        return a, np.concatenate(self.b)
+
+
+def _solve_clarabel_direct(
+    data: LMIData, *, objective: Objective, g_fixed: float | None, region: PoleRegion, bound: GainBound,
+    opts: SolverOptions, fixed: FixedStates | None,
+) -> LMISolution:
+    """The structured problem (Schur-folded blocks) written as conic data and solved by Clarabel."""
+    import clarabel
+
+    t0 = time.perf_counter()
+    n = data.a.shape[-1]
+    m = data.b.shape[1]
+    nz = data.c.shape[0]
+    eps = opts.margin
+    nm, nv = data.n_modes, data.n_vertices
+    free = tuple(range(n)) if fixed is None else tuple(fixed.free)
+    others = tuple(q for q in range(n) if q not in free)
+    blocks = [free] + ([others] if others else [])
+    x_basis = np.concatenate([_sym_basis(n, blk) for blk in blocks])           # (px, n, n)
+    w_basis = np.zeros((m * len(free), m, n))                                 # (pw, m, n), row by row
+    for a_row in range(m):
+        for b_col, q in enumerate(free):
+            w_basis[a_row * len(free) + b_col, a_row, q] = 1.0
+    px, pw = x_basis.shape[0], w_basis.shape[0]
+    n_x = 1 if data.common_x else nm
+    x_cols = [np.arange(j * px, (j + 1) * px) for j in range(n_x)]
+    w_cols = [[np.arange(n_x * px + (i * nv + k) * pw, n_x * px + (i * nv + k + 1) * pw) for k in range(nv)]
+              for i in range(nm)]
+    scalar_col = n_x * px + nm * nv * pw
+    has_scalar = objective == "kappa" or g_fixed is None
+    n_var = scalar_col + (1 if has_scalar else 0)
+    kappa_const: float | None = None
+    if objective == "gamma" and bound.kappa_cap is not None:
+        kappa_const = float(bound.kappa_cap)
+    gain_bound = objective == "kappa" or kappa_const is not None
+    cone = _ConicData(n_var, scalar_col if has_scalar else None)
+    scalar = np.array([scalar_col], dtype=np.intp)
+
+    floor = bound.floor(n, eps)
+    start = 0
+    for blk in blocks:
+        nb = len(blk)
+        size = nb * (nb + 1) // 2
+        sub = x_basis[start:start + size][:, list(blk)][:, :, list(blk)]
+        for cols in x_cols:
+            cone.psd(-floor[np.ix_(list(blk), list(blk))], [(cols[start:start + size], sub)])
+        start += size
+
+    d_v = n + nz
+    bw = np.einsum("rp,kpq->krq", data.b, w_basis)                           # B W for every basis entry
+    he_w = bw + np.swapaxes(bw, 1, 2)
+    xc = np.einsum("kpq,zq->kpz", x_basis, data.c)                            # X C^T
+    b1b1 = data.b1 @ data.b1.T
+    vert_const = np.zeros((d_v, d_v))
+    vert_const[n:, n:] = np.eye(nz)                                            # -(-I)
+    vert_const -= eps * np.eye(d_v)
+    if g_fixed is not None:
+        vert_const[:n, :n] -= b1b1 / float(g_fixed)
+    vert_w = -_with_border(he_w, d_v)
+    h_coef = -_with_border(b1b1[None], d_v)
+    for i in range(nm):
+        li = 0 if data.common_x else i
+        for k in range(nv):
+            ax = np.einsum("rp,kpq->krq", data.a[i, k], x_basis)
+            he_x = ax + np.swapaxes(ax, 1, 2)
+            vx = np.zeros((px, d_v, d_v))
+            vx[:, :n, :n] = he_x + data.alpha[i] * x_basis
+            vx[:, :n, n:] = xc
+            vx[:, n:, :n] = np.swapaxes(xc, 1, 2)
+            terms = [(x_cols[li], -vx), (w_cols[i][k], vert_w)]
+            if g_fixed is None:
+                terms.append((scalar, h_coef))
+            cone.psd(vert_const, terms)
+            if region.max_real_part is not None:
+                cone.psd(-eps * np.eye(n), [(x_cols[li], -(he_x - 2.0 * region.max_real_part * x_basis)),
+                                            (w_cols[i][k], -he_w)])
+            if region.disk_radius is not None:
+                r, q = region.disk_radius, region.disk_center
+                off_x = q * x_basis + ax
+                dx = np.zeros((px, 2 * n, 2 * n))
+                dx[:, :n, :n] = dx[:, n:, n:] = -r * x_basis
+                dx[:, :n, n:] = off_x
+                dx[:, n:, :n] = np.swapaxes(off_x, 1, 2)
+                dw = np.zeros((pw, 2 * n, 2 * n))
+                dw[:, :n, n:] = bw
+                dw[:, n:, :n] = np.swapaxes(bw, 1, 2)
+                cone.psd(-eps * np.eye(2 * n), [(x_cols[li], -dx), (w_cols[i][k], -dw)])
+            if gain_bound:
+                d_g = m + n
+                gx = np.zeros((px, d_g, d_g))
+                gx[:, m:, m:] = x_basis
+                gw = np.zeros((pw, d_g, d_g))
+                gw[:, :m, m:] = w_basis
+                gw[:, m:, :m] = np.swapaxes(w_basis, 1, 2)
+                g_const = np.zeros((d_g, d_g))
+                terms = [(x_cols[li], gx), (w_cols[i][k], gw)]
+                if kappa_const is not None:
+                    g_const[:m, :m] = kappa_const * np.eye(m)
+                else:
+                    k_coef = np.zeros((1, d_g, d_g))
+                    k_coef[0, :m, :m] = np.eye(m)
+                    terms.append((scalar, k_coef))
+                cone.psd(g_const, terms)
+    if not data.common_x:
+        for i in range(nm):
+            for j in range(nm):
+                if i != j:
+                    cone.psd(-eps * np.eye(n), [(x_cols[j], -x_basis), (x_cols[i], data.mu[j] * x_basis)])
+
+    a_mat, b_vec = cone.matrices()
+    q_vec = np.zeros(n_var)
+    if has_scalar:
+        q_vec[scalar_col] = -1.0 if objective == "gamma" else 1.0             # maximise h, or minimise kappa
+    cones: list[Any] = [clarabel.NonnegativeConeT(1)] if cone.nonneg else []
+    cones += [clarabel.PSDTriangleConeT(d) for d in cone.psd_dims]
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    for key, value in opts.solver_kwargs().items():
+        setattr(settings, key, value)
+    build = time.perf_counter() - t0
+    try:
+        solver = clarabel.DefaultSolver(sp.csc_matrix((n_var, n_var)), q_vec, a_mat, b_vec, cones, settings)
+        sol = solver.solve()
+    except (ValueError, RuntimeError) as exc:
+        raise LMIInfeasible(f"{opts.name} failed: {exc}") from exc
+    wall = time.perf_counter() - t0
+    status = _CLARABEL_STATUS.get(str(sol.status), "solver_error")
+    if status not in _ACCEPTED:
+        raise LMIInfeasible(f"{opts.name} reports '{status}'")
+    xs = np.asarray(sol.x, dtype=float)
+    x_lyap = [np.tensordot(xs[cols], x_basis, axes=1) for cols in x_cols]
+    x_val = np.array([x_lyap[0 if data.common_x else i] for i in range(nm)])
+    w_val = np.array([[np.tensordot(xs[w_cols[i][k]], w_basis, axes=1) for k in range(nv)] for i in range(nm)])
+    if g_fixed is not None:
+        g_val = float(g_fixed)
+    else:
+        h_val = float(xs[scalar_col])
+        if not h_val > 0:
+            raise LMIInfeasible(f"{opts.name}: no positive 1/gamma0^2 ('{status}')")
+        g_val = 1.0 / h_val
+    k_val: float | None = None
+    if objective == "kappa":
+        k_val = float(xs[scalar_col])
+    elif kappa_const is not None:
+        k_val = kappa_const
+    return LMISolution(
+        x=0.5 * (x_val + np.swapaxes(x_val, -1, -2)), w=w_val, g=g_val, kappa=k_val, status=status,
+        solver=opts.name, solve_time_s=float(sol.solve_time), wall_time_s=wall, iterations=int(sol.iterations),
+        build_time_s=build,
+    )
+
+
 def _sym(m: Any) -> Any:
     return 0.5 * (m + m.T)
 
 
-def solve_lmi(
-    data: LMIData,
-    *,
-    objective: Objective,
-    g_fixed: float | None = None,
-    pole_region: PoleRegion | None = None,
-    gain_bound: GainBound | None = None,
-    structured: bool = True,
-    options: SolverOptions | None = None,
-    fixed: FixedStates | None = None,
+def _solve_cvxpy(
+    data: LMIData, *, objective: Objective, g_fixed: float | None, region: PoleRegion, bound: GainBound,
+    structured: bool, opts: SolverOptions, fixed: FixedStates | None,
 ) -> LMISolution:
-    """Build and solve eq. (15)/(17) with the optional pole region and gain bound.
+    """The problem modelled in cvxpy (the unstructured variants, and any solver but Clarabel)."""
+    import cvxpy as cp
 
-    Parameters
-    ----------
-    data : LMIData
-        The vertex systems (solver coordinates).
-    objective : {"gamma", "kappa"}
-        Minimise g = gamma0^2, or minimise kappa with g fixed to ``g_fixed``.
-    g_fixed : float, optional
-        Required for ``objective="kappa"``.
-    pole_region, gain_bound : optional
-        See :class:`PoleRegion`, :class:`GainBound`. With ``objective="kappa"`` the gain
-        bound's kappa is the objective; with "gamma" its ``kappa_cap`` (if any) is fixed.
-    structured : bool
-        Schur-eliminate the disturbance channel (17 x 17 blocks; with g free, maximise 1/g).
-    options : SolverOptions, optional
-        Solver and tolerances (default: Clarabel).
-    fixed : FixedStates, optional
-        Restrict X_i to block-diagonal form and K_ik to zero on the non-free states:
-        fewer decision variables, the same full-size blocks.
-
-    Raises
-    ------
-    LMIInfeasible
-        When the solver reports infeasibility or fails.
-    """
-    opts = options if options is not None else SolverOptions()
-    if objective == "kappa" and g_fixed is None:
-        raise ValueError("objective 'kappa' needs g_fixed")
     n = data.a.shape[-1]
     m = data.b.shape[1]
     nd = data.b1.shape[1]
     nz = data.c.shape[0]
     eps = opts.margin
-    region = pole_region if pole_region is not None else PoleRegion()
-    bound = gain_bound if gain_bound is not None else GainBound()
 
     n_x = 1 if data.common_x else data.n_modes
     if fixed is None:
@@ -389,4 +606,56 @@ def solve_lmi(
         x=0.5 * (x_val + np.swapaxes(x_val, -1, -2)), w=w_val, g=g_val, kappa=k_val, status=status,
         solver=opts.name, solve_time_s=float(stats.solve_time) if stats.solve_time is not None else wall,
         wall_time_s=wall, iterations=stats.num_iters,
+        build_time_s=float(getattr(prob, "compilation_time", None) or 0.0),
     )
+
+
+def solve_lmi(
+    data: LMIData,
+    *,
+    objective: Objective,
+    g_fixed: float | None = None,
+    pole_region: PoleRegion | None = None,
+    gain_bound: GainBound | None = None,
+    structured: bool = True,
+    options: SolverOptions | None = None,
+    fixed: FixedStates | None = None,
+) -> LMISolution:
+    """Build and solve eq. (15)/(17) with the optional pole region and gain bound.
+
+    Parameters
+    ----------
+    data : LMIData
+        The vertex systems (solver coordinates).
+    objective : {"gamma", "kappa"}
+        Minimise g = gamma0^2, or minimise kappa with g fixed to ``g_fixed``.
+    g_fixed : float, optional
+        Required for ``objective="kappa"``.
+    pole_region, gain_bound : optional
+        See :class:`PoleRegion`, :class:`GainBound`. With ``objective="kappa"`` the gain
+        bound's kappa is the objective; with "gamma" its ``kappa_cap`` (if any) is fixed.
+    structured : bool
+        Schur-eliminate the disturbance channel (17 x 17 blocks; with g free, maximise 1/g).
+    options : SolverOptions, optional
+        Solver and tolerances (default: Clarabel).
+    fixed : FixedStates, optional
+        Restrict X_i to block-diagonal form and K_ik to zero on the non-free states:
+        fewer decision variables, the same full-size blocks.
+
+    Raises
+    ------
+    LMIInfeasible
+        When the solver reports infeasibility or fails.
+    """
+    opts = options if options is not None else SolverOptions()
+    if objective == "kappa" and g_fixed is None:
+        raise ValueError("objective 'kappa' needs g_fixed")
+    if objective == "gamma" and g_fixed is not None:
+        raise ValueError("objective 'gamma' minimises g: no g_fixed")
+    region = pole_region if pole_region is not None else PoleRegion()
+    bound = gain_bound if gain_bound is not None else GainBound()
+    if structured and opts.name == "CLARABEL":
+        return _solve_clarabel_direct(data, objective=objective, g_fixed=g_fixed, region=region, bound=bound,
+                                      opts=opts, fixed=fixed)
+    return _solve_cvxpy(data, objective=objective, g_fixed=g_fixed, region=region, bound=bound,
+                        structured=structured, opts=opts, fixed=fixed)

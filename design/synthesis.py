@@ -27,8 +27,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import multiprocessing
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
@@ -170,13 +172,18 @@ def default_settings(method: str, n_modes: int = 3, **overrides: Any) -> DesignS
 
 @dataclass(frozen=True)
 class SynthesisResult:
-    """A certified design: the artifact, its certificate report and the two solves."""
+    """A certified design: the artifact, its certificate report and the two solves.
+
+    ``total_time_s`` is the wall time of :func:`synthesize` and ``cpu_time_s`` the CPU time
+    of the process over the same span (independent of other jobs on the machine).
+    """
 
     artifact: GainsArtifact
     report: CertificateReport
     step1: LMISolution
     step2: LMISolution
     total_time_s: float
+    cpu_time_s: float = 0.0
 
     def summary(self) -> dict[str, Any]:
         """The JSON printed by ``hsv design synthesize --json``."""
@@ -189,7 +196,8 @@ class SynthesisResult:
             "certificate_min_margin": self.report.min_margin,
             "interior_max_eig": self.report.interior_max_eig,
             "solve_time_s": self.step1.solve_time_s + self.step2.solve_time_s,
-            "total_time_s": self.total_time_s,
+            "build_time_s": self.step1.build_time_s + self.step2.build_time_s,
+            "total_time_s": self.total_time_s, "cpu_time_s": self.cpu_time_s,
             "status": self.step2.status, "status_step1": self.step1.status, "solver": self.step2.solver,
             "kappa": self.step2.kappa,
             "max_gain": a.diagnostics.max_gain, "max_pole_modulus": a.diagnostics.max_pole_modulus_rad_per_s,
@@ -305,6 +313,7 @@ def synthesize(
     """
     say: Progress = progress if progress is not None else (lambda _msg: None)
     t0 = time.perf_counter()
+    c0 = time.process_time()
     s = settings
     if s.method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {s.method!r}")
@@ -370,4 +379,93 @@ def synthesize(
             interior_max_eig=report.interior_max_eig, settings=diag_settings,
         ),
     )
-    return SynthesisResult(art, report, step1, step2, total)
+    return SynthesisResult(art, report, step1, step2, total, time.process_time() - c0)
+
+
+def _synthesize_job(
+    vehicle: VehicleParams, partitions: PartitionSet, settings: DesignSettings, lpv: LPVModel,
+) -> SynthesisResult | SynthesisError:
+    try:
+        return synthesize(vehicle=vehicle, partitions=partitions, settings=settings, lpv=lpv)
+    except SynthesisError as exc:
+        return exc
+
+
+_WORKER_INPUTS: dict[str, Any] = {}
+"""In a worker process of :func:`synthesize_methods`: the vehicle, partitions and LPV model."""
+
+
+def _init_worker(vehicle: VehicleParams, partitions: PartitionSet, lpv: LPVModel) -> None:
+    _WORKER_INPUTS.update(vehicle=vehicle, partitions=partitions, lpv=lpv)
+
+
+def _worker_job(settings: DesignSettings) -> SynthesisResult | SynthesisError:
+    w = _WORKER_INPUTS
+    return _synthesize_job(w["vehicle"], w["partitions"], settings, w["lpv"])
+
+
+def synthesize_methods(
+    *,
+    vehicle: VehicleParams,
+    partitions: PartitionSet,
+    settings: Sequence[DesignSettings],
+    lpv: LPVModel | None = None,
+    jobs: int = 1,
+    progress: Progress | None = None,
+) -> list[SynthesisResult | SynthesisError]:
+    """Several independent designs (e.g. the four methods), in ``jobs`` processes.
+
+    Every design is the single-process :func:`synthesize` (Clarabel on one thread), so the
+    results do not depend on ``jobs``; with ``jobs > 1`` they run in a pool of worker
+    processes, the largest problems first. The workers are forked where the platform allows:
+    no second import, and they inherit the LPV model (fitted once) bit for bit, so their
+    results equal the serial ones exactly (with "spawn" the model is pickled, and gamma0 may
+    differ from a serial run by about 1e-5).
+
+    Parameters
+    ----------
+    vehicle, partitions, lpv
+        As for :func:`synthesize` (the LPV model is fitted once here when omitted).
+    settings : sequence of DesignSettings
+        One per design.
+    jobs : int
+        Worker processes (1: in this process, one after the other).
+    progress : callable, optional
+        One line per finished design.
+
+    Returns
+    -------
+    list
+        Per design, in the order of ``settings``: its result, or the SynthesisError that refused it.
+    """
+    say: Progress = progress if progress is not None else (lambda _msg: None)
+    if jobs < 1:
+        raise ValueError(f"jobs must be at least 1, got {jobs}")
+    if lpv is None:
+        say("fitting the LPV model")
+        lpv = fit_lpv(vehicle, envelope=partitions.envelope)
+    out: list[SynthesisResult | SynthesisError | None] = [None] * len(settings)
+
+    def done(i: int, res: SynthesisResult | SynthesisError) -> None:
+        out[i] = res
+        what = f"{res.total_time_s:.2f} s" if isinstance(res, SynthesisResult) else f"refused: {res}"
+        say(f"{settings[i].method}: {what}")
+
+    if jobs == 1:
+        for i, s in enumerate(settings):
+            done(i, _synthesize_job(vehicle, partitions, s, lpv))
+    else:
+        # longest first: the number of vertex blocks, then one X per mode before a common X
+        order = sorted(range(len(settings)), key=lambda i: (
+            -(1 if settings[i].method == "lpv" else partitions.n_modes), settings[i].method in ("arbitrary", "lpv")))
+        # forked workers inherit the inputs as they are in memory: a pickled copy of the LPV model
+        # is C-contiguous where the fitted one holds strided views, which changes the rounding
+        # of the polytope products (1e-15) and, through the solver's path, gamma0 by ~1e-5
+        methods = multiprocessing.get_all_start_methods()
+        ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker,
+                                 initargs=(vehicle, partitions, lpv)) as pool:
+            futures = {i: pool.submit(_worker_job, settings[i]) for i in order}
+            for i in order:
+                done(i, futures[i].result())
+    return [r for r in out if r is not None]
