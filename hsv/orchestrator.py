@@ -426,6 +426,7 @@ class _Flight:
         """``summary.json`` of an interrupted run: what the children reported when they were stopped."""
         done: dict[str, dict[str, Any]] = {}
         for child in self.children:
+            child._reader.join(timeout=10.0)  # the child has exited: its last lines are being read
             while True:
                 ev = child.next_event(0.0)
                 if ev is None:
