@@ -10,7 +10,8 @@ process woken late, Python start-up of the neighbours); it never asserts real-ti
 * the plant SIGSTOPped / SIGKILLed -> the controller's state-stream failsafe after
   ``--state-timeout-periods`` (reported by event, STATUSTEXT and SYS_STATUS), cleared when states return;
 * the ground station SIGSTOPped / SIGKILLed -> the controller holds the reference after ``--gcs-timeout``;
-* the controller SIGSTOPped / SIGKILLed -> its zenoh liveliness token disappears within one lease;
+* the controller SIGSTOPped / SIGKILLed -> its zenoh liveliness token disappears within one lease, and a
+  ground station sees its link close (SIGKILL) or its heartbeats stop (SIGSTOP);
 * the controller SIGKILLed mid-flight in lockstep and started again: it re-joins the waiting plant,
   the command does not jump, the vehicle stays in the envelope, the plant log records the gap.
 """
@@ -182,16 +183,18 @@ def test_zenoh_liveliness_sees_a_dead_controller_within_one_lease(tmp_path: Path
                                                                   sig: int) -> None:
     import zenoh
 
+    from ground_station.client import GroundStationLink
     from interfaces.topics import liveliness_key, zenoh_config_entries
 
     lease_ms = 2000
+    gs_port = free_port()
     zenoh_ep = f"tcp/127.0.0.1:{free_port()}"
     scenario = write_scenario(tmp_path / "s.toml", 60.0)
     plant = Proc([*HSV, "plant", "--port", str(free_port()), "--scenario", str(scenario), "--start-gate"],
                  tmp_path / "plant.log", stdin=True)
     port = plant.wait_event("ready")["port"]
     fc = Proc([*HSV, "fc", "--artifact", str(service_artifact), "--plant-port", str(port), "--gs-port",
-               str(free_port()), "--zenoh-mode", "peer", "--zenoh-listen", zenoh_ep, "--zenoh-connect", "",
+               str(gs_port), "--zenoh-mode", "peer", "--zenoh-listen", zenoh_ep, "--zenoh-connect", "",
                "--zenoh-lease-ms", str(lease_ms)], tmp_path / "fc.log")
     conf = zenoh.Config()
     for key, value in zenoh_config_entries(mode="peer", connect=(zenoh_ep,)).items():
@@ -214,6 +217,7 @@ def test_zenoh_liveliness_sees_a_dead_controller_within_one_lease(tmp_path: Path
         sub = session.liveliness().declare_subscriber(liveliness_key("fc", "hsv1"), on_token, history=True)
         assert alive.wait(30)
         fc.wait_event("linked")
+        station = GroundStationLink("127.0.0.1", gs_port, connect_timeout_s=30)
         t_sig = time.monotonic()
         os.kill(fc.p.pid, sig)
         assert gone.wait(lease_ms / 1000 + 10)
@@ -221,6 +225,12 @@ def test_zenoh_liveliness_sees_a_dead_controller_within_one_lease(tmp_path: Path
         bound_s = (0.0 if sig == signal.SIGKILL else lease_ms / 1000) + SLACK_S
         assert detection_s <= bound_s, detection_s
         sub.undeclare()
+        # MAVLink: a killed controller closes the station's link; a hung one stops its 1 Hz heartbeat
+        while station.wait_for("HEARTBEAT", timeout_s=0.2) is not None:  # what was queued before the signal
+            pass
+        assert station.wait_for("HEARTBEAT", timeout_s=2.5) is None
+        assert station.stream.closed == (sig == signal.SIGKILL)
+        station.close()
     finally:
         if fc.p.poll() is None:
             os.kill(fc.p.pid, signal.SIGCONT)
