@@ -48,6 +48,10 @@ from interfaces.mavlink import (
     COMPONENT_ID_AUTOPILOT,
     MSG_ID_ACTUATOR_COMMAND,
     MSG_ID_VEHICLE_STATE,
+    STATE_FLAG_FINAL,
+    STATE_FLAG_INITIAL,
+    STATE_FLAG_LOCKSTEP,
+    STATE_FLAG_RESUME,
     SYSTEM_ID_VEHICLE,
     MavlinkStream,
     load_dialect,
@@ -76,12 +80,6 @@ from interfaces.topics import (
     telemetry_key,
     zenoh_config_entries,
 )
-
-STATE_FLAG_LOCKSTEP = 1
-STATE_FLAG_FINAL = 2
-STATE_FLAG_INITIAL = 8
-STATE_FLAG_RESUME = 16
-"""The plant re-joins a restarted controller: preceded by the plant's last applied command (bumpless start)."""
 
 FAILSAFE_STATE_LOST = 1
 """SYS_STATUS ``errors_count3`` bit: no plant state for the state timeout; the last safe command holds."""

@@ -54,6 +54,17 @@ SYSTEM_ID_GCS: Final[int] = 255
 COMPONENT_ID_GCS: Final[int] = 190
 """MAV_COMP_ID_MISSIONPLANNER, the usual ground-station component id."""
 
+STATE_FLAG_LOCKSTEP: Final[int] = 1
+"""HSV_STATE_FLAGS: the plant waits for the command answering this step."""
+STATE_FLAG_FINAL: Final[int] = 2
+"""HSV_STATE_FLAGS: last state of the flight, no command expected."""
+STATE_FLAG_INPUT_SATURATED: Final[int] = 4
+"""HSV_STATE_FLAGS: the previous command was clipped by the plant."""
+STATE_FLAG_INITIAL: Final[int] = 8
+"""HSV_STATE_FLAGS: initial state; the controller resets on it and answers nothing."""
+STATE_FLAG_RESUME: Final[int] = 16
+"""HSV_STATE_FLAGS: first state sent to a controller that re-joins a running flight."""
+
 _loaded: dict[str, ModuleType] = {}
 
 

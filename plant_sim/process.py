@@ -40,21 +40,19 @@ from interfaces.frames import FrameIntake
 from interfaces.mavlink import (
     COMPONENT_ID_SIMULATOR,
     MSG_ID_ACTUATOR_COMMAND,
+    STATE_FLAG_FINAL,
+    STATE_FLAG_INITIAL,
+    STATE_FLAG_INPUT_SATURATED,
+    STATE_FLAG_LOCKSTEP,
+    STATE_FLAG_RESUME,
     SYSTEM_ID_VEHICLE,
     MavlinkStream,
     load_dialect,
 )
 from interfaces.signing import PLANT_LINK_ID, STRICT_POLICY, install_signing
 
-STATE_FLAG_LOCKSTEP = 1
-STATE_FLAG_FINAL = 2
-STATE_FLAG_INPUT_SATURATED = 4
-STATE_FLAG_INITIAL = 8
 IDLE_FLUSH_S = 0.002
 """A link idle this long with a partial frame held back is flushed (:meth:`FrameIntake.flush`)."""
-
-STATE_FLAG_RESUME = 16
-"""First state sent to a controller that re-joins a running flight (after the plant's last applied command)."""
 
 
 class Stepper(Protocol):

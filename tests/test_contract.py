@@ -343,3 +343,15 @@ def test_hsv_fc_never_loads_cvxpy_or_the_design_chain(tmp_path: Path) -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.strip() == "2 []", out.stdout + out.stderr
     assert "missing.json" in out.stderr  # the refusal names the file
+
+
+def test_state_flag_constants_match_the_generated_dialect() -> None:
+    """The flags the processes use are the dialect's HSV_STATE_FLAGS enum (one contract)."""
+    from interfaces import mavlink as contract
+
+    dialect = contract.load_dialect()
+    names = ["LOCKSTEP", "FINAL", "INPUT_SATURATED", "INITIAL", "RESUME"]
+    for name in names:
+        assert getattr(contract, f"STATE_FLAG_{name}") == getattr(dialect, f"HSV_STATE_FLAG_{name}"), name
+    values = [getattr(contract, f"STATE_FLAG_{n}") for n in names]
+    assert len(set(values)) == len(values)

@@ -18,6 +18,7 @@
       <entry value="2" name="HSV_STATE_FLAG_FINAL"><description>Last state of the flight: no command is expected.</description></entry>
       <entry value="8" name="HSV_STATE_FLAG_INITIAL"><description>Initial state, sent once before the first control step: the controller resets on it and answers nothing.</description></entry>
       <entry value="4" name="HSV_STATE_FLAG_INPUT_SATURATED"><description>The previous command was clipped to the actuator limits by the plant.</description></entry>
+      <entry value="16" name="HSV_STATE_FLAG_RESUME"><description>First state sent to a controller that re-joins a running flight; preceded by the plant's last applied command (bumpless start).</description></entry>
     </enum>
     <enum name="HSV_COMMAND_FLAGS" bitmask="true">
       <description>Flags of HSV_ACTUATOR_COMMAND.</description>
