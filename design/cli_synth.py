@@ -67,7 +67,7 @@ def _per_mode(vals: tuple[float, ...] | None, n: int, name: str) -> tuple[float,
 def _settings(args: argparse.Namespace, n_modes: int) -> Any:
     import dataclasses
 
-    from design.lmi import PoleRegion, SolverOptions
+    from design.lmi import PoleRegion
     from design.synthesis import default_settings
 
     n = 1 if args.method == "lpv" else n_modes
@@ -92,8 +92,8 @@ def _settings(args: argparse.Namespace, n_modes: int) -> Any:
     if args.straightforward:
         over["structured"] = False
         over["scaled"] = False
-    if args.solver != "CLARABEL":
-        over["solver"] = SolverOptions(name=args.solver)
+    if args.solver != "CLARABEL" or args.modeller != "direct":
+        over["solver"] = dataclasses.replace(s.solver, name=args.solver, modeller=args.modeller)
     try:
         return dataclasses.replace(s, **over)
     except (TypeError, ValueError) as exc:
@@ -191,6 +191,9 @@ def register(dsub: Any) -> None:
     p.add_argument("--straightforward", action="store_true",
                    help="the straightforward formulation (no scaling, full 15-state problem), for comparison")
     p.add_argument("--solver", choices=("CLARABEL", "SCS"), default="CLARABEL", help="conic solver (CLARABEL)")
+    p.add_argument("--modeller", choices=("direct", "cvxpy"), default="direct",
+                   help="direct: Clarabel's conic data built with numpy (fast, default); "
+                        "cvxpy: the same LMIs modelled in cvxpy")
     p.set_defaults(handler=_cmd_synthesize)
 
     t = dsub.add_parser(

@@ -122,6 +122,10 @@ class SolverOptions:
     iterative_refinement: bool = False
     direct_solve_method: str | None = "faer"
     max_threads: int = 1
+    modeller: str = "direct"
+    """``"direct"``: Clarabel's conic data written with numpy (fast); ``"cvxpy"``: the same
+    problem modelled in cvxpy and handed to Clarabel through it (the reference modelling;
+    ``tests/test_lmi_conic.py`` checks that both give the same gamma0 and kappa)."""
     extra: dict[str, Any] = field(default_factory=dict)
 
     def solver_kwargs(self) -> dict[str, Any]:
@@ -654,7 +658,9 @@ def solve_lmi(
         raise ValueError("objective 'gamma' minimises g: no g_fixed")
     region = pole_region if pole_region is not None else PoleRegion()
     bound = gain_bound if gain_bound is not None else GainBound()
-    if structured and opts.name == "CLARABEL":
+    if opts.modeller not in ("direct", "cvxpy"):
+        raise ValueError(f"modeller must be 'direct' or 'cvxpy', got {opts.modeller!r}")
+    if structured and opts.name == "CLARABEL" and opts.modeller == "direct":
         return _solve_clarabel_direct(data, objective=objective, g_fixed=g_fixed, region=region, bound=bound,
                                       opts=opts, fixed=fixed)
     return _solve_cvxpy(data, objective=objective, g_fixed=g_fixed, region=region, bound=bound,

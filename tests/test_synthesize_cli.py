@@ -91,3 +91,17 @@ def test_cli_infeasible_design_exits_nonzero_and_writes_nothing(tmp_path: Path) 
     assert res.returncode == 1
     assert "nothing written" in res.stderr and "infeasible" in res.stderr
     assert not out.exists()
+
+
+def test_cli_cvxpy_modeller_gives_the_same_design(gains_artifacts: dict[str, Path], tmp_path: Path) -> None:
+    """The LMIs modelled in cvxpy (Clarabel through cvxpy) give the direct-data design's gamma0."""
+    out = tmp_path / "lpv-cvxpy.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "hsv", "design", "synthesize", "--method", "lpv", "--modeller", "cvxpy",
+         "--out", str(out), "--json"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["certificate_min_margin"] < 0
+    assert summary["gamma0"] == pytest.approx(load_artifact(gains_artifacts["lpv"]).gamma0, rel=1e-4)
