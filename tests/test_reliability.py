@@ -214,7 +214,7 @@ def test_fuzz_ground_station_port_of_a_running_controller(tmp_path: Path, servic
 
     plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 12.0)
     rng = random.Random(5760)
-    frames = _fuzz_frames(rng, 3000)
+    frames = _fuzz_frames(rng, 10_000)  # the 10,000 inputs per port
     try:
         with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
             for i in range(0, len(frames), 50):
@@ -226,7 +226,12 @@ def test_fuzz_ground_station_port_of_a_running_controller(tmp_path: Path, servic
         nan_cmd = station.command(178, (0.0, math.nan, -1.0))
         assert nan_cmd.result_name == "MAV_RESULT_DENIED"
         assert station.command(31010, (1.0,)).result_name == "MAV_RESULT_UNSUPPORTED"
+        # the controller reads the fuzz connection concurrently: wait (bounded) until its
+        # rejection counter shows the bulk of it, as a status query sees it
+        deadline = time.monotonic() + 30.0
         status = station.status(timeout_s=5)
+        while status["rejected"]["ground_station_frames"] <= 1000 and time.monotonic() < deadline:
+            status = station.status(timeout_s=5)
         assert status["controller"]["commanded_velocity_ftps"] == pytest.approx(8540.0, abs=1e-6)
         assert status["rejected"]["ground_station_frames"] > 1000
         station.close()
@@ -300,7 +305,7 @@ def test_fuzz_plant_link_into_the_controller_and_nan_state_failsafe(tmp_path: Pa
     fc = Proc([*HSV, "fc", "--artifact", str(service_artifact), "--plant-port", str(fake.port),
                "--gs-port", str(free_port()), "--zenoh-mode", "off"], tmp_path / "fc.log")
     rng = random.Random(4560)
-    garbage = _fuzz_frames(rng, 3000, skip="HSV_VEHICLE_STATE")
+    garbage = _fuzz_frames(rng, 10_200, skip="HSV_VEHICLE_STATE")  # 34 per step, 300 steps
     try:
         fc.wait_event("ready")
         fake.accept()
@@ -311,7 +316,7 @@ def test_fuzz_plant_link_into_the_controller_and_nan_state_failsafe(tmp_path: Pa
             x = list(x0)
             if k in (100, 101):
                 x[2] = math.nan if k == 100 else math.inf  # corrupt states
-            fake.send(b"".join(garbage[10 * k:10 * k + 10]) + fake.state(k, x, 1))
+            fake.send(b"".join(garbage[34 * k:34 * k + 34]) + fake.state(k, x, 1))
             cmd = fake.recv("HSV_ACTUATOR_COMMAND")
             assert cmd is not None and cmd.step == k, k
             commands.append((cmd.phi, cmd.delta_e_rad))
@@ -334,7 +339,7 @@ def test_fuzz_command_link_into_the_plant(tmp_path: Path) -> None:
     plant = Proc([*HSV, "plant", "--lockstep", "--port", "0", "--scenario", str(scenario),
                   "--log", str(tmp_path / "plant_log.csv")], tmp_path / "plant.log")
     rng = random.Random(4561)
-    garbage = _fuzz_frames(rng, 3000, skip="HSV_ACTUATOR_COMMAND")
+    garbage = _fuzz_frames(rng, 10_000, skip="HSV_ACTUATOR_COMMAND")  # 20 per step, 500 steps
     mav = D.MAVLink(None, srcSystem=1, srcComponent=1)
     from interfaces.frames import FrameIntake
 
@@ -356,8 +361,8 @@ def test_fuzz_command_link_into_the_plant(tmp_path: Path) -> None:
                 if st.flags & 8:
                     continue
                 cmd = bytes(mav.hsv_actuator_command_encode(st.time_usec, st.step, 0.28, 0.2, 1.0, 1, 0).pack(mav))
-                i = 6 * answered % 3000
-                sock.sendall(b"".join(garbage[i:i + 6]) + cmd)
+                i = 20 * answered % len(garbage)
+                sock.sendall(b"".join(garbage[i:i + 20]) + cmd)
                 answered += 1
         summary = plant.wait_event("done", timeout_s=60)["summary"]
     finally:
