@@ -118,7 +118,11 @@ class BridgeConfig:
     vehicle, zenoh_mode, zenoh_listen, zenoh_connect
         zenoh session (explicit endpoints, multicast scouting off).
     flush_period_s : float
-        Batching period of ``send_columns``.
+        Batching period of ``send_columns`` (default 0.5 s). Each flush makes one chunk per
+        series, and the ``.rrd`` footer keeps a manifest entry per chunk in memory until the file
+        is closed (about 650 bytes each, measured with rerun-sdk 0.41): at 0.1 s that grew the
+        bridge by about a third over a 10-minute 1 kHz soak; 0.5 s cuts the growth five-fold at
+        half a second of live-view delay.
     fc_wait_s : float
         How long to wait for the controller's liveliness token before giving up.
     end_grace_s : float
@@ -135,7 +139,7 @@ class BridgeConfig:
     zenoh_mode: str = "peer"
     zenoh_listen: tuple[str, ...] = ()
     zenoh_connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
-    flush_period_s: float = 0.1
+    flush_period_s: float = 0.5
     fc_wait_s: float = 60.0
     end_grace_s: float = 5.0
 
