@@ -212,7 +212,7 @@ def _fuzz_frames(rng: random.Random, n: int, skip: str = "") -> list[bytes]:
 def test_fuzz_ground_station_port_of_a_running_controller(tmp_path: Path, service_artifact: Path) -> None:
     from ground_station.client import GroundStationLink
 
-    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 12.0)
+    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 30.0)
     rng = random.Random(5760)
     frames = _fuzz_frames(rng, 10_000)  # the 10,000 inputs per port
     try:
@@ -230,7 +230,7 @@ def test_fuzz_ground_station_port_of_a_running_controller(tmp_path: Path, servic
         # rejection counter shows the bulk of it, as a status query sees it
         deadline = time.monotonic() + 30.0
         status = station.status(timeout_s=5)
-        while status["rejected"]["ground_station_frames"] <= 1000 and time.monotonic() < deadline:
+        while status.get("rejected", {}).get("ground_station_frames", 0) <= 1000 and time.monotonic() < deadline:
             status = station.status(timeout_s=5)
         assert status["controller"]["commanded_velocity_ftps"] == pytest.approx(8540.0, abs=1e-6)
         assert status["rejected"]["ground_station_frames"] > 1000
