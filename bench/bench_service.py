@@ -33,29 +33,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+from _service_common import free_port, hold_scenario_toml
+
 from hsv.orchestrator import Child
 
-SCENARIO = """
-name = "bench"
-description = "service benchmark: hold the initial trim under the paper's disturbances"
-duration_s = {duration}
-plant_dt_s = 0.001
-control_period_s = {period}
-disturbance = "paper"
-[initial]
-velocity_ftps = 8400.0
-altitude_ft = 85500.0
-[[reference]]
-t_s = 0.0
-velocity_ftps = 8400.0
-altitude_ft = 85500.0
-"""
+DESCRIPTION = "service benchmark: hold the initial trim under the paper's disturbances"
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def percentiles(values: list[float]) -> dict[str, float | None]:
@@ -70,7 +54,8 @@ def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockst
     """One flight through separate processes; the plant's, controller's and bridge's summaries."""
     run = Path(tempfile.mkdtemp(dir=tmp))
     scenario = run / "bench.toml"
-    scenario.write_text(SCENARIO.format(duration=duration_s, period=period_s))
+    scenario.write_text(hold_scenario_toml(name="bench", description=DESCRIPTION, duration_s=duration_s,
+                                            control_period_s=period_s))
     plant_port, gs_port, zenoh_port = free_port(), free_port(), free_port()
     zenoh_ep = f"tcp/127.0.0.1:{zenoh_port}"
     children: list[Child] = []
@@ -158,7 +143,8 @@ def in_process_baseline(artifact: Path, duration_s: float) -> dict[str, Any]:
     from plant_sim.params import default_vehicle
     from plant_sim.stepper import PlantStepper
 
-    scenario = scenario_from_dict(tomllib.loads(SCENARIO.format(duration=duration_s, period=0.01)), "bench")
+    scenario = scenario_from_dict(tomllib.loads(hold_scenario_toml(
+        name="bench", description=DESCRIPTION, duration_s=duration_s, control_period_s=0.01)), "bench")
     art = load_artifact(artifact)
     res = simulate(scenario=scenario, artifact=art)
     params = default_vehicle()

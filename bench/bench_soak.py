@@ -28,29 +28,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+from _service_common import free_port, hold_scenario_toml
+
 from hsv.orchestrator import Child
 
-SCENARIO = """
-name = "soak"
-description = "soak: hold the trim at 1 kHz control under the paper's disturbances"
-duration_s = {duration}
-plant_dt_s = 0.001
-control_period_s = 0.001
-disturbance = "paper"
-[initial]
-velocity_ftps = 8400.0
-altitude_ft = 85500.0
-[[reference]]
-t_s = 0.0
-velocity_ftps = 8400.0
-altitude_ft = 85500.0
-"""
+DESCRIPTION = "soak: hold the trim at 1 kHz control under the paper's disturbances"
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def rss_kib(pid: int) -> int | None:
@@ -108,7 +92,8 @@ def main() -> int:
         os.close(fd)
         key = load_key(key_path)
         scenario = run / "soak.toml"
-        scenario.write_text(SCENARIO.format(duration=duration_s))
+        scenario.write_text(hold_scenario_toml(name="soak", description=DESCRIPTION, duration_s=duration_s,
+                                                control_period_s=0.001))
         plant_port, gs_port, zenoh_port = free_port(), free_port(), free_port()
         zenoh_ep = f"tcp/127.0.0.1:{zenoh_port}"
         children: list[Child] = []
