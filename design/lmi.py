@@ -117,8 +117,8 @@ class SolverOptions:
 
     name: str = "CLARABEL"
     margin: float = 1e-5
-    tol_gap: float = 1e-7
-    tol_feas: float = 1e-7
+    tol_gap: float = 1e-6
+    tol_feas: float = 1e-6
     iterative_refinement: bool = False
     direct_solve_method: str | None = "faer"
     max_threads: int = 1
@@ -251,6 +251,18 @@ _CLARABEL_STATUS = {
 }
 """Clarabel's status names -> the cvxpy names used everywhere else (anything else: "solver_error")."""
 _ACCEPTED = ("optimal", "optimal_inaccurate")
+
+
+def _folded_g(g: float, eps: float) -> float:
+    """The g of the Schur fold that keeps the unfolded block's margin (g fixed).
+
+    [[He, B1, X C^T], [B1^T, -g I, 0], [C X, 0, -I]] <= -eps I holds iff g > eps and the folded
+    [[He + B1 B1^T / (g - eps), X C^T], [C X, -I]] <= -eps I: folding with ``g - eps`` makes the
+    margin imposed on the 17 x 17 block the margin of eq. (15)/(17) as the certificate checks it.
+    """
+    if not g > eps:
+        raise LMIInfeasible(f"gamma0^2 = {g:g} is not above the margin {eps:g}")
+    return g - eps
 
 
 def _svec_pattern(d: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
@@ -388,7 +400,7 @@ def _solve_clarabel_direct(
     vert_const[n:, n:] = np.eye(nz)                                            # -(-I)
     vert_const -= eps * np.eye(d_v)
     if g_fixed is not None:
-        vert_const[:n, :n] -= b1b1 / float(g_fixed)
+        vert_const[:n, :n] -= b1b1 / _folded_g(float(g_fixed), eps)
     vert_w = -_with_border(he_w, d_v)
     h_coef = -_with_border(b1b1[None], d_v)
     for i in range(nm):
@@ -419,12 +431,14 @@ def _solve_clarabel_direct(
                 dw[:, n:, :n] = np.swapaxes(bw, 1, 2)
                 cone.psd(-eps * np.eye(2 * n), [(x_cols[li], -dx), (w_cols[i][k], -dw)])
             if gain_bound:
-                d_g = m + n
+                # [kappa I, W; W^T, X] >= 0 on the free states only: with X block diagonal and W zero
+                # on the other states, the rest of the block is X_other >= floor, already imposed
+                d_g = m + len(free)
                 gx = np.zeros((px, d_g, d_g))
-                gx[:, m:, m:] = x_basis
+                gx[:, m:, m:] = x_basis[:, free][:, :, free]
                 gw = np.zeros((pw, d_g, d_g))
-                gw[:, :m, m:] = w_basis
-                gw[:, m:, :m] = np.swapaxes(w_basis, 1, 2)
+                gw[:, :m, m:] = w_basis[:, :, free]
+                gw[:, m:, :m] = np.swapaxes(gw[:, :m, m:], 1, 2)
                 g_const = np.zeros((d_g, d_g))
                 terms = [(x_cols[li], gx), (w_cols[i][k], gw)]
                 if kappa_const is not None:
@@ -546,7 +560,7 @@ def _solve_cvxpy(
         h_inv = cp.Variable(name="h", nonneg=True)
         b1b1: Any = h_inv * (data.b1 @ data.b1.T)
     elif fold and g_fixed is not None:
-        b1b1 = data.b1 @ data.b1.T / float(g_fixed)
+        b1b1 = data.b1 @ data.b1.T / _folded_g(float(g_fixed), eps)
     for i in range(data.n_modes):
         x = xs[0 if data.common_x else i]
         alpha = data.alpha[i]

@@ -39,6 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from design.augment import AugmentedPolytope, FilterMatrices, actuator_filter, augment_polytope
+from design.cascade import lift_flexible, plan_cascade, rigid_data
 from design.certificate import CertificateReport, check_certificate
 from design.dwell import default_dwell_times, dwell_time_bounds, gamma_bound
 from design.lmi import FixedStates, GainBound, LMIData, LMISolution, PoleRegion, SolverOptions, solve_lmi
@@ -247,25 +248,35 @@ def is_cascade(data: LMIData) -> bool:
     )
 
 
+RIGID_MARGIN_FACTOR = 1.1
+"""The rigid-only problem of the cascade reduction is solved with margins this factor above the
+certificate's, so that the lifted 15-state blocks keep ``eps`` (:func:`design.cascade.lift_flexible`)."""
+
+
 def _solve_two_step(
     full: LMIData, s: DesignSettings, say: Progress,
-) -> tuple[LMISolution, LMISolution, NDArray[np.float64], NDArray[np.float64], CertificateReport]:
+) -> tuple[LMISolution, LMISolution, NDArray[np.float64], NDArray[np.float64], CertificateReport, dict[str, Any]]:
+    """Steps 1 and 2 and the certificate check; also what the cascade reduction did (for the diagnostics)."""
     region = s.pole_region
     cascade = s.structured and is_cascade(full)
-    fixed = FixedStates(RIGID) if cascade else None
-    data = full
+    plan = plan_cascade(full, region, RIGID, FLEX) if cascade else None
+    # the cascade reduction when its closed-form lift applies; else K = 0 on the flexible states
+    # with a block-diagonal X on the 15-state problem (a non-default pole region, mu = 1, ...)
+    fixed = FixedStates(RIGID) if cascade and plan is None else None
+    data = rigid_data(full, RIGID) if plan is not None else full
     # the unstructured variants use Clarabel's own defaults (qdldl, tolerances 1e-8, refinement)
     opts = s.solver if s.structured else dataclasses.replace(
         s.solver, tol_gap=1e-8, tol_feas=1e-8, iterative_refinement=True, direct_solve_method=None)
+    if plan is not None:
+        opts = dataclasses.replace(opts, margin=RIGID_MARGIN_FACTOR * opts.margin)
     # the same bound in either coordinates: X_solver >= x_min I, i.e. X_phys >= x_min T T^T
-    if s.scaled:
-        floor = GainBound(x_floor_diag=tuple(s.x_min / np.array(SOLVER_BALANCE) ** 2))
-    else:
-        floor = GainBound(x_floor_diag=tuple(s.x_min * np.array(STATE_SCALE) ** 2))
+    floor_diag = s.x_min / np.array(SOLVER_BALANCE) ** 2 if s.scaled else s.x_min * np.array(STATE_SCALE) ** 2
+    kept = list(RIGID) if plan is not None else list(range(full.a.shape[-1]))
+    floor = GainBound(x_floor_diag=tuple(floor_diag[kept]))
     say(f"step 1: minimise gamma0 with K X K^T <= {s.kappa_cap:g} I "
         f"({data.n_modes} mode(s) x {data.n_vertices} vertices, {data.a.shape[-1]} states)")
     # step 1 only supplies the number gamma0_opt (its matrices are discarded): a looser gap suffices
-    opts1 = dataclasses.replace(opts, tol_gap=1e-5) if s.structured else opts
+    opts1 = dataclasses.replace(opts, tol_gap=1e-4) if s.structured else opts
     step1 = solve_lmi(data, objective="gamma", pole_region=region, structured=s.structured, options=opts1,
                       gain_bound=dataclasses.replace(floor, kappa_cap=s.kappa_cap), fixed=fixed)
     g2 = (s.gamma0_factor * step1.gamma0) ** 2
@@ -275,8 +286,15 @@ def _solve_two_step(
                       gain_bound=floor, structured=s.structured, options=opts, fixed=fixed)
     say(f"  kappa {step2.kappa:.4g} ({step2.status}, {step2.solve_time_s:.2f} s); checking the certificate")
     x, w = step2.x, step2.w
+    how: dict[str, Any] = {"cascade_reduction": "rigid_lift" if plan is not None else
+                           "block_diagonal" if fixed is not None else "none"}
+    if plan is not None:
+        x, w, t = lift_flexible(full, plan, x, w, g2, region=region, margin=s.solver.margin,
+                                x_floor_flex=np.diag(floor_diag[list(FLEX)]))
+        how["flex_lift_t"] = t
+        say(f"  flexible block lifted: X_f = {t:.3g} P")
     report = check_certificate(full, x, w, g2, pole_region=region, interior_samples=s.interior_samples)
-    return step1, step2, x, w, report
+    return step1, step2, x, w, report, how
 
 
 def synthesize(
@@ -335,7 +353,7 @@ def synthesize(
     scale = np.array(STATE_SCALE) * np.array(SOLVER_BALANCE) if s.scaled else np.ones(N_CL_STATES)
     full = _lmi_data(augs, scale, s)
     try:
-        step1, step2, x, w, report = _solve_two_step(full, s, say)
+        step1, step2, x, w, report, how = _solve_two_step(full, s, say)
     except Exception as exc:
         from design.lmi import LMIInfeasible
 
@@ -361,7 +379,7 @@ def synthesize(
     total = time.perf_counter() - t0
     diag_settings = s.to_json() | {
         "dwell_time_used_s": list(tau_used), "kappa": step2.kappa, "gamma0_opt": step1.gamma0,
-        "cascade_reduction": s.structured and is_cascade(full),
+        **how,
         "solve_time_step1_s": step1.solve_time_s, "solve_time_step2_s": step2.solve_time_s,
     }
     art = GainsArtifact(
