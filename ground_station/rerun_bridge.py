@@ -1,10 +1,11 @@
 """zenoh -> rerun bridge (``hsv gs bridge``): live telemetry in the rerun viewer and a ``.rrd`` file.
 
 Subscribes to ``hsv/<vehicle>/fc/telemetry`` (one :class:`interfaces.topics.TelemetrySample` per
-control step, several per payload) and logs it in batches with ``rr.send_columns`` (one call per entity per flush,
-``flush_period_s`` apart), which keeps up at 1 kHz where one ``rr.log`` per scalar would not
-(SERVICE.md: 35-47 us per ``rr.log``, 5-7 ms per 10,000 scalars with ``send_columns``). Time lines:
-``sim_time`` (simulated seconds) and ``step`` (control step index).
+control step, several per payload) and logs it in batches with ``rr.send_columns`` (one call per
+entity per flush, ``flush_period_s`` apart; the series of an entity are the instances of one
+batch), which keeps up at 1 kHz where one ``rr.log`` per scalar would not (SERVICE.md: 35-47 us
+per ``rr.log``, 5-7 ms per 10,000 scalars with ``send_columns``). Time lines: ``sim_time``
+(simulated seconds) and ``step`` (control step index).
 
 Viewer: ``web`` (default) hosts a gRPC server and the web viewer and prints the URL; ``spawn``
 starts a native viewer; ``connect`` streams to a remote viewer (``rerun+http://host:9876/proxy``);
@@ -40,38 +41,32 @@ from interfaces.topics import (
     zenoh_config_entries,
 )
 
-SERIES: tuple[tuple[str, str], ...] = (
-    ("altitude/H_ft", "altitude_ft"),
-    ("altitude/H_ref_ft", "reference_altitude_ft"),
-    ("altitude/H_cmd_ft", "commanded_altitude_ft"),
-    ("velocity/V_ftps", "velocity_ftps"),
-    ("velocity/V_ref_ftps", "reference_velocity_ftps"),
-    ("velocity/V_cmd_ftps", "commanded_velocity_ftps"),
-    ("attitude/alpha_rad", "alpha_rad"),
-    ("attitude/theta_rad", "theta_rad"),
-    ("attitude/Q_radps", "pitch_rate_radps"),
-    ("flex/eta1", "eta1"),
-    ("flex/eta2", "eta2"),
-    ("inputs/phi/phi", "phi"),
-    ("inputs/delta_e/delta_e_rad", "delta_e_rad"),
-    ("mode/sigma", "mode"),
-    ("mode/proposed", "mode_proposed"),
-    ("mode/waiting", "waiting"),
-    ("dwell/elapsed_s", "dwell_elapsed_s"),
-    ("dwell/required_s", "dwell_required_s"),
-    ("weights/w0", "w0"),
-    ("weights/w1", "w1"),
-    ("weights/w2", "w2"),
-    ("weights/w3", "w3"),
-    ("weights/w4", "w4"),
-    ("weights/w5", "w5"),
-    ("lyapunov/V", "lyapunov"),
-    ("timing/compute_us", "compute_us"),
-    ("timing/deadline_misses", "deadline_misses"),
+SERIES: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
+    ("altitude", (("H_ft", "altitude_ft"), ("H_ref_ft", "reference_altitude_ft"),
+                  ("H_cmd_ft", "commanded_altitude_ft"))),
+    ("velocity", (("V_ftps", "velocity_ftps"), ("V_ref_ftps", "reference_velocity_ftps"),
+                  ("V_cmd_ftps", "commanded_velocity_ftps"))),
+    ("attitude", (("alpha_rad", "alpha_rad"), ("theta_rad", "theta_rad"), ("Q_radps", "pitch_rate_radps"))),
+    ("flex", (("eta1", "eta1"), ("eta2", "eta2"))),
+    ("inputs/phi", (("phi", "phi"),)),
+    ("inputs/delta_e", (("delta_e_rad", "delta_e_rad"),)),
+    ("mode", (("sigma", "mode"), ("proposed", "mode_proposed"), ("waiting", "waiting"))),
+    ("dwell", (("elapsed_s", "dwell_elapsed_s"), ("required_s", "dwell_required_s"))),
+    ("weights", tuple((f"w{j}", f"w{j}") for j in range(6))),
+    ("lyapunov", (("V", "lyapunov"),)),
+    ("timing", (("compute_us", "compute_us"), ("deadline_misses", "deadline_misses"))),
 )
-"""(entity path, TelemetrySample field) of every logged series."""
+"""Every logged entity: (entity path, ((series name, TelemetrySample field), ...)). One entity holds
+its series as the instances of one ``Scalars`` batch per step (named by a static ``SeriesLines``),
+so that a flush makes one chunk per entity, not one per series (see :class:`BridgeConfig`)."""
 
-COUNT_ENTITY = "altitude/H_ft"
+LIMIT_SERIES: dict[str, tuple[tuple[str, str], ...]] = {
+    "inputs/phi": (("min", "phi_min"), ("max", "phi_max")),
+    "inputs/delta_e": (("min_rad", "delta_e_min_rad"), ("max_rad", "delta_e_max_rad")),
+}
+"""Constant series appended to an entity when the controller's configuration gives the input limits."""
+
+COUNT_ENTITY = "altitude"
 """Entity whose row count equals the number of control steps logged."""
 
 
@@ -119,10 +114,10 @@ class BridgeConfig:
         zenoh session (explicit endpoints, multicast scouting off).
     flush_period_s : float
         Batching period of ``send_columns`` (default 0.5 s). Each flush makes one chunk per
-        series, and the ``.rrd`` footer keeps a manifest entry per chunk in memory until the file
-        is closed (about 650 bytes each, measured with rerun-sdk 0.41): at 0.1 s that grew the
-        bridge by about a third over a 10-minute 1 kHz soak; 0.5 s cuts the growth five-fold at
-        half a second of live-view delay.
+        entity (11, :data:`SERIES`), and the ``.rrd`` footer keeps a manifest entry per chunk in
+        memory until the file is closed (about 650 bytes each, measured with rerun-sdk 0.41): one
+        chunk per series (31) at 0.1 s grew the bridge by a third over a 10-minute 1 kHz soak, at
+        0.5 s by 8.5 %. The period is also the live view's delay.
     fc_wait_s : float
         How long to wait for the controller's liveliness token before giving up.
     end_grace_s : float
@@ -194,13 +189,21 @@ class RerunBridge:
             url = f"http://127.0.0.1:{cfg.web_port}/?url={urllib.parse.quote(grpc_url, safe='')}"
         return url
 
-    LIMIT_SERIES: tuple[tuple[str, str], ...] = (
-        ("inputs/phi/min", "phi_min"), ("inputs/phi/max", "phi_max"),
-        ("inputs/delta_e/min_rad", "delta_e_min_rad"), ("inputs/delta_e/max_rad", "delta_e_max_rad"),
-    )
+    def _limits_of(self, entity: str) -> tuple[tuple[str, str], ...]:
+        """The limit series of ``entity`` the controller's configuration gave (all or none)."""
+        limits = LIMIT_SERIES.get(entity, ())
+        return limits if all(key in self.limits for _, key in limits) else ()
+
+    def _name_series(self) -> None:
+        """Static ``SeriesLines`` names of every entity's instances (after the limits are known)."""
+        import rerun as rr
+
+        for entity, series in SERIES:
+            names = [name for name, _ in series] + [name for name, _ in self._limits_of(entity)]
+            rr.log(entity, rr.SeriesLines(names=names), static=True)
 
     def flush(self) -> int:
-        """Log every queued sample with one ``send_columns`` per series; return the rows logged."""
+        """Log every queued sample with one ``send_columns`` per entity; return the rows logged."""
         import rerun as rr
 
         raw: list[bytes] = []
@@ -217,12 +220,12 @@ class RerunBridge:
         index = {name: i for i, name in enumerate(TELEMETRY_FIELDS)}
         times = rr.TimeColumn("sim_time", duration=table[:, index["t_s"]])
         steps = rr.TimeColumn("step", sequence=table[:, index["step"]].astype(np.int64))
-        for entity, name in SERIES:
-            rr.send_columns(entity, indexes=[times, steps], columns=rr.Scalars.columns(scalars=table[:, index[name]]))
-        for entity, key in self.LIMIT_SERIES:
-            if key in self.limits:
-                rr.send_columns(entity, indexes=[times, steps],
-                                columns=rr.Scalars.columns(scalars=np.full(len(table), float(self.limits[key]))))
+        for entity, series in SERIES:
+            values = table[:, [index[field] for _, field in series]]
+            limits = [self.limits[key] for _, key in self._limits_of(entity)]
+            if limits:
+                values = np.hstack([values, np.broadcast_to(np.array(limits, dtype=float), (len(table), len(limits)))])
+            rr.send_columns(entity, indexes=[times, steps], columns=rr.Scalars.columns(scalars=values))
         self.rows += len(table)
         self.last_step = int(table[-1, index["step"]])
         return len(table)
@@ -248,6 +251,7 @@ class RerunBridge:
                 fc_key = liveliness_key("fc", cfg.vehicle)
                 raise TimeoutError(f"no flight controller ({fc_key}) within {cfg.fc_wait_s} s")
             self.limits = self._query_config(session).get("input_limits", {})
+            self._name_series()
             self.emit({"event": "ready", "viewer_url": url, "rrd": str(cfg.rrd_path)})
             for sig in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(sig, lambda *_: (self.stop.set(), self.wake.set()))

@@ -205,7 +205,8 @@ def test_recording_verifies_and_has_one_row_per_step(lockstep_run: dict[str, Any
     assert verify.returncode == 0, verify.stderr[-2000:]
     rows: dict[str, int] = {}
     for chunk in rc.RrdReader(rrd).store().stream():
-        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+        if not chunk.is_static:  # the static SeriesLines names
+            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
     assert rows["/" + COUNT_ENTITY] == lockstep_run["steps"]
     assert all(rows["/" + entity] == lockstep_run["steps"] for entity, _ in SERIES)
 
