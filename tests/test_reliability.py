@@ -23,6 +23,7 @@ import os
 import random
 import socket
 import subprocess
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -171,6 +172,16 @@ def test_signing_counts_in_the_controller_summary(tmp_path: Path, service_artifa
 # ------------------------------------------------------------------------------------ fuzz the ports
 
 
+def _drain(sock: socket.socket) -> None:
+    """Read ``sock`` until the peer closes it (or resets it, or 60 s of silence)."""
+    sock.settimeout(60)
+    try:
+        while sock.recv(65536):
+            pass
+    except OSError:
+        pass
+
+
 def _fuzz_frames(rng: random.Random, n: int, skip: str = "") -> list[bytes]:
     """Random bytes, bit-flipped / truncated / spliced valid frames, unknown ids, unexpected types.
 
@@ -212,13 +223,21 @@ def _fuzz_frames(rng: random.Random, n: int, skip: str = "") -> list[bytes]:
 def test_fuzz_ground_station_port_of_a_running_controller(tmp_path: Path, service_artifact: Path) -> None:
     from ground_station.client import GroundStationLink
 
-    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 30.0)
+    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 15.0)
     rng = random.Random(5760)
     frames = _fuzz_frames(rng, 10_000)  # the issue's 10,000 inputs per port
     try:
         with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
+            # the controller answers some fuzz frames (PARAM_REQUEST_LIST); a socket closed with those
+            # answers unread would reset the connection and discard the input not read yet, so the
+            # replies are drained until the controller, at the end of the input, closes its side
+            drain = threading.Thread(target=_drain, args=(sock,), daemon=True)
+            drain.start()
             for i in range(0, len(frames), 50):
                 sock.sendall(b"".join(frames[i:i + 50]))
+            sock.shutdown(socket.SHUT_WR)
+            drain.join(timeout=60)
+            assert not drain.is_alive(), "the controller did not read the fuzz input to its end within 60 s"
         station = GroundStationLink("127.0.0.1", port, connect_timeout_s=30)
         # the process still serves: commands are judged as before
         assert [r.result_name for r in station.set_reference(velocity_ftps=8540.0)] == ["MAV_RESULT_ACCEPTED"]
