@@ -9,10 +9,17 @@ signed with another key, a replay of a captured signed command and a burst of ra
 Prints one JSON object: deadline misses, late commands, state-to-command latency p50/p99/max
 (measured by the plant), the controller's compute time, RSS of each process at the start (after
 ``--warmup-s``) and at the end with the growth in percent, the rejection counts of every link,
-and the targets of issue 6 (no deadline misses, memory growth <= 5 %). The baseline in the same
-run is the first minute's RSS and latency against the last minute's.
+and the targets of issue 6 (no deadline misses, memory growth <= 5 %). Baselines in the same
+run: ``platform_floor``, a bare two-process ping-pong on the same schedule, pinned and
+prioritised the same way, run first for ``--floor-s`` seconds (what this machine's scheduling
+costs without any of the service's code), and the RSS samples every 10 s.
 
-Usage: ``python bench/bench_soak.py [--minutes 10] [--artifact artifacts/gains-pdt.json]``.
+With ``--rt-priority N`` the controller's loop runs at SCHED_FIFO N and the plant's at N + 1;
+``--cpu C`` pins both loop threads to CPU C (zenoh's and rerun's threads stay unpinned).
+
+Usage: ``python bench/bench_soak.py [--minutes 10] [--artifact artifacts/gains-pdt.json] [--keep DIR]``
+(``--keep``: the plant and controller logs, the recording and the processes' output are copied to
+``DIR``, a new directory; the signing key is not).
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import argparse
 import json
 import os
 import random
+import shutil
 import socket
 import sys
 import tempfile
@@ -48,6 +56,67 @@ def rss_kib(pid: int) -> int | None:
     return None
 
 
+def platform_floor(seconds: float, cpu: str, priority: int, deadline_s: float = 0.9e-3,
+                   work_s: float = 100e-6) -> dict[str, Any]:
+    """The machine's own floor: a bare two-process TCP ping-pong on the soak's 1 kHz schedule.
+
+    One process plays the plant (sleeps to each step, sends 60 bytes, waits for the answer), the
+    other the controller (``work_s`` of spinning per step, about the law's median, then answers),
+    pinned and prioritised like the soak's plant and controller. Misses against the same
+    ``deadline_s`` are what the machine's scheduling costs without any of the service's code.
+    """
+    n = int(seconds * 1000)
+    srv = socket.create_server(("127.0.0.1", 0))
+    port = srv.getsockname()[1]
+
+    def realtime(prio: int) -> None:
+        if cpu:
+            os.sched_setaffinity(0, {int(cpu)})
+        if prio:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+
+    pid = os.fork()
+    if pid == 0:  # the controller stand-in
+        try:
+            realtime(priority)
+            c = socket.create_connection(("127.0.0.1", port))
+            c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            while data := c.recv(100):
+                t = time.perf_counter()
+                while time.perf_counter() - t < work_s:
+                    pass
+                c.sendall(data)
+        finally:
+            os._exit(0)
+    sock, _ = srv.accept()
+    srv.close()
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    parent_sched = os.sched_getscheduler(0), os.sched_getparam(0), os.sched_getaffinity(0)
+    realtime(priority + 1 if priority else 0)
+    lat = []
+    t0 = time.perf_counter()
+    try:
+        for k in range(n):
+            target = t0 + k * 1e-3
+            if target - time.perf_counter() > 1e-4:
+                time.sleep(target - time.perf_counter() - 1e-4)
+            while time.perf_counter() < target:
+                pass
+            a = time.perf_counter()
+            sock.sendall(b"x" * 60)
+            sock.recv(100)
+            lat.append(time.perf_counter() - a)
+    finally:
+        sock.close()
+        os.waitpid(pid, 0)
+        os.sched_setscheduler(0, parent_sched[0], parent_sched[1])
+        os.sched_setaffinity(0, parent_sched[2])
+    lat.sort()
+    return {"steps": n, "seconds": seconds, "work_us": work_s * 1e6,
+            "deadline_misses": sum(1 for v in lat if v > deadline_s),
+            "latency_ms": {"p50": 1e3 * lat[n // 2], "p99": 1e3 * lat[int(0.99 * n)], "max": 1e3 * lat[-1]}}
+
+
 def hostile_burst(port: int, other_key: bytes, captured: bytes | None, rng: random.Random) -> None:
     """Unsigned command, wrong-key command, a replay and random bytes on a fresh connection."""
     from interfaces.mavlink import load_dialect
@@ -72,8 +141,15 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--warmup-s", type=float, default=20.0, help="RSS at start is sampled this long into the flight")
     ap.add_argument("--rt-priority", type=int, default=0)
+    ap.add_argument("--cpu", default="", help="pin the plant's and the controller's loop threads to this CPU")
+    ap.add_argument("--floor-s", type=float, default=60.0,
+                    help="seconds of the bare ping-pong baseline run first (0: skip)")
+    ap.add_argument("--keep", metavar="DIR", help="copy the run's logs and recording here (a new directory)")
     args = ap.parse_args()
     artifact = Path(args.artifact)
+    if args.keep and Path(args.keep).exists():
+        print(f"bench_soak: {args.keep} exists (a run directory is never overwritten)", file=sys.stderr)
+        return 2
     if not artifact.exists():
         print(f"bench_soak: {artifact} missing (hsv design synthesize --method pdt --out {artifact})", file=sys.stderr)
         return 2
@@ -84,6 +160,8 @@ def main() -> int:
     rng = random.Random(6)
     result: dict[str, Any] = {"cpus": os.cpu_count(), "load_average_at_start": list(os.getloadavg()),
                               "minutes": args.minutes, "control_hz": 1000, "telemetry": True, "signing": True}
+    if args.floor_s > 0:
+        result["platform_floor"] = platform_floor(args.floor_s, args.cpu, args.rt_priority)
     with tempfile.TemporaryDirectory() as tmpdir:
         run = Path(tmpdir)
         key_path = run / "soak.key"
@@ -97,16 +175,19 @@ def main() -> int:
         plant_port, gs_port, zenoh_port = free_port(), free_port(), free_port()
         zenoh_ep = f"tcp/127.0.0.1:{zenoh_port}"
         children: list[Child] = []
+        # on one CPU the plant must preempt the controller's bookkeeping when a command arrives
+        plant_priority = args.rt_priority + 1 if args.rt_priority else 0
         try:
             plant = Child("plant", ["plant", "--port", str(plant_port), "--scenario", str(scenario), "--start-gate",
-                                    "--rt-priority", str(args.rt_priority), "--log", str(run / "plant_log.csv")],
+                                    "--rt-priority", str(plant_priority), "--cpu", args.cpu,
+                                    "--log", str(run / "plant_log.csv")],
                           run, stdin=True)
             children.append(plant)
             plant.wait_event("ready", 120)
             fc = Child("fc", ["fc", "--artifact", str(artifact), "--plant-port", str(plant_port),
                               "--gs-port", str(gs_port), "--control-period", "0.001", "--zenoh-mode", "peer",
                               "--zenoh-listen", zenoh_ep, "--zenoh-connect", "", "--signing-key", str(key_path),
-                              "--rt-priority", str(args.rt_priority)], run)
+                              "--rt-priority", str(args.rt_priority), "--cpu", args.cpu], run)
             children.append(fc)
             fc.wait_event("ready", 120)
             fc.wait_event("linked", 120)
@@ -157,6 +238,8 @@ def main() -> int:
         finally:
             for child in reversed(children):
                 child.stop()
+            if args.keep:
+                shutil.copytree(run, args.keep, ignore=shutil.ignore_patterns("*.key"))
     memory: dict[str, Any] = {}
     for name, samples in rss.items():
         valid = [(t, v) for t, v in samples if v is not None]

@@ -33,8 +33,11 @@ import csv
 import dataclasses
 import json
 import math
+import queue
 import selectors
 import socket
+import sys
+import threading
 import time
 from array import array
 from collections.abc import Callable
@@ -56,6 +59,7 @@ from interfaces.mavlink import (
     MavlinkStream,
     load_dialect,
 )
+from interfaces.realtime import enter_realtime
 from interfaces.signing import (
     PLANT_LINK_ID,
     STRICT_POLICY,
@@ -98,6 +102,14 @@ REFERENCE_COMMANDS = (
 REFERENCE_RESOLUTION = 0.01
 """Converted references are rounded to this many ft (ft/s)."""
 
+TELEMETRY_QUEUE_BATCHES = 2500
+"""Telemetry batches the publishing thread may have queued (50 s of 1 kHz telemetry at 20 per batch)."""
+TELEMETRY_CLOSE_S = 10.0
+"""At the end of a flight, how long the queued telemetry may take to go out."""
+GS_READ_BYTES = 1024
+"""Most bytes read from a ground station per loop turn: parsing hostile input costs about 0.25 ms per
+kilobyte (random bytes through :class:`interfaces.frames.FrameIntake`), and the loop must be back in
+``select`` for the next state well within the control period."""
 MAX_GS_BACKLOG_BYTES = 1 << 20
 
 IDLE_FLUSH_S = 0.002
@@ -161,6 +173,11 @@ class FlightControllerConfig:
         Flight log CSV: one row per control step, columns :data:`interfaces.topics.TELEMETRY_FIELDS`.
     description : dict
         JSON served on ``hsv/<vehicle>/fc/config`` (input limits, envelope, dwell times).
+    rt_priority : int
+        SCHED_FIFO priority of the control loop's thread (0: normal scheduling), set once zenoh
+        runs and the plant is linked (:func:`interfaces.realtime.enter_realtime`).
+    cpu : int or None
+        CPU the control loop's thread is pinned to (None: not pinned); same time as ``rt_priority``.
     """
 
     plant_host: str = "127.0.0.1"
@@ -184,6 +201,8 @@ class FlightControllerConfig:
     heartbeat_period_s: float = 1.0
     gs_stream_hz: float = 10.0
     control_period_s: float = 0.01
+    rt_priority: int = 0
+    cpu: int | None = None
     log_path: Path | None = None
     description: dict[str, Any] = field(default_factory=dict)
 
@@ -200,6 +219,61 @@ class Parameter:
     description: str
 
 
+class TelemetryPublisher:
+    """zenoh puts of the telemetry batches on a thread of their own, off the control loop.
+
+    A put from the loop cost 0.18 ms (median), 0.67 ms (p90) and up to 10 ms here (measured in a
+    1 kHz soak, reliable with congestion control BLOCK): longer than the slack between two
+    steps. The loop hands the batch over (:meth:`put`, a queue append) and the thread, started
+    before :func:`interfaces.realtime.enter_realtime` so that it keeps the normal scheduler,
+    blocks in zenoh instead. The queue is bounded: when zenoh cannot keep up for
+    ``max_pending`` batches, further batches are dropped and counted, never waited for.
+
+    Parameters
+    ----------
+    publisher : zenoh.Publisher
+    max_pending : int
+        Batches the queue holds.
+    """
+
+    def __init__(self, publisher: Any, max_pending: int) -> None:
+        self._publisher = publisher
+        self._queue: queue.Queue[bytes | None] = queue.Queue(maxsize=max_pending)
+        self.dropped_batches = 0
+        self.failed_puts = 0
+        self._thread = threading.Thread(target=self._run, name="telemetry-put", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while (payload := self._queue.get()) is not None:
+            try:
+                self._publisher.put(payload)
+            except Exception:  # a session closed under it: counted, never raised into the loop
+                self.failed_puts += 1
+
+    def put(self, payload: bytes) -> bool:
+        """Queue one batch; False (and counted) when the queue is full."""
+        try:
+            self._queue.put_nowait(payload)
+        except queue.Full:
+            self.dropped_batches += 1
+            return False
+        return True
+
+    def close(self, timeout_s: float) -> bool:
+        """Let the thread publish what is queued, then stop it; False when it did not finish in time."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self._queue.put(None, timeout=max(0.0, deadline - time.monotonic()))
+                break
+            except queue.Full:
+                if time.monotonic() >= deadline:
+                    return False
+        self._thread.join(max(0.0, deadline - time.monotonic()))
+        return not self._thread.is_alive()
+
+
 @dataclass
 class FlightControllerSummary:
     """Counters of one flight as the controller saw it."""
@@ -214,6 +288,8 @@ class FlightControllerSummary:
     gs_clients: int = 0
     telemetry_published: int = 0
     telemetry_puts: int = 0
+    telemetry_dropped: int = 0
+    telemetry_failed_puts: int = 0
     commands_unsupported: int = 0
     commands_unauthenticated: int = 0
     states_rejected: int = 0
@@ -318,7 +394,7 @@ class FlightControllerProcess:
         self.params: dict[str, Parameter] = {}
         self._init_parameters()
         self._zenoh: Any = None
-        self._pub: Any = None
+        self._pub: TelemetryPublisher | None = None
         self._events: Any = None
         self._token: Any = None
         self._queryable: Any = None
@@ -385,8 +461,10 @@ class FlightControllerProcess:
         zconf.insert_json5("transport/link/tx/lease", str(int(cfg.zenoh_lease_ms)))
         self._zenoh = zenoh.open(zconf)
         block = zenoh.CongestionControl.BLOCK
-        self._pub = self._zenoh.declare_publisher(
-            telemetry_key(cfg.vehicle), congestion_control=block, reliability=zenoh.Reliability.RELIABLE
+        self._pub = TelemetryPublisher(
+            self._zenoh.declare_publisher(telemetry_key(cfg.vehicle), congestion_control=block,
+                                          reliability=zenoh.Reliability.RELIABLE),
+            TELEMETRY_QUEUE_BATCHES,
         )
         self._events = self._zenoh.declare_publisher(event_key(cfg.vehicle), congestion_control=block)
         self._token = self._zenoh.liveliness().declare_token(liveliness_key("fc", cfg.vehicle))
@@ -439,6 +517,10 @@ class FlightControllerProcess:
             self.plant = plant
             self.plant_link_up = True
             self.sel.register(plant.sock, selectors.EVENT_READ, "plant")
+            # after zenoh's threads exist: they keep normal priority and stay unpinned
+            refused = enter_realtime(cfg.rt_priority, cfg.cpu)
+            for why in refused:
+                print(f"hsv fc: {why}", file=sys.stderr)
             self._loop()
         finally:
             self._shutdown()
@@ -479,6 +561,8 @@ class FlightControllerProcess:
                 self._on_plant_messages(intake.flush())
                 if self.done:
                     return
+            if len(events) > 1:  # the plant's state first: a ground station's burst must not delay the command
+                events.sort(key=lambda event: event[0].data != "plant")
             for key, _ in events:
                 self._dispatch(key.data, key.fileobj)
                 if self.done:
@@ -681,9 +765,11 @@ class FlightControllerProcess:
     def _publish_batch(self) -> None:
         """Put the pending telemetry records as one payload (:func:`interfaces.topics.unpack_batch`)."""
         if self._batch and self._pub is not None:
-            self._pub.put(b"".join(self._batch))
-            self.summary.telemetry_published += len(self._batch)
-            self.summary.telemetry_puts += 1
+            if self._pub.put(b"".join(self._batch)):
+                self.summary.telemetry_published += len(self._batch)
+                self.summary.telemetry_puts += 1
+            else:
+                self.summary.telemetry_dropped += len(self._batch)
             self._batch.clear()
 
     # ------------------------------------------------------------------ ground stations
@@ -723,7 +809,7 @@ class FlightControllerProcess:
                 self._drop(station)
 
     def _on_gs_readable(self, station: _GroundStation) -> None:
-        msgs = _receive(station.stream, station.intake)
+        msgs = _receive(station.stream, station.intake, GS_READ_BYTES)
         if station.stream.closed:
             self._drop(station)
             return
@@ -949,7 +1035,11 @@ class FlightControllerProcess:
             station.intake.flush()  # a partial frame held back at the end is counted, not pending
         self.link_report()
         self._publish_batch()
-        if self._events is not None:
+        if self._pub is not None:
+            if not self._pub.close(TELEMETRY_CLOSE_S):
+                self._statustext(3, f"telemetry still queued after {TELEMETRY_CLOSE_S:g} s: not all of it went out")
+            self.summary.telemetry_failed_puts = self._pub.failed_puts
+        if self._events is not None:  # after the telemetry: the bridge counts the steps it announces
             self._events.put(encode_event("flight_end", steps=self.summary.steps, reason=self.summary.end_reason))
         for station in list(self.stations.values()):
             station.stream.sock.setblocking(True)
@@ -969,10 +1059,11 @@ class FlightControllerProcess:
         self.emit({"event": "done", "summary": self.summary.to_json()})
 
 
-def _receive(stream: MavlinkStream, intake: FrameIntake) -> list[Any]:
-    """Read what the socket holds now through the never-raising intake; mark the stream closed at EOF."""
+def _receive(stream: MavlinkStream, intake: FrameIntake, max_bytes: int = 65536) -> list[Any]:
+    """Read what the socket holds now (up to ``max_bytes``) through the never-raising intake; mark the stream
+    closed at EOF."""
     try:
-        data = stream.sock.recv(65536)
+        data = stream.sock.recv(max_bytes)
     except (BlockingIOError, InterruptedError):
         return []
     except OSError:

@@ -58,6 +58,7 @@ class UpOptions:
     web_port: int = 9090
     progress: bool = True
     rt_priority: int = 0
+    cpu: int | None = None
     ready_timeout_s: float = 120.0
     signing_key_path: str | None = None
     state_timeout_periods: int = 10
@@ -233,8 +234,11 @@ class _Flight:
         o, sc = self.o, self.scenario
         source = sc.source if sc.source and Path(sc.source).exists() else o.scenario
         later = [r.t_s for r in sc.references if r.t_s > 1e-9]
-        plant_argv = ["plant", "--port", str(o.plant_port), "--scenario", str(source),
-                      "--duration", repr(sc.duration_s), "--start-gate", "--rt-priority", str(o.rt_priority),
+        # one level above the controller: on a shared CPU an arriving command preempts its bookkeeping
+        plant_priority = o.rt_priority + 1 if o.rt_priority else 0
+        pin = ["--cpu", str(o.cpu)] if o.cpu is not None else []
+        plant_argv = ["plant", "--port", str(o.plant_port), "--scenario", str(source), *pin,
+                      "--duration", repr(sc.duration_s), "--start-gate", "--rt-priority", str(plant_priority),
                       "--log", str(self.run_dir / "plant_log.csv"), "--command-timeout", repr(o.command_timeout_s)]
         if o.lockstep:
             plant_argv.append("--lockstep")
@@ -250,7 +254,7 @@ class _Flight:
         fc = Child("fc", ["fc", "--artifact", str(o.artifact), "--plant-port", str(o.plant_port),
                           "--gs-port", str(o.gs_port), "--control-period", repr(sc.control_period_s),
                           "--zenoh-mode", "peer", "--zenoh-listen", zenoh_ep, "--zenoh-connect", "",
-                          "--rt-priority", str(o.rt_priority),
+                          "--rt-priority", str(o.rt_priority), *pin,
                           "--state-timeout-periods", str(o.state_timeout_periods),
                           "--gcs-timeout", repr(o.gcs_timeout_s),
                           *(["--signing-key", str(self.key_path)] if self.key_path is not None else []),

@@ -27,6 +27,20 @@ from interfaces.signing import add_signing_key_argument
 DEFAULT_ARTIFACT = Path("artifacts/gains-pdt.json")
 
 
+def _cpu(text: str) -> int | None:
+    """A CPU number for ``--cpu`` ("" = not pinned)."""
+    if text == "":
+        return None
+    try:
+        cpu = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a CPU number, got {text!r}") from None
+    if cpu < 0 or cpu not in os.sched_getaffinity(0):
+        raise argparse.ArgumentTypeError(f"CPU {cpu} is not available here (available: "
+                                         f"{sorted(os.sched_getaffinity(0))})")
+    return cpu
+
+
 def _env(name: str, default: str) -> str:
     return os.environ.get(name, default)
 
@@ -66,17 +80,6 @@ def _terminate_as_interrupt() -> None:
 
     signal.signal(signal.SIGTERM, interrupted)
     signal.signal(signal.SIGINT, interrupted)
-
-
-def _set_rt_priority(priority: int, who: str) -> None:
-    """Ask for SCHED_FIFO at ``priority`` (HIL rigs run the loop at a real-time priority); warn if refused."""
-    if priority <= 0:
-        return
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError, AttributeError) as exc:
-        print(f"hsv {who}: real-time priority {priority} refused ({exc}); running at normal priority",
-              file=sys.stderr)
 
 
 # ---------------------------------------------------------------------------------------- plant
@@ -128,13 +131,12 @@ def cmd_plant(args: argparse.Namespace) -> int:
         start_gate=args.start_gate, log_path=Path(args.log) if args.log else None,
         accept_timeout_s=args.accept_timeout, command_timeout_s=args.command_timeout,
         hold_periods=args.hold_periods, trim_after_periods=args.trim_after_periods,
-        signing_key=_signing_key(args, "plant_signing_key"),
+        signing_key=_signing_key(args, "plant_signing_key"), rt_priority=args.rt_priority, cpu=args.cpu,
     )
     for name in ("command_timeout", "accept_timeout"):
         if not getattr(args, name) > 0:
             raise UsageError(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
     stepper = PlantStepper(default_vehicle(), dt_s=scenario.plant_dt_s, x0=x0, disturbance=scenario.disturbance_fn())
-    _set_rt_priority(args.rt_priority, "plant")
 
     def hold(step: int, t_s: float) -> None:
         _emit({"event": "hold", "step": step, "t_s": t_s})
@@ -197,6 +199,7 @@ def cmd_fc(args: argparse.Namespace) -> int:
         plant_signing_key=_signing_key(args, "plant_signing_key"),
         state_timeout_periods=args.state_timeout_periods, lockstep_state_timeout_s=args.lockstep_state_timeout,
         gcs_timeout_s=args.gcs_timeout, plant_timeout_s=args.plant_timeout, zenoh_lease_ms=args.zenoh_lease_ms,
+        rt_priority=args.rt_priority, cpu=args.cpu,
     )
     if args.state_timeout_periods < 1:
         raise UsageError(f"--state-timeout-periods must be at least 1, got {args.state_timeout_periods}")
@@ -204,7 +207,6 @@ def cmd_fc(args: argparse.Namespace) -> int:
         if not getattr(args, name) > 0:
             raise UsageError(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
     process = FlightControllerProcess(config, controller, emit=_emit)
-    _set_rt_priority(args.rt_priority, "fc")
     _terminate_as_interrupt()
     try:
         summary = process.run()
@@ -421,7 +423,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         artifact=Path(args.artifact), runs_dir=Path(args.runs_dir), viewer=args.viewer,
         plant_port=args.plant_port, gs_port=args.gs_port, zenoh_port=args.zenoh_port,
         grpc_port=args.grpc_port, web_port=args.web_port, progress=not args.json and not args.quiet,
-        rt_priority=args.rt_priority, signing_key_path=args.signing_key,
+        rt_priority=args.rt_priority, cpu=args.cpu, signing_key_path=args.signing_key,
         state_timeout_periods=args.state_timeout_periods, gcs_timeout_s=args.gcs_timeout,
         command_timeout_s=args.command_timeout,
     )
@@ -486,7 +488,11 @@ def register(sub: Any) -> None:
     p.add_argument("--grpc-port", type=int, default=9876)
     p.add_argument("--web-port", type=int, default=9090)
     p.add_argument("--rt-priority", type=int, default=0,
-                   help="run plant and controller at SCHED_FIFO priority N (needs CAP_SYS_NICE)")
+                   help="run the controller's loop at SCHED_FIFO priority N and the plant's at N + 1 "
+                        "(needs CAP_SYS_NICE)")
+    p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),
+                   help="pin the plant's and the controller's loop threads to this CPU (default: $HSV_LOOP_CPU, "
+                        "unpinned)")
     p.add_argument("--json", action="store_true", help="print summary.json on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     add_signing_key_argument(p)
@@ -508,6 +514,9 @@ def register(sub: Any) -> None:
     p.add_argument("--log", default=_env("HSV_PLANT_LOG", ""), help="plant log CSV (one row per control step)")
     p.add_argument("--rt-priority", type=int, default=int(_env("HSV_RT_PRIORITY", "0")),
                    help="run at SCHED_FIFO priority N (needs CAP_SYS_NICE; 0 = normal scheduling)")
+    p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),
+                   help="pin the loop thread to this CPU (plant and controller on the same one: no cross-CPU "
+                        "wake-up per step; default: $HSV_LOOP_CPU, unpinned)")
     p.add_argument("--plant-signing-key", metavar="PATH", default=None,
                    help="sign the plant link with this key (default: $HSV_PLANT_SIGNING_KEY; none: unsigned)")
     _add_failsafe_timeouts(p, fc=False, plant=True)
@@ -524,6 +533,9 @@ def register(sub: Any) -> None:
     p.add_argument("--log", default=_env("HSV_FC_LOG", ""), help="flight log CSV (one row per control step)")
     p.add_argument("--rt-priority", type=int, default=int(_env("HSV_RT_PRIORITY", "0")),
                    help="run at SCHED_FIFO priority N (needs CAP_SYS_NICE; 0 = normal scheduling)")
+    p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),
+                   help="pin the loop thread to this CPU (plant and controller on the same one: no cross-CPU "
+                        "wake-up per step; default: $HSV_LOOP_CPU, unpinned)")
     _add_zenoh(p, mode="peer", listen="tcp/127.0.0.1:7447", connect="")
     add_signing_key_argument(p)
     p.add_argument("--plant-signing-key", metavar="PATH", default=None,

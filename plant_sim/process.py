@@ -29,6 +29,7 @@ import csv
 import math
 import selectors
 import socket
+import sys
 import time
 from array import array
 from collections.abc import Callable, Sequence
@@ -49,6 +50,7 @@ from interfaces.mavlink import (
     MavlinkStream,
     load_dialect,
 )
+from interfaces.realtime import enter_realtime
 from interfaces.signing import PLANT_LINK_ID, STRICT_POLICY, install_signing
 
 IDLE_FLUSH_S = 0.002
@@ -122,6 +124,11 @@ class PlantConfig:
         there until every process is ready and the references of t = 0 are set).
     log_path : Path or None
         Plant log CSV (one row per control step).
+    rt_priority : int
+        SCHED_FIFO priority of the stepping thread (0: normal scheduling), set when the flight
+        starts (:func:`interfaces.realtime.enter_realtime`).
+    cpu : int or None
+        CPU the stepping thread is pinned to (None: not pinned).
     """
 
     host: str = "127.0.0.1"
@@ -142,6 +149,8 @@ class PlantConfig:
     hold_times_s: tuple[float, ...] = ()
     start_gate: bool = False
     log_path: Path | None = None
+    rt_priority: int = 0
+    cpu: int | None = None
 
     @property
     def plant_steps_per_control(self) -> int:
@@ -393,6 +402,9 @@ class _Flight:
         period_s = cfg.control_period_s
         pace_s = period_s / cfg.speed_factor if (cfg.lockstep and cfg.speed_factor) else None
         holds = sorted(cfg.hold_times_s) if cfg.lockstep else []
+        refused = enter_realtime(cfg.rt_priority, cfg.cpu)
+        for why in refused:
+            print(f"hsv plant: {why}", file=sys.stderr)
         perf = time.perf_counter
         self.t0 = perf()
         missed_in_row = 0

@@ -1,0 +1,53 @@
+"""Entering the real-time loop: the collector's pauses out of the way, SCHED_FIFO on the loop thread only.
+
+Two things measured on these machines made a fixed-step Python loop miss its deadlines:
+
+* the cyclic garbage collector: a full collection walks every tracked object (a few hundred
+  thousand once numpy, pymavlink and zenoh are imported), tens of milliseconds at a time, at
+  moments set by allocation counts. :func:`enter_realtime` collects once and then freezes every
+  object alive at that point (:func:`gc.freeze`), so that later collections only walk what the
+  loop itself allocates;
+* SCHED_FIFO asked for before the middleware started its threads: the threads inherit the
+  policy and compete with the loop at the same priority. :func:`enter_realtime` is called after
+  start-up, and ``sched_setscheduler(0, ...)`` (like ``sched_setaffinity(0, ...)``) changes the
+  calling thread only.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+
+
+def enter_realtime(priority: int, cpu: int | None = None) -> list[str]:
+    """Freeze the start-up heap; pin the calling thread to ``cpu`` and run it under SCHED_FIFO ``priority``.
+
+    Parameters
+    ----------
+    priority : int
+        SCHED_FIFO priority (1-99); 0 keeps the normal scheduler.
+    cpu : int or None
+        CPU the loop thread runs on (None: wherever the scheduler puts it). On a virtual machine a
+        message to a process whose virtual CPU sleeps waits for the hypervisor to wake that CPU
+        (measured here: the plant-controller round trip took 0.3-0.7 ms across two CPUs); plant and
+        controller pinned to the same CPU hand the step to each other without that wake-up.
+
+    Returns
+    -------
+    list of str
+        What was refused (the loop then runs without it); empty when everything was applied.
+    """
+    gc.collect()
+    gc.freeze()
+    refused = []
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+        except (OSError, ValueError, AttributeError) as exc:
+            refused.append(f"CPU {cpu} refused ({exc}); running on any CPU")
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (PermissionError, OSError, AttributeError) as exc:
+            refused.append(f"real-time priority {priority} refused ({exc}); running at normal priority")
+    return refused
