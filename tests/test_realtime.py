@@ -1,0 +1,81 @@
+"""Entering the real-time loop and the controller's telemetry thread (interfaces/realtime.py, flight_controller)."""
+
+from __future__ import annotations
+
+import gc
+import os
+import subprocess
+import sys
+import threading
+
+from flight_controller.process import TelemetryPublisher
+from interfaces.realtime import enter_realtime
+
+HSV = [sys.executable, "-m", "hsv"]
+
+
+def test_enter_realtime_freezes_the_heap_and_pins_the_thread() -> None:
+    before = os.sched_getaffinity(0)
+    cpu = min(before)
+    try:
+        assert enter_realtime(0, cpu) == []
+        assert gc.get_freeze_count() > 0
+        assert os.sched_getaffinity(0) == {cpu}
+    finally:
+        gc.unfreeze()
+        os.sched_setaffinity(0, before)
+
+
+def test_enter_realtime_reports_what_it_cannot_apply() -> None:
+    before = os.sched_getaffinity(0)
+    try:
+        refused = enter_realtime(0, 4096)  # no such CPU
+        assert len(refused) == 1 and "CPU 4096 refused" in refused[0]
+        assert os.sched_getaffinity(0) == before
+    finally:
+        gc.unfreeze()
+
+
+def test_a_cpu_that_does_not_exist_is_a_usage_error() -> None:
+    proc = subprocess.run([*HSV, "plant", "--cpu", "4096", "--port", "0"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "CPU 4096 is not available" in proc.stderr
+
+
+class _Publisher:
+    """A zenoh publisher stand-in whose puts wait for ``gate``."""
+
+    def __init__(self) -> None:
+        self.gate = threading.Event()
+        self.payloads: list[bytes] = []
+
+    def put(self, payload: bytes) -> None:
+        self.gate.wait()
+        self.payloads.append(payload)
+
+
+def test_telemetry_thread_publishes_in_order_and_drops_only_when_full() -> None:
+    stand_in = _Publisher()
+    pub = TelemetryPublisher(stand_in, max_pending=3)
+    # the thread takes the first batch and blocks in put; three more fill the queue; the fifth is dropped
+    assert pub.put(b"0")
+    deadline = threading.Event()
+    while pub._queue.qsize() and not deadline.wait(0.01):  # until the thread holds batch 0
+        pass
+    assert [pub.put(bytes([48 + i])) for i in range(1, 5)] == [True, True, True, False]
+    assert pub.dropped_batches == 1
+    assert not pub.close(0.2)  # zenoh blocked: close gives up in time instead of hanging the shutdown
+    stand_in.gate.set()
+    assert pub.close(5.0)
+    assert stand_in.payloads == [b"0", b"1", b"2", b"3"]
+
+
+def test_telemetry_thread_counts_failed_puts() -> None:
+    class Failing:
+        def put(self, payload: bytes) -> None:
+            raise RuntimeError("session closed")
+
+    pub = TelemetryPublisher(Failing(), max_pending=10)
+    assert pub.put(b"x") and pub.put(b"y")
+    assert pub.close(5.0)
+    assert pub.failed_puts == 2
