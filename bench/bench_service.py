@@ -50,8 +50,12 @@ def percentiles(values: list[float]) -> dict[str, float | None]:
 
 
 def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockstep: bool,
-        telemetry: bool, rt_priority: int = 0) -> dict[str, Any]:
-    """One flight through separate processes; the plant's, controller's and bridge's summaries."""
+        telemetry: bool, rt_priority: int = 0, cpu: str = "") -> dict[str, Any]:
+    """One flight through separate processes; the plant's, controller's and bridge's summaries.
+
+    With ``rt_priority`` the plant runs one level above the controller (as ``hsv up`` starts them);
+    ``cpu`` pins both loop threads to that CPU.
+    """
     run = Path(tempfile.mkdtemp(dir=tmp))
     scenario = run / "bench.toml"
     scenario.write_text(hold_scenario_toml(name="bench", description=DESCRIPTION, duration_s=duration_s,
@@ -61,13 +65,15 @@ def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockst
     children: list[Child] = []
     try:
         plant = Child("plant", ["plant", "--port", str(plant_port), "--scenario", str(scenario), "--start-gate",
-                                "--rt-priority", str(rt_priority), *(["--lockstep"] if lockstep else [])],
+                                "--rt-priority", str(rt_priority + 1 if rt_priority else 0), "--cpu", cpu,
+                                *(["--lockstep"] if lockstep else [])],
                       run, stdin=True)
         children.append(plant)
         plant.wait_event("ready", 120)
         fc = Child("fc", ["fc", "--artifact", str(artifact), "--plant-port", str(plant_port), "--gs-port", str(gs_port),
                           "--control-period", repr(period_s), "--zenoh-mode", "peer" if telemetry else "off",
-                          "--zenoh-listen", zenoh_ep, "--zenoh-connect", "", "--rt-priority", str(rt_priority)], run)
+                          "--zenoh-listen", zenoh_ep, "--zenoh-connect", "", "--rt-priority", str(rt_priority),
+                          "--cpu", cpu], run)
         children.append(fc)
         fc.wait_event("ready", 120)
         fc.wait_event("linked", 120)
@@ -191,7 +197,8 @@ def main() -> int:
     ap.add_argument("--realtime-s", type=float, default=120.0, help="wall seconds of each real-time flight")
     ap.add_argument("--skip-realtime", action="store_true")
     ap.add_argument("--rt-priority", type=int, default=0,
-                    help="also fly 1 kHz with plant and controller at SCHED_FIFO priority N")
+                    help="also fly 1 kHz with the controller at SCHED_FIFO priority N and the plant at N + 1")
+    ap.add_argument("--cpu", default="", help="with --rt-priority: pin both loop threads to this CPU")
     args = ap.parse_args()
     artifact = Path(args.artifact)
     if not artifact.exists():
@@ -232,7 +239,7 @@ def main() -> int:
                     key = "realtime_1khz_sched_fifo" + ("" if telemetry else "_no_telemetry")
                     result[key] = realtime_figures(fly(tmp, artifact, period_s=0.001, duration_s=args.realtime_s,
                                                        lockstep=False, telemetry=telemetry,
-                                                       rt_priority=args.rt_priority))
+                                                       rt_priority=args.rt_priority, cpu=args.cpu))
     targets: dict[str, Any] = {"lockstep_ge_50x": result["lockstep_no_telemetry"]["realtime_factor"] >= 50.0}
     best = "realtime_1khz_sched_fifo" if "realtime_1khz_sched_fifo" in result else "realtime_1khz"
     if best in result:
