@@ -10,12 +10,14 @@ Entry point :func:`synthesize` (keyword-only). The design, for every method:
    X >= x_min I is stated in solver coordinates.
 3. Exploit the cascade structure of the default model (``structured=True``): the
    flexible states are driven by the rigid body but feed nothing back and are not in z.
-   We take K = 0 on the flexible states and X_i = blockdiag(X_i,rigid (11 x 11),
-   X_i,flex (4 x 4)) (:class:`design.lmi.FixedStates`): 76 instead of 120 unknowns per
-   X_i and 22 instead of 30 per W_ik, with the same 15-state blocks, so the result is a
-   certificate of eq. (15)/(17) as it stands. The flexible modes then stay exactly where
-   they are in open loop (their sensors are not needed either). When the model couples
-   the flexible states back into the rest, the full problem is solved instead.
+   We take K = 0 on the flexible states and X_i = blockdiag(X_i,rigid, X_i,flex): the LMIs
+   are solved on the 11 rigid states and X_i,flex = t P is lifted in closed form
+   (:mod:`design.cascade`), or, where that lift does not apply, the 15-state problem is
+   solved with the block-diagonal X (:class:`design.lmi.FixedStates`). Either way the result
+   is a certificate of eq. (15)/(17) as it stands, checked on the 15 states; the flexible
+   modes stay exactly where they are in open loop (their sensors are not needed either).
+   When the model couples the flexible states back into the rest, the full problem is
+   solved instead.
 4. Two-step design (MODEL.md section 4): minimise g = gamma0^2 with the gain bounded by
    ``kappa_cap`` (minimising gamma0 alone has no minimiser: its infimum, about 1, needs
    unbounded gains); then fix gamma0 = ``gamma0_factor`` x that optimum and minimise kappa.
