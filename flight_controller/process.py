@@ -696,11 +696,10 @@ class FlightControllerProcess:
         sat |= FLAG_SATURATED_DELTA_E if out.saturated_delta_e else 0
         compute_us = (time.perf_counter() - t0) * 1e6
         plant = self.plant
-        if plant is None:
-            return
-        plant.send(
+        if plant is None or not self._to_plant(
             plant.mav.hsv_actuator_command_encode(msg.time_usec, msg.step, phi, de, compute_us, out.mode + 1, sat)
-        )
+        ):
+            return
         self.summary.commands_sent += 1
         self.summary.steps += 1
         self.summary.compute_us.append(compute_us)
@@ -727,6 +726,21 @@ class FlightControllerProcess:
             if len(self._batch) >= TELEMETRY_BATCH_MAX:
                 self._publish_batch()
 
+    def _to_plant(self, msg: Any) -> bool:
+        """Send to the plant; a link reset under the send (the plant died after its state) marks it closed.
+
+        The loop then ends the flight as "plant disconnected" when it next reads the link, as for an EOF.
+        """
+        plant = self.plant
+        if plant is None or plant.closed:
+            return False
+        try:
+            plant.send(msg)
+        except OSError:  # ECONNRESET, EPIPE
+            plant.closed = True
+            return False
+        return True
+
     def _hold_step(self, msg: Any, t0: float) -> None:
         """Answer step ``msg.step`` with the last safe command (the controller is not stepped)."""
         plant = self.plant
@@ -734,8 +748,9 @@ class FlightControllerProcess:
             return
         phi, de = self.last_command
         compute_us = (time.perf_counter() - t0) * 1e6
-        plant.send(plant.mav.hsv_actuator_command_encode(msg.time_usec, msg.step, phi, de, compute_us,
-                                                         (self.last.mode if self.last is not None else 1), 0))
+        if not self._to_plant(plant.mav.hsv_actuator_command_encode(
+                msg.time_usec, msg.step, phi, de, compute_us, (self.last.mode if self.last is not None else 1), 0)):
+            return
         self.summary.commands_sent += 1
         self.summary.steps += 1
         self.summary.held_steps += 1
@@ -953,7 +968,7 @@ class FlightControllerProcess:
             hb = self._heartbeat()
             self._broadcast(hb)
             if self.plant is not None and self.plant_link_up:
-                self.plant.send(hb)
+                self._to_plant(hb)
             self._broadcast(self._sys_status())
         gcs_tmo = self.params["HSV_GCS_TMO"].value
         for station in list(self.stations.values()):

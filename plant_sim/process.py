@@ -379,10 +379,22 @@ class _Flight:
     def _send_state(self, k: int, t_s: float, flags: int) -> None:
         assert self.link is not None
         x = self.stepper.x
-        self.link.send(self.link.mav.hsv_vehicle_state_encode(
-            round(t_s * 1e6), k, self.stepper.step_index, t_s, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8],
-            self.summary.deadline_misses, flags))
-        self.summary.states_sent += 1
+        if self._send(self.link.mav.hsv_vehicle_state_encode(
+                round(t_s * 1e6), k, self.stepper.step_index, t_s, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7],
+                x[8], self.summary.deadline_misses, flags)):
+            self.summary.states_sent += 1
+
+    def _send(self, msg: Any) -> bool:
+        """Send on the controller link; a reset or broken link marks it closed (the await reports it)."""
+        assert self.link is not None
+        if self.link.closed:
+            return False
+        try:
+            self.link.send(msg)
+        except OSError:  # the controller died between our reads (ECONNRESET, EPIPE)
+            self.link.closed = True
+            return False
+        return True
 
     def _event(self, kind: str, **extra: Any) -> None:
         event = {"event": "failsafe", "kind": kind, "monotonic_s": time.monotonic(), **extra}
@@ -478,7 +490,7 @@ class _Flight:
         self._accept(f"re-join at step {k}")
         assert self.link is not None
         # the plant's last applied command first, so the controller can start bumpless
-        self.link.send(self.link.mav.hsv_actuator_command_encode(
+        self._send(self.link.mav.hsv_actuator_command_encode(
             round(t_s * 1e6), k - 1, self.command[0], self.command[1], 0.0, 0, 0))
         self._send_state(k, t_s, (flags & ~STATE_FLAG_FINAL) | STATE_FLAG_RESUME)
         gap_s = time.monotonic() - lost_s

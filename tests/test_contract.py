@@ -274,6 +274,65 @@ def test_realtime_plant_counts_missed_and_late_commands_and_holds_the_latest() -
     assert s.plant_steps == 20  # 10 periods of 2 plant steps
 
 
+def test_realtime_plant_reports_a_controller_reset_between_steps_and_does_not_crash() -> None:
+    from plant_sim.process import PlantConfig, PlantLinkError, run_plant
+
+    period = 0.05
+    cfg = PlantConfig(port=0, dt_s=0.025, control_period_s=period, duration_s=20 * period, lockstep=False,
+                      initial_command=(0.5, 0.0), accept_timeout_s=10.0)
+    ready = threading.Event()
+    port: list[int] = []
+    events: list[dict[str, Any]] = []
+    result: dict[str, Any] = {}
+
+    def plant() -> None:
+        try:
+            run_plant(cfg, RecordingStepper(), on_ready=lambda p: (port.append(p), ready.set()),
+                      on_event=events.append)
+        except Exception as exc:  # the test inspects what escaped
+            result["error"] = exc
+
+    th = threading.Thread(target=plant)
+    th.start()
+    assert ready.wait(10)
+    d = load_dialect()
+    sock = socket.create_connection(("127.0.0.1", port[0]))
+    link = MavlinkStream(sock, d, source_system=1, source_component=1)
+    link.send(link.mav.heartbeat_encode(1, 8, 0, 0, 0))
+    while True:
+        msg = link.recv_match("HSV_VEHICLE_STATE", timeout_s=10.0)
+        assert msg is not None
+        if msg.flags & 8:
+            continue
+        link.send(link.mav.hsv_actuator_command_encode(msg.time_usec, msg.step, 0.5, 0.0, 0.0, 1, 0))
+        if msg.step == 2:
+            break
+    # the controller dies right after answering: its socket resets, and the plant's next act is a send
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+    sock.close()
+    th.join(10)
+    assert not th.is_alive()
+    assert isinstance(result.get("error"), PlantLinkError), result
+    assert "disconnected" in str(result["error"])
+    assert [e["kind"] for e in events if e.get("event") == "failsafe"] == ["controller_disconnected"]
+
+
+def test_controller_marks_a_plant_link_reset_under_a_send_closed_and_does_not_raise(fc_and_station: Any) -> None:
+    proc = fc_and_station[0]
+    ours, theirs = socket.socketpair()
+    from interfaces.frames import FrameIntake
+
+    proc.plant = MavlinkStream(ours, proc.dialect, source_system=1, source_component=1)
+    proc.plant_intake = FrameIntake(proc.plant.mav)
+    assert proc._to_plant(proc._heartbeat())
+    theirs.close()  # the plant died after sending its state
+    assert not proc._to_plant(proc._heartbeat())  # EPIPE: no exception into the loop
+    assert proc.plant.closed
+    proc._dispatch("plant", ours)  # the loop's next look at the link ends the flight
+    assert proc.done and proc.summary.end_reason == "plant disconnected"
+    ours.close()
+
+
 # ------------------------------------------------------------------ ground station: resend
 
 
