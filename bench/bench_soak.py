@@ -15,7 +15,8 @@ prioritised the same way, run first for ``--floor-s`` seconds (what this machine
 costs without any of the service's code), and the RSS samples every 10 s.
 
 With ``--rt-priority N`` the controller's loop runs at SCHED_FIFO N and the plant's at N + 1;
-``--cpu C`` pins both loop threads to CPU C (zenoh's and rerun's threads stay unpinned).
+``--cpu C`` pins both loop threads to CPU C (zenoh's and rerun's threads stay unpinned);
+``--keep-cpu-awake`` adds the plant's SCHED_IDLE spinner on C (and one for the floor).
 
 Usage: ``python bench/bench_soak.py [--minutes 10] [--artifact artifacts/gains-pdt.json] [--keep DIR]``
 (``--keep``: the plant and controller logs, the recording and the processes' output are copied to
@@ -39,6 +40,7 @@ from typing import Any
 from _service_common import free_port, hold_scenario_toml
 
 from hsv.orchestrator import Child
+from interfaces.realtime import keep_cpu_awake
 
 DESCRIPTION = "soak: hold the trim at 1 kHz control under the paper's disturbances"
 
@@ -142,6 +144,8 @@ def main() -> int:
     ap.add_argument("--warmup-s", type=float, default=20.0, help="RSS at start is sampled this long into the flight")
     ap.add_argument("--rt-priority", type=int, default=0)
     ap.add_argument("--cpu", default="", help="pin the plant's and the controller's loop threads to this CPU")
+    ap.add_argument("--keep-cpu-awake", action="store_true",
+                    help="with --cpu: keep that CPU from halting (interfaces.realtime.keep_cpu_awake), floor too")
     ap.add_argument("--floor-s", type=float, default=60.0,
                     help="seconds of the bare ping-pong baseline run first (0: skip)")
     ap.add_argument("--keep", metavar="DIR", help="copy the run's logs and recording here (a new directory)")
@@ -160,8 +164,18 @@ def main() -> int:
     rng = random.Random(6)
     result: dict[str, Any] = {"cpus": os.cpu_count(), "load_average_at_start": list(os.getloadavg()),
                               "minutes": args.minutes, "control_hz": 1000, "telemetry": True, "signing": True}
+    if args.keep_cpu_awake and not args.cpu:
+        print("bench_soak: --keep-cpu-awake needs --cpu", file=sys.stderr)
+        return 2
+    result["keep_cpu_awake"] = args.keep_cpu_awake
     if args.floor_s > 0:
-        result["platform_floor"] = platform_floor(args.floor_s, args.cpu, args.rt_priority)
+        spinner = keep_cpu_awake(int(args.cpu)) if args.keep_cpu_awake else None
+        try:
+            result["platform_floor"] = platform_floor(args.floor_s, args.cpu, args.rt_priority)
+        finally:
+            if spinner is not None:
+                spinner.terminate()
+                spinner.wait(5)
     with tempfile.TemporaryDirectory() as tmpdir:
         run = Path(tmpdir)
         key_path = run / "soak.key"
@@ -180,6 +194,7 @@ def main() -> int:
         try:
             plant = Child("plant", ["plant", "--port", str(plant_port), "--scenario", str(scenario), "--start-gate",
                                     "--rt-priority", str(plant_priority), "--cpu", args.cpu,
+                                    *(["--keep-cpu-awake"] if args.keep_cpu_awake else []),
                                     "--log", str(run / "plant_log.csv")],
                           run, stdin=True)
             children.append(plant)

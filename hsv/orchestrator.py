@@ -59,6 +59,7 @@ class UpOptions:
     progress: bool = True
     rt_priority: int = 0
     cpu: int | None = None
+    keep_cpu_awake: bool = False
     ready_timeout_s: float = 120.0
     signing_key_path: str | None = None
     state_timeout_periods: int = 10
@@ -237,7 +238,8 @@ class _Flight:
         # one level above the controller: on a shared CPU an arriving command preempts its bookkeeping
         plant_priority = o.rt_priority + 1 if o.rt_priority else 0
         pin = ["--cpu", str(o.cpu)] if o.cpu is not None else []
-        plant_argv = ["plant", "--port", str(o.plant_port), "--scenario", str(source), *pin,
+        awake = ["--keep-cpu-awake"] if o.keep_cpu_awake and o.cpu is not None else []
+        plant_argv = ["plant", "--port", str(o.plant_port), "--scenario", str(source), *pin, *awake,
                       "--duration", repr(sc.duration_s), "--start-gate", "--rt-priority", str(plant_priority),
                       "--log", str(self.run_dir / "plant_log.csv"), "--command-timeout", repr(o.command_timeout_s)]
         if o.lockstep:

@@ -132,7 +132,10 @@ def cmd_plant(args: argparse.Namespace) -> int:
         accept_timeout_s=args.accept_timeout, command_timeout_s=args.command_timeout,
         hold_periods=args.hold_periods, trim_after_periods=args.trim_after_periods,
         signing_key=_signing_key(args, "plant_signing_key"), rt_priority=args.rt_priority, cpu=args.cpu,
+        keep_cpu_awake=args.keep_cpu_awake,
     )
+    if args.keep_cpu_awake and args.cpu is None:
+        raise UsageError("--keep-cpu-awake needs --cpu (the CPU to keep awake)")
     for name in ("command_timeout", "accept_timeout"):
         if not getattr(args, name) > 0:
             raise UsageError(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
@@ -411,6 +414,9 @@ def cmd_up(args: argparse.Namespace) -> int:
 
     from hsv.orchestrator import ChildFailed, UpOptions, up
 
+    if args.keep_cpu_awake and args.cpu is None:
+        raise UsageError("--keep-cpu-awake needs --cpu (the CPU to keep awake)")
+
     def interrupted(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
@@ -423,7 +429,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         artifact=Path(args.artifact), runs_dir=Path(args.runs_dir), viewer=args.viewer,
         plant_port=args.plant_port, gs_port=args.gs_port, zenoh_port=args.zenoh_port,
         grpc_port=args.grpc_port, web_port=args.web_port, progress=not args.json and not args.quiet,
-        rt_priority=args.rt_priority, cpu=args.cpu, signing_key_path=args.signing_key,
+        rt_priority=args.rt_priority, cpu=args.cpu, keep_cpu_awake=args.keep_cpu_awake,
+        signing_key_path=args.signing_key,
         state_timeout_periods=args.state_timeout_periods, gcs_timeout_s=args.gcs_timeout,
         command_timeout_s=args.command_timeout,
     )
@@ -493,6 +500,10 @@ def register(sub: Any) -> None:
     p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),
                    help="pin the plant's and the controller's loop threads to this CPU (default: $HSV_LOOP_CPU, "
                         "unpinned)")
+    p.add_argument("--keep-cpu-awake", action="store_true", default=_env("HSV_KEEP_CPU_AWAKE", "0") == "1",
+                   help="with --cpu: a SCHED_IDLE busy loop keeps that CPU from halting between steps (on a virtual "
+                        "machine the wake-up from a halt costs most of the step's latency; it takes no time from "
+                        "other tasks)")
     p.add_argument("--json", action="store_true", help="print summary.json on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     add_signing_key_argument(p)
@@ -517,6 +528,10 @@ def register(sub: Any) -> None:
     p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),
                    help="pin the loop thread to this CPU (plant and controller on the same one: no cross-CPU "
                         "wake-up per step; default: $HSV_LOOP_CPU, unpinned)")
+    p.add_argument("--keep-cpu-awake", action="store_true", default=_env("HSV_KEEP_CPU_AWAKE", "0") == "1",
+                   help="with --cpu: a SCHED_IDLE busy loop keeps that CPU from halting between steps (on a virtual "
+                        "machine the wake-up from a halt costs most of the step's latency; it takes no time from "
+                        "other tasks)")
     p.add_argument("--plant-signing-key", metavar="PATH", default=None,
                    help="sign the plant link with this key (default: $HSV_PLANT_SIGNING_KEY; none: unsigned)")
     _add_failsafe_timeouts(p, fc=False, plant=True)

@@ -7,6 +7,12 @@ Two things measured on these machines made a fixed-step Python loop miss its dea
   moments set by allocation counts. :func:`enter_realtime` collects once and then freezes every
   object alive at that point (:func:`gc.freeze`), so that later collections only walk what the
   loop itself allocates;
+* the virtual CPU going idle between steps: an idle virtual CPU halts, and waking it (for the
+  plant's timer, or for the controller's socket) goes through the hypervisor; measured here, the
+  controller's step also ran at half speed after such a halt (88 us against 40 us median).
+  :func:`keep_cpu_awake` runs a busy loop at SCHED_IDLE on the loop CPU, which takes nothing from
+  any other task (it runs only when the CPU would otherwise idle) and keeps the CPU from halting,
+  as ``idle=poll`` does for a whole machine;
 * SCHED_FIFO asked for before the middleware started its threads: the threads inherit the
   policy and compete with the loop at the same priority. :func:`enter_realtime` is called after
   start-up, and ``sched_setscheduler(0, ...)`` (like ``sched_setaffinity(0, ...)``) changes the
@@ -17,6 +23,8 @@ from __future__ import annotations
 
 import gc
 import os
+import subprocess
+import sys
 
 
 def enter_realtime(priority: int, cpu: int | None = None) -> list[str]:
@@ -51,3 +59,31 @@ def enter_realtime(priority: int, cpu: int | None = None) -> list[str]:
         except (PermissionError, OSError, AttributeError) as exc:
             refused.append(f"real-time priority {priority} refused ({exc}); running at normal priority")
     return refused
+
+
+_SPIN_CODE = """
+import ctypes, os, signal, sys
+ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG: die with the process that started us
+if os.getppid() != int(sys.argv[2]):
+    sys.exit(0)
+os.sched_setaffinity(0, {int(sys.argv[1])})
+os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+while True:
+    pass
+"""
+
+
+def keep_cpu_awake(cpu: int) -> subprocess.Popen[bytes]:
+    """Start a SCHED_IDLE busy loop on ``cpu`` (a separate process: a thread would hold the GIL).
+
+    It dies with the calling process (``PR_SET_PDEATHSIG``), also when that one is killed; stop it
+    earlier with ``terminate()``. It shows as 100 % of one CPU in ``top`` and costs the other tasks
+    nothing: a SCHED_IDLE task runs only when nothing else wants the CPU.
+
+    Parameters
+    ----------
+    cpu : int
+        The CPU the real-time loops are pinned to.
+    """
+    return subprocess.Popen([sys.executable, "-c", _SPIN_CODE, str(cpu), str(os.getpid())],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -29,6 +29,7 @@ import csv
 import math
 import selectors
 import socket
+import subprocess
 import sys
 import time
 from array import array
@@ -50,7 +51,7 @@ from interfaces.mavlink import (
     MavlinkStream,
     load_dialect,
 )
-from interfaces.realtime import enter_realtime
+from interfaces.realtime import enter_realtime, keep_cpu_awake
 from interfaces.signing import PLANT_LINK_ID, STRICT_POLICY, install_signing
 
 IDLE_FLUSH_S = 0.002
@@ -129,6 +130,9 @@ class PlantConfig:
         starts (:func:`interfaces.realtime.enter_realtime`).
     cpu : int or None
         CPU the stepping thread is pinned to (None: not pinned).
+    keep_cpu_awake : bool
+        With ``cpu``: keep that CPU from halting between steps for the flight
+        (:func:`interfaces.realtime.keep_cpu_awake`; the controller pinned there profits too).
     """
 
     host: str = "127.0.0.1"
@@ -151,6 +155,7 @@ class PlantConfig:
     log_path: Path | None = None
     rt_priority: int = 0
     cpu: int | None = None
+    keep_cpu_awake: bool = False
 
     @property
     def plant_steps_per_control(self) -> int:
@@ -308,6 +313,7 @@ class _Flight:
         self.link: MavlinkStream | None = None
         self.intake: FrameIntake | None = None
         self.sel: selectors.BaseSelector | None = None
+        self.spinner: subprocess.Popen[bytes] | None = None
         self.log: _PlantLog | None = _PlantLog(config.log_path) if config.log_path is not None else None
         self.command = config.initial_command
         self.t0 = 0.0
@@ -417,6 +423,8 @@ class _Flight:
         refused = enter_realtime(cfg.rt_priority, cfg.cpu)
         for why in refused:
             print(f"hsv plant: {why}", file=sys.stderr)
+        if cfg.keep_cpu_awake and cfg.cpu is not None:
+            self.spinner = keep_cpu_awake(cfg.cpu)
         perf = time.perf_counter
         self.t0 = perf()
         missed_in_row = 0
@@ -541,6 +549,10 @@ class _Flight:
 
     def finish(self) -> None:
         """Close the link, fill the summary and write the plant log (however the flight ended)."""
+        if self.spinner is not None:
+            self.spinner.terminate()
+            self.spinner.wait(5)
+            self.spinner = None
         self._close_link()
         st, summary = self.stepper, self.summary
         summary.wall_s = time.perf_counter() - self.t0 if self.t0 else 0.0

@@ -7,9 +7,12 @@ import os
 import subprocess
 import sys
 import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
 
 from flight_controller.process import TelemetryPublisher
-from interfaces.realtime import enter_realtime
+from interfaces.realtime import enter_realtime, keep_cpu_awake
 
 HSV = [sys.executable, "-m", "hsv"]
 
@@ -40,6 +43,10 @@ def test_a_cpu_that_does_not_exist_is_a_usage_error() -> None:
     proc = subprocess.run([*HSV, "plant", "--cpu", "4096", "--port", "0"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "CPU 4096 is not available" in proc.stderr
+    proc = subprocess.run([*HSV, "plant", "--keep-cpu-awake", "--port", "0"], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2
+    assert "--keep-cpu-awake needs --cpu" in proc.stderr
 
 
 class _Publisher:
@@ -79,3 +86,43 @@ def test_telemetry_thread_counts_failed_puts() -> None:
     assert pub.put(b"x") and pub.put(b"y")
     assert pub.close(5.0)
     assert pub.failed_puts == 2
+
+
+def _wait(predicate: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)  # polling period of the condition, not a fixed wait
+    return False
+
+
+def test_keep_cpu_awake_spins_at_idle_priority_on_its_cpu_and_stops() -> None:
+    cpu = max(os.sched_getaffinity(0))
+    spinner = keep_cpu_awake(cpu)
+    try:
+        assert _wait(lambda: os.sched_getscheduler(spinner.pid) == os.SCHED_IDLE)
+        assert os.sched_getaffinity(spinner.pid) == {cpu}
+    finally:
+        spinner.terminate()
+    assert spinner.wait(10) is not None
+
+
+def test_keep_cpu_awake_dies_with_a_killed_parent() -> None:
+    # a parent that starts the spinner, prints its pid and waits to be killed
+    code = ("import sys, time\nfrom interfaces.realtime import keep_cpu_awake\n"
+            f"p = keep_cpu_awake({min(os.sched_getaffinity(0))})\nprint(p.pid, flush=True)\ntime.sleep(60)\n")
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert parent.stdout is not None
+    pid = int(parent.stdout.readline())
+    assert _wait(lambda: os.sched_getscheduler(pid) == os.SCHED_IDLE)
+    parent.kill()
+    parent.wait(10)
+
+    def gone() -> bool:
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z"  # reaped by init, or a zombie
+        except OSError:
+            return True
+
+    assert _wait(gone)
