@@ -41,6 +41,14 @@ def _cpu(text: str) -> int | None:
     return cpu
 
 
+def _add_keep_cpu_awake(p: argparse.ArgumentParser) -> None:
+    """``--keep-cpu-awake`` of ``hsv up`` and ``hsv plant`` (:func:`interfaces.realtime.keep_cpu_awake`)."""
+    p.add_argument("--keep-cpu-awake", action="store_true", default=_env("HSV_KEEP_CPU_AWAKE", "0") == "1",
+                   help="with --cpu: a SCHED_IDLE busy loop keeps that CPU from halting between steps (on a virtual "
+                        "machine the wake-up from a halt costs most of the step's latency; it takes no time from "
+                        "other tasks)")
+
+
 def _env(name: str, default: str) -> str:
     return os.environ.get(name, default)
 
@@ -500,10 +508,7 @@ def register(sub: Any) -> None:
     p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),
                    help="pin the plant's and the controller's loop threads to this CPU (default: $HSV_LOOP_CPU, "
                         "unpinned)")
-    p.add_argument("--keep-cpu-awake", action="store_true", default=_env("HSV_KEEP_CPU_AWAKE", "0") == "1",
-                   help="with --cpu: a SCHED_IDLE busy loop keeps that CPU from halting between steps (on a virtual "
-                        "machine the wake-up from a halt costs most of the step's latency; it takes no time from "
-                        "other tasks)")
+    _add_keep_cpu_awake(p)
     p.add_argument("--json", action="store_true", help="print summary.json on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     add_signing_key_argument(p)
@@ -528,10 +533,7 @@ def register(sub: Any) -> None:
     p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),
                    help="pin the loop thread to this CPU (plant and controller on the same one: no cross-CPU "
                         "wake-up per step; default: $HSV_LOOP_CPU, unpinned)")
-    p.add_argument("--keep-cpu-awake", action="store_true", default=_env("HSV_KEEP_CPU_AWAKE", "0") == "1",
-                   help="with --cpu: a SCHED_IDLE busy loop keeps that CPU from halting between steps (on a virtual "
-                        "machine the wake-up from a halt costs most of the step's latency; it takes no time from "
-                        "other tasks)")
+    _add_keep_cpu_awake(p)
     p.add_argument("--plant-signing-key", metavar="PATH", default=None,
                    help="sign the plant link with this key (default: $HSV_PLANT_SIGNING_KEY; none: unsigned)")
     _add_failsafe_timeouts(p, fc=False, plant=True)
