@@ -727,19 +727,9 @@ class FlightControllerProcess:
                 self._publish_batch()
 
     def _to_plant(self, msg: Any) -> bool:
-        """Send to the plant; a link reset under the send (the plant died after its state) marks it closed.
-
-        The loop then ends the flight as "plant disconnected" when it next reads the link, as for an EOF.
-        """
-        plant = self.plant
-        if plant is None or plant.closed:
-            return False
-        try:
-            plant.send(msg)
-        except OSError:  # ECONNRESET, EPIPE
-            plant.closed = True
-            return False
-        return True
+        """Send to the plant (:meth:`MavlinkStream.send_or_close`: a reset link ends the flight as
+        "plant disconnected" at the loop's next read)."""
+        return self.plant is not None and self.plant.send_or_close(msg)
 
     def _hold_step(self, msg: Any, t0: float) -> None:
         """Answer step ``msg.step`` with the last safe command (the controller is not stepped)."""

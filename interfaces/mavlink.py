@@ -161,6 +161,19 @@ class MavlinkStream:
         self.sock.sendall(msg.pack(self.mav))
         self.messages_sent += 1
 
+    def send_or_close(self, msg: Any) -> bool:
+        """:meth:`send`, but a link reset or broken under it (the peer died between our reads:
+        ECONNRESET, EPIPE) marks the stream closed and returns False instead of raising; a closed
+        stream sends nothing. The owner's next read then reports the loss as for an EOF."""
+        if self.closed:
+            return False
+        try:
+            self.send(msg)
+        except OSError:
+            self.closed = True
+            return False
+        return True
+
     def send_bytes(self, data: bytes) -> None:
         """Send pre-packed bytes (one message packed by another stream, for broadcast)."""
         self.sock.sendall(data)

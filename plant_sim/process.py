@@ -391,16 +391,9 @@ class _Flight:
             self.summary.states_sent += 1
 
     def _send(self, msg: Any) -> bool:
-        """Send on the controller link; a reset or broken link marks it closed (the await reports it)."""
+        """Send to the controller (:meth:`MavlinkStream.send_or_close`: a reset link is reported by the await)."""
         assert self.link is not None
-        if self.link.closed:
-            return False
-        try:
-            self.link.send(msg)
-        except OSError:  # the controller died between our reads (ECONNRESET, EPIPE)
-            self.link.closed = True
-            return False
-        return True
+        return self.link.send_or_close(msg)
 
     def _event(self, kind: str, **extra: Any) -> None:
         event = {"event": "failsafe", "kind": kind, "monotonic_s": time.monotonic(), **extra}
