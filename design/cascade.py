@@ -26,6 +26,7 @@ then checked like any other solution (:func:`design.certificate.check_certificat
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,8 +57,10 @@ class Cascade:
 def rigid_data(full: LMIData, rigid: tuple[int, ...]) -> LMIData:
     """The vertex systems restricted to the rigid states (what the solver sees)."""
     r = np.array(rigid)
-    return LMIData(a=full.a[:, :, r][:, :, :, r], b=full.b[r], b1=full.b1[r], c=full.c[:, r],
-                   alpha=full.alpha, mu=full.mu, common_x=full.common_x)
+    return dataclasses.replace(
+        full, a=full.a[:, :, r][:, :, :, r], b=full.b[r], b1=full.b1[r], c=full.c[:, r],
+        box=None if full.box is None else full.box[:, r],
+        input_rows=None if full.input_rows is None else full.input_rows[:, r])
 
 
 def _flex_rates(full: LMIData, region: PoleRegion) -> list[float]:
@@ -169,8 +172,8 @@ def lift_flexible(
     for i in range(full.n_modes):
         for k in range(full.n_vertices):
             a, w_ik = full.a[i, k], w0[i, k]
-            b0 = vertex_block(a, full.b, full.b1, full.c, x0[i], w_ik, full.alpha[i], g)
-            b1 = vertex_block(a, full.b, full.b1, full.c, x1[i], w_ik, full.alpha[i], g)
+            b0 = vertex_block(a, full.b, full.b1, full.c, x0[i], w_ik, full.alpha[i], g, full.d)
+            b1 = vertex_block(a, full.b, full.b1, full.c, x1[i], w_ik, full.alpha[i], g, full.d)
             t_need = max(t_need, _smallest_t(b0, b1 - b0, margin, f"mode {i}, vertex {k}"))
             for r0, r1 in zip(region_blocks(a, full.b, x0[i], w_ik, region),
                               region_blocks(a, full.b, x1[i], w_ik, region), strict=True):

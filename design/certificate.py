@@ -18,6 +18,7 @@ certificate is accepted only when it is negative.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,6 +53,12 @@ class CertificateReport:
         The largest of all quantities that must be negative.
     failures : list of str
         What failed (empty when passed).
+    box_min_eig : float
+        Smallest eigenvalue of [[level_i, v^T], [v, X_i]] over the box vertices and modes
+        (+inf when no box was imposed): the box is inside every scaled ellipsoid when positive.
+    input_use : float
+        Largest sqrt(c_j X_i c_j^T) / input_bound[i, j]: the share of the input headroom the
+        ellipsoid {x^T X_i^-1 x <= 1} can use (0 when no bound was imposed; must be below 1).
     """
 
     lmi_max_eig: NDArray[np.float64]
@@ -64,6 +71,8 @@ class CertificateReport:
     interior_max_real: float | None
     min_margin: float
     failures: list[str] = field(default_factory=list)
+    box_min_eig: float = float("inf")
+    input_use: float = 0.0
 
     @property
     def passed(self) -> bool:
@@ -74,13 +83,18 @@ class CertificateReport:
 def vertex_block(
     a: NDArray[np.float64], b: NDArray[np.float64], b1: NDArray[np.float64], c: NDArray[np.float64],
     x: NDArray[np.float64], w: NDArray[np.float64], alpha: float, g: float,
+    d: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
-    """The matrix of eq. (15)/(17) at one vertex (must be negative definite)."""
+    """The matrix of eq. (15)/(17) at one vertex (must be negative definite).
+
+    With ``d`` (z = C x + D v, control effort in z) the last column is X C^T + W^T D^T.
+    """
     n_cl = a @ x + b @ w
     nd, nz = b1.shape[1], c.shape[0]
-    top = np.hstack([n_cl + n_cl.T + alpha * x, b1, x @ c.T])
+    cx = c @ x if d is None else c @ x + d @ w
+    top = np.hstack([n_cl + n_cl.T + alpha * x, b1, cx.T])
     mid = np.hstack([b1.T, -g * np.eye(nd), np.zeros((nd, nz))])
-    bot = np.hstack([c @ x, np.zeros((nz, nd)), -np.eye(nz)])
+    bot = np.hstack([cx, np.zeros((nz, nd)), -np.eye(nz)])
     m = np.vstack([top, mid, bot])
     out: NDArray[np.float64] = 0.5 * (m + m.T)
     return out
@@ -110,6 +124,7 @@ def _lam_max(m: NDArray[np.float64]) -> float:
 def check_certificate(
     data: LMIData, x: NDArray[np.float64], w: NDArray[np.float64], g: float, *,
     pole_region: PoleRegion | None = None, interior_samples: int = 0, seed: int = 0,
+    region_sigma: float | None = None,
 ) -> CertificateReport:
     """Evaluate every condition of the certificate at the given matrices.
 
@@ -127,6 +142,8 @@ def check_certificate(
         Random convex combinations of the vertices checked per mode.
     seed : int
         Seed for those samples.
+    region_sigma : float, optional
+        sigma = 1/rho of the certified region (required when ``data`` imposes one).
     """
     nm, nv = data.n_modes, data.n_vertices
     region = pole_region if pole_region is not None else PoleRegion()
@@ -142,7 +159,8 @@ def check_certificate(
             continue
         xinv = np.linalg.inv(x[i])
         for k in range(nv):
-            lmi[i, k] = _lam_max(vertex_block(data.a[i, k], data.b, data.b1, data.c, x[i], w[i, k], data.alpha[i], g))
+            lmi[i, k] = _lam_max(vertex_block(data.a[i, k], data.b, data.b1, data.c, x[i], w[i, k], data.alpha[i], g,
+                                              data.d))
             blocks = region_blocks(data.a[i, k], data.b, x[i], w[i, k], region)
             if blocks:
                 reg[i, k] = max(_lam_max(bk) for bk in blocks)
@@ -168,10 +186,15 @@ def check_certificate(
             for lam in rng.dirichlet(np.ones(nv), size=interior_samples):
                 a_l = np.tensordot(lam, data.a[i], axes=1)
                 w_l = np.tensordot(lam, w[i], axes=1)
-                blk = vertex_block(a_l, data.b, data.b1, data.c, x[i], w_l, data.alpha[i], g)
+                blk = vertex_block(a_l, data.b, data.b1, data.c, x[i], w_l, data.alpha[i], g, data.d)
                 interior_eig = max(interior_eig, _lam_max(blk))
                 ev = np.linalg.eigvals(a_l + data.b @ (w_l @ xinv))
                 interior_re = max(interior_re, float(ev.real.max()))
+    box_eig, input_use, input_excess = _region_checks(data, x, region_sigma)
+    if box_eig <= 0:
+        failures.append(f"certified box not inside the scaled Lyapunov ellipsoid: smallest eigenvalue {box_eig:.3g}")
+    if input_use >= 1:
+        failures.append(f"input bound c X c^T <= u^2 fails: the ellipsoid reaches {input_use:.3g} x the headroom")
     worst_lmi = float(lmi.max())
     if worst_lmi >= 0:
         mode, vertex = (int(q) for q in np.unravel_index(int(np.argmax(lmi)), lmi.shape))
@@ -186,11 +209,46 @@ def check_certificate(
         failures.append(f"closed loop unstable at a vertex: largest real part {worst_re:.3g}")
     if interior_eig is not None and interior_eig >= 0:
         failures.append(f"LMI fails inside the polytope: largest eigenvalue {interior_eig:.3g}")
-    candidates = [worst_lmi, worst_reg, coupling, -float(xmin.min())]
+    candidates = [worst_lmi, worst_reg, coupling, -float(xmin.min()), -box_eig, input_excess]
     if interior_eig is not None:
         candidates.append(interior_eig)
     return CertificateReport(
         lmi_max_eig=lmi, region_max_eig=reg, coupling_max_eig=float(coupling), x_min_eig=xmin,
         closed_loop_max_real=clr, max_pole_modulus=modulus, interior_max_eig=interior_eig,
         interior_max_real=interior_re, min_margin=float(max(candidates)), failures=failures,
+        box_min_eig=box_eig, input_use=input_use,
     )
+
+
+def _region_checks(data: LMIData, x: NDArray[np.float64], sigma: float | None) -> tuple[float, float, float]:
+    """(smallest box-LMI eigenvalue, largest input-headroom share, largest c X c^T - sigma u^2) over the modes.
+
+    The box LMI is checked as [[rho level_i, v^T], [v, X_i]] >= 0 with rho = 1/sigma, the input
+    bound as c_j X_i c_j^T <= sigma u_j^2. Every mode's X_i is checked against its own level and
+    bounds; a common X (arbitrary switching) against the strictest of all modes (as
+    :func:`design.lmi.solve_lmi` imposes them).
+    """
+    box_eig, use, excess = float("inf"), 0.0, -float("inf")
+    if not data.has_region:
+        return box_eig, use, excess
+    if sigma is None or not sigma > 0:
+        return -float("inf"), float("inf"), float("inf")
+    levels = list(data.box_level) if data.box_level else [1.0] * data.n_modes
+    bounds = None if data.input_bound is None else np.asarray(data.input_bound, dtype=float)
+    n = x.shape[-1]
+    for i in range(data.n_modes):
+        level = min(levels) if data.common_x else levels[i]
+        if data.box is not None:
+            for v in data.box:
+                m = np.zeros((n + 1, n + 1))
+                m[0, 0] = level / sigma
+                m[0, 1:] = m[1:, 0] = v
+                m[1:, 1:] = x[i]
+                box_eig = min(box_eig, float(np.linalg.eigvalsh(0.5 * (m + m.T))[0]))
+        if data.input_rows is not None and bounds is not None:
+            u_max = bounds.min(axis=0) if data.common_x else bounds[i]
+            for j, cj in enumerate(data.input_rows):
+                reach = float(cj @ x[i] @ cj)
+                use = max(use, math.sqrt(max(reach, 0.0) / sigma) / float(u_max[j]))
+                excess = max(excess, reach - sigma * float(u_max[j]) ** 2)
+    return box_eig, use, excess

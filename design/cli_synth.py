@@ -89,6 +89,16 @@ def _settings(args: argparse.Namespace, n_modes: int) -> Any:
                 args.pole_max_real if args.pole_max_real is not None else s.pole_region.max_real_part),
             disk_radius=args.pole_disk_radius, disk_center=args.pole_disk_center,
         )
+    if args.budget is not None:
+        from design.synthesis import BudgetFileError, load_budget
+
+        try:
+            budget, pole = load_budget(args.budget)
+        except BudgetFileError as exc:
+            raise _usage_error(str(exc)) from exc
+        over["region"] = budget
+        if pole is not None and "pole_region" not in over:
+            over["pole_region"] = pole
     if args.straightforward:
         over["structured"] = False
         over["scaled"] = False
@@ -188,6 +198,9 @@ def register(dsub: Any) -> None:
     p.add_argument("--pole-disk-center", type=float, default=0.0, help="pole disk centred at -value (0)")
     p.add_argument("--no-pole-region", action="store_true", help="drop the half-plane constraint")
     p.add_argument("--interior-samples", type=int, default=None, help="interior points per mode checked (200)")
+    p.add_argument("--budget", metavar="TOML", default=None,
+                   help="saturation budget: certified box, input headroom, effort weights, pole region "
+                        "(design/data/budget_example.toml); the artifact and --json then carry certified_region")
     p.add_argument("--straightforward", action="store_true",
                    help="the straightforward formulation (no scaling, full 15-state problem), for comparison")
     p.add_argument("--solver", choices=("CLARABEL", "SCS"), default="CLARABEL", help="conic solver (CLARABEL)")

@@ -92,11 +92,15 @@ class GainBound:
         X_i >= x_min I.
     x_floor_diag : tuple of float or None
         Instead of x_min: X_i >= diag(x_floor_diag) (the same bound stated in other coordinates).
+    channel_weights : tuple of float or None
+        R = diag(channel_weights): the bound becomes R K X K^T R <= kappa I, so that a channel
+        weighted r may use 1/r of the others' output over the ellipsoid (None: R = I).
     """
 
     kappa_cap: float | None = None
     x_min: float = 0.0
     x_floor_diag: tuple[float, ...] | None = None
+    channel_weights: tuple[float, ...] | None = None
 
     def floor(self, n: int, margin: float) -> NDArray[np.float64]:
         """The matrix X_i must dominate."""
@@ -157,6 +161,22 @@ class LMIData:
         Per mode.
     common_x : bool
         One X for every mode (arbitrary switching); no coupling constraints.
+    d : ndarray (n_z, m), optional
+        Feedthrough of the controller output into z (z = C x + D v: control effort in the
+        performance output); None for none. Its LMI column is X C^T + W^T D^T.
+    box : ndarray (n_box, n), optional
+        Points (the vertices of the certified deviation box, one of each +- pair) that every
+        mode's ellipsoid {x : x^T X_i^-1 x <= rho box_level_i} contains. The level rho = 1/sigma
+        is one decision variable for all modes: v^T X_i^-1 v <= box_level_i / sigma, i.e. the
+        LMI X_i - (sigma / box_level_i) v v^T >= 0, linear in (X_i, sigma) (Boyd et al. 1994,
+        sec. 5.2.2, with the level free).
+    box_level : tuple of float
+        Per mode: 1 / (the growth of V across switches), so that trajectories from the box
+        stay in {x^T X_i^-1 x <= rho} (docs/synthesis.md, the certified region).
+    input_rows, input_bound : ndarray (m, n) and (n_modes, m), optional
+        Input channel j is c_j x (the actuator filter's output); over {x^T X_i^-1 x <= rho} it
+        stays within +-input_bound[i, j]: c_j X_i c_j^T <= sigma input_bound[i, j]^2
+        (Boyd et al. 1994, sec. 7.2.3). ``box`` and the input bound go together.
     """
 
     a: NDArray[np.float64]
@@ -166,6 +186,11 @@ class LMIData:
     alpha: tuple[float, ...]
     mu: tuple[float, ...]
     common_x: bool = False
+    d: NDArray[np.float64] | None = None
+    box: NDArray[np.float64] | None = None
+    box_level: tuple[float, ...] = ()
+    input_rows: NDArray[np.float64] | None = None
+    input_bound: NDArray[np.float64] | None = None
 
     @property
     def n_modes(self) -> int:
@@ -176,6 +201,13 @@ class LMIData:
     def n_vertices(self) -> int:
         """Vertices per mode."""
         return int(self.a.shape[1])
+
+    @property
+    def has_region(self) -> bool:
+        """True when the certified box and the input bound are imposed (they go together)."""
+        if (self.box is None) != (self.input_rows is None or self.input_bound is None):
+            raise ValueError("the certified box and the input bound are imposed together")
+        return self.box is not None
 
 
 @dataclass(frozen=True)
@@ -199,6 +231,8 @@ class LMISolution:
     iterations : int or None
     build_time_s : float
         Of ``wall_time_s``: building the solver's data (cvxpy: its compilation time).
+    sigma : float or None
+        1 / rho, the level of the certified region (None when no region was imposed).
     """
 
     x: NDArray[np.float64]
@@ -211,6 +245,7 @@ class LMISolution:
     wall_time_s: float
     iterations: int | None
     build_time_s: float = 0.0
+    sigma: float | None = None
 
     @property
     def gamma0(self) -> float:
@@ -263,6 +298,32 @@ def _folded_g(g: float, eps: float) -> float:
     if not g > eps:
         raise LMIInfeasible(f"gamma0^2 = {g:g} is not above the margin {eps:g}")
     return g - eps
+
+
+def _region_levels(data: LMIData) -> list[tuple[float, NDArray[np.float64]]]:
+    """Per distinct Lyapunov matrix: the box level and the input bounds it must meet.
+
+    With one common X (arbitrary switching) the strictest level and bounds over the modes.
+    """
+    levels = list(data.box_level) if data.box_level else [1.0] * data.n_modes
+    bounds = np.asarray(data.input_bound, dtype=float)
+    if data.common_x:
+        return [(min(levels), bounds.min(axis=0))]
+    return [(levels[i], bounds[i]) for i in range(data.n_modes)]
+
+
+def _region_normalised(data: LMIData) -> tuple[NDArray[np.float64], NDArray[np.float64], float, NDArray[np.float64]]:
+    """Unit box vertices, unit input rows, the vertices' squared norm and the rows' squared norms.
+
+    The region LMIs are imposed in these terms with tau = sigma |v|^2: X_i - (tau / level_i) v^ v^^T
+    >= eps I and tau u_j^2 / (|c_j|^2 |v|^2) - c^_j X_i c^_j^T >= eps, the same conditions as in
+    :class:`LMIData` with margins on the scale of X.
+    """
+    box = np.asarray(data.box, dtype=float)
+    rows = np.asarray(data.input_rows, dtype=float)
+    v_norm2 = float(np.max(np.sum(box**2, axis=1)))
+    c_norm2 = np.sum(rows**2, axis=1)
+    return box / math.sqrt(v_norm2), rows / np.sqrt(c_norm2)[:, None], v_norm2, c_norm2
 
 
 def _svec_pattern(d: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
@@ -373,7 +434,9 @@ def _solve_clarabel_direct(
               for i in range(nm)]
     scalar_col = n_x * px + nm * nv * pw
     has_scalar = objective == "kappa" or g_fixed is None
-    n_var = scalar_col + (1 if has_scalar else 0)
+    sigma_col = scalar_col + (1 if has_scalar else 0)
+    has_region = data.has_region
+    n_var = sigma_col + (1 if has_region else 0)
     kappa_const: float | None = None
     if objective == "gamma" and bound.kappa_cap is not None:
         kappa_const = float(bound.kappa_cap)
@@ -382,6 +445,7 @@ def _solve_clarabel_direct(
     scalar = np.array([scalar_col], dtype=np.intp)
 
     floor = bound.floor(n, eps)
+    r_gain = np.ones(m) if bound.channel_weights is None else np.asarray(bound.channel_weights, dtype=float)
     start = 0
     for blk in blocks:
         nb = len(blk)
@@ -402,6 +466,10 @@ def _solve_clarabel_direct(
     if g_fixed is not None:
         vert_const[:n, :n] -= b1b1 / _folded_g(float(g_fixed), eps)
     vert_w = -_with_border(he_w, d_v)
+    if data.d is not None:
+        wd = np.einsum("kaq,za->kqz", w_basis, data.d)                        # W^T D^T
+        vert_w[:, :n, n:] -= wd
+        vert_w[:, n:, :n] -= np.swapaxes(wd, 1, 2)
     h_coef = -_with_border(b1b1[None], d_v)
     for i in range(nm):
         li = 0 if data.common_x else i
@@ -437,7 +505,7 @@ def _solve_clarabel_direct(
                 gx = np.zeros((px, d_g, d_g))
                 gx[:, m:, m:] = x_basis[:, free][:, :, free]
                 gw = np.zeros((pw, d_g, d_g))
-                gw[:, :m, m:] = w_basis[:, :, free]
+                gw[:, :m, m:] = w_basis[:, :, free] * r_gain[None, :, None]
                 gw[:, m:, :m] = np.swapaxes(gw[:, :m, m:], 1, 2)
                 g_const = np.zeros((d_g, d_g))
                 terms = [(x_cols[li], gx), (w_cols[i][k], gw)]
@@ -453,6 +521,18 @@ def _solve_clarabel_direct(
             for j in range(nm):
                 if i != j:
                     cone.psd(-eps * np.eye(n), [(x_cols[j], -x_basis), (x_cols[i], data.mu[j] * x_basis)])
+    if has_region:
+        # normalised: tau = sigma |v|^2 (|v| the box vertices' common norm), unit v and c_j,
+        # so that the margin eps means the same as in the other blocks (X ~ 1 in these coordinates)
+        sigma = np.array([sigma_col], dtype=np.intp)
+        box_hat, rows_hat, v_norm2, c_norm2 = _region_normalised(data)
+        cxc = np.einsum("jp,kpq,jq->kj", rows_hat, x_basis, rows_hat)
+        for li, (level, u_max) in enumerate(_region_levels(data)):
+            for v in box_hat:                                                 # X_i - (tau / level) v v^T >= eps I
+                cone.psd(-eps * np.eye(n), [(x_cols[li], x_basis), (sigma, -np.outer(v, v)[None] / level)])
+            for j in range(m):                                                # tau u_j^2/(|c_j|^2 |v|^2) - c_j X c_j^T
+                cone.psd(np.array([[-eps]]), [(x_cols[li], -cxc[:, j][:, None, None]),
+                                              (sigma, np.array([[[u_max[j] ** 2 / (c_norm2[j] * v_norm2)]]]))])
 
     a_mat, b_vec = cone.matrices()
     q_vec = np.zeros(n_var)
@@ -493,7 +573,7 @@ def _solve_clarabel_direct(
     return LMISolution(
         x=0.5 * (x_val + np.swapaxes(x_val, -1, -2)), w=w_val, g=g_val, kappa=k_val, status=status,
         solver=opts.name, solve_time_s=float(sol.solve_time), wall_time_s=wall, iterations=int(sol.iterations),
-        build_time_s=build,
+        build_time_s=build, sigma=float(xs[sigma_col]) / _region_normalised(data)[2] if has_region else None,
     )
 
 
@@ -568,7 +648,7 @@ def _solve_cvxpy(
             w = ws[i][k]
             n_cl = data.a[i, k] @ x + data.b @ w
             he = n_cl + n_cl.T + alpha * x
-            xc = x @ data.c.T
+            xc = x @ data.c.T if data.d is None else x @ data.c.T + w.T @ data.d.T
             if fold:
                 blk = cp.bmat([[he + b1b1, xc], [xc.T, -np.eye(nz)]])
             else:
@@ -586,13 +666,23 @@ def _solve_cvxpy(
                 disk = cp.bmat([[-r * x, off], [off.T, -r * x]])
                 cons.append(_sym(disk) << -eps * np.eye(2 * n))
             if kappa is not None:
-                gb = cp.bmat([[kappa * np.eye(m), w], [w.T, x]])
+                r_w = w if bound.channel_weights is None else np.diag(bound.channel_weights) @ w
+                gb = cp.bmat([[kappa * np.eye(m), r_w], [r_w.T, x]])
                 cons.append(_sym(gb) >> 0)
     if not data.common_x:
         for i in range(data.n_modes):
             for j in range(data.n_modes):
                 if i != j:
                     cons.append(_sym(xs[j] - data.mu[j] * xs[i]) << -eps * eye_n)
+    tau: Any = None
+    if data.has_region:
+        box_hat, rows_hat, v_norm2, c_norm2 = _region_normalised(data)
+        tau = cp.Variable(name="tau", nonneg=True)
+        for li, (level, u_max) in enumerate(_region_levels(data)):
+            for v in box_hat:
+                cons.append(_sym(xs[li] - (tau / level) * np.outer(v, v)) >> eps * eye_n)
+            for j, cj in enumerate(rows_hat):
+                cons.append(cj @ xs[li] @ cj <= tau * float(u_max[j]) ** 2 / (c_norm2[j] * v_norm2) - eps)
 
     if objective == "gamma":
         obj = cp.Maximize(h_inv) if h_inv is not None else cp.Minimize(g)
@@ -625,6 +715,7 @@ def _solve_cvxpy(
         solver=opts.name, solve_time_s=float(stats.solve_time) if stats.solve_time is not None else wall,
         wall_time_s=wall, iterations=stats.num_iters,
         build_time_s=float(getattr(prob, "compilation_time", None) or 0.0),
+        sigma=None if tau is None else float(tau.value) / _region_normalised(data)[2],
     )
 
 

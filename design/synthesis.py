@@ -28,13 +28,16 @@ Entry point :func:`synthesize` (keyword-only). The design, for every method:
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import multiprocessing
 import time
+import tomllib
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -43,16 +46,18 @@ from numpy.typing import NDArray
 from design.augment import AugmentedPolytope, FilterMatrices, actuator_filter, augment_polytope
 from design.cascade import lift_flexible, plan_cascade, rigid_data
 from design.certificate import CertificateReport, check_certificate
-from design.dwell import default_dwell_times, dwell_time_bounds, gamma_bound
+from design.dwell import default_dwell_times, dwell_time_bounds, gamma_bound, q_bar
 from design.lmi import FixedStates, GainBound, LMIData, LMISolution, PoleRegion, SolverOptions, solve_lmi
 from design.lpv import LPVModel, fit_lpv
 from design.polytope import build_polytope, build_polytopes
 from interfaces.artifact import (
+    IDX_XU,
     METHODS,
     N_CL_STATES,
     TRIM_OUTPUTS,
     ActuatorFilter,
     Certificate,
+    CertifiedRegion,
     Diagnostics,
     GainsArtifact,
     InputLimits,
@@ -60,6 +65,7 @@ from interfaces.artifact import (
     TrimTable,
 )
 from interfaces.partitions import Partition, PartitionSet
+from interfaces.state import IDX_ALPHA, IDX_H, IDX_Q, IDX_THETA, IDX_V, N_OUTPUTS
 from interfaces.weights import PolytopeDomain
 from plant_sim.params import VehicleParams
 
@@ -94,6 +100,72 @@ class SynthesisError(RuntimeError):
     """The design could not be certified (infeasible, or the certificate check failed)."""
 
 
+BOX_AXES: tuple[tuple[str, int, float], ...] = (
+    ("alpha_deg", IDX_ALPHA, math.pi / 180.0), ("theta_deg", IDX_THETA, math.pi / 180.0),
+    ("q_degps", IDX_Q, math.pi / 180.0), ("altitude_ft", IDX_H, 1.0), ("velocity_ftps", IDX_V, 1.0),
+)
+"""The axes of the certified deviation box: key, closed-loop state index, factor to the state's unit."""
+
+
+@dataclass(frozen=True)
+class RegionBudget:
+    """The saturation budget: one for all four designs (the same set, bounds and effort weights).
+
+    The closed loop must keep every input inside its headroom from any initial deviation in
+    the box (the other closed-loop states at zero: integrators and filter start empty, the
+    flexible modes at their trim), with a margin for the nonlinear plant (``headroom_fraction``).
+
+    Attributes
+    ----------
+    alpha_deg, theta_deg, q_degps, altitude_ft, velocity_ftps : float
+        Half-widths of the deviation box (physical units).
+    headroom_fraction : float
+        Share of the distance to each input limit, at the worst trim of the mode, that the
+        linear certificate may use (the rest covers the nonlinear plant and the LPV fit).
+    effort_phi, effort_delta_e_per_rad : float
+        Weights of the controller output v (the actuator filter's input) in the performance
+        output: z = [H, V, r_phi v_phi, r_de v_de] (ft, ft/s and their equivalents).
+    """
+
+    alpha_deg: float = 0.1
+    theta_deg: float = 0.1
+    q_degps: float = 0.2
+    altitude_ft: float = 20.0
+    velocity_ftps: float = 5.0
+    headroom_fraction: float = 0.8
+    elevator_share: float = 1.0
+    effort_phi: float = 10.0
+    effort_delta_e_per_rad: float = 100.0
+    weight_altitude_per_ft: float = 1.0
+    weight_velocity_per_ftps: float = 1.0
+    elevator_gain_weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name, value in dataclasses.asdict(self).items():
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"region budget {name} must be finite and >= 0, got {value!r}")
+        for name in ("headroom_fraction", "elevator_share"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)!r}")
+
+    def box(self) -> dict[str, float]:
+        """The box half-widths by axis name (as in ``certified_region``)."""
+        return {key: float(getattr(self, key)) for key, _, _ in BOX_AXES}
+
+    def box_vertices(self, n_states: int) -> NDArray[np.float64]:
+        """One vertex of each +- pair of the box, in physical closed-loop coordinates (n_box, n_states)."""
+        half = [(idx, getattr(self, key) * unit) for key, idx, unit in BOX_AXES if getattr(self, key) > 0]
+        if not half:
+            return np.zeros((0, n_states))
+        out = []
+        for signs in itertools.product((1.0, -1.0), repeat=len(half) - 1):
+            v = np.zeros(n_states)
+            for (idx, h), sgn in zip(half, (1.0, *signs), strict=True):
+                v[idx] = sgn * h
+            out.append(v)
+        return np.array(out)
+
+
 @dataclass(frozen=True)
 class DesignSettings:
     """Everything that defines one design (defaults: the paper's parameters, our choices).
@@ -124,6 +196,9 @@ class DesignSettings:
     solver : SolverOptions
     interior_samples : int
         Random interior points per mode in the certificate check.
+    region : RegionBudget or None
+        The saturation budget (certified box, input headroom, control effort in z); None
+        for the paper's LMIs alone.
     """
 
     method: str
@@ -139,6 +214,7 @@ class DesignSettings:
     scaled: bool = True
     solver: SolverOptions = field(default_factory=SolverOptions)
     interior_samples: int = 200
+    region: RegionBudget | None = None
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready settings (stored in the artifact's diagnostics)."""
@@ -150,6 +226,7 @@ class DesignSettings:
             "solver": self.solver.name, "solver_margin": self.solver.margin,
             "interior_samples": self.interior_samples, "state_scale": list(STATE_SCALE),
             "solver_balance": list(SOLVER_BALANCE),
+            "region": None if self.region is None else dataclasses.asdict(self.region),
         }
 
 
@@ -206,7 +283,60 @@ class SynthesisResult:
             "max_gain": a.diagnostics.max_gain, "max_pole_modulus": a.diagnostics.max_pole_modulus_rad_per_s,
             "max_closed_loop_real_part": float(self.report.closed_loop_max_real.max()),
             "vehicle_sha256": a.vehicle_sha256,
+            "certified_region": None if a.certified_region is None else a.certified_region.to_json(),
         }
+
+
+class BudgetFileError(ValueError):
+    """A budget file that cannot be read or holds a bad value (the message names the file and key)."""
+
+
+_BUDGET_TABLES: dict[str, tuple[str, ...]] = {
+    "box": tuple(key for key, _, _ in BOX_AXES),
+    "inputs": ("headroom_fraction", "elevator_share"),
+    "performance": ("weight_altitude_per_ft", "weight_velocity_per_ftps", "effort_phi", "effort_delta_e_per_rad",
+                    "elevator_gain_weight"),
+    "pole_region": ("max_real_part",),
+}
+
+
+def load_budget(path: str | Path) -> tuple[RegionBudget, PoleRegion | None]:
+    """Read a budget file (TOML; ``design/data/budget_example.toml`` shows every key).
+
+    Returns the :class:`RegionBudget` and the pole region it asks for (None: the default).
+
+    Raises
+    ------
+    BudgetFileError
+        Missing or malformed file, an unknown table or key, a non-numeric or out-of-range value.
+    """
+    p = Path(path)
+    try:
+        raw = tomllib.loads(p.read_text())
+    except FileNotFoundError as exc:
+        raise BudgetFileError(f"{p}: budget file not found") from exc
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise BudgetFileError(f"{p}: cannot read the budget file: {exc}") from exc
+    values: dict[str, float] = {}
+    pole: PoleRegion | None = None
+    for table, body in raw.items():
+        if table not in _BUDGET_TABLES or not isinstance(body, dict):
+            raise BudgetFileError(f"{p}: unknown table [{table}] (expected {sorted(_BUDGET_TABLES)})")
+        for key, val in body.items():
+            if key not in _BUDGET_TABLES[table]:
+                raise BudgetFileError(f"{p}: [{table}] has no key {key!r} (expected {list(_BUDGET_TABLES[table])})")
+            if isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):
+                raise BudgetFileError(f"{p}: [{table}] {key} must be a finite number, got {val!r}")
+            if table == "pole_region":
+                if not val < 0:
+                    raise BudgetFileError(f"{p}: [pole_region] max_real_part must be negative, got {val!r}")
+                pole = PoleRegion(max_real_part=float(val))
+            else:
+                values[key] = float(val)
+    try:
+        return RegionBudget(**values), pole
+    except ValueError as exc:
+        raise BudgetFileError(f"{p}: {exc}") from exc
 
 
 def envelope_partition_set(partitions: PartitionSet) -> PartitionSet:
@@ -232,12 +362,64 @@ def fit_trim_table(lpv: LPVModel) -> TrimTable:
     return TrimTable(lpv.v_center_ftps, lpv.v_scale_ftps, lpv.h_center_ft, lpv.h_scale_ft, coef.T.copy(), err)
 
 
-def _lmi_data(augs: list[AugmentedPolytope], scale: NDArray[np.float64], s: DesignSettings) -> LMIData:
+def input_headroom(trim_table: TrimTable, domain: PolytopeDomain, limits: InputLimits,
+                   n_grid: int = 9) -> NDArray[np.float64]:
+    """Distance from the trim input to the nearer limit, per channel, at the worst trim of a domain.
+
+    The trim table (its polynomial fit of the level-flight trims) is evaluated on an
+    ``n_grid`` x ``n_grid`` grid over the domain; returns [phi, delta_e_rad].
+    """
+    lo = np.array([limits.phi_min, limits.delta_e_min_rad])
+    hi = np.array([limits.phi_max, limits.delta_e_max_rad])
+    worst = np.full(2, np.inf)
+    for v in np.linspace(domain.velocity_lo_ftps, domain.velocity_hi_ftps, n_grid):
+        for h in np.linspace(domain.altitude_lo_ft, domain.altitude_hi_ft, n_grid):
+            out = trim_table.evaluate(float(v), float(h))
+            u = np.array([out[TRIM_OUTPUTS.index("phi")], out[TRIM_OUTPUTS.index("delta_e_rad")]])
+            worst = np.minimum(worst, np.minimum(hi - u, u - lo))
+    if not np.all(worst > 0):
+        raise SynthesisError(f"a trim input of the domain {domain} is at or beyond its limit (headroom {worst})")
+    return worst
+
+
+def growth_level(s: DesignSettings) -> float:
+    """1 / (the largest growth of V across switches): mu_max^Qbar under (M)PDT (Lemma 2), 1 for one X.
+
+    Under (M)PDT a trajectory starting in {V_sigma(0) <= 1 / mu_max^Qbar} stays in
+    {V_sigma(t) <= 1} (docs/synthesis.md, the certified region).
+    """
+    if s.method in ("arbitrary", "lpv"):
+        return 1.0
+    return math.exp(-q_bar(s.q_max) * math.log(max(s.mu)))
+
+
+def _lmi_data(augs: list[AugmentedPolytope], scale: NDArray[np.float64], s: DesignSettings,
+              headroom: NDArray[np.float64] | None = None) -> LMIData:
     ti = 1.0 / scale
     a = np.array([[ti[:, None] * ak * scale[None, :] for ak in ap.a] for ap in augs])
-    return LMIData(
-        a=a, b=ti[:, None] * augs[0].b, b1=ti[:, None] * augs[0].b1, c=augs[0].c * scale[None, :],
+    c = augs[0].c * scale[None, :]
+    data = LMIData(
+        a=a, b=ti[:, None] * augs[0].b, b1=ti[:, None] * augs[0].b1, c=c,
         alpha=tuple(s.alpha), mu=tuple(s.mu), common_x=s.method == "arbitrary" or len(augs) == 1,
+    )
+    r = s.region
+    if r is None:
+        return data
+    n, m = c.shape[1], augs[0].b.shape[1]
+    effort = np.diag([r.effort_phi, r.effort_delta_e_per_rad])
+    c_w = np.diag([r.weight_altitude_per_ft, r.weight_velocity_per_ftps]) @ c
+    data = dataclasses.replace(data, c=np.vstack([c_w, np.zeros((m, n))]),
+                               d=np.vstack([np.zeros((c.shape[0], m)), effort]))
+    box = r.box_vertices(n)
+    if box.shape[0] == 0 or headroom is None:
+        return data
+    input_rows = np.zeros((m, n))
+    for j in range(m):
+        input_rows[j, IDX_XU + 2 * j] = scale[IDX_XU + 2 * j]              # u_j = f_j (filter output)
+    return dataclasses.replace(
+        data, box=box * ti[None, :], box_level=(growth_level(s),) * len(augs),
+        input_rows=input_rows, input_bound=np.array(headroom) * np.array(
+            [r.headroom_fraction, r.headroom_fraction * r.elevator_share])[None, :],
     )
 
 
@@ -284,8 +466,10 @@ def _solve_two_step(
     g2 = (s.gamma0_factor * step1.gamma0) ** 2
     say(f"  gamma0 optimum {step1.gamma0:.6g} ({step1.status}, {step1.solve_time_s:.2f} s); "
         f"step 2: gamma0 = {math.sqrt(g2):.6g}, minimise kappa")
+    weights = None if s.region is None else (1.0, s.region.elevator_gain_weight)
     step2 = solve_lmi(data, objective="kappa", g_fixed=g2, pole_region=region,
-                      gain_bound=floor, structured=s.structured, options=opts, fixed=fixed)
+                      gain_bound=dataclasses.replace(floor, channel_weights=weights), structured=s.structured,
+                      options=opts, fixed=fixed)
     say(f"  kappa {step2.kappa:.4g} ({step2.status}, {step2.solve_time_s:.2f} s); checking the certificate")
     x, w = step2.x, step2.w
     how: dict[str, Any] = {"cascade_reduction": "rigid_lift" if plan is not None else
@@ -295,7 +479,8 @@ def _solve_two_step(
                                 x_floor_flex=np.diag(floor_diag[list(FLEX)]))
         how["flex_lift_t"] = t
         say(f"  flexible block lifted: X_f = {t:.3g} P")
-    report = check_certificate(full, x, w, g2, pole_region=region, interior_samples=s.interior_samples)
+    report = check_certificate(full, x, w, g2, pole_region=region, interior_samples=s.interior_samples,
+                               region_sigma=step2.sigma)
     return step1, step2, x, w, report, how
 
 
@@ -353,7 +538,10 @@ def synthesize(
     polys = [build_polytope(lpv, parts.partitions[0])] if s.method == "lpv" else build_polytopes(lpv, parts)
     augs = [augment_polytope(p, f) for p in polys]
     scale = np.array(STATE_SCALE) * np.array(SOLVER_BALANCE) if s.scaled else np.ones(N_CL_STATES)
-    full = _lmi_data(augs, scale, s)
+    trim_tab = fit_trim_table(lpv)
+    limits = InputLimits(vehicle.phi_min, vehicle.phi_max, vehicle.delta_e_min_rad, vehicle.delta_e_max_rad)
+    headroom = np.array([input_headroom(trim_tab, p.domain, limits) for p in parts.partitions])
+    full = _lmi_data(augs, scale, s, headroom)
     try:
         step1, step2, x, w, report, how = _solve_two_step(full, s, say)
     except Exception as exc:
@@ -374,7 +562,7 @@ def synthesize(
     n = full.n_modes
     cert = Certificate(
         x=x, w=w, a=full.a, b=np.broadcast_to(full.b, (n, full.n_vertices, *full.b.shape)).copy(),
-        c=np.broadcast_to(full.c, (n, full.n_vertices, *full.c.shape)).copy(), b1=full.b1,
+        c=np.broadcast_to(full.c[:N_OUTPUTS], (n, full.n_vertices, N_OUTPUTS, full.c.shape[1])).copy(), b1=full.b1,
         alpha=tuple(s.alpha), mu=tuple(s.mu), gamma0=gamma0, scaling=np.diag(scale),
         common_x=full.common_x, min_margin=report.min_margin,
     )
@@ -384,20 +572,27 @@ def synthesize(
         **how,
         "solve_time_step1_s": step1.solve_time_s, "solve_time_step2_s": step2.solve_time_s,
     }
+    region = None
+    if full.has_region:
+        assert s.region is not None and full.input_bound is not None and step2.sigma is not None
+        level = growth_level(s)
+        region = CertifiedRegion(box=s.region.box(), level=1.0 / step2.sigma, box_level=(level,) * n,
+                                 growth=1.0 / level, input_bound=np.array(full.input_bound))
     art = GainsArtifact(
         method=s.method, created_utc=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         vehicle_name=vehicle.name, vehicle_sha256=vehicle.sha256(),
         alpha=tuple(s.alpha), mu=tuple(s.mu), q_max=s.q_max, dwell_time_s=dwell_bounds,
         gamma0=gamma0, beta=beta_val, gamma=gamma, partitions=parts,
         domains=tuple(p.domain for p in parts.partitions), gains_physical=k_phys,
-        input_limits=InputLimits(vehicle.phi_min, vehicle.phi_max, vehicle.delta_e_min_rad, vehicle.delta_e_max_rad),
+        input_limits=limits,
         actuator_filter=ActuatorFilter(f.omega_n_rad_per_s, f.zeta, f.a_u, f.b_u, f.c_u),
-        trim_table=fit_trim_table(lpv), certificate=cert,
+        trim_table=trim_tab, certificate=cert,
         solver=SolverInfo(step2.solver, step2.status, step1.solve_time_s + step2.solve_time_s),
         diagnostics=Diagnostics(
             max_gain=float(np.abs(k_phys).max()), max_pole_modulus_rad_per_s=report.max_pole_modulus,
             interior_max_eig=report.interior_max_eig, settings=diag_settings,
         ),
+        certified_region=region,
     )
     return SynthesisResult(art, report, step1, step2, total, time.process_time() - c0)
 

@@ -262,6 +262,45 @@ class Diagnostics:
     settings: dict[str, Any] = field(default_factory=dict)
 
 
+REGION_BOX_KEYS: Final[tuple[str, ...]] = ("alpha_deg", "theta_deg", "q_degps", "altitude_ft", "velocity_ftps")
+"""Axes of the certified deviation box (half-widths, physical units)."""
+
+
+@dataclass(frozen=True)
+class CertifiedRegion:
+    """The certified saturation-free region of a design (design.synthesis, the region budget).
+
+    From any initial deviation in the box (the other closed-loop states at zero) the linear
+    closed loop stays in {x_cl : x_cl^T P_i x_cl <= level} of the active mode, P_i = X_i^-1 in
+    physical coordinates, and no input leaves its headroom there.
+
+    Attributes
+    ----------
+    box : dict of str to float
+        Half-widths by :data:`REGION_BOX_KEYS`.
+    level : float
+        rho: the level of the invariant set {x_cl^T P_i x_cl <= rho}.
+    box_level : tuple of float
+        Per mode: the box lies in {x_cl^T P_i x_cl <= rho box_level_i}; box_level_i = 1 / growth.
+    growth : float
+        Largest growth of V across switches (mu_max^Qbar under (M)PDT, 1 for one X).
+    input_bound : ndarray (n_modes, 2)
+        The certified bound on |u_delta| per mode and channel [phi, delta_e_rad].
+    """
+
+    box: dict[str, float]
+    level: float
+    box_level: tuple[float, ...]
+    growth: float
+    input_bound: NDArray[np.float64]
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready form (the ``certified_region`` of the artifact and of ``--json`` outputs)."""
+        return {"box": {k: float(self.box[k]) for k in REGION_BOX_KEYS}, "level": self.level,
+                "box_level": list(self.box_level), "growth": self.growth,
+                "input_bound": _lst(self.input_bound)}
+
+
 @dataclass(frozen=True)
 class GainsArtifact:
     """Certified switched-LPV gains (see the module docstring for the JSON layout)."""
@@ -287,6 +326,7 @@ class GainsArtifact:
     solver: SolverInfo
     diagnostics: Diagnostics
     schema_version: int = SCHEMA_VERSION
+    certified_region: CertifiedRegion | None = None
 
     @property
     def n_modes(self) -> int:
@@ -401,6 +441,8 @@ def to_json(art: GainsArtifact) -> dict[str, Any]:
             "settings": art.diagnostics.settings,
         },
     }
+    if art.certified_region is not None:
+        doc["certified_region"] = art.certified_region.to_json()
     doc["content_sha256"] = hashlib.sha256(_canonical(doc)).hexdigest()
     return doc
 
@@ -620,6 +662,20 @@ def artifact_from_dict(
         interior, settings,
     )
 
+    region = None
+    if "certified_region" in top:
+        rg = r.table(r.get(top, "certified_region", ""), "certified_region")
+        bx = r.table(r.get(rg, "box", "certified_region"), "certified_region.box")
+        box = {k: r.num(bx, k, "certified_region.box") for k in REGION_BOX_KEYS}
+        region = CertifiedRegion(
+            box=box, level=r.num(rg, "level", "certified_region"),
+            box_level=r.vector(rg, "box_level", "certified_region", n),
+            growth=r.num(rg, "growth", "certified_region"),
+            input_bound=r.array(rg, "input_bound", "certified_region", (n, N_INPUTS)),
+        )
+        if any(v < 0 for v in box.values()) or not region.level > 0 or region.growth < 1:
+            raise r.fail("certified_region", "needs box half-widths >= 0, level > 0 and growth >= 1")
+
     digest = r.text(top, "content_sha256", "")
     if hashlib.sha256(_canonical(top)).hexdigest() != digest:
         raise r.fail("content_sha256", "does not match the content (file corrupted or edited by hand)")
@@ -629,7 +685,7 @@ def artifact_from_dict(
         alpha=alpha, mu=mu, q_max=q_raw, dwell_time_s=dwell, gamma0=gamma0, beta=beta, gamma=gamma,
         partitions=parts, domains=tuple(domains), gains_physical=gains, input_limits=limits,
         actuator_filter=filt, trim_table=trim_tab, certificate=cert, solver=solver, diagnostics=diag,
-        schema_version=version,
+        schema_version=version, certified_region=region,
     )
 
 
