@@ -11,7 +11,7 @@ import argparse
 import importlib
 from typing import Any
 
-DESIGN_COMMAND_MODULES: tuple[str, ...] = ("design.cli_model", "design.cli_synth")
+DESIGN_COMMAND_MODULES: tuple[str, ...] = ("design.cli_model", "design.cli_synth", "design.cli_roa")
 
 
 def register(sub: Any) -> None:

@@ -1,0 +1,174 @@
+"""``hsv design roa``: the measured region of attraction of a gains design (nonlinear, saturated plant).
+
+See :mod:`design.roa` for the measurement and its rule. Imported whenever ``hsv`` builds
+its parser: only the standard library at module level; numpy, the plant and the
+controller are imported inside the handler.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+AXIS_LABELS: tuple[tuple[str, str], ...] = (
+    ("alpha_deg", "alpha (deg)"), ("theta_deg", "theta (deg)"), ("q_degps", "Q (deg/s)"),
+    ("altitude_ft", "H (ft)"), ("velocity_ftps", "V (ft/s)"),
+)
+
+
+def _usage_error(message: str) -> Exception:
+    from hsv.cli import UsageError
+
+    return UsageError(message)
+
+
+def _progress(message: str) -> None:
+    print(f"[roa] {message}", file=sys.stderr, flush=True)
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from exc
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _cmd_roa(args: argparse.Namespace) -> int:
+    from design.roa import (
+        RecoveryRule,
+        certified_inside_measured,
+        default_cases,
+        map_half_widths,
+        measure_roa,
+        plot_roa_map,
+        roa_map,
+    )
+    from design.trim import TrimError
+    from interfaces.artifact import ArtifactError, load_artifact
+    from plant_sim.params import VehicleFileError, load_vehicle
+
+    t_start = time.perf_counter()
+    if args.map_points != 0 and args.map_points < 2:
+        raise _usage_error(f"--map-points must be 0 (no map) or >= 2, got {args.map_points}")
+    if args.iterations < 0:
+        raise _usage_error(f"--iterations must be >= 0, got {args.iterations}")
+    try:
+        vehicle = load_vehicle(args.vehicle)
+    except VehicleFileError as exc:
+        raise _usage_error(str(exc)) from exc
+    try:
+        art = load_artifact(args.artifact, expected_vehicle_sha256=vehicle.sha256())
+    except ArtifactError as exc:
+        raise _usage_error(str(exc)) from exc
+    rule = RecoveryRule(horizon_s=args.horizon)
+    try:
+        cases = default_cases(art, vehicle)
+    except TrimError as exc:
+        raise _usage_error(f"cannot trim the measurement points: {exc}") from exc
+    region = getattr(art, "certified_region", None)
+    box = None if region is None else dict(region.box)
+    _progress(f"{art.method}: {len(cases)} trims x 5 axes x 2 signs, {rule.horizon_s:g} s flights, "
+              f"1 + {args.iterations} batched runs")
+    # the certified half-widths are flown too (seeds), so "certified inside measured" is decided by
+    # flights at the box's faces, not by the resolution of the bisection
+    result = measure_roa(art, vehicle, cases, rule=rule, iterations=args.iterations, seeds=box, progress=_progress)
+    _progress(f"bisection done in {result.wall_s:.1f} s")
+    map_png: str | None = None
+    if args.map_points:
+        measured = result.points[-1]  # the paper's initial point (last of default_cases)
+        wa, wh = map_half_widths(measured, box, result.max_offsets)
+        _progress(f"map at {measured.case.label}: {args.map_points} x {args.map_points} flights over "
+                  f"alpha +-{wa:.3g} deg x H +-{wh:.3g} ft")
+        rmap = roa_map(art, vehicle, measured.case, alpha_half_width_deg=wa, altitude_half_width_ft=wh,
+                       n_points=args.map_points, rule=rule)
+        out = Path(args.out) / f"roa-map-{art.method}.png"
+        try:
+            plot_roa_map(rmap, out, box=box, measured=measured,
+                         title=f"{art.method}: region of attraction at V = {measured.case.velocity_ftps:g} ft/s, "
+                               f"H = {measured.case.altitude_ft:g} ft ({rule.horizon_s:g} s)")
+        except OSError as exc:
+            raise _usage_error(f"cannot write {out}: {exc}") from exc
+        map_png = str(out)
+        _progress(f"map: {rmap.counts()} -> {out}")
+    inside = None if box is None else certified_inside_measured(result, box)
+    doc: dict[str, Any] = {
+        "method": art.method,
+        "points": [p.to_json() for p in result.points],
+        "certified_region": None if region is None else region.to_json(),
+        "certified_inside_measured": inside,
+        "rule": rule.describe(),
+        "map_png": map_png,
+        "wall_s": time.perf_counter() - t_start,
+    }
+    if args.json:
+        print(json.dumps(doc, indent=2, allow_nan=False))
+        return 0
+    _print_table(doc, result, box)
+    return 0
+
+
+def _print_table(doc: dict[str, Any], result: Any, box: dict[str, float] | None) -> None:
+    """The readable form: one block per trim, one row per axis."""
+    print(f"{doc['method']}: measured region of attraction (largest recovering offset from trim per axis)")
+    print(f"rule: {doc['rule']}")
+    for p in result.points:
+        c = p.case
+        extra = "" if p.trim_recovers else "  (the trim itself does not recover)"
+        print(f"\n{c.label}: V = {c.velocity_ftps:g} ft/s, H = {c.altitude_ft:g} ft{extra}")
+        head = f"  {'axis':<12} {'neg':>10} {'pos':>10}"
+        if box is not None:
+            head += f" {'certified':>10}  inside"
+        print(head)
+        for key, label in AXIS_LABELS:
+            neg, pos = p.axes[key]
+            bound = result.max_offsets[key]
+            row = f"  {label:<12} {_fmt(neg, bound)} {_fmt(pos, bound)}"
+            if box is not None:
+                ok = neg <= -box[key] and pos >= box[key]
+                row += f" {'+-' + format(box[key], '.4g'):>10}  {'yes' if ok else 'NO'}"
+            print(row)
+    print()
+    if box is None:
+        print("certified region: none in this artifact")
+    else:
+        print(f"certified box inside the measured region at every point: "
+              f"{'yes' if doc['certified_inside_measured'] else 'NO'}")
+    if doc["map_png"] is not None:
+        print(f"map: {doc['map_png']}")
+    print(f"wall time {doc['wall_s']:.1f} s (values marked >= reached the search bound)")
+
+
+def _fmt(value: float, bound: float) -> str:
+    """A signed value, marked '>=' when it reached the search bound."""
+    text = f"{value:+.4g}"
+    return f"{'>=' + text if abs(value) >= bound else text:>10}"
+
+
+def register(dsub: Any) -> None:
+    """Add ``roa`` to the ``hsv design`` subparsers."""
+    p = dsub.add_parser(
+        "roa", help="measured region of attraction of a gains design on the nonlinear saturated plant",
+        description="Largest initial offset from trim (alpha, theta, Q, H, V; both signs) that recovers, by "
+                    "bisection, at each partition centre and the paper's initial point, all flights of one "
+                    "bisection iteration batched; a 2-D map (alpha x H) at the paper's point with the certified "
+                    "box. Progress goes to stderr.",
+    )
+    p.add_argument("--artifact", metavar="PATH", required=True, help="gains artifact (hsv design synthesize)")
+    p.add_argument("--vehicle", metavar="TOML", default=None, help="vehicle parameter file (default: shipped)")
+    p.add_argument("--horizon", metavar="S", type=_positive, default=60.0,
+                   help="simulated seconds per flight; settling is judged at its end (default 60)")
+    p.add_argument("--iterations", metavar="K", type=int, default=8,
+                   help="bisection iterations after the first run (default 8; log scale, ~3.6%% resolution)")
+    p.add_argument("--out", metavar="DIR", default="artifacts", help="directory of the map PNG (default artifacts)")
+    p.add_argument("--map-points", metavar="N", type=int, default=21,
+                   help="the map is N x N flights (default 21; 0: no map)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(handler=_cmd_roa)
