@@ -60,7 +60,8 @@ def rigid_data(full: LMIData, rigid: tuple[int, ...]) -> LMIData:
     return dataclasses.replace(
         full, a=full.a[:, :, r][:, :, :, r], b=full.b[r], b1=full.b1[r], c=full.c[:, r],
         box=None if full.box is None else full.box[:, r],
-        input_rows=None if full.input_rows is None else full.input_rows[:, r])
+        input_rows=None if full.input_rows is None else full.input_rows[:, r],
+        cost_points=None if full.cost_points is None else full.cost_points[:, r])
 
 
 def _flex_rates(full: LMIData, region: PoleRegion) -> list[float]:

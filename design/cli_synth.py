@@ -71,7 +71,8 @@ def _settings(args: argparse.Namespace, n_modes: int) -> Any:
     from design.synthesis import default_settings
 
     n = 1 if args.method == "lpv" else n_modes
-    s = default_settings(args.method, n)
+    # a budget is the region formulation's data: --budget implies --formulation region
+    s = default_settings(args.method, n, formulation="region" if args.budget is not None else args.formulation)
     over: dict[str, Any] = {}
     for key, name in (("alpha", "alpha"), ("mu", "mu"), ("dwell_time_s", "dwell-time")):
         vals = _per_mode(getattr(args, key), n, name)
@@ -198,9 +199,13 @@ def register(dsub: Any) -> None:
     p.add_argument("--pole-disk-center", type=float, default=0.0, help="pole disk centred at -value (0)")
     p.add_argument("--no-pole-region", action="store_true", help="drop the half-plane constraint")
     p.add_argument("--interior-samples", type=int, default=None, help="interior points per mode checked (200)")
+    p.add_argument("--formulation", choices=("region", "paper"), default="paper",
+                   help="paper (default): the paper's LMIs alone with the kappa step 2; region: the paper's LMIs "
+                        "plus the saturation budget (certified box, input headroom, LQR-like z, guaranteed cost "
+                        "over the acceptance box)")
     p.add_argument("--budget", metavar="TOML", default=None,
-                   help="saturation budget: certified box, input headroom, effort weights, pole region "
-                        "(design/data/budget_example.toml); the artifact and --json then carry certified_region")
+                   help="saturation budget replacing the default one: certified box, cost box, input headroom, "
+                        "weights, pole region (design/data/budget_example.toml holds the defaults)")
     p.add_argument("--straightforward", action="store_true",
                    help="the straightforward formulation (no scaling, full 15-state problem), for comparison")
     p.add_argument("--solver", choices=("CLARABEL", "SCS"), default="CLARABEL", help="conic solver (CLARABEL)")

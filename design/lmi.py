@@ -49,7 +49,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-Objective = Literal["gamma", "kappa"]
+Objective = Literal["gamma", "kappa", "cost"]
 
 
 class LMIInfeasible(RuntimeError):
@@ -177,6 +177,10 @@ class LMIData:
         Input channel j is c_j x (the actuator filter's output); over {x^T X_i^-1 x <= rho} it
         stays within +-input_bound[i, j]: c_j X_i c_j^T <= sigma input_bound[i, j]^2
         (Boyd et al. 1994, sec. 7.2.3). ``box`` and the input bound go together.
+    cost_points : ndarray (n_p, n), optional
+        Initial states whose guaranteed cost v^T X_i^-1 v >= integral of |z|^2 (d = 0: the z rows
+        of the performance LMI make V a bound on the output energy; Petersen and McFarlane's
+        guaranteed-cost control) ``objective="cost"`` minimises.
     """
 
     a: NDArray[np.float64]
@@ -191,6 +195,7 @@ class LMIData:
     box_level: tuple[float, ...] = ()
     input_rows: NDArray[np.float64] | None = None
     input_bound: NDArray[np.float64] | None = None
+    cost_points: NDArray[np.float64] | None = None
 
     @property
     def n_modes(self) -> int:
@@ -233,6 +238,8 @@ class LMISolution:
         Of ``wall_time_s``: building the solver's data (cvxpy: its compilation time).
     sigma : float or None
         1 / rho, the level of the certified region (None when no region was imposed).
+    cost : float or None
+        With ``objective="cost"``: the bound t on v^T X_i^-1 v over the cost points.
     """
 
     x: NDArray[np.float64]
@@ -246,6 +253,7 @@ class LMISolution:
     iterations: int | None
     build_time_s: float = 0.0
     sigma: float | None = None
+    cost: float | None = None
 
     @property
     def gamma0(self) -> float:
@@ -324,6 +332,13 @@ def _region_normalised(data: LMIData) -> tuple[NDArray[np.float64], NDArray[np.f
     v_norm2 = float(np.max(np.sum(box**2, axis=1)))
     c_norm2 = np.sum(rows**2, axis=1)
     return box / math.sqrt(v_norm2), rows / np.sqrt(c_norm2)[:, None], v_norm2, c_norm2
+
+
+def _unit_points(points: NDArray[np.float64] | None) -> tuple[NDArray[np.float64], float]:
+    """Points divided by their largest norm, and that norm squared (the cost bound is solved as t / |v|^2)."""
+    pts = np.asarray(points, dtype=float)
+    norm2 = float(np.max(np.sum(pts**2, axis=1)))
+    return pts / math.sqrt(norm2), norm2
 
 
 def _svec_pattern(d: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
@@ -433,12 +448,12 @@ def _solve_clarabel_direct(
     w_cols = [[np.arange(n_x * px + (i * nv + k) * pw, n_x * px + (i * nv + k + 1) * pw) for k in range(nv)]
               for i in range(nm)]
     scalar_col = n_x * px + nm * nv * pw
-    has_scalar = objective == "kappa" or g_fixed is None
+    has_scalar = objective in ("kappa", "cost") or g_fixed is None
     sigma_col = scalar_col + (1 if has_scalar else 0)
     has_region = data.has_region
     n_var = sigma_col + (1 if has_region else 0)
     kappa_const: float | None = None
-    if objective == "gamma" and bound.kappa_cap is not None:
+    if objective in ("gamma", "cost") and bound.kappa_cap is not None:
         kappa_const = float(bound.kappa_cap)
     gain_bound = objective == "kappa" or kappa_const is not None
     cone = _ConicData(n_var, scalar_col if has_scalar else None)
@@ -534,10 +549,24 @@ def _solve_clarabel_direct(
                 cone.psd(np.array([[-eps]]), [(x_cols[li], -cxc[:, j][:, None, None]),
                                               (sigma, np.array([[[u_max[j] ** 2 / (c_norm2[j] * v_norm2)]]]))])
 
+    if objective == "cost":
+        # [[t, v^T], [v, X_i]] >= eps I: the guaranteed cost v^T X_i^-1 v of every cost point below t
+        assert data.cost_points is not None
+        t_coef = np.zeros((1, n + 1, n + 1))
+        t_coef[0, 0, 0] = 1.0
+        bx = np.zeros((px, n + 1, n + 1))
+        bx[:, 1:, 1:] = x_basis
+        pts = _unit_points(data.cost_points)[0]
+        for li in range(n_x):
+            for v in pts:
+                const = -eps * np.eye(n + 1)
+                const[0, 1:] = const[1:, 0] = v
+                cone.psd(const, [(x_cols[li], bx), (scalar, t_coef)])
+
     a_mat, b_vec = cone.matrices()
     q_vec = np.zeros(n_var)
     if has_scalar:
-        q_vec[scalar_col] = -1.0 if objective == "gamma" else 1.0             # maximise h, or minimise kappa
+        q_vec[scalar_col] = -1.0 if objective == "gamma" else 1.0             # maximise h, or minimise kappa / t
     cones: list[Any] = [clarabel.NonnegativeConeT(1)] if cone.nonneg else []
     cones += [clarabel.PSDTriangleConeT(d) for d in cone.psd_dims]
     settings = clarabel.DefaultSettings()
@@ -574,6 +603,7 @@ def _solve_clarabel_direct(
         x=0.5 * (x_val + np.swapaxes(x_val, -1, -2)), w=w_val, g=g_val, kappa=k_val, status=status,
         solver=opts.name, solve_time_s=float(sol.solve_time), wall_time_s=wall, iterations=int(sol.iterations),
         build_time_s=build, sigma=float(xs[sigma_col]) / _region_normalised(data)[2] if has_region else None,
+        cost=float(xs[scalar_col]) * _unit_points(data.cost_points)[1] if objective == "cost" else None,
     )
 
 
@@ -684,8 +714,18 @@ def _solve_cvxpy(
             for j, cj in enumerate(rows_hat):
                 cons.append(cj @ xs[li] @ cj <= tau * float(u_max[j]) ** 2 / (c_norm2[j] * v_norm2) - eps)
 
+    t_cost: Any = None
+    if objective == "cost":
+        assert data.cost_points is not None
+        t_cost = cp.Variable(name="t")
+        for x in xs[:n_x]:
+            for v in _unit_points(data.cost_points)[0]:
+                col = v[:, None]
+                cons.append(_sym(cp.bmat([[cp.reshape(t_cost, (1, 1)), col.T], [col, x]])) >> eps * np.eye(n + 1))
     if objective == "gamma":
         obj = cp.Maximize(h_inv) if h_inv is not None else cp.Minimize(g)
+    elif objective == "cost":
+        obj = cp.Minimize(t_cost)
     else:
         obj = cp.Minimize(kappa)
     prob = cp.Problem(obj, cons)
@@ -716,6 +756,7 @@ def _solve_cvxpy(
         wall_time_s=wall, iterations=stats.num_iters,
         build_time_s=float(getattr(prob, "compilation_time", None) or 0.0),
         sigma=None if tau is None else float(tau.value) / _region_normalised(data)[2],
+        cost=None if t_cost is None else float(t_cost.value) * _unit_points(data.cost_points)[1],
     )
 
 
@@ -757,8 +798,10 @@ def solve_lmi(
         When the solver reports infeasibility or fails.
     """
     opts = options if options is not None else SolverOptions()
-    if objective == "kappa" and g_fixed is None:
-        raise ValueError("objective 'kappa' needs g_fixed")
+    if objective in ("kappa", "cost") and g_fixed is None:
+        raise ValueError(f"objective {objective!r} needs g_fixed")
+    if objective == "cost" and data.cost_points is None:
+        raise ValueError("objective 'cost' needs cost points (LMIData.cost_points)")
     if objective == "gamma" and g_fixed is not None:
         raise ValueError("objective 'gamma' minimises g: no g_fixed")
     region = pole_region if pole_region is not None else PoleRegion()

@@ -115,33 +115,60 @@ class RegionBudget:
     the box (the other closed-loop states at zero: integrators and filter start empty, the
     flexible modes at their trim), with a margin for the nonlinear plant (``headroom_fraction``).
 
+    Besides the certified box, the budget sets the performance output and the cost box that
+    step 2 of the design minimises the guaranteed cost over (Petersen's guaranteed-cost
+    control: with d = 0 the z rows of eq. (15)/(17) make V(x0) a bound on the energy of z).
+    The defaults are LQR-like weights (z = [0.01 H, 0.1 V, 10 v_phi, 100 v_de]) and the
+    one-offset-at-a-time acceptance set of the saturation issue as the cost box; the
+    docs/synthesis.md section on the certified region gives the measurements behind them.
+
     Attributes
     ----------
     alpha_deg, theta_deg, q_degps, altitude_ft, velocity_ftps : float
-        Half-widths of the deviation box (physical units).
+        Half-widths of the certified deviation box (physical units).
     headroom_fraction : float
         Share of the distance to each input limit, at the worst trim of the mode, that the
         linear certificate may use (the rest covers the nonlinear plant and the LPV fit).
+    elevator_share : float
+        A further share of that headroom for the elevator.
     effort_phi, effort_delta_e_per_rad : float
         Weights of the controller output v (the actuator filter's input) in the performance
-        output: z = [H, V, r_phi v_phi, r_de v_de] (ft, ft/s and their equivalents).
+        output z = [w_H H, w_V V, r_phi v_phi, r_de v_de].
+    weight_altitude_per_ft, weight_velocity_per_ftps : float
+        w_H and w_V of z (the paper's z is [H, V]: both 1).
+    elevator_gain_weight : float
+        R = diag(1, this) in a kappa step 2: R K X K^T R <= kappa I.
+    cost_points : {"vertices", "axes"}
+        The cost box's vertices (one of each +- pair) or its face centres.
+    cost_alpha_deg, cost_theta_deg, cost_q_degps, cost_altitude_ft, cost_velocity_ftps : float
+        Half-widths of the cost box (all 0: the certified box).
     """
 
-    alpha_deg: float = 0.1
-    theta_deg: float = 0.1
-    q_degps: float = 0.2
-    altitude_ft: float = 20.0
-    velocity_ftps: float = 5.0
+    alpha_deg: float = 0.01
+    theta_deg: float = 0.01
+    q_degps: float = 0.03
+    altitude_ft: float = 1.5
+    velocity_ftps: float = 0.6
     headroom_fraction: float = 0.8
     elevator_share: float = 1.0
     effort_phi: float = 10.0
     effort_delta_e_per_rad: float = 100.0
-    weight_altitude_per_ft: float = 1.0
-    weight_velocity_per_ftps: float = 1.0
+    weight_altitude_per_ft: float = 0.01
+    weight_velocity_per_ftps: float = 0.1
     elevator_gain_weight: float = 1.0
+    cost_points: str = "vertices"
+    cost_alpha_deg: float = 1.0
+    cost_theta_deg: float = 1.0
+    cost_q_degps: float = 2.0
+    cost_altitude_ft: float = 200.0
+    cost_velocity_ftps: float = 50.0
 
     def __post_init__(self) -> None:
+        if self.cost_points not in ("vertices", "axes"):
+            raise ValueError(f"cost_points must be 'vertices' or 'axes', got {self.cost_points!r}")
         for name, value in dataclasses.asdict(self).items():
+            if name == "cost_points":
+                continue
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"region budget {name} must be finite and >= 0, got {value!r}")
         for name in ("headroom_fraction", "elevator_share"):
@@ -152,18 +179,45 @@ class RegionBudget:
         """The box half-widths by axis name (as in ``certified_region``)."""
         return {key: float(getattr(self, key)) for key, _, _ in BOX_AXES}
 
+    def cost_box(self) -> dict[str, float]:
+        """The box of the guaranteed-cost objective: the ``cost_*`` half-widths, or the certified box."""
+        cost = {key: float(getattr(self, f"cost_{key}")) for key, _, _ in BOX_AXES}
+        return cost if any(v > 0 for v in cost.values()) else self.box()
+
+    def cost_point_set(self, n_states: int) -> NDArray[np.float64]:
+        """The points of the guaranteed-cost objective (``cost_points``: box vertices or face centres)."""
+        box = self.cost_box()
+        return axis_points(box, n_states) if self.cost_points == "axes" else box_vertices(box, n_states)
+
     def box_vertices(self, n_states: int) -> NDArray[np.float64]:
-        """One vertex of each +- pair of the box, in physical closed-loop coordinates (n_box, n_states)."""
-        half = [(idx, getattr(self, key) * unit) for key, idx, unit in BOX_AXES if getattr(self, key) > 0]
-        if not half:
-            return np.zeros((0, n_states))
-        out = []
-        for signs in itertools.product((1.0, -1.0), repeat=len(half) - 1):
-            v = np.zeros(n_states)
-            for (idx, h), sgn in zip(half, (1.0, *signs), strict=True):
-                v[idx] = sgn * h
-            out.append(v)
-        return np.array(out)
+        """One vertex of each +- pair of the certified box, physical closed-loop coordinates (n_box, n_states)."""
+        return box_vertices(self.box(), n_states)
+
+
+def axis_points(box: dict[str, float], n_states: int) -> NDArray[np.float64]:
+    """A box's face centres (one axis at a time, both signs), physical closed-loop coordinates."""
+    out = []
+    for key, idx, unit in BOX_AXES:
+        for sgn in (1.0, -1.0):
+            if box[key] > 0:
+                v = np.zeros(n_states)
+                v[idx] = sgn * box[key] * unit
+                out.append(v)
+    return np.array(out) if out else np.zeros((0, n_states))
+
+
+def box_vertices(box: dict[str, float], n_states: int) -> NDArray[np.float64]:
+    """One vertex of each +- pair of a box (half-widths by :data:`BOX_AXES` key), physical coordinates."""
+    half = [(idx, box[key] * unit) for key, idx, unit in BOX_AXES if box[key] > 0]
+    if not half:
+        return np.zeros((0, n_states))
+    out = []
+    for signs in itertools.product((1.0, -1.0), repeat=len(half) - 1):
+        v = np.zeros(n_states)
+        for (idx, h), sgn in zip(half, (1.0, *signs), strict=True):
+            v[idx] = sgn * h
+        out.append(v)
+    return np.array(out)
 
 
 @dataclass(frozen=True)
@@ -199,6 +253,10 @@ class DesignSettings:
     region : RegionBudget or None
         The saturation budget (certified box, input headroom, control effort in z); None
         for the paper's LMIs alone.
+    step2_objective : {"kappa", "cost"}
+        Step 2 at the fixed gamma0: minimise the gain bound kappa (the paper's two-step design),
+        or the guaranteed cost max_v v^T X_i^-1 v >= integral |z|^2 over the box vertices
+        (needs a region budget with a box).
     """
 
     method: str
@@ -215,6 +273,7 @@ class DesignSettings:
     solver: SolverOptions = field(default_factory=SolverOptions)
     interior_samples: int = 200
     region: RegionBudget | None = None
+    step2_objective: str = "kappa"
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready settings (stored in the artifact's diagnostics)."""
@@ -227,14 +286,26 @@ class DesignSettings:
             "interior_samples": self.interior_samples, "state_scale": list(STATE_SCALE),
             "solver_balance": list(SOLVER_BALANCE),
             "region": None if self.region is None else dataclasses.asdict(self.region),
+            "step2_objective": self.step2_objective,
         }
 
 
-def default_settings(method: str, n_modes: int = 3, **overrides: Any) -> DesignSettings:
+FORMULATIONS: tuple[str, ...] = ("paper", "region")
+"""``"region"``: the paper's LMIs plus the saturation budget (:class:`RegionBudget`),
+step 2 minimising the guaranteed cost over the cost box, pole region Re < -0.025, gamma0 twice its
+optimum. ``"paper"`` (default): the paper's LMIs alone, step 2 minimising the gain bound kappa,
+Re < -0.1, gamma0 1.2 times its optimum."""
+
+
+def default_settings(method: str, n_modes: int = 3, formulation: str = "paper", **overrides: Any) -> DesignSettings:
     """The paper's parameters: PDT alpha 0.005, mu 1.65; MPDT alpha [0.005, 0.007, 0.009]; Q_max 3.
 
-    Arbitrary switching and the single LPV controller use alpha = 0.005 and mu = 1.
+    Arbitrary switching and the single LPV controller use alpha = 0.005 and mu = 1. The
+    ``formulation`` (:data:`FORMULATIONS`) sets the budget, step 2's objective, the pole region
+    and the gamma0 factor; ``overrides`` replace any field after that.
     """
+    if formulation not in FORMULATIONS:
+        raise ValueError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if method == "pdt":
@@ -247,7 +318,11 @@ def default_settings(method: str, n_modes: int = 3, **overrides: Any) -> DesignS
         alpha, mu = (0.005,) * n_modes, (1.0,) * n_modes
     else:
         alpha, mu = (0.005,), (1.0,)
-    return dataclasses.replace(DesignSettings(method=method, alpha=alpha, mu=mu), **overrides)
+    base = DesignSettings(method=method, alpha=alpha, mu=mu)
+    if formulation == "region":
+        base = dataclasses.replace(base, region=RegionBudget(), step2_objective="cost", gamma0_factor=2.0,
+                                   pole_region=PoleRegion(max_real_part=-0.025))
+    return dataclasses.replace(base, **overrides)
 
 
 @dataclass(frozen=True)
@@ -279,7 +354,8 @@ class SynthesisResult:
             "build_time_s": self.step1.build_time_s + self.step2.build_time_s,
             "total_time_s": self.total_time_s, "cpu_time_s": self.cpu_time_s,
             "status": self.step2.status, "status_step1": self.step1.status, "solver": self.step2.solver,
-            "kappa": self.step2.kappa,
+            "kappa": self.step2.kappa, "guaranteed_cost": self.step2.cost,
+            "formulation": "paper" if a.certified_region is None else "region",
             "max_gain": a.diagnostics.max_gain, "max_pole_modulus": a.diagnostics.max_pole_modulus_rad_per_s,
             "max_closed_loop_real_part": float(self.report.closed_loop_max_real.max()),
             "vehicle_sha256": a.vehicle_sha256,
@@ -293,6 +369,7 @@ class BudgetFileError(ValueError):
 
 _BUDGET_TABLES: dict[str, tuple[str, ...]] = {
     "box": tuple(key for key, _, _ in BOX_AXES),
+    "cost_box": (*(key for key, _, _ in BOX_AXES), "points"),
     "inputs": ("headroom_fraction", "elevator_share"),
     "performance": ("weight_altitude_per_ft", "weight_velocity_per_ftps", "effort_phi", "effort_delta_e_per_rad",
                     "elevator_gain_weight"),
@@ -317,7 +394,7 @@ def load_budget(path: str | Path) -> tuple[RegionBudget, PoleRegion | None]:
         raise BudgetFileError(f"{p}: budget file not found") from exc
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise BudgetFileError(f"{p}: cannot read the budget file: {exc}") from exc
-    values: dict[str, float] = {}
+    values: dict[str, Any] = {}
     pole: PoleRegion | None = None
     for table, body in raw.items():
         if table not in _BUDGET_TABLES or not isinstance(body, dict):
@@ -325,6 +402,11 @@ def load_budget(path: str | Path) -> tuple[RegionBudget, PoleRegion | None]:
         for key, val in body.items():
             if key not in _BUDGET_TABLES[table]:
                 raise BudgetFileError(f"{p}: [{table}] has no key {key!r} (expected {list(_BUDGET_TABLES[table])})")
+            if table == "cost_box" and key == "points":
+                if val not in ("vertices", "axes"):
+                    raise BudgetFileError(f"{p}: [cost_box] points must be 'vertices' or 'axes', got {val!r}")
+                values["cost_points"] = val
+                continue
             if isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):
                 raise BudgetFileError(f"{p}: [{table}] {key} must be a finite number, got {val!r}")
             if table == "pole_region":
@@ -332,7 +414,7 @@ def load_budget(path: str | Path) -> tuple[RegionBudget, PoleRegion | None]:
                     raise BudgetFileError(f"{p}: [pole_region] max_real_part must be negative, got {val!r}")
                 pole = PoleRegion(max_real_part=float(val))
             else:
-                values[key] = float(val)
+                values[f"cost_{key}" if table == "cost_box" else key] = float(val)
     try:
         return RegionBudget(**values), pole
     except ValueError as exc:
@@ -410,6 +492,9 @@ def _lmi_data(augs: list[AugmentedPolytope], scale: NDArray[np.float64], s: Desi
     c_w = np.diag([r.weight_altitude_per_ft, r.weight_velocity_per_ftps]) @ c
     data = dataclasses.replace(data, c=np.vstack([c_w, np.zeros((m, n))]),
                                d=np.vstack([np.zeros((c.shape[0], m)), effort]))
+    pts = r.cost_point_set(n)
+    if pts.shape[0] > 0:
+        data = dataclasses.replace(data, cost_points=pts * ti[None, :])
     box = r.box_vertices(n)
     if box.shape[0] == 0 or headroom is None:
         return data
@@ -466,11 +551,17 @@ def _solve_two_step(
     g2 = (s.gamma0_factor * step1.gamma0) ** 2
     say(f"  gamma0 optimum {step1.gamma0:.6g} ({step1.status}, {step1.solve_time_s:.2f} s); "
         f"step 2: gamma0 = {math.sqrt(g2):.6g}, minimise kappa")
-    weights = None if s.region is None else (1.0, s.region.elevator_gain_weight)
-    step2 = solve_lmi(data, objective="kappa", g_fixed=g2, pole_region=region,
-                      gain_bound=dataclasses.replace(floor, channel_weights=weights), structured=s.structured,
-                      options=opts, fixed=fixed)
-    say(f"  kappa {step2.kappa:.4g} ({step2.status}, {step2.solve_time_s:.2f} s); checking the certificate")
+    if s.step2_objective == "cost":
+        step2 = solve_lmi(data, objective="cost", g_fixed=g2, pole_region=region, gain_bound=floor,
+                          structured=s.structured, options=opts, fixed=fixed)
+        say(f"  guaranteed cost over the box {step2.cost:.4g} ({step2.status}, {step2.solve_time_s:.2f} s); "
+            "checking the certificate")
+    else:
+        weights = None if s.region is None else (1.0, s.region.elevator_gain_weight)
+        step2 = solve_lmi(data, objective="kappa", g_fixed=g2, pole_region=region,
+                          gain_bound=dataclasses.replace(floor, channel_weights=weights), structured=s.structured,
+                          options=opts, fixed=fixed)
+        say(f"  kappa {step2.kappa:.4g} ({step2.status}, {step2.solve_time_s:.2f} s); checking the certificate")
     x, w = step2.x, step2.w
     how: dict[str, Any] = {"cascade_reduction": "rigid_lift" if plan is not None else
                            "block_diagonal" if fixed is not None else "none"}

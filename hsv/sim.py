@@ -275,9 +275,24 @@ def physical_vertex_systems(artifact: GainsArtifact) -> tuple[FloatArray, FloatA
     return a, b, b1, c
 
 
+def performance_weights(artifact: GainsArtifact) -> tuple[FloatArray, FloatArray]:
+    """The design's performance output weights: ([w_H, w_V], [r_phi, r_de]) of z = [w_H H, w_V V, r v].
+
+    The paper's z = [H, V] ([1, 1], [0, 0]) unless the design used a saturation budget
+    (``diagnostics.settings.region`` of the artifact: design.synthesis.RegionBudget).
+    """
+    reg = artifact.diagnostics.settings.get("region")
+    if not isinstance(reg, dict):
+        return np.ones(2), np.zeros(2)
+    return (np.array([float(reg["weight_altitude_per_ft"]), float(reg["weight_velocity_per_ftps"])]),
+            np.array([float(reg["effort_phi"]), float(reg["effort_delta_e_per_rad"])]))
+
+
 def linear_l2_gain(result: SimResult, artifact: GainsArtifact, *, weight_tol: float = 5e-3) -> LinearGainResult:
     """Measured L2 gain of the linear LPV closed loop (eq. 14) along the run's (sigma, V, H).
 
+    z is the output the design certified (:func:`performance_weights`: the paper's [H, V], or
+    [w_H H, w_V V, r_phi v_phi, r_de v_de] with the controller output v = K_i(rho) x).
     The closed loop x' = (A_i(rho) + B_i(rho) K_i(rho)) x + B1 d, z = C x is integrated from
     x(0) = 0 with (sigma, rho, d) held over each control period (exact matrix exponential),
     d = [w1, w2, H_r - H_r(0), V_r - V_r(0)] (the prefiltered reference, as a deviation from the
@@ -308,8 +323,9 @@ def linear_l2_gain(result: SimResult, artifact: GainsArtifact, *, weight_tol: fl
         if modes[k] != modes[anchor] or float(np.max(np.abs(lams[k] - lams[anchor]))) > weight_tol:
             recompute[k] = True
             anchor = k
+    w_hv, r_v = performance_weights(artifact)
     x = np.zeros(ns)
-    z = np.zeros((n, c.shape[-2]))
+    z = np.zeros((n, c.shape[-2] + 2))
     big = np.zeros((ns + 4, ns + 4))
     big[:ns, ns:] = b1 * h
     phi_d = gam_d = c_k = np.zeros(0)
@@ -323,7 +339,8 @@ def linear_l2_gain(result: SimResult, artifact: GainsArtifact, *, weight_tol: fl
                 big[:ns, :ns] = acl * h
                 e = expm(big)
                 phi_d, gam_d = e[:ns, :ns], e[:ns, ns:]
-                c_k = np.tensordot(lam, c[m], axes=1)
+                c_k = np.vstack([w_hv[:, None] * np.tensordot(lam, c[m], axes=1),
+                                 r_v[:, None] * np.tensordot(lam, k_gain[m], axes=1)])
                 if not np.all(np.isfinite(x)):
                     break
             z[k] = c_k @ x

@@ -42,7 +42,8 @@ def region_design(vehicle: VehicleParams, partitions: PartitionSet, lpv_model: L
     """Arbitrary switching (one X over three modes) under the shipped example budget."""
     budget, pole = load_budget(EXAMPLE)
     assert pole is not None
-    s = default_settings("arbitrary", partitions.n_modes, region=budget, pole_region=pole, interior_samples=20)
+    s = default_settings("arbitrary", partitions.n_modes, formulation="region", region=budget, pole_region=pole,
+                         interior_samples=20)
     return synthesize(vehicle=vehicle, partitions=partitions, settings=s, lpv=lpv_model)
 
 
@@ -105,7 +106,7 @@ def test_certificate_refuses_a_level_the_box_does_not_fit(region_design: Synthes
     art = region_design.artifact
     reg = art.certified_region
     assert reg is not None
-    s = default_settings("arbitrary", 3, region=load_budget(EXAMPLE)[0])
+    s = default_settings("arbitrary", 3, formulation="region", region=load_budget(EXAMPLE)[0])
     scale = np.array(STATE_SCALE) * np.array(SOLVER_BALANCE)
     tt = fit_trim_table(lpv_model)
     head = np.array([input_headroom(tt, p.domain, art.input_limits) for p in partitions.partitions])
@@ -155,7 +156,7 @@ def test_certified_box_flies_the_nonlinear_plant_without_clipping(region_design:
         rk = BatchRK4(vehicle)
         lo = np.array([[lim.phi_min], [lim.delta_e_min_rad]])
         hi = np.array([[lim.phi_max], [lim.delta_e_max_rad]])
-        for k in range(1500):                       # 15 s
+        for k in range(3000):                       # 30 s
             u = ctrl.step(k * 0.01, x)
             assert np.all((u > lo) & (u < hi)), f"input clipped at t = {k * 0.01:.2f} s from the certified box"
             for _ in range(10):
@@ -180,7 +181,7 @@ def test_direct_and_cvxpy_modellers_agree_with_a_region(vehicle: VehicleParams, 
     )
 
     budget, pole = load_budget(EXAMPLE)
-    s = default_settings("lpv", 1, region=budget, pole_region=pole)
+    s = default_settings("lpv", 1, formulation="region", region=budget, pole_region=pole)
     env = envelope_partition_set(partitions)
     scale = np.array(STATE_SCALE) * np.array(SOLVER_BALANCE)
     head = np.array([input_headroom(fit_trim_table(lpv_model), env.partitions[0].domain,
