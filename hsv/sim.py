@@ -279,7 +279,8 @@ def performance_weights(artifact: GainsArtifact) -> tuple[FloatArray, FloatArray
     """The design's performance output weights: ([w_H, w_V], [r_phi, r_de]) of z = [w_H H, w_V V, r v].
 
     The paper's z = [H, V] ([1, 1], [0, 0]) unless the design used a saturation budget
-    (``diagnostics.settings.region`` of the artifact: design.synthesis.RegionBudget).
+    (``diagnostics.settings.region`` of the artifact: design.synthesis.RegionBudget). The
+    certificate's C holds w_H and w_V already; the effort rows r v are not in it.
     """
     reg = artifact.diagnostics.settings.get("region")
     if not isinstance(reg, dict):
@@ -323,7 +324,7 @@ def linear_l2_gain(result: SimResult, artifact: GainsArtifact, *, weight_tol: fl
         if modes[k] != modes[anchor] or float(np.max(np.abs(lams[k] - lams[anchor]))) > weight_tol:
             recompute[k] = True
             anchor = k
-    w_hv, r_v = performance_weights(artifact)
+    r_v = performance_weights(artifact)[1]
     x = np.zeros(ns)
     z = np.zeros((n, c.shape[-2] + 2))
     big = np.zeros((ns + 4, ns + 4))
@@ -339,8 +340,8 @@ def linear_l2_gain(result: SimResult, artifact: GainsArtifact, *, weight_tol: fl
                 big[:ns, :ns] = acl * h
                 e = expm(big)
                 phi_d, gam_d = e[:ns, :ns], e[:ns, ns:]
-                c_k = np.vstack([w_hv[:, None] * np.tensordot(lam, c[m], axes=1),
-                                 r_v[:, None] * np.tensordot(lam, k_gain[m], axes=1)])
+                # the certificate's C already carries w_H, w_V (it is the C the LMIs used)
+                c_k = np.vstack([np.tensordot(lam, c[m], axes=1), r_v[:, None] * np.tensordot(lam, k_gain[m], axes=1)])
                 if not np.all(np.isfinite(x)):
                     break
             z[k] = c_k @ x
