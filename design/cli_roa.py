@@ -163,8 +163,8 @@ def register(dsub: Any) -> None:
     )
     p.add_argument("--artifact", metavar="PATH", required=True, help="gains artifact (hsv design synthesize)")
     p.add_argument("--vehicle", metavar="TOML", default=None, help="vehicle parameter file (default: shipped)")
-    p.add_argument("--horizon", metavar="S", type=_positive, default=60.0,
-                   help="simulated seconds per flight; settling is judged at its end (default 60)")
+    p.add_argument("--horizon", metavar="S", type=_positive, default=150.0,
+                   help="simulated seconds per flight; settling is judged at its end (default 150)")
     p.add_argument("--iterations", metavar="K", type=int, default=8,
                    help="bisection iterations after the first run (default 8; log scale, ~3.6%% resolution)")
     p.add_argument("--out", metavar="DIR", default="artifacts", help="directory of the map PNG (default artifacts)")

@@ -199,10 +199,10 @@ def register(dsub: Any) -> None:
     p.add_argument("--pole-disk-center", type=float, default=0.0, help="pole disk centred at -value (0)")
     p.add_argument("--no-pole-region", action="store_true", help="drop the half-plane constraint")
     p.add_argument("--interior-samples", type=int, default=None, help="interior points per mode checked (200)")
-    p.add_argument("--formulation", choices=("region", "paper"), default="paper",
-                   help="paper (default): the paper's LMIs alone with the kappa step 2; region: the paper's LMIs "
-                        "plus the saturation budget (certified box, input headroom, LQR-like z, guaranteed cost "
-                        "over the acceptance box)")
+    p.add_argument("--formulation", choices=("region", "paper"), default="region",
+                   help="region (default): the paper's LMIs plus the saturation budget (certified box, input "
+                        "headroom, LQR-like z, guaranteed cost over the acceptance box); paper: the paper's LMIs "
+                        "alone with the kappa step 2 (the designs before the budget)")
     p.add_argument("--budget", metavar="TOML", default=None,
                    help="saturation budget replacing the default one: certified box, cost box, input headroom, "
                         "weights, pole region (design/data/budget_example.toml holds the defaults)")

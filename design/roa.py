@@ -20,9 +20,12 @@ artifact, flown by the batched controller of :mod:`flight_controller.controller`
 
 The rule (:class:`RecoveryRule`, also in the JSON of ``hsv design roa``): a flight **departs**
 when |alpha - alpha_trim| > 5 deg or the state is not finite at any plant step; it
-**recovers** when it does not depart and, at the end of the horizon (60 s), |H - H_ref| <= 1 ft
+**recovers** when it does not depart and, at the end of the horizon (150 s), |H - H_ref| <= 1 ft
 and |V - V_ref| <= 0.1 ft/s, with the reference held at the trim (H, V); otherwise it **does
-not settle**. No disturbance (w = 0). The offsets are applied to the exact level-flight trim
+not settle**. The horizon is 150 s, not 60 s: the slowest closed-loop poles of the default
+designs sit at Re about -0.03 rad/s (the velocity loop's thrust authority; faster loops depart
+from a 1 deg dive, docs/synthesis.md section 8), and from H +-200 ft or V +-50 ft/s they reach
+1 ft and 0.1 ft/s after about 120 s. No disturbance (w = 0). The offsets are applied to the exact level-flight trim
 of :func:`design.trim.trim`; every other state (flexible modes, controller integrators and
 filter) starts at trim / zero.
 """
@@ -90,7 +93,7 @@ class RecoveryRule:
         Settled: |H - H_ref| and |V - V_ref| within these at the end of the horizon.
     """
 
-    horizon_s: float = 60.0
+    horizon_s: float = 150.0
     departure_alpha_deg: float = 5.0
     altitude_tol_ft: float = 1.0
     velocity_tol_ftps: float = 0.1

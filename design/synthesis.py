@@ -290,14 +290,14 @@ class DesignSettings:
         }
 
 
-FORMULATIONS: tuple[str, ...] = ("paper", "region")
-"""``"region"``: the paper's LMIs plus the saturation budget (:class:`RegionBudget`),
+FORMULATIONS: tuple[str, ...] = ("region", "paper")
+"""``"region"`` (default): the paper's LMIs plus the saturation budget (:class:`RegionBudget`),
 step 2 minimising the guaranteed cost over the cost box, pole region Re < -0.025, gamma0 twice its
-optimum. ``"paper"`` (default): the paper's LMIs alone, step 2 minimising the gain bound kappa,
-Re < -0.1, gamma0 1.2 times its optimum."""
+optimum. ``"paper"``: the paper's LMIs alone, step 2 minimising the gain bound kappa,
+Re < -0.1, gamma0 1.2 times its optimum (the designs before the budget)."""
 
 
-def default_settings(method: str, n_modes: int = 3, formulation: str = "paper", **overrides: Any) -> DesignSettings:
+def default_settings(method: str, n_modes: int = 3, formulation: str = "region", **overrides: Any) -> DesignSettings:
     """The paper's parameters: PDT alpha 0.005, mu 1.65; MPDT alpha [0.005, 0.007, 0.009]; Q_max 3.
 
     Arbitrary switching and the single LPV controller use alpha = 0.005 and mu = 1. The

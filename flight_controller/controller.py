@@ -14,6 +14,15 @@ One :meth:`SwitchedLPVController.step` per control period h (default 10 ms):
    filter input further into the saturated direction (dv_j = [K_i(rho)]_{j, x_e} dx_e has
    the sign of the violated limit);
 7. the filter state advances by its exact ZOH discretisation, the prefilter by one period.
+
+**Reference feed-forward** (ours, :attr:`ControllerConfig.reference_feedforward`; not in the
+paper): the trim table is level flight at constant speed, so while the prefiltered reference
+climbs or accelerates, the law would see the climb as an error of theta and alpha and the
+acceleration as a velocity lag. With it, the equilibrium is the steady climb and acceleration
+of the linear model at the scheduling point: the deviations (d_alpha, d_theta, d_eta1, d_eta2,
+d_phi, d_delta_e) solve the rows H, V, alpha, Q, eta1', eta2' of A(rho) dx + B(rho) du =
+[H_r', V_r', 0, ...] with A(rho), B(rho) the certificate's vertex systems weighed by lambda
+(eq. 4); x_eq and u_eq move by them (zero when the reference holds).
 """
 
 from __future__ import annotations
@@ -31,7 +40,7 @@ from flight_controller.prefilter import PrefilterConfig, ReferencePrefilter
 from flight_controller.supervisor import Supervisor, SwitchingClass, SwitchingRule
 from flight_controller.switching import DwellParameters
 from interfaces.artifact import IDX_XE, IDX_XU, GainsArtifact
-from interfaces.state import N_STATES
+from interfaces.state import IDX_ALPHA, IDX_ETA1, IDX_ETA2, IDX_THETA, N_STATES
 from interfaces.weights import N_VERTICES
 
 FloatArray = NDArray[np.float64]
@@ -62,6 +71,9 @@ class ControllerConfig:
         paper's condition T < tau_min Q (Remark 3: 222.5 s x 3 = 667 s).
     initial_dwell_satisfied : bool
         The vehicle is taken to have dwelled in its initial mode before the first step.
+    reference_feedforward : bool
+        Move the equilibrium with the prefiltered reference's climb and acceleration (module
+        docstring); False: the paper's law (level-flight trim only).
     """
 
     control_period_s: float = 0.01
@@ -69,6 +81,7 @@ class ControllerConfig:
     anti_windup: bool = True
     persistence_period_s: float = 300.0
     initial_dwell_satisfied: bool = True
+    reference_feedforward: bool = True
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.control_period_s) and self.control_period_s > 0):
@@ -128,6 +141,56 @@ class ControlOutput:
     filter_input: tuple[float, float] = (0.0, 0.0)
 
 
+FF_ROWS: tuple[int, ...] = (0, 1, 2, 4, 6, 8)
+"""State equations of the feed-forward: H', V', alpha', Q', eta1'', eta2'' (the others hold by kinematics)."""
+FF_COLUMNS: tuple[int, ...] = (IDX_ALPHA, IDX_THETA, IDX_ETA1, IDX_ETA2)
+"""Plant-state unknowns of the feed-forward (then the two inputs)."""
+
+
+FF_MAX_CONDITION = 1e10
+"""Largest condition number of a vertex's feed-forward matrix for the feed-forward to be used."""
+
+
+def feedforward_matrices(artifact: GainsArtifact) -> FloatArray | None:
+    """Per mode and vertex, the 6 x 6 matrix of the feed-forward equations (module docstring).
+
+    Columns: d_alpha, d_theta, d_eta1, d_eta2 (plant state, physical units), d_phi, d_delta_e; rows
+    :data:`FF_ROWS` of [A | B] of the certificate's vertex system in physical coordinates (B is
+    the plant input column of A_bar, reached through the actuator filter's output states).
+    Shape (n_modes, 6, 6, 6); None when some vertex matrix is singular (condition number above
+    :data:`FF_MAX_CONDITION`, e.g. a synthetic artifact): then the law runs without feed-forward.
+    """
+    cert = artifact.certificate
+    t = cert.scaling
+    t_inv = np.linalg.inv(t)
+    a_phys = np.einsum("ij,mkjl,lp->mkip", t, cert.a, t_inv)
+    out = np.empty((*a_phys.shape[:2], len(FF_ROWS), len(FF_ROWS)))
+    rows = list(FF_ROWS)
+    for m in range(a_phys.shape[0]):
+        for k in range(a_phys.shape[1]):
+            a = a_phys[m, k]
+            cols = [a[:N_STATES, c] for c in FF_COLUMNS] + [a[:N_STATES, IDX_XU], a[:N_STATES, IDX_XU + 2]]
+            out[m, k] = np.column_stack(cols)[rows]
+    if not np.all(np.isfinite(out)) or float(np.max(np.linalg.cond(out))) > FF_MAX_CONDITION:
+        return None
+    return out
+
+
+def feedforward_deviation(matrices: FloatArray, lam: FloatArray, altitude_rate_ftps: float,
+                          velocity_rate_ftps2: float) -> FloatArray:
+    """[d_alpha, d_theta, d_eta1, d_eta2, d_phi, d_delta_e] for a reference climbing and accelerating.
+
+    ``matrices`` is one mode's (6, 6, 6) of :func:`feedforward_matrices`, ``lam`` its weights
+    (eq. 4). Zero when both rates are zero.
+    """
+    if altitude_rate_ftps == 0.0 and velocity_rate_ftps2 == 0.0:
+        return np.zeros(len(FF_ROWS))
+    m = np.tensordot(lam, matrices, axes=1)
+    rhs = np.zeros(len(FF_ROWS))
+    rhs[0], rhs[1] = altitude_rate_ftps, velocity_rate_ftps2
+    return np.asarray(np.linalg.solve(m, rhs), dtype=np.float64)
+
+
 def switching_rule(artifact: GainsArtifact, config: ControllerConfig) -> SwitchingRule:
     """The supervisor's rule for an artifact: its method's class, its tau_i and Q, the config's T."""
     kind = METHOD_RULES[artifact.method]
@@ -181,6 +244,7 @@ class SwitchedLPVController:
         self._trim_key: tuple[float, float] | None = None
         self._eq = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._u_eq = (0.0, 0.0)
+        self._ff = feedforward_matrices(artifact) if self.config.reference_feedforward else None
 
     def _fused_matrices(self) -> tuple[list[FloatArray], list[tuple[float, float]],
                                        list[tuple[tuple[float, ...], ...]]]:
@@ -294,6 +358,14 @@ class SwitchedLPVController:
         mode = dec.mode
         lam = self.law.weights(mode, velocity_ftps, altitude_ft)
         eh, ev, ea, et, e1, e2 = self._eq
+        u_eq_phi, u_eq_de = self._u_eq
+        ff = self._ff
+        if ff is not None:
+            h_rate, v_rate = self.prefilter.altitude.rate, self.prefilter.velocity.rate
+            if h_rate != 0.0 or v_rate != 0.0:
+                da, dt, d1, d2, dp, dd = feedforward_deviation(ff[mode], np.asarray(lam), h_rate, v_rate).tolist()
+                ea, et, e1, e2 = ea + da, et + dt, e1 + d1, e2 + d2
+                u_eq_phi, u_eq_de = u_eq_phi + dp, u_eq_de + dd
         tail = self._tail.tolist()
         x_cl = [altitude_ft - eh, velocity_ftps - ev, xs[2] - ea, xs[3] - et, xs[4], xs[5] - e1, xs[6], xs[7] - e2,
                 xs[8], *tail]
@@ -305,8 +377,8 @@ class SwitchedLPVController:
         n_v, n_p = self._filter_row, self._lyap_row
         out = [yr + d0 * v0 + d1 * v1 for yr, (d0, d1) in zip(y[n_v:n_p], self._filter_v, strict=True)]
         lyap = sum(map(operator.mul, x_cl, y[n_p:]))
-        u_phi = self._u_eq[0] + out[0]
-        u_de = self._u_eq[1] + out[1]
+        u_phi = u_eq_phi + out[0]
+        u_de = u_eq_de + out[1]
         lo, hi = self._lo, self._hi
         sat_hi = (u_phi > hi[0], u_de > hi[1])
         sat_lo = (u_phi < lo[0], u_de < lo[1])
@@ -421,10 +493,20 @@ class BatchSwitchedLPVController:
         mode, _ = self.supervisor.step(t_s, x[1], x[0])
         lam = self.weights(mode, x[1], x[0])
         k = np.einsum("nv,nvij->nij", lam, self._k[mode])          # (N, 2, 15)
-        x_cl = np.concatenate([x - x_eq[:, None], self._x_e, self._x_u], axis=0)  # (15, N)
+        x_eq_n = np.repeat(x_eq[:, None], self.n, axis=1)
+        u_eq_n = np.repeat(np.array(u_eq)[:, None], self.n, axis=1)
+        h_rate, v_rate = sc.prefilter.altitude.rate, sc.prefilter.velocity.rate
+        if sc._ff is not None and (h_rate != 0.0 or v_rate != 0.0):
+            m = np.einsum("nv,nvij->nij", lam, sc._ff[mode])        # (N, 6, 6)
+            rhs = np.zeros((self.n, len(FF_ROWS), 1))
+            rhs[:, 0, 0], rhs[:, 1, 0] = h_rate, v_rate
+            dev = np.linalg.solve(m, rhs)[:, :, 0].T                 # (6, N)
+            x_eq_n[list(FF_COLUMNS)] += dev[:4]
+            u_eq_n += dev[4:]
+        x_cl = np.concatenate([x - x_eq_n, self._x_e, self._x_u], axis=0)  # (15, N)
         v = np.einsum("nij,jn->in", k, x_cl)                          # (2, N)
         f_avg = sc._c_avg @ self._x_u + sc._d_avg @ v
-        u = np.array(u_eq)[:, None] + f_avg
+        u = u_eq_n + f_avg
         sat_hi = u > self._hi
         sat_lo = u < self._lo
         h = self.config.control_period_s

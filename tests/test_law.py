@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from flight_controller.controller import ControllerConfig, NonFiniteStateError, 
 from flight_controller.law import SwitchedLPVLaw, discretise_filter, expm
 from flight_controller.prefilter import PrefilterConfig, ReferencePrefilter
 from interfaces import artifact as art_mod
+from interfaces.artifact import IDX_XU
 from interfaces.partitions import PartitionSet
 from interfaces.weights import polytope_weights
 
@@ -277,3 +279,54 @@ def test_flight_controller_imports_no_design_chain() -> None:
             "print(sorted({m.split('.')[0] for m in sys.modules} & {'design', 'cvxpy', 'scipy', 'matplotlib'}))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_reference_feedforward_is_the_steady_climb_of_the_linear_model(gains_artifacts: dict[str, Path]) -> None:
+    """The feed-forward deviation makes H' and V' the reference's rates and alpha', Q', eta'' zero."""
+    from flight_controller.controller import FF_COLUMNS, feedforward_deviation, feedforward_matrices
+    from hsv.sim import physical_vertex_systems
+
+    art = art_mod.load_artifact(gains_artifacts["pdt"])
+    ff = feedforward_matrices(art)
+    assert ff is not None
+    a, _, _, _ = physical_vertex_systems(art)
+    lam = art.weights(1, 9000.0, 87500.0)
+    dev = feedforward_deviation(ff[1], lam, 30.0, 5.0)
+    assert np.all(feedforward_deviation(ff[1], lam, 0.0, 0.0) == 0.0)
+    a_l = np.tensordot(lam, a[1], axes=1)
+    dx = np.zeros(15)
+    dx[list(FF_COLUMNS)] = dev[:4]
+    dx[IDX_XU], dx[IDX_XU + 2] = dev[4], dev[5]           # the filter outputs carry the input deviation
+    rate = (a_l @ dx)[:9]
+    np.testing.assert_allclose(rate[[0, 1, 2, 4, 6, 8]], [30.0, 5.0, 0.0, 0.0, 0.0, 0.0], atol=1e-9)
+    # kinematics: the climb is a flight-path angle of about H'/V
+    assert dev[1] - dev[0] == pytest.approx(30.0 / 9000.0, rel=0.05)
+
+
+def test_batch_equals_scalar_with_the_feedforward_active(gains_artifacts: dict[str, Path]) -> None:
+    from flight_controller.controller import BatchSwitchedLPVController
+
+    art = art_mod.load_artifact(gains_artifacts["pdt"])
+    n = 3
+    xs = np.array([[87000.0, 8700.0, 0.0301, 0.0301, 0.0, 0.0, 0.0, 0.0, 0.0]] * n).T
+    xs[1] += np.array([-20.0, 0.0, 40.0])
+    batch = BatchSwitchedLPVController(art, n)
+    batch.reset(0.0, xs, 87000.0, 8700.0)
+    scalars = [SwitchedLPVController(art) for _ in range(n)]
+    off = SwitchedLPVController(art, ControllerConfig(reference_feedforward=False))
+    off.reset(0.0, xs[:, 0], reference=(87000.0, 8700.0))
+    for j, c in enumerate(scalars):
+        c.reset(0.0, xs[:, j], reference=(87000.0, 8700.0))
+    differs = False
+    for k in range(200):
+        if k == 2:
+            assert batch.set_reference(87600.0, 8800.0) is None
+            for c in (*scalars, off):
+                c.set_reference(87600.0, 8800.0)
+        u = batch.step(k * 0.01, xs)
+        for j, c in enumerate(scalars):
+            o = c.step(k * 0.01, xs[:, j])
+            np.testing.assert_allclose(u[:, j], [o.phi, o.delta_e_rad], rtol=1e-12, atol=1e-14)
+        o_off = off.step(k * 0.01, xs[:, 0])
+        differs = differs or abs(o_off.phi - u[0, 0]) > 1e-6
+    assert differs  # the reference moved: the feed-forward changed the command

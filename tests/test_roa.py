@@ -157,10 +157,10 @@ def test_departed_columns_are_frozen_and_the_batch_goes_on(
     art: GainsArtifact, vehicle: VehicleParams, paper_case: TrimCase,
 ) -> None:
     """Huge offsets depart (no exception, no NaN leaking into the other columns); the trim recovers."""
-    offs = np.concatenate([_one_axis("alpha_deg", 0.0), _one_axis("alpha_deg", 4.0), _one_axis("q_degps", -10.0),
-                           _one_axis("altitude_ft", 1500.0)], axis=1)
+    offs = np.concatenate([_one_axis("alpha_deg", 0.0), _one_axis("alpha_deg", 4.0), _one_axis("theta_deg", -4.0),
+                           _one_axis("altitude_ft", 5000.0)], axis=1)
     mid = trim_case(vehicle, 9000.0, 87500.0)
-    out_paper, out_mid = fly(art, vehicle, [paper_case, mid], [offs, offs[:, :1]], RecoveryRule(horizon_s=10.0))
+    out_paper, out_mid = fly(art, vehicle, [paper_case, mid], [offs, offs[:, :1]], RecoveryRule(horizon_s=60.0))
     assert out_paper.departed.tolist() == [False, True, True, True]
     assert out_paper.status.tolist() == [STATUS_RECOVERS] + [STATUS_DEPARTS] * 3
     assert np.isnan(out_paper.altitude_error_ft[1:]).all()
@@ -199,12 +199,15 @@ def test_box_boundary_samples_are_the_vertices_and_face_centres() -> None:
 def test_boundary_flights_report_clipping(art: GainsArtifact, vehicle: VehicleParams, paper_case: TrimCase) -> None:
     rule = RecoveryRule(horizon_s=5.0)
     tiny = {"alpha_deg": 1e-4, "theta_deg": 1e-4, "q_degps": 1e-4, "altitude_ft": 1e-3, "velocity_ftps": 1e-3}
-    huge = {"alpha_deg": 2.0, "theta_deg": 2.0, "q_degps": 5.0, "altitude_ft": 500.0, "velocity_ftps": 100.0}
+    huge = {"alpha_deg": 4.0, "theta_deg": 4.0, "q_degps": 20.0, "altitude_ft": 5000.0, "velocity_ftps": 300.0}
     (small,) = fly_certified_boundary(art, vehicle, [paper_case], box=tiny, rule=rule)
     (large,) = fly_certified_boundary(art, vehicle, [paper_case], box=huge, rule=rule)
     assert small.offsets.shape == (5, 42)
     assert not small.any_clipped and not small.outcome.departed.any()
-    assert large.any_clipped and large.outcome.clipped.all()
+    # from the huge box every flight clips an input or departs (a few depart within the first
+    # control periods, before any command reaches a limit), and most clip
+    out = large.outcome
+    assert large.any_clipped and (out.clipped | out.departed).all() and out.clipped.mean() > 0.8
 
 
 def test_the_certified_box_boundary_flies_without_clipping(

@@ -21,6 +21,7 @@ from hsv.sim import (
     SimResult,
     linear_l2_gain,
     method_metrics,
+    performance_weights,
     physical_vertex_systems,
     simulate,
     write_timeseries_csv,
@@ -98,13 +99,18 @@ def test_measured_l2_gain_detects_a_bad_loop(artifacts: dict[str, GainsArtifact]
 
 
 def test_certificate_coordinates(artifacts: dict[str, GainsArtifact]) -> None:
-    """The certificate's B1 and C mapped to physical coordinates are the augmented plant's (MODEL.md section 3)."""
+    """The certificate's B1 and C mapped to physical coordinates are the augmented plant's (MODEL.md section 3).
+
+    C carries the design's performance weights: z = [w_H H, w_V V, ...] (hsv.sim.performance_weights).
+    """
     for art in artifacts.values():
         _, _, b1, c = physical_vertex_systems(art)
         np.testing.assert_allclose(b1, exogenous_matrix(), atol=1e-9)
+        w_hv, _ = performance_weights(art)
+        assert art.certified_region is None or w_hv.tolist() == [0.01, 0.1]
         for m in range(c.shape[0]):
             for k in range(c.shape[1]):
-                np.testing.assert_allclose(c[m, k], performance_matrix(), atol=1e-9)
+                np.testing.assert_allclose(c[m, k], w_hv[:, None] * performance_matrix(), atol=1e-9)
 
 
 def test_loop_semantics_replay(artifacts: dict[str, GainsArtifact], vehicle: VehicleParams) -> None:

@@ -104,4 +104,6 @@ def test_cli_cvxpy_modeller_gives_the_same_design(gains_artifacts: dict[str, Pat
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     assert summary["certificate_min_margin"] < 0
-    assert summary["gamma0"] == pytest.approx(load_artifact(gains_artifacts["lpv"]).gamma0, rel=1e-4)
+    # gamma0 = 2 x the step-1 optimum, which is solved to a 1e-4 duality gap: the two modellers'
+    # solver paths agree to a few 1e-4
+    assert summary["gamma0"] == pytest.approx(load_artifact(gains_artifacts["lpv"]).gamma0, rel=5e-4)
