@@ -43,6 +43,7 @@ def _positive(text: str) -> float:
 
 def _cmd_roa(args: argparse.Namespace) -> int:
     from design.roa import (
+        REQUIRED_BOX,
         RecoveryRule,
         certified_inside_measured,
         default_cases,
@@ -79,7 +80,9 @@ def _cmd_roa(args: argparse.Namespace) -> int:
               f"1 + {args.iterations} batched runs")
     # the certified half-widths are flown too (seeds), so "certified inside measured" is decided by
     # flights at the box's faces, not by the resolution of the bisection
-    result = measure_roa(art, vehicle, cases, rule=rule, iterations=args.iterations, seeds=box, progress=_progress)
+    # and so is the required set (REQUIRED_BOX): required_inside_measured is decided by flights at it
+    seeds = [REQUIRED_BOX] if box is None else [box, REQUIRED_BOX]
+    result = measure_roa(art, vehicle, cases, rule=rule, iterations=args.iterations, seeds=seeds, progress=_progress)
     _progress(f"bisection done in {result.wall_s:.1f} s")
     map_png: str | None = None
     if args.map_points:
@@ -104,6 +107,8 @@ def _cmd_roa(args: argparse.Namespace) -> int:
         "points": [p.to_json() for p in result.points],
         "certified_region": None if region is None else region.to_json(),
         "certified_inside_measured": inside,
+        "required_box": dict(REQUIRED_BOX),
+        "required_inside_measured": certified_inside_measured(result, REQUIRED_BOX),
         "rule": rule.describe(),
         "map_png": map_png,
         "wall_s": time.perf_counter() - t_start,
@@ -141,6 +146,8 @@ def _print_table(doc: dict[str, Any], result: Any, box: dict[str, float] | None)
     else:
         print(f"certified box inside the measured region at every point: "
               f"{'yes' if doc['certified_inside_measured'] else 'NO'}")
+    print(f"required set {doc['required_box']} inside the measured region at every point: "
+          f"{'yes' if doc['required_inside_measured'] else 'NO'}")
     if doc["map_png"] is not None:
         print(f"map: {doc['map_png']}")
     print(f"wall time {doc['wall_s']:.1f} s (values marked >= reached the search bound)")

@@ -150,12 +150,25 @@ def trim_case(params: VehicleParams, velocity_ftps: float, altitude_ft: float, l
                     float(altitude_ft), np.array(tp.state, dtype=float), np.array(tp.input, dtype=float))
 
 
+REQUIRED_BOX: Final[dict[str, float]] = {
+    "alpha_deg": 1.0, "theta_deg": 1.0, "q_degps": 2.0, "altitude_ft": 200.0, "velocity_ftps": 50.0}
+"""The one-offset-at-a-time set every shipped design must recover from (the saturation issue's
+acceptance list); ``hsv design roa`` flies it as a seed and reports ``required_inside_measured``."""
+
+
 def default_cases(artifact: GainsArtifact, params: VehicleParams) -> list[TrimCase]:
-    """The centre of every partition (core box) of the artifact, then the paper's initial point."""
+    """The centre of every partition (core box), then the paper's initial point.
+
+    The partitions are the artifact's; a single-mode design (``lpv``, one polytope over the
+    envelope) is measured at the centres of the shipped partitions, so that all four methods
+    are measured at the same trims.
+    """
     from hsv.scenario import load_scenario
+    from interfaces.partitions import load_partitions
 
     cases = []
-    for part in artifact.partitions.partitions:
+    parts = artifact.partitions if artifact.n_modes > 1 else load_partitions()
+    for part in parts.partitions:
         c = part.core
         cases.append(trim_case(params, 0.5 * (c.velocity_lo_ftps + c.velocity_hi_ftps),
                                0.5 * (c.altitude_lo_ft + c.altitude_hi_ft), f"centre of {part.name}"))
@@ -374,7 +387,8 @@ class RegionResult:
 def measure_roa(
     artifact: GainsArtifact, params: VehicleParams, cases: Sequence[TrimCase] | None = None, *,
     rule: RecoveryRule | None = None, iterations: int = 8, max_offsets: Mapping[str, float] | None = None,
-    floor_fraction: float = 1e-4, seeds: Mapping[str, float] | None = None, progress: Progress | None = None,
+    floor_fraction: float = 1e-4, seeds: Mapping[str, float] | Sequence[Mapping[str, float]] | None = None,
+    progress: Progress | None = None,
 ) -> RegionResult:
     """The largest recovering offset along each axis and sign at each trim, by bisection.
 
@@ -432,7 +446,9 @@ def measure_roa(
     if not 0.0 <= floor_fraction < 1.0:
         raise ValueError(f"floor_fraction must be in [0, 1), got {floor_fraction!r}")
     bounds = dict(DEFAULT_MAX_OFFSETS)
-    for name, given in (("max_offsets", max_offsets), ("seeds", seeds)):
+    seed_list: list[Mapping[str, float]] = (
+        [] if seeds is None else [seeds] if isinstance(seeds, Mapping) else list(seeds))
+    for name, given in (("max_offsets", max_offsets), *(("seeds", sd) for sd in seed_list)):
         unknown = set(given or {}) - set(AXES)
         if unknown:
             raise ValueError(f"{name}: unknown axes {sorted(unknown)}; expected some of {list(AXES)}")
@@ -440,9 +456,10 @@ def measure_roa(
     for key, value in bounds.items():
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"search maximum of {key} must be finite and positive, got {value!r}")
-    seed_row = np.array([float((seeds or {}).get(k, 0.0)) for k in AXES])
-    if not (np.isfinite(seed_row).all() and (seed_row >= 0).all()):
-        raise ValueError(f"seeds must be finite and >= 0, got {dict(seeds or {})}")
+    seed_rows = [np.array([float(sd.get(k, 0.0)) for k in AXES]) for sd in seed_list]
+    for sd, row in zip(seed_list, seed_rows, strict=True):
+        if not (np.isfinite(row).all() and (row >= 0).all()):
+            raise ValueError(f"seeds must be finite and >= 0, got {dict(sd)}")
     cases = list(cases) if cases is not None else default_cases(artifact, params)
     say = progress if progress is not None else (lambda _msg: None)
     n_cases, n_axes = len(cases), len(AXES)
@@ -453,8 +470,9 @@ def measure_roa(
     levels = [maxima]
     if floor_fraction > 0:
         levels.append(maxima * floor_fraction)
-    if seed_row.any():
-        levels.append(np.broadcast_to(np.minimum(seed_row, maxima[0, :, 0])[None, :, None], shape).copy())
+    for row in seed_rows:
+        if row.any():
+            levels.append(np.broadcast_to(np.minimum(row, maxima[0, :, 0])[None, :, None], shape).copy())
 
     def offsets_of(mags: FloatArray, which: BoolArray) -> FloatArray:
         """Offsets (5, M) of the selected (axis, sign) entries of one trim, magnitudes ``mags`` (5, 2)."""

@@ -38,7 +38,8 @@ from plant_sim.params import VehicleParams
 
 ROOT = Path(__file__).resolve().parents[1]
 BUDGET = ROOT / "design" / "data" / "budget_example.toml"
-JSON_KEYS = {"method", "points", "certified_region", "certified_inside_measured", "rule", "map_png", "wall_s"}
+JSON_KEYS = {"method", "points", "certified_region", "certified_inside_measured", "rule", "map_png", "wall_s",
+             "required_box", "required_inside_measured"}
 
 
 def _hsv(*args: str, cwd: Path, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
