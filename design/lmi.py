@@ -721,7 +721,8 @@ def _solve_cvxpy(
         for x in xs[:n_x]:
             for v in _unit_points(data.cost_points)[0]:
                 col = v[:, None]
-                cons.append(_sym(cp.bmat([[cp.reshape(t_cost, (1, 1)), col.T], [col, x]])) >> eps * np.eye(n + 1))
+                t11 = cp.reshape(t_cost, (1, 1), order="C")
+                cons.append(_sym(cp.bmat([[t11, col.T], [col, x]])) >> eps * np.eye(n + 1))
     if objective == "gamma":
         obj = cp.Maximize(h_inv) if h_inv is not None else cp.Minimize(g)
     elif objective == "cost":

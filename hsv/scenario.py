@@ -69,6 +69,10 @@ class Scenario:
     plant_dt_s, control_period_s : float
     rate_limited : bool
         Whether the reference steps use the pure rate limiter instead of the configured prefilter.
+    prefilter : tuple of (name, value)
+        Overrides of the controller's reference prefilter (fields of
+        ``flight_controller.prefilter.PrefilterConfig``, from the optional ``[prefilter]`` table)
+        for the offline simulation: e.g. a faster shaping that shows the closed-loop bandwidth.
     source : str
         The file it was read from.
     """
@@ -84,6 +88,7 @@ class Scenario:
     control_period_s: float = 1e-2
     rate_limited: bool = False
     source: str = "<scenario>"
+    prefilter: tuple[tuple[str, float], ...] = ()
 
     def disturbance_fn(self) -> Disturbance | None:
         """The disturbance callable t_s -> (w1, w2), or None."""
@@ -166,7 +171,29 @@ def scenario_from_dict(raw: dict[str, Any], source: str = "<scenario>",
             raise ScenarioError(f"{where}: {why}")
         refs.append(ReferenceStep(t, h, v))
     refs.sort(key=lambda r: r.t_s)
-    return Scenario(name, desc, duration, v0, h0, tuple(refs), dist, dt, period, rate_limited, source)
+    pre = _prefilter_overrides(raw.get("prefilter", {}), f"{source} [prefilter]")
+    return Scenario(name, desc, duration, v0, h0, tuple(refs), dist, dt, period, rate_limited, source, pre)
+
+
+def _prefilter_overrides(raw: Any, where: str) -> tuple[tuple[str, float], ...]:
+    """The ``[prefilter]`` table: numeric fields of PrefilterConfig, checked by building one."""
+    import dataclasses
+
+    from flight_controller.prefilter import PrefilterConfig
+
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{where}: must be a table")
+    known = {f.name for f in dataclasses.fields(PrefilterConfig) if f.name != "kind"}
+    out = []
+    for key in raw:
+        if key not in known:
+            raise ScenarioError(f"{where}: unknown field {key!r} (expected some of {sorted(known)})")
+        out.append((key, _num(raw, key, where)))
+    try:
+        PrefilterConfig(**dict(out))
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: {exc}") from exc
+    return tuple(out)
 
 
 def load_scenario(name_or_path: str | Path, envelope: Envelope = DEFAULT_ENVELOPE) -> Scenario:

@@ -144,7 +144,7 @@ def simulate(*, scenario: Scenario, artifact: GainsArtifact, plant_dt_s: float |
     vehicle : VehicleParams, optional
         Default: the shipped vehicle.
     prefilter : PrefilterConfig, optional
-        Reference shaping (default: the controller's default).
+        Reference shaping (default: the controller's, with the scenario's ``[prefilter]`` overrides).
     controller_config : ControllerConfig, optional
         Full controller settings (its control period is replaced by the run's).
 
@@ -160,7 +160,8 @@ def simulate(*, scenario: Scenario, artifact: GainsArtifact, plant_dt_s: float |
     if ratio < 1 or abs(ratio_f - ratio) > 1e-9 * ratio_f:
         raise ValueError(f"control period {period} s is not a whole multiple of the plant step {dt} s")
     base = controller_config if controller_config is not None else ControllerConfig()
-    cfg = replace(base, control_period_s=period, prefilter=prefilter if prefilter is not None else base.prefilter)
+    shaping = prefilter if prefilter is not None else replace(base.prefilter, **dict(scenario.prefilter))
+    cfg = replace(base, control_period_s=period, prefilter=shaping)
     x0 = initial_state(scenario, params)
     disturbance = scenario.disturbance_fn()
     stepper = PlantStepper(params, dt_s=dt, x0=x0, disturbance=disturbance)

@@ -76,6 +76,32 @@ def test_paper_scenario_tracks_within_limits_and_admissible(method: str, paper_r
         assert m["switches"] == 0
 
 
+def test_bandwidth_scenario_flies_every_design_with_its_faster_prefilter(artifacts: dict[str, GainsArtifact]) -> None:
+    """The [prefilter] overrides reach the controller (3x faster shaping); every design tracks, unclipped."""
+    sc = load_scenario("bandwidth")
+    assert dict(sc.prefilter)["omega_rad_s"] == 0.6
+    rises = {}
+    for method in METHODS:
+        res = simulate(scenario=sc, artifact=artifacts[method], plant_dt_s=1e-2)
+        m = method_metrics(res, artifacts[method], with_l2=False)
+        assert m["inputs_within_limits"] and m["admissible"], m
+        assert abs(m["final_error_altitude_ft"]) < 1.0 and abs(m["final_error_velocity_ftps"]) < 1.0, m
+        assert linear_l2_gain(res, artifacts[method]).measured_l2_gain <= artifacts[method].gamma
+        rises[method] = m["rise_time_s"]["altitude_ft"]
+    # the default prefilter (omega 0.2 rad/s) alone would give a 100 ft step a rise time of about 17 s
+    assert max(rises.values()) < 10.0, rises
+
+
+def test_scenario_prefilter_table_is_checked(tmp_path: Path) -> None:
+    base = (Path(__file__).resolve().parents[1] / "hsv" / "scenarios" / "bandwidth.toml").read_text()
+    for line, needle in (("omega = 0.6", r"b\.toml \[prefilter\]: unknown field 'omega'"),
+                         ("omega_rad_s = -1.0", "must be a positive"), ("omega_rad_s = 'fast'", "finite number")):
+        f = tmp_path / "b.toml"
+        f.write_text(base.replace("omega_rad_s = 0.6", line))
+        with pytest.raises(ScenarioError, match=needle):
+            load_scenario(f)
+
+
 @pytest.mark.parametrize("scenario", ["paper", "rapid"])
 def test_measured_l2_gain_within_certified_gamma(scenario: str, artifacts: dict[str, GainsArtifact],
                                                  paper_runs: dict[str, SimResult]) -> None:
