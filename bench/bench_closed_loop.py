@@ -10,10 +10,9 @@ JSON object.
   :func:`plant_sim.model.derivatives_batch`, and the law written directly from the artifact's
   accessors (``GainsArtifact.gain_at``, ``trim_at``) with ``scipy.linalg.expm`` for the filter.
 * **Batched Monte Carlo**: N dispersed initial conditions (V +- 5 ft/s, H +- 5 ft, alpha
-  +- 0.01 deg, Q +- 0.01 deg/s around the trim; the reference stays at the nominal trim). The
-  dispersion is small because the certified gains are high-gain on the flight-path angle: an
-  initial 20 ft altitude error or 0.05 deg in alpha saturates the elevator and the vehicle
-  departs (docs/control.md, 'What the gains can fly'). flown together with
+  +- 0.01 deg, Q +- 0.01 deg/s around the trim; the reference stays at the nominal trim; the
+  dispersion was sized for the earlier paper-formulation gains, which departed from 20 ft or
+  0.05 deg, and is kept so that the throughput stays comparable between runs), flown together with
   :class:`plant_sim.model.BatchRK4` and
   :class:`flight_controller.controller.BatchSwitchedLPVController`, regulating about the nominal
   trim (no reference steps), in trajectory-steps per second.

@@ -20,7 +20,9 @@ Entry point :func:`synthesize` (keyword-only). The design, for every method:
    solved instead.
 4. Two-step design (MODEL.md section 4): minimise g = gamma0^2 with the gain bounded by
    ``kappa_cap`` (minimising gamma0 alone has no minimiser: its infimum, about 1, needs
-   unbounded gains); then fix gamma0 = ``gamma0_factor`` x that optimum and minimise kappa.
+   unbounded gains); then fix gamma0 = ``gamma0_factor`` x that optimum and minimise kappa
+   (``formulation="paper"``) or the guaranteed cost over the cost box (the default, section 8
+   of docs/synthesis.md; the saturation budget adds the certified box and input bound).
 5. Check the certificate with numpy (:mod:`design.certificate`); refuse it on failure.
 6. Dwell times and gamma (:mod:`design.dwell`), the trim table, and the artifact.
 """
@@ -550,7 +552,8 @@ def _solve_two_step(
                       gain_bound=dataclasses.replace(floor, kappa_cap=s.kappa_cap), fixed=fixed)
     g2 = (s.gamma0_factor * step1.gamma0) ** 2
     say(f"  gamma0 optimum {step1.gamma0:.6g} ({step1.status}, {step1.solve_time_s:.2f} s); "
-        f"step 2: gamma0 = {math.sqrt(g2):.6g}, minimise kappa")
+        f"step 2: gamma0 = {math.sqrt(g2):.6g}, minimise " +
+        ("the guaranteed cost over the cost box" if s.step2_objective == "cost" else "kappa"))
     if s.step2_objective == "cost":
         step2 = solve_lmi(data, objective="cost", g_fixed=g2, pole_region=region, gain_bound=floor,
                           structured=s.structured, options=opts, fixed=fixed)

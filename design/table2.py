@@ -74,7 +74,10 @@ def table2(
     for mu, q_max, tau, paper_gamma in rows:
         if mu not in designs:
             say(f"PDT design at alpha = {alpha:g}, mu = {mu:g}")
-            s = default_settings("pdt", n, alpha=(alpha,) * n, mu=(mu,) * n, q_max=q_max, dwell_time_s=(tau,) * n)
+            # the paper's Table 2 is a property of its LMIs alone: the paper formulation (with the
+            # saturation budget the growth mu^Qbar of these rows leaves the certified box infeasible)
+            s = default_settings("pdt", n, formulation="paper", alpha=(alpha,) * n, mu=(mu,) * n, q_max=q_max,
+                                 dwell_time_s=(tau,) * n)
             res = synthesize(vehicle=vehicle, partitions=partitions, settings=s, lpv=lpv, progress=say)
             designs[mu] = (res.step1.gamma0, res.artifact.gamma0)
         g0_opt, g0_design = designs[mu]

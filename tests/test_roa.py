@@ -300,3 +300,24 @@ def test_cli_errors_exit_2_with_one_line(case: str, artifacts: dict[str, Path], 
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("hsv: error:"), res.stderr
     assert res.stdout == ""
+
+
+@pytest.mark.parametrize("method", ["pdt", "lpv"])
+def test_default_designs_recover_from_the_required_offsets(gains_artifacts: dict[str, Path], vehicle: VehicleParams,
+                                                          method: str) -> None:
+    """The shipped default designs fly the hard cases of the required set for real (150 s rule).
+
+    The 1 deg dive (alpha +1 or theta -1 deg: the elevator's nose-down headroom is the limit), H -200 ft
+    and V +50 ft/s, at the paper's point and the centre of the high band.
+    """
+    from design.roa import REQUIRED_BOX
+
+    a = load_artifact(gains_artifacts[method], expected_vehicle_sha256=vehicle.sha256())
+    offs = np.concatenate([_one_axis("alpha_deg", REQUIRED_BOX["alpha_deg"]),
+                           _one_axis("theta_deg", -REQUIRED_BOX["theta_deg"]),
+                           _one_axis("altitude_ft", -REQUIRED_BOX["altitude_ft"]),
+                           _one_axis("velocity_ftps", REQUIRED_BOX["velocity_ftps"])], axis=1)
+    cases = [trim_case(vehicle, 8400.0, 85500.0, "paper"), trim_case(vehicle, 9533.33, 87500.0, "high")]
+    outs = fly(a, vehicle, cases, [offs, offs], RecoveryRule())
+    for out in outs:
+        assert out.recovered.all(), (out.status, out.altitude_error_ft, out.velocity_error_ftps)
