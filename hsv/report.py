@@ -241,13 +241,19 @@ def _why_not(metrics: dict[str, dict[str, Any]], results: Sequence[SimResult]) -
     names = list(metrics)
     parts = ["Why not, from the numbers above:"]
     g0 = {m: metrics[m]["gamma0"] for m in names}
-    parts.append("- certified gamma0: " + ", ".join(f"{m} {g0[m]:.4g}" for m in names)
-                 + f" (spread {100 * (max(g0.values()) / min(g0.values()) - 1):.2g} %). The synthesis fixes gamma0 "
-                   "at a set factor above each method's own optimum and then minimises a gain bound (MODEL.md "
-                   "section 4); every optimum sits at the floor of about 1 that perfect tracking imposes (z holds the "
-                   "outputs, d the references), so the richer Lyapunov class of PDT/MPDT (one X_i per mode) has "
-                   "nothing left to buy over one common X: the four designs come out with loops of the same "
-                   "bandwidth.")
+    spread = 100 * (max(g0.values()) / min(g0.values()) - 1)
+    parts.append("- certified gamma0: " + ", ".join(f"{m} {g0[m]:.4g}" for m in names) + f" (spread {spread:.2g} %).")
+    switched = [m for m in ("pdt", "mpdt") if m in g0]
+    common = [m for m in ("arbitrary", "lpv") if m in g0]
+    if switched and common and min(g0[m] for m in common) < min(g0[m] for m in switched):
+        parts.append("  One Lyapunov matrix gives the lower gamma0 here. Under the saturation budget "
+                     "(docs/synthesis.md section 8) the certified box must sit at 1/mu^Qbar of the invariant level "
+                     "of PDT/MPDT (the growth of V across switches, 1.65^4 = 7.4), which a common X does not pay; "
+                     "the per-mode X_i buy little because the three modes' polytopes differ little.")
+    elif spread < 2:
+        parts.append("  Every optimum sits at the same floor (with the paper formulation: about 1, which perfect "
+                     "tracking imposes), so the richer Lyapunov class of PDT/MPDT has nothing left to buy over one "
+                     "common X: the designs come out with loops of the same bandwidth.")
     for key, label in (("velocity_ft2_per_s", "V"), ("altitude_ft2_s", "H")):
         vals = {m: metrics[m]["ise"][key] for m in names}
         parts.append(f"- ISE of {label} against the prefiltered reference differs by "
