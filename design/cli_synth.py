@@ -153,7 +153,8 @@ def _cmd_table2(args: argparse.Namespace) -> int:
     _progress("fitting the LPV model")
     lpv = fit_lpv(vehicle, envelope=parts.envelope)
     try:
-        rows = table2(vehicle=vehicle, partitions=parts, lpv=lpv, alpha=args.alpha, progress=_progress)
+        rows = table2(vehicle=vehicle, partitions=parts, lpv=lpv, alpha=args.alpha, progress=_progress,
+                      formulation=args.formulation)
     except SynthesisError as exc:
         print(f"hsv: table2: {exc}", file=sys.stderr)
         return 1
@@ -164,6 +165,11 @@ def _cmd_table2(args: argparse.Namespace) -> int:
         print(f"{'mu':>5} {'Q_max':>5} {'tau s':>7} {'gamma0':>8} {'beta':>7} {'gamma':>7} {'paper':>6} "
               f"{'design gamma0':>13} {'design gamma':>12}")
         for r in rows:
+            if r.refused is not None or r.gamma0 is None or r.gamma is None or r.gamma0_design is None \
+                    or r.gamma_design is None:
+                print(f"{r.mu:5.2f} {r.q_max:5d} {r.tau_s:7.2f} {'refused':>8} {r.beta:7.4f} {'-':>7} "
+                      f"{r.paper_gamma:6.2f}   ({r.refused})")
+                continue
             print(f"{r.mu:5.2f} {r.q_max:5d} {r.tau_s:7.2f} {r.gamma0:8.4f} {r.beta:7.4f} {r.gamma:7.3f} "
                   f"{r.paper_gamma:6.2f} {r.gamma0_design:13.4f} {r.gamma_design:12.3f}")
     return 0
@@ -219,6 +225,9 @@ def register(dsub: Any) -> None:
         description="gamma = beta gamma0 for the rows of Table 2 of Zhang et al. 2019, with the paper's gamma beside.",
     )
     _common(t)
+    t.add_argument("--formulation", choices=("paper", "region"), default="paper",
+                   help="paper (default): the paper's LMIs alone, what its Table 2 measures; region: the "
+                        "saturation-aware designs (a refused mu is reported as such)")
     t.add_argument("--alpha", type=float, default=0.2,
                    help="decay rate used (the paper gives none; 0.2 fits its numbers, MODEL.md section 4)")
     t.set_defaults(handler=_cmd_table2)

@@ -49,7 +49,16 @@ from design.augment import AugmentedPolytope, FilterMatrices, actuator_filter, a
 from design.cascade import lift_flexible, plan_cascade, rigid_data
 from design.certificate import CertificateReport, check_certificate
 from design.dwell import default_dwell_times, dwell_time_bounds, gamma_bound, q_bar
-from design.lmi import FixedStates, GainBound, LMIData, LMISolution, PoleRegion, SolverOptions, solve_lmi
+from design.lmi import (
+    FixedStates,
+    GainBound,
+    LMIData,
+    LMIInfeasible,
+    LMISolution,
+    PoleRegion,
+    SolverOptions,
+    solve_lmi,
+)
 from design.lpv import LPVModel, fit_lpv
 from design.polytope import build_polytope, build_polytopes
 from interfaces.artifact import (
@@ -320,11 +329,11 @@ def default_settings(method: str, n_modes: int = 3, formulation: str = "region",
         alpha, mu = (0.005,) * n_modes, (1.0,) * n_modes
     else:
         alpha, mu = (0.005,), (1.0,)
-    base = DesignSettings(method=method, alpha=alpha, mu=mu)
+    chosen = DesignSettings(method=method, alpha=alpha, mu=mu)
     if formulation == "region":
-        base = dataclasses.replace(base, region=RegionBudget(), step2_objective="cost", gamma0_factor=2.0,
-                                   pole_region=PoleRegion(max_real_part=-0.025))
-    return dataclasses.replace(base, **overrides)
+        chosen = dataclasses.replace(chosen, region=RegionBudget(), step2_objective="cost", gamma0_factor=2.0,
+                                     pole_region=PoleRegion(max_real_part=-0.025))
+    return dataclasses.replace(chosen, **overrides)
 
 
 @dataclass(frozen=True)
@@ -555,8 +564,16 @@ def _solve_two_step(
         f"step 2: gamma0 = {math.sqrt(g2):.6g}, minimise " +
         ("the guaranteed cost over the cost box" if s.step2_objective == "cost" else "kappa"))
     if s.step2_objective == "cost":
-        step2 = solve_lmi(data, objective="cost", g_fixed=g2, pole_region=region, gain_bound=floor,
-                          structured=s.structured, options=opts, fixed=fixed)
+        try:
+            step2 = solve_lmi(data, objective="cost", g_fixed=g2, pole_region=region, gain_bound=floor,
+                              structured=s.structured, options=opts, fixed=fixed)
+        except LMIInfeasible as exc:
+            # a numerical stop of the fast settings (faer, no refinement): once more with Clarabel's
+            # defaults (qdldl, iterative refinement), which are slower but more robust
+            refined = dataclasses.replace(opts, iterative_refinement=True, direct_solve_method=None)
+            say(f"  step 2 stopped ({exc}); again with iterative refinement")
+            step2 = solve_lmi(data, objective="cost", g_fixed=g2, pole_region=region, gain_bound=floor,
+                              structured=s.structured, options=refined, fixed=fixed)
         say(f"  guaranteed cost over the box {step2.cost:.4g} ({step2.status}, {step2.solve_time_s:.2f} s); "
             "checking the certificate")
     else:
@@ -638,12 +655,8 @@ def synthesize(
     full = _lmi_data(augs, scale, s, headroom)
     try:
         step1, step2, x, w, report, how = _solve_two_step(full, s, say)
-    except Exception as exc:
-        from design.lmi import LMIInfeasible
-
-        if isinstance(exc, LMIInfeasible):
-            raise SynthesisError(f"{s.method}: LMIs infeasible: {exc}") from exc
-        raise
+    except LMIInfeasible as exc:
+        raise SynthesisError(f"{s.method}: LMIs infeasible: {exc}") from exc
     if not report.passed:
         raise SynthesisError(f"{s.method}: certificate check failed: " + "; ".join(report.failures))
     say(f"  certificate passed: min margin {report.min_margin:.3g}, interior {report.interior_max_eig}")

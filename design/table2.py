@@ -20,7 +20,7 @@ from typing import Any
 
 from design.dwell import beta, dwell_time_bounds
 from design.lpv import LPVModel
-from design.synthesis import default_settings, synthesize
+from design.synthesis import SynthesisError, default_settings, synthesize
 from interfaces.partitions import PartitionSet
 from plant_sim.params import VehicleParams
 
@@ -49,12 +49,14 @@ class Table2Row:
     tau_s: float
     alpha: float
     dwell_bound_s: float
-    gamma0: float
+    gamma0: float | None
     beta: float
-    gamma: float
+    gamma: float | None
     paper_gamma: float
-    gamma0_design: float
-    gamma_design: float
+    gamma0_design: float | None
+    gamma_design: float | None
+    refused: str | None = None
+    """Why the design of this mu was refused (None: certified); the gammas are then None."""
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready row."""
@@ -64,27 +66,42 @@ class Table2Row:
 def table2(
     *, vehicle: VehicleParams, partitions: PartitionSet, lpv: LPVModel, alpha: float = TABLE2_ALPHA,
     rows: tuple[tuple[float, int, float, float], ...] = PAPER_TABLE2,
-    progress: Callable[[str], None] | None = None,
+    progress: Callable[[str], None] | None = None, formulation: str = "paper",
 ) -> list[Table2Row]:
-    """Reproduce Table 2: one certified PDT design per distinct mu, beta per row."""
+    """Reproduce Table 2: one certified PDT design per distinct mu, beta per row.
+
+    ``formulation="paper"`` (default) is the paper's LMIs alone, what its Table 2 measures;
+    ``"region"`` the saturation-aware designs of :mod:`design.synthesis` (a mu whose design is
+    refused gives rows with ``refused`` set and no gammas).
+    """
     say = progress if progress is not None else (lambda _m: None)
     n = partitions.n_modes
-    designs: dict[float, tuple[float, float]] = {}
+    designs: dict[float, tuple[float, float] | str] = {}
     out: list[Table2Row] = []
     for mu, q_max, tau, paper_gamma in rows:
         if mu not in designs:
             say(f"PDT design at alpha = {alpha:g}, mu = {mu:g}")
-            # the paper's Table 2 is a property of its LMIs alone: the paper formulation (with the
-            # saturation budget the growth mu^Qbar of these rows leaves the certified box infeasible)
-            s = default_settings("pdt", n, formulation="paper", alpha=(alpha,) * n, mu=(mu,) * n, q_max=q_max,
+            s = default_settings("pdt", n, formulation=formulation, alpha=(alpha,) * n, mu=(mu,) * n, q_max=q_max,
                                  dwell_time_s=(tau,) * n)
-            res = synthesize(vehicle=vehicle, partitions=partitions, settings=s, lpv=lpv, progress=say)
-            designs[mu] = (res.step1.gamma0, res.artifact.gamma0)
-        g0_opt, g0_design = designs[mu]
+            try:
+                res = synthesize(vehicle=vehicle, partitions=partitions, settings=s, lpv=lpv, progress=say)
+                designs[mu] = (res.step1.gamma0, res.artifact.gamma0)
+            except SynthesisError as exc:
+                if formulation == "paper":
+                    raise
+                designs[mu] = str(exc)
         alphas, mus = (alpha,) * n, (mu,) * n
         b = beta(alphas, mus, q_max, tau)
+        bound = dwell_time_bounds(alphas, mus, q_max)[0]
+        got = designs[mu]
+        if isinstance(got, str):
+            out.append(Table2Row(mu=mu, q_max=q_max, tau_s=tau, alpha=alpha, dwell_bound_s=bound, gamma0=None, beta=b,
+                                 gamma=None, paper_gamma=paper_gamma, gamma0_design=None, gamma_design=None,
+                                 refused=got))
+            continue
+        g0_opt, g0_design = got
         out.append(Table2Row(
-            mu=mu, q_max=q_max, tau_s=tau, alpha=alpha, dwell_bound_s=dwell_time_bounds(alphas, mus, q_max)[0],
+            mu=mu, q_max=q_max, tau_s=tau, alpha=alpha, dwell_bound_s=bound,
             gamma0=g0_opt, beta=b, gamma=b * g0_opt, paper_gamma=paper_gamma,
             gamma0_design=g0_design, gamma_design=b * g0_design,
         ))
