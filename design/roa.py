@@ -43,7 +43,8 @@ from typing import TYPE_CHECKING, Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
-from interfaces.state import IDX_ALPHA, IDX_H, IDX_Q, IDX_THETA, IDX_V, N_STATES
+from interfaces.artifact import REGION_BOX_AXES, REGION_BOX_KEYS
+from interfaces.state import IDX_ALPHA, IDX_H, IDX_V, N_STATES
 
 if TYPE_CHECKING:
     from interfaces.artifact import CertifiedRegion, GainsArtifact
@@ -56,13 +57,10 @@ Progress = Callable[[str], None]
 
 DEG: Final[float] = math.pi / 180.0
 
-AXES: Final[tuple[str, ...]] = ("alpha_deg", "theta_deg", "q_degps", "altitude_ft", "velocity_ftps")
+AXES: Final[tuple[str, ...]] = REGION_BOX_KEYS
 """The offset axes, as the keys of the certified box (``CertifiedRegion.box``)."""
 
-AXIS_STATE: Final[dict[str, tuple[int, float]]] = {
-    "alpha_deg": (IDX_ALPHA, DEG), "theta_deg": (IDX_THETA, DEG), "q_degps": (IDX_Q, DEG),
-    "altitude_ft": (IDX_H, 1.0), "velocity_ftps": (IDX_V, 1.0),
-}
+AXIS_STATE: Final[dict[str, tuple[int, float]]] = REGION_BOX_AXES
 """Per axis: the state index it offsets and the factor from the axis unit to the state unit."""
 
 DEFAULT_MAX_OFFSETS: Final[dict[str, float]] = {

@@ -65,6 +65,7 @@ from interfaces.artifact import (
     IDX_XU,
     METHODS,
     N_CL_STATES,
+    REGION_BOX_AXES,
     TRIM_OUTPUTS,
     ActuatorFilter,
     Certificate,
@@ -76,7 +77,7 @@ from interfaces.artifact import (
     TrimTable,
 )
 from interfaces.partitions import Partition, PartitionSet
-from interfaces.state import IDX_ALPHA, IDX_H, IDX_Q, IDX_THETA, IDX_V, N_OUTPUTS
+from interfaces.state import N_OUTPUTS
 from interfaces.weights import PolytopeDomain
 from plant_sim.params import VehicleParams
 
@@ -111,11 +112,9 @@ class SynthesisError(RuntimeError):
     """The design could not be certified (infeasible, or the certificate check failed)."""
 
 
-BOX_AXES: tuple[tuple[str, int, float], ...] = (
-    ("alpha_deg", IDX_ALPHA, math.pi / 180.0), ("theta_deg", IDX_THETA, math.pi / 180.0),
-    ("q_degps", IDX_Q, math.pi / 180.0), ("altitude_ft", IDX_H, 1.0), ("velocity_ftps", IDX_V, 1.0),
-)
-"""The axes of the certified deviation box: key, closed-loop state index, factor to the state's unit."""
+BOX_AXES: tuple[tuple[str, int, float], ...] = tuple((k, idx, unit) for k, (idx, unit) in REGION_BOX_AXES.items())
+"""The axes of the certified deviation box (interfaces.artifact.REGION_BOX_AXES): key, closed-loop
+state index, factor to the state's unit."""
 
 
 @dataclass(frozen=True)

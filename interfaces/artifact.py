@@ -108,7 +108,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from interfaces.partitions import PartitionFileError, PartitionSet, partitions_from_dict
-from interfaces.state import N_INPUTS, N_OUTPUTS, N_STATES, STATE_NAMES
+from interfaces.state import IDX_ALPHA, IDX_H, IDX_Q, IDX_THETA, IDX_V, N_INPUTS, N_OUTPUTS, N_STATES, STATE_NAMES
 from interfaces.weights import N_VERTICES, PolytopeDomain, polytope_weights
 
 SCHEMA_NAME: Final[str] = "hsv-slpv-gains"
@@ -262,7 +262,13 @@ class Diagnostics:
     settings: dict[str, Any] = field(default_factory=dict)
 
 
-REGION_BOX_KEYS: Final[tuple[str, ...]] = ("alpha_deg", "theta_deg", "q_degps", "altitude_ft", "velocity_ftps")
+REGION_BOX_AXES: Final[dict[str, tuple[int, float]]] = {
+    "alpha_deg": (IDX_ALPHA, math.pi / 180.0), "theta_deg": (IDX_THETA, math.pi / 180.0),
+    "q_degps": (IDX_Q, math.pi / 180.0), "altitude_ft": (IDX_H, 1.0), "velocity_ftps": (IDX_V, 1.0),
+}
+"""Axes of the certified deviation box: key -> (plant state index, factor from the key's unit to the
+state's). The synthesis (design.synthesis) and the measured region (design.roa) use these too."""
+REGION_BOX_KEYS: Final[tuple[str, ...]] = tuple(REGION_BOX_AXES)
 """Axes of the certified deviation box (half-widths, physical units)."""
 
 
