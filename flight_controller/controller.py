@@ -31,6 +31,7 @@ import math
 import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -183,12 +184,15 @@ def feedforward_deviation(matrices: FloatArray, lam: FloatArray, altitude_rate_f
     ``matrices`` is one mode's (6, 6, 6) of :func:`feedforward_matrices`, ``lam`` its weights
     (eq. 4). Zero when both rates are zero.
     """
+    n = len(FF_ROWS)
     if altitude_rate_ftps == 0.0 and velocity_rate_ftps2 == 0.0:
-        return np.zeros(len(FF_ROWS))
-    m = np.tensordot(lam, matrices, axes=1)
-    rhs = np.zeros(len(FF_ROWS))
+        return np.zeros(n)
+    # weights times the vertex matrices as one (6,) @ (6, 36) product: on the control step's path,
+    # a fifth of the cost of tensordot
+    m = (lam @ matrices.reshape(len(lam), n * n)).reshape(n, n)
+    rhs = np.zeros(n)
     rhs[0], rhs[1] = altitude_rate_ftps, velocity_rate_ftps2
-    return np.asarray(np.linalg.solve(m, rhs), dtype=np.float64)
+    return cast(FloatArray, np.linalg.solve(m, rhs))
 
 
 def switching_rule(artifact: GainsArtifact, config: ControllerConfig) -> SwitchingRule:
@@ -493,16 +497,18 @@ class BatchSwitchedLPVController:
         mode, _ = self.supervisor.step(t_s, x[1], x[0])
         lam = self.weights(mode, x[1], x[0])
         k = np.einsum("nv,nvij->nij", lam, self._k[mode])          # (N, 2, 15)
-        x_eq_n = np.repeat(x_eq[:, None], self.n, axis=1)
-        u_eq_n = np.repeat(np.array(u_eq)[:, None], self.n, axis=1)
+        # the shared equilibrium broadcasts over the columns; per-column only with the feed-forward
+        x_eq_n: FloatArray = x_eq[:, None]
+        u_eq_n: FloatArray = np.array(u_eq)[:, None]
         h_rate, v_rate = sc.prefilter.altitude.rate, sc.prefilter.velocity.rate
         if sc._ff is not None and (h_rate != 0.0 or v_rate != 0.0):
             m = np.einsum("nv,nvij->nij", lam, sc._ff[mode])        # (N, 6, 6)
             rhs = np.zeros((self.n, len(FF_ROWS), 1))
             rhs[:, 0, 0], rhs[:, 1, 0] = h_rate, v_rate
             dev = np.linalg.solve(m, rhs)[:, :, 0].T                 # (6, N)
+            x_eq_n = np.repeat(x_eq_n, self.n, axis=1)
             x_eq_n[list(FF_COLUMNS)] += dev[:4]
-            u_eq_n += dev[4:]
+            u_eq_n = u_eq_n + dev[4:]
         x_cl = np.concatenate([x - x_eq_n, self._x_e, self._x_u], axis=0)  # (15, N)
         v = np.einsum("nij,jn->in", k, x_cl)                          # (2, N)
         f_avg = sc._c_avg @ self._x_u + sc._d_avg @ v
