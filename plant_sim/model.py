@@ -30,8 +30,8 @@ from numpy.typing import NDArray
 from plant_sim.params import VehicleParams
 
 ScalarState = list[float]
-RhsFn = Callable[[Sequence[float], float, float, float, float], ScalarState]
-StepFn = Callable[[Sequence[float], float, float, float, float, float], ScalarState]
+RhsFn = Callable[..., ScalarState]
+StepFn = Callable[..., ScalarState]
 
 
 def _make_scalar(p: VehicleParams) -> tuple[RhsFn, StepFn]:
@@ -46,8 +46,9 @@ def _make_scalar(p: VehicleParams) -> tuple[RhsFn, StepFn]:
     Returns
     -------
     rhs, rk4_step : callable
-        ``rhs(x, phi, delta_e, w1, w2) -> list`` and
-        ``rk4_step(x, phi, delta_e, w1, w2, dt) -> list`` (classical RK4, inputs held).
+        ``rhs(x, phi, delta_e, w1, w2, ug=0, ag=0) -> list`` and
+        ``rk4_step(x, phi, delta_e, w1, w2, dt, ug=0, ag=0) -> list`` (classical RK4, inputs and
+        gust held).
     """
     exp, sin, cos = math.exp, math.sin, math.cos
     h0, inv_hs = p.h0_ft, 1.0 / p.hs_ft
@@ -67,35 +68,43 @@ def _make_scalar(p: VehicleParams) -> tuple[RhsFn, StepFn]:
     def stage(
         h: float, v: float, a: float, th: float, e1: float, e1d: float, e2: float, e2d: float,
         t3: float, t2: float, t1: float, t0: float, cl_u: float, cd_u: float, cm_u: float, n2_u: float,
-        w1: float, w2: float,
+        w1: float, w2: float, ug: float, ag: float,
     ) -> tuple[float, float, float, float, float, float]:
-        """(H', V', alpha' - Q, Q', eta1'', eta2'') at one state; t*, *_u are the held-input terms."""
-        qs = qs0 * exp((h0 - h) * inv_hs) * v * v
+        """(H', V', alpha' - Q, Q', eta1'', eta2'') at one state; t*, *_u are the held-input terms.
+
+        ``ug``, ``ag``: the gust's airspeed (ft/s) and angle-of-attack (rad) perturbations; the
+        aerodynamic and propulsive terms see V + ug and alpha + ag (docs/model.md section 7a).
+        """
+        va = v + ug
+        qs = qs0 * exp((h0 - h) * inv_hs) * va * va
         r = r_e + h
         g = mu_e / (r * r)
-        a2 = a * a
-        thrust = ((t3 * a + t2) * a + t1) * a + t0
+        aa = a + ag
+        a2 = aa * aa
+        thrust = ((t3 * aa + t2) * aa + t1) * aa + t0
         gam = th - a
         sg = sin(gam)
         return (
             v * sg + w1,
-            (thrust * cos(a) - qs * ((cda2 * a + cda) * a + cd_u)) * inv_m - g * sg + w2,
-            ((-thrust * sin(a) - qs * (cla * a + cl_u)) * inv_m + g * cos(gam)) / v,
-            zt_iyy * thrust + cbar_iyy * qs * ((cma2 * a + cma) * a + cm_u),
-            -c1 * e1d - k1 * e1 + n1a2 * a2 + n1a * a + n10,
-            -c2 * e2d - k2 * e2 + n2a2 * a2 + n2a * a + n2_u,
+            (thrust * cos(a) - qs * ((cda2 * aa + cda) * aa + cd_u)) * inv_m - g * sg + w2,
+            ((-thrust * sin(a) - qs * (cla * aa + cl_u)) * inv_m + g * cos(gam)) / v,
+            zt_iyy * thrust + cbar_iyy * qs * ((cma2 * aa + cma) * aa + cm_u),
+            -c1 * e1d - k1 * e1 + n1a2 * a2 + n1a * aa + n10,
+            -c2 * e2d - k2 * e2 + n2a2 * a2 + n2a * aa + n2_u,
         )
 
-    def rhs(x: Sequence[float], phi: float, de: float, w1: float, w2: float) -> ScalarState:
+    def rhs(x: Sequence[float], phi: float, de: float, w1: float, w2: float, ug: float = 0.0,
+            ag: float = 0.0) -> ScalarState:
         h, v, a, th, q, e1, e1d, e2, e2d = x
         dh, dv, da, dq, de1d, de2d = stage(
             h, v, a, th, e1, e1d, e2, e2d,
             b1 * phi + b2, b3 * phi + b4, b5 * phi + b6, b7 * phi + b8,
-            clde * de + cl0, (cdde2 * de + cdde) * de + cd0, cm0 + cmde * de, n2de * de + n20, w1, w2,
+            clde * de + cl0, (cdde2 * de + cdde) * de + cd0, cm0 + cmde * de, n2de * de + n20, w1, w2, ug, ag,
         )
         return [dh, dv, da + q, q, dq, e1d, de1d, e2d, de2d]
 
-    def rk4_step(x: Sequence[float], phi: float, de: float, w1: float, w2: float, dt: float) -> ScalarState:
+    def rk4_step(x: Sequence[float], phi: float, de: float, w1: float, w2: float, dt: float, ug: float = 0.0,
+                 ag: float = 0.0) -> ScalarState:
         if not dt > 0.0:
             raise ValueError(f"step must be positive, got {dt}")
         t3, t2, t1, t0 = b1 * phi + b2, b3 * phi + b4, b5 * phi + b6, b7 * phi + b8
@@ -104,22 +113,22 @@ def _make_scalar(p: VehicleParams) -> tuple[RhsFn, StepFn]:
         h, v, a, th, q, e1, e1d, e2, e2d = x
         # stage 1 at x; the kinematic rows (theta' = Q, eta_i' = eta_i_dot) are read off the stage state
         dh1, dv1, da1, dq1, dr1, ds1 = stage(h, v, a, th, e1, e1d, e2, e2d,
-                                             t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
+                                             t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, ug, ag)
         da1 += q
         q2, r2, s2 = q + hd * dq1, e1d + hd * dr1, e2d + hd * ds1
         dh2, dv2, da2, dq2, dr2, ds2 = stage(h + hd * dh1, v + hd * dv1, a + hd * da1, th + hd * q,
                                              e1 + hd * e1d, r2, e2 + hd * e2d, s2,
-                                             t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
+                                             t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, ug, ag)
         da2 += q2
         q3, r3, s3 = q + hd * dq2, e1d + hd * dr2, e2d + hd * ds2
         dh3, dv3, da3, dq3, dr3, ds3 = stage(h + hd * dh2, v + hd * dv2, a + hd * da2, th + hd * q2,
                                              e1 + hd * r2, r3, e2 + hd * s2, s3,
-                                             t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
+                                             t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, ug, ag)
         da3 += q3
         q4, r4, s4 = q + dt * dq3, e1d + dt * dr3, e2d + dt * ds3
         dh4, dv4, da4, dq4, dr4, ds4 = stage(h + dt * dh3, v + dt * dv3, a + dt * da3, th + dt * q3,
                                              e1 + dt * r3, r4, e2 + dt * s3, s4,
-                                             t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2)
+                                             t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, ug, ag)
         da4 += q4
         s = dt / 6.0
         return [
@@ -148,9 +157,10 @@ class ScalarModel:
     Attributes
     ----------
     rhs : callable
-        ``rhs(x, phi, delta_e_rad, w1_ftps, w2_ftps2) -> list`` of the 9 derivatives.
+        ``rhs(x, phi, delta_e_rad, w1_ftps, w2_ftps2, ug_ftps=0, ag_rad=0) -> list`` of the 9 derivatives.
     rk4_step : callable
-        ``rk4_step(x, phi, delta_e_rad, w1_ftps, w2_ftps2, dt_s) -> list``, one RK4 step.
+        ``rk4_step(x, phi, delta_e_rad, w1_ftps, w2_ftps2, dt_s, ug_ftps=0, ag_rad=0) -> list``, one
+        RK4 step (the gust's airspeed and angle-of-attack perturbations held over it).
     """
 
     def __init__(self, params: VehicleParams) -> None:
@@ -380,18 +390,20 @@ def _cos_from_sin(x: float, s: float) -> float:
 def _stage_columns(
     c: NDArray[np.float64], h: float, v: float, a: float, th: float, e1: float, e1d: float, e2: float, e2d: float,
     t3: float, t2: float, t1: float, t0: float, cl_u: float, cd_u: float, cm_u: float, n2_u: float,
-    w1: float, w2: float, exact_cos: bool,
+    w1: float, w2: float, ug: float, ag: float, exact_cos: bool,
 ) -> tuple[float, float, float, float, float, float]:
     """The compiled twin of the scalar stage in :func:`_make_scalar` (same formulas, same order).
 
     ``exact_cos`` takes ``math.cos`` (then every operation is the scalar path's: equal to the
     bit); otherwise cos comes from the sine already taken (:func:`_cos_from_sin`, round-off).
     """
-    qs = c[4] * math.exp((c[0] - h) * c[1]) * v * v
+    va = v + ug
+    qs = c[4] * math.exp((c[0] - h) * c[1]) * va * va
     r = c[3] + h
     g = c[2] / (r * r)
-    a2 = a * a
-    thrust = ((t3 * a + t2) * a + t1) * a + t0
+    aa = a + ag
+    a2 = aa * aa
+    thrust = ((t3 * aa + t2) * aa + t1) * aa + t0
     gam = th - a
     sg = math.sin(gam)
     sa = math.sin(a)
@@ -401,39 +413,39 @@ def _stage_columns(
         ca, cg = _cos_from_sin_c(a, sa), _cos_from_sin_c(gam, sg)
     return (
         v * sg + w1,
-        (thrust * ca - qs * ((c[9] * a + c[10]) * a + cd_u)) * c[5] - g * sg + w2,
-        ((-thrust * sa - qs * (c[8] * a + cl_u)) * c[5] + g * cg) / v,
-        c[6] * thrust + c[7] * qs * ((c[11] * a + c[12]) * a + cm_u),
-        -c[13] * e1d - c[14] * e1 + c[17] * a2 + c[18] * a + c[19],
-        -c[15] * e2d - c[16] * e2 + c[20] * a2 + c[21] * a + n2_u,
+        (thrust * ca - qs * ((c[9] * aa + c[10]) * aa + cd_u)) * c[5] - g * sg + w2,
+        ((-thrust * sa - qs * (c[8] * aa + cl_u)) * c[5] + g * cg) / v,
+        c[6] * thrust + c[7] * qs * ((c[11] * aa + c[12]) * aa + cm_u),
+        -c[13] * e1d - c[14] * e1 + c[17] * a2 + c[18] * aa + c[19],
+        -c[15] * e2d - c[16] * e2 + c[20] * a2 + c[21] * aa + n2_u,
     )
 
 
 def _rk4_point(
     c: NDArray[np.float64], h: float, v: float, a: float, th: float, q: float, e1: float, e1d: float, e2: float,
     e2d: float, t3: float, t2: float, t1: float, t0: float, cl_u: float, cd_u: float, cm_u: float, n2_u: float,
-    w1: float, w2: float, dt: float, exact_cos: bool,
+    w1: float, w2: float, ug: float, ag: float, dt: float, exact_cos: bool,
 ) -> tuple[float, float, float, float, float, float, float, float, float]:
     """One RK4 step of one state (the compiled twin of the scalar ``rk4_step``, same order of operations)."""
     hd = 0.5 * dt
     sixth = dt / 6.0
     dh1, dv1, da1, dq1, dr1, ds1 = _stage_columns_c(c, h, v, a, th, e1, e1d, e2, e2d,
-                                                    t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, exact_cos)
+                                                    t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, ug, ag, exact_cos)
     da1 += q
     q2, r2, s2 = q + hd * dq1, e1d + hd * dr1, e2d + hd * ds1
     dh2, dv2, da2, dq2, dr2, ds2 = _stage_columns_c(c, h + hd * dh1, v + hd * dv1, a + hd * da1, th + hd * q,
                                                     e1 + hd * e1d, r2, e2 + hd * e2d, s2,
-                                                    t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, exact_cos)
+                                                    t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, ug, ag, exact_cos)
     da2 += q2
     q3, r3, s3 = q + hd * dq2, e1d + hd * dr2, e2d + hd * ds2
     dh3, dv3, da3, dq3, dr3, ds3 = _stage_columns_c(c, h + hd * dh2, v + hd * dv2, a + hd * da2, th + hd * q2,
                                                     e1 + hd * r2, r3, e2 + hd * s2, s3,
-                                                    t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, exact_cos)
+                                                    t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, ug, ag, exact_cos)
     da3 += q3
     q4, r4, s4 = q + dt * dq3, e1d + dt * dr3, e2d + dt * ds3
     dh4, dv4, da4, dq4, dr4, ds4 = _stage_columns_c(c, h + dt * dh3, v + dt * dv3, a + dt * da3, th + dt * q3,
                                                     e1 + dt * r3, r4, e2 + dt * s3, s4,
-                                                    t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, exact_cos)
+                                                    t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, ug, ag, exact_cos)
     da4 += q4
     return (
         h + sixth * (dh1 + 2.0 * dh2 + 2.0 * dh3 + dh4),
@@ -450,36 +462,42 @@ def _rk4_point(
 
 def _rk4_columns(
     c: NDArray[np.float64], x: NDArray[np.float64], u: NDArray[np.float64], w: NDArray[np.float64],
-    dt: float, out: NDArray[np.float64],
+    gust: NDArray[np.float64], dt: float, out: NDArray[np.float64],
 ) -> None:
-    """One RK4 step of every column of ``x`` into ``out`` (compiled by numba; see :class:`BatchRK4`)."""
+    """One RK4 step of every column of ``x`` into ``out`` (compiled by numba; see :class:`BatchRK4`).
+
+    ``gust`` (2, N): per column the held airspeed (ft/s) and angle-of-attack (rad) perturbations.
+    """
     for j in range(x.shape[1]):
         phi, de = u[0, j], u[1, j]
         out[0, j], out[1, j], out[2, j], out[3, j], out[4, j], out[5, j], out[6, j], out[7, j], out[8, j] = (
             _rk4_point_c(c, x[0, j], x[1, j], x[2, j], x[3, j], x[4, j], x[5, j], x[6, j], x[7, j], x[8, j],
                          c[22] * phi + c[23], c[24] * phi + c[25], c[26] * phi + c[27], c[28] * phi + c[29],
                          c[30] * de + c[31], (c[32] * de + c[33]) * de + c[34], c[35] + c[36] * de,
-                         c[37] * de + c[38], w[0, j], w[1, j], dt, False))
+                         c[37] * de + c[38], w[0, j], w[1, j], gust[0, j], gust[1, j], dt, False))
 
 
 def _rk4_held(
     c: NDArray[np.float64], x: NDArray[np.float64], phi: float, de: float, w: NDArray[np.float64], dt: float,
+    ug: float, ag: float,
 ) -> None:
-    """``w.shape[0]`` RK4 steps of one state ``x`` (9,), in place, at held inputs; step i with
-    the disturbances ``w[i]`` (compiled by numba; see :class:`HeldRK4`). Exact cos: the result
-    equals that many :meth:`ScalarModel.rk4_step` calls to the bit."""
+    """``w.shape[0]`` RK4 steps of one state ``x`` (9,), in place, at held inputs and gust (ug, ag);
+    step i with the disturbances ``w[i]`` (compiled by numba; see :class:`HeldRK4`). Exact cos: the
+    result equals that many :meth:`ScalarModel.rk4_step` calls to the bit."""
     t3, t2, t1, t0 = c[22] * phi + c[23], c[24] * phi + c[25], c[26] * phi + c[27], c[28] * phi + c[29]
     cl_u, cd_u = c[30] * de + c[31], (c[32] * de + c[33]) * de + c[34]
     cm_u, n2_u = c[35] + c[36] * de, c[37] * de + c[38]
     h, v, a, th, q, e1, e1d, e2, e2d = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8]
     for i in range(w.shape[0]):
         h, v, a, th, q, e1, e1d, e2, e2d = _rk4_point_c(c, h, v, a, th, q, e1, e1d, e2, e2d, t3, t2, t1, t0,
-                                                        cl_u, cd_u, cm_u, n2_u, w[i, 0], w[i, 1], dt, True)
+                                                        cl_u, cd_u, cm_u, n2_u, w[i, 0], w[i, 1], ug, ag, dt,
+                                                        True)
     x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8] = h, v, a, th, q, e1, e1d, e2, e2d
 
 
 def _rk4_held_paper(
     c: NDArray[np.float64], x: NDArray[np.float64], phi: float, de: float, first_step: int, n_steps: int, dt: float,
+    ug: float, ag: float,
 ) -> None:
     """As :func:`_rk4_held`, step i with :func:`paper_disturbance` at t = (first_step + i) dt."""
     t3, t2, t1, t0 = c[22] * phi + c[23], c[24] * phi + c[25], c[26] * phi + c[27], c[28] * phi + c[29]
@@ -489,16 +507,18 @@ def _rk4_held_paper(
     for i in range(n_steps):
         w1, w2 = _paper_disturbance_c((first_step + i) * dt)
         h, v, a, th, q, e1, e1d, e2, e2d = _rk4_point_c(c, h, v, a, th, q, e1, e1d, e2, e2d, t3, t2, t1, t0,
-                                                        cl_u, cd_u, cm_u, n2_u, w1, w2, dt, True)
+                                                        cl_u, cd_u, cm_u, n2_u, w1, w2, ug, ag, dt, True)
     x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8] = h, v, a, th, q, e1, e1d, e2, e2d
 
 
 _RK4Columns = Callable[
-    [NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float, NDArray[np.float64]],
+    [NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float,
+     NDArray[np.float64]],
     None,
 ]
-_RK4Held = Callable[[NDArray[np.float64], NDArray[np.float64], float, float, NDArray[np.float64], float], None]
-_RK4HeldPaper = Callable[[NDArray[np.float64], NDArray[np.float64], float, float, int, int, float], None]
+_RK4Held = Callable[[NDArray[np.float64], NDArray[np.float64], float, float, NDArray[np.float64], float, float, float],
+                    None]
+_RK4HeldPaper = Callable[[NDArray[np.float64], NDArray[np.float64], float, float, int, int, float, float, float], None]
 _compiled: tuple[_RK4Columns, _RK4Held, _RK4HeldPaper] | None = None
 
 
@@ -545,28 +565,30 @@ class HeldRK4:
         _, self._kernel, self._kernel_paper = _compiled_kernels()
         # the first call compiles or loads the machine code (0.1 s to seconds): do it now, not in a real-time step
         x = np.array([87500.0, 9000.0, 0.02, 0.02, 0.0, 0.0, 0.0, 0.0, 0.0])
-        self._kernel(self._constants, x, 0.3, 0.2, np.zeros((1, 2)), 1e-3)
-        self._kernel_paper(self._constants, x, 0.3, 0.2, 0, 1, 1e-3)
+        self._kernel(self._constants, x, 0.3, 0.2, np.zeros((1, 2)), 1e-3, 0.0, 0.0)
+        self._kernel_paper(self._constants, x, 0.3, 0.2, 0, 1, 1e-3, 0.0, 0.0)
 
     def advance(self, x: NDArray[np.float64], phi: float, delta_e_rad: float, w: NDArray[np.float64],
-                dt_s: float) -> None:
+                dt_s: float, gust: tuple[float, float] = (0.0, 0.0)) -> None:
         """Advance ``x`` (float64, shape (9,), C order) in place by ``len(w)`` steps of ``dt_s``.
 
         Step i holds the disturbances ``w[i] = (w1_ftps, w2_ftps2)``; ``w`` is float64 of shape (n, 2).
+        ``gust`` = (airspeed ft/s, angle of attack rad) perturbation, held over the steps.
         """
         if not dt_s > 0.0:
             raise ValueError(f"step must be positive, got {dt_s}")
-        self._kernel(self._constants, x, float(phi), float(delta_e_rad), w, dt_s)
+        self._kernel(self._constants, x, float(phi), float(delta_e_rad), w, dt_s, float(gust[0]), float(gust[1]))
 
     def advance_paper_disturbance(self, x: NDArray[np.float64], phi: float, delta_e_rad: float, first_step: int,
-                                  n_steps: int, dt_s: float) -> None:
+                                  n_steps: int, dt_s: float, gust: tuple[float, float] = (0.0, 0.0)) -> None:
         """As :meth:`advance`, step i holding :func:`paper_disturbance` at t = (first_step + i) dt_s.
 
         The disturbance is evaluated in the compiled loop (same bits as the Python function).
         """
         if not dt_s > 0.0:
             raise ValueError(f"step must be positive, got {dt_s}")
-        self._kernel_paper(self._constants, x, float(phi), float(delta_e_rad), int(first_step), int(n_steps), dt_s)
+        self._kernel_paper(self._constants, x, float(phi), float(delta_e_rad), int(first_step), int(n_steps), dt_s,
+                           float(gust[0]), float(gust[1]))
 
 
 class BatchRK4:
@@ -588,6 +610,7 @@ class BatchRK4:
         self._constants = _column_constants(params)
         self._kernels: dict[tuple[int, np.dtype[np.inexact]], tuple[_BatchKernel, NDArray[np.inexact]]] = {}
         self._no_disturbance: dict[int, NDArray[np.float64]] = {}
+        self._no_gust: dict[int, NDArray[np.float64]] = {}
 
     def _workspace(self, n: int, dtype: np.dtype[np.inexact]) -> tuple[_BatchKernel, NDArray[np.inexact]]:
         key = (n, dtype)
@@ -599,10 +622,12 @@ class BatchRK4:
 
     def step(
         self, x: NDArray[np.float64], u: NDArray[np.float64], dt_s: float,
-        w: NDArray[np.float64] | None = None,
+        w: NDArray[np.float64] | None = None, gust: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """Advance every column of ``x`` by one RK4 step of ``dt_s`` at held inputs ``u``.
 
+        ``gust`` (2, N) or (2,): airspeed (ft/s) and angle-of-attack (rad) perturbations, real
+        batches only (the numpy kernel of complex-step linearisation is the calm-air model).
         Returns a new array (``x`` is not modified); float64 unless an argument is complex,
         then complex (complex-step differentiation through a step).
         """
@@ -621,11 +646,20 @@ class BatchRK4:
                     w_held = self._no_disturbance[n] = np.zeros((2, n))
             else:
                 w_held = np.ascontiguousarray(np.broadcast_to(w_cols, (2, n)), dtype=np.float64)
+            if gust is None:
+                g_held = self._no_gust.get(n)
+                if g_held is None:
+                    g_held = self._no_gust[n] = np.zeros((2, n))
+            else:
+                g_held = np.ascontiguousarray(np.broadcast_to(_columns(gust), (2, n)), dtype=np.float64)
             _compiled_kernels()[0](
                 self._constants, np.ascontiguousarray(x, dtype=np.float64),
-                np.ascontiguousarray(np.broadcast_to(u_cols, (2, n)), dtype=np.float64), w_held, float(dt_s), out,
+                np.ascontiguousarray(np.broadcast_to(u_cols, (2, n)), dtype=np.float64), w_held, g_held,
+                float(dt_s), out,
             )
             return out
+        if gust is not None:
+            raise ValueError("a gust input needs a real (float64) batch")
         return self._step_numpy(x, u_cols, dt_s, w_cols, dtype)
 
     def _step_numpy(

@@ -12,6 +12,13 @@ a control period of ten 1 ms steps costs a few microseconds instead of about 60 
 The paper's disturbances are evaluated inside the compiled loop (the same bits as
 :func:`paper_disturbance`); any other disturbance callable is called from Python, once per
 plant step, before the compiled call.
+
+Turbulence (optional, :class:`plant_sim.turbulence.DrydenGust` of one vehicle): the gust is
+sampled every ``gust.dt_s`` (a whole number of plant steps, usually the control period) and
+held over the plant steps of that sample, as the airspeed perturbation u_g and the angle of
+attack perturbation alpha_g = w_g / V with V the airspeed at the sample's first step
+(docs/model.md section 7a). An :meth:`PlantStepper.advance` that crosses a sample boundary
+is split there, so the gust seen does not depend on how the steps are grouped.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ import numpy as np
 
 from plant_sim.model import HeldRK4, ScalarModel, paper_disturbance
 from plant_sim.params import VehicleParams
+from plant_sim.turbulence import DrydenGust
 
 __all__ = ["Disturbance", "PlantStepper", "paper_disturbance"]
 
@@ -45,14 +53,29 @@ class PlantStepper:
     compiled : bool
         Integrate with the compiled :class:`plant_sim.model.HeldRK4` (default), or step the
         pure-Python :meth:`plant_sim.model.ScalarModel.rk4_step` (the reference; same bits).
+    gust : DrydenGust, optional
+        Turbulence of one vehicle (module docstring); its step must be a whole number of ``dt_s``.
     """
 
     def __init__(self, params: VehicleParams, *, dt_s: float = 1e-3, x0: Sequence[float],
-                 disturbance: Disturbance | None = None, compiled: bool = True) -> None:
+                 disturbance: Disturbance | None = None, compiled: bool = True,
+                 gust: DrydenGust | None = None) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ValueError(f"plant step must be positive, got {dt_s!r}")
         if len(x0) != 9:
             raise ValueError(f"initial state needs 9 entries, got {len(x0)}")
+        self._gust_source = gust
+        self._gust_steps = 0
+        self.gust: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        """The gust held now: (u_g ft/s, w_g ft/s, alpha_g rad)."""
+        if gust is not None:
+            if gust.state.shape[1] != 1:
+                raise ValueError(f"the plant flies one vehicle's gusts, got {gust.state.shape[1]}")
+            ratio = gust.dt_s / dt_s
+            self._gust_steps = round(ratio)
+            if self._gust_steps < 1 or abs(ratio - self._gust_steps) > 1e-9 * ratio:
+                raise ValueError(f"gust step {gust.dt_s} s is not a whole multiple of the plant step {dt_s} s")
+            self._gust_sample = gust.value[:, 0]
         self.params = params
         self.dt_s = dt_s
         self._model = ScalarModel(params)
@@ -93,6 +116,23 @@ class PlantStepper:
         if not (math.isfinite(phi) and math.isfinite(delta_e_rad)):
             raise ValueError(f"non-finite command phi={phi!r}, delta_e={delta_e_rad!r}")
         ph, de = self.saturate(phi, delta_e_rad)
+        if self._gust_source is None:
+            return self._advance_held(ph, de, n_steps, (0.0, 0.0))
+        m = self._gust_steps
+        while n_steps > 0:
+            into = self._k % m
+            if into == 0:
+                if self._k > 0:
+                    self._gust_sample = self._gust_source.advance(1)[0, :, 0]
+                ug, wg = float(self._gust_sample[0]), float(self._gust_sample[1])
+                self.gust = (ug, wg, wg / self._x[1])
+            seg = min(n_steps, m - into)
+            self._advance_held(ph, de, seg, (self.gust[0], self.gust[2]))
+            n_steps -= seg
+        return list(self._x)
+
+    def _advance_held(self, ph: float, de: float, n_steps: int, gust: tuple[float, float]) -> list[float]:
+        """``n_steps`` RK4 steps at the held (saturated) command and gust (u_g ft/s, alpha_g rad)."""
         dt = self.dt_s
         dist = self._disturbance
         k = self._k
@@ -100,26 +140,27 @@ class PlantStepper:
         if held is not None:
             if n_steps > 0:
                 if dist is paper_disturbance:
-                    held.advance_paper_disturbance(self._xa, ph, de, k, n_steps, dt)
+                    held.advance_paper_disturbance(self._xa, ph, de, k, n_steps, dt, gust)
                 elif dist is None:
                     w = self._no_disturbance.get(n_steps)
                     if w is None:
                         w = self._no_disturbance[n_steps] = np.zeros((n_steps, 2))
-                    held.advance(self._xa, ph, de, w, dt)
+                    held.advance(self._xa, ph, de, w, dt, gust)
                 else:
                     w = np.array([dist((k + i) * dt) for i in range(n_steps)], dtype=float)
-                    held.advance(self._xa, ph, de, w, dt)
+                    held.advance(self._xa, ph, de, w, dt, gust)
                 self._x = self._xa.tolist()
         else:
             x = self._x
             step = self._step
+            ug, ag = gust
             if dist is None:
                 for _ in range(n_steps):
-                    x = step(x, ph, de, 0.0, 0.0, dt)
+                    x = step(x, ph, de, 0.0, 0.0, dt, ug, ag)
             else:
                 for i in range(n_steps):
                     w1, w2 = dist((k + i) * dt)
-                    x = step(x, ph, de, w1, w2, dt)
+                    x = step(x, ph, de, w1, w2, dt, ug, ag)
             self._x = x
         self._k = k + n_steps
         return list(self._x)

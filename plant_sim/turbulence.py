@@ -28,6 +28,7 @@ Above 2,000 ft MIL-F-8785C takes L_u = 2 L_w = 1750 ft and the intensities from 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Final
 
@@ -151,6 +152,12 @@ def _shaping_filters(p: DrydenParams, velocity_ftps: float) -> tuple[FloatArray,
 class DrydenGust:
     """Seeded Dryden gusts (u_g, w_g) for N vehicles at the sample step ``dt_s`` (exact discretisation).
 
+    The recursion x_{k+1} = Phi x_k + L n_k and the output (u_g, w_g) = C x run in numba
+    (:func:`gust_next`, :func:`gust_output`, compiled on first use and cached on disk); the
+    campaign kernel calls the same two functions, so a campaign run and a plant flying the same
+    seed see the same gusts to the bit. Normals are drawn per sample as an (ns, N) block, so
+    advancing in pieces gives the same stream as at once.
+
     Parameters
     ----------
     params : DrydenParams
@@ -158,13 +165,14 @@ class DrydenGust:
         Airspeed at which the frozen field is flown through (sets tau = L / V).
     dt_s : float
         Sample step.
-    seed : int
+    seed : int or numpy.random.SeedSequence
         Seed of numpy's PCG64 generator: the same seed gives the same gusts, bit for bit.
     n : int
         Independent vehicles (columns).
     """
 
-    def __init__(self, params: DrydenParams, velocity_ftps: float, dt_s: float, seed: int, n: int = 1) -> None:
+    def __init__(self, params: DrydenParams, velocity_ftps: float, dt_s: float,
+                 seed: int | np.random.SeedSequence, n: int = 1) -> None:
         if not (math.isfinite(velocity_ftps) and velocity_ftps > 0):
             raise ValueError(f"velocity must be positive, got {velocity_ftps!r}")
         if not (math.isfinite(dt_s) and dt_s > 0):
@@ -173,39 +181,92 @@ class DrydenGust:
             raise ValueError(f"need at least one vehicle, got {n}")
         self.params = params
         self.dt_s = dt_s
-        a, b, c = _shaping_filters(params, velocity_ftps)
-        ns = a.shape[0]
-        # Van Loan: expm([[-A, B B^T], [0, A^T]] h) = [[., Phi^-1 Qd], [0, Phi^T]]
-        big = np.zeros((2 * ns, 2 * ns))
-        big[:ns, :ns] = -a
-        big[:ns, ns:] = b @ b.T
-        big[ns:, ns:] = a.T
-        e = scipy.linalg.expm(big * dt_s)
-        phi = e[ns:, ns:].T
-        q_d = phi @ e[:ns, ns:]
-        q_d = 0.5 * (q_d + q_d.T)
-        p_inf = scipy.linalg.solve_discrete_lyapunov(phi, q_d)
-        self._phi = phi
-        self._noise = _psd_factor(q_d)
-        self._c = c
-        self._rng = np.random.Generator(np.random.PCG64(seed))
-        self._x = _psd_factor(p_inf) @ self._rng.standard_normal((ns, n))
+        self.velocity_ftps = velocity_ftps
+        self.phi, self.noise_factor, self.c, p_inf = discretised_filters(params, velocity_ftps, dt_s)
+        self.rng = np.random.Generator(np.random.PCG64(seed))
+        self.state: FloatArray = _psd_factor(p_inf) @ self.rng.standard_normal((self.phi.shape[0], n))
+        self._filter = _compiled_filter()
 
     @property
     def value(self) -> FloatArray:
         """Current (u_g, w_g), shape (2, N), ft/s."""
-        out: FloatArray = self._c @ self._x
-        return out
+        out = np.empty((1, 2, self.state.shape[1]))
+        self._filter(self.phi, self.noise_factor, self.c, self.state.copy(), np.empty((0, 3, self.state.shape[1])),
+                     out)
+        return out[0]
 
     def advance(self, n_steps: int = 1) -> FloatArray:
         """Advance ``n_steps`` samples; return every sample after each step, shape (n_steps, 2, N)."""
-        out = np.empty((n_steps, 2, self._x.shape[1]))
-        x, phi, noise, c, rng = self._x, self._phi, self._noise, self._c, self._rng
-        for k in range(n_steps):
-            x = phi @ x + noise @ rng.standard_normal(x.shape)
-            out[k] = c @ x
-        self._x = x
-        return out
+        normals = self.rng.standard_normal((n_steps, *self.state.shape))
+        out = np.empty((n_steps + 1, 2, self.state.shape[1]))
+        self._filter(self.phi, self.noise_factor, self.c, self.state, normals, out)
+        return out[1:]
+
+
+def discretised_filters(params: DrydenParams, velocity_ftps: float,
+                        dt_s: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """(Phi, L, C, P_inf) of the exactly discretised shaping filters (module docstring).
+
+    Phi = e^{A h}; L L^T = Q_d, the covariance of the noise over one step (Van Loan); C the
+    output map to (u_g, w_g); P_inf the stationary state covariance (the initial law).
+    """
+    a, b, c = _shaping_filters(params, velocity_ftps)
+    ns = a.shape[0]
+    # Van Loan: expm([[-A, B B^T], [0, A^T]] h) = [[., Phi^-1 Qd], [0, Phi^T]]
+    big = np.zeros((2 * ns, 2 * ns))
+    big[:ns, :ns] = -a
+    big[:ns, ns:] = b @ b.T
+    big[ns:, ns:] = a.T
+    e = scipy.linalg.expm(big * dt_s)
+    phi = np.ascontiguousarray(e[ns:, ns:].T)
+    q_d = phi @ e[:ns, ns:]
+    q_d = 0.5 * (q_d + q_d.T)
+    p_inf = scipy.linalg.solve_discrete_lyapunov(phi, q_d)
+    return phi, np.ascontiguousarray(_psd_factor(q_d)), np.ascontiguousarray(c), p_inf
+
+
+def gust_next(phi: FloatArray, lf: FloatArray, x0: float, x1: float, x2: float, n0: float, n1: float,
+              n2: float) -> tuple[float, float, float]:
+    """One sample of the recursion x' = Phi x + L n (the three filter states; numba-compiled)."""
+    return (phi[0, 0] * x0 + phi[0, 1] * x1 + phi[0, 2] * x2 + (lf[0, 0] * n0 + lf[0, 1] * n1 + lf[0, 2] * n2),
+            phi[1, 0] * x0 + phi[1, 1] * x1 + phi[1, 2] * x2 + (lf[1, 0] * n0 + lf[1, 1] * n1 + lf[1, 2] * n2),
+            phi[2, 0] * x0 + phi[2, 1] * x1 + phi[2, 2] * x2 + (lf[2, 0] * n0 + lf[2, 1] * n1 + lf[2, 2] * n2))
+
+
+def gust_output(c: FloatArray, x0: float, x1: float, x2: float) -> tuple[float, float]:
+    """(u_g, w_g) = C x (numba-compiled)."""
+    return (c[0, 0] * x0 + c[0, 1] * x1 + c[0, 2] * x2, c[1, 0] * x0 + c[1, 1] * x1 + c[1, 2] * x2)
+
+
+def _filter(phi: FloatArray, lf: FloatArray, c: FloatArray, x: FloatArray, normals: FloatArray,
+            out: FloatArray) -> None:
+    """out[0] = C x, then ``len(normals)`` samples of the recursion into out[1:], x in place."""
+    for j in range(x.shape[1]):
+        x0, x1, x2 = x[0, j], x[1, j], x[2, j]
+        out[0, 0, j], out[0, 1, j] = gust_output_c(c, x0, x1, x2)
+        for k in range(normals.shape[0]):
+            x0, x1, x2 = gust_next_c(phi, lf, x0, x1, x2, normals[k, 0, j], normals[k, 1, j], normals[k, 2, j])
+            out[k + 1, 0, j], out[k + 1, 1, j] = gust_output_c(c, x0, x1, x2)
+        x[0, j], x[1, j], x[2, j] = x0, x1, x2
+
+
+_FilterFn = Callable[[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray], None]
+_compiled: _FilterFn | None = None
+# compiled twins of gust_next and gust_output (set by _compiled_filter; the campaign kernel inlines them)
+gust_next_c: Callable[..., tuple[float, float, float]] = gust_next
+gust_output_c: Callable[..., tuple[float, float]] = gust_output
+
+
+def _compiled_filter() -> _FilterFn:
+    """Compile :func:`_filter` (and the two inline functions) with numba on first use."""
+    global _compiled, gust_next_c, gust_output_c
+    if _compiled is None:
+        import numba
+
+        gust_next_c = numba.njit(cache=True, inline="always")(gust_next)
+        gust_output_c = numba.njit(cache=True, inline="always")(gust_output)
+        _compiled = numba.njit(cache=True)(_filter)
+    return _compiled
 
 
 def _psd_factor(m: FloatArray) -> FloatArray:
@@ -213,3 +274,45 @@ def _psd_factor(m: FloatArray) -> FloatArray:
     w, v = np.linalg.eigh(0.5 * (m + m.T))
     out: FloatArray = v * np.sqrt(np.clip(w, 0.0, None))[None, :]
     return out
+
+
+TURBULENCE_LEVELS: Final[dict[str, float]] = {"light": 1e-4, "moderate": 1e-5, "severe": 1e-6}
+"""Probability of exceedance of each named level on MIL-F-8785C Figure 7.
+
+The handbook's own mapping (light 1e-2, moderate 1e-3, severe 1e-5) gives zero intensity at
+80,000 ft and above for light and moderate: the air there is almost always calm. A calm
+campaign tests nothing, so the levels here are two decades rarer: at 85,000-90,000 ft (the
+chart held at its 80,000 ft row) light is 2.1 ft/s, moderate 5.1 ft/s (the handbook's
+*severe*) and severe 7.2 ft/s (docs/model.md section 7a)."""
+
+
+def turbulence_params(level: str, altitude_ft: float) -> DrydenParams | None:
+    """The Dryden parameters of a turbulence level at an altitude; None for calm air.
+
+    Parameters
+    ----------
+    level : str
+        ``none``, a key of :data:`TURBULENCE_LEVELS`, or a custom intensity: a number in ft/s
+        (sigma_u = sigma_w), e.g. ``"3.5"``.
+    altitude_ft : float
+        Where the intensity is read off the chart.
+
+    Raises
+    ------
+    ValueError
+        An unknown level or a negative or non-finite intensity (the message lists the levels).
+    """
+    name = level.strip().lower()
+    if name in ("none", "calm", "off"):
+        return None
+    if name in TURBULENCE_LEVELS:
+        sigma = high_altitude_intensity_ftps(TURBULENCE_LEVELS[name], altitude_ft)
+    else:
+        try:
+            sigma = float(name)
+        except ValueError:
+            raise ValueError(f"turbulence must be none, {', '.join(TURBULENCE_LEVELS)} or an intensity in ft/s, "
+                             f"got {level!r}") from None
+        if not (math.isfinite(sigma) and sigma >= 0.0):
+            raise ValueError(f"turbulence intensity must be a finite number >= 0 ft/s, got {level!r}")
+    return DrydenParams(sigma_u_ftps=sigma, sigma_w_ftps=sigma)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from plant_sim.model import HeldRK4, ScalarModel, paper_disturbance
 from plant_sim.params import VehicleParams
@@ -68,3 +69,36 @@ def test_stepper_compiled_equals_pure_python_over_a_flight(vehicle: VehicleParam
             assert fast.saturated == ref.saturated == ((True, True) if i % 50 == 0 else (False, False))
         assert fast.x == ref.x and fast.step_index == ref.step_index == 3000
         assert all(math.isfinite(v) for v in fast.x)
+
+
+def test_gust_enters_as_air_relative_speed_and_angle(vehicle: VehicleParams) -> None:
+    """docs/model.md 7a: the pitching moment (pure aerodynamics and thrust) sees V + u_g and alpha + alpha_g."""
+    rhs = ScalarModel(vehicle).rhs
+    x = list(X0)
+    gusty = rhs(x, 0.3, 0.2, 0.0, 0.0, 4.0, 6e-4)
+    moved = rhs([x[0], x[1] + 4.0, x[2] + 6e-4, *x[3:]], 0.3, 0.2, 0.0, 0.0)
+    assert gusty[4] == moved[4]  # Q'
+    assert gusty[0] == rhs(x, 0.3, 0.2, 0.0, 0.0)[0]  # H' = V sin(gamma): inertial
+    assert gusty[1] != rhs(x, 0.3, 0.2, 0.0, 0.0)[1]
+
+
+def test_turbulent_stepper_equal_to_the_scalar_path_and_to_its_grouping(vehicle: VehicleParams) -> None:
+    """The gust is held per sample: compiled == pure Python to the bit, and steps in any grouping agree."""
+    from plant_sim.turbulence import DrydenGust, DrydenParams
+
+    def gust() -> DrydenGust:
+        return DrydenGust(DrydenParams(5.0, 5.0), 8500.0, 0.01, seed=11)
+
+    fast = PlantStepper(vehicle, dt_s=1e-3, x0=X0, disturbance=paper_disturbance, gust=gust())
+    ref = PlantStepper(vehicle, dt_s=1e-3, x0=X0, disturbance=paper_disturbance, compiled=False, gust=gust())
+    odd = PlantStepper(vehicle, dt_s=1e-3, x0=X0, disturbance=paper_disturbance, gust=gust())
+    calm = PlantStepper(vehicle, dt_s=1e-3, x0=X0, disturbance=paper_disturbance)
+    for _ in range(100):
+        assert fast.advance(0.3, 0.2, 10) == ref.advance(0.3, 0.2, 10)
+        odd.advance(0.3, 0.2, 3)
+        odd.advance(0.3, 0.2, 7)
+        calm.advance(0.3, 0.2, 10)
+    assert odd.x == fast.x
+    assert fast.gust != (0.0, 0.0, 0.0) and fast.x != calm.x
+    with pytest.raises(ValueError, match="whole multiple"):
+        PlantStepper(vehicle, dt_s=3e-3, x0=X0, gust=gust())
