@@ -1,4 +1,4 @@
-"""``hsv``: the single command (subcommands: design, sim, up, plant, fc, gs, keygen, bench).
+"""``hsv``: the single command (subcommands: design, sim, campaign, up, plant, fc, gs, keygen, bench).
 
 Each area registers its own subcommands from a light module (heavy imports such as
 cvxpy happen inside the handlers), so that ``hsv fc`` never loads the design chain.
@@ -17,6 +17,7 @@ from collections.abc import Sequence
 COMMAND_MODULES: tuple[str, ...] = (
     "design.cli",
     "hsv.sim",
+    "hsv.campaign.cli",
     "hsv.keygen",
     "hsv.service",
     "hsv.bench",

@@ -196,6 +196,25 @@ def _prefilter_overrides(raw: Any, where: str) -> tuple[tuple[str, float], ...]:
     return tuple(out)
 
 
+def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
+    """The scenario as the parsed form of its TOML file (``scenario_from_dict`` reads it back).
+
+    Reference steps after the end (a scenario cut by :meth:`Scenario.with_duration`) are left
+    out: they never apply, so the dict flies the same flight.
+    """
+    out: dict[str, Any] = {
+        "name": scenario.name, "description": scenario.description, "duration_s": scenario.duration_s,
+        "plant_dt_s": scenario.plant_dt_s, "control_period_s": scenario.control_period_s,
+        "disturbance": scenario.disturbance, "rate_limited": scenario.rate_limited,
+        "initial": {"velocity_ftps": scenario.initial_velocity_ftps, "altitude_ft": scenario.initial_altitude_ft},
+        "reference": [{"t_s": r.t_s, "altitude_ft": r.altitude_ft, "velocity_ftps": r.velocity_ftps}
+                      for r in scenario.references if r.t_s <= scenario.duration_s],
+    }
+    if scenario.prefilter:
+        out["prefilter"] = dict(scenario.prefilter)
+    return out
+
+
 def load_scenario(name_or_path: str | Path, envelope: Envelope = DEFAULT_ENVELOPE) -> Scenario:
     """A shipped scenario by name (``paper``, ``rapid``) or a scenario file by path.
 

@@ -39,6 +39,7 @@ from interfaces.artifact import GainsArtifact
 from interfaces.state import STATE_NAMES
 from plant_sim.params import VehicleParams, default_vehicle
 from plant_sim.stepper import PlantStepper
+from plant_sim.turbulence import DrydenGust, turbulence_params
 
 FloatArray = NDArray[np.float64]
 Progress = Callable[[int, int], None]
@@ -54,7 +55,7 @@ CSV_COLUMNS: tuple[str, ...] = (
     "method", "step", "t_s", *STATE_NAMES, "phi", "delta_e_rad", "mode", "mode_proposed", "waiting",
     "switches", "dwell_elapsed_s", "lyapunov", "reference_altitude_ft", "reference_velocity_ftps",
     "commanded_altitude_ft", "commanded_velocity_ftps", "saturated_phi", "saturated_delta_e",
-    "integrator_frozen", "w1_ftps", "w2_ftps2", *(f"weight_{k}" for k in range(6)),
+    "integrator_frozen", "w1_ftps", "w2_ftps2", *(f"weight_{k}" for k in range(6)), "u_gust_ftps", "w_gust_ftps",
 )
 """Columns of the flight log (``timeseries.csv``), one row per control step."""
 
@@ -86,6 +87,8 @@ class SimResult:
     final_state : ndarray (9,)
     wall_time_s : float
     plant_dt_s, control_period_s : float
+    gust : ndarray (K, 2)
+        Turbulence (u_g, w_g) held over control step k, ft/s (zero in calm air).
     """
 
     method: str
@@ -114,6 +117,7 @@ class SimResult:
     plant_dt_s: float
     control_period_s: float
     refused_references: list[str] = field(default_factory=list)
+    gust: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
 
     @property
     def n_steps(self) -> int:
@@ -128,7 +132,8 @@ class SimResult:
 def simulate(*, scenario: Scenario, artifact: GainsArtifact, plant_dt_s: float | None = None,
              control_period_s: float | None = None, progress: Progress | None = None,
              vehicle: VehicleParams | None = None, prefilter: PrefilterConfig | None = None,
-             controller_config: ControllerConfig | None = None) -> SimResult:
+             controller_config: ControllerConfig | None = None, turbulence: str = "none",
+             seed: int = 0) -> SimResult:
     """Fly ``scenario`` on the nonlinear vehicle with the controller of ``artifact``.
 
     Parameters
@@ -147,6 +152,12 @@ def simulate(*, scenario: Scenario, artifact: GainsArtifact, plant_dt_s: float |
         Reference shaping (default: the controller's, with the scenario's ``[prefilter]`` overrides).
     controller_config : ControllerConfig, optional
         Full controller settings (its control period is replaced by the run's).
+    turbulence : str
+        A level of :func:`plant_sim.turbulence.turbulence_params` (at the scenario's initial
+        altitude, flown through at its initial speed), sampled every control period.
+    seed : int
+        Turbulence seed: the gusts are those of run 0 of a campaign with this seed
+        (:func:`hsv.campaign.dispersions.run_seeds`), bit for bit.
 
     Returns
     -------
@@ -164,7 +175,8 @@ def simulate(*, scenario: Scenario, artifact: GainsArtifact, plant_dt_s: float |
     cfg = replace(base, control_period_s=period, prefilter=shaping)
     x0 = initial_state(scenario, params)
     disturbance = scenario.disturbance_fn()
-    stepper = PlantStepper(params, dt_s=dt, x0=x0, disturbance=disturbance)
+    gust = turbulence_gust(turbulence, seed, scenario, period)
+    stepper = PlantStepper(params, dt_s=dt, x0=x0, disturbance=disturbance, gust=gust)
     ctrl = SwitchedLPVController(artifact, cfg)
     ctrl.reset(0.0, x0)
     n = round(scenario.duration_s / period)
@@ -176,6 +188,7 @@ def simulate(*, scenario: Scenario, artifact: GainsArtifact, plant_dt_s: float |
     out_b = np.empty((n, 4), dtype=bool)
     wts = np.empty((n, 6))
     ws = np.zeros((n, 2))
+    gs = np.zeros((n, 2))
     refused: list[str] = []
     x = x0
     every = max(1, n // 100)
@@ -197,6 +210,7 @@ def simulate(*, scenario: Scenario, artifact: GainsArtifact, plant_dt_s: float |
         if disturbance is not None:
             ws[k] = disturbance(t)
         x = stepper.advance(o.phi, o.delta_e_rad, ratio)
+        gs[k] = stepper.gust[:2]
         if progress is not None and (k + 1) % every == 0:
             progress(k + 1, n)
     wall = time.perf_counter() - t_start
@@ -209,8 +223,24 @@ def simulate(*, scenario: Scenario, artifact: GainsArtifact, plant_dt_s: float |
         reference_altitude_ft=out_f[:, 5].copy(), reference_velocity_ftps=out_f[:, 6].copy(),
         commanded_altitude_ft=out_f[:, 7].copy(), commanded_velocity_ftps=out_f[:, 8].copy(), w=ws,
         weights=wts, final_state=np.array(x), wall_time_s=wall, plant_dt_s=dt, control_period_s=period,
-        refused_references=refused,
+        refused_references=refused, gust=gs,
     )
+
+
+def turbulence_gust(level: str, seed: int, scenario: Scenario, period_s: float) -> DrydenGust | None:
+    """The gusts of ``hsv sim --turbulence LEVEL --seed K``: those of campaign run 0 of seed K (None: calm).
+
+    Raises
+    ------
+    ValueError
+        An unknown level.
+    """
+    from hsv.campaign.dispersions import run_seeds
+
+    p = turbulence_params(level, scenario.initial_altitude_ft)
+    if p is None:
+        return None
+    return DrydenGust(p, scenario.initial_velocity_ftps, period_s, run_seeds(seed, 0)[1])
 
 
 def write_timeseries_csv(result: SimResult | Sequence[SimResult], path: str | Path) -> Path:
@@ -225,6 +255,7 @@ def write_timeseries_csv(result: SimResult | Sequence[SimResult], path: str | Pa
         wr = csv.writer(fh)
         wr.writerow(CSV_COLUMNS)
         for r in results:
+            gust = r.gust if r.gust.shape[0] == r.n_steps else np.zeros((r.n_steps, 2))
             for k in range(r.n_steps):
                 wr.writerow([
                     r.method, k, repr(float(r.t_s[k])), *(repr(float(v)) for v in r.x[k]),
@@ -234,7 +265,7 @@ def write_timeseries_csv(result: SimResult | Sequence[SimResult], path: str | Pa
                     repr(float(r.reference_velocity_ftps[k])), repr(float(r.commanded_altitude_ft[k])),
                     repr(float(r.commanded_velocity_ftps[k])), int(r.saturated_phi[k]), int(r.saturated_delta_e[k]),
                     int(r.integrator_frozen[k]), repr(float(r.w[k, 0])), repr(float(r.w[k, 1])),
-                    *(repr(float(v)) for v in r.weights[k]),
+                    *(repr(float(v)) for v in r.weights[k]), repr(float(gust[k, 0])), repr(float(gust[k, 1])),
                 ])
     return p
 
@@ -536,6 +567,10 @@ def run_command(args: Any) -> int:
     from hsv.cli import UsageError
     from hsv.scenario import ScenarioError, load_scenario
 
+    if args.case is not None:
+        from hsv.campaign.replay import replay_case
+
+        return replay_case(args)
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
@@ -556,7 +591,7 @@ def run_command(args: Any) -> int:
         art, path = obtain_artifact(m, artifact_path=args.artifact, artifacts_dir=Path(args.artifacts_dir))
         try:
             res = simulate(scenario=scenario, artifact=art, plant_dt_s=args.plant_dt,
-                           control_period_s=args.control_period,
+                           control_period_s=args.control_period, turbulence=args.turbulence, seed=args.seed,
                            progress=None if args.quiet else _progress_printer(f"{scenario.name}/{art.method}"))
         except ValueError as exc:
             raise UsageError(str(exc)) from exc
@@ -606,6 +641,12 @@ def register(sub: Any) -> None:
     p.add_argument("--control-period", type=float, default=None,
                    help="control period, s (default: the scenario's, 10 ms)")
     p.add_argument("--duration", type=float, default=None, help="cut the scenario to this duration, s")
+    p.add_argument("--turbulence", default="none",
+                   help="Dryden turbulence: none, light, moderate, severe or an intensity in ft/s (default: none)")
+    p.add_argument("--seed", type=int, default=0, help="turbulence seed (the gusts of campaign run 0 of this seed)")
+    p.add_argument("--case", default=None,
+                   help="fly one campaign run again from its case file (DIR/cases/*.json), bit for bit; "
+                        "writes timeseries.csv and case_result.json into --out")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(handler=run_command)

@@ -97,6 +97,37 @@ class VehicleParams:
 _NUMERIC = [f.name for f in fields(VehicleParams) if f.name != "name"]
 
 
+POSITIVE_FIELDS: tuple[str, ...] = (
+    "mass_slug_per_ft", "iyy_slugft2_per_ft", "area_ft2_per_ft", "chord_ft", "rho0_slug_per_ft3", "hs_ft",
+    "omega1_rad_per_s", "omega2_rad_per_s", "cl_alpha", "cd_0", "cd_alpha2")
+"""Constants a physical vehicle has positive: mass, inertia, geometry, atmosphere, the flexible
+modes' frequencies, the lift slope, the zero-lift drag and the drag's curvature in alpha."""
+NON_NEGATIVE_FIELDS: tuple[str, ...] = ("zeta1", "zeta2")
+"""Constants a physical vehicle has non-negative: the flexible modes' damping ratios."""
+
+
+def physical_problem(values: dict[str, float]) -> str | None:
+    """Why a set of constants is not a physical vehicle (naming the field), or None.
+
+    Checks finiteness, :data:`POSITIVE_FIELDS`, :data:`NON_NEGATIVE_FIELDS` and that each input
+    range is not empty.
+    """
+    for key, val in values.items():
+        if not math.isfinite(val):
+            return f"field '{key}' = {val!r} is not finite"
+    for key in POSITIVE_FIELDS:
+        if key in values and not values[key] > 0.0:
+            return f"field '{key}' = {values[key]!r} must be positive"
+    for key in NON_NEGATIVE_FIELDS:
+        if key in values and not values[key] >= 0.0:
+            return f"field '{key}' = {values[key]!r} must be >= 0"
+    if values.get("phi_min", 0.0) >= values.get("phi_max", 1.0):
+        return "field 'phi_min' must be below 'phi_max'"
+    if values.get("delta_e_min_rad", 0.0) >= values.get("delta_e_max_rad", 1.0):
+        return "field 'delta_e_min_rad' must be below 'delta_e_max_rad'"
+    return None
+
+
 def load_vehicle(path: str | Path | None = None) -> VehicleParams:
     """Load a vehicle parameter set from a TOML file.
 
@@ -143,13 +174,9 @@ def load_vehicle(path: str | Path | None = None) -> VehicleParams:
         if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
             raise VehicleFileError(f"{p}: field '{key}' must be a finite number, got {val!r}")
         values[key] = float(val)
-    if values["phi_min"] >= values["phi_max"]:
-        raise VehicleFileError(f"{p}: field 'phi_min' must be below 'phi_max'")
-    if values["delta_e_min_rad"] >= values["delta_e_max_rad"]:
-        raise VehicleFileError(f"{p}: field 'delta_e_min_rad' must be below 'delta_e_max_rad'")
-    for key in ("mass_slug_per_ft", "iyy_slugft2_per_ft", "hs_ft", "omega1_rad_per_s", "omega2_rad_per_s"):
-        if values[key] <= 0.0:
-            raise VehicleFileError(f"{p}: field '{key}' must be positive")
+    why = physical_problem(values)
+    if why is not None:
+        raise VehicleFileError(f"{p}: {why}")
     name = raw.get("name", p.stem)
     return VehicleParams(name=str(name), **values)
 

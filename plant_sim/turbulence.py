@@ -169,10 +169,13 @@ class DrydenGust:
         Seed of numpy's PCG64 generator: the same seed gives the same gusts, bit for bit.
     n : int
         Independent vehicles (columns).
+    filters : tuple, optional
+        :func:`discretised_filters` of these parameters, velocity and step, when already computed.
     """
 
     def __init__(self, params: DrydenParams, velocity_ftps: float, dt_s: float,
-                 seed: int | np.random.SeedSequence, n: int = 1) -> None:
+                 seed: int | np.random.SeedSequence, n: int = 1,
+                 filters: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None = None) -> None:
         if not (math.isfinite(velocity_ftps) and velocity_ftps > 0):
             raise ValueError(f"velocity must be positive, got {velocity_ftps!r}")
         if not (math.isfinite(dt_s) and dt_s > 0):
@@ -182,7 +185,8 @@ class DrydenGust:
         self.params = params
         self.dt_s = dt_s
         self.velocity_ftps = velocity_ftps
-        self.phi, self.noise_factor, self.c, p_inf = discretised_filters(params, velocity_ftps, dt_s)
+        self.phi, self.noise_factor, self.c, p_inf = (
+            filters if filters is not None else discretised_filters(params, velocity_ftps, dt_s))
         self.rng = np.random.Generator(np.random.PCG64(seed))
         self.state: FloatArray = _psd_factor(p_inf) @ self.rng.standard_normal((self.phi.shape[0], n))
         self._filter = _compiled_filter()

@@ -56,7 +56,7 @@ def test_swapped_vehicle_and_hash(tmp_path: Path, vehicle: VehicleParams) -> Non
     ("mass_slug_per_ft", '"heavy"', "field 'mass_slug_per_ft' must be a finite number"),
     ("cl_alpha", "nan", "field 'cl_alpha' must be a finite number"),
     ("cd_0", "true", "field 'cd_0' must be a finite number"),
-    ("hs_ft", "-1.0", "field 'hs_ft' must be positive"),
+    ("hs_ft", "-1.0", "field 'hs_ft' = -1.0 must be positive"),
     ("phi_min", "2.0", "field 'phi_min' must be below 'phi_max'"),
 ])
 def test_bad_field_names_file_and_field(tmp_path: Path, field: str, value: str, message: str) -> None:
