@@ -228,12 +228,21 @@ def _shared(spec: CampaignSpec) -> _Shared:
         np.ascontiguousarray(a_d), np.ascontiguousarray(b_d), np.ascontiguousarray(c_avg),
         np.ascontiguousarray(d_avg),
         np.array([lim.phi_min, lim.phi_max, lim.delta_e_min_rad, lim.delta_e_max_rad]), bool(cfg.anti_windup),
-        float(sc.control_period_s), float(sc.plant_dt_s), int(ratio), sc.disturbance == "paper",
+        float(sc.control_period_s), float(sc.plant_dt_s), int(ratio), _disturbance_table(sc, (ref.shape[0] - 1) * ratio),
         g_phi, g_lf, g_c, gust is not None, math.radians(DEPART_ALPHA_DEG), int(env_every),
     )
     out = _Shared(ref.shape[0] - 1, ratio, ref, x_trim, args, gust, filters, rule.kind, rule, env_every)
     _cache[:] = [*_cache[-7:], (spec, out)]  # a worker serves up to the four methods of a campaign
     return out
+
+
+def _disturbance_table(scenario: Scenario, n_steps: int) -> FloatArray:
+    """(w1, w2) at every plant step t = i dt (as the plant evaluates them), or (0, 2) for none."""
+    fn = scenario.disturbance_fn()
+    if fn is None:
+        return np.zeros((0, 2))
+    dt = scenario.plant_dt_s
+    return np.array([fn(i * dt) for i in range(n_steps)], dtype=np.float64).reshape(n_steps, 2)
 
 
 def _admissible(rule_kind: str, rule: Any, t0_mode: int, times: FloatArray, modes: NDArray[np.int64],

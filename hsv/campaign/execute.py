@@ -159,7 +159,7 @@ def _run_dask(specs: list[CampaignSpec], tasks: list[tuple[int, list[int]]], sch
     first: dict[int, float] = {}
     last: dict[int, float] = {}
     interrupted = False
-    client = Client(scheduler, timeout=30, set_as_default=False)
+    client = Client(scheduler, timeout=30)
     try:
         n_workers = len(client.scheduler_info()["workers"])
         scattered: list[Any] = client.scatter(specs, broadcast=True)

@@ -22,7 +22,8 @@ decisions; ``tests/test_campaign.py`` checks it against :func:`hsv.sim.simulate`
 4. v = K_i(rho) x_cl (eq. 14), the actuator filter's period average, saturation and
    conditional integration, the filter's exact discretisation;
 5. the vehicle (its own, dispersed constants) flies the clipped command over h / dt RK4 steps
-   (:func:`plant_sim.model._rk4_point`) under the scenario's disturbance and the gust sample of
+   (:func:`plant_sim.model._rk4_point`) under the scenario's disturbance (a table per plant step,
+   the bits of :func:`plant_sim.model.paper_disturbance`) and the gust sample of
    step k (u_g, alpha_g = w_g / V, held; :mod:`plant_sim.turbulence`), then the gust advances.
 
 A run departs when its state is not finite or its angle of attack leaves the reference's trim
@@ -101,7 +102,7 @@ def fly_block(
     k0: int, k1: int, ref: Any, gains: Any, lam_dom: Any, sup_dom: Any, core: Any, tau: Any,
     rule: int, q_max: int, period_t_s: float, init_dwell: bool, ff: Any, ff_on: bool,
     a_d: Any, b_d: Any, c_avg: Any, d_avg: Any, lim: Any, anti_windup: bool,
-    h: float, dt: float, ratio: int, paper_dist: bool,
+    h: float, dt: float, ratio: int, dist: Any,
     g_phi: Any, g_lf: Any, g_c: Any, gust_on: bool, depart_alpha_rad: float, env_every: int,
     consts: Any, x: Any, xf: Any, xi: Any, gx: Any, delay_buf: Any, outf: Any,
     sw_t: Any, sw_m: Any, env: Any, normals: Any, noise: Any, rec: Any,
@@ -112,7 +113,8 @@ def fly_block(
     ``core`` (M, 4) boxes [V_lo, V_hi, H_lo, H_hi] of the weights, the hysteresis and the
     partition cores; ``tau`` (M,); ``ff`` (M, 6, 6, 6); the filter's ``a_d`` (4, 4), ``b_d``
     (4, 2), ``c_avg`` (2, 4), ``d_avg`` (2, 2); ``lim`` = [phi_lo, phi_hi, de_lo, de_hi]; the
-    gust's ``g_phi``, ``g_lf`` (3, 3), ``g_c`` (2, 3).
+    gust's ``g_phi``, ``g_lf`` (3, 3), ``g_c`` (2, 3); ``dist`` (K h / dt, 2) the disturbances (w1,
+    w2) per plant step, or (0, 2) for none.
     Per run (row j): ``consts`` (N, 39) vehicle constants; ``x`` (N, 9) state; ``xf`` (N,
     :data:`N_F`) and ``xi`` (N, :data:`N_I`) controller and outcome state; ``gx`` (N, 3) gust
     filter state; ``delay_buf`` (N, d + 1, 9); ``outf`` (N, :data:`N_O`); ``sw_t``, ``sw_m``
@@ -265,10 +267,11 @@ def fly_block(
             cm_u, n2_u = c[35] + c[36] * de, c[37] * de + c[38]
             s0, s1, s2, s3, s4 = x[j, 0], x[j, 1], x[j, 2], x[j, 3], x[j, 4]
             s5, s6, s7, s8 = x[j, 5], x[j, 6], x[j, 7], x[j, 8]
+            has_dist = dist.shape[0] > 0
             for i in range(ratio):
                 w1, w2 = 0.0, 0.0
-                if paper_dist:
-                    w1, w2 = _model._paper_disturbance_c((k * ratio + i) * dt)
+                if has_dist:
+                    w1, w2 = dist[k * ratio + i, 0], dist[k * ratio + i, 1]
                 s0, s1, s2, s3, s4, s5, s6, s7, s8 = _model._rk4_point_c(
                     c, s0, s1, s2, s3, s4, s5, s6, s7, s8, t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u,
                     w1, w2, ug, ag, dt, False)
