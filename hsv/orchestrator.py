@@ -65,6 +65,8 @@ class UpOptions:
     state_timeout_periods: int = 10
     gcs_timeout_s: float = 5.0
     command_timeout_s: float = 10.0
+    turbulence: str = "none"
+    seed: int = 0
 
 
 class ChildFailed(RuntimeError):
@@ -241,7 +243,8 @@ class _Flight:
         awake = ["--keep-cpu-awake"] if o.keep_cpu_awake and o.cpu is not None else []
         plant_argv = ["plant", "--port", str(o.plant_port), "--scenario", str(source), *pin, *awake,
                       "--duration", repr(sc.duration_s), "--start-gate", "--rt-priority", str(plant_priority),
-                      "--log", str(self.run_dir / "plant_log.csv"), "--command-timeout", repr(o.command_timeout_s)]
+                      "--log", str(self.run_dir / "plant_log.csv"), "--command-timeout", repr(o.command_timeout_s),
+                      "--turbulence", o.turbulence, "--seed", str(o.seed)]
         if o.lockstep:
             plant_argv.append("--lockstep")
             if later:
@@ -375,6 +378,7 @@ class _Flight:
             "scenario": self.scenario.name,
             "mode": "lockstep" if self.o.lockstep else "realtime",
             "speed_factor": self.o.speed_factor,
+            "turbulence": {"level": self.o.turbulence, "seed": self.o.seed},
             "steps": plant["steps"],
             "plant_steps": plant["plant_steps"],
             "duration_s": plant["duration_s"],

@@ -118,6 +118,15 @@ def _initial_trim(scenario: Any) -> tuple[list[float], tuple[float, float]]:
     return initial_state(scenario, params), (float(tp.input[0]), float(tp.input[1]))
 
 
+def _add_turbulence(p: argparse.ArgumentParser) -> None:
+    """``--turbulence LEVEL --seed K``: the plant flies Dryden gusts (those of ``hsv sim`` with the same seed)."""
+    p.add_argument("--turbulence", default=_env("HSV_TURBULENCE", "none"),
+                   help="Dryden turbulence the plant flies: none, light, moderate, severe or an intensity in ft/s "
+                        "(default: $HSV_TURBULENCE or none; logged in plant_log.csv)")
+    p.add_argument("--seed", type=int, default=int(_env("HSV_TURBULENCE_SEED", "0")),
+                   help="turbulence seed (the gusts of hsv sim --seed K and of campaign run 0 of seed K)")
+
+
 def cmd_plant(args: argparse.Namespace) -> int:
     """``hsv plant``: serve one flight to one flight controller."""
     from plant_sim.params import default_vehicle
@@ -147,7 +156,14 @@ def cmd_plant(args: argparse.Namespace) -> int:
     for name in ("command_timeout", "accept_timeout"):
         if not getattr(args, name) > 0:
             raise UsageError(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
-    stepper = PlantStepper(default_vehicle(), dt_s=scenario.plant_dt_s, x0=x0, disturbance=scenario.disturbance_fn())
+    from hsv.sim import turbulence_gust
+
+    try:
+        gust = turbulence_gust(args.turbulence, args.seed, scenario, scenario.control_period_s)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from exc
+    stepper = PlantStepper(default_vehicle(), dt_s=scenario.plant_dt_s, x0=x0, disturbance=scenario.disturbance_fn(),
+                           gust=gust)
 
     def hold(step: int, t_s: float) -> None:
         _emit({"event": "hold", "step": step, "t_s": t_s})
@@ -440,7 +456,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         rt_priority=args.rt_priority, cpu=args.cpu, keep_cpu_awake=args.keep_cpu_awake,
         signing_key_path=args.signing_key,
         state_timeout_periods=args.state_timeout_periods, gcs_timeout_s=args.gcs_timeout,
-        command_timeout_s=args.command_timeout,
+        command_timeout_s=args.command_timeout, turbulence=args.turbulence, seed=args.seed,
     )
     try:
         summary = up(options)
@@ -509,6 +525,7 @@ def register(sub: Any) -> None:
                    help="pin the plant's and the controller's loop threads to this CPU (default: $HSV_LOOP_CPU, "
                         "unpinned)")
     _add_keep_cpu_awake(p)
+    _add_turbulence(p)
     p.add_argument("--json", action="store_true", help="print summary.json on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     add_signing_key_argument(p)
@@ -536,6 +553,7 @@ def register(sub: Any) -> None:
     _add_keep_cpu_awake(p)
     p.add_argument("--plant-signing-key", metavar="PATH", default=None,
                    help="sign the plant link with this key (default: $HSV_PLANT_SIGNING_KEY; none: unsigned)")
+    _add_turbulence(p)
     _add_failsafe_timeouts(p, fc=False, plant=True)
     p.set_defaults(handler=cmd_plant)
 

@@ -73,6 +73,9 @@ class Stepper(Protocol):
     @property
     def saturated(self) -> tuple[bool, bool]: ...
 
+    @property
+    def gust(self) -> tuple[float, float, float]: ...
+
     def advance(self, phi: float, delta_e_rad: float, n_steps: int) -> list[float]: ...
 
 
@@ -477,7 +480,7 @@ class _Flight:
             st.advance(phi, delta_e, n_sub)
             summary.steps = k + 1
             if self.log is not None:
-                self.log.write(k, t_s, latency_us, int(cmd is None), phi, delta_e, gap)
+                self.log.write(k, t_s, latency_us, int(cmd is None), phi, delta_e, gap, st.gust)
         summary.end_reason = "flight complete"
 
     def _lockstep_command(self, k: int, t_s: float, flags: int) -> tuple[Any, float | None]:
@@ -563,11 +566,13 @@ class _PlantLog:
         self._fh = path.open("w", newline="")
         self._w = csv.writer(self._fh)
         self._w.writerow(["step", "t_s", "latency_us", "deadline_missed", "phi_held", "delta_e_rad_held",
-                          "controller_gap_s"])
+                          "controller_gap_s", "u_gust_ftps", "w_gust_ftps"])
         self._flushed_s = time.monotonic()
 
-    def write(self, k: int, t_s: float, lat: float, miss: int, phi: float, de: float, gap: str) -> None:
-        self._w.writerow([k, repr(t_s), "" if math.isnan(lat) else f"{lat:.1f}", miss, repr(phi), repr(de), gap])
+    def write(self, k: int, t_s: float, lat: float, miss: int, phi: float, de: float, gap: str,
+              gust: tuple[float, ...]) -> None:
+        self._w.writerow([k, repr(t_s), "" if math.isnan(lat) else f"{lat:.1f}", miss, repr(phi), repr(de), gap,
+                          repr(gust[0]), repr(gust[1])])
         now = time.monotonic()
         if now - self._flushed_s >= 1.0:
             self._fh.flush()

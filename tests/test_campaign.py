@@ -4,11 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import signal
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -147,45 +142,14 @@ def test_campaign_cli_refuses_bad_input(tmp_path: Path, capsys: pytest.CaptureFi
     assert not (tmp_path / "o").exists()
 
 
-def _start(cmd: list[str], log: Path) -> subprocess.Popen[bytes]:
-    return subprocess.Popen(cmd, stdout=log.open("wb"), stderr=subprocess.STDOUT, start_new_session=True)
-
-
 @pytest.fixture
 def dask_cluster(tmp_path: Path) -> Iterator[str]:
     """A Dask scheduler and two single-threaded workers as processes on 127.0.0.1 (no dashboard)."""
-    bindir = Path(sys.executable).parent
-    sched_file = tmp_path / "scheduler.json"
-    procs = [_start([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-                     "--scheduler-file", str(sched_file)], tmp_path / "scheduler.log")]
-    try:
-        from distributed import Client
+    from hsv.campaign.cluster import loopback_cluster
 
-        deadline = time.monotonic() + 60.0
-        # the file appears once the scheduler listens: wait for that condition, with a deadline
-        while not (sched_file.exists() and sched_file.stat().st_size > 0):
-            if procs[0].poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError((tmp_path / "scheduler.log").read_text())
-            time.sleep(0.05)
-        address = json.loads(sched_file.read_text())["address"]
+    with loopback_cluster(2, tmp_path / "dask") as address:
         assert address.startswith("tcp://127.0.0.1:")
-        for i in range(2):
-            procs.append(_start([str(bindir / "dask"), "worker", address, "--host", "127.0.0.1", "--nworkers", "1",
-                                 "--nthreads", "1", "--no-dashboard", "--name", f"w{i}"], tmp_path / f"worker{i}.log"))
-        client = Client(address, timeout=30)
-        client.wait_for_workers(2, timeout=120)
-        client.close()
         yield address
-    finally:
-        for p in reversed(procs):
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
 
 
 def test_dask_cluster_equals_the_local_run(dask_cluster: str, gains_artifacts: dict[str, Path], tmp_path: Path,

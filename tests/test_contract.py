@@ -216,6 +216,7 @@ class RecordingStepper:
         self.step_index = 0
         self.t_s = 0.0
         self.saturated = (False, False)
+        self.gust = (0.0, 0.0, 0.0)
         self.held: list[tuple[float, float]] = []
 
     def advance(self, phi: float, delta_e_rad: float, n_steps: int) -> list[float]:

@@ -374,3 +374,24 @@ def test_ctrl_c_shuts_every_process_down(tmp_path: Path, service_artifact: Path)
     up.send_signal(2)  # SIGINT, as Ctrl-C
     assert up.wait(60) == 130
     assert not listening(gs_port) and not listening(zenoh_port)
+
+
+def test_the_plant_flies_and_logs_turbulence_as_hsv_sim(lockstep_run: dict[str, Any], service_artifact: Path) -> None:
+    """``hsv up --turbulence severe --seed 3``: the plant owns the gusts; the flight equals hsv sim's to the bit."""
+    from hsv.scenario import load_scenario
+    from hsv.sim import simulate
+    from interfaces.artifact import load_artifact
+
+    gusty = hsv_up(lockstep_run["_tmp"], lockstep_run["_scenario"], service_artifact, "--turbulence", "severe",
+                   "--seed", "3")
+    assert gusty["turbulence"] == {"level": "severe", "seed": 3}
+    offline = simulate(scenario=load_scenario(lockstep_run["_scenario"]), artifact=load_artifact(service_artifact),
+                       turbulence="severe", seed=3)
+    rows = read_csv(Path(gusty["run_dir"]) / "flight_log.csv")
+    np.testing.assert_array_equal(np.array([[float(r[n]) for n in STATE_NAMES] for r in rows]), offline.x)
+    plant = read_csv(Path(gusty["run_dir"]) / "plant_log.csv")
+    gust = np.array([[float(r["u_gust_ftps"]), float(r["w_gust_ftps"])] for r in plant])
+    np.testing.assert_array_equal(gust, offline.gust)
+    assert np.std(gust[:, 1]) > 1.0  # severe: sigma 7.2 ft/s
+    calm = read_csv(Path(lockstep_run["run_dir"]) / "flight_log.csv")
+    assert rows[-1]["altitude_ft"] != calm[-1]["altitude_ft"]

@@ -228,7 +228,8 @@ def _shared(spec: CampaignSpec) -> _Shared:
         np.ascontiguousarray(a_d), np.ascontiguousarray(b_d), np.ascontiguousarray(c_avg),
         np.ascontiguousarray(d_avg),
         np.array([lim.phi_min, lim.phi_max, lim.delta_e_min_rad, lim.delta_e_max_rad]), bool(cfg.anti_windup),
-        float(sc.control_period_s), float(sc.plant_dt_s), int(ratio), _disturbance_table(sc, (ref.shape[0] - 1) * ratio),
+        float(sc.control_period_s), float(sc.plant_dt_s), int(ratio),
+        _disturbance_table(sc, (ref.shape[0] - 1) * ratio),
         g_phi, g_lf, g_c, gust is not None, math.radians(DEPART_ALPHA_DEG), int(env_every),
     )
     out = _Shared(ref.shape[0] - 1, ratio, ref, x_trim, args, gust, filters, rule.kind, rule, env_every)

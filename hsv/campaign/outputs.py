@@ -1,5 +1,9 @@
 """What a campaign writes: ``summary.json``, ``runs.parquet``, ``report.md``, figures and replayable cases.
 
+``envelopes.npz`` keeps every run's tracking errors every second (``<method>_runs``,
+``<method>_error_velocity_ftps``, ``<method>_error_altitude_ft``: runs x samples, NaN after a
+departure) for plots of one's own.
+
 Success of a run: it does not depart, it tracks (final errors against the operator's last
 reference within 1 ft/s and 10 ft, as ``hsv sim``) and its realised switching is admissible
 for the design's class (checked by :func:`flight_controller.switching.check_all`, not taken
@@ -303,6 +307,10 @@ def write_outputs(out: Path, run: CampaignRun, specs: Mapping[str, CampaignSpec]
     cases: dict[str, list[str]] = {}
     if results:
         write_runs_parquet(out / "runs.parquet", specs, results)
+        np.savez_compressed(out / "envelopes.npz", period_s=ENVELOPE_PERIOD_S,
+                            **{f"{m}_runs": r.runs for m, r in results.items()},
+                            **{f"{m}_error_velocity_ftps": r.envelope[:, :, 0] for m, r in results.items()},
+                            **{f"{m}_error_altitude_ft": r.envelope[:, :, 1] for m, r in results.items()})
         case_dir = out / "cases"
         case_dir.mkdir(exist_ok=True)
         for m, res in results.items():
