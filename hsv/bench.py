@@ -18,6 +18,7 @@ BENCHMARKS: dict[str, str] = {
     "model": "bench_model.py",
     "synthesis": "bench_synthesis.py",
     "closed-loop": "bench_closed_loop.py",
+    "campaign": "bench_campaign.py",
     "service": "bench_service.py",
     "soak": "bench_soak.py",
 }

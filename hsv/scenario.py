@@ -189,8 +189,9 @@ def _prefilter_overrides(raw: Any, where: str) -> tuple[tuple[str, float], ...]:
         if key not in known:
             raise ScenarioError(f"{where}: unknown field {key!r} (expected some of {sorted(known)})")
         out.append((key, _num(raw, key, where)))
+    fields: dict[str, Any] = dict(out)
     try:
-        PrefilterConfig(**dict(out))
+        PrefilterConfig(**fields)
     except ValueError as exc:
         raise ScenarioError(f"{where}: {exc}") from exc
     return tuple(out)

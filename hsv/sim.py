@@ -171,7 +171,8 @@ def simulate(*, scenario: Scenario, artifact: GainsArtifact, plant_dt_s: float |
     if ratio < 1 or abs(ratio_f - ratio) > 1e-9 * ratio_f:
         raise ValueError(f"control period {period} s is not a whole multiple of the plant step {dt} s")
     base = controller_config if controller_config is not None else ControllerConfig()
-    shaping = prefilter if prefilter is not None else replace(base.prefilter, **dict(scenario.prefilter))
+    overrides: dict[str, Any] = dict(scenario.prefilter)  # numeric fields, checked when the scenario was read
+    shaping = prefilter if prefilter is not None else replace(base.prefilter, **overrides)
     cfg = replace(base, control_period_s=period, prefilter=shaping)
     x0 = initial_state(scenario, params)
     disturbance = scenario.disturbance_fn()

@@ -197,7 +197,8 @@ class DrydenGust:
         out = np.empty((1, 2, self.state.shape[1]))
         self._filter(self.phi, self.noise_factor, self.c, self.state.copy(), np.empty((0, 3, self.state.shape[1])),
                      out)
-        return out[0]
+        first: FloatArray = out[0]
+        return first
 
     def advance(self, n_steps: int = 1) -> FloatArray:
         """Advance ``n_steps`` samples; return every sample after each step, shape (n_steps, 2, N)."""

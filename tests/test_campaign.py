@@ -171,3 +171,33 @@ def test_dask_cluster_equals_the_local_run(dask_cluster: str, gains_artifacts: d
         assert np.array_equal(np.asarray(a[key]), np.asarray(b[key]), equal_nan=np.asarray(a[key]).dtype.kind == "f"), \
             key
     assert local_doc["methods"] == dask_doc["methods"]
+
+
+def test_compiled_loop_equals_the_scalar_law_through_saturation(pdt: GainsArtifact, vehicle: object) -> None:
+    """From a dispersed start that saturates an input (anti-windup active), kernel == scalar loop (round-off)."""
+    from flight_controller.controller import SwitchedLPVController
+    from hsv.campaign.engine import controller_config
+    from plant_sim.stepper import PlantStepper
+
+    offset = {"velocity_ftps": {"distribution": "uniform", "low": 60.0, "high": 60.0},
+              "alpha_deg": {"distribution": "uniform", "low": -0.5, "high": -0.5}}
+    spec = dataclasses.replace(_spec(pdt, 15.0), dispersions=dispersions_from_dict({"initial": offset}))
+    res = fly_runs(spec, [0], record=True)
+    assert res.record is not None and res.clipped_steps[0] > 0
+    sc = spec.scenario
+    ctrl = SwitchedLPVController(pdt, controller_config(sc))
+    x = res.record[0, 1:10].tolist()
+    ctrl.reset(0.0, x, reference=(sc.initial_altitude_ft, sc.initial_velocity_ftps))
+    st = PlantStepper(vehicle, dt_s=sc.plant_dt_s, x0=x, disturbance=sc.disturbance_fn())  # type: ignore[arg-type]
+    ratio = round(sc.control_period_s / sc.plant_dt_s)
+    frozen = 0
+    for k in range(res.record.shape[0]):
+        for r in sc.references:
+            if abs(r.t_s - k * sc.control_period_s) < 1e-9:
+                ctrl.set_reference(r.altitude_ft, r.velocity_ftps)
+        o = ctrl.step(k * sc.control_period_s, x)
+        frozen += o.integrator_frozen
+        assert np.max(np.abs(np.array(x) - res.record[k, 1:10]) / np.maximum(1.0, np.abs(np.array(x)))) < 1e-9, k
+        assert abs(o.delta_e_rad - res.record[k, 11]) < 1e-9 and int(res.record[k, 12]) == o.mode
+        x = st.advance(o.phi, o.delta_e_rad, ratio)
+    assert frozen > 0

@@ -17,6 +17,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 
 def _start(cmd: list[str], log: Path) -> subprocess.Popen[bytes]:
@@ -48,8 +49,9 @@ def loopback_cluster(n_workers: int, log_dir: Path, timeout_s: float = 120.0) ->
     RuntimeError
         The scheduler died or the cluster was not up within ``timeout_s`` (the log is in the message).
     """
-    from distributed import Client
+    import importlib
 
+    dist: Any = importlib.import_module("distributed")  # untyped library
     log_dir.mkdir(parents=True, exist_ok=True)
     dask = str(Path(sys.executable).parent / "dask")
     sched_file = log_dir / "scheduler.json"
@@ -66,7 +68,7 @@ def loopback_cluster(n_workers: int, log_dir: Path, timeout_s: float = 120.0) ->
         for i in range(n_workers):
             procs.append(_start([dask, "worker", address, "--host", "127.0.0.1", "--nworkers", "1", "--nthreads", "1",
                                  "--no-dashboard", "--name", f"w{i}"], log_dir / f"worker{i}.log"))
-        with Client(address, timeout=timeout_s) as client:
+        with dist.Client(address, timeout=timeout_s) as client:
             client.wait_for_workers(n_workers, timeout=max(1.0, deadline - time.monotonic()))
         yield address
     finally:

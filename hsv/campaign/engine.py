@@ -163,8 +163,8 @@ _cache: list[tuple[CampaignSpec, _Shared]] = []
 def controller_config(scenario: Scenario) -> ControllerConfig:
     """The controller settings of a scenario (its period and ``[prefilter]`` overrides), as ``hsv sim``."""
     base = ControllerConfig()
-    return replace(base, control_period_s=scenario.control_period_s,
-                   prefilter=replace(base.prefilter, **dict(scenario.prefilter)))
+    overrides: dict[str, Any] = dict(scenario.prefilter)
+    return replace(base, control_period_s=scenario.control_period_s, prefilter=replace(base.prefilter, **overrides))
 
 
 def reference_table(scenario: Scenario, artifact: GainsArtifact, x0: list[float]) -> FloatArray:

@@ -152,27 +152,28 @@ def _run_local(specs: list[CampaignSpec], tasks: list[tuple[int, list[int]]], wo
 
 def _run_dask(specs: list[CampaignSpec], tasks: list[tuple[int, list[int]]], scheduler: str,
               progress: Progress | None) -> CampaignRun:
-    from distributed import Client, as_completed
+    import importlib
 
+    dist: Any = importlib.import_module("distributed")  # untyped library: its objects are Any here
     t0 = time.perf_counter()
     parts: dict[int, list[ChunkResult]] = {}
     first: dict[int, float] = {}
     last: dict[int, float] = {}
     interrupted = False
-    client = Client(scheduler, timeout=30)
+    client = dist.Client(scheduler, timeout=30)
     try:
         n_workers = len(client.scheduler_info()["workers"])
         scattered: list[Any] = client.scatter(specs, broadcast=True)
         futures = []
-        meta: dict[str, tuple[int, list[int]]] = {}
+        meta: dict[Any, tuple[int, list[int]]] = {}
         for i, c in tasks:
             first.setdefault(i, time.perf_counter())
             f = client.submit(dask_chunk, scattered[i], c, pure=False)
             meta[f.key] = (i, c)
             futures.append(f)
-        collected: set[str] = set()
+        collected: set[Any] = set()
         try:
-            for fut in as_completed(futures):
+            for fut in dist.as_completed(futures):
                 i, c = meta[fut.key]
                 parts.setdefault(i, []).append(fut.result())
                 collected.add(fut.key)

@@ -307,12 +307,15 @@ def write_outputs(out: Path, run: CampaignRun, specs: Mapping[str, CampaignSpec]
     cases: dict[str, list[str]] = {}
     if results:
         write_runs_parquet(out / "runs.parquet", specs, results)
-        np.savez_compressed(out / "envelopes.npz", period_s=ENVELOPE_PERIOD_S,
-                            **{f"{m}_runs": r.runs for m, r in results.items()},
-                            **{f"{m}_error_velocity_ftps": r.envelope[:, :, 0] for m, r in results.items()},
-                            **{f"{m}_error_altitude_ft": r.envelope[:, :, 1] for m, r in results.items()})
+        arrays: dict[str, Any] = {"period_s": np.array(ENVELOPE_PERIOD_S)}
+        for m, r in results.items():
+            arrays.update({f"{m}_runs": r.runs, f"{m}_error_velocity_ftps": r.envelope[:, :, 0],
+                           f"{m}_error_altitude_ft": r.envelope[:, :, 1]})
+        np.savez_compressed(out / "envelopes.npz", **arrays)
         case_dir = out / "cases"
         case_dir.mkdir(exist_ok=True)
+        for stale in case_dir.glob("*.json"):  # a previous campaign's cases in the same --out
+            stale.unlink()
         for m, res in results.items():
             rows = [(int(j), "failed") for j in np.flatnonzero(~res.success)]
             worst = int(np.nanargmax(np.where(res.success, res.max_error_altitude_ft, -np.inf))) \
