@@ -503,8 +503,8 @@ def _solve_clarabel_direct(
                 cone.psd(-eps * np.eye(n), [(x_cols[li], -(he_x - 2.0 * region.max_real_part * x_basis)),
                                             (w_cols[i][k], -he_w)])
             if region.disk_radius is not None:
-                r, q = region.disk_radius, region.disk_center
-                off_x = q * x_basis + ax
+                r, q_c = region.disk_radius, region.disk_center
+                off_x = q_c * x_basis + ax
                 dx = np.zeros((px, 2 * n, 2 * n))
                 dx[:, :n, :n] = dx[:, n:, n:] = -r * x_basis
                 dx[:, :n, n:] = off_x
@@ -616,7 +616,9 @@ def _solve_cvxpy(
     structured: bool, opts: SolverOptions, fixed: FixedStates | None,
 ) -> LMISolution:
     """The problem modelled in cvxpy (the unstructured variants, and any solver but Clarabel)."""
-    import cvxpy as cp
+    import importlib
+
+    cp: Any = importlib.import_module("cvxpy")  # cvxpy's exports (bmat, reshape, ...) are not typed
 
     n = data.a.shape[-1]
     m = data.b.shape[1]

@@ -242,7 +242,7 @@ class RerunBridge:
         for key, value in zenoh_config_entries(mode=cfg.zenoh_mode, listen=cfg.zenoh_listen,
                                                connect=cfg.zenoh_connect).items():
             zconf.insert_json5(key, value)
-        session = zenoh.open(zconf)
+        session: Any = zenoh.open(zconf)  # zenoh's Python objects are untyped
         try:
             sub = session.declare_subscriber(telemetry_key(cfg.vehicle), self._on_telemetry)
             ev = session.declare_subscriber(event_key(cfg.vehicle), self._on_event)
@@ -253,8 +253,12 @@ class RerunBridge:
             self.limits = self._query_config(session).get("input_limits", {})
             self._name_series()
             self.emit({"event": "ready", "viewer_url": url, "rrd": str(cfg.rrd_path)})
+            def on_signal(*_: Any) -> None:
+                self.stop.set()
+                self.wake.set()
+
             for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda *_: (self.stop.set(), self.wake.set()))
+                signal.signal(sig, on_signal)
             end_deadline: float | None = None
             while not self.stop.is_set():
                 self.wake.wait(cfg.flush_period_s)

@@ -419,7 +419,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     conf = zenoh.Config()
     for key, value in zenoh_config_entries(mode="router", listen=split_endpoints(args.listen)).items():
         conf.insert_json5(key, value)
-    session = zenoh.open(conf)
+    session: Any = zenoh.open(conf)  # zenoh's Python objects are untyped
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
