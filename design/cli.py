@@ -11,11 +11,15 @@ import argparse
 import importlib
 from typing import Any
 
-DESIGN_COMMAND_MODULES: tuple[str, ...] = ("design.cli_model", "design.cli_synth", "design.cli_roa")
+DESIGN_COMMAND_MODULES: tuple[str, ...] = ("design.cli_model", "design.cli_synth")
 
 
-def register(sub: Any) -> None:
-    """Add the ``design`` command group to the top-level subparsers."""
+def register(sub: Any) -> Any:
+    """Add the ``design`` command group to the top-level subparsers; return its subparsers.
+
+    Layers above the design chain add their own steps there (``hsv design roa`` flies the law:
+    it lives in :mod:`hsv.roa`, registered by :mod:`hsv.cli`).
+    """
     parser: argparse.ArgumentParser = sub.add_parser(
         "design", help="offline design chain: trim, linearize, LPV fit, polytopes, LMI synthesis",
         description="Offline design chain (Zhang et al. 2019, Sections 2-3).",
@@ -30,3 +34,4 @@ def register(sub: Any) -> None:
                 raise
             continue
         mod.register(dsub)
+    return dsub

@@ -25,7 +25,7 @@ if TYPE_CHECKING:
 
 
 def _usage_error(message: str) -> Exception:
-    from hsv.cli import UsageError
+    from interfaces.errors import UsageError
 
     return UsageError(message)
 

@@ -20,7 +20,7 @@ METHOD_CHOICES = ("pdt", "mpdt", "arbitrary", "lpv")
 
 
 def _usage_error(message: str) -> Exception:
-    from hsv.cli import UsageError
+    from interfaces.errors import UsageError
 
     return UsageError(message)
 

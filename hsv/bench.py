@@ -29,7 +29,7 @@ def _bench_dir() -> Path:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from hsv.cli import UsageError
+    from interfaces.errors import UsageError
 
     script = _bench_dir() / BENCHMARKS[args.name]
     if not script.is_file():

@@ -13,7 +13,12 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-# modules that define ``register(subparsers)``; each adds its own subcommands
+from interfaces.errors import UsageError
+
+__all__ = ["UsageError", "build_parser", "main"]
+
+# modules that define ``register(subparsers)``; each adds its own subcommands (``register`` of a group
+# returns the group's subparsers, which the modules of GROUP_EXTENSIONS extend)
 COMMAND_MODULES: tuple[str, ...] = (
     "design.cli",
     "hsv.sim",
@@ -24,8 +29,10 @@ COMMAND_MODULES: tuple[str, ...] = (
 )
 
 
-class UsageError(Exception):
-    """A user error: printed as one line, exit status 2."""
+
+
+GROUP_EXTENSIONS: dict[str, tuple[str, ...]] = {"design.cli": ("hsv.roa.cli",)}
+"""Steps of a command group defined above its package (``hsv design roa`` flies the flight controller)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,7 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+        group = importlib.import_module(name).register(sub)
+        for ext in GROUP_EXTENSIONS.get(name, ()):
+            importlib.import_module(ext).register(group)
     return parser
 
 

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from hsv.cli import UsageError
+from interfaces.errors import UsageError
 from interfaces.signing import KEY_SIZE_BYTES, KeyFileError, key_fingerprint, load_key
 
 _CREATE_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from hsv.cli import UsageError
+from interfaces.errors import UsageError
 
 
 @dataclass(frozen=True)
@@ -364,7 +364,8 @@ class _Flight:
 
     def _summarise(self, plant: dict[str, Any], fc: dict[str, Any], bridge: dict[str, Any],
                    wall_s: float) -> dict[str, Any]:
-        from hsv.sim import method_metrics, write_timeseries_csv
+        from hsv.metrics import method_metrics
+        from hsv.sim import write_timeseries_csv
         from interfaces.artifact import load_artifact
 
         artifact = load_artifact(self.o.artifact)
@@ -491,7 +492,7 @@ def flight_log_result(fc_log: Path, scenario: Any, method: str, final_state: lis
     """Rebuild a :class:`hsv.sim.SimResult` from the controller's telemetry log (one row per step)."""
     import numpy as np
 
-    from hsv.sim import SimResult
+    from hsv.metrics import SimResult
     from interfaces.state import STATE_NAMES
     from interfaces.topics import FLAG_INTEGRATOR_FROZEN, FLAG_SATURATED_DELTA_E, FLAG_SATURATED_PHI
 

@@ -19,13 +19,13 @@ from typing import Any
 
 import numpy as np
 
-from hsv.scenario import Scenario
-from hsv.sim import (
+from hsv.metrics import (
     TOLERANCE_ALTITUDE_FT,
     TOLERANCE_VELOCITY_FTPS,
     SimResult,
     physical_vertex_systems,
 )
+from hsv.scenario import Scenario
 from interfaces.artifact import GainsArtifact
 
 COLORS = {"pdt": "tab:blue", "mpdt": "tab:red", "arbitrary": "tab:green", "lpv": "tab:purple"}
@@ -236,7 +236,7 @@ def write_report(out: Path, scenario: Scenario, results: Sequence[SimResult], ar
 
 def _why_not(metrics: dict[str, dict[str, Any]], results: Sequence[SimResult]) -> str:
     """Reasons read off the numbers when the ordering fails (no tuning towards it)."""
-    from hsv.sim import _step_metrics
+    from hsv.metrics import step_metrics
 
     names = list(metrics)
     parts = ["Why not, from the numbers above:"]
@@ -260,8 +260,8 @@ def _why_not(metrics: dict[str, dict[str, Any]], results: Sequence[SimResult]) -
                      f"{100 * (max(vals.values()) / min(vals.values()) - 1):.2g} % between the best and the worst "
                      f"method ({min(vals, key=lambda m: vals[m])} best, {max(vals, key=lambda m: vals[m])} worst).")
     r0 = results[0]
-    ref_v = _step_metrics(r0.t_s, r0.reference_velocity_ftps, r0.commanded_velocity_ftps)
-    ref_h = _step_metrics(r0.t_s, r0.reference_altitude_ft, r0.commanded_altitude_ft)
+    ref_v = step_metrics(r0.t_s, r0.reference_velocity_ftps, r0.commanded_velocity_ftps)
+    ref_h = step_metrics(r0.t_s, r0.reference_altitude_ft, r0.commanded_altitude_ft)
     dev = [abs(metrics[m]["rise_time_s"][key] - ref.rise_time_s) for m in names
            for key, ref in (("velocity_ftps", ref_v), ("altitude_ft", ref_h))
            if metrics[m]["rise_time_s"][key] is not None and ref.rise_time_s is not None]

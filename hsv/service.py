@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from hsv.cli import UsageError
+from interfaces.errors import UsageError
 from interfaces.signing import add_signing_key_argument
 
 DEFAULT_ARTIFACT = Path("artifacts/gains-pdt.json")

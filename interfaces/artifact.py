@@ -267,7 +267,7 @@ REGION_BOX_AXES: Final[dict[str, tuple[int, float]]] = {
     "q_degps": (IDX_Q, math.pi / 180.0), "altitude_ft": (IDX_H, 1.0), "velocity_ftps": (IDX_V, 1.0),
 }
 """Axes of the certified deviation box: key -> (plant state index, factor from the key's unit to the
-state's). The synthesis (design.synthesis) and the measured region (design.roa) use these too."""
+state's). The synthesis (design.synthesis) and the measured region (hsv.roa) use these too."""
 REGION_BOX_KEYS: Final[tuple[str, ...]] = tuple(REGION_BOX_AXES)
 """Axes of the certified deviation box (half-widths, physical units)."""
 

@@ -284,7 +284,7 @@ def test_flight_controller_imports_no_design_chain() -> None:
 def test_reference_feedforward_is_the_steady_climb_of_the_linear_model(gains_artifacts: dict[str, Path]) -> None:
     """The feed-forward deviation makes H' and V' the reference's rates and alpha', Q', eta'' zero."""
     from flight_controller.controller import FF_COLUMNS, feedforward_deviation, feedforward_matrices
-    from hsv.sim import physical_vertex_systems
+    from hsv.metrics import physical_vertex_systems
 
     art = art_mod.load_artifact(gains_artifacts["pdt"])
     ff = feedforward_matrices(art)

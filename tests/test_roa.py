@@ -1,4 +1,4 @@
-"""The measured region of attraction (design.roa, ``hsv design roa``) on the nonlinear saturated loop.
+"""The measured region of attraction (hsv.roa, ``hsv design roa``) on the nonlinear saturated loop.
 
 Artifacts come from ``hsv design synthesize --method arbitrary`` run as a subprocess (with the
 shipped saturation budget when the command takes ``--budget``, for the certified region).
@@ -15,23 +15,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from design.roa import (
-    AXES,
-    STATUS_DEPARTS,
-    STATUS_RECOVERS,
+from hsv.roa.flight import AXES, STATUS_DEPARTS, STATUS_RECOVERS, RecoveryRule, TrimCase, default_cases, fly, trim_case
+from hsv.roa.region import (
     PointRegion,
-    RecoveryRule,
     RegionResult,
-    TrimCase,
     box_boundary_samples,
     certified_inside_measured,
-    default_cases,
-    fly,
     fly_certified_boundary,
     measure_roa,
     plot_roa_map,
     roa_map,
-    trim_case,
 )
 from interfaces.artifact import GainsArtifact, load_artifact
 from plant_sim.params import VehicleParams
@@ -310,7 +303,7 @@ def test_default_designs_recover_from_the_required_offsets(gains_artifacts: dict
     The 1 deg dive (alpha +1 or theta -1 deg: the elevator's nose-down headroom is the limit), H -200 ft
     and V +50 ft/s, at the paper's point and the centre of the high band.
     """
-    from design.roa import REQUIRED_BOX
+    from hsv.roa.flight import REQUIRED_BOX
 
     a = load_artifact(gains_artifacts[method], expected_vehicle_sha256=vehicle.sha256())
     offs = np.concatenate([_one_axis("alpha_deg", REQUIRED_BOX["alpha_deg"]),

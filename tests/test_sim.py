@@ -14,18 +14,9 @@ import pytest
 
 from design.augment import exogenous_matrix, performance_matrix
 from flight_controller.controller import SwitchedLPVController
+from hsv.metrics import SimResult, linear_l2_gain, method_metrics, performance_weights, physical_vertex_systems
 from hsv.scenario import ScenarioError, initial_state, load_scenario, scenario_from_dict, shipped_scenarios
-from hsv.sim import (
-    CSV_COLUMNS,
-    METHODS,
-    SimResult,
-    linear_l2_gain,
-    method_metrics,
-    performance_weights,
-    physical_vertex_systems,
-    simulate,
-    write_timeseries_csv,
-)
+from hsv.sim import CSV_COLUMNS, METHODS, simulate, write_timeseries_csv
 from interfaces.artifact import GainsArtifact, load_artifact
 from plant_sim.params import VehicleParams
 from plant_sim.stepper import PlantStepper

@@ -10,13 +10,9 @@ from typing import Any
 
 import numpy as np
 
+from interfaces.errors import UsageError
+
 METHODS: tuple[str, ...] = ("pdt", "mpdt", "arbitrary", "lpv")
-
-
-def _usage(msg: str) -> Exception:
-    from hsv.cli import UsageError
-
-    return UsageError(msg)
 
 
 def default_workers() -> int:
@@ -39,34 +35,34 @@ def run_campaign_command(args: Any) -> int:
     from plant_sim.turbulence import turbulence_params
 
     if args.runs < 1:
-        raise _usage("--runs must be at least 1")
+        raise UsageError("--runs must be at least 1")
     workers = args.workers if args.workers is not None else default_workers()
     if workers < 1:
-        raise _usage("--workers must be at least 1")
+        raise UsageError("--workers must be at least 1")
     if args.chunk_size is not None and args.chunk_size < 1:
-        raise _usage("--chunk-size must be at least 1")
+        raise UsageError("--chunk-size must be at least 1")
     try:
         scenario = load_scenario(args.scenario)
         dispersions = load_dispersions(args.dispersions)
     except (ScenarioError, DispersionError) as exc:
-        raise _usage(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
     if args.duration is not None:
         if not args.duration > 0:
-            raise _usage("--duration must be positive")
+            raise UsageError("--duration must be positive")
         scenario = scenario.with_duration(args.duration)
     try:
         gust = turbulence_params(args.turbulence, scenario.initial_altitude_ft)
     except ValueError as exc:
-        raise _usage(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
     methods = list(METHODS) if args.method == "all" else [args.method]
     if args.artifact and len(methods) > 1:
-        raise _usage("--artifact takes one method (not --method all)")
+        raise UsageError("--artifact takes one method (not --method all)")
     vehicle = default_vehicle()
     try:  # every draw must be a physical vehicle before anything flies
         for r in range(args.runs):
             draw_run(dispersions, args.seed, r).vehicle(vehicle, dispersions, r)
     except DispersionError as exc:
-        raise _usage(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
     specs: dict[str, CampaignSpec] = {}
     paths: dict[str, Path] = {}
     for m in methods:
@@ -78,7 +74,7 @@ def run_campaign_command(args: Any) -> int:
         run = run_chunks(list(specs.values()), args.runs, workers=workers, scheduler=args.scheduler,
                          chunk_size=args.chunk_size, progress=progress)
     except OSError as exc:
-        raise _usage(f"cannot reach the Dask scheduler {args.scheduler}: {exc}") from exc
+        raise UsageError(f"cannot reach the Dask scheduler {args.scheduler}: {exc}") from exc
     finally:
         if bar is not None:
             bar.close()

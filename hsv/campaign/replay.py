@@ -8,11 +8,7 @@ from typing import Any
 
 import numpy as np
 
-
-def _usage(msg: str) -> Exception:
-    from hsv.cli import UsageError
-
-    return UsageError(msg)
+from interfaces.errors import UsageError
 
 
 def replay_case(args: Any) -> int:
@@ -30,17 +26,17 @@ def replay_case(args: Any) -> int:
     try:
         case = json.loads(path.read_text())
     except FileNotFoundError as exc:
-        raise _usage(f"{path}: case file not found") from exc
+        raise UsageError(f"{path}: case file not found") from exc
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise _usage(f"{path}: not a readable JSON case: {exc}") from exc
+        raise UsageError(f"{path}: not a readable JSON case: {exc}") from exc
     if not isinstance(case, dict) or case.get("kind") != CASE_KIND or case.get("version") != 1:
-        raise _usage(f"{path}: not a campaign case (kind {CASE_KIND!r}, version 1)")
+        raise UsageError(f"{path}: not a campaign case (kind {CASE_KIND!r}, version 1)")
     try:
         art_path = Path(args.artifact) if args.artifact else Path(case["artifact"]["path"])
         if not art_path.exists():
-            raise _usage(f"{path}: its artifact {art_path} is missing (give --artifact PATH)")
+            raise UsageError(f"{path}: its artifact {art_path} is missing (give --artifact PATH)")
         if artifact_sha256(art_path) != case["artifact"]["sha256"]:
-            raise _usage(f"{path}: {art_path} is not the artifact the campaign flew (SHA-256 differs)")
+            raise UsageError(f"{path}: {art_path} is not the artifact the campaign flew (SHA-256 differs)")
         vehicle = default_vehicle()
         art = load_artifact(art_path, expected_vehicle_sha256=vehicle.sha256())
         scenario = scenario_from_dict(case["scenario"], f"{path} scenario")
@@ -50,8 +46,8 @@ def replay_case(args: Any) -> int:
         run = int(case["run"])
     except (KeyError, TypeError, ValueError) as exc:
         if isinstance(exc, (ArtifactError, ScenarioError, DispersionError)):
-            raise _usage(str(exc)) from exc
-        raise _usage(f"{path}: malformed case: {exc!r}") from exc
+            raise UsageError(str(exc)) from exc
+        raise UsageError(f"{path}: malformed case: {exc!r}") from exc
     res = fly_runs(spec, [run], record=True, draws=[draws])
     outcome = run_outcome(res, 0)
     same = outcome == case.get("outcome")

@@ -1,6 +1,6 @@
 """``hsv design roa``: the measured region of attraction of a gains design (nonlinear, saturated plant).
 
-See :mod:`design.roa` for the measurement and its rule. Imported whenever ``hsv`` builds
+See :mod:`hsv.roa.flight` for the rule and :mod:`hsv.roa.region` for the measurement. Imported whenever ``hsv`` builds
 its parser: only the standard library at module level; numpy, the plant and the
 controller are imported inside the handler.
 """
@@ -22,7 +22,7 @@ AXIS_LABELS: tuple[tuple[str, str], ...] = (
 
 
 def _usage_error(message: str) -> Exception:
-    from hsv.cli import UsageError
+    from interfaces.errors import UsageError
 
     return UsageError(message)
 
@@ -42,17 +42,9 @@ def _positive(text: str) -> float:
 
 
 def _cmd_roa(args: argparse.Namespace) -> int:
-    from design.roa import (
-        REQUIRED_BOX,
-        RecoveryRule,
-        certified_inside_measured,
-        default_cases,
-        map_half_widths,
-        measure_roa,
-        plot_roa_map,
-        roa_map,
-    )
     from design.trim import TrimError
+    from hsv.roa.flight import REQUIRED_BOX, RecoveryRule, default_cases
+    from hsv.roa.region import certified_inside_measured, map_half_widths, measure_roa, plot_roa_map, roa_map
     from interfaces.artifact import ArtifactError, load_artifact
     from plant_sim.params import VehicleFileError, load_vehicle
 
