@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-import socket
+from hsv.orchestrator import free_port
+
+__all__ = ["free_port", "hold_scenario_toml"]
 
 _HOLD_SCENARIO = """
 name = "{name}"
@@ -26,9 +28,3 @@ def hold_scenario_toml(*, name: str, description: str, duration_s: float, contro
     return _HOLD_SCENARIO.format(name=name, description=description, duration=duration_s,
                                  period=control_period_s)
 
-
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 now (the processes under test bind it next)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])

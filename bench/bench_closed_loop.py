@@ -13,7 +13,7 @@ JSON object.
   +- 0.01 deg, Q +- 0.01 deg/s around the trim; the reference stays at the nominal trim; the
   dispersion was sized for the earlier paper-formulation gains, which departed from 20 ft or
   0.05 deg, and is kept so that the throughput stays comparable between runs), flown together with
-  :class:`plant_sim.model.BatchRK4` and
+  :class:`plant_sim.compiled.BatchRK4` and
   :class:`flight_controller.controller.BatchSwitchedLPVController`, regulating about the nominal
   trim (no reference steps), in trajectory-steps per second.
   Baseline: the one-trajectory loop above run for each trajectory in turn.
@@ -50,10 +50,12 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from flight_controller.controller import BatchSwitchedLPVController, SwitchedLPVController  # noqa: E402
+from flight_controller.batch import BatchSwitchedLPVController  # noqa: E402
+from flight_controller.controller import SwitchedLPVController  # noqa: E402
 from hsv.scenario import initial_state, load_scenario  # noqa: E402
 from interfaces.artifact import GainsArtifact, load_artifact  # noqa: E402
-from plant_sim.model import BatchRK4, derivatives_batch  # noqa: E402
+from plant_sim.compiled import BatchRK4  # noqa: E402
+from plant_sim.model import derivatives_batch  # noqa: E402
 from plant_sim.params import VehicleParams, default_vehicle  # noqa: E402
 from plant_sim.stepper import PlantStepper, paper_disturbance  # noqa: E402
 

@@ -4,7 +4,7 @@ Run as ``.venv/bin/python bench/bench_model.py``; prints one JSON object.
 
 Measures model evaluations and RK4 steps per second on the scalar path (one trajectory,
 :class:`plant_sim.model.ScalarModel`) and the batched path (1,000 trajectories,
-:func:`plant_sim.model.derivatives_batch`, :class:`plant_sim.model.BatchRK4`), each against
+:func:`plant_sim.model.derivatives_batch`, :class:`plant_sim.compiled.BatchRK4`), each against
 baselines in the same run:
 
 * a straightforward per-step implementation: eq. (1) with numpy on one (9,) state and a
@@ -44,7 +44,8 @@ from scipy.integrate import solve_ivp  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from design.trim import trim  # noqa: E402
-from plant_sim.model import BatchRK4, ScalarModel, derivatives_batch  # noqa: E402
+from plant_sim.compiled import BatchRK4  # noqa: E402
+from plant_sim.model import ScalarModel, derivatives_batch  # noqa: E402
 from plant_sim.params import VehicleParams, default_vehicle  # noqa: E402
 
 TARGET_SCALAR_STEPS_PER_S = 100_000.0

@@ -25,6 +25,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "hsv.campaign.cli",
     "hsv.keygen",
     "hsv.service",
+    "hsv.gs_cli",
     "hsv.bench",
 )
 

@@ -22,9 +22,7 @@ The run directory ``runs/<id>/`` (never overwritten) receives ``recording.rrd`` 
 from __future__ import annotations
 
 import contextlib
-import csv
 import json
-import math
 import os
 import queue
 import selectors
@@ -37,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from hsv.run_summary import failsafe_report, flight_log_result, rejection_report, rms
 from interfaces.errors import UsageError
 
 
@@ -150,6 +149,15 @@ class Child:
                 self.proc.stdin.close()
         self._err.close()
         return self.proc.poll()
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 now (a process started next binds it; tests and benchmarks)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 def new_run_dir(runs_dir: Path) -> Path:
@@ -369,7 +377,8 @@ class _Flight:
         from interfaces.artifact import load_artifact
 
         artifact = load_artifact(self.o.artifact)
-        result = flight_log_result(self.run_dir / "fc_log.csv", self.scenario, artifact.method, fc["final_state"])
+        result = flight_log_result(self.run_dir / "fc_log.csv", self.scenario, artifact.method, fc["final_state"],
+                                   plant_log=self.run_dir / "plant_log.csv")
         write_timeseries_csv(result, self.run_dir / "flight_log.csv")
         metrics = method_metrics(result, artifact, with_l2=False)
         h_err = result.x[:, 0] - result.reference_altitude_ft
@@ -401,10 +410,10 @@ class _Flight:
             "schedule_refusals": self.refusals,
             "tracking": {
                 "altitude_ft": {"final_error": metrics["final_error_altitude_ft"],
-                                "rms_error": _rms(h_err),
+                                "rms_error": rms(h_err),
                                 "max_abs_error": metrics["max_abs_tracking_error"]["altitude_ft"]},
                 "velocity_ftps": {"final_error": metrics["final_error_velocity_ftps"],
-                                  "rms_error": _rms(v_err),
+                                  "rms_error": rms(v_err),
                                   "max_abs_error": metrics["max_abs_tracking_error"]["velocity_ftps"]},
                 "note": "final error against the operator's reference, RMS and max against the prefiltered one",
             },
@@ -455,70 +464,3 @@ class _Flight:
             "logs": sorted(p.name for p in self.run_dir.iterdir()), "run_dir": str(self.run_dir),
         }
         (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
-
-
-def rejection_report(plant: dict[str, Any], fc: dict[str, Any]) -> dict[str, Any]:
-    """Every rejection of the run, by link and reason (docs/security.md)."""
-    return {
-        "ground_station_link": fc.get("gs_link", {}),
-        "plant_link_at_fc": fc.get("plant_link", {}),
-        "command_link_at_plant": plant.get("link", {}),
-        "commands_refused": fc.get("commands_refused", 0),
-        "commands_unsupported": fc.get("commands_unsupported", 0),
-        "commands_unauthenticated": fc.get("commands_unauthenticated", 0),
-        "plant_states_rejected": fc.get("states_rejected", 0),
-    }
-
-
-def failsafe_report(plant: dict[str, Any], fc: dict[str, Any]) -> dict[str, Any]:
-    """Failsafe activity of the run (controller events, plant holds)."""
-    return {
-        "controller_events": fc.get("failsafe_events", []),
-        "controller_held_steps": fc.get("held_steps", 0),
-        "state_losses": fc.get("state_losses", 0), "gcs_losses": fc.get("gcs_losses", 0),
-        "plant_held_steps": plant.get("held_steps", 0), "plant_trim_steps": plant.get("trim_steps", 0),
-        "controller_losses": plant.get("controller_losses", 0), "rejoins": plant.get("rejoins", 0),
-        "gaps": plant.get("gaps", []), "clock_slips": plant.get("clock_slips", 0),
-    }
-
-
-def _rms(err: Any) -> float:
-    import numpy as np
-
-    return float(np.sqrt(np.mean(np.square(err)))) if len(err) else math.nan
-
-
-def flight_log_result(fc_log: Path, scenario: Any, method: str, final_state: list[float]) -> Any:
-    """Rebuild a :class:`hsv.sim.SimResult` from the controller's telemetry log (one row per step)."""
-    import numpy as np
-
-    from hsv.metrics import SimResult
-    from interfaces.state import STATE_NAMES
-    from interfaces.topics import FLAG_INTEGRATOR_FROZEN, FLAG_SATURATED_DELTA_E, FLAG_SATURATED_PHI
-
-    with fc_log.open() as fh:
-        rows = list(csv.DictReader(fh))
-
-    def col(name: str) -> Any:
-        return np.array([float(r[name]) for r in rows])
-
-    def icol(name: str) -> Any:
-        return np.array([int(float(r[name])) for r in rows], dtype=np.int64)
-
-    flags = icol("flags")
-    t = col("t_s")
-    dist = scenario.disturbance_fn()
-    w = np.array([dist(tk) for tk in t]) if dist is not None else np.zeros((t.size, 2))
-    return SimResult(
-        method=method, scenario=scenario, t_s=t, x=np.column_stack([col(n) for n in STATE_NAMES]),
-        phi=col("phi"), delta_e_rad=col("delta_e_rad"), mode=icol("mode") - 1, mode_proposed=icol("mode_proposed") - 1,
-        switches=icol("switches"), waiting=icol("waiting").astype(bool),
-        saturated_phi=(flags & FLAG_SATURATED_PHI) != 0, saturated_delta_e=(flags & FLAG_SATURATED_DELTA_E) != 0,
-        integrator_frozen=(flags & FLAG_INTEGRATOR_FROZEN) != 0, dwell_elapsed_s=col("dwell_elapsed_s"),
-        lyapunov=col("lyapunov"), reference_altitude_ft=col("reference_altitude_ft"),
-        reference_velocity_ftps=col("reference_velocity_ftps"), commanded_altitude_ft=col("commanded_altitude_ft"),
-        commanded_velocity_ftps=col("commanded_velocity_ftps"), w=w.reshape(t.size, 2),
-        weights=np.column_stack([col(f"w{k}") for k in range(6)]) if rows else np.zeros((0, 6)),
-        final_state=np.array(final_state, dtype=float), wall_time_s=0.0, plant_dt_s=scenario.plant_dt_s,
-        control_period_s=scenario.control_period_s,
-    )

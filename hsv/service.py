@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 from pathlib import Path
@@ -130,7 +129,8 @@ def _add_turbulence(p: argparse.ArgumentParser) -> None:
 def cmd_plant(args: argparse.Namespace) -> int:
     """``hsv plant``: serve one flight to one flight controller."""
     from plant_sim.params import default_vehicle
-    from plant_sim.process import PlantConfig, PlantLinkError, PlantSummary, run_plant
+    from plant_sim.plant_io import PlantConfig, PlantSummary
+    from plant_sim.process import PlantLinkError, run_plant
     from plant_sim.stepper import PlantStepper
 
     scenario = _load_scenario(args.scenario, args.duration)
@@ -195,7 +195,8 @@ def cmd_plant(args: argparse.Namespace) -> int:
 def cmd_fc(args: argparse.Namespace) -> int:
     """``hsv fc``: load and validate the artifact, fly one flight, serve ground stations."""
     from flight_controller.controller import ControllerConfig, SwitchedLPVController
-    from flight_controller.process import FlightControllerConfig, FlightControllerProcess
+    from flight_controller.fc_config import FlightControllerConfig
+    from flight_controller.process import FlightControllerProcess
     from interfaces.artifact import ArtifactError, load_artifact
     from interfaces.topics import split_endpoints
 
@@ -246,165 +247,6 @@ def cmd_fc(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------- ground station
-
-
-def cmd_gs_set_ref(args: argparse.Namespace) -> int:
-    """``hsv gs set-ref``: change the reference; exit 1 when refused, 3 when unanswered."""
-    from ground_station.client import GroundStationLink
-
-    if args.velocity is None and args.altitude is None:
-        raise UsageError("give --velocity FTPS and/or --altitude FT")
-    try:
-        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout,
-                                 signing_key=_signing_key(args))
-    except ConnectionError as exc:
-        print(f"hsv gs: {exc}", file=sys.stderr)
-        return 3
-    try:
-        results = link.set_reference(velocity_ftps=args.velocity, altitude_ft=args.altitude,
-                                     rate_limited=args.rate_limited, ack_timeout_s=args.ack_timeout,
-                                     retries=args.retries)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from exc
-    finally:
-        link.close()
-    status = 0
-    for res in results:
-        line = f"command {res.command}: {res.result_name} after {res.attempts} attempt(s)"
-        if res.reason:
-            line += f" -- {res.reason}"
-        print(line)
-        if res.result is None:
-            status = max(status, 3)
-        elif not res.accepted:
-            status = max(status, 1)
-    if args.json:
-        print(json.dumps([{"command": r.command, "result": r.result_name, "attempts": r.attempts,
-                           "reason": r.reason} for r in results]))
-    return status
-
-
-def cmd_gs_status(args: argparse.Namespace) -> int:
-    """``hsv gs status``: state, mode, references and link health."""
-    from ground_station.client import GroundStationLink
-
-    try:
-        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout,
-                                 signing_key=_signing_key(args))
-    except ConnectionError as exc:
-        print(json.dumps({"link": "down", "reason": str(exc)}) if args.json else f"link down: {exc}")
-        return 3
-    try:
-        status = link.status(timeout_s=args.timeout)
-    finally:
-        link.close()
-    if args.json:
-        print(json.dumps(status, sort_keys=True))
-    else:
-        c = status.get("controller") or {}
-        print(f"link up; t = {c.get('t_s', float('nan')):.2f} s, step {c.get('step')}")
-        print(f"V = {c.get('velocity_ftps', float('nan')):.2f} ft/s (ref {c.get('reference_velocity_ftps', 0):.2f}, "
-              f"commanded {c.get('commanded_velocity_ftps', 0):.2f})")
-        print(f"H = {c.get('altitude_ft', float('nan')):.2f} ft (ref {c.get('reference_altitude_ft', 0):.2f}, "
-              f"commanded {c.get('commanded_altitude_ft', 0):.2f})")
-        print(f"mode {c.get('mode')} (proposed {c.get('mode_proposed')}, waiting {c.get('waiting')}), "
-              f"dwell {c.get('dwell_elapsed_s', 0):.1f}/{c.get('dwell_required_s', 0):.1f} s, "
-              f"switches {c.get('switches')}, deadline misses {c.get('deadline_misses')}, "
-              f"plant link {c.get('plant_link')}")
-        if "rejected" in status:
-            print(f"rejected: {status['rejected']}; failsafe: {', '.join(status['failsafe']) or 'none'}")
-    return 0
-
-
-def cmd_gs_watch(args: argparse.Namespace) -> int:
-    """``hsv gs watch``: live telemetry lines (HSV_CONTROLLER_STATUS, STATUSTEXT)."""
-    from ground_station.client import GroundStationLink
-
-    try:
-        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout,
-                                 signing_key=_signing_key(args))
-    except ConnectionError as exc:
-        print(f"hsv gs: {exc}", file=sys.stderr)
-        return 3
-    shown = 0
-    try:
-        while args.count is None or shown < args.count:
-            msg = link.stream.recv_match(None, timeout_s=args.timeout)
-            if msg is None:
-                print("hsv gs: no telemetry", file=sys.stderr)
-                return 3
-            kind = msg.get_type()
-            if kind == "STATUSTEXT":
-                text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else msg.text.decode().rstrip("\x00")
-                print(f"[statustext sev {msg.severity}] {text}", flush=True)
-            elif kind == "HSV_CONTROLLER_STATUS":
-                print(f"t={msg.time_usec / 1e6:8.2f}s  V={msg.sched_velocity_ftps:8.2f} ft/s  "
-                      f"H={msg.sched_altitude_ft:9.2f} ft  mode={msg.mode}  Vr={msg.reference_velocity_ftps:8.2f}  "
-                      f"Hr={msg.reference_altitude_ft:9.2f}  dwell={msg.dwell_elapsed_s:6.1f}s  "
-                      f"misses={msg.deadline_misses}", flush=True)
-                shown += 1
-            elif kind == "HEARTBEAT":
-                link.send_heartbeat()
-    except KeyboardInterrupt:
-        return 0
-    finally:
-        link.close()
-    return 0
-
-
-def cmd_gs_schedule(args: argparse.Namespace) -> int:
-    """``hsv gs schedule``: send a scenario's reference steps at their simulated times (compose operator)."""
-    from ground_station.client import GroundStationLink
-
-    scenario = _load_scenario(args.scenario, None)
-    try:
-        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout,
-                                 signing_key=_signing_key(args))
-    except ConnectionError as exc:
-        print(f"hsv gs: {exc}", file=sys.stderr)
-        return 3
-    refused = 0
-    try:
-        for ref in scenario.references:
-            while True:  # the vehicle's simulated time comes with its status stream
-                status = link.wait_for("HSV_CONTROLLER_STATUS", timeout_s=args.timeout)
-                if status is None:
-                    print("hsv gs: the vehicle stopped reporting", file=sys.stderr)
-                    return 3
-                if status.time_usec / 1e6 >= ref.t_s - 1e-9:
-                    break
-                link.send_heartbeat()
-            results = link.set_reference(velocity_ftps=ref.velocity_ftps, altitude_ft=ref.altitude_ft,
-                                         rate_limited=scenario.rate_limited)
-            refused += sum(1 for r in results if not r.accepted)
-            print(json.dumps({"t_s": ref.t_s, "velocity_ftps": ref.velocity_ftps, "altitude_ft": ref.altitude_ft,
-                              "results": [r.result_name for r in results]}), flush=True)
-    finally:
-        link.close()
-    return 1 if refused else 0
-
-
-def cmd_gs_bridge(args: argparse.Namespace) -> int:
-    """``hsv gs bridge``: zenoh telemetry -> rerun (web viewer by default) and a .rrd file."""
-    from ground_station.rerun_bridge import BridgeConfig, RerunBridge
-    from interfaces.topics import split_endpoints
-
-    if not (math.isfinite(args.flush_period) and args.flush_period > 0):
-        raise UsageError(f"--flush-period must be a positive number of seconds, got {args.flush_period}")
-    config = BridgeConfig(
-        rrd_path=Path(args.rrd), viewer=args.viewer, connect_url=args.connect_url, grpc_port=args.grpc_port,
-        web_port=args.web_port, bind_ip=args.bind, vehicle=args.vehicle, zenoh_mode=args.zenoh_mode,
-        zenoh_listen=split_endpoints(args.zenoh_listen), zenoh_connect=split_endpoints(args.zenoh_connect),
-        fc_wait_s=args.fc_wait, flush_period_s=args.flush_period,
-    )
-    bridge = RerunBridge(config, emit=_emit)
-    try:
-        result = bridge.run()
-    except TimeoutError as exc:
-        print(f"hsv gs bridge: {exc}", file=sys.stderr)
-        return 1
-    _emit({"event": "done", "summary": result})
-    return 0
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -588,42 +430,3 @@ def register(sub: Any) -> None:
     p.add_argument("--listen", default=_env("HSV_ZENOH_LISTEN", "tcp/127.0.0.1:7447"),
                    help="comma-separated listen endpoints")
     p.set_defaults(handler=cmd_router)
-
-    gs = sub.add_parser("gs", help="ground station: set-ref, status, watch, schedule, bridge")
-    gsub = gs.add_subparsers(dest="gs_command", metavar="ACTION")
-    gsub.required = True
-    for name, fn, help_text in (("set-ref", cmd_gs_set_ref, "change the reference (ft/s, ft)"),
-                                ("status", cmd_gs_status, "print state, mode, references and link health"),
-                                ("watch", cmd_gs_watch, "live telemetry in the terminal"),
-                                ("schedule", cmd_gs_schedule, "send a scenario's references at their times")):
-        q = gsub.add_parser(name, help=help_text)
-        q.add_argument("--host", default=_env("HSV_GS_HOST", "127.0.0.1"))
-        q.add_argument("--port", type=int, default=int(_env("HSV_GS_PORT", "5760")))
-        q.add_argument("--timeout", type=float, default=10.0, help="connect / telemetry timeout, s")
-        if name == "set-ref":
-            q.add_argument("--velocity", type=float, default=None, help="velocity reference, ft/s")
-            q.add_argument("--altitude", type=float, default=None, help="altitude reference, ft")
-            q.add_argument("--rate-limited", action="store_true", help="use MAV_CMD_GUIDED_CHANGE_* (43000/43001)")
-            q.add_argument("--ack-timeout", type=float, default=1.0, help="wait per attempt, s")
-            q.add_argument("--retries", type=int, default=3, help="resends with confirmation + 1")
-            q.add_argument("--json", action="store_true")
-        add_signing_key_argument(q)
-        if name == "status":
-            q.add_argument("--json", action="store_true")
-        if name == "watch":
-            q.add_argument("--count", type=int, default=None, help="stop after N status lines")
-        if name == "schedule":
-            q.add_argument("--scenario", default=scenario_default, help="scenario whose references to send")
-        q.set_defaults(handler=fn)
-    q = gsub.add_parser("bridge", help="zenoh telemetry -> rerun viewer and .rrd")
-    q.add_argument("--rrd", default=_env("HSV_RRD", "recording.rrd"))
-    q.add_argument("--viewer", default=_env("HSV_VIEWER", "web"), choices=["web", "spawn", "connect", "none"])
-    q.add_argument("--connect-url", default=_env("HSV_RERUN_URL", "rerun+http://127.0.0.1:9876/proxy"))
-    q.add_argument("--grpc-port", type=int, default=9876)
-    q.add_argument("--web-port", type=int, default=9090)
-    q.add_argument("--bind", default=_env("HSV_BIND", "127.0.0.1"))
-    q.add_argument("--fc-wait", type=float, default=600.0, help="wait this long for the controller's token")
-    q.add_argument("--flush-period", type=float, default=float(_env("HSV_BRIDGE_FLUSH_S", "0.5")),
-                   help="seconds between send_columns batches (default 0.5; shorter: livelier view, more memory)")
-    _add_zenoh(q, mode="peer", listen="", connect="tcp/127.0.0.1:7447")
-    q.set_defaults(handler=cmd_gs_bridge)

@@ -25,17 +25,13 @@ physics is :class:`plant_sim.stepper.PlantStepper`, the same object the offline 
 
 from __future__ import annotations
 
-import csv
 import math
 import selectors
 import socket
 import subprocess
 import sys
 import time
-from array import array
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Protocol
 
 from interfaces.frames import FrameIntake
@@ -53,6 +49,7 @@ from interfaces.mavlink import (
 )
 from interfaces.realtime import enter_realtime, keep_cpu_awake
 from interfaces.signing import PLANT_LINK_ID, STRICT_POLICY, install_signing
+from plant_sim.plant_io import PlantConfig, PlantLog, PlantSummary
 
 IDLE_FLUSH_S = 0.002
 """A link idle this long with a partial frame held back is flushed (:meth:`FrameIntake.flush`)."""
@@ -77,159 +74,6 @@ class Stepper(Protocol):
     def gust(self) -> tuple[float, float, float]: ...
 
     def advance(self, phi: float, delta_e_rad: float, n_steps: int) -> list[float]: ...
-
-
-@dataclass(frozen=True)
-class PlantConfig:
-    """Configuration of the plant process.
-
-    Parameters
-    ----------
-    host, port : str, int
-        TCP listen address for the flight controller (PX4's simulator port 4560; 0 picks one).
-    dt_s : float
-        Plant integration step, s.
-    control_period_s : float
-        Control period (state/command exchange), s; a whole multiple of ``dt_s``.
-    duration_s : float
-        Simulated flight duration, s (``round(duration / period)`` control steps).
-    lockstep : bool
-        Lockstep (wait for every command) or real time (absolute deadlines).
-    speed_factor : float or None
-        Lockstep pacing (simulated seconds per wall second); None runs as fast as possible.
-        Real time always runs at factor 1.
-    deadline_fraction : float
-        Real time: the command of step k is on time when it arrives within this fraction of the
-        period after the state was due.
-    initial_command : tuple of float
-        (phi, delta_e_rad) held until the first command arrives (real time), usually the trim input.
-    accept_timeout_s, command_timeout_s : float
-        Wall-clock failsafe timeouts: waiting for the controller to connect (also a restarted one),
-        and (lockstep) for one command. Lockstep: after ``command_timeout_s`` without the command
-        (or at once when the controller disconnects) the controller is declared lost, the vehicle
-        stays frozen in simulated time and the plant waits up to ``accept_timeout_s`` for a
-        controller to re-join (:data:`STATE_FLAG_RESUME`).
-    hold_periods, trim_after_periods : int
-        Real time: after ``hold_periods`` consecutive steps without a command the controller is
-        declared lost (a ``failsafe`` event); the last command is held for ``trim_after_periods``
-        consecutive missed steps, then the trim command (``initial_command``) is applied.
-    max_lag_periods : int
-        Real time: when the plant itself fell more than this many periods behind its schedule
-        (it was stopped or starved), the schedule is re-anchored at now (a ``clock_slip``) instead
-        of rushing through the missed steps without commands.
-    signing_key : bytes or None
-        Sign the plant link (:data:`interfaces.signing.STRICT_POLICY`, both directions).
-    hold_times_s : tuple of float
-        Lockstep only: before sending the first control step with ``t >= T`` for each T, call the
-        ``hold`` callback (``hsv up`` changes the reference there, so the flight does not depend on
-        wall-clock timing).
-    start_gate : bool
-        Both modes: after the initial state, call ``hold`` once before step 0 (``hsv up`` waits
-        there until every process is ready and the references of t = 0 are set).
-    log_path : Path or None
-        Plant log CSV (one row per control step).
-    rt_priority : int
-        SCHED_FIFO priority of the stepping thread (0: normal scheduling), set when the flight
-        starts (:func:`interfaces.realtime.enter_realtime`).
-    cpu : int or None
-        CPU the stepping thread is pinned to (None: not pinned).
-    keep_cpu_awake : bool
-        With ``cpu``: keep that CPU from halting between steps for the flight
-        (:func:`interfaces.realtime.keep_cpu_awake`; the controller pinned there profits too).
-    """
-
-    host: str = "127.0.0.1"
-    port: int = 4560
-    dt_s: float = 1e-3
-    control_period_s: float = 0.01
-    duration_s: float = 60.0
-    lockstep: bool = False
-    speed_factor: float | None = None
-    deadline_fraction: float = 0.9
-    initial_command: tuple[float, float] = (0.0, 0.0)
-    accept_timeout_s: float = 60.0
-    command_timeout_s: float = 10.0
-    hold_periods: int = 5
-    trim_after_periods: int = 20
-    max_lag_periods: int = 10
-    signing_key: bytes | None = field(default=None, repr=False)
-    hold_times_s: tuple[float, ...] = ()
-    start_gate: bool = False
-    log_path: Path | None = None
-    rt_priority: int = 0
-    cpu: int | None = None
-    keep_cpu_awake: bool = False
-
-    @property
-    def plant_steps_per_control(self) -> int:
-        """Plant steps per control period (validated to be a whole number)."""
-        ratio = self.control_period_s / self.dt_s
-        n = round(ratio)
-        if n < 1 or abs(ratio - n) > 1e-9 * ratio:
-            raise ValueError(f"control period {self.control_period_s} s is not a multiple of dt {self.dt_s} s")
-        return n
-
-    @property
-    def control_steps(self) -> int:
-        """Number of control steps of the flight."""
-        return round(self.duration_s / self.control_period_s)
-
-
-@dataclass
-class PlantSummary:
-    """What the plant measured over one flight (wall-clock latencies, simulated steps)."""
-
-    steps: int = 0
-    plant_steps: int = 0
-    duration_s: float = 0.0
-    wall_s: float = 0.0
-    deadline_misses: int = 0
-    late_commands: int = 0
-    states_sent: int = 0
-    commands_received: int = 0
-    latency_us: array[float] = field(default_factory=lambda: array("d"))
-    lockstep: bool = False
-    held_steps: int = 0
-    trim_steps: int = 0
-    controller_losses: int = 0
-    rejoins: int = 0
-    clock_slips: int = 0
-    gaps: list[dict[str, Any]] = field(default_factory=list)
-    link: dict[str, dict[str, int]] = field(default_factory=dict)
-    interrupted: bool = False
-    end_reason: str = ""
-
-    def to_json(self) -> dict[str, Any]:
-        """JSON form with latency percentiles in ms and the real-time factor."""
-        lat = sorted(self.latency_us)
-
-        def pct(q: float) -> float | None:
-            if not lat:
-                return None
-            return lat[min(len(lat) - 1, round(q * (len(lat) - 1)))] / 1000.0
-
-        return {
-            "steps": self.steps,
-            "plant_steps": self.plant_steps,
-            "duration_s": self.duration_s,
-            "wall_s": self.wall_s,
-            "realtime_factor": self.duration_s / self.wall_s if self.wall_s > 0 else None,
-            "deadline_misses": self.deadline_misses,
-            "late_commands": self.late_commands,
-            "states_sent": self.states_sent,
-            "commands_received": self.commands_received,
-            "latency_ms": {"p50": pct(0.5), "p99": pct(0.99), "max": lat[-1] / 1000.0 if lat else None},
-            "lockstep": self.lockstep,
-            "held_steps": self.held_steps,
-            "trim_steps": self.trim_steps,
-            "controller_losses": self.controller_losses,
-            "rejoins": self.rejoins,
-            "clock_slips": self.clock_slips,
-            "gaps": self.gaps,
-            "link": self.link,
-            "interrupted": self.interrupted,
-            "end_reason": self.end_reason,
-        }
 
 
 class PlantLinkError(RuntimeError):
@@ -317,7 +161,7 @@ class _Flight:
         self.intake: FrameIntake | None = None
         self.sel: selectors.BaseSelector | None = None
         self.spinner: subprocess.Popen[bytes] | None = None
-        self.log: _PlantLog | None = _PlantLog(config.log_path) if config.log_path is not None else None
+        self.log: PlantLog | None = PlantLog(config.log_path) if config.log_path is not None else None
         self.command = config.initial_command
         self.t0 = 0.0
 
@@ -556,28 +400,3 @@ class _Flight:
         summary.duration_s = st.t_s
         if self.log is not None:
             self.log.close()
-
-
-class _PlantLog:
-    """The plant log, written as the flight goes (constant memory), flushed every second and on exit."""
-
-    def __init__(self, path: Path) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = path.open("w", newline="")
-        self._w = csv.writer(self._fh)
-        self._w.writerow(["step", "t_s", "latency_us", "deadline_missed", "phi_held", "delta_e_rad_held",
-                          "controller_gap_s", "u_gust_ftps", "w_gust_ftps"])
-        self._flushed_s = time.monotonic()
-
-    def write(self, k: int, t_s: float, lat: float, miss: int, phi: float, de: float, gap: str,
-              gust: tuple[float, ...]) -> None:
-        self._w.writerow([k, repr(t_s), "" if math.isnan(lat) else f"{lat:.1f}", miss, repr(phi), repr(de), gap,
-                          repr(gust[0]), repr(gust[1])])
-        now = time.monotonic()
-        if now - self._flushed_s >= 1.0:
-            self._fh.flush()
-            self._flushed_s = now
-
-    def close(self) -> None:
-        if not self._fh.closed:
-            self._fh.close()

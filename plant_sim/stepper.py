@@ -6,7 +6,7 @@ time), so that both integrate exactly the same way: classical RK4 at ``dt_s`` (d
 w2 on V') evaluated at the start of each plant step and held over it.
 
 The steps of one :meth:`PlantStepper.advance` run as one compiled call
-(:class:`plant_sim.model.HeldRK4`, numba), equal to the bit to as many calls of the
+(:class:`plant_sim.compiled.HeldRK4`, numba), equal to the bit to as many calls of the
 pure-Python :meth:`plant_sim.model.ScalarModel.rk4_step` (``compiled=False`` runs those):
 a control period of ten 1 ms steps costs a few microseconds instead of about 60 to 90.
 The paper's disturbances are evaluated inside the compiled loop (the same bits as
@@ -28,7 +28,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from plant_sim.model import HeldRK4, ScalarModel, paper_disturbance
+from plant_sim.compiled import HeldRK4
+from plant_sim.model import ScalarModel, paper_disturbance
 from plant_sim.params import VehicleParams
 from plant_sim.turbulence import DrydenGust
 
@@ -51,7 +52,7 @@ class PlantStepper:
     disturbance : callable t_s -> (w1, w2), optional
         Exogenous disturbances; None for none.
     compiled : bool
-        Integrate with the compiled :class:`plant_sim.model.HeldRK4` (default), or step the
+        Integrate with the compiled :class:`plant_sim.compiled.HeldRK4` (default), or step the
         pure-Python :meth:`plant_sim.model.ScalarModel.rk4_step` (the reference; same bits).
     gust : DrydenGust, optional
         Turbulence of one vehicle (module docstring); its step must be a whole number of ``dt_s``.

@@ -5,6 +5,10 @@ Append fixtures here; do not rewrite the ones others use.
 
 from __future__ import annotations
 
+import os
+import time
+import uuid
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -13,6 +17,38 @@ from design.lpv import LPVModel, fit_lpv
 from design.polytope import PartitionPolytope, build_polytopes
 from interfaces.partitions import PartitionSet, load_partitions
 from plant_sim.params import VehicleParams, default_vehicle
+
+SESSION_MARK = "HSV_TEST_SESSION"
+os.environ[SESSION_MARK] = uuid.uuid4().hex  # inherited by every process a test starts, and by theirs
+
+
+def marked_processes() -> list[tuple[int, str]]:
+    """(pid, command line) of the live processes that carry this session's mark in their environment."""
+    mark = f"{SESSION_MARK}={os.environ[SESSION_MARK]}".encode()
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            if mark in (entry / "environ").read_bytes().split(b"\0"):
+                cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
+                if cmd:  # a zombie has no command line: it is gone, only not yet reaped
+                    found.append((int(entry.name), cmd))
+        except OSError:
+            continue
+    return found
+
+
+@pytest.fixture(scope="session", autouse=True)
+def no_process_left_behind() -> Iterator[None]:
+    """The suite fails when a test leaves a process running (waits up to 15 s for stragglers to exit)."""
+    yield
+    deadline = time.monotonic() + 15.0
+    left = marked_processes()
+    while left and time.monotonic() < deadline:
+        time.sleep(0.2)
+        left = marked_processes()
+    assert not left, f"processes left running by the tests: {left}"
 
 
 @pytest.fixture(scope="session")

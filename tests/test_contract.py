@@ -136,16 +136,18 @@ class FakeController:
 
 @pytest.fixture()
 def fc_and_station() -> Any:
-    from flight_controller.process import FlightControllerConfig, FlightControllerProcess, _GroundStation
+    from flight_controller.fc_config import FlightControllerConfig
+    from flight_controller.gs_server import GroundStationConnection
+    from flight_controller.process import FlightControllerProcess
 
     ctrl = FakeController()
     proc = FlightControllerProcess(FlightControllerConfig(zenoh_mode="", envelope=Envelope()), ctrl,
                                    emit=lambda e: None)
     proc.linked = True
     ours, theirs = socket.socketpair()
-    station = _GroundStation(MavlinkStream(ours, proc.dialect, source_system=1, source_component=1), 0.0)
+    station = GroundStationConnection(MavlinkStream(ours, proc.dialect, source_system=1, source_component=1), 0.0)
     reader = MavlinkStream(theirs, proc.dialect, source_system=255, source_component=190)
-    proc.stations[ours.fileno()] = station  # broadcasts (STATUSTEXT, PARAM_VALUE) reach it
+    proc.gs.stations[ours.fileno()] = station  # broadcasts (STATUSTEXT, PARAM_VALUE) reach it
     yield proc, ctrl, station, reader
     ours.close()
     theirs.close()
@@ -160,10 +162,10 @@ def command(cmd: int, *params: float) -> Any:
 
 def test_speed_and_altitude_commands_convert_units_and_round(fc_and_station: Any) -> None:
     proc, ctrl, station, reader = fc_and_station
-    proc._on_command(station, command(178, 0, 9100.0 * M_PER_FT, -1))
-    proc._on_command(station, command(186, 88000.0 * M_PER_FT, 0))
-    proc._on_command(station, command(43000, 0, 9200.0 * M_PER_FT, 0))
-    proc._on_command(station, command(43001, 0, 0, 0, 0, 0, 0, 88500.0 * M_PER_FT))
+    proc.gs.on_command(station, command(178, 0, 9100.0 * M_PER_FT, -1))
+    proc.gs.on_command(station, command(186, 88000.0 * M_PER_FT, 0))
+    proc.gs.on_command(station, command(43000, 0, 9200.0 * M_PER_FT, 0))
+    proc.gs.on_command(station, command(43001, 0, 0, 0, 0, 0, 0, 88500.0 * M_PER_FT))
     # float32 metres would give 9100.0008 ft/s; the boundary rounds to 0.01 ft(/s)
     assert ctrl.calls == [(86000.0, 9100.0, False), (88000.0, 9100.0, False), (88000.0, 9200.0, True),
                           (88500.0, 9200.0, True)]
@@ -174,8 +176,8 @@ def test_speed_and_altitude_commands_convert_units_and_round(fc_and_station: Any
 
 def test_out_of_envelope_is_denied_with_reason_and_changes_nothing(fc_and_station: Any) -> None:
     proc, ctrl, station, reader = fc_and_station
-    proc._on_command(station, command(178, 0, 12000.0 * M_PER_FT, -1))
-    proc._on_command(station, command(186, 70000.0 * M_PER_FT, 0))
+    proc.gs.on_command(station, command(178, 0, 12000.0 * M_PER_FT, -1))
+    proc.gs.on_command(station, command(186, 70000.0 * M_PER_FT, 0))
     assert ctrl.calls == [] and ctrl.prefilter.target == (86000.0, 8500.0)
     texts, acks = [], []
     while len(acks) < 2:
@@ -193,16 +195,16 @@ def test_out_of_envelope_is_denied_with_reason_and_changes_nothing(fc_and_statio
 
 def test_unsupported_command_and_parameters(fc_and_station: Any) -> None:
     proc, ctrl, station, reader = fc_and_station
-    proc._on_command(station, command(400, 1))  # arm/disarm: not ours
+    proc.gs.on_command(station, command(400, 1))  # arm/disarm: not ours
     assert reader.recv_match("COMMAND_ACK", timeout_s=2.0).result == proc.dialect.MAV_RESULT_UNSUPPORTED
-    proc._on_param_set(station, SimpleNamespace(param_id=b"HSV_RATE_V_DN", param_value=8.0))
+    proc.gs.on_param_set(station, SimpleNamespace(param_id=b"HSV_RATE_V_DN", param_value=8.0))
     assert ctrl.prefilter.velocity.rate_down == 8.0 and ctrl.prefilter.velocity.rate_up == 10.0
     pv = reader.recv_match("PARAM_VALUE", timeout_s=2.0)
     assert pv.param_id == "HSV_RATE_V_DN" and pv.param_value == 8.0
-    proc._on_param_set(station, SimpleNamespace(param_id=b"HSV_RATE_V_DN", param_value=1e6))
+    proc.gs.on_param_set(station, SimpleNamespace(param_id=b"HSV_RATE_V_DN", param_value=1e6))
     assert ctrl.prefilter.velocity.rate_down == 8.0  # out of range: refused, current value echoed
     assert reader.recv_match("PARAM_VALUE", timeout_s=2.0).param_value == 8.0
-    assert {"HSV_PLANT_TMO", "HSV_GCS_TMO", "HSV_RATE_V_UP", "HSV_RATE_H_DN"} <= set(proc.params)
+    assert {"HSV_PLANT_TMO", "HSV_GCS_TMO", "HSV_RATE_V_UP", "HSV_RATE_H_DN"} <= set(proc.gs.params)
 
 
 # ------------------------------------------------------------------ plant: real-time deadlines
@@ -226,7 +228,8 @@ class RecordingStepper:
 
 
 def test_realtime_plant_counts_missed_and_late_commands_and_holds_the_latest() -> None:
-    from plant_sim.process import PlantConfig, run_plant
+    from plant_sim.plant_io import PlantConfig
+    from plant_sim.process import run_plant
 
     period = 0.05
     cfg = PlantConfig(port=0, dt_s=0.025, control_period_s=period, duration_s=10 * period, lockstep=False,
@@ -276,7 +279,8 @@ def test_realtime_plant_counts_missed_and_late_commands_and_holds_the_latest() -
 
 
 def test_realtime_plant_reports_a_controller_reset_between_steps_and_does_not_crash() -> None:
-    from plant_sim.process import PlantConfig, PlantLinkError, run_plant
+    from plant_sim.plant_io import PlantConfig
+    from plant_sim.process import PlantLinkError, run_plant
 
     period = 0.05
     cfg = PlantConfig(port=0, dt_s=0.025, control_period_s=period, duration_s=20 * period, lockstep=False,
@@ -325,9 +329,9 @@ def test_controller_marks_a_plant_link_reset_under_a_send_closed_and_does_not_ra
 
     proc.plant = MavlinkStream(ours, proc.dialect, source_system=1, source_component=1)
     proc.plant_intake = FrameIntake(proc.plant.mav)
-    assert proc._to_plant(proc._heartbeat())
+    assert proc._to_plant(proc.gs.heartbeat())
     theirs.close()  # the plant died after sending its state
-    assert not proc._to_plant(proc._heartbeat())  # EPIPE: no exception into the loop
+    assert not proc._to_plant(proc.gs.heartbeat())  # EPIPE: no exception into the loop
     assert proc.plant.closed
     proc._dispatch("plant", ours)  # the loop's next look at the link ends the flight
     assert proc.done and proc.summary.end_reason == "plant disconnected"

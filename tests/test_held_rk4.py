@@ -1,7 +1,7 @@
 """The compiled held-input RK4 (the plant stepper's integrator) against the pure-Python scalar path.
 
 The plant process and the offline simulation both advance the vehicle with
-:class:`plant_sim.model.HeldRK4` through :class:`plant_sim.stepper.PlantStepper`; it must give
+:class:`plant_sim.compiled.HeldRK4` through :class:`plant_sim.stepper.PlantStepper`; it must give
 the bits of :meth:`plant_sim.model.ScalarModel.rk4_step` called step by step, with the paper's
 disturbances (evaluated inside the compiled loop), with any other disturbance callable, and with none.
 """
@@ -13,7 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from plant_sim.model import HeldRK4, ScalarModel, paper_disturbance
+from plant_sim.compiled import HeldRK4
+from plant_sim.model import ScalarModel, paper_disturbance
 from plant_sim.params import VehicleParams
 from plant_sim.stepper import PlantStepper
 

@@ -19,7 +19,8 @@ from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 
 from design.trim import TrimPoint, trim
-from plant_sim.model import BatchRK4, ScalarModel, derivatives_batch
+from plant_sim.compiled import BatchRK4
+from plant_sim.model import ScalarModel, derivatives_batch
 from plant_sim.params import VehicleParams
 
 DT_S = 1e-3

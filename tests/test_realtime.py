@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from flight_controller.process import TelemetryPublisher
+from flight_controller.telemetry import TelemetryPublisher
 from interfaces.realtime import enter_realtime, keep_cpu_awake
 
 HSV = [sys.executable, "-m", "hsv"]

@@ -11,10 +11,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
-import socket
+import signal
 import subprocess
 import sys
 import time
@@ -25,6 +26,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from hsv.orchestrator import free_port
 from interfaces.state import FT_PER_M, STATE_NAMES
 
 HSV = [sys.executable, "-m", "hsv"]
@@ -53,11 +55,6 @@ altitude_ft = 86080.0
 """
 
 
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @pytest.fixture(scope="session")
@@ -219,9 +216,11 @@ class Proc:
 
     def __init__(self, argv: list[str], log: Path, *, stdin: bool = False, env: dict[str, str] | None = None) -> None:
         self.log = log.open("w")
+        # its own process group: stop() ends it with every process it started (a wrapper's child too)
         self.p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=self.log,
                                   stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
-                                  text=True, env=dict(env if env is not None else os.environ, PYTHONUNBUFFERED="1"))
+                                  text=True, env=dict(env if env is not None else os.environ, PYTHONUNBUFFERED="1"),
+                                  start_new_session=True)
 
     def send_line(self) -> None:
         assert self.p.stdin is not None
@@ -247,13 +246,17 @@ class Proc:
         raise AssertionError(f"no {name} within {timeout_s} s")
 
     def stop(self) -> None:
-        if self.p.poll() is None:
-            self.p.terminate()
+        """SIGTERM to the process group, SIGKILL after 10 s; then nothing of the group is left."""
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(self.p.pid, sig)
             try:
                 self.p.wait(10)
+                break
             except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait()
+                continue
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.p.pid, signal.SIGKILL)  # children that outlived their parent
         self.log.close()
 
 

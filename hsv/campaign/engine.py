@@ -28,7 +28,7 @@ from hsv.campaign import kernel
 from hsv.campaign.dispersions import Dispersions, RunDraws, draw_run, run_seeds
 from hsv.scenario import Scenario, initial_state
 from interfaces.artifact import GainsArtifact
-from plant_sim.model import _column_constants
+from plant_sim.compiled import _column_constants
 from plant_sim.params import VehicleParams, default_vehicle
 from plant_sim.turbulence import DrydenGust, DrydenParams, discretised_filters, turbulence_params
 

@@ -22,14 +22,14 @@ decisions; ``tests/test_campaign.py`` checks it against :func:`hsv.sim.simulate`
 4. v = K_i(rho) x_cl (eq. 14), the actuator filter's period average, saturation and
    conditional integration, the filter's exact discretisation;
 5. the vehicle (its own, dispersed constants) flies the clipped command over h / dt RK4 steps
-   (:func:`plant_sim.model._rk4_point`) under the scenario's disturbance (a table per plant step,
+   (:func:`plant_sim.compiled._rk4_point`) under the scenario's disturbance (a table per plant step,
    the bits of :func:`plant_sim.model.paper_disturbance`) and the gust sample of
    step k (u_g, alpha_g = w_g / V, held; :mod:`plant_sim.turbulence`), then the gust advances.
 
 A run departs when its state is not finite or its angle of attack leaves the reference's trim
 by more than ``depart_alpha_rad``; it is then frozen (the rest of its record is NaN).
 
-Numba caches this kernel on disk; it inlines functions of :mod:`plant_sim.model` and
+Numba caches this kernel on disk; it inlines functions of :mod:`plant_sim.compiled` and
 :mod:`plant_sim.turbulence`, and numba's cache does not see edits there: after changing them,
 delete ``hsv/campaign/__pycache__``.
 """
@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from plant_sim import model as _model
+from plant_sim import compiled as _model
 from plant_sim import turbulence as _turb
 
 TIME_TOL_S = 1e-9

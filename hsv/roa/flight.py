@@ -8,7 +8,7 @@ artifact, flown by the batched controller of :mod:`flight_controller.controller`
 * :func:`measure_roa`: at each trim (by default the centre of every partition and the
   paper's initial point), along each axis of the certified box (alpha, theta, Q, H, V, both
   signs), the largest initial offset from trim that **recovers**, by bisection; every
-  axis, sign and point of one bisection iteration is one batched :class:`~plant_sim.model.BatchRK4`
+  axis, sign and point of one bisection iteration is one batched :class:`~plant_sim.compiled.BatchRK4`
   run (the controller runs every 10 ms, the plant integrates at 1 ms, command held);
 * :func:`roa_map`: a 2-D map (alpha offset x altitude offset) of recovers / does not settle /
   departs at one trim, in one batched run, and :func:`plot_roa_map` to draw it with the
@@ -227,7 +227,7 @@ def fly(
     """Fly every offset of every trim on the nonlinear saturated loop, all in one batched run.
 
     One :class:`~flight_controller.controller.BatchSwitchedLPVController` per trim (its
-    reference is held at that trim) and one :class:`~plant_sim.model.BatchRK4` over all the
+    reference is held at that trim) and one :class:`~plant_sim.compiled.BatchRK4` over all the
     columns. A departed column is frozen: its state is replaced by its trim and its input by
     the trim input, so that the batch goes on without NaN.
 
@@ -249,8 +249,8 @@ def fly(
     list of FlightOutcome
         One per trim, in the order of ``cases``.
     """
-    from flight_controller.controller import BatchSwitchedLPVController
-    from plant_sim.model import BatchRK4
+    from flight_controller.batch import BatchSwitchedLPVController
+    from plant_sim.compiled import BatchRK4
 
     rule = rule if rule is not None else RecoveryRule()
     if len(cases) != len(offsets):

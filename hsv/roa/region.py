@@ -109,7 +109,7 @@ def measure_roa(
     below the smallest failing one, smallest failing one]: an axis whose maximum recovers
     reports the maximum, one whose floor fails reports 0. The open brackets are bisected:
     each iteration flies the midpoint of every open bracket -- every axis, sign and trim
-    together in one :class:`~plant_sim.model.BatchRK4` run -- and keeps the half whose ends
+    together in one :class:`~plant_sim.compiled.BatchRK4` run -- and keeps the half whose ends
     differ. With ``floor_fraction > 0`` the midpoint is the geometric mean (bisection in log
     scale: the same relative resolution, at worst (1 / floor_fraction)^(2^-iterations),
     whatever the size of the region); with ``floor_fraction = 0`` it is the arithmetic mean,

@@ -1,0 +1,193 @@
+"""What the flight-controller process is told and what it counts: configuration, parameters, summary.
+
+Also the constants of its links: the failsafe bits it reports in SYS_STATUS, the reference
+commands it accepts and the limits that keep its loop responsive.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from array import array
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from interfaces.envelope import Envelope
+from interfaces.topics import DEFAULT_VEHICLE
+
+FAILSAFE_STATE_LOST = 1
+"""SYS_STATUS ``errors_count3`` bit: no plant state for the state timeout; the last safe command holds."""
+FAILSAFE_GCS_LOST = 2
+"""SYS_STATUS ``errors_count3`` bit: no authenticated ground-station message for ``HSV_GCS_TMO``; reference holds."""
+FAILSAFE_STATE_REJECTED = 4
+"""SYS_STATUS ``errors_count3`` bit: the latest plant state was rejected (non-finite); the last safe command holds."""
+
+MAV_CMD_DO_CHANGE_SPEED = 178
+MAV_CMD_DO_CHANGE_ALTITUDE = 186
+MAV_CMD_GUIDED_CHANGE_SPEED = 43000
+MAV_CMD_GUIDED_CHANGE_ALTITUDE = 43001
+REFERENCE_COMMANDS = (
+    MAV_CMD_DO_CHANGE_SPEED, MAV_CMD_DO_CHANGE_ALTITUDE, MAV_CMD_GUIDED_CHANGE_SPEED, MAV_CMD_GUIDED_CHANGE_ALTITUDE,
+)
+REFERENCE_RESOLUTION = 0.01
+"""Converted references are rounded to this many ft (ft/s)."""
+
+TELEMETRY_QUEUE_BATCHES = 2500
+"""Telemetry batches the publishing thread may have queued (50 s of 1 kHz telemetry at 20 per batch)."""
+TELEMETRY_CLOSE_S = 10.0
+"""At the end of a flight, how long the queued telemetry may take to go out."""
+GS_READ_BYTES = 1024
+"""Most bytes read from a ground station per loop turn: parsing hostile input costs about 0.25 ms per
+kilobyte (random bytes through :class:`interfaces.frames.FrameIntake`), and the loop must be back in
+``select`` for the next state well within the control period."""
+MAX_GS_BACKLOG_BYTES = 1 << 20
+
+IDLE_FLUSH_S = 0.002
+"""A link idle this long with a partial frame held back is flushed (:meth:`FrameIntake.flush`)."""
+
+
+class Controller(Protocol):
+    """What the process needs from :class:`flight_controller.controller.SwitchedLPVController`."""
+
+    def reset(self, t_s: float, x: list[float]) -> None: ...
+
+    def set_reference(self, altitude_ft: float, velocity_ftps: float, *, rate_limited: bool = False) -> str | None: ...
+
+    def step(self, t_s: float, x: list[float]) -> Any: ...
+
+
+@dataclass(frozen=True)
+class FlightControllerConfig:
+    """Configuration of the flight-controller process.
+
+    Parameters
+    ----------
+    plant_host, plant_port : str, int
+        Where the plant listens (PX4's simulator port 4560).
+    gs_host, gs_port : str, int
+        Ground-station listen address (ArduPilot SITL's 5760; 0 picks a free port).
+    vehicle : str
+        Vehicle name in the zenoh key expressions.
+    zenoh_mode, zenoh_listen, zenoh_connect : str, tuple of str, tuple of str
+        zenoh session (explicit TCP endpoints, multicast scouting off); ``zenoh_mode=""`` disables
+        zenoh.
+    envelope : Envelope
+        Flight envelope references must lie in (the artifact's).
+    dwell_required_s : callable
+        Dwell-time bound of a (0-based) mode, for telemetry.
+    connect_timeout_s : float
+        How long to retry connecting to the plant.
+    plant_timeout_s, gcs_timeout_s : float
+        Failsafe timeouts (wall clock): the plant link is declared lost in real time (the flight
+        ends), and the ground stations are reported lost (default five heartbeat periods; the
+        reference holds).
+    state_timeout_periods : int
+        Real time: no plant state for this many control periods -> the state-stream failsafe (the
+        last safe command holds, reported by STATUSTEXT, SYS_STATUS and a ``failsafe`` event).
+    lockstep_state_timeout_s : float
+        Lockstep: the same failsafe after this many wall seconds (the plant owns the clock and
+        may pause, e.g. while ``hsv up`` sends a reference at a hold point).
+    signing_key : bytes or None
+        MAVLink 2 signing key: with a key, every state-changing ground-station message must be
+        signed (:data:`interfaces.signing.COMMAND_LINK_POLICY`) and only authenticated messages
+        keep the ground-station link alive.
+    plant_signing_key : bytes or None
+        Sign the plant link too (:data:`interfaces.signing.STRICT_POLICY`, both directions).
+    zenoh_lease_ms : int
+        zenoh lease: a hung controller's liveliness token disappears for the others within it.
+    heartbeat_period_s, gs_stream_hz : float
+        Heartbeat period and the rate of ATTITUDE/VFR_HUD/HSV_CONTROLLER_STATUS.
+    control_period_s : float
+        The controller's period; a state whose time is not ``step * period`` ends the flight.
+    log_path : Path or None
+        Flight log CSV: one row per control step, columns :data:`interfaces.topics.TELEMETRY_FIELDS`.
+    description : dict
+        JSON served on ``hsv/<vehicle>/fc/config`` (input limits, envelope, dwell times).
+    rt_priority : int
+        SCHED_FIFO priority of the control loop's thread (0: normal scheduling), set once zenoh
+        runs and the plant is linked (:func:`interfaces.realtime.enter_realtime`).
+    cpu : int or None
+        CPU the control loop's thread is pinned to (None: not pinned); same time as ``rt_priority``.
+    """
+
+    plant_host: str = "127.0.0.1"
+    plant_port: int = 4560
+    gs_host: str = "127.0.0.1"
+    gs_port: int = 5760
+    vehicle: str = DEFAULT_VEHICLE
+    zenoh_mode: str = "peer"
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh_connect: tuple[str, ...] = ()
+    envelope: Envelope = field(default_factory=Envelope)
+    dwell_required_s: Callable[[int], float] = lambda mode: 0.0
+    connect_timeout_s: float = 60.0
+    plant_timeout_s: float = 5.0
+    gcs_timeout_s: float = 5.0
+    state_timeout_periods: int = 10
+    lockstep_state_timeout_s: float = 2.0
+    signing_key: bytes | None = field(default=None, repr=False)
+    plant_signing_key: bytes | None = field(default=None, repr=False)
+    zenoh_lease_ms: int = 10000
+    heartbeat_period_s: float = 1.0
+    gs_stream_hz: float = 10.0
+    control_period_s: float = 0.01
+    rt_priority: int = 0
+    cpu: int | None = None
+    log_path: Path | None = None
+    description: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Parameter:
+    """One tunable of the parameter protocol (a float with bounds and a unit)."""
+
+    name: str
+    value: float
+    minimum: float
+    maximum: float
+    unit: str
+    description: str
+
+
+@dataclass
+class FlightControllerSummary:
+    """Counters of one flight as the controller saw it."""
+
+    states_received: int = 0
+    commands_sent: int = 0
+    steps: int = 0
+    switches: int = 0
+    commands_accepted: int = 0
+    commands_refused: int = 0
+    deadline_misses: int = 0
+    gs_clients: int = 0
+    telemetry_published: int = 0
+    telemetry_puts: int = 0
+    telemetry_dropped: int = 0
+    telemetry_failed_puts: int = 0
+    commands_unsupported: int = 0
+    commands_unauthenticated: int = 0
+    states_rejected: int = 0
+    state_losses: int = 0
+    gcs_losses: int = 0
+    resumes: int = 0
+    held_steps: int = 0
+    failsafe_events: list[dict[str, Any]] = field(default_factory=list)
+    gs_link: dict[str, dict[str, int]] = field(default_factory=dict)
+    plant_link: dict[str, dict[str, int]] = field(default_factory=dict)
+    compute_us: array[float] = field(default_factory=lambda: array("d"))
+    final_state: list[float] = field(default_factory=list)
+    end_reason: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON form (compute time percentiles in microseconds)."""
+        d = dataclasses.asdict(self)
+        lat = sorted(d.pop("compute_us"))
+        d["log_rows"] = self.steps
+        d["compute_us"] = {
+            "p50": lat[len(lat) // 2] if lat else None,
+            "p99": lat[min(len(lat) - 1, round(0.99 * (len(lat) - 1)))] if lat else None,
+            "max": lat[-1] if lat else None,
+        }
+        return d
