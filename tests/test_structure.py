@@ -121,3 +121,25 @@ def test_the_checker_sees_lazy_and_relative_imports(tmp_path: Path) -> None:
     f.write_text("def g():\n    from hsv.sim import simulate\n    from . import scenario\n")
     got = _imports(f, {"hsv.sim", "hsv.scenario", "hsv.m"}, "hsv.m")
     assert got == {"hsv.sim", "hsv.scenario"}
+
+
+MAX_FILE_LINES = 500
+MAX_CLASS_LINES = 300
+SIZED_PACKAGES = ("flight_controller", "plant_sim", "hsv")
+"""Packages a newcomer reads first: every file and class short enough to read whole."""
+
+
+def test_files_and_classes_stay_readable() -> None:
+    too_long = []
+    for pkg in SIZED_PACKAGES:
+        for f in sorted((ROOT / pkg).rglob("*.py")):
+            text = f.read_text()
+            lines = text.count("\n")
+            if lines > MAX_FILE_LINES:
+                too_long.append(f"{f.relative_to(ROOT)}: {lines} lines")
+            for node in ast.walk(ast.parse(text)):
+                if isinstance(node, ast.ClassDef) and node.end_lineno is not None:
+                    n = node.end_lineno - node.lineno + 1
+                    if n > MAX_CLASS_LINES:
+                        too_long.append(f"{f.relative_to(ROOT)}: class {node.name} {n} lines")
+    assert not too_long, too_long
