@@ -1,11 +1,21 @@
-# Image of the hsv-slpv service: plant, flight controller, ground station and the rerun viewer.
-# Entry points: `hsv plant`, `hsv fc`, `hsv gs ...`, `rerun` (docker-compose.yml).
-FROM python:3.11-slim
+# Image of the hsv-slpv service: plant, flight controller, ground station, the zenoh router
+# (`hsv router`) and the rerun viewer. Entry points: docker-compose.yml.
+#
+#   docker build -t hsv-slpv .                                   # from PyPI, on python:3.11-slim
+#   docker build --build-arg BASE_IMAGE=hsv-base:bookworm -t hsv-slpv .   # any Debian-like image with python3 and venv
+#
+# Offline builds (no package index reachable from the build): put wheels of the project's
+# dependencies in ./wheels first (scripts/compose-check does:
+# `pip wheel -w wheels .` and `pip download -d wheels "setuptools>=68" wheel`); the install then
+# uses them and nothing else. ./wheels is empty (absent) by default: the build uses PyPI.
+ARG BASE_IMAGE=python:3.11-slim
+FROM ${BASE_IMAGE}
 
 ENV PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     HSV_MAVLINK_CACHE=/app/.cache/mavlink \
-    NUMBA_CACHE_DIR=/app/.cache/numba
+    NUMBA_CACHE_DIR=/app/.cache/numba \
+    PATH=/opt/venv/bin:$PATH
 
 WORKDIR /app
 COPY pyproject.toml README.md ./
@@ -15,15 +25,24 @@ COPY design ./design
 COPY flight_controller ./flight_controller
 COPY ground_station ./ground_station
 COPY hsv ./hsv
+# the wheelhouse: wheels/* when the folder exists (README.md is there so that the COPY always has a source)
+COPY README.md wheel[s] /wheels/
 
-# install, switch rerun's analytics off, generate the MAVLink dialect once (mavgen at build
-# time), compile the plant's numba kernels into the cache once (a cold compile costs ~5 s at
-# every start otherwise), and synthesise the certified PDT gains the flight controller flies
-RUN pip install . \
+# the project in a venv (Debian's python refuses a system-wide pip install), from the wheelhouse
+# when it has wheels; switch rerun's analytics off, generate the MAVLink dialect once (mavgen at
+# build time), compile the plant's numba kernels into the cache once (a cold compile costs ~5 s
+# at every start otherwise), and synthesise the certified PDT gains the flight controller flies
+RUN python3 -m venv /opt/venv \
+ && if ls /wheels/*.whl >/dev/null 2>&1; then \
+        pip install --no-index --find-links /wheels . ; \
+    else \
+        pip install . ; \
+    fi \
+ && rm -rf /wheels \
  && rerun analytics disable \
  && python -c "from interfaces.mavlink import load_dialect; load_dialect()" \
  && python -c "from design.trim import trim; from plant_sim.params import default_vehicle as d; from plant_sim.stepper import PlantStepper as P; p = d(); P(p, x0=trim(p, 9000.0, 87500.0).state.tolist()).advance(0.3, 0.2, 10)" \
  && hsv design synthesize --method pdt --out /app/artifacts/gains-pdt.json
 
-EXPOSE 4560 5760 9090 9876
+EXPOSE 4560 5760 7447 9090 9876
 CMD ["hsv", "up", "--viewer", "web"]
