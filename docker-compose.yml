@@ -1,5 +1,10 @@
-# The three-process service in containers (docs/service.md). No service relies on multicast
-# scouting: every zenoh session connects to the router by an explicit TCP endpoint.
+# The three-process service in containers (docs/service.md), for engines with bridge networks
+# (services reach each other by name). Without bridge networks (Debian's docker.io started with
+# --bridge=none, real-time rigs), use docker-compose.host.yml instead: the same services on the
+# host's network, on 127.0.0.1. No service relies on multicast scouting: every zenoh session
+# connects to the router by an explicit TCP endpoint. Only the project's image is needed.
+# Logs and summaries land in ./runs/compose (summary.json is the plant's, fc_summary.json the
+# controller's; both are written when the stack stops, SIGTERM included).
 #
 #   docker compose up --build                 # fly the default scenario in real time
 #   open http://localhost:9090/?url=rerun%2Bhttp://localhost:9876/proxy   # live viewer
@@ -19,15 +24,23 @@ x-hsv: &hsv
 
 services:
   zenoh:
-    image: eclipse/zenoh:1.10.2
-    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting", "--rest-http-port", "8000"]
+    # the zenoh router, from eclipse-zenoh in the project's image (`hsv router`, multicast
+    # scouting off). The official router image works too:
+    #   image: eclipse/zenoh:1.10.2
+    #   command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    <<: *hsv
+    build: .
+    command: ["hsv", "router", "--listen", "tcp/0.0.0.0:7447"]
     ports:
       - "7447:7447"
-      - "8000:8000"
+    healthcheck:
+      test: ["CMD", "python", "-m", "hsv.healthcheck", "7447"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
 
   rerun:
     <<: *hsv
-    build: .
     command: ["rerun", "--serve-web", "--bind", "0.0.0.0", "--port", "9876", "--web-viewer-port", "9090"]
     ports:
       - "9876:9876"
@@ -46,6 +59,7 @@ services:
       HSV_PLANT_HOST: 0.0.0.0
       HSV_PLANT_PORT: "4560"
       HSV_PLANT_LOG: /runs/plant_log.csv
+      HSV_PLANT_SUMMARY: /runs/summary.json
     volumes:
       - ./runs/compose:/runs
     healthcheck:
@@ -67,6 +81,7 @@ services:
       HSV_ZENOH_LISTEN: ""
       HSV_ZENOH_CONNECT: tcp/zenoh:7447
       HSV_FC_LOG: /runs/fc_log.csv
+      HSV_FC_SUMMARY: /runs/fc_summary.json
     ports:
       - "5760:5760"
     volumes:
@@ -75,7 +90,7 @@ services:
       plant:
         condition: service_healthy
       zenoh:
-        condition: service_started
+        condition: service_healthy
     healthcheck:
       test: ["CMD", "python", "-m", "hsv.healthcheck", "5760"]
       interval: 2s

@@ -185,8 +185,24 @@ def cmd_plant(args: argparse.Namespace) -> int:
         summary.end_reason = "interrupted"
         _emit({"event": "done", "summary": summary.to_json()})
         return 130
+    finally:
+        _write_summary(args.summary, {"process": "plant", "scenario": scenario.name, **summary.to_json()})
     _emit({"event": "done", "summary": summary.to_json()})
     return 0
+
+
+def _write_summary(path: str, doc: dict[str, Any]) -> None:
+    """Write a process's summary JSON atomically (``--summary``; nothing when empty), on every exit."""
+    if not path:
+        return
+    import json
+    import os
+
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(doc, indent=2, sort_keys=True, default=str) + "\n")
+    tmp.replace(target)
 
 
 # ------------------------------------------------------------------------------- flight controller
@@ -242,7 +258,10 @@ def cmd_fc(args: argparse.Namespace) -> int:
         print(f"hsv fc: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        process.summary.end_reason = process.summary.end_reason or "interrupted"
         return 130
+    finally:
+        _write_summary(args.summary, {"process": "fc", "method": artifact.method, **process.summary.to_json()})
     return 0 if summary.end_reason in ("flight complete", "plant disconnected") else 1
 
 
@@ -396,6 +415,8 @@ def register(sub: Any) -> None:
     p.add_argument("--plant-signing-key", metavar="PATH", default=None,
                    help="sign the plant link with this key (default: $HSV_PLANT_SIGNING_KEY; none: unsigned)")
     _add_turbulence(p)
+    p.add_argument("--summary", default=_env("HSV_PLANT_SUMMARY", ""),
+                   help="write the plant's summary JSON here at exit, also on SIGTERM (default: $HSV_PLANT_SUMMARY)")
     _add_failsafe_timeouts(p, fc=False, plant=True)
     p.set_defaults(handler=cmd_plant)
 
@@ -408,6 +429,8 @@ def register(sub: Any) -> None:
     p.add_argument("--control-period", type=float, default=float(_env("HSV_CONTROL_PERIOD_S", "0.01")))
     p.add_argument("--connect-timeout", type=float, default=600.0)
     p.add_argument("--log", default=_env("HSV_FC_LOG", ""), help="flight log CSV (one row per control step)")
+    p.add_argument("--summary", default=_env("HSV_FC_SUMMARY", ""),
+                   help="write the controller's summary JSON here at exit, also on SIGTERM (default: $HSV_FC_SUMMARY)")
     p.add_argument("--rt-priority", type=int, default=int(_env("HSV_RT_PRIORITY", "0")),
                    help="run at SCHED_FIFO priority N (needs CAP_SYS_NICE; 0 = normal scheduling)")
     p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),

@@ -1,0 +1,118 @@
+# The service on the host's network (no bridge networks: Debian's docker.io started with
+# --bridge=none, or a real-time rig), everything on 127.0.0.1. A file of its own, usable alone:
+#
+#   docker compose -f docker-compose.host.yml up            # or: docker-compose -f docker-compose.host.yml up
+#   docker run --rm --network host hsv-slpv hsv gs set-ref --velocity 9000 --altitude 87000
+#   docker run --rm --network host hsv-slpv hsv gs status
+#
+# Written so that both Debian's docker-compose 1.29 and `docker compose` v2 accept it: with host
+# networking there are no port bindings (1.29 refuses them: the ports are the host's already),
+# and ground-station commands go through `docker run --network host` (1.29's `run` refuses the
+# links that depends_on implies under host networking). Logs and summaries in ./runs/compose, as
+# with docker-compose.yml. The image is the project's own (build it with `docker build -t hsv-slpv .`
+# or let `up --build` do it).
+
+x-hsv: &hsv
+  image: hsv-slpv:latest
+  network_mode: host
+  restart: "no"
+  environment: &hsv-env
+    HSV_VEHICLE: hsv1
+    HSV_SCENARIO: paper
+    HSV_ARTIFACT: /app/artifacts/gains-pdt.json
+
+services:
+  zenoh:
+    <<: *hsv
+    build: .
+    command: ["hsv", "router", "--listen", "tcp/127.0.0.1:7447"]
+    healthcheck:
+      test: ["CMD", "python", "-m", "hsv.healthcheck", "7447"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
+
+  rerun:
+    <<: *hsv
+    command: ["rerun", "--serve-web", "--bind", "127.0.0.1", "--port", "9876", "--web-viewer-port", "9090"]
+    healthcheck:
+      test: ["CMD", "python", "-m", "hsv.healthcheck", "9876"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
+
+  plant:
+    <<: *hsv
+    command: ["hsv", "plant"]
+    environment:
+      <<: *hsv-env
+      HSV_PLANT_HOST: 127.0.0.1
+      HSV_PLANT_PORT: "4560"
+      HSV_PLANT_LOG: /runs/plant_log.csv
+      HSV_PLANT_SUMMARY: /runs/summary.json
+    volumes:
+      - ./runs/compose:/runs
+    healthcheck:
+      test: ["CMD", "python", "-m", "hsv.healthcheck", "4560"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
+
+  fc:
+    <<: *hsv
+    command: ["hsv", "fc"]
+    environment:
+      <<: *hsv-env
+      HSV_PLANT_HOST: 127.0.0.1
+      HSV_PLANT_PORT: "4560"
+      HSV_GS_HOST: 127.0.0.1
+      HSV_GS_PORT: "5760"
+      HSV_ZENOH_MODE: client
+      HSV_ZENOH_LISTEN: ""
+      HSV_ZENOH_CONNECT: tcp/127.0.0.1:7447
+      HSV_FC_LOG: /runs/fc_log.csv
+      HSV_FC_SUMMARY: /runs/fc_summary.json
+    volumes:
+      - ./runs/compose:/runs
+    depends_on:
+      plant:
+        condition: service_healthy
+      zenoh:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-m", "hsv.healthcheck", "5760"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
+
+  gs:
+    <<: *hsv
+    command: ["hsv", "gs", "bridge"]
+    environment:
+      <<: *hsv-env
+      HSV_GS_HOST: 127.0.0.1
+      HSV_GS_PORT: "5760"
+      HSV_VIEWER: connect
+      HSV_RERUN_URL: rerun+http://127.0.0.1:9876/proxy
+      HSV_RRD: /runs/recording.rrd
+      HSV_ZENOH_MODE: client
+      HSV_ZENOH_LISTEN: ""
+      HSV_ZENOH_CONNECT: tcp/127.0.0.1:7447
+    volumes:
+      - ./runs/compose:/runs
+    depends_on:
+      fc:
+        condition: service_healthy
+      rerun:
+        condition: service_healthy
+
+  operator:
+    <<: *hsv
+    command: ["hsv", "gs", "schedule"]
+    environment:
+      <<: *hsv-env
+      HSV_GS_HOST: 127.0.0.1
+      HSV_GS_PORT: "5760"
+    depends_on:
+      fc:
+        condition: service_healthy
