@@ -19,7 +19,8 @@ x-hsv: &hsv
   restart: "no"
   environment: &hsv-env
     HSV_VEHICLE: hsv1
-    HSV_SCENARIO: paper
+    HSV_SCENARIO: ${HSV_SCENARIO:-paper}
+    HSV_DURATION: ${HSV_DURATION:-0}
     HSV_ARTIFACT: /app/artifacts/gains-pdt.json
 
 services:

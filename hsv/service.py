@@ -397,7 +397,8 @@ def register(sub: Any) -> None:
     p.add_argument("--host", default=_env("HSV_PLANT_HOST", "127.0.0.1"))
     p.add_argument("--port", type=int, default=int(_env("HSV_PLANT_PORT", "4560")))
     p.add_argument("--scenario", default=scenario_default)
-    p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--duration", type=float, default=float(_env("HSV_DURATION", "0")) or None,
+                   help="cut the flight to S simulated seconds (default: $HSV_DURATION, else the scenario's)")
     p.add_argument("--lockstep", action="store_true", default=_env("HSV_LOCKSTEP", "0") == "1")
     p.add_argument("--speed-factor", type=float, default=None)
     p.add_argument("--deadline-fraction", type=float, default=0.9,
