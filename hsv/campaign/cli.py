@@ -34,6 +34,14 @@ def run_campaign_command(args: Any) -> int:
     from plant_sim.params import default_vehicle
     from plant_sim.turbulence import turbulence_params
 
+    if args.report_from is not None:
+        from hsv.campaign.outputs import rerender
+
+        try:
+            print(rerender(Path(args.report_from)))
+        except (FileNotFoundError, KeyError, ValueError) as exc:
+            raise UsageError(f"{args.report_from}: not a finished campaign ({exc})") from exc
+        return 0
     if args.runs < 1:
         raise UsageError("--runs must be at least 1")
     workers = args.workers if args.workers is not None else default_workers()
@@ -144,4 +152,6 @@ def register(sub: Any) -> None:
                    help="where gains-<method>.json live (synthesised there when missing)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--report-from", metavar="DIR", default=None,
+                   help="draw the figures and write report.md of the finished campaign in DIR again, fly nothing")
     p.set_defaults(handler=run_campaign_command)

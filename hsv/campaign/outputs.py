@@ -35,6 +35,7 @@ from hsv.campaign.execute import CampaignRun
 from hsv.scenario import scenario_to_dict
 from interfaces.state import STATE_NAMES
 
+FloatArray = NDArray[np.float64]
 CASE_KIND = "hsv-campaign-case"
 SUCCESS_RULE = (f"no departure (|alpha - alpha_trim(reference)| <= {DEPART_ALPHA_DEG} deg, finite state), final "
                 f"|V - V_c| < {TOLERANCE_VELOCITY_FTPS} ft/s and |H - H_c| < {TOLERANCE_ALTITUDE_FT} ft against "
@@ -141,12 +142,26 @@ def write_runs_parquet(path: Path, specs: Mapping[str, CampaignSpec], results: M
     return path
 
 
+def closeness_to_failure(res: ChunkResult) -> FloatArray:
+    """How close each run came to failing: max(|V - V_c| / 1 ft/s, |H - H_c| / 10 ft) at the end (1 = the
+    tolerance; a departed run counts as infinitely far gone)."""
+    with np.errstate(invalid="ignore"):
+        score = np.maximum(np.abs(res.final_error_velocity_ftps) / TOLERANCE_VELOCITY_FTPS,
+                           np.abs(res.final_error_altitude_ft) / TOLERANCE_ALTITUDE_FT)
+    out: FloatArray = np.where(res.departed, np.inf, score)
+    return out
+
+
+INFLUENCE_SCORE = "closeness to failure, max(|V - V_c| / 1 ft/s, |H - H_c| / 10 ft) at the end"
+
+
 def influential_draws(res: ChunkResult, names: tuple[str, ...]) -> list[tuple[str, float]]:
-    """Draws ranked by |Spearman rho| with failure (or, with no failure, with the largest altitude error)."""
+    """Draws ranked by |Spearman rho| with failure, or, when every run succeeds (or every run fails), with
+    :func:`closeness_to_failure`."""
     from scipy.stats import spearmanr
 
     fail = (~res.success).astype(float)
-    score = fail if 0 < fail.sum() < fail.size else np.nan_to_num(res.max_error_altitude_ft, nan=1e9)
+    score = fail if 0 < fail.sum() < fail.size else np.nan_to_num(closeness_to_failure(res), posinf=1e9)
     out = []
     for i, k in enumerate(names):
         col = res.draws[:, i]
@@ -157,7 +172,7 @@ def influential_draws(res: ChunkResult, names: tuple[str, ...]) -> list[tuple[st
     return sorted(out, key=lambda kv: -kv[1])
 
 
-def plot_figures(out: Path, specs: Mapping[str, CampaignSpec], results: Mapping[str, ChunkResult]) -> list[str]:
+def plot_figures(out: Path, draw_names: Mapping[str, tuple[str, ...]], results: Mapping[str, ChunkResult]) -> list[str]:
     """success_rate.png, error_envelopes.png and dispersion_scatter.png; returns their names."""
     import matplotlib
 
@@ -209,13 +224,13 @@ def plot_figures(out: Path, specs: Mapping[str, CampaignSpec], results: Mapping[
     fig, axes_s = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), 3.8), squeeze=False)
     for ax, m in zip(axes_s[0], methods, strict=True):
         res = results[m]
-        draw_names = specs[m].dispersions.draw_names
-        ranked = influential_draws(res, draw_names)
+        names_m = draw_names[m]
+        ranked = influential_draws(res, names_m)
         if len(ranked) < 2:
             ax.set_title(f"{m}: fewer than two dispersed draws")
             continue
         (ka, ra), (kb, rb) = ranked[0], ranked[1]
-        ia, ib = draw_names.index(ka), draw_names.index(kb)
+        ia, ib = names_m.index(ka), names_m.index(kb)
         ok = res.success
         ax.scatter(res.draws[ok, ia], res.draws[ok, ib], s=4, c="tab:blue", alpha=0.5, label=f"success ({ok.sum()})")
         ax.scatter(res.draws[~ok, ia], res.draws[~ok, ib], s=14, c="tab:red", marker="x",
@@ -231,15 +246,15 @@ def plot_figures(out: Path, specs: Mapping[str, CampaignSpec], results: Mapping[
     return names
 
 
-def write_report(out: Path, doc: dict[str, Any], specs: Mapping[str, CampaignSpec],
+def write_report(out: Path, doc: dict[str, Any], draw_names: Mapping[str, tuple[str, ...]],
                  results: Mapping[str, ChunkResult], figures: list[str], cases: Mapping[str, list[str]]) -> Path:
     """``report.md``: the designs side by side, the rule, the figures, the failed runs."""
-    first = next(iter(specs.values()))
+    disp = doc["dispersions"]
     lines = [
-        f"# Campaign: {first.scenario.name}, {doc['runs']} runs per design",
+        f"# Campaign: {doc['scenario']}, {doc['runs']} runs per design",
         "",
-        f"Seed {first.seed}; turbulence `{first.turbulence}` ({doc['turbulence']['sigma_ftps']} ft/s); dispersions "
-        f"`{first.dispersions.name}` ({first.dispersions.source}); executor {doc['executor']}; "
+        f"Seed {doc['seed']}; turbulence `{doc['turbulence']['level']}` ({doc['turbulence']['sigma_ftps']} ft/s); "
+        f"dispersions `{disp['name']}` ({doc.get('dispersions_source', '')}); executor {doc['executor']}; "
         f"{doc['wall_s']:.1f} s ({doc['runs_per_s']:.2f} runs/s)" + (" -- **interrupted**" if doc["interrupted"]
                                                                      else "") + ".",
         "",
@@ -264,10 +279,10 @@ def write_report(out: Path, doc: dict[str, Any], specs: Mapping[str, CampaignSpe
             f"{f(doc['method_wall_s'].get(m), '.1f')} |")
     lines += ["", *(f"![{n}]({n})" for n in figures), ""]
     for m, res in results.items():
-        ranked = influential_draws(res, specs[m].dispersions.draw_names)[:3]
+        ranked = influential_draws(res, draw_names[m])[:3]
         if ranked:
             lines.append(f"- {m}: most influential draws (|Spearman rho| with "
-                         f"{'failure' if (~res.success).any() and res.success.any() else 'the largest H error'}): "
+                         f"{'failure' if (~res.success).any() and res.success.any() else INFLUENCE_SCORE}): "
                          + ", ".join(f"`{k}` {r:.2f}" for k, r in ranked))
     lines += ["", "## Cases", "",
               "Each file replays one run alone, bit for bit: `hsv sim --case FILE`.", ""]
@@ -300,6 +315,7 @@ def write_outputs(out: Path, run: CampaignRun, specs: Mapping[str, CampaignSpec]
         "seed": first.seed,
         "turbulence": {"level": first.turbulence, "sigma_ftps": turbulence_sigma_ftps},
         "dispersions": first.dispersions.to_json(),
+        "dispersions_source": first.dispersions.source,
         "success_rule": SUCCESS_RULE,
         "artifacts": {m: str(p) for m, p in artifacts.items()},
         "out": str(out),
@@ -318,10 +334,10 @@ def write_outputs(out: Path, run: CampaignRun, specs: Mapping[str, CampaignSpec]
             stale.unlink()
         for m, res in results.items():
             rows = [(int(j), "failed") for j in np.flatnonzero(~res.success)]
-            worst = int(np.nanargmax(np.where(res.success, res.max_error_altitude_ft, -np.inf))) \
+            worst = int(np.argmax(np.where(res.success, closeness_to_failure(res), -np.inf))) \
                 if res.success.any() else None
             if worst is not None:
-                rows.append((worst, "worst successful run (largest altitude error)"))
+                rows.append((worst, "the successful run closest to failing"))
             names = []
             for j, reason in rows:
                 name = f"{int(res.runs[j]):06d}-{m}.json"
@@ -330,8 +346,9 @@ def write_outputs(out: Path, run: CampaignRun, specs: Mapping[str, CampaignSpec]
                 names.append(f"cases/{name}")
             cases[m] = names
         doc["cases"] = {m: len(c) for m, c in cases.items()}
-        figures = plot_figures(out, specs, results)
-        write_report(out, doc, specs, results, figures, cases)
+        draw_names = {m: specs[m].dispersions.draw_names for m in results}
+        figures = plot_figures(out, draw_names, results)
+        write_report(out, doc, draw_names, results, figures, cases)
     (out / "summary.json").write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")
     return doc
 
@@ -340,3 +357,48 @@ def _json_default(obj: Any) -> Any:
     if isinstance(obj, (np.floating, np.integer, np.bool_)):
         return obj.item()
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def load_results(out: Path) -> tuple[dict[str, Any], dict[str, ChunkResult], dict[str, tuple[str, ...]]]:
+    """A finished campaign read back from ``out``: its summary, every run's outcome, the draw names.
+
+    Raises
+    ------
+    FileNotFoundError
+        ``out`` holds no finished campaign (summary.json, runs.parquet, envelopes.npz).
+    """
+    import pyarrow.parquet as pq
+
+    from hsv.campaign.dispersions import dispersions_from_dict
+
+    doc = json.loads((out / "summary.json").read_text())
+    table = pq.read_table(out / "runs.parquet").to_pydict()
+    env = np.load(out / "envelopes.npz")
+    names = dispersions_from_dict(doc["dispersions"], str(out / "summary.json")).draw_names
+    method_col = np.asarray(table["method"])
+    results: dict[str, ChunkResult] = {}
+    for m in doc["methods"]:
+        sel = method_col == m
+        col = {k: np.asarray(v)[sel] for k, v in table.items()}
+        results[m] = ChunkResult(
+            runs=col["run"].astype(np.int64), draws=np.column_stack([col[k] for k in names]) if names
+            else np.zeros((int(sel.sum()), 0)), departed=col["departed"].astype(bool),
+            depart_time_s=col["depart_time_s"].astype(float), clipped_steps=col["clipped_steps"].astype(np.int64),
+            switches=col["switches"].astype(np.int64), admissible=col["admissible"].astype(bool),
+            max_error_altitude_ft=col["max_error_altitude_ft"].astype(float),
+            max_error_velocity_ftps=col["max_error_velocity_ftps"].astype(float),
+            final_error_altitude_ft=col["final_error_altitude_ft"].astype(float),
+            final_error_velocity_ftps=col["final_error_velocity_ftps"].astype(float),
+            final_state=np.column_stack([col[f"final_{n}"] for n in STATE_NAMES]),
+            envelope=np.stack([env[f"{m}_error_velocity_ftps"], env[f"{m}_error_altitude_ft"]], axis=2),
+        )
+    return doc, results, {m: names for m in results}
+
+
+def rerender(out: Path) -> Path:
+    """Draw the figures and write report.md of a finished campaign again (after a change of the plots)."""
+    doc, results, names = load_results(out)
+    cases: dict[str, list[str]] = {m: sorted(f"cases/{p.name}" for p in (out / "cases").glob(f"*-{m}.json"))
+                                   for m in results}
+    figures = plot_figures(out, names, results)
+    return write_report(out, doc, names, results, figures, cases)
