@@ -52,7 +52,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--artifact", default="artifacts/gains-pdt.json")
     ap.add_argument("--duration", type=float, default=60.0, help="flight length, s (default 60)")
-    ap.add_argument("--runs", type=int, default=400, help="runs per executor measurement (default 400)")
+    ap.add_argument("--runs", type=int, default=1200, help="runs per executor measurement (default 1200)")
     ap.add_argument("--scalar-runs", type=int, default=8, help="runs of the scalar baseline (default 8)")
     ap.add_argument("--process-runs", type=int, default=2, help="hsv sim processes timed (default 2)")
     args = ap.parse_args()
@@ -72,9 +72,12 @@ def main() -> int:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(args.process_runs):
-            subprocess.run([sys.executable, "-m", "hsv", "sim", "--method", "pdt", "--artifact", args.artifact,
-                            "--duration", repr(args.duration), "--turbulence", "moderate", "--seed", str(k),
-                            "--out", tmp, "--quiet"], check=True, capture_output=True)
+            # exit status 1 is "does not track" (a cut paper flight ends mid-manoeuvre): the run itself flew
+            done = subprocess.run([sys.executable, "-m", "hsv", "sim", "--method", "pdt", "--artifact", args.artifact,
+                                   "--duration", repr(args.duration), "--turbulence", "moderate", "--seed", str(k),
+                                   "--out", tmp, "--quiet"], capture_output=True, text=True)
+            if done.returncode not in (0, 1) or not (Path(tmp) / "timeseries.csv").exists():
+                raise RuntimeError(f"hsv sim failed: {done.stderr[-2000:]}")
     process = args.process_runs / (time.perf_counter() - t0)
     dispersed = _rate(CampaignSpec(scenario, art, load_dispersions("default"), "moderate", 0), args.runs, 2)
     cpus = len(os.sched_getaffinity(0))

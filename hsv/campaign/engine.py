@@ -194,7 +194,8 @@ def reference_table(scenario: Scenario, artifact: GainsArtifact, x0: list[float]
     return out
 
 
-def _shared(spec: CampaignSpec) -> _Shared:
+def shared_data(spec: CampaignSpec) -> _Shared:
+    """The arrays of ``spec`` no run changes, built once per process and spec (kept for up to eight specs)."""
     for cached, shared in _cache:
         if cached is spec:
             return shared
@@ -279,7 +280,7 @@ def fly_runs(spec: CampaignSpec, runs: list[int] | NDArray[np.int64], *, record:
     DispersionError
         A draw is not a physical vehicle.
     """
-    sh = _shared(spec)
+    sh = shared_data(spec)
     fly = kernel.compiled_fly_block()
     runs_a = np.asarray(runs, dtype=np.int64)
     n = runs_a.size

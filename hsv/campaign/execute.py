@@ -2,7 +2,8 @@
 
 The runs of every design are cut into chunks (:func:`plan_chunks`); each chunk is one call of
 :func:`hsv.campaign.engine.fly_runs` on a worker. Locally the workers are a
-``concurrent.futures.ProcessPoolExecutor`` (spawned processes that ignore Ctrl-C, so the
+``concurrent.futures.ProcessPoolExecutor`` (forked, on Linux, after the compiled kernel and the
+designs' shared arrays are ready, so that a worker starts at once; they ignore Ctrl-C, so the
 command decides what happens); with ``scheduler`` the same calls are submitted to a Dask
 ``distributed.Client`` connected to that address (the specs are scattered to every worker
 once). Either way a run's result depends only on its spec and index: the executor changes the
@@ -23,7 +24,8 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass
 from typing import Any
 
-from hsv.campaign.engine import CampaignSpec, ChunkResult, fly_runs
+from hsv.campaign import kernel
+from hsv.campaign.engine import CampaignSpec, ChunkResult, fly_runs, shared_data
 
 MAX_CHUNK_RUNS = 64
 """Largest chunk: about 5 s of work for the 420 s ``paper`` flight, so progress and Ctrl-C stay responsive."""
@@ -114,7 +116,14 @@ def _run_local(specs: list[CampaignSpec], tasks: list[tuple[int, list[int]]], wo
     first: dict[int, float] = {}
     last: dict[int, float] = {}
     interrupted = False
-    ctx = multiprocessing.get_context("spawn")
+    # fork (Linux): the workers inherit the compiled kernel and each spec's shared arrays, built here
+    # once, instead of importing and building them again (about 2 s a worker); spawn elsewhere
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    if method == "fork":
+        kernel.compiled_fly_block()
+        for spec in specs:
+            shared_data(spec)
+    ctx = multiprocessing.get_context(method)
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(specs,))
     pending: dict[Future[ChunkResult], tuple[int, list[int]]] = {}
     queue = list(tasks)
