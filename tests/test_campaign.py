@@ -201,3 +201,23 @@ def test_compiled_loop_equals_the_scalar_law_through_saturation(pdt: GainsArtifa
         assert abs(o.delta_e_rad - res.record[k, 11]) < 1e-9 and int(res.record[k, 12]) == o.mode
         x = st.advance(o.phi, o.delta_e_rad, ratio)
     assert frozen > 0
+
+
+def test_ctrl_c_keeps_what_has_finished(pdt: GainsArtifact) -> None:
+    """A KeyboardInterrupt in the command (Ctrl-C) after the first chunk: the chunks running then finish
+    and are kept, the others are cancelled, and the result says it was interrupted."""
+    from hsv.campaign.execute import run_chunks
+
+    calls: list[int] = []
+
+    def progress(method: str, n: int) -> None:
+        calls.append(n)
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+
+    spec = _spec(pdt, 2.0)
+    run = run_chunks([spec], 60, workers=2, chunk_size=2, progress=progress)
+    assert run.interrupted
+    done = run.results["pdt"].runs
+    assert 2 <= done.size < 60 and np.all(np.diff(done) > 0)
+    assert np.array_equal(run.results["pdt"].final_state[0], fly_runs(spec, [int(done[0])]).final_state[0])

@@ -77,6 +77,7 @@ def run_campaign_command(args: Any) -> int:
         art, path = obtain_artifact(m, artifact_path=args.artifact, artifacts_dir=Path(args.artifacts_dir))
         specs[art.method] = CampaignSpec(scenario, art, dispersions, args.turbulence, args.seed, vehicle)
         paths[art.method] = path
+    _interrupt_on_signals()
     progress, bar = _progress(args, len(specs) * args.runs)
     try:
         run = run_chunks(list(specs.values()), args.runs, workers=workers, scheduler=args.scheduler,
@@ -102,6 +103,18 @@ def run_campaign_command(args: Any) -> int:
         print(f"hsv campaign: interrupted; the {doc['runs_finished']} finished runs are in {out}", file=sys.stderr)
         return 130
     return 0
+
+
+def _interrupt_on_signals() -> None:
+    """Ctrl-C and SIGTERM stop the campaign like a KeyboardInterrupt (what finished is written), also when
+    the shell started it in the background with SIGINT ignored."""
+    import signal
+
+    def interrupted(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, interrupted)
+    signal.signal(signal.SIGTERM, interrupted)
 
 
 def _progress(args: Any, total: int) -> tuple[Any, Any]:
