@@ -240,7 +240,15 @@ def main() -> int:
                     result[key] = realtime_figures(fly(tmp, artifact, period_s=0.001, duration_s=args.realtime_s,
                                                        lockstep=False, telemetry=telemetry,
                                                        rt_priority=args.rt_priority, cpu=args.cpu))
-    targets: dict[str, Any] = {"lockstep_ge_50x": result["lockstep_no_telemetry"]["realtime_factor"] >= 50.0}
+    # the platform's floor for this design: a bare MAVLink ping-pong of the same messages between two
+    # processes plus the measured compute of one plant period and one controller step (issue 14)
+    floor = result["bound"]["best_possible_realtime_factor"]
+    lockstep_rtf = result["lockstep_no_telemetry"]["realtime_factor"]
+    result["floor_realtime_factor"] = floor
+    result["realtime_factor"] = lockstep_rtf
+    result["fraction_of_floor"] = lockstep_rtf / floor if floor else None
+    targets: dict[str, Any] = {"lockstep_ge_50x": lockstep_rtf >= 50.0,
+                               "lockstep_ge_0_7_of_floor": bool(floor) and lockstep_rtf / floor >= 0.7}
     best = "realtime_1khz_sched_fifo" if "realtime_1khz_sched_fifo" in result else "realtime_1khz"
     if best in result:
         rt = result[best]
