@@ -322,6 +322,13 @@ def method_metrics(result: SimResult, artifact: GainsArtifact, *, with_l2: bool 
     return out
 
 
+def json_default(obj: Any) -> Any:
+    """``json.dumps(default=...)`` for numpy scalars (the metrics and summaries hold some)."""
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        return obj.item()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
 def switching_verdicts(result: SimResult, artifact: GainsArtifact) -> SwitchingVerdicts:
     """DT/ADT/PDT/MPDT verdicts of the realised sequence with the artifact's dwell data.
 

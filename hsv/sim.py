@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from flight_controller.controller import ControllerConfig, SwitchedLPVController
 from flight_controller.prefilter import PrefilterConfig
-from hsv.metrics import SimResult, method_metrics
+from hsv.metrics import SimResult, json_default, method_metrics
 from hsv.scenario import Scenario, initial_state
 from interfaces.artifact import GainsArtifact
 from interfaces.state import STATE_NAMES
@@ -284,7 +284,7 @@ def run_command(args: Any) -> int:
     write_report(out_dir, scenario, results, artifacts, metrics)
     doc = {"scenario": scenario.name, "out": str(out_dir), "methods": metrics}
     if args.json:
-        print(json.dumps(doc, indent=1, default=_json_default))
+        print(json.dumps(doc, indent=1, default=json_default))
     else:
         for name, met in metrics.items():
             print(f"{name:9s} tracks={met['tracks']} admissible={met['admissible']} "
@@ -295,12 +295,6 @@ def run_command(args: Any) -> int:
         print(f"outputs in {out_dir}")
     ok = all(m["tracks"] and m["admissible"] and m["inputs_within_limits"] for m in metrics.values())
     return 0 if ok else 1
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 def register(sub: Any) -> None:

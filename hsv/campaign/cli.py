@@ -8,11 +8,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from hsv.metrics import json_default
+from hsv.sim import METHODS
 from interfaces.errors import UsageError
-
-METHODS: tuple[str, ...] = ("pdt", "mpdt", "arbitrary", "lpv")
 
 
 def default_workers() -> int:
@@ -90,7 +88,7 @@ def run_campaign_command(args: Any) -> int:
     out = Path(args.out)
     doc = write_outputs(out, run, specs, paths, args.runs, gust.sigma_u_ftps if gust is not None else 0.0)
     if args.json:
-        print(json.dumps(doc, indent=1, default=_default))
+        print(json.dumps(doc, indent=1, default=json_default))
     else:
         for m, s in doc["methods"].items():
             lo, hi = s["success_ci95"]
@@ -131,12 +129,6 @@ def _progress(args: Any, total: int) -> tuple[Any, Any]:
         bar.update(n)
 
     return update, bar
-
-
-def _default(obj: Any) -> Any:
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        return obj.item()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 def register(sub: Any) -> None:

@@ -26,6 +26,8 @@ from flight_controller.supervisor import Supervisor
 from flight_controller.switching import SwitchingSequence, check_all
 from hsv.campaign import kernel
 from hsv.campaign.dispersions import Dispersions, RunDraws, draw_run, run_seeds
+from hsv.metrics import TOLERANCE_ALTITUDE_FT, TOLERANCE_VELOCITY_FTPS
+from hsv.roa.flight import RecoveryRule
 from hsv.scenario import Scenario, initial_state
 from interfaces.artifact import GainsArtifact
 from plant_sim.compiled import _column_constants
@@ -34,12 +36,11 @@ from plant_sim.turbulence import DrydenGust, DrydenParams, discretised_filters, 
 
 FloatArray = NDArray[np.float64]
 
-TOLERANCE_VELOCITY_FTPS = 1.0
-"""A run tracks when its final velocity error is below this (as ``hsv sim``)."""
-TOLERANCE_ALTITUDE_FT = 10.0
-"""... and its final altitude error below this."""
-DEPART_ALPHA_DEG = 5.0
-"""A run departs when alpha leaves the reference's trim by more than this (as ``hsv design roa``)."""
+__all__ = ["DEPART_ALPHA_DEG", "TOLERANCE_ALTITUDE_FT", "TOLERANCE_VELOCITY_FTPS", "CampaignSpec", "ChunkResult",
+           "controller_config", "fly_runs", "reference_table", "shared_data"]
+
+DEPART_ALPHA_DEG = RecoveryRule().departure_alpha_deg
+"""A run departs when alpha leaves the reference's trim by more than this (the rule of ``hsv design roa``)."""
 ENVELOPE_PERIOD_S = 1.0
 """Sampling period of the error envelopes."""
 BLOCK_STEPS = 1000

@@ -42,11 +42,10 @@ from typing import Any
 
 import numpy as np
 
+from flight_controller.switching import TIME_TOL_S
 from plant_sim import compiled as _model
 from plant_sim import turbulence as _turb
 
-TIME_TOL_S = 1e-9
-"""As :data:`flight_controller.switching.TIME_TOL_S`."""
 RULE_DWELL, RULE_ARBITRARY, RULE_NONE = 0, 1, 2
 """Switching classes of the kernel: PDT/MPDT gate (per-mode tau), any switch, no switch."""
 N_REF = 11
@@ -132,6 +131,7 @@ def fly_block(
     kv = np.empty((2, 15))
     xcl = np.empty(15)
     mm = np.empty((6, 6))
+    has_dist = dist.shape[0] > 0
     for j in range(n_run):
         c = consts[j]
         for k in range(k0, k1):
@@ -267,7 +267,6 @@ def fly_block(
             cm_u, n2_u = c[35] + c[36] * de, c[37] * de + c[38]
             s0, s1, s2, s3, s4 = x[j, 0], x[j, 1], x[j, 2], x[j, 3], x[j, 4]
             s5, s6, s7, s8 = x[j, 5], x[j, 6], x[j, 7], x[j, 8]
-            has_dist = dist.shape[0] > 0
             for i in range(ratio):
                 w1, w2 = 0.0, 0.0
                 if has_dist:

@@ -32,6 +32,7 @@ from hsv.campaign.engine import (
     ChunkResult,
 )
 from hsv.campaign.execute import CampaignRun
+from hsv.metrics import json_default
 from hsv.scenario import scenario_to_dict
 from interfaces.state import STATE_NAMES
 
@@ -349,14 +350,8 @@ def write_outputs(out: Path, run: CampaignRun, specs: Mapping[str, CampaignSpec]
         draw_names = {m: specs[m].dispersions.draw_names for m in results}
         figures = plot_figures(out, draw_names, results)
         write_report(out, doc, draw_names, results, figures, cases)
-    (out / "summary.json").write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")
+    (out / "summary.json").write_text(json.dumps(doc, indent=1, default=json_default) + "\n")
     return doc
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        return obj.item()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 def load_results(out: Path) -> tuple[dict[str, Any], dict[str, ChunkResult], dict[str, tuple[str, ...]]]:
