@@ -25,6 +25,49 @@
       <entry value="1" name="HSV_COMMAND_FLAG_SATURATED_PHI"><description>phi was clipped to its limits by the controller.</description></entry>
       <entry value="2" name="HSV_COMMAND_FLAG_SATURATED_DELTA_E"><description>delta_e was clipped to its limits by the controller.</description></entry>
     </enum>
+    <enum name="MAV_CMD">
+      <description>Fault and disturbance injection (interfaces/injection.py); param7 is the simulated start time in s (negative: the next control step).</description>
+      <entry value="52100" name="MAV_CMD_HSV_INJECT_GUST" hasLocation="false" isDestination="false">
+        <description>Airspeed and/or angle-of-attack gust added to the aerodynamic terms: a pulse of the given duration, or a step (duration 0).</description>
+        <param index="1" label="Alpha" units="deg">Angle-of-attack perturbation.</param>
+        <param index="2" label="Airspeed" units="ft/s">Airspeed perturbation.</param>
+        <param index="3" label="Duration" units="s" minValue="0">Pulse duration; 0 for a step.</param>
+        <param index="4" reserved="true" default="0"/>
+        <param index="5" reserved="true" default="0"/>
+        <param index="6" reserved="true" default="0"/>
+        <param index="7" label="Start" units="s">Simulated start time; negative for the next control step.</param>
+      </entry>
+      <entry value="52101" name="MAV_CMD_HSV_INJECT_KICK" hasLocation="false" isDestination="false">
+        <description>State kick added once at a control-step boundary.</description>
+        <param index="1" label="Altitude" units="ft">Added to H.</param>
+        <param index="2" label="Velocity" units="ft/s">Added to V.</param>
+        <param index="3" label="Alpha" units="deg">Added to alpha.</param>
+        <param index="4" label="Pitch rate" units="deg/s">Added to Q.</param>
+        <param index="5" reserved="true" default="0"/>
+        <param index="6" reserved="true" default="0"/>
+        <param index="7" label="Start" units="s">Simulated start time; negative for the next control step.</param>
+      </entry>
+      <entry value="52102" name="MAV_CMD_HSV_INJECT_ACTUATOR" hasLocation="false" isDestination="false">
+        <description>Actuator fault: stuck at the applied position, or effectiveness scaled, for a duration.</description>
+        <param index="1" label="Channel" minValue="1" maxValue="3" increment="1">1 phi, 2 delta_e, 3 both.</param>
+        <param index="2" label="Mode" minValue="0" maxValue="1" increment="1">0 stuck, 1 scaled effectiveness.</param>
+        <param index="3" label="Effectiveness" minValue="0" maxValue="1">Factor on the applied command (mode 1).</param>
+        <param index="4" label="Duration" units="s" minValue="0">Fault duration; 0 for the rest of the flight.</param>
+        <param index="5" reserved="true" default="0"/>
+        <param index="6" reserved="true" default="0"/>
+        <param index="7" label="Start" units="s">Simulated start time; negative for the next control step.</param>
+      </entry>
+      <entry value="52103" name="MAV_CMD_HSV_INJECT_LINK_DROP" hasLocation="false" isDestination="false">
+        <description>Plant link dropped for N control periods (the start step's command and the next N - 1 states are lost).</description>
+        <param index="1" label="Periods" minValue="1" increment="1">Control periods N.</param>
+        <param index="2" reserved="true" default="0"/>
+        <param index="3" reserved="true" default="0"/>
+        <param index="4" reserved="true" default="0"/>
+        <param index="5" reserved="true" default="0"/>
+        <param index="6" reserved="true" default="0"/>
+        <param index="7" label="Start" units="s">Simulated start time; negative for the next control step.</param>
+      </entry>
+    </enum>
   </enums>
   <messages>
     <message id="52000" name="HSV_VEHICLE_STATE">
@@ -79,6 +122,15 @@
       <field type="uint8_t" name="mode_proposed">Mode the scheduling point lies in (1-based); differs from mode while the supervisor waits.</field>
       <field type="uint8_t" name="waiting">1 while a switch waits for the dwell time.</field>
       <field type="uint8_t" name="plant_link">1 while the plant link is up.</field>
+    </message>
+    <message id="52003" name="HSV_INJECTION">
+      <description>Controller to plant: a fault or disturbance injection (interfaces/injection.py), sent just before the HSV_ACTUATOR_COMMAND of the step it starts at.</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulated time of the start step.</field>
+      <field type="uint32_t" name="step">Control step k the injection starts at.</field>
+      <field type="uint32_t" name="n_steps">Control steps it lasts (0: the rest of the flight).</field>
+      <field type="double[4]" name="values">Kind-specific values (interfaces/injection.py Injection.values).</field>
+      <field type="uint16_t" name="seq">Sequence number of the injection in this flight.</field>
+      <field type="uint8_t" name="kind">Kind bit: 1 gust, 2 kick, 4 actuator, 8 link drop.</field>
     </message>
   </messages>
 </mavlink>
