@@ -121,6 +121,12 @@ class ControlOutput:
         Whether anti-windup skipped the integrator update.
     filter_input : tuple of 2 float
         v = K_i(rho) x_cl.
+    t_portion_switches, t_portion_elapsed_s : int, float
+        Switches and closed intervals' length of the open T-portion
+        (:class:`flight_controller.supervisor.SupervisorDecision`).
+    switch_allowed : bool
+        Whether leaving the active mode at this step would keep the record admissible
+        (:meth:`flight_controller.supervisor.Supervisor.may_switch`).
     """
 
     phi: float
@@ -140,6 +146,9 @@ class ControlOutput:
     saturated_delta_e: bool
     integrator_frozen: bool = False
     filter_input: tuple[float, float] = (0.0, 0.0)
+    t_portion_switches: int = 0
+    t_portion_elapsed_s: float = 0.0
+    switch_allowed: bool = False
 
 
 FF_ROWS: tuple[int, ...] = (0, 1, 2, 4, 6, 8)
@@ -412,7 +421,8 @@ class SwitchedLPVController:
             lyapunov=lyap, reference_altitude_ft=h_r, reference_velocity_ftps=v_r,
             commanded_altitude_ft=c_h, commanded_velocity_ftps=c_v,
             saturated_phi=sat_hi[0] or sat_lo[0], saturated_delta_e=sat_hi[1] or sat_lo[1],
-            integrator_frozen=frozen, filter_input=(v0, v1),
+            integrator_frozen=frozen, filter_input=(v0, v1), t_portion_switches=dec.t_portion_switches,
+            t_portion_elapsed_s=dec.t_portion_elapsed_s, switch_allowed=self.supervisor.may_switch(t_s),
         )
 
     # ------------------------------------------------------------------ introspection

@@ -4,7 +4,8 @@
 holds), :data:`~flight_controller.fc_config.FAILSAFE_GCS_LOST` (no authenticated ground-station
 message: the reference holds) and :data:`~flight_controller.fc_config.FAILSAFE_STATE_REJECTED` (a
 non-finite state: the last safe command holds). Engaging or clearing one is reported by
-STATUSTEXT, a process event (stdout JSON line) and the summary's ``failsafe_events``.
+STATUSTEXT, a process event (stdout JSON line), a ``failsafe`` zenoh event and the summary's
+``failsafe_events``.
 """
 
 from __future__ import annotations
@@ -28,15 +29,19 @@ class Failsafe:
         ``statustext(severity, text)`` to the ground stations.
     step : callable
         The current control step (for the events).
+    publish : callable, optional
+        ``publish(kind, **fields)``: the zenoh event (:meth:`flight_controller.telemetry.ZenohTelemetry.event`).
     """
 
     def __init__(self, summary: FlightControllerSummary, emit: Callable[[dict[str, Any]], None],
-                 statustext: Callable[[int, str], None], step: Callable[[], int]) -> None:
+                 statustext: Callable[[int, str], None], step: Callable[[], int],
+                 publish: Callable[..., None] | None = None) -> None:
         self.bits = 0
         self._summary = summary
         self._emit = emit
         self._statustext = statustext
         self._step = step
+        self._publish = publish
 
     def engage(self, bit: int, kind: str, now: float, after_s: float, text: str) -> None:
         """Set a bit; report it (severity critical, warning for the ground-station loss)."""
@@ -45,6 +50,8 @@ class Failsafe:
         self._summary.failsafe_events.append(event)
         self._emit(event)
         self._statustext(2 if bit != FAILSAFE_GCS_LOST else 4, text)
+        if self._publish is not None:
+            self._publish("failsafe", failsafe=kind, engaged=True, after_s=after_s, step=event["step"], text=text)
 
     def clear(self, bit: int, kind: str, now: float, text: str) -> None:
         """Clear a bit that is set; report it (severity notice). Nothing when it is not set."""
@@ -55,3 +62,5 @@ class Failsafe:
         self._summary.failsafe_events.append(event)
         self._emit(event)
         self._statustext(5, text)
+        if self._publish is not None:
+            self._publish("failsafe", failsafe=kind, engaged=False, step=event["step"], text=text)

@@ -87,7 +87,7 @@ class FlightControllerProcess:
         self.telemetry = ZenohTelemetry(config, self.summary)
         self.last_step = -1
         self.failsafe = Failsafe(self.summary, emit, lambda sev, text: self.gs.statustext(sev, text),
-                                 lambda: self.last_step)
+                                 lambda: self.last_step, publish=self.telemetry.event)
         self.gs = GroundStationServer(config, self.dialect, controller, self.summary, self.telemetry, self, self.sel)
         self.plant_intake: FrameIntake | None = None
         self._log: FlightLogWriter | None = None
@@ -103,6 +103,9 @@ class FlightControllerProcess:
         self.last_state_s = time.monotonic()
         self.last_command: tuple[float, float] | None = None
         self._pending_resume: tuple[float, float] | None = None
+        self._state_perf_s: float | None = None
+        self.cycle_us = 0.0
+        """Wall time between the last two plant states' arrivals (TelemetrySample.cycle_us)."""
 
     @property
     def plant_frames_rejected(self) -> int:
@@ -209,6 +212,8 @@ class FlightControllerProcess:
 
     def _on_state(self, msg: Any) -> None:
         t0 = time.perf_counter()
+        self.cycle_us = (t0 - self._state_perf_s) * 1e6 if self._state_perf_s is not None else 0.0
+        self._state_perf_s = t0
         x = [msg.altitude_ft, msg.velocity_ftps, msg.alpha_rad, msg.theta_rad, msg.pitch_rate_radps,
              msg.eta1, msg.eta1_dot_per_s, msg.eta2, msg.eta2_dot_per_s]
         self.summary.states_received += 1
@@ -282,7 +287,8 @@ class FlightControllerProcess:
         self.summary.steps += 1
         self.summary.compute_us.append(compute_us)
         self.summary.switches = out.switches
-        sample = telemetry_sample(msg, x, out, phi, de, compute_us, sat, self.config.dwell_required_s(out.mode))
+        sample = telemetry_sample(msg, x, out, phi, de, compute_us, sat, self.config.dwell_required_s(out.mode),
+                                  cycle_us=self.cycle_us)
         self.last = sample
         self.last_out = out
         if self._log is not None:
@@ -309,7 +315,7 @@ class FlightControllerProcess:
         self.summary.held_steps += 1
         if self.last is not None:  # the flight log keeps one row per step; a held row repeats the last state
             held = self.last._replace(t_s=msg.t_s, step=msg.step, phi=phi, delta_e_rad=de, compute_us=compute_us,
-                                      deadline_misses=msg.deadline_misses)
+                                      deadline_misses=msg.deadline_misses, cycle_us=self.cycle_us)
             if self._log is not None:
                 self._log.write(held)
             self.last = held

@@ -95,9 +95,11 @@ class TelemetryPublisher:
 
 
 def telemetry_sample(msg: Any, x: list[float], out: Any, phi: float, de: float, compute_us: float, sat: int,
-                     dwell_required_s: float) -> TelemetrySample:
+                     dwell_required_s: float, *, cycle_us: float = 0.0) -> TelemetrySample:
     """The record of one control step: the plant's state message ``msg`` (its state ``x``), the
-    controller's output ``out`` and the command (phi, de) sent; ``sat`` the saturation flags."""
+    controller's output ``out`` and the command (phi, de) sent; ``sat`` the saturation flags;
+    ``cycle_us`` the wall time since the previous state arrived. The dwell gate's T-portion and
+    ``switch_allowed`` come from ``out`` (:class:`flight_controller.controller.ControlOutput`)."""
     w = out.weights
     return TelemetrySample(
         msg.t_s, msg.step, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], phi, de,
@@ -107,7 +109,8 @@ def telemetry_sample(msg: Any, x: list[float], out: Any, phi: float, de: float, 
         float(w[0]), float(w[1]), float(w[2]), float(w[3]), float(w[4]), float(w[5]), compute_us,
         out.mode + 1, out.mode_proposed + 1, int(out.waiting),
         sat | (FLAG_INTEGRATOR_FROZEN if getattr(out, "integrator_frozen", False) else 0),
-        out.switches, msg.deadline_misses,
+        out.switches, msg.deadline_misses, cycle_us,
+        float(out.t_portion_elapsed_s), out.t_portion_switches, int(out.switch_allowed),
     )
 
 
@@ -133,6 +136,7 @@ class ZenohTelemetry:
         self._queryable: Any = None
         self._batch: list[bytes] = []
         self._batch_started_s = 0.0
+        self._last: TelemetrySample | None = None
 
     @property
     def active(self) -> bool:
@@ -168,9 +172,10 @@ class ZenohTelemetry:
         )
 
     def add(self, sample: TelemetrySample) -> None:
-        """Queue one step's record; a full batch goes out at once."""
+        """Queue one step's record (a full batch goes out at once) and publish the switching events of the step."""
         if self._pub is None:
             return
+        self._switching_events(sample)
         if not self._batch:
             self._batch_started_s = time.monotonic()
         self._batch.append(sample.pack())
@@ -192,9 +197,28 @@ class ZenohTelemetry:
                 self.summary.telemetry_dropped += len(self._batch)
             self._batch.clear()
 
+    def _switching_events(self, sample: TelemetrySample) -> None:
+        """``mode_switch`` when the active mode changed at this step, ``supervisor_wait`` when the
+        supervisor began or stopped holding a mode the partitions no longer propose."""
+        prev, self._last = self._last, sample
+        if prev is None:
+            return
+        if sample.mode != prev.mode:
+            self.event("mode_switch", from_mode=prev.mode, to_mode=sample.mode, switches=sample.switches,
+                       dwell_s=prev.dwell_elapsed_s + (sample.t_s - prev.t_s), tau_s=prev.dwell_required_s,
+                       t_portion_switches=sample.t_portion_switches)
+        if sample.waiting != prev.waiting:
+            self.event("supervisor_wait", waiting=bool(sample.waiting), mode=sample.mode,
+                       proposed=sample.mode_proposed, dwell_s=sample.dwell_elapsed_s, tau_s=sample.dwell_required_s,
+                       t_portion_switches=sample.t_portion_switches, t_portion_elapsed_s=sample.t_portion_elapsed_s)
+
     def event(self, kind: str, **fields: Any) -> None:
-        """Publish one JSON event (:func:`interfaces.topics.encode_event`)."""
+        """Publish one JSON event (:func:`interfaces.topics.encode_event`); ``step`` and ``t_s``
+        default to the last control step queued (the step after which the event happened)."""
         if self._events is not None:
+            if self._last is not None:
+                fields.setdefault("step", self._last.step)
+                fields.setdefault("t_s", self._last.t_s)
             self._events.put(encode_event(kind, **fields))
 
     def finish(self, warn: Any) -> None:
@@ -205,7 +229,8 @@ class ZenohTelemetry:
                 warn(f"telemetry still queued after {TELEMETRY_CLOSE_S:g} s: not all of it went out")
             self.summary.telemetry_failed_puts = self._pub.failed_puts
         # after the telemetry: the bridge counts the steps it announces
-        self.event("flight_end", steps=self.summary.steps, reason=self.summary.end_reason)
+        self.event("flight_end", steps=self.summary.steps, reason=self.summary.end_reason,
+                   summary=self.summary.to_json())
 
     def close(self) -> None:
         """Withdraw the liveliness token and the queryable, close the session."""

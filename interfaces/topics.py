@@ -11,11 +11,15 @@ Key expressions (``<vehicle>`` defaults to :data:`DEFAULT_VEHICLE`):
     congestion control BLOCK so that a recorder sees every step.
 ``hsv/<vehicle>/fc/event``
     Flight controller, on occurrence: UTF-8 JSON object with ``"kind"`` (``"statustext"``,
-    ``"command"``, ``"flight_end"``) and fields named with units.
+    ``"command"``, ``"mode_switch"``, ``"supervisor_wait"``, ``"failsafe"``, ``"flight_end"`` with
+    the controller's ``summary``, ...), ``step`` and ``t_s`` (the control step at or after which it
+    happened) and fields named with units.
 ``hsv/<vehicle>/fc/config``
     Queryable of the flight controller: UTF-8 JSON with ``input_limits`` (``phi_min``,
     ``phi_max``, ``delta_e_min_rad``, ``delta_e_max_rad``), ``envelope`` (ft, ft/s),
-    ``control_period_s``, ``method`` and ``dwell_time_s`` (per mode).
+    ``control_period_s``, ``method``, ``dwell_time_s`` (per mode) and ``switching`` (``rule``,
+    ``tau_s`` the tau the rule applies per mode, ``persistence_period_s`` T, ``q_max`` Q,
+    ``initial_dwell_satisfied``).
 ``hsv/<vehicle>/alive/<role>``
     Liveliness tokens (``fc``, ``bridge``): a killed process disappears within milliseconds,
     a hung one after one lease.
@@ -70,6 +74,14 @@ class TelemetrySample(NamedTuple):
     and ``mode_proposed`` are 1-based mode indices sigma; ``reference_*`` is the prefiltered
     reference the law tracks, ``commanded_*`` the operator's target; ``weights`` are the six Bernstein
     tensor-product weights lambda_k (k = 2 i_V + j_H); ``lyapunov`` is V_sigma(x_cl).
+
+    The dwell-time gate (:class:`flight_controller.supervisor.Supervisor`): ``dwell_elapsed_s`` is
+    the time in the active mode, ``dwell_required_s`` its tau; ``t_portion_switches`` and
+    ``t_portion_elapsed_s`` are the switches and the closed intervals' length of the open T-portion
+    (0 when none is open); ``switch_allowed`` is 1 when leaving the active mode at this step would
+    keep the switching record admissible. ``cycle_us`` is the wall time from the previous plant
+    state's arrival at the controller to this one's (0 for the first): in lockstep the round trip
+    through the plant, in real time the control period plus the arrival jitter.
     """
 
     t_s: float
@@ -105,6 +117,10 @@ class TelemetrySample(NamedTuple):
     flags: int
     switches: int
     deadline_misses: int
+    cycle_us: float = 0.0
+    t_portion_elapsed_s: float = 0.0
+    t_portion_switches: int = 0
+    switch_allowed: int = 0
 
     def pack(self) -> bytes:
         """The binary payload (:data:`TELEMETRY_STRUCT`)."""
@@ -123,12 +139,16 @@ class TelemetrySample(NamedTuple):
 
 
 TELEMETRY_STRUCT: Final[struct.Struct] = struct.Struct(
-    "<dI" + "d" * N_STATES + "dd" + "ddddd" + "ff" + "f" * 6 + "f" + "BBBB" + "II"
+    "<dI" + "d" * N_STATES + "dd" + "ddddd" + "ff" + "f" * 6 + "f" + "BBBB" + "II" + "ffIB"
 )
 """Little-endian layout: t_s f64, step u32, 9 states f64, phi f64, delta_e f64, 4 references and
 the Lyapunov value f64, dwell elapsed/required f32, 6 weights f32, compute time f32 (us),
 mode u8, proposed mode u8, waiting u8, flags u8 (:data:`FLAG_SATURATED_PHI`, ...), switches u32,
-deadline misses u32."""
+deadline misses u32, cycle time f32 (us), the open T-portion's closed length f32 (s) and switches
+u32, switch allowed u8."""
+
+WALL_CLOCK_FIELDS: Final[tuple[str, ...]] = ("compute_us", "cycle_us")
+"""Fields measured on the wall clock: they differ between two otherwise identical lockstep flights."""
 
 TELEMETRY_FIELDS: Final[tuple[str, ...]] = TelemetrySample._fields
 

@@ -166,18 +166,20 @@ def test_two_lockstep_runs_give_identical_flight_logs(lockstep_run: dict[str, An
     for name in ("flight_log.csv", "fc_log.csv"):
         first = (Path(lockstep_run["run_dir"]) / name).read_text()
         second = (Path(again["run_dir"]) / name).read_text()
-        if name == "fc_log.csv":  # the controller's compute time is wall-clock: compare everything else
-            first, second = _without_column(first, "compute_us"), _without_column(second, "compute_us")
+        if name == "fc_log.csv":  # the controller's compute and cycle times are wall-clock: compare everything else
+            first, second = _without_wall_clock(first), _without_wall_clock(second)
         assert second == first, name
     # and the first run's files are untouched (a run directory is never overwritten)
     kept = json.loads((Path(lockstep_run["run_dir"]) / "summary.json").read_text())
     assert kept["run_dir"] == lockstep_run["run_dir"]
 
 
-def _without_column(text: str, column: str) -> list[list[str]]:
+def _without_wall_clock(text: str) -> list[list[str]]:
+    from interfaces.topics import WALL_CLOCK_FIELDS
+
     rows = list(csv.reader(text.splitlines()))
-    i = rows[0].index(column)
-    return [r[:i] + r[i + 1:] for r in rows]
+    keep = [i for i, name in enumerate(rows[0]) if name not in WALL_CLOCK_FIELDS]
+    return [[r[i] for i in keep] for r in rows]
 
 
 def test_every_plant_step_is_accounted_for(lockstep_run: dict[str, Any]) -> None:
