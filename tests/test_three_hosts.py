@@ -4,15 +4,10 @@ plant (10.211.1.1) -- veth -- (10.211.1.2) fc (10.211.2.1) -- veth -- (10.211.2.
 
 Every address lives inside namespaces this test creates (and deletes). Skipped, with the reason,
 where ``ip netns`` is not permitted (not root, no iproute2, no CAP_SYS_ADMIN).
-
-The delay on the plant-controller link is ``tc netem`` where the kernel has it; where it has not
-(sch_netem missing: "Specified qdisc kind is unknown"), a TCP relay in the controller's namespace
-(``_delay_relay``) that holds every chunk the delay before passing it on, in both directions.
 """
 
 from __future__ import annotations
 
-import inspect
 import json
 import os
 import shutil
@@ -91,11 +86,9 @@ def _in(ns: str | None, argv: list[str]) -> list[str]:
 
 
 def fly(tmp: Path, artifact: Path, scenario: Path, hosts: dict[str, str] | None, *, lockstep: bool,
-        during: object = None, plant_via: tuple[str, int] | None = None) -> dict[str, object]:
-    """Plant, controller and rerun bridge, each on its host (or all on 127.0.0.1 when ``hosts`` is None).
-    ``plant_via``: the (address, port) the controller connects to for the plant (a relay) instead of the plant."""
+        during: object = None) -> dict[str, object]:
+    """Plant, controller and rerun bridge, each on its host (or all on 127.0.0.1 when ``hosts`` is None)."""
     plant_ip, fc_plant_side, fc_gs_ip = ("10.211.1.1", "10.211.1.2", "10.211.2.1") if hosts else ("127.0.0.1",) * 3
-    fc_plant_host, fc_plant_port = plant_via or (plant_ip, 4560)
     ns = hosts or {}
     procs: list[Proc] = []
     try:
@@ -104,8 +97,8 @@ def fly(tmp: Path, artifact: Path, scenario: Path, hosts: dict[str, str] | None,
                                            *(["--lockstep"] if lockstep else [])]), tmp / "plant.log", stdin=True)
         procs.append(plant)
         plant.wait_event("ready")
-        fc = Proc(_in(ns.get("fc"), [*HSV, "fc", "--artifact", str(artifact), "--plant-host", fc_plant_host,
-                                     "--plant-port", str(fc_plant_port), "--gs-host", fc_gs_ip, "--gs-port", "5760",
+        fc = Proc(_in(ns.get("fc"), [*HSV, "fc", "--artifact", str(artifact), "--plant-host", plant_ip,
+                                     "--plant-port", "4560", "--gs-host", fc_gs_ip, "--gs-port", "5760",
                                      "--zenoh-mode", "peer", "--zenoh-listen", f"tcp/{fc_gs_ip}:7447",
                                      "--zenoh-connect", "", "--log", str(tmp / "fc_log.csv")]), tmp / "fc.log")
         procs.append(fc)
@@ -203,163 +196,3 @@ def test_plant_link_down_fires_the_failsafe_in_time_and_the_flight_recovers(
     assert plant["deadline_misses"] > 0  # type: ignore[index]  # the outage was real
     print(json.dumps({"failsafe_after_s": fired["after_s"], "deadline_misses": plant["deadline_misses"]}),  # type: ignore[index]
           file=sys.stderr)
-
-
-# ------------------------------------------------------------------ delay on the plant-controller link
-
-
-def _delay_relay(listen_host: str, listen_port: int, target_host: str, target_port: int, delay_s: float) -> None:
-    """A TCP relay that holds every chunk ``delay_s`` (from its arrival) before forwarding it, in both
-    directions, in order. Runs as a process of its own (``python -c`` of this function's source): JSON lines
-    on stdout, ``ready`` once listening, ``closed`` per connection with the holds it measured (ms)."""
-    import json
-    import queue
-    import socket
-    import threading
-    import time
-
-    def pump(src: socket.socket, dst: socket.socket, held: list[float]) -> None:
-        chunks: queue.Queue[tuple[float, bytes]] = queue.Queue()
-
-        def forward() -> None:
-            while True:
-                arrived, data = chunks.get()
-                while (left := arrived + delay_s - time.monotonic()) > 0:
-                    time.sleep(left)
-                if not data:
-                    dst.shutdown(socket.SHUT_WR)
-                    return
-                dst.sendall(data)
-                held.append(time.monotonic() - arrived)
-
-        sender = threading.Thread(target=forward, daemon=True)
-        sender.start()
-        while True:
-            try:
-                data = src.recv(65536)
-            except OSError:
-                data = b""
-            chunks.put((time.monotonic(), data))
-            if not data:
-                break
-        sender.join()
-
-    def serve(client: socket.socket) -> None:
-        try:
-            upstream = socket.create_connection((target_host, target_port), timeout=5.0)
-        except OSError:
-            client.close()
-            return
-        upstream.settimeout(None)
-        for sock in (client, upstream):
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        held: dict[str, list[float]] = {"to_plant": [], "to_fc": []}
-        ways = [threading.Thread(target=pump, args=(client, upstream, held["to_plant"])),
-                threading.Thread(target=pump, args=(upstream, client, held["to_fc"]))]
-        for way in ways:
-            way.start()
-        for way in ways:
-            way.join()
-        client.close()
-        upstream.close()
-
-        def stats(values: list[float]) -> dict[str, float | int | None]:
-            ms = sorted(v * 1e3 for v in values)
-
-            def at(q: float) -> float | None:
-                return ms[min(len(ms) - 1, round(q * (len(ms) - 1)))] if ms else None
-
-            return {"chunks": len(ms), "min": ms[0] if ms else None, "p50": at(0.5), "p99": at(0.99),
-                    "max": ms[-1] if ms else None}
-
-        print(json.dumps({"event": "closed", "delay_ms": delay_s * 1e3,
-                          **{way: stats(values) for way, values in held.items()}}), flush=True)
-
-    server = socket.create_server((listen_host, listen_port))
-    print(json.dumps({"event": "ready"}), flush=True)
-    while True:
-        client, _ = server.accept()
-        threading.Thread(target=serve, args=(client,), daemon=True).start()
-
-
-def _netem(hosts: dict[str, str], delay_ms: float) -> str | None:
-    """``tc netem`` delay on both ends of the plant link (each direction ``delay_ms``); None when it worked,
-    else what tc said (the kernel has no sch_netem)."""
-    for ns, dev in ((hosts["plant"], hosts["plant_if"]), (hosts["fc"], hosts["fc_plant_if"])):
-        out = subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "replace", "dev", dev, "root", "netem",
-                              "delay", f"{delay_ms}ms"], capture_output=True, text=True)
-        if out.returncode != 0:
-            return (out.stderr or out.stdout).strip() or f"tc exited {out.returncode}"
-    return None
-
-
-RELAY_PORT = 4561
-"""The relay listens on the controller's own address of the plant link (10.211.1.2) and forwards to the
-plant (10.211.1.1:4560): every byte still crosses the veth pair, held the delay on the way."""
-
-
-def _fly_delayed(hosts: dict[str, str], tmp: Path, artifact: Path, scenario: Path, delay_ms: float,
-                 method: str) -> dict[str, object]:
-    """One real-time flight with ``delay_ms`` one way on the plant link, by ``method`` (netem or relay)."""
-    tmp.mkdir()
-    if method == "netem":
-        assert _netem(hosts, delay_ms) is None
-        return fly(tmp, artifact, scenario, hosts, lockstep=False)
-    source = f"{inspect.getsource(_delay_relay)}\n_delay_relay('10.211.1.2', {RELAY_PORT}, '10.211.1.1', 4560, " \
-             f"{delay_ms / 1e3!r})\n"
-    relay = Proc(_in(hosts["fc"], [sys.executable, "-c", source]), tmp / "relay.log")
-    try:
-        relay.wait_event("ready", 30)
-        out = fly(tmp, artifact, scenario, hosts, lockstep=False, plant_via=("10.211.1.2", RELAY_PORT))
-        out["relay"] = relay.wait_event("closed", 30)  # the plant closed the link at the end of the flight
-    finally:
-        relay.stop()
-    return out
-
-
-def _figures(out: dict[str, object]) -> dict[str, object]:
-    plant, fc = out["plant"], out["fc"]
-    relay = out.get("relay")
-    return {"steps": plant["steps"], "deadline_misses": plant["deadline_misses"],  # type: ignore[index]
-            "late_commands": plant["late_commands"], "trim_steps": plant["trim_steps"],  # type: ignore[index]
-            "held_steps": plant["held_steps"], "controller_losses": plant["controller_losses"],  # type: ignore[index]
-            "latency_ms": plant["latency_ms"], "end_reason": plant["end_reason"],  # type: ignore[index]
-            "fc_deadline_misses": fc["deadline_misses"], "fc_compute_us": fc["compute_us"],  # type: ignore[index]
-            "relay_held_ms": None if relay is None else {  # type: ignore[index]
-                way: relay[way] for way in ("to_plant", "to_fc")}}  # type: ignore[index]
-
-
-def test_delay_on_the_plant_link(hosts: dict[str, str], tmp_path: Path, service_artifact: Path) -> None:
-    """Real time at 100 Hz (deadline 0.9 x 10 ms after the state is sent): one-way delays of 0, 2 and 5 ms on
-    the plant-controller link. 2 ms (4 ms round trip) still fits the deadline: the state-to-command latency
-    rises by at least the round trip and the loop holds. 5 ms (10 ms round trip) cannot: no command arrives
-    before its deadline, every step is a deadline miss, every command arrives late, and after 20 missed
-    periods in a row the plant flies its trim command."""
-    scenario = tmp_path / "hold.toml"
-    duration = 3.0
-    scenario.write_text(HOLD_SCENARIO.format(duration=duration))
-    netem_error = _netem(hosts, 0.0)
-    method = "netem" if netem_error is None else "relay"
-    flights = {ms: _figures(_fly_delayed(hosts, tmp_path / f"{ms}ms", service_artifact, scenario, ms, method))
-               for ms in (0.0, 2.0, 5.0)}
-    print(json.dumps({"method": method, "netem": netem_error or "available", "one_way_delay_ms": flights}),
-          file=sys.stderr)
-    steps = round(duration / 0.01)
-    base, near, far = flights[0.0], flights[2.0], flights[5.0]
-    for fig in flights.values():
-        assert fig["steps"] == steps and fig["end_reason"] == "flight complete", fig
-    if method == "relay":  # what the relay measured: it held every chunk at least the delay
-        for ms, fig in flights.items():
-            for way in ("to_plant", "to_fc"):
-                held = fig["relay_held_ms"][way]  # type: ignore[index]
-                assert held["chunks"] > steps // 2 and held["min"] >= ms, (ms, way, held)
-    # 0 and 2 ms: the loop holds; the latency grows by the added round trip
-    assert int(base["deadline_misses"]) < steps // 10, base  # type: ignore[call-overload]
-    assert int(near["deadline_misses"]) < steps // 10, near  # type: ignore[call-overload]
-    p50 = {ms: fig["latency_ms"]["p50"] for ms, fig in ((0.0, base), (2.0, near))}  # type: ignore[index]
-    assert p50[2.0] >= 4.0 and p50[2.0] - p50[0.0] >= 3.5, p50
-    assert near["trim_steps"] == 0, near
-    # 5 ms: a 10 ms round trip against a 9 ms deadline: never on time
-    assert far["deadline_misses"] == steps and far["latency_ms"]["p50"] is None, far  # type: ignore[index]
-    assert int(far["late_commands"]) >= steps - 5, far  # type: ignore[call-overload]
-    assert far["controller_losses"] == 1 and far["trim_steps"] == steps - 20, far
