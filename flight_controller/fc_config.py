@@ -173,6 +173,9 @@ class FlightControllerSummary:
     gcs_losses: int = 0
     resumes: int = 0
     held_steps: int = 0
+    injections_accepted: int = 0
+    injections_refused: int = 0
+    injections_applied: int = 0
     failsafe_events: list[dict[str, Any]] = field(default_factory=list)
     gs_link: dict[str, dict[str, int]] = field(default_factory=dict)
     plant_link: dict[str, dict[str, int]] = field(default_factory=dict)

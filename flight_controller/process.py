@@ -38,9 +38,11 @@ from flight_controller.fc_config import (
     FlightControllerSummary,
 )
 from flight_controller.gs_server import GroundStationServer
+from flight_controller.injector import InjectionRelay
 from flight_controller.link import receive
 from flight_controller.telemetry import FlightLogWriter, ZenohTelemetry, telemetry_sample
 from interfaces.frames import FrameIntake
+from interfaces.injection import Injection
 from interfaces.mavlink import (
     COMPONENT_ID_AUTOPILOT,
     MSG_ID_ACTUATOR_COMMAND,
@@ -106,11 +108,29 @@ class FlightControllerProcess:
         self._state_perf_s: float | None = None
         self.cycle_us = 0.0
         """Wall time between the last two plant states' arrivals (TelemetrySample.cycle_us)."""
+        self.injections = InjectionRelay(config.control_period_s)
 
     @property
     def plant_frames_rejected(self) -> int:
         """Frames the plant link's intake refused (SYS_STATUS ``errors_count2``)."""
         return self.plant_intake.counters.rejected if self.plant_intake is not None else 0
+
+    def inject(self, command: int, params: tuple[float, ...]) -> Injection:
+        """Queue a ground station's injection command for the plant (:class:`InjectionRelay`); raises
+        :class:`interfaces.injection.InjectionError` with the reason when it cannot be applied."""
+        return self.injections.request(command, params, self.last_step + 1)
+
+    def _forward_injections(self, plant: MavlinkStream, msg: Any) -> None:
+        """Send the injections starting at this step to the plant, before the step's command."""
+        for inj in self.injections.due(msg.step):
+            plant.send_or_close(plant.mav.hsv_injection_encode(
+                round(inj.start_step * self.config.control_period_s * 1e6), inj.start_step, inj.n_steps,
+                list(inj.values), self.injections.sent % 65536, inj.kind))
+            self.summary.injections_applied += 1
+            text = inj.describe(self.config.control_period_s)
+            self.gs.statustext(5, text)
+            self.telemetry.event("injection", injection=inj.name, step=inj.start_step, n_steps=inj.n_steps,
+                                 values=list(inj.values), text=text)
 
     def run(self) -> FlightControllerSummary:
         """Serve one flight: returns after the final state or when the plant link is lost."""
@@ -279,6 +299,8 @@ class FlightControllerProcess:
         sat |= FLAG_SATURATED_DELTA_E if out.saturated_delta_e else 0
         compute_us = (time.perf_counter() - t0) * 1e6
         plant = self.plant
+        if plant is not None and self.injections.pending:
+            self._forward_injections(plant, msg)
         if plant is None or not self._to_plant(
             plant.mav.hsv_actuator_command_encode(msg.time_usec, msg.step, phi, de, compute_us, out.mode + 1, sat)
         ):
@@ -288,7 +310,7 @@ class FlightControllerProcess:
         self.summary.compute_us.append(compute_us)
         self.summary.switches = out.switches
         sample = telemetry_sample(msg, x, out, phi, de, compute_us, sat, self.config.dwell_required_s(out.mode),
-                                  cycle_us=self.cycle_us)
+                                  self.injections.bits(msg.step), cycle_us=self.cycle_us)
         self.last = sample
         self.last_out = out
         if self._log is not None:
@@ -306,6 +328,8 @@ class FlightControllerProcess:
         if plant is None or self.last_command is None:
             return
         phi, de = self.last_command
+        if self.injections.pending:
+            self._forward_injections(plant, msg)
         compute_us = (time.perf_counter() - t0) * 1e6
         if not self._to_plant(plant.mav.hsv_actuator_command_encode(
                 msg.time_usec, msg.step, phi, de, compute_us, (self.last.mode if self.last is not None else 1), 0)):
@@ -315,7 +339,8 @@ class FlightControllerProcess:
         self.summary.held_steps += 1
         if self.last is not None:  # the flight log keeps one row per step; a held row repeats the last state
             held = self.last._replace(t_s=msg.t_s, step=msg.step, phi=phi, delta_e_rad=de, compute_us=compute_us,
-                                      deadline_misses=msg.deadline_misses, cycle_us=self.cycle_us)
+                                      deadline_misses=msg.deadline_misses, injection=self.injections.bits(msg.step),
+                                      cycle_us=self.cycle_us)
             if self._log is not None:
                 self._log.write(held)
             self.last = held

@@ -1,4 +1,4 @@
-"""``hsv gs ...``: the ground station's commands (set-ref, status, watch, schedule, bridge).
+"""``hsv gs ...``: the ground station's commands (set-ref, inject, status, watch, schedule, bridge).
 
 Thin handlers over :mod:`ground_station` (the MAVLink command client and the rerun bridge); the
 shared option helpers come from :mod:`hsv.service`.
@@ -51,6 +51,74 @@ def cmd_gs_set_ref(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps([{"command": r.command, "result": r.result_name, "attempts": r.attempts,
                            "reason": r.reason} for r in results]))
+    return status
+
+
+def injection_requests(args: argparse.Namespace) -> list[tuple[str, int, tuple[float, ...]]]:
+    """The injections ``hsv gs inject``'s options ask for: (kind, command, params), one per kind given."""
+    from interfaces.injection import InjectionError, injection_command
+
+    at_s = -1.0 if args.at_s is None else args.at_s
+    duration_s = args.duration if args.duration is not None else 0.0
+    asked: list[tuple[str, dict[str, Any]]] = []
+    if args.gust_alpha_deg is not None or args.gust_airspeed_ftps is not None:
+        asked.append(("gust", {"alpha_deg": args.gust_alpha_deg or 0.0, "airspeed_ftps": args.gust_airspeed_ftps or 0.0,
+                               "duration_s": duration_s}))
+    kick = (args.kick_altitude_ft, args.kick_velocity_ftps, args.kick_alpha_deg, args.kick_q_degps)
+    if any(v is not None for v in kick):
+        dh, dv, da, dq = (v or 0.0 for v in kick)
+        asked.append(("kick", {"altitude_ft": dh, "velocity_ftps": dv, "alpha_deg": da, "q_degps": dq}))
+    if args.actuator is not None:
+        if args.effectiveness is None and not args.stuck:
+            raise UsageError("--actuator needs --stuck or --effectiveness F")
+        if args.effectiveness is not None and args.stuck:
+            raise UsageError("give --stuck or --effectiveness, not both")
+        asked.append(("actuator", {"channel": args.actuator, "duration_s": duration_s,
+                                   "mode": "stuck" if args.stuck else "effectiveness",
+                                   "effectiveness": 1.0 if args.effectiveness is None else args.effectiveness}))
+    elif args.stuck or args.effectiveness is not None:
+        raise UsageError("--stuck and --effectiveness need --actuator phi|delta_e|both")
+    if args.drop_link_periods is not None:
+        asked.append(("link_drop", {"periods": args.drop_link_periods}))
+    if not asked:
+        raise UsageError("give at least one of --gust-alpha-deg/--gust-airspeed-ftps, --kick-*, --actuator, "
+                         "--drop-link-periods")
+    out = []
+    for kind, fields in asked:
+        try:
+            command, params = injection_command(kind, at_s=at_s, **fields)
+        except InjectionError as exc:
+            raise UsageError(str(exc)) from exc
+        out.append((kind, command, params))
+    return out
+
+
+def cmd_gs_inject(args: argparse.Namespace) -> int:
+    """``hsv gs inject``: a fault or disturbance injection (:mod:`interfaces.injection`); exit 1 when refused,
+    3 when unanswered."""
+    from ground_station.client import GroundStationLink
+
+    requests = injection_requests(args)
+    try:
+        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout,
+                                 signing_key=_signing_key(args))
+    except ConnectionError as exc:
+        print(f"hsv gs: {exc}", file=sys.stderr)
+        return 3
+    rows: list[dict[str, Any]] = []
+    status = 0
+    try:
+        for kind, command, params in requests:
+            res = link.command(command, params, ack_timeout_s=args.ack_timeout, retries=args.retries)
+            rows.append({"injection": kind, "command": command, "result": res.result_name,
+                         "attempts": res.attempts, "reason": res.reason})
+            status = max(status, 3 if res.result is None else (0 if res.accepted else 1))
+            if not args.json:
+                print(f"{kind} (command {command}): {res.result_name}" + (f" -- {res.reason}" if res.reason else ""))
+    finally:
+        link.close()
+    if args.json:
+        print(json.dumps(rows))
     return status
 
 
@@ -123,7 +191,8 @@ def cmd_gs_watch(args: argparse.Namespace) -> int:
 
 
 def cmd_gs_schedule(args: argparse.Namespace) -> int:
-    """``hsv gs schedule``: send a scenario's reference steps at their simulated times (compose operator)."""
+    """``hsv gs schedule``: send a scenario's reference steps and injections at their simulated times (compose
+    operator)."""
     from ground_station.client import GroundStationLink
 
     scenario = _load_scenario(args.scenario, None)
@@ -134,20 +203,31 @@ def cmd_gs_schedule(args: argparse.Namespace) -> int:
         print(f"hsv gs: {exc}", file=sys.stderr)
         return 3
     refused = 0
+    # injections carry their own start time: they go out INJECTION_LEAD_S ahead of it
+    from hsv.orchestrator import INJECTION_LEAD_S
+
+    events: list[tuple[float, Any]] = sorted([*((r.t_s, r) for r in scenario.references),
+                                              *((i.t_s - INJECTION_LEAD_S, i) for i in scenario.injections)],
+                                             key=lambda e: e[0])
     try:
-        for ref in scenario.references:
+        for send_at_s, item in events:
             while True:  # the vehicle's simulated time comes with its status stream
                 status = link.wait_for("HSV_CONTROLLER_STATUS", timeout_s=args.timeout)
                 if status is None:
                     print("hsv gs: the vehicle stopped reporting", file=sys.stderr)
                     return 3
-                if status.time_usec / 1e6 >= ref.t_s - 1e-9:
+                if status.time_usec / 1e6 >= send_at_s - 1e-9:
                     break
                 link.send_heartbeat()
-            results = link.set_reference(velocity_ftps=ref.velocity_ftps, altitude_ft=ref.altitude_ft,
+            if hasattr(item, "command"):
+                res = link.command(item.command, item.params)
+                refused += 0 if res.accepted else 1
+                print(json.dumps({"t_s": item.t_s, "injection": item.kind, "results": [res.result_name]}), flush=True)
+                continue
+            results = link.set_reference(velocity_ftps=item.velocity_ftps, altitude_ft=item.altitude_ft,
                                          rate_limited=scenario.rate_limited)
             refused += sum(1 for r in results if not r.accepted)
-            print(json.dumps({"t_s": ref.t_s, "velocity_ftps": ref.velocity_ftps, "altitude_ft": ref.altitude_ft,
+            print(json.dumps({"t_s": item.t_s, "velocity_ftps": item.velocity_ftps, "altitude_ft": item.altitude_ft,
                               "results": [r.result_name for r in results]}), flush=True)
     finally:
         link.close()
@@ -178,13 +258,40 @@ def cmd_gs_bridge(args: argparse.Namespace) -> int:
 
 
 
+def _add_inject_options(q: argparse.ArgumentParser) -> None:
+    """Options of ``hsv gs inject`` (interfaces/injection.py holds the bounds each is checked against)."""
+    g = q.add_argument_group("gust (added to the aerodynamic terms, like turbulence)")
+    g.add_argument("--gust-alpha-deg", type=float, default=None, help="angle-of-attack gust, deg")
+    g.add_argument("--gust-airspeed-ftps", type=float, default=None, help="airspeed gust, ft/s")
+    k = q.add_argument_group("state kick (added once at a control-step boundary)")
+    k.add_argument("--kick-altitude-ft", type=float, default=None, help="added to H, ft")
+    k.add_argument("--kick-velocity-ftps", type=float, default=None, help="added to V, ft/s")
+    k.add_argument("--kick-alpha-deg", type=float, default=None, help="added to alpha, deg")
+    k.add_argument("--kick-q-degps", type=float, default=None, help="added to the pitch rate Q, deg/s")
+    a = q.add_argument_group("actuator fault")
+    a.add_argument("--actuator", choices=["phi", "delta_e", "both"], default=None, help="the faulty channel(s)")
+    a.add_argument("--stuck", action="store_true", help="held at the position applied when the fault starts")
+    a.add_argument("--effectiveness", type=float, default=None, help="applied command scaled by this, in [0, 1]")
+    q.add_argument("--drop-link-periods", type=int, default=None,
+                   help="drop the plant link for N control periods (commands and states lost)")
+    q.add_argument("--duration", type=float, default=None,
+                   help="gust pulse / actuator fault duration, s (default: the rest of the flight)")
+    q.add_argument("--at-s", type=float, default=None,
+                   help="simulated start time, s (default: the next control step; a lockstep flight needs it to be "
+                        "repeatable)")
+    q.add_argument("--ack-timeout", type=float, default=1.0, help="wait per attempt, s")
+    q.add_argument("--retries", type=int, default=3, help="resends with confirmation + 1")
+    q.add_argument("--json", action="store_true", help="one JSON list of the results")
+
+
 def register(sub: Any) -> None:
     """Add ``hsv gs`` and its actions to the top-level subparsers."""
     scenario_default = _env("HSV_SCENARIO", "paper")
-    gs = sub.add_parser("gs", help="ground station: set-ref, status, watch, schedule, bridge")
+    gs = sub.add_parser("gs", help="ground station: set-ref, inject, status, watch, schedule, bridge")
     gsub = gs.add_subparsers(dest="gs_command", metavar="ACTION")
     gsub.required = True
     for name, fn, help_text in (("set-ref", cmd_gs_set_ref, "change the reference (ft/s, ft)"),
+                                ("inject", cmd_gs_inject, "inject a gust, state kick, actuator fault or link drop"),
                                 ("status", cmd_gs_status, "print state, mode, references and link health"),
                                 ("watch", cmd_gs_watch, "live telemetry in the terminal"),
                                 ("schedule", cmd_gs_schedule, "send a scenario's references at their times")):
@@ -199,6 +306,8 @@ def register(sub: Any) -> None:
             q.add_argument("--ack-timeout", type=float, default=1.0, help="wait per attempt, s")
             q.add_argument("--retries", type=int, default=3, help="resends with confirmation + 1")
             q.add_argument("--json", action="store_true")
+        if name == "inject":
+            _add_inject_options(q)
         add_signing_key_argument(q)
         if name == "status":
             q.add_argument("--json", action="store_true")

@@ -85,6 +85,8 @@ class SimResult:
     control_period_s: float
     refused_references: list[str] = field(default_factory=list)
     gust: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    injection: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """Kinds of :mod:`interfaces.injection` acting per step (``hsv up`` only; empty offline)."""
 
     @property
     def n_steps(self) -> int:

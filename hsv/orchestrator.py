@@ -11,7 +11,9 @@ Bring-up order, each step waiting for the process's own ``ready`` line (never a 
 
 Lockstep: the plant holds before the first control step at or after each reference time and
 ``hsv up`` sends that reference then (so the flight is that of :func:`hsv.sim.simulate` to the
-bit, whatever the speed). Real time: references go out at their wall-clock times.
+bit, whatever the speed). Real time: references go out at their wall-clock times. A scenario's
+injections (``[[injection]]``) carry their simulated start time: in lockstep they go out at a hold
+like the references, in real time :data:`INJECTION_LEAD_S` ahead of it.
 
 The run directory ``runs/<id>/`` (never overwritten) receives ``recording.rrd`` (bridge),
 ``flight_log.csv`` (every control step, columns of :data:`hsv.sim.CSV_COLUMNS`), ``fc_log.csv``
@@ -37,6 +39,9 @@ from typing import IO, Any
 
 from hsv.run_summary import failsafe_report, flight_log_result, rejection_report, rms
 from interfaces.errors import UsageError
+
+INJECTION_LEAD_S = 0.5
+"""Real time: a scheduled injection is sent this long before its start (it starts at its own step)."""
 
 
 @dataclass(frozen=True)
@@ -234,6 +239,7 @@ class _Flight:
         self.link: Any = None
         self.accepted = 0
         self.refused = 0
+        self.injections_accepted = 0
         self.refusals: list[str] = []
         self.interrupted = False
 
@@ -244,7 +250,7 @@ class _Flight:
     def _start(self) -> tuple[Child, Child, Child]:
         o, sc = self.o, self.scenario
         source = sc.source if sc.source and Path(sc.source).exists() else o.scenario
-        later = [r.t_s for r in sc.references if r.t_s > 1e-9]
+        later = sorted({t for t in [*(r.t_s for r in sc.references), *(i.t_s for i in sc.injections)] if t > 1e-9})
         # one level above the controller: on a shared CPU an arriving command preempts its bookkeeping
         plant_priority = o.rt_priority + 1 if o.rt_priority else 0
         pin = ["--cpu", str(o.cpu)] if o.cpu is not None else []
@@ -299,6 +305,23 @@ class _Flight:
         self._say(f"reference t = {ref.t_s:g} s: V = {ref.velocity_ftps:g} ft/s, H = {ref.altitude_ft:g} ft -> "
                   + ", ".join(r.result_name for r in results))
 
+    def _send_injection(self, inj: Any) -> None:
+        res = self.link.command(inj.command, inj.params)
+        if res.accepted:
+            self.injections_accepted += 1
+        else:
+            self.refusals.append(f"injection t = {inj.t_s} s: {res.result_name} {res.reason}")
+        self._say(f"injection t = {inj.t_s:g} s: {inj.kind} -> {res.result_name}")
+
+    def _send_due(self, refs: list[Any], injections: list[Any], t_s: float) -> None:
+        """Send the references and injections scheduled at or before ``t_s`` (an injection carries its own
+        start time, so it may go out ahead of it)."""
+        tol = 1e-9 * max(1.0, t_s)
+        while refs and refs[0].t_s <= t_s + tol:
+            self._send_reference(refs.pop(0))
+        while injections and injections[0].t_s <= t_s + tol:
+            self._send_injection(injections.pop(0))
+
     def run(self) -> dict[str, Any]:
         from ground_station.client import GroundStationLink
 
@@ -308,13 +331,13 @@ class _Flight:
         self.link = GroundStationLink("127.0.0.1", o.gs_port, connect_timeout_s=o.ready_timeout_s,
                                       signing_key=self.key)
         refs = list(sc.references)
-        while refs and refs[0].t_s <= 1e-9:
-            self._send_reference(refs.pop(0))
+        injections = list(sc.injections)
+        self._send_due(refs, injections, 0.0)
         plant.wait_event("hold", o.ready_timeout_s)  # the start gate
         plant.send_line()
         t_flight0 = time.monotonic()
         self._say(f"flying '{sc.name}' for {sc.duration_s:g} s ({'lockstep' if o.lockstep else 'real time'})")
-        plant_done = self._fly(plant, refs, t_flight0)
+        plant_done = self._fly(plant, refs, injections, t_flight0)
         fc_done = fc.wait_event("done", o.ready_timeout_s)
         bridge_done = bridge.wait_event("done", o.ready_timeout_s)
         self.link.close()
@@ -324,7 +347,7 @@ class _Flight:
         return self._summarise(plant_done["summary"], fc_done["summary"], bridge_done["summary"],
                                time.monotonic() - t_wall0)
 
-    def _fly(self, plant: Child, refs: list[Any], t_flight0: float) -> dict[str, Any]:
+    def _fly(self, plant: Child, refs: list[Any], injections: list[Any], t_flight0: float) -> dict[str, Any]:
         o, sc = self.o, self.scenario
         sel = selectors.DefaultSelector()
         sel.register(self.link.stream.sock, selectors.EVENT_READ)
@@ -334,12 +357,13 @@ class _Flight:
             timeout = 0.2
             if not o.lockstep and refs:
                 timeout = max(0.0, min(timeout, t_flight0 + refs[0].t_s - time.monotonic()))
+            if not o.lockstep and injections:
+                timeout = max(0.0, min(timeout, t_flight0 + injections[0].t_s - INJECTION_LEAD_S - time.monotonic()))
             ev = plant.next_event(timeout)
             if ev is not None:
                 kind = ev.get("event")
                 if kind == "hold":
-                    while refs and refs[0].t_s <= ev["t_s"] + 1e-9 * max(1.0, ev["t_s"]):
-                        self._send_reference(refs.pop(0))
+                    self._send_due(refs, injections, ev["t_s"])
                     plant.send_line()
                 elif kind == "done":
                     return ev
@@ -349,6 +373,8 @@ class _Flight:
             if not o.lockstep:
                 while refs and now >= t_flight0 + refs[0].t_s:
                     self._send_reference(refs.pop(0))
+                while injections and now >= t_flight0 + injections[0].t_s - INJECTION_LEAD_S:
+                    self._send_injection(injections.pop(0))
             for msg in self._drain(sel):
                 if msg.get_type() == "HSV_CONTROLLER_STATUS":
                     last_status = msg
@@ -384,7 +410,9 @@ class _Flight:
         h_err = result.x[:, 0] - result.reference_altitude_ft
         v_err = result.x[:, 1] - result.reference_velocity_ftps
         summary: dict[str, Any] = {
-            "ok": bool(fc["end_reason"] == "flight complete" and plant["steps"] == fc["steps"]),
+            # an injected link drop keeps its steps' states from the controller: it answers fewer
+            "ok": bool(fc["end_reason"] == "flight complete"
+                       and plant["steps"] - plant.get("injections", {}).get("silent_steps", 0) == fc["steps"]),
             "scenario": self.scenario.name,
             "mode": "lockstep" if self.o.lockstep else "realtime",
             "speed_factor": self.o.speed_factor,
@@ -408,6 +436,8 @@ class _Flight:
             "failsafe": failsafe_report(plant, fc),
             "interrupted": False,
             "schedule_refusals": self.refusals,
+            "injections": {"scheduled": len(self.scenario.injections), "accepted": self.injections_accepted,
+                           "applied_by_plant": plant.get("injections", {}).get("applied", 0)},
             "tracking": {
                 "altitude_ft": {"final_error": metrics["final_error_altitude_ft"],
                                 "rms_error": rms(h_err),

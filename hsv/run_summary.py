@@ -44,7 +44,8 @@ def flight_log_result(fc_log: Path, scenario: Any, method: str, final_state: lis
                       plant_log: Path | None = None) -> Any:
     """Rebuild a :class:`hsv.metrics.SimResult` from the controller's telemetry log (one row per step).
 
-    The gusts (u_g, w_g per step) come from the plant's log when given (the plant owns them).
+    The gusts (u_g, w_g per step) come from the plant's log when given (the plant owns them), matched
+    by step (an injected link drop leaves steps out of the controller's log).
     """
     import numpy as np
 
@@ -68,9 +69,11 @@ def flight_log_result(fc_log: Path, scenario: Any, method: str, final_state: lis
     gust = np.zeros((t.size, 2))
     if plant_log is not None and plant_log.exists():
         with plant_log.open() as fh:
-            plant_rows = list(csv.DictReader(fh))
-        if len(plant_rows) == t.size and plant_rows and "u_gust_ftps" in plant_rows[0]:
-            gust = np.array([[float(r["u_gust_ftps"]), float(r["w_gust_ftps"])] for r in plant_rows])
+            by_step = {int(r["step"]): r for r in csv.DictReader(fh) if "u_gust_ftps" in r}
+        steps = icol("step")
+        if all(int(k) in by_step for k in steps):
+            gust = np.array([[float(by_step[int(k)]["u_gust_ftps"]), float(by_step[int(k)]["w_gust_ftps"])]
+                             for k in steps]).reshape(t.size, 2)
     return SimResult(
         method=method, scenario=scenario, t_s=t, x=np.column_stack([col(n) for n in STATE_NAMES]),
         phi=col("phi"), delta_e_rad=col("delta_e_rad"), mode=icol("mode") - 1, mode_proposed=icol("mode_proposed") - 1,
@@ -83,4 +86,5 @@ def flight_log_result(fc_log: Path, scenario: Any, method: str, final_state: lis
         weights=np.column_stack([col(f"w{k}") for k in range(6)]) if rows else np.zeros((0, 6)),
         final_state=np.array(final_state, dtype=float), wall_time_s=0.0, plant_dt_s=scenario.plant_dt_s,
         control_period_s=scenario.control_period_s, gust=gust,
+        injection=icol("injection") if rows and "injection" in rows[0] else np.zeros(t.size, dtype=np.int64),
     )

@@ -20,9 +20,17 @@ stem (``paper``, ``rapid``). Layout::
     velocity_ftps = 8900.0
     altitude_ft = 85500.0
 
+    [[injection]]                # optional: fault / disturbance injections (hsv up only)
+    t_s = 20.0
+    kind = "gust"                # "gust" | "kick" | "actuator" | "link_drop"
+    alpha_deg = 0.5              # fields of interfaces.injection.injection_command
+    duration_s = 1.0
+
 The vehicle starts at the level-flight trim of ``[initial]``; the controller's reference
 starts there too, and each ``[[reference]]`` step is handed to the controller at its time
-(before the control step at that time) and shaped by its prefilter.
+(before the control step at that time) and shaped by its prefilter. ``hsv up`` sends each
+``[[injection]]`` to the controller as ``hsv gs inject --at-s t_s`` would (in lockstep at a hold,
+so the flight is repeatable); ``hsv sim`` flies without them.
 """
 
 from __future__ import annotations
@@ -43,6 +51,26 @@ DISTURBANCES: dict[str, Disturbance | None] = {"paper": paper_disturbance, "none
 
 class ScenarioError(ValueError):
     """A scenario file that cannot be used (names the file and the field)."""
+
+
+class InjectionStep(NamedTuple):
+    """One scheduled injection: its start time and the COMMAND_LONG that asks for it."""
+
+    t_s: float
+    kind: str
+    command: int
+    params: tuple[float, ...]
+    fields: tuple[tuple[str, Any], ...]
+    """The scenario file's fields (for :func:`scenario_to_dict`)."""
+
+
+INJECTION_FIELDS: dict[str, tuple[str, ...]] = {
+    "gust": ("alpha_deg", "airspeed_ftps", "duration_s"),
+    "kick": ("altitude_ft", "velocity_ftps", "alpha_deg", "q_degps"),
+    "actuator": ("channel", "mode", "effectiveness", "duration_s"),
+    "link_drop": ("periods",),
+}
+"""Fields each injection kind takes in a scenario file (arguments of ``injection_command``)."""
 
 
 class ReferenceStep(NamedTuple):
@@ -75,6 +103,8 @@ class Scenario:
         for the offline simulation: e.g. a faster shaping that shows the closed-loop bandwidth.
     source : str
         The file it was read from.
+    injections : tuple of InjectionStep
+        Scheduled fault / disturbance injections (``[[injection]]``), sorted by time.
     """
 
     name: str
@@ -89,6 +119,7 @@ class Scenario:
     rate_limited: bool = False
     source: str = "<scenario>"
     prefilter: tuple[tuple[str, float], ...] = ()
+    injections: tuple[InjectionStep, ...] = ()
 
     def disturbance_fn(self) -> Disturbance | None:
         """The disturbance callable t_s -> (w1, w2), or None."""
@@ -172,7 +203,55 @@ def scenario_from_dict(raw: dict[str, Any], source: str = "<scenario>",
         refs.append(ReferenceStep(t, h, v))
     refs.sort(key=lambda r: r.t_s)
     pre = _prefilter_overrides(raw.get("prefilter", {}), f"{source} [prefilter]")
-    return Scenario(name, desc, duration, v0, h0, tuple(refs), dist, dt, period, rate_limited, source, pre)
+    injections = _injections(raw.get("injection", []), source, duration, period)
+    return Scenario(name, desc, duration, v0, h0, tuple(refs), dist, dt, period, rate_limited, source, pre,
+                    injections)
+
+
+def _injections(raw: Any, source: str, duration_s: float, control_period_s: float) -> tuple[InjectionStep, ...]:
+    """The ``[[injection]]`` tables, each checked as the controller will check it."""
+    from interfaces.injection import InjectionError, injection_command, injection_from_command
+
+    if not isinstance(raw, list):
+        raise ScenarioError(f"{source}: [[injection]] must be an array of tables")
+    out: list[InjectionStep] = []
+    for n, item in enumerate(raw):
+        where = f"{source} [[injection]] #{n + 1}"
+        if not isinstance(item, dict):
+            raise ScenarioError(f"{where}: must be a table")
+        kind = item.get("kind")
+        if kind not in INJECTION_FIELDS:
+            raise ScenarioError(f"{where}: field 'kind' must be one of {sorted(INJECTION_FIELDS)}, got {kind!r}")
+        t = _num(item, "t_s", where)
+        if not 0.0 <= t <= duration_s:
+            raise ScenarioError(f"{where}: field 't_s' = {t} outside [0, duration_s = {duration_s}]")
+        allowed = INJECTION_FIELDS[kind]
+        unknown = sorted(set(item) - {"kind", "t_s", *allowed})
+        if unknown:
+            raise ScenarioError(f"{where}: unknown field(s) {unknown} for kind {kind!r} (expected some of "
+                                f"{list(allowed)})")
+        fields: dict[str, Any] = {}
+        for key in allowed:
+            if key not in item:
+                continue
+            if key in ("channel", "mode"):
+                if not isinstance(item[key], str):
+                    raise ScenarioError(f"{where}: field {key!r} must be a string")
+                fields[key] = item[key]
+            elif key == "periods":
+                if not isinstance(item[key], int) or isinstance(item[key], bool):
+                    raise ScenarioError(f"{where}: field 'periods' must be a whole number")
+                fields[key] = item[key]
+            else:
+                fields[key] = _num(item, key, where)
+        try:
+            command, params = injection_command(kind, at_s=t, **fields)
+            injection_from_command(command, params, next_step=0, control_period_s=control_period_s)
+        except InjectionError as exc:
+            raise ScenarioError(f"{where}: {exc}") from exc
+        out.append(InjectionStep(t, kind, command, params, tuple(fields.items())))
+    out.sort(key=lambda i: i.t_s)
+    return tuple(out)
 
 
 def _prefilter_overrides(raw: Any, where: str) -> tuple[tuple[str, float], ...]:
@@ -213,6 +292,9 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
     }
     if scenario.prefilter:
         out["prefilter"] = dict(scenario.prefilter)
+    if scenario.injections:
+        out["injection"] = [{"t_s": i.t_s, "kind": i.kind, **dict(i.fields)} for i in scenario.injections
+                            if i.t_s <= scenario.duration_s]
     return out
 
 

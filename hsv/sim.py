@@ -46,6 +46,7 @@ CSV_COLUMNS: tuple[str, ...] = (
     "switches", "dwell_elapsed_s", "lyapunov", "reference_altitude_ft", "reference_velocity_ftps",
     "commanded_altitude_ft", "commanded_velocity_ftps", "saturated_phi", "saturated_delta_e",
     "integrator_frozen", "w1_ftps", "w2_ftps2", *(f"weight_{k}" for k in range(6)), "u_gust_ftps", "w_gust_ftps",
+    "injection",
 )
 """Columns of the flight log (``timeseries.csv``), one row per control step."""
 
@@ -178,9 +179,12 @@ def write_timeseries_csv(result: SimResult | Sequence[SimResult], path: str | Pa
         wr.writerow(CSV_COLUMNS)
         for r in results:
             gust = r.gust if r.gust.shape[0] == r.n_steps else np.zeros((r.n_steps, 2))
+            injection = r.injection if r.injection.shape[0] == r.n_steps else np.zeros(r.n_steps, dtype=np.int64)
+            # the step from the time: a link drop leaves steps out of a service flight's log
+            steps = np.rint(r.t_s / r.control_period_s).astype(np.int64)
             for k in range(r.n_steps):
                 wr.writerow([
-                    r.method, k, repr(float(r.t_s[k])), *(repr(float(v)) for v in r.x[k]),
+                    r.method, int(steps[k]), repr(float(r.t_s[k])), *(repr(float(v)) for v in r.x[k]),
                     repr(float(r.phi[k])), repr(float(r.delta_e_rad[k])), int(r.mode[k]), int(r.mode_proposed[k]),
                     int(r.waiting[k]), int(r.switches[k]), repr(float(r.dwell_elapsed_s[k])),
                     repr(float(r.lyapunov[k])), repr(float(r.reference_altitude_ft[k])),
@@ -188,6 +192,7 @@ def write_timeseries_csv(result: SimResult | Sequence[SimResult], path: str | Pa
                     repr(float(r.commanded_velocity_ftps[k])), int(r.saturated_phi[k]), int(r.saturated_delta_e[k]),
                     int(r.integrator_frozen[k]), repr(float(r.w[k, 0])), repr(float(r.w[k, 1])),
                     *(repr(float(v)) for v in r.weights[k]), repr(float(gust[k, 0])), repr(float(gust[k, 1])),
+                    int(injection[k]),
                 ])
     return p
 

@@ -232,3 +232,48 @@ def active_bits(injections: list[Injection], step: int) -> int:
         if inj.active(step):
             bits |= inj.kind
     return bits
+
+
+def injection_command(kind: str, *, at_s: float = -1.0, alpha_deg: float = 0.0, airspeed_ftps: float = 0.0,
+                      duration_s: float = 0.0, altitude_ft: float = 0.0, velocity_ftps: float = 0.0,
+                      q_degps: float = 0.0, channel: str = "both", mode: str = "stuck", effectiveness: float = 1.0,
+                      periods: int = 1) -> tuple[int, tuple[float, ...]]:
+    """The ``COMMAND_LONG`` (command, param1 .. param7) asking for one injection by name.
+
+    Parameters
+    ----------
+    kind : str
+        ``gust``, ``kick``, ``actuator`` or ``link_drop``.
+    at_s : float
+        Simulated start time, s; negative for the next control step.
+    alpha_deg, airspeed_ftps : float
+        gust: the perturbation; kick: ``alpha_deg`` is added to alpha.
+    duration_s : float
+        gust and actuator: how long, s (0: the rest of the flight).
+    altitude_ft, velocity_ftps, q_degps : float
+        kick: added to H, V and Q.
+    channel, mode, effectiveness : str, str, float
+        actuator: ``phi`` / ``delta_e`` / ``both``; ``stuck`` or ``effectiveness`` (scaled by it).
+    periods : int
+        link_drop: control periods N.
+
+    Raises
+    ------
+    InjectionError
+        An unknown kind, channel or mode.
+    """
+    if kind == "gust":
+        return MAV_CMD_HSV_INJECT_GUST, (alpha_deg, airspeed_ftps, duration_s, 0.0, 0.0, 0.0, at_s)
+    if kind == "kick":
+        return MAV_CMD_HSV_INJECT_KICK, (altitude_ft, velocity_ftps, alpha_deg, q_degps, 0.0, 0.0, at_s)
+    if kind == "actuator":
+        if channel not in CHANNELS:
+            raise InjectionError(f"actuator channel {channel!r} is not one of {', '.join(CHANNELS)}")
+        if mode not in ("stuck", "effectiveness"):
+            raise InjectionError(f"actuator fault {mode!r} is not 'stuck' or 'effectiveness'")
+        code = ACTUATOR_STUCK if mode == "stuck" else ACTUATOR_SCALED
+        return MAV_CMD_HSV_INJECT_ACTUATOR, (float(CHANNELS[channel]), float(code), effectiveness, duration_s,
+                                             0.0, 0.0, at_s)
+    if kind == "link_drop":
+        return MAV_CMD_HSV_INJECT_LINK_DROP, (float(periods), 0.0, 0.0, 0.0, 0.0, 0.0, at_s)
+    raise InjectionError(f"injection kind {kind!r} is not one of {', '.join(KIND_NAMES.values())}")

@@ -13,6 +13,9 @@ fields (ids 52000+; SERVICE.md: the standard HIL messages overflow at hypersonic
 ``HSV_CONTROLLER_STATUS`` (52002)
     controller -> ground stations: mode sigma, proposed mode, waiting flag, scheduling point,
     dwell timers, the six polytope weights, the Lyapunov value, references, counters.
+``HSV_INJECTION`` (52003)
+    controller -> plant, a fault or disturbance injection (:mod:`interfaces.injection`), sent just
+    before the command of the control step it starts at.
 
 :func:`load_dialect` runs pymavlink's mavgen once per dialect content (about 0.1 s) into a
 cache directory (``$HSV_MAVLINK_CACHE`` or ``~/.cache/hsv-slpv/mavlink``) and imports the
@@ -42,6 +45,7 @@ DIALECT_XML: Final[Path] = Path(__file__).with_name("dialect") / "hsv.xml"
 MSG_ID_VEHICLE_STATE: Final[int] = 52000
 MSG_ID_ACTUATOR_COMMAND: Final[int] = 52001
 MSG_ID_CONTROLLER_STATUS: Final[int] = 52002
+MSG_ID_INJECTION: Final[int] = 52003
 
 SYSTEM_ID_VEHICLE: Final[int] = 1
 """MAVLink system id of the vehicle (plant and flight controller)."""

@@ -133,6 +133,8 @@ class PlantSummary:
     link: dict[str, dict[str, int]] = field(default_factory=dict)
     interrupted: bool = False
     end_reason: str = ""
+    injections: dict[str, int] = field(default_factory=dict)
+    """Injections applied, commands a link drop discarded, states it kept from the controller."""
 
     def to_json(self) -> dict[str, Any]:
         """JSON form with latency percentiles in ms and the real-time factor."""
@@ -164,6 +166,7 @@ class PlantSummary:
             "link": self.link,
             "interrupted": self.interrupted,
             "end_reason": self.end_reason,
+            "injections": self.injections,
         }
 
 
@@ -175,13 +178,14 @@ class PlantLog:
         self._fh = path.open("w", newline="")
         self._w = csv.writer(self._fh)
         self._w.writerow(["step", "t_s", "latency_us", "deadline_missed", "phi_held", "delta_e_rad_held",
-                          "controller_gap_s", "u_gust_ftps", "w_gust_ftps"])
+                          "controller_gap_s", "u_gust_ftps", "w_gust_ftps", "injection"])
         self._flushed_s = time.monotonic()
 
     def write(self, k: int, t_s: float, lat: float, miss: int, phi: float, de: float, gap: str,
-              gust: tuple[float, ...]) -> None:
+              gust: tuple[float, ...], injection: int = 0) -> None:
+        """One control step: the command held over it (after injected faults), the gust, the injection bits."""
         self._w.writerow([k, repr(t_s), "" if math.isnan(lat) else f"{lat:.1f}", miss, repr(phi), repr(de), gap,
-                          repr(gust[0]), repr(gust[1])])
+                          repr(gust[0]), repr(gust[1]), injection])
         now = time.monotonic()
         if now - self._flushed_s >= 1.0:
             self._fh.flush()

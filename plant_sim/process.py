@@ -38,6 +38,7 @@ from interfaces.frames import FrameIntake
 from interfaces.mavlink import (
     COMPONENT_ID_SIMULATOR,
     MSG_ID_ACTUATOR_COMMAND,
+    MSG_ID_INJECTION,
     STATE_FLAG_FINAL,
     STATE_FLAG_INITIAL,
     STATE_FLAG_INPUT_SATURATED,
@@ -49,6 +50,7 @@ from interfaces.mavlink import (
 )
 from interfaces.realtime import enter_realtime, keep_cpu_awake
 from interfaces.signing import PLANT_LINK_ID, STRICT_POLICY, install_signing
+from plant_sim.injection import PlantInjections
 from plant_sim.plant_io import PlantConfig, PlantLog, PlantSummary
 
 IDLE_FLUSH_S = 0.002
@@ -74,6 +76,10 @@ class Stepper(Protocol):
     def gust(self) -> tuple[float, float, float]: ...
 
     def advance(self, phi: float, delta_e_rad: float, n_steps: int) -> list[float]: ...
+
+    def kick(self, dx: tuple[float, ...]) -> None: ...
+
+    injected_gust: tuple[float, float]
 
 
 class PlantLinkError(RuntimeError):
@@ -163,6 +169,9 @@ class _Flight:
         self.spinner: subprocess.Popen[bytes] | None = None
         self.log: PlantLog | None = PlantLog(config.log_path) if config.log_path is not None else None
         self.command = config.initial_command
+        self.applied = config.initial_command
+        """The command applied over the last period (after injected actuator faults)."""
+        self.injections = PlantInjections()
         self.t0 = 0.0
 
     # ------------------------------------------------------------------ link
@@ -285,15 +294,20 @@ class _Flight:
             elif pace_s:
                 _wait_until(self.t0 + k * pace_s)
             final = k == n_ctrl
+            silent = not final and self.injections.silenced(k)  # an injected link drop
             flags = lock_flag | (STATE_FLAG_FINAL if final else 0)
             if any(st.saturated):
                 flags |= STATE_FLAG_INPUT_SATURATED
             sent_s = perf()
-            self._send_state(k, t_s, flags)
+            if not silent:
+                self._send_state(k, t_s, flags)
             if final:
                 break
             gap = ""
-            if cfg.lockstep:
+            held = self.command
+            if silent:
+                cmd, late = None, None
+            elif cfg.lockstep:
                 cmd, gap_s = self._lockstep_command(k, t_s, flags)
                 if gap_s is not None:
                     gap = f"{gap_s:.3f}"
@@ -301,7 +315,9 @@ class _Flight:
             else:
                 due_s = self.t0 + k * period_s + cfg.deadline_fraction * period_s
                 cmd, late = self._await_command(k, due_s)
-            if cmd is None:
+            if silent:
+                latency_us = math.nan
+            elif cmd is None:
                 summary.deadline_misses += 1
                 missed_in_row += 1
                 latency_us = math.nan
@@ -320,11 +336,19 @@ class _Flight:
                 latency_us = (perf() - sent_s) * 1e6
                 summary.latency_us.append(latency_us)
                 self.command = (cmd.phi, cmd.delta_e_rad)
-            phi, delta_e = self.command
+            injected = 0
+            if self.injections.pending or self.injections.acting:
+                self.command, applied, injected = self.injections.apply(k, st, self.command, held, self.applied,
+                                                                        cmd is not None)
+            else:
+                applied = self.command
+            self.applied = applied
+            phi, delta_e = applied
             st.advance(phi, delta_e, n_sub)
             summary.steps = k + 1
             if self.log is not None:
-                self.log.write(k, t_s, latency_us, int(cmd is None), phi, delta_e, gap, st.gust)
+                self.log.write(k, t_s, latency_us, int(cmd is None and not silent), phi, delta_e, gap, st.gust,
+                               injected)
         summary.end_reason = "flight complete"
 
     def _lockstep_command(self, k: int, t_s: float, flags: int) -> tuple[Any, float | None]:
@@ -367,6 +391,9 @@ class _Flight:
         while True:
             while backlog:
                 msg = backlog.pop(0)
+                if msg.get_msgId() == MSG_ID_INJECTION:
+                    self.injections.arrive(msg)  # before the command of its step: applied with it
+                    continue
                 if msg.get_msgId() != MSG_ID_ACTUATOR_COMMAND:
                     continue
                 summary.commands_received += 1
@@ -398,5 +425,8 @@ class _Flight:
         summary.wall_s = time.perf_counter() - self.t0 if self.t0 else 0.0
         summary.plant_steps = st.step_index
         summary.duration_s = st.t_s
+        inj = self.injections
+        summary.injections = {"applied": inj.applied, "dropped_commands": inj.dropped_commands,
+                              "silent_steps": inj.silent_steps}
         if self.log is not None:
             self.log.close()

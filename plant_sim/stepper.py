@@ -19,6 +19,9 @@ held over the plant steps of that sample, as the airspeed perturbation u_g and t
 attack perturbation alpha_g = w_g / V with V the airspeed at the sample's first step
 (docs/model.md section 7a). An :meth:`PlantStepper.advance` that crosses a sample boundary
 is split there, so the gust seen does not depend on how the steps are grouped.
+
+Injection (:mod:`plant_sim.injection`): :attr:`PlantStepper.injected_gust` is added to the gust
+held over every step, and :meth:`PlantStepper.kick` adds to the state at a boundary.
 """
 
 from __future__ import annotations
@@ -69,6 +72,8 @@ class PlantStepper:
         self._gust_steps = 0
         self.gust: tuple[float, float, float] = (0.0, 0.0, 0.0)
         """The gust held now: (u_g ft/s, w_g ft/s, alpha_g rad)."""
+        self.injected_gust: tuple[float, float] = (0.0, 0.0)
+        """An injected gust (u ft/s, alpha rad) added to :attr:`gust` in the aerodynamic terms."""
         if gust is not None:
             if gust.state.shape[1] != 1:
                 raise ValueError(f"the plant flies one vehicle's gusts, got {gust.state.shape[1]}")
@@ -104,6 +109,13 @@ class PlantStepper:
         """Number of plant steps taken."""
         return self._k
 
+    def kick(self, dx: Sequence[float]) -> None:
+        """Add ``dx`` (9 entries, order of :mod:`interfaces.state`) to the state (an injected state kick)."""
+        if len(dx) != 9 or not all(math.isfinite(v) for v in dx):
+            raise ValueError(f"a state kick needs 9 finite entries, got {list(dx)!r}")
+        self._x = [a + b for a, b in zip(self._x, dx, strict=True)]
+        self._xa[:] = self._x
+
     def saturate(self, phi: float, delta_e_rad: float) -> tuple[float, float]:
         """Clip a command to the vehicle's input limits and record the flags in :attr:`saturated`."""
         p = self.params
@@ -117,8 +129,9 @@ class PlantStepper:
         if not (math.isfinite(phi) and math.isfinite(delta_e_rad)):
             raise ValueError(f"non-finite command phi={phi!r}, delta_e={delta_e_rad!r}")
         ph, de = self.saturate(phi, delta_e_rad)
+        iu, ia = self.injected_gust
         if self._gust_source is None:
-            return self._advance_held(ph, de, n_steps, (0.0, 0.0))
+            return self._advance_held(ph, de, n_steps, (iu, ia))
         m = self._gust_steps
         while n_steps > 0:
             into = self._k % m
@@ -128,7 +141,7 @@ class PlantStepper:
                 ug, wg = float(self._gust_sample[0]), float(self._gust_sample[1])
                 self.gust = (ug, wg, wg / self._x[1])
             seg = min(n_steps, m - into)
-            self._advance_held(ph, de, seg, (self.gust[0], self.gust[2]))
+            self._advance_held(ph, de, seg, (self.gust[0] + iu, self.gust[2] + ia))
             n_steps -= seg
         return list(self._x)
 
