@@ -421,7 +421,8 @@ def test_bridge_counts_zenoh_payloads_of_the_wrong_size(tmp_path: Path) -> None:
         while not (pub.matching_status.matching and events.matching_status.matching):
             assert time.monotonic() < deadline, "the bridge never subscribed"
             time.sleep(0.02)
-        ints = {"step", "mode", "mode_proposed", "waiting", "flags", "switches", "deadline_misses", "injection"}
+        ints = {"step", "mode", "mode_proposed", "waiting", "flags", "switches", "deadline_misses", "injection",
+                "t_portion_switches", "switch_allowed"}
         sample = TelemetrySample(*[1 if f in ints else 1.0 for f in TelemetrySample._fields])
         packed = sample.pack()
         bad = [b"", b"\x00", packed[:-1], packed + b"\x01", os.urandom(7)]
