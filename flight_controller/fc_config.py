@@ -109,6 +109,10 @@ class FlightControllerConfig:
         runs and the plant is linked (:func:`interfaces.realtime.enter_realtime`).
     cpu : int or None
         CPU the control loop's thread is pinned to (None: not pinned); same time as ``rt_priority``.
+    start_latitude_deg, start_longitude_deg, start_heading_deg : float
+        Where the ground track shown to ground stations starts and its true heading
+        (:mod:`flight_controller.navigation`; parameters ``HSV_START_LAT``, ``HSV_START_LON``,
+        ``HSV_START_HDG``). Default: over the Pacific off Point Mugu, California, heading west.
     """
 
     plant_host: str = "127.0.0.1"
@@ -134,6 +138,9 @@ class FlightControllerConfig:
     control_period_s: float = 0.01
     rt_priority: int = 0
     cpu: int | None = None
+    start_latitude_deg: float = 34.0
+    start_longitude_deg: float = -119.2
+    start_heading_deg: float = 270.0
     log_path: Path | None = None
     description: dict[str, Any] = field(default_factory=dict)
 

@@ -2,21 +2,22 @@
 
 :class:`GroundStationServer` accepts stations on the ground-station port (127.0.0.1:5760),
 sends without blocking (a slow station never stalls the loop; one whose backlog passes 1 MiB is
-dropped), streams HEARTBEAT and SYS_STATUS (1 Hz), ATTITUDE, VFR_HUD and HSV_CONTROLLER_STATUS
-(``gs_stream_hz``) and STATUSTEXT on events, answers the reference commands (COMMAND_LONG 178/186
-and the rate-limited 43000/43001, by COMMAND_ACK; a reference outside the envelope is DENIED
-with its reason) and the PARAM protocol, and tracks whether an (authenticated, with signing)
-station is heard. What it shows of the vehicle and the failsafes it raises come through a
-:class:`VehicleView` (the process loop): the server never touches the plant link.
-
-MAVLink command parameters are float32 in SI units: converted references are rounded to
-:data:`~flight_controller.fc_config.REFERENCE_RESOLUTION` (0.01 ft, 0.01 ft/s) so that a ground
-station commanding 9100 ft/s sets exactly 9100 ft/s.
+dropped), streams HEARTBEAT and SYS_STATUS (1 Hz), ATTITUDE, VFR_HUD, GLOBAL_POSITION_INT,
+ALTITUDE and HSV_CONTROLLER_STATUS (``gs_stream_hz``; what stock stations make of them:
+:mod:`flight_controller.gcs_messages`) and STATUSTEXT on events, answers the reference commands
+(COMMAND_LONG 178/186 and the rate-limited 43000/43001, by COMMAND_ACK; a reference outside the
+envelope is DENIED with its reason), the requests for messages (MAV_CMD_GET_HOME_POSITION,
+MAV_CMD_REQUEST_MESSAGE), the mission list (empty) and the PARAM protocol, and tracks whether an
+(authenticated, with signing) station is heard. Any other command is UNSUPPORTED, said once by
+STATUSTEXT per command id. The position shown is dead-reckoned from the flown trajectory
+(:mod:`flight_controller.navigation`, from the ``HSV_START_*`` parameters); the reference
+commands' units and rounding: :mod:`flight_controller.gcs_commands`. What it shows of the vehicle
+and the failsafes it raises come through a :class:`VehicleView` (the process loop): the server
+never touches the plant link.
 """
 
 from __future__ import annotations
 
-import math
 import selectors
 import socket
 import time
@@ -25,25 +26,23 @@ from typing import Any, Protocol
 from flight_controller.fc_config import (
     FAILSAFE_GCS_LOST,
     GS_READ_BYTES,
-    MAV_CMD_DO_CHANGE_ALTITUDE,
-    MAV_CMD_DO_CHANGE_SPEED,
-    MAV_CMD_GUIDED_CHANGE_ALTITUDE,
-    MAV_CMD_GUIDED_CHANGE_SPEED,
     MAX_GS_BACKLOG_BYTES,
     REFERENCE_COMMANDS,
-    REFERENCE_RESOLUTION,
     Controller,
     FlightControllerConfig,
     FlightControllerSummary,
     Parameter,
 )
+from flight_controller.gcs_commands import REQUEST_COMMANDS, reference_command, requested_message_id
+from flight_controller.gcs_messages import heartbeat_message, home_position_message, stream_messages, sys_status_message
 from flight_controller.link import receive
-from flight_controller.parameters import apply_parameter, controller_parameters, parameter_name
+from flight_controller.navigation import DeadReckoning
+from flight_controller.parameters import START_PARAMETERS, ParameterProtocol, controller_parameters, start_point
 from flight_controller.telemetry import ZenohTelemetry
 from interfaces.frames import FrameIntake, IntakeCounters
+from interfaces.injection import INJECTION_COMMANDS, Injection, InjectionError
 from interfaces.mavlink import COMPONENT_ID_AUTOPILOT, SYSTEM_ID_VEHICLE, MavlinkStream
 from interfaces.signing import is_authenticated, setup_controller_command_signing
-from interfaces.state import FT_PER_M, M_PER_FT
 from interfaces.topics import TelemetrySample
 
 
@@ -77,6 +76,11 @@ class VehicleView(Protocol):
 
     @property
     def plant_frames_rejected(self) -> int: ...
+
+    def inject(self, command: int, params: tuple[float, ...]) -> Injection:
+        """Queue an injection for the plant (raises :class:`InjectionError` with the reason)."""
+        ...
+
 
 
 class GroundStationConnection:
@@ -149,6 +153,9 @@ class GroundStationServer:
         self.counters = IntakeCounters()
         self.stations: dict[int, GroundStationConnection] = {}
         self.params: dict[str, Parameter] = controller_parameters(config, controller)
+        self.param_protocol = ParameterProtocol(self.params, controller, self.mav, dialect.MAV_PARAM_TYPE_REAL32)
+        self.nav = DeadReckoning(start_point(self.params))
+        self._unsupported_told: set[int] = set()  # command ids a STATUSTEXT said were unsupported
         self.boot_s = time.monotonic()
         self._srv: socket.socket | None = None
         self._next_hb_s = 0.0
@@ -157,6 +164,7 @@ class GroundStationServer:
         """When :meth:`periodic` has work next (monotonic s)."""
         self._gcs_ever_heard = False
         self._gcs_last_heard_s = 0.0
+        self._last_injection: tuple[Any, ...] | None = None
 
     def listen(self) -> int:
         """Bind and listen on the configured ground-station address; return the port."""
@@ -247,11 +255,19 @@ class GroundStationServer:
             return
         if kind == "COMMAND_LONG":
             self.on_command(station, msg)
+        elif kind == "COMMAND_INT":
+            self.send_to(station, self.mav.command_ack_encode(msg.command, self.dialect.MAV_RESULT_COMMAND_LONG_ONLY,
+                                                              0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        elif kind == "MISSION_REQUEST_LIST":  # no mission, fence or rally points: an empty list of each
+            self.send_to(station, self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
+                                                                msg.mission_type))
         elif kind == "PARAM_REQUEST_LIST":
-            for i, p in enumerate(self.params.values()):
-                self.send_to(station, self.param_value(p, i))
+            for value in self.param_protocol.all_values():
+                self.send_to(station, value)
         elif kind == "PARAM_REQUEST_READ":
-            self.on_param_read(station, msg)
+            value = self.param_protocol.read(msg)
+            if value is not None:
+                self.send_to(station, value)
         elif kind == "PARAM_SET":
             self.on_param_set(station, msg)
 
@@ -259,11 +275,20 @@ class GroundStationServer:
         if msg.target_system not in (0, SYSTEM_ID_VEHICLE):
             return
         d = self.dialect
+        if msg.command in INJECTION_COMMANDS:
+            self.on_injection(station, msg)
+            return
+        if msg.command in REQUEST_COMMANDS:
+            self.on_request(station, msg)
+            return
         if msg.command not in REFERENCE_COMMANDS:
-            result, reason = d.MAV_RESULT_UNSUPPORTED, f"command {msg.command} unsupported"
+            result, reason = d.MAV_RESULT_UNSUPPORTED, ""
             self.summary.commands_unsupported += 1
+            if msg.command not in self._unsupported_told:  # once per command id: stations resend requests
+                self._unsupported_told.add(msg.command)
+                reason = f"command {msg.command} unsupported"
         else:
-            result, reason = self.reference_command(msg)
+            result, reason = reference_command(d, msg, self.controller, self.config.envelope, self.vehicle)
         accepted = result == d.MAV_RESULT_ACCEPTED
         if msg.command in REFERENCE_COMMANDS:
             if accepted:
@@ -277,75 +302,76 @@ class GroundStationServer:
         self.telemetry.event("command", command=msg.command, confirmation=msg.confirmation, accepted=accepted,
                              reason=reason)
 
-    def reference_command(self, msg: Any) -> tuple[int, str]:
-        """Apply a reference command; (MAV_RESULT, reason or acceptance note)."""
+    def on_injection(self, station: GroundStationConnection, msg: Any) -> None:
+        """An injection command (:mod:`interfaces.injection`): queued for the plant and ACKed ACCEPTED, or
+        DENIED with its reason. A resend of the last accepted one (the ACK was lost) is ACKed again, not
+        queued twice."""
         d = self.dialect
-        if not self.vehicle.linked:
-            return d.MAV_RESULT_TEMPORARILY_REJECTED, "not linked to the plant yet"
-        pre = getattr(self.controller, "prefilter", None)
-        if pre is not None:
-            h_now, v_now = pre.target
-        elif self.vehicle.last is not None:
-            h_now, v_now = self.vehicle.last.commanded_altitude_ft, self.vehicle.last.commanded_velocity_ftps
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.command, params)
+        reason = ""
+        if msg.confirmation > 0 and key == self._last_injection:
+            result = d.MAV_RESULT_ACCEPTED
+        elif not self.vehicle.linked:
+            result, reason = d.MAV_RESULT_TEMPORARILY_REJECTED, "injection refused: not linked to the plant yet"
         else:
-            return d.MAV_RESULT_TEMPORARILY_REJECTED, "no reference yet"
-        h_new, v_new = h_now, v_now
-        cmd = msg.command
-        if not all(math.isfinite(p) for p in (msg.param1, msg.param2, msg.param7)):
-            return d.MAV_RESULT_DENIED, "reference refused: a parameter is not finite"
-        if cmd in (MAV_CMD_DO_CHANGE_SPEED, MAV_CMD_GUIDED_CHANGE_SPEED):
-            speed_mps = msg.param2
-            if cmd == MAV_CMD_DO_CHANGE_SPEED and speed_mps == -1.0:
-                return d.MAV_RESULT_ACCEPTED, ""
-            v_new = round(speed_mps * FT_PER_M / REFERENCE_RESOLUTION) * REFERENCE_RESOLUTION
-        else:
-            alt_m = msg.param1 if cmd == MAV_CMD_DO_CHANGE_ALTITUDE else msg.param7
-            h_new = round(alt_m * FT_PER_M / REFERENCE_RESOLUTION) * REFERENCE_RESOLUTION
-        why = self.config.envelope.why_outside(v_new, h_new)
-        if why is None:
-            why = self.controller.set_reference(
-                h_new, v_new, rate_limited=cmd in (MAV_CMD_GUIDED_CHANGE_SPEED, MAV_CMD_GUIDED_CHANGE_ALTITUDE)
-            )
-        if why is not None:
-            return d.MAV_RESULT_DENIED, f"reference refused: {why}"
-        return d.MAV_RESULT_ACCEPTED, f"reference H={h_new:.2f} ft V={v_new:.2f} ft/s"
+            try:
+                inj = self.vehicle.inject(msg.command, params)
+            except InjectionError as exc:
+                result, reason = d.MAV_RESULT_DENIED, f"injection refused: {exc}"
+            else:
+                result = d.MAV_RESULT_ACCEPTED
+                reason = f"queued: {inj.describe(self.config.control_period_s)}"
+                self._last_injection = key
+        accepted = result == d.MAV_RESULT_ACCEPTED
+        if reason:
+            self.statustext(6 if accepted else 4, reason)
+            if accepted:
+                self.summary.injections_accepted += 1
+            else:
+                self.summary.injections_refused += 1
+        self.send_to(station, self.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                                          msg.get_srcComponent()))
+        self.telemetry.event("command", command=msg.command, confirmation=msg.confirmation, accepted=accepted,
+                             reason=reason)
 
-    def param_value(self, p: Parameter, index: int) -> Any:
-        """PARAM_VALUE of one parameter (float32, its index among all)."""
-        return self.mav.param_value_encode(
-            p.name.encode(), p.value, self.dialect.MAV_PARAM_TYPE_REAL32, len(self.params), index
-        )
-
-    def on_param_read(self, station: GroundStationConnection, msg: Any) -> None:
-        """PARAM_REQUEST_READ by name or index."""
-        names = list(self.params)
-        name = parameter_name(msg.param_id)
-        if name in self.params:
-            self.send_to(station, self.param_value(self.params[name], names.index(name)))
-        elif 0 <= msg.param_index < len(names):
-            self.send_to(station, self.param_value(self.params[names[msg.param_index]], msg.param_index))
+    def on_request(self, station: GroundStationConnection, msg: Any) -> None:
+        """MAV_CMD_GET_HOME_POSITION, MAV_CMD_REQUEST_MESSAGE (param1 the message id; the answer goes to
+        the requester): ACCEPTED then the message, or DENIED for one this vehicle does not send."""
+        d = self.dialect
+        msg_id = requested_message_id(d, msg)
+        available = {d.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat, d.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
+                     d.MAVLINK_MSG_ID_HOME_POSITION: self.home_position}
+        last = self.vehicle.last
+        streamed = {m.get_msgId(): m for m in self.stream_messages(last)} if last is not None else {}
+        reply = available[msg_id]() if msg_id in available else streamed.get(msg_id)
+        result = d.MAV_RESULT_ACCEPTED if reply is not None else d.MAV_RESULT_DENIED
+        self.send_to(station, self.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                                          msg.get_srcComponent()))
+        if reply is not None:
+            self.send_to(station, reply)
 
     def on_param_set(self, station: GroundStationConnection, msg: Any) -> None:
-        """PARAM_SET within the parameter's bounds; the value now in force is echoed to every station."""
-        name = parameter_name(msg.param_id)
-        p = self.params.get(name)
-        if p is None:
-            self.statustext(4, f"unknown parameter {name}")
+        """PARAM_SET within the parameter's bounds; the value now in force is echoed to every station (and
+        a new start point moves the whole ground track: HOME_POSITION to every station)."""
+        name, refusal = self.param_protocol.write(msg)
+        if refusal:
+            self.statustext(4, refusal)
+        if name not in self.params:
             return
-        value = float(msg.param_value)
-        if math.isfinite(value) and p.minimum <= value <= p.maximum:
-            apply_parameter(self.params, self.controller, name, value)
-        else:
-            self.statustext(4, f"{name}={value:g} refused: outside [{p.minimum:g}, {p.maximum:g}] {p.unit}")
-        self.broadcast(self.param_value(p, list(self.params).index(name)))
+        self.broadcast(self.param_protocol.value(name))
+        if name in START_PARAMETERS and not refusal:
+            self.nav.start = start_point(self.params)
+            self.broadcast(self.home_position())
 
     def heartbeat(self) -> Any:
-        """HEARTBEAT: fixed wing, generic autopilot, custom mode = the active mode (1-based)."""
-        d = self.dialect
-        mode = self.vehicle.last.mode if self.vehicle.last is not None else 0
-        status = d.MAV_STATE_ACTIVE if self.vehicle.flying else d.MAV_STATE_STANDBY
-        base = d.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | d.MAV_MODE_FLAG_GUIDED_ENABLED
-        return self.mav.heartbeat_encode(d.MAV_TYPE_FIXED_WING, d.MAV_AUTOPILOT_GENERIC, base, mode, status)
+        """HEARTBEAT (:func:`~flight_controller.gcs_messages.heartbeat_message`)."""
+        return heartbeat_message(self.dialect, self.mav, flying=self.vehicle.flying,
+                                 failsafe_bits=self.vehicle.failsafe.bits)
+
+    def home_position(self) -> Any:
+        """HOME_POSITION: the start point (:func:`~flight_controller.gcs_messages.home_position_message`)."""
+        return home_position_message(self.mav, self.nav.start, self.boot_s)
 
     def statustext(self, severity: int, text: str) -> None:
         """STATUSTEXT to every station (chunked past 50 bytes) and a ``statustext`` zenoh event."""
@@ -382,6 +408,8 @@ class GroundStationServer:
                 failsafe.engage(FAILSAFE_GCS_LOST, "gcs_lost", now, now - last,
                                 f"ground station lost ({gcs_tmo:g} s without an authenticated message): "
                                 "holding the current reference")
+        if self.vehicle.last is not None:
+            self.track(self.vehicle.last)
         if now >= self._next_stream_s:
             self._next_stream_s = now + 1.0 / self.params["HSV_GS_RATE"].value
             if self.vehicle.last is not None and self.stations:
@@ -396,8 +424,10 @@ class GroundStationServer:
     def sys_status(self) -> Any:
         """SYS_STATUS of the controller's links and failsafes (:func:`sys_status_message`)."""
         sig = self.guard.counters.rejected if self.guard is not None else 0
-        return sys_status_message(self.mav, self.counters.rejected, sig, self.vehicle.plant_frames_rejected,
-                                  self.vehicle.failsafe.bits, self.summary.states_rejected)
+        return sys_status_message(self.mav, linked=self.vehicle.linked, gs_rejected=self.counters.rejected,
+                                  signing_rejected=sig, plant_rejected=self.vehicle.plant_frames_rejected,
+                                  failsafe_bits=self.vehicle.failsafe.bits,
+                                  states_rejected=self.summary.states_rejected)
 
     def link_report(self) -> None:
         """Copy the ground-station port's rejection counts into the summary."""
@@ -405,42 +435,11 @@ class GroundStationServer:
         if self.guard is not None:
             self.summary.gs_link["signing"] = self.guard.counters.as_dict()
 
+    def track(self, s: TelemetrySample) -> None:
+        """Take a step into the ground track (every step the loop shows: the track is the flown one)."""
+        self.nav.update(s.step, s.t_s, s.velocity_ftps, s.theta_rad - s.alpha_rad)
+
     def stream_messages(self, s: TelemetrySample) -> list[Any]:
-        """ATTITUDE, VFR_HUD (m/s, m MSL) and HSV_CONTROLLER_STATUS of the latest step."""
-        return stream_messages(self.mav, s, self.boot_s, self.summary, self.vehicle.plant_link_up)
-
-
-def sys_status_message(mav: Any, gs_rejected: int, signing_rejected: int, plant_rejected: int, failsafe_bits: int,
-                       states_rejected: int) -> Any:
-    """SYS_STATUS: ``errors_comm`` = frames rejected on the ground-station port, ``errors_count1`` =
-    signing rejections, ``errors_count2`` = plant-link frames rejected, ``errors_count3`` = failsafe
-    bits (:data:`~flight_controller.fc_config.FAILSAFE_STATE_LOST`, ``FAILSAFE_GCS_LOST``,
-    ``FAILSAFE_STATE_REJECTED``), ``errors_count4`` = plant states rejected (all saturating at 65535)."""
-    sensors = 0
-
-    def u16(n: int) -> int:
-        return min(int(n), 0xFFFF)
-
-    return mav.sys_status_encode(sensors, sensors, sensors, 0, 0, -1, -1, 0, u16(gs_rejected), u16(signing_rejected),
-                                 u16(plant_rejected), u16(failsafe_bits), u16(states_rejected))
-
-
-def stream_messages(mav: Any, s: TelemetrySample, boot_s: float, summary: FlightControllerSummary,
-                    plant_link_up: bool) -> list[Any]:
-    """ATTITUDE, VFR_HUD (airspeed m/s, altitude m MSL) and HSV_CONTROLLER_STATUS of one step."""
-    boot_ms = int((time.monotonic() - boot_s) * 1000) & 0xFFFFFFFF
-    gamma = s.theta_rad - s.alpha_rad
-    speed_mps = s.velocity_ftps * M_PER_FT
-    climb_mps = speed_mps * math.sin(gamma)
-    throttle = int(min(100.0, max(0.0, 100.0 * s.phi)))
-    return [
-        mav.attitude_encode(boot_ms, 0.0, s.theta_rad, 0.0, 0.0, s.pitch_rate_radps, 0.0),
-        mav.vfr_hud_encode(speed_mps, speed_mps, 0, throttle, s.altitude_ft * M_PER_FT, climb_mps),
-        mav.hsv_controller_status_encode(
-            round(s.t_s * 1e6), s.step, s.velocity_ftps, s.altitude_ft, s.dwell_elapsed_s, s.dwell_required_s,
-            [s.w0, s.w1, s.w2, s.w3, s.w4, s.w5], s.lyapunov,
-            s.commanded_altitude_ft, s.commanded_velocity_ftps, s.reference_altitude_ft, s.reference_velocity_ftps,
-            s.phi, s.delta_e_rad, s.switches, s.deadline_misses, summary.states_received,
-            summary.commands_refused, s.mode, s.mode_proposed, s.waiting, int(plant_link_up),
-        ),
-    ]
+        """ATTITUDE, VFR_HUD, GLOBAL_POSITION_INT, ALTITUDE and HSV_CONTROLLER_STATUS of the step ``s``."""
+        self.track(s)
+        return stream_messages(self.mav, s, self.nav.fix(), self.boot_s, self.summary, self.vehicle.plant_link_up)

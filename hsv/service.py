@@ -243,6 +243,7 @@ def cmd_fc(args: argparse.Namespace) -> int:
         zenoh_listen=split_endpoints(args.zenoh_listen), zenoh_connect=split_endpoints(args.zenoh_connect),
         envelope=env, dwell_required_s=controller.rule.dwell_for, control_period_s=args.control_period,
         log_path=Path(args.log) if args.log else None, description=description,
+        start_latitude_deg=args.start_lat, start_longitude_deg=args.start_lon, start_heading_deg=args.start_heading,
         connect_timeout_s=args.connect_timeout, signing_key=_signing_key(args),
         plant_signing_key=_signing_key(args, "plant_signing_key"),
         state_timeout_periods=args.state_timeout_periods, lockstep_state_timeout_s=args.lockstep_state_timeout,
@@ -251,6 +252,11 @@ def cmd_fc(args: argparse.Namespace) -> int:
     )
     if args.state_timeout_periods < 1:
         raise UsageError(f"--state-timeout-periods must be at least 1, got {args.state_timeout_periods}")
+    for flag, value, low, high in (("--start-lat", args.start_lat, -90.0, 90.0),
+                                   ("--start-lon", args.start_lon, -180.0, 180.0),
+                                   ("--start-heading", args.start_heading, 0.0, 360.0)):
+        if not low <= value <= high:
+            raise UsageError(f"{flag} must be in [{low:g}, {high:g}] deg, got {value}")
     for name in ("lockstep_state_timeout", "gcs_timeout", "plant_timeout"):
         if not getattr(args, name) > 0:
             raise UsageError(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
@@ -436,6 +442,13 @@ def register(sub: Any) -> None:
     p.add_argument("--log", default=_env("HSV_FC_LOG", ""), help="flight log CSV (one row per control step)")
     p.add_argument("--summary", default=_env("HSV_FC_SUMMARY", ""),
                    help="write the controller's summary JSON here at exit, also on SIGTERM (default: $HSV_FC_SUMMARY)")
+    p.add_argument("--start-lat", type=float, default=float(_env("HSV_START_LAT", "34.0")),
+                   help="latitude (deg) where the ground track shown to ground stations starts (parameter "
+                        "HSV_START_LAT; default: $HSV_START_LAT or 34.0)")
+    p.add_argument("--start-lon", type=float, default=float(_env("HSV_START_LON", "-119.2")),
+                   help="its longitude, deg (HSV_START_LON; default: $HSV_START_LON or -119.2)")
+    p.add_argument("--start-heading", type=float, default=float(_env("HSV_START_HDG", "270.0")),
+                   help="its true heading, deg (HSV_START_HDG; default: $HSV_START_HDG or 270, west)")
     p.add_argument("--rt-priority", type=int, default=int(_env("HSV_RT_PRIORITY", "0")),
                    help="run at SCHED_FIFO priority N (needs CAP_SYS_NICE; 0 = normal scheduling)")
     p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),

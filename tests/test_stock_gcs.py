@@ -1,0 +1,413 @@
+"""Stock ground stations see a flying vehicle, and see it right.
+
+* The ground track (:mod:`flight_controller.navigation`) against references computed otherwise: the
+  spherical-trigonometry destination formula, haversine distances, a flat-Earth step for short
+  distances, and the ground distance as an adaptive quadrature of V cos(gamma).
+* The controller's answers to a station, through a socket pair: the mode pymavlink names, the
+  SYS_STATUS bits, HOME_POSITION on request, requests for messages it does not send, unsupported
+  commands (one STATUSTEXT per command id), COMMAND_INT, the empty mission list, the start-point
+  parameters.
+* One real-time ``hsv up`` flight with MAVProxy (from PyPI, ``--non-interactive``) connected for
+  20 s: no wrong mode name, no ``fence breach``, no repeated ``unsupported`` line, and its
+  ``setspeed`` becomes the controller's commanded velocity (flight log); meanwhile a client that
+  knows only the common dialect sees GLOBAL_POSITION_INT move as VFR_HUD's groundspeed and heading say.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+from test_contract import FakeController, command, fc_and_station
+from test_service import HSV, read_csv, service_artifact
+
+from flight_controller.navigation import EARTH_RADIUS_M, DeadReckoning, StartPoint, great_circle_point
+from hsv.orchestrator import free_port
+from interfaces.state import FT_PER_M, M_PER_FT
+from interfaces.topics import TelemetrySample
+
+__all__ = ["FakeController", "fc_and_station", "service_artifact"]
+
+MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
+
+
+# ------------------------------------------------------------------ references computed otherwise
+
+
+def destination(lat_deg: float, lon_deg: float, bearing_deg: float, distance_m: float) -> tuple[float, float, float]:
+    """The spherical-trigonometry destination point and its final bearing (deg)."""
+    p1, l1, th = math.radians(lat_deg), math.radians(lon_deg), math.radians(bearing_deg)
+    d = distance_m / EARTH_RADIUS_M
+    p2 = math.asin(math.sin(p1) * math.cos(d) + math.cos(p1) * math.sin(d) * math.cos(th))
+    l2 = l1 + math.atan2(math.sin(th) * math.sin(d) * math.cos(p1), math.cos(d) - math.sin(p1) * math.sin(p2))
+    back = initial_bearing(math.degrees(p2), math.degrees(l2), lat_deg, lon_deg)
+    return math.degrees(p2), (math.degrees(l2) + 540.0) % 360.0 - 180.0, (back + 180.0) % 360.0
+
+
+def initial_bearing(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
+    p1, p2, dl = math.radians(lat1), math.radians(lat2), math.radians(lon2 - lon1)
+    y = math.sin(dl) * math.cos(p2)
+    x = math.cos(p1) * math.sin(p2) - math.sin(p1) * math.cos(p2) * math.cos(dl)
+    return math.degrees(math.atan2(y, x)) % 360.0
+
+
+def haversine_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
+    p1, p2 = math.radians(lat1), math.radians(lat2)
+    a = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(math.radians(lon2 - lon1) / 2) ** 2
+    return 2.0 * EARTH_RADIUS_M * math.asin(math.sqrt(a))
+
+
+def angle_diff_deg(a: float, b: float) -> float:
+    return abs((a - b + 180.0) % 360.0 - 180.0)
+
+
+# ------------------------------------------------------------------ the ground track
+
+
+def test_great_circle_matches_spherical_trigonometry() -> None:
+    rng = np.random.default_rng(13)
+    for _ in range(300):
+        lat, lon = rng.uniform(-85.0, 85.0), rng.uniform(-180.0, 180.0)
+        heading, dist_m = rng.uniform(0.0, 360.0), rng.uniform(0.0, 8.0e6)
+        got = great_circle_point(StartPoint(lat, lon, heading), dist_m)
+        ref = destination(lat, lon, heading, dist_m)
+        assert got[0] == pytest.approx(ref[0], abs=1e-9)
+        assert angle_diff_deg(got[1], ref[1]) < 1e-9
+        assert angle_diff_deg(got[2], ref[2]) < 1e-7
+        around_m = min(dist_m, 2.0 * math.pi * EARTH_RADIUS_M - dist_m)  # the shorter way back
+        assert haversine_m(lat, lon, got[0], got[1]) == pytest.approx(around_m, abs=1e-3)
+
+
+def test_short_hop_matches_a_flat_earth_step() -> None:
+    """10 km at 30 deg from 34 N: north = s cos 30, east = s sin 30 on the local tangent plane."""
+    start = StartPoint(34.0, -119.2, 30.0)
+    lat, lon, heading = great_circle_point(start, 10_000.0)
+    north_m = math.radians(lat - start.latitude_deg) * EARTH_RADIUS_M
+    east_m = math.radians(lon - start.longitude_deg) * EARTH_RADIUS_M * math.cos(math.radians(start.latitude_deg))
+    assert north_m == pytest.approx(10_000.0 * math.cos(math.radians(30.0)), rel=1e-3)
+    assert east_m == pytest.approx(10_000.0 * math.sin(math.radians(30.0)), rel=1e-3)
+    assert heading == pytest.approx(30.0, abs=0.1)
+
+
+def test_over_the_pole_and_along_the_equator() -> None:
+    lat, lon, heading = great_circle_point(StartPoint(80.0, 10.0, 0.0), 2 * math.radians(10.0) * EARTH_RADIUS_M)
+    assert lat == pytest.approx(80.0, abs=1e-9) and angle_diff_deg(lon, -170.0) < 1e-9
+    assert angle_diff_deg(heading, 180.0) < 1e-9  # now flying south, on the other side
+    lat, lon, heading = great_circle_point(StartPoint(0.0, 179.0, 90.0), math.radians(2.0) * EARTH_RADIUS_M)
+    assert lat == pytest.approx(0.0, abs=1e-12) and lon == pytest.approx(-179.0, abs=1e-9)
+    assert heading == pytest.approx(90.0, abs=1e-9)
+
+
+def test_dead_reckoning_integrates_the_flown_ground_speed() -> None:
+    """V(t) and gamma(t) at 100 Hz for 60 s: the distance equals the quadrature of V cos(gamma)."""
+
+    def v_ftps(t: float) -> float:
+        return 8500.0 + 60.0 * math.sin(0.3 * t)
+
+    def gamma_rad(t: float) -> float:
+        return 0.02 * math.cos(0.2 * t)
+
+    ref_m = quad(lambda t: v_ftps(t) * math.cos(gamma_rad(t)) * M_PER_FT, 0.0, 60.0, epsabs=1e-9, limit=200)[0]
+    start = StartPoint(34.0, -119.2, 270.0)
+    every, sparse = DeadReckoning(start), DeadReckoning(start)
+    for k in range(6001):
+        t = k * 0.01
+        every.update(k, t, v_ftps(t), gamma_rad(t))
+        if k % 10 == 0:  # a loop that shows every tenth step only: the gaps are bridged
+            sparse.update(k, t, v_ftps(t), gamma_rad(t))
+    assert every.distance_m == pytest.approx(ref_m, rel=1e-7)
+    assert sparse.distance_m == pytest.approx(ref_m, rel=1e-5)
+    fix = every.fix()
+    lat, lon, heading = destination(34.0, -119.2, 270.0, ref_m)
+    assert haversine_m(fix.latitude_deg, fix.longitude_deg, lat, lon) < 0.1
+    assert angle_diff_deg(fix.heading_deg, heading) < 1e-6
+    assert fix.ground_speed_mps == pytest.approx(v_ftps(60.0) * math.cos(gamma_rad(60.0)) * M_PER_FT)
+    assert fix.climb_mps == pytest.approx(v_ftps(60.0) * math.sin(gamma_rad(60.0)) * M_PER_FT)
+    every.update(6000, 60.0, 1e9, 0.0)  # the same step again: nothing changes
+    assert every.distance_m == pytest.approx(ref_m, rel=1e-7)
+    every.update(0, 0.0, 8500.0, 0.0)  # a step before the last one: a new flight from the start point
+    assert every.distance_m == 0.0 and every.fix().latitude_deg == pytest.approx(34.0)
+
+
+# ------------------------------------------------------------------ what a station is answered
+
+
+def sample(**values: float) -> TelemetrySample:
+    required = {f: 0 for f in TelemetrySample._fields if f not in TelemetrySample._field_defaults}
+    return TelemetrySample(**required)._replace(**values)  # type: ignore[arg-type]
+
+
+def drain(reader: Any, timeout_s: float = 0.1) -> list[Any]:
+    out = []
+    while (m := reader.recv_match(None, timeout_s=timeout_s)) is not None:
+        out.append(m)
+    return out
+
+
+def test_heartbeat_and_sys_status_read_right_by_stock_code(fc_and_station: Any) -> None:
+    from pymavlink import mavutil
+
+    proc, _, _, _ = fc_and_station
+    d = proc.dialect
+    hb = proc.gs.heartbeat()
+    assert mavutil.mode_string_v10(hb) == "GUIDED"  # pymavlink's (and MAVProxy's) table for a fixed wing
+    assert hb.autopilot == d.MAV_AUTOPILOT_GENERIC and not hb.base_mode & d.MAV_MODE_FLAG_SAFETY_ARMED
+    proc.flying = True
+    hb = proc.gs.heartbeat()
+    assert hb.base_mode & d.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == d.MAV_STATE_ACTIVE
+    st = proc.gs.sys_status()
+    fence = d.MAV_SYS_STATUS_GEOFENCE
+    assert not st.onboard_control_sensors_present & fence and st.onboard_control_sensors_health & fence
+    present = st.onboard_control_sensors_present
+    assert present == st.onboard_control_sensors_enabled == st.onboard_control_sensors_health & present
+    for absent in ("MAV_SYS_STATUS_SENSOR_3D_GYRO", "MAV_SYS_STATUS_SENSOR_GPS", "MAV_SYS_STATUS_SENSOR_RC_RECEIVER",
+                   "MAV_SYS_STATUS_PREARM_CHECK", "MAV_SYS_STATUS_SENSOR_BATTERY"):
+        assert not present & getattr(d, absent)
+    proc.failsafe.bits = 1  # the state stream lost: the last command holds, the controllers are not healthy
+    assert not proc.gs.sys_status().onboard_control_sensors_health & present
+    assert proc.gs.heartbeat().system_status == d.MAV_STATE_CRITICAL
+
+
+def test_home_position_and_requested_messages(fc_and_station: Any) -> None:
+    proc, _, station, reader = fc_and_station
+    d = proc.dialect
+    proc.gs.on_command(station, command(410))  # MAV_CMD_GET_HOME_POSITION, as MAVProxy asks
+    ack, home = drain(reader)
+    assert (ack.get_type(), ack.command, ack.result) == ("COMMAND_ACK", 410, d.MAV_RESULT_ACCEPTED)
+    assert home.get_type() == "HOME_POSITION" and (home.latitude, home.longitude, home.altitude) == (
+        340000000, -1192000000, 0)
+    proc.gs.on_command(station, command(512, 242))  # MAV_CMD_REQUEST_MESSAGE HOME_POSITION, as QGroundControl asks
+    assert [m.get_type() for m in drain(reader)] == ["COMMAND_ACK", "HOME_POSITION"]
+    proc.gs.on_command(station, command(512, 33))  # no step flown yet: no position to send
+    (ack,) = drain(reader)
+    assert ack.result == d.MAV_RESULT_DENIED
+    proc.last = sample(step=3, t_s=0.03, velocity_ftps=9000.0, altitude_ft=87000.0, theta_rad=0.03, alpha_rad=0.02)
+    proc.gs.on_command(station, command(512, 33))
+    ack, pos = drain(reader)
+    assert ack.result == d.MAV_RESULT_ACCEPTED and pos.get_type() == "GLOBAL_POSITION_INT"
+    assert pos.alt == pos.relative_alt == round(87000.0 * M_PER_FT * 1000) and pos.hdg == 27000
+    assert pos.vy == -32768  # int16 cm/s saturates; VFR_HUD carries the speed
+    proc.gs.on_command(station, command(512, 12345))  # a message this vehicle never sends
+    (ack,) = drain(reader)
+    assert ack.result == d.MAV_RESULT_DENIED
+    assert proc.summary.commands_unsupported == 0 and proc.summary.commands_refused == 0
+
+
+def test_unsupported_commands_are_acked_each_time_and_said_once(fc_and_station: Any) -> None:
+    proc, _, station, reader = fc_and_station
+    d = proc.dialect
+    for _ in range(5):
+        proc.gs.on_command(station, command(400, 1))
+        proc.gs.on_command(station, command(31010))
+    got = drain(reader)
+    acks = [m for m in got if m.get_type() == "COMMAND_ACK"]
+    texts = [m.text for m in got if m.get_type() == "STATUSTEXT"]
+    assert len(acks) == 10 and {a.result for a in acks} == {d.MAV_RESULT_UNSUPPORTED}
+    assert texts == ["command 400 unsupported", "command 31010 unsupported"]
+    assert proc.summary.commands_unsupported == 10
+    msg = SimpleNamespace(get_type=lambda: "COMMAND_INT", command=178, get_srcSystem=lambda: 255,
+                          get_srcComponent=lambda: 190)
+    proc.gs.on_message(station, msg, 0.0)
+    (ack,) = drain(reader)
+    assert (ack.command, ack.result) == (178, d.MAV_RESULT_COMMAND_LONG_ONLY)
+    for mission_type in (d.MAV_MISSION_TYPE_MISSION, d.MAV_MISSION_TYPE_FENCE, d.MAV_MISSION_TYPE_RALLY):
+        proc.gs.on_message(station, SimpleNamespace(get_type=lambda: "MISSION_REQUEST_LIST", mission_type=mission_type,
+                                                    get_srcSystem=lambda: 255, get_srcComponent=lambda: 190), 0.0)
+        (count,) = drain(reader)
+        assert (count.get_type(), count.count, count.mission_type) == ("MISSION_COUNT", 0, mission_type)
+
+
+def test_start_point_parameters_move_the_track_and_home(fc_and_station: Any) -> None:
+    proc, _, station, reader = fc_and_station
+    proc.gs.on_param_set(station, SimpleNamespace(param_id=b"HSV_START_HDG", param_value=90.0))
+    pv, home = drain(reader)
+    assert pv.param_id == "HSV_START_HDG" and pv.param_value == 90.0 and home.get_type() == "HOME_POSITION"
+    assert home.q[0] == pytest.approx(math.cos(math.radians(45.0)), abs=1e-6)
+    proc.gs.on_param_set(station, SimpleNamespace(param_id=b"HSV_START_LAT", param_value=91.0))  # refused
+    assert [m.get_type() for m in drain(reader)] == ["STATUSTEXT", "PARAM_VALUE"]
+    assert proc.gs.nav.start == StartPoint(34.0, -119.2, 90.0)
+    proc.last = sample(step=100, t_s=1.0, velocity_ftps=9000.0, altitude_ft=87000.0)
+    proc.gs.nav.update(0, 0.0, 9000.0, 0.0)
+    proc.gs.periodic(time.monotonic())  # the loop shows step 100: 1 s at 9000 ft/s, east
+    fix = proc.gs.nav.fix()
+    assert fix.distance_m == pytest.approx(9000.0 * M_PER_FT)
+    assert fix.latitude_deg == pytest.approx(34.0, abs=1e-4) and fix.longitude_deg > -119.2
+
+
+# ------------------------------------------------------------------ MAVProxy and a common-dialect client, for real
+
+SCENARIO = """
+name = "stock-gcs"
+description = "level flight for stock ground stations"
+duration_s = {duration}
+disturbance = "none"
+[initial]
+velocity_ftps = 8500.0
+altitude_ft = 86000.0
+[[reference]]
+t_s = 0.0
+velocity_ftps = 8500.0
+altitude_ft = 86000.0
+"""
+FLIGHT_S = 27.0
+"""Real-time flight: MAVProxy starts once it flies and stays 20 s after it has seen the vehicle."""
+MAVPROXY_CONNECTED_S = 20.0
+SETSPEED_MPS = 2600.0
+"""MAVProxy's ``setspeed`` (m/s): 8530.18 ft/s after the controller's 0.01 ft/s rounding."""
+
+
+class LineReader:
+    """The lines a child writes to one of its pipes, read by a thread (the pipe never fills)."""
+
+    def __init__(self, pipe: Any) -> None:
+        self.lines: list[str] = []
+        self.cond = threading.Condition()
+        self.thread = threading.Thread(target=self._read, args=(pipe,), daemon=True)
+        self.thread.start()
+
+    def _read(self, pipe: Any) -> None:
+        for line in pipe:
+            with self.cond:
+                self.lines.append(line.rstrip("\n"))
+                self.cond.notify_all()
+
+    def wait_for(self, text: str, timeout_s: float) -> float:
+        """Block until a line contains ``text``; the monotonic time it was seen."""
+        deadline = time.monotonic() + timeout_s
+        with self.cond:
+            while not any(text in line for line in self.lines):
+                left = deadline - time.monotonic()
+                if left <= 0 or not self.thread.is_alive():
+                    raise AssertionError(f"no line with {text!r} within {timeout_s} s: {self.lines[-20:]}")
+                self.cond.wait(min(left, 0.5))
+        return time.monotonic()
+
+    def text(self) -> str:
+        with self.cond:
+            return "\n".join(self.lines)
+
+
+def stop_group(p: subprocess.Popen[str], sig: int = signal.SIGTERM) -> None:
+    """Signal a child's process group, SIGKILL after 10 s; nothing of the group is left."""
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(p.pid, sig)
+    try:
+        p.wait(10)
+    except subprocess.TimeoutExpired:
+        pass
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(p.pid, signal.SIGKILL)
+    p.wait(10)
+
+
+@pytest.fixture(scope="module")
+def stock_flight(tmp_path_factory: pytest.TempPathFactory, service_artifact: Path) -> Iterator[dict[str, Any]]:
+    """``hsv up`` in real time; MAVProxy connected from the moment it flies."""
+    if not MAVPROXY.exists():
+        pytest.skip(f"MAVProxy is not installed ({MAVPROXY}: pip install -e '.[test]')")
+    tmp = tmp_path_factory.mktemp("stock_gcs")
+    scenario = tmp / "level.toml"
+    scenario.write_text(SCENARIO.format(duration=FLIGHT_S))
+    gs_port = free_port()
+    argv = [*HSV, "up", "--scenario", str(scenario), "--artifact", str(service_artifact), "--viewer", "none",
+            "--runs-dir", str(tmp / "runs"), "--plant-port", str(free_port()), "--gs-port", str(gs_port),
+            "--zenoh-port", str(free_port())]  # progress lines on stderr, summary.json in the run directory
+    up = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
+                          start_new_session=True)
+    mavproxy: subprocess.Popen[str] | None = None
+    try:
+        up_err = LineReader(up.stderr)
+        up_err.wait_for("flying", 90.0)  # the scenario's reference is in: MAVProxy's setspeed comes after it
+        home = tmp / "home"
+        home.mkdir()
+        env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}  # headless
+        env.update(HOME=str(home), PYTHONUNBUFFERED="1")
+        mavproxy = subprocess.Popen(
+            [str(MAVPROXY), f"--master=tcp:127.0.0.1:{gs_port}", "--non-interactive",
+             f"--cmd=setspeed {SETSPEED_MPS:g}", "--state-basedir", str(home)],
+            cwd=tmp, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
+            start_new_session=True)
+        yield {"up": up, "up_err": up_err, "mavproxy": mavproxy, "mavproxy_out": LineReader(mavproxy.stdout),
+               "gs_port": gs_port, "tmp": tmp}
+    finally:
+        if mavproxy is not None:
+            stop_group(mavproxy)
+        stop_group(up, signal.SIGINT)
+
+
+def test_a_common_dialect_client_sees_the_position_move_as_speed_and_heading_say(stock_flight: dict[str, Any]) -> None:
+    from pymavlink import mavutil
+
+    stock = mavutil.mavlink_connection(f"tcp:127.0.0.1:{stock_flight['gs_port']}", dialect="common", source_system=253)
+    fixes: list[Any] = []
+    huds: list[Any] = []
+    try:
+        stock.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        deadline = time.monotonic() + 15.0
+        while len(fixes) < 40 and time.monotonic() < deadline:  # 4 s of the 10 Hz stream
+            m = stock.recv_match(type=["GLOBAL_POSITION_INT", "VFR_HUD"], blocking=True, timeout=2)
+            if m is not None:
+                (fixes if m.get_type() == "GLOBAL_POSITION_INT" else huds).append(m)
+    finally:
+        stock.close()
+    assert len(fixes) >= 40 and huds
+    first, last = fixes[0], fixes[-1]
+    dt_s = (last.time_boot_ms - first.time_boot_ms) / 1000.0
+    assert dt_s > 3.0
+    lat1, lon1, lat2, lon2 = first.lat * 1e-7, first.lon * 1e-7, last.lat * 1e-7, last.lon * 1e-7
+    ground_mps = float(np.median([h.groundspeed for h in huds]))
+    assert 8400.0 * M_PER_FT < ground_mps < 8650.0 * M_PER_FT
+    assert haversine_m(lat1, lon1, lat2, lon2) / dt_s == pytest.approx(ground_mps, rel=0.03)
+    assert angle_diff_deg(initial_bearing(lat1, lon1, lat2, lon2), first.hdg / 100.0) < 0.5
+    assert all(angle_diff_deg(h.heading, last.hdg / 100.0) <= 1.0 for h in huds[-3:])
+    # near the default start point, west-bound, at the vehicle's altitude (mm above sea level)
+    assert haversine_m(34.0, -119.2, lat1, lon1) < 120_000.0 and lon2 < lon1
+    assert 85_900.0 < last.alt / 1000.0 * FT_PER_M < 86_100.0 and last.relative_alt == last.alt
+    assert abs(last.vz) < 1000 and last.vy == -32768  # climbing little; westward speed beyond int16 cm/s
+
+
+def test_mavproxy_names_the_mode_raises_no_alarm_and_sets_the_speed(stock_flight: dict[str, Any]) -> None:
+    from pymavlink import mavutil
+
+    out: LineReader = stock_flight["mavproxy_out"]
+    seen_s = out.wait_for("online system 1", 30.0)
+    out.wait_for("DO_CHANGE_SPEED: ACCEPTED", 30.0)
+    time.sleep(max(0.0, seen_s + MAVPROXY_CONNECTED_S - time.monotonic()))  # connected for 20 s, as a user is
+    assert stock_flight["up"].poll() is None, "the flight ended before MAVProxy's 20 s"
+    stop_group(stock_flight["mavproxy"])
+    text = out.text()
+    print(text)
+    wrong = set(mavutil.mode_mapping_apm.values()) - {"GUIDED"}
+    modes = {line.split("Mode ", 1)[1].strip() for line in text.splitlines() if "Mode " in line}
+    prompts = {line.split(">", 1)[0] for line in text.splitlines() if line.split(">", 1)[0] in wrong | {"GUIDED"}}
+    assert modes == {"GUIDED"} and prompts <= {"GUIDED"}, text
+    assert "fence breach" not in text, text
+    unsupported = Counter(line for line in text.splitlines() if "unsupported" in line)
+    assert all(n == 1 for n in unsupported.values()), unsupported
+    assert "ARMED" in text and "DISARMED" not in text
+
+    up: subprocess.Popen[str] = stock_flight["up"]
+    assert up.wait(60) == 0, stock_flight["up_err"].text()
+    (run_dir,) = (stock_flight["tmp"] / "runs").iterdir()
+    summary = json.loads((run_dir / "summary.json").read_text())
+    rows = read_csv(run_dir / "flight_log.csv")
+    commanded = [float(r["commanded_velocity_ftps"]) for r in rows]
+    target_ftps = round(SETSPEED_MPS * FT_PER_M, 2)
+    assert commanded[0] == 8500.0 and commanded[-1] == pytest.approx(target_ftps, abs=1e-6)
+    assert float(rows[-1]["reference_velocity_ftps"]) > 8500.0  # the prefilter follows MAVProxy's speed
+    assert summary["commands_accepted"] >= 3  # two of the scenario, MAVProxy's setspeed
