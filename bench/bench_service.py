@@ -5,10 +5,13 @@ Prints one JSON object. Every figure has its baseline measured in the same run:
 * ``baseline`` -- the in-process loop (:func:`hsv.sim.simulate`, no IPC) on the same scenario, the
   plant's RK4 integration per control period, one ``controller.step``, and a bare MAVLink TCP round
   trip between two processes (state message out, command back; pymavlink encode/parse included);
-* ``lockstep_no_telemetry`` / ``lockstep_with_telemetry`` -- ``hsv plant --lockstep`` and ``hsv fc``
-  as separate processes over TCP, without zenoh, then with zenoh and the rerun bridge recording
-  every step: steps per second, real-time factor (target >= 50 at 100 Hz control, 1 ms plant step),
-  and the telemetry overhead per step (difference of the two);
+* ``lockstep`` -- ``hsv plant --lockstep`` and ``hsv fc`` as separate processes over TCP in five
+  variants (:data:`LOCKSTEP_VARIANTS`, interleaved, best of ``--repeats``): bare (no zenoh, no logs),
+  spinning before blocking, with the CSV logs, with zenoh and the rerun bridge recording every
+  step, and both as ``hsv up`` runs: steps per second, real-time factor
+  (target >= 50 at 100 Hz control, 1 ms plant step); ``lockstep_no_telemetry`` and
+  ``lockstep_with_telemetry`` repeat the bare and telemetry variants;
+* ``lockstep_parts`` -- where a bare lockstep step's wall time goes (:func:`lockstep_parts`);
 * ``realtime_100hz`` / ``realtime_1khz`` -- real-time flights (default 120 s each) with telemetry on:
   state-to-command latency p50/p99/max measured by the plant, deadline misses (target at 1 kHz:
   p99 <= 0.5 ms, no misses); with ``--rt-priority N`` also 1 kHz with plant and controller at
@@ -44,17 +47,20 @@ DESCRIPTION = "service benchmark: hold the initial trim under the paper's distur
 
 def percentiles(values: list[float]) -> dict[str, float | None]:
     if not values:
-        return {"p50": None, "p99": None, "max": None}
+        return {"p50": None, "p99": None, "max": None, "mean": None}
     v = sorted(values)
-    return {"p50": v[len(v) // 2], "p99": v[min(len(v) - 1, round(0.99 * (len(v) - 1)))], "max": v[-1]}
+    return {"p50": v[len(v) // 2], "p99": v[min(len(v) - 1, round(0.99 * (len(v) - 1)))], "max": v[-1],
+            "mean": sum(v) / len(v)}
 
 
 def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockstep: bool,
-        telemetry: bool, rt_priority: int = 0, cpu: str = "") -> dict[str, Any]:
+        telemetry: bool, rt_priority: int = 0, cpu: str = "", spin_us: float | None = None,
+        logs: bool = False) -> dict[str, Any]:
     """One flight through separate processes; the plant's, controller's and bridge's summaries.
 
     With ``rt_priority`` the plant runs one level above the controller (as ``hsv up`` starts them);
-    ``cpu`` pins both loop threads to that CPU.
+    ``cpu`` pins both loop threads to that CPU. ``spin_us`` sets both processes' ``--spin-us``
+    (None: their default); ``logs`` writes the plant's and the controller's CSV logs as ``hsv up`` does.
     """
     run = Path(tempfile.mkdtemp(dir=tmp))
     scenario = run / "bench.toml"
@@ -63,17 +69,19 @@ def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockst
     plant_port, gs_port, zenoh_port = free_port(), free_port(), free_port()
     zenoh_ep = f"tcp/127.0.0.1:{zenoh_port}"
     children: list[Child] = []
+    spin = [] if spin_us is None else ["--spin-us", repr(spin_us)]
     try:
         plant = Child("plant", ["plant", "--port", str(plant_port), "--scenario", str(scenario), "--start-gate",
                                 "--rt-priority", str(rt_priority + 1 if rt_priority else 0), "--cpu", cpu,
-                                *(["--lockstep"] if lockstep else [])],
+                                *(["--lockstep"] if lockstep else []), *spin,
+                                *(["--log", str(run / "plant_log.csv")] if logs else [])],
                       run, stdin=True)
         children.append(plant)
         plant.wait_event("ready", 120)
         fc = Child("fc", ["fc", "--artifact", str(artifact), "--plant-port", str(plant_port), "--gs-port", str(gs_port),
                           "--control-period", repr(period_s), "--zenoh-mode", "peer" if telemetry else "off",
                           "--zenoh-listen", zenoh_ep, "--zenoh-connect", "", "--rt-priority", str(rt_priority),
-                          "--cpu", cpu], run)
+                          "--cpu", cpu, *spin, *(["--log", str(run / "fc_log.csv")] if logs else [])], run)
         children.append(fc)
         fc.wait_event("ready", 120)
         fc.wait_event("linked", 120)
@@ -178,8 +186,53 @@ def in_process_baseline(artifact: Path, duration_s: float) -> dict[str, Any]:
 def lockstep_figures(out: dict[str, Any]) -> dict[str, Any]:
     p = out["plant"]
     return {"steps": p["steps"], "wall_s": p["wall_s"], "steps_per_s": p["steps"] / p["wall_s"],
+            "step_us": 1e6 * p["wall_s"] / p["steps"],
             "realtime_factor": p["realtime_factor"], "latency_ms": p["latency_ms"],
             "controller_compute_us": out["fc"]["compute_us"], "rrd_rows": out.get("bridge", {}).get("rows")}
+
+
+LOCKSTEP_VARIANTS: dict[str, dict[str, Any]] = {
+    "bare": {"telemetry": False, "logs": False},
+    "spinning": {"telemetry": False, "logs": False, "spin_us": 1000.0},
+    "with_logs": {"telemetry": False, "logs": True},
+    "with_telemetry": {"telemetry": True, "logs": False},
+    "as_hsv_up": {"telemetry": True, "logs": True},
+}
+"""Lockstep flights of the benchmark: ``bare`` is the service's default without zenoh and logs
+(blocking reads); each other one adds one part (1 ms of spinning before each blocking read, the CSV
+logs, zenoh with the rerun bridge, or logs and zenoh as ``hsv up`` runs), so the differences are
+per-part costs per step."""
+
+
+def lockstep_parts(runs: dict[str, dict[str, Any]], base: dict[str, Any]) -> dict[str, Any]:
+    """Where a lockstep step's wall time goes, per part (us per control step), from the variants' medians.
+
+    ``round_trip_seen_by_plant`` is the plant's mean state-to-command latency; in it the controller's
+    compute and the bare MAVLink ping-pong of the floor, the rest being the service's message handling
+    beyond the bare ping-pong (intake checks, the controller's bookkeeping before its answer, wake-ups,
+    and the tail of the steps where another task had the CPU: ``round_trip_p50_us`` beside it shows
+    how much of the mean that tail is). ``plant_side`` is the rest of the step: the plant's
+    integration and its own bookkeeping. The last four are the differences between variants.
+    """
+    bare = runs["bare"]
+    step = bare["step_us"]
+    rtt = 1e3 * (bare["latency_ms"]["mean"] or 0.0)
+    compute = bare["controller_compute_us"]["p50"] or 0.0
+    ping = base["mavlink_tcp_round_trip_us"]["mean"] or 0.0
+    return {
+        "step_us": step,
+        "round_trip_seen_by_plant_us": rtt,
+        "round_trip_p50_us": 1e3 * (bare["latency_ms"]["p50"] or 0.0),
+        "controller_compute_us": compute,
+        "bare_ping_pong_us": ping,
+        "handling_beyond_ping_pong_us": rtt - compute - ping,
+        "plant_side_us": step - rtt,
+        "plant_integration_us": base["plant_advance_us_per_control_step"],
+        "spinning_saves_us": step - runs["spinning"]["step_us"],
+        "csv_logs_cost_us": runs["with_logs"]["step_us"] - step,
+        "telemetry_cost_us": runs["with_telemetry"]["step_us"] - step,
+        "as_hsv_up_cost_us": runs["as_hsv_up"]["step_us"] - step,
+    }
 
 
 def realtime_figures(out: dict[str, Any]) -> dict[str, Any]:
@@ -194,6 +247,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--artifact", default="artifacts/gains-pdt.json")
     ap.add_argument("--lockstep-s", type=float, default=60.0, help="simulated seconds of each lockstep flight")
+    ap.add_argument("--repeats", type=int, default=3, help="lockstep flights per variant (the best one counts)")
     ap.add_argument("--realtime-s", type=float, default=120.0, help="wall seconds of each real-time flight")
     ap.add_argument("--skip-realtime", action="store_true")
     ap.add_argument("--rt-priority", type=int, default=0,
@@ -210,15 +264,21 @@ def main() -> int:
         tmp = Path(tmpdir)
         result["baseline"] = in_process_baseline(artifact, args.lockstep_s)
         result["baseline"]["mavlink_tcp_round_trip_us"] = mavlink_round_trip_us()
-        bare = lockstep_figures(fly(tmp, artifact, period_s=0.01, duration_s=args.lockstep_s, lockstep=True,
-                                    telemetry=False))
-        full = lockstep_figures(fly(tmp, artifact, period_s=0.01, duration_s=args.lockstep_s, lockstep=True,
-                                    telemetry=True))
+        lockstep: dict[str, dict[str, Any]] = {}
+        for _ in range(args.repeats):  # interleaved, so a load change hits every variant alike
+            for name, options in LOCKSTEP_VARIANTS.items():
+                fig = lockstep_figures(fly(tmp, artifact, period_s=0.01, duration_s=args.lockstep_s, lockstep=True,
+                                           **options))
+                if name not in lockstep or fig["step_us"] < lockstep[name]["step_us"]:
+                    lockstep[name] = fig  # the best of the repeats: the machine's noise only slows
+        result["lockstep"] = lockstep
+        bare = lockstep["bare"]
         result["lockstep_no_telemetry"] = bare
-        result["lockstep_with_telemetry"] = full
-        result["telemetry_overhead_us_per_step"] = 1e6 / full["steps_per_s"] - 1e6 / bare["steps_per_s"]
-        step_us = 1e6 / bare["steps_per_s"]
+        result["lockstep_with_telemetry"] = lockstep["with_telemetry"]
+        result["telemetry_overhead_us_per_step"] = lockstep["with_telemetry"]["step_us"] - bare["step_us"]
+        step_us = bare["step_us"]
         base = result["baseline"]
+        result["lockstep_parts"] = lockstep_parts(lockstep, base)
         compute = bare["controller_compute_us"]["p50"] or 0.0
         result["bound"] = {
             "lockstep_step_us": step_us,
@@ -226,8 +286,9 @@ def main() -> int:
             "controller_step_us_in_fc": compute,
             "ipc_and_handling_us": step_us - base["plant_advance_us_per_control_step"] - compute,
             "bare_mavlink_round_trip_us_p50": base["mavlink_tcp_round_trip_us"]["p50"],
+            # like for like with the lockstep's wall time per step: the ping-pong's mean exchange
             "best_possible_realtime_factor": 1e4 / (base["plant_advance_us_per_control_step"] + compute
-                                                    + (base["mavlink_tcp_round_trip_us"]["p50"] or 0.0)),
+                                                    + (base["mavlink_tcp_round_trip_us"]["mean"] or 0.0)),
         }
         if not args.skip_realtime:
             result["realtime_100hz"] = realtime_figures(fly(tmp, artifact, period_s=0.01, duration_s=args.realtime_s,

@@ -39,7 +39,7 @@ from flight_controller.fc_config import (
 )
 from flight_controller.gs_server import GroundStationServer
 from flight_controller.injector import InjectionRelay
-from flight_controller.link import receive
+from flight_controller.link import receive, spin_receive
 from flight_controller.telemetry import FlightLogWriter, ZenohTelemetry, telemetry_sample
 from interfaces.frames import FrameIntake
 from interfaces.injection import Injection
@@ -175,6 +175,14 @@ class FlightControllerProcess:
             intake = self.plant_intake
             if intake is not None and intake.pending_bytes:
                 wait_s = min(wait_s, IDLE_FLUSH_S)
+            elif self._spins() and self.plant is not None and intake is not None:
+                msgs = spin_receive(self.plant, intake, min(wait_s, self.config.spin_s))
+                if msgs is not None:  # the state came while spinning: answer it, then look again
+                    self._on_plant_messages(msgs)
+                    if self.done or self._plant_closed():
+                        return
+                    self._periodic(time.monotonic())
+                    continue
             events = self.sel.select(wait_s)
             if not events and intake is not None and intake.pending_bytes:
                 # the plant link went idle with a partial frame held back (a stray start marker may
@@ -202,6 +210,19 @@ class FlightControllerProcess:
                 self.summary.end_reason = "plant timeout"
                 return
 
+    def _spins(self) -> bool:
+        """Whether to poll the plant socket before blocking (:attr:`FlightControllerConfig.spin_s`)."""
+        return self.flying and self.config.spin_s > 0 and (self.lockstep or self.config.keep_cpu_awake)
+
+    def _plant_closed(self) -> bool:
+        """End the flight when the plant link closed (True then)."""
+        if self.plant is None or not self.plant.closed:
+            return False
+        self.plant_link_up = False
+        self.summary.end_reason = self.summary.end_reason or "plant disconnected"
+        self.done = True
+        return True
+
     def _dispatch(self, kind: str, fileobj: Any) -> None:
         if kind == "accept":
             self.gs.accept()
@@ -209,10 +230,7 @@ class FlightControllerProcess:
             self._on_plant_messages(receive(self.plant, self.plant_intake))
             if self.done:
                 return
-            if self.plant.closed:
-                self.plant_link_up = False
-                self.summary.end_reason = self.summary.end_reason or "plant disconnected"
-                self.done = True
+            self._plant_closed()
         else:
             station = self.gs.stations.get(fileobj.fileno())
             if station is not None:

@@ -48,6 +48,20 @@ def _add_keep_cpu_awake(p: argparse.ArgumentParser) -> None:
                         "other tasks)")
 
 
+def _add_spin(p: argparse.ArgumentParser) -> None:
+    """``--spin-us`` of ``hsv plant`` and ``hsv fc``."""
+    p.add_argument("--spin-us", type=float, default=float(_env("HSV_SPIN_US", "0")),
+                   help="lockstep (and the controller in real time with --keep-cpu-awake): poll the link this long "
+                        "before blocking while the other process answers; 0: always block (default: $HSV_SPIN_US "
+                        "or 0)")
+
+
+def _spin_s(args: argparse.Namespace) -> float:
+    if not (args.spin_us >= 0 and args.spin_us < 1e6):
+        raise UsageError(f"--spin-us must be in [0, 1e6), got {args.spin_us}")
+    return float(args.spin_us) * 1e-6
+
+
 def _env(name: str, default: str) -> str:
     return os.environ.get(name, default)
 
@@ -149,7 +163,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
         accept_timeout_s=args.accept_timeout, command_timeout_s=args.command_timeout,
         hold_periods=args.hold_periods, trim_after_periods=args.trim_after_periods,
         signing_key=_signing_key(args, "plant_signing_key"), rt_priority=args.rt_priority, cpu=args.cpu,
-        keep_cpu_awake=args.keep_cpu_awake,
+        keep_cpu_awake=args.keep_cpu_awake, spin_s=_spin_s(args),
     )
     if args.keep_cpu_awake and args.cpu is None:
         raise UsageError("--keep-cpu-awake needs --cpu (the CPU to keep awake)")
@@ -248,7 +262,7 @@ def cmd_fc(args: argparse.Namespace) -> int:
         plant_signing_key=_signing_key(args, "plant_signing_key"),
         state_timeout_periods=args.state_timeout_periods, lockstep_state_timeout_s=args.lockstep_state_timeout,
         gcs_timeout_s=args.gcs_timeout, plant_timeout_s=args.plant_timeout, zenoh_lease_ms=args.zenoh_lease_ms,
-        rt_priority=args.rt_priority, cpu=args.cpu,
+        rt_priority=args.rt_priority, cpu=args.cpu, spin_s=_spin_s(args), keep_cpu_awake=args.keep_cpu_awake,
     )
     if args.state_timeout_periods < 1:
         raise UsageError(f"--state-timeout-periods must be at least 1, got {args.state_timeout_periods}")
@@ -423,6 +437,7 @@ def register(sub: Any) -> None:
                    help="pin the loop thread to this CPU (plant and controller on the same one: no cross-CPU "
                         "wake-up per step; default: $HSV_LOOP_CPU, unpinned)")
     _add_keep_cpu_awake(p)
+    _add_spin(p)
     p.add_argument("--plant-signing-key", metavar="PATH", default=None,
                    help="sign the plant link with this key (default: $HSV_PLANT_SIGNING_KEY; none: unsigned)")
     _add_turbulence(p)
@@ -454,6 +469,9 @@ def register(sub: Any) -> None:
     p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),
                    help="pin the loop thread to this CPU (plant and controller on the same one: no cross-CPU "
                         "wake-up per step; default: $HSV_LOOP_CPU, unpinned)")
+    _add_spin(p)
+    p.add_argument("--keep-cpu-awake", action="store_true", default=_env("HSV_KEEP_CPU_AWAKE", "0") == "1",
+                   help="real time: spin on the plant link as in lockstep (the CPU is kept awake anyway)")
     _add_zenoh(p, mode="peer", listen="tcp/127.0.0.1:7447", connect="")
     add_signing_key_argument(p)
     p.add_argument("--plant-signing-key", metavar="PATH", default=None,

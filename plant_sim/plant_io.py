@@ -71,6 +71,11 @@ class PlantConfig:
     keep_cpu_awake : bool
         With ``cpu``: keep that CPU from halting between steps for the flight
         (:func:`interfaces.realtime.keep_cpu_awake`; the controller pinned there profits too).
+    spin_s : float
+        Lockstep: poll the controller's socket this long before blocking on it while a command is
+        awaited (the wake-up from a blocking wait is a large part of a lockstep step's IPC on a
+        virtual machine). Real time never spins: pinned with the controller, the plant (one
+        priority above it) would keep it from computing the answer. 0 never spins.
     """
 
     host: str = "127.0.0.1"
@@ -94,6 +99,7 @@ class PlantConfig:
     rt_priority: int = 0
     cpu: int | None = None
     keep_cpu_awake: bool = False
+    spin_s: float = 0.0
 
     @property
     def plant_steps_per_control(self) -> int:
@@ -155,7 +161,8 @@ class PlantSummary:
             "late_commands": self.late_commands,
             "states_sent": self.states_sent,
             "commands_received": self.commands_received,
-            "latency_ms": {"p50": pct(0.5), "p99": pct(0.99), "max": lat[-1] / 1000.0 if lat else None},
+            "latency_ms": {"p50": pct(0.5), "p99": pct(0.99), "max": lat[-1] / 1000.0 if lat else None,
+                           "mean": sum(lat) / len(lat) / 1000.0 if lat else None},
             "lockstep": self.lockstep,
             "held_steps": self.held_steps,
             "trim_steps": self.trim_steps,

@@ -26,6 +26,7 @@ physics is :class:`plant_sim.stepper.PlantStepper`, the same object the offline 
 from __future__ import annotations
 
 import math
+import os
 import selectors
 import socket
 import subprocess
@@ -172,6 +173,7 @@ class _Flight:
         self.applied = config.initial_command
         """The command applied over the last period (after injected actuator faults)."""
         self.injections = PlantInjections()
+        self._spin_s = config.spin_s if config.lockstep else 0.0
         self.t0 = 0.0
 
     # ------------------------------------------------------------------ link
@@ -218,8 +220,20 @@ class _Flight:
             self.link = None
 
     def _read(self, timeout_s: float) -> list[Any]:
-        """Messages that arrive within ``timeout_s`` (empty on timeout); through the never-raising intake."""
+        """Messages that arrive within ``timeout_s`` (empty on timeout); through the never-raising intake.
+
+        With :attr:`PlantConfig.spin_s` (lockstep) the socket is polled that long before the blocking wait.
+        """
         assert self.sel is not None and self.link is not None and self.intake is not None
+        if self._spin_s > 0 and not self.intake.pending_bytes:
+            start = time.perf_counter()
+            data = self._spin_recv(min(timeout_s, self._spin_s))
+            if data is not None:
+                if not data:
+                    self.link.closed = True
+                    return self.intake.flush()
+                return self.intake.feed(data)
+            timeout_s -= time.perf_counter() - start
         if self.intake.pending_bytes:
             # a false start (a stray start marker) may hold a real frame back until more bytes come;
             # a stream idle for IDLE_FLUSH_S releases it (in lockstep nothing else would come)
@@ -237,6 +251,21 @@ class _Flight:
             self.link.closed = True
             return self.intake.flush()
         return self.intake.feed(data)
+
+    def _spin_recv(self, spin_s: float) -> bytes | None:
+        """Poll without blocking for up to ``spin_s``: the bytes that came (b"" at EOF or a reset), None if none."""
+        assert self.link is not None
+        sock, perf = self.link.sock, time.perf_counter
+        end = perf() + spin_s
+        while True:
+            try:
+                return sock.recv(65536, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                if perf() >= end:
+                    return None
+                os.sched_yield()  # the answering process may share this CPU
+            except OSError:
+                return b""
 
     def _send_state(self, k: int, t_s: float, flags: int) -> None:
         assert self.link is not None

@@ -126,3 +126,27 @@ def test_keep_cpu_awake_dies_with_a_killed_parent() -> None:
             return True
 
     assert _wait(gone)
+
+
+def test_spin_receive_returns_what_comes_gives_up_and_sees_the_end() -> None:
+    """flight_controller.link.spin_receive: the first bytes' messages, None after the spin, [] at EOF."""
+    import socket
+
+    from flight_controller.link import spin_receive
+    from interfaces.frames import FrameIntake
+    from interfaces.mavlink import MavlinkStream, load_dialect
+
+    d = load_dialect()
+    a, b = socket.socketpair()
+    stream = MavlinkStream(a, d, source_system=1, source_component=1)
+    intake = FrameIntake(stream.mav)
+    sender = d.MAVLink(None, srcSystem=1, srcComponent=200)
+    t0 = time.perf_counter()
+    assert spin_receive(stream, intake, 0.02) is None
+    assert time.perf_counter() - t0 >= 0.02
+    threading.Timer(0.005, lambda: b.sendall(sender.heartbeat_encode(1, 1, 0, 0, 0).pack(sender))).start()
+    msgs = spin_receive(stream, intake, 5.0)
+    assert msgs is not None and [m.get_type() for m in msgs] == ["HEARTBEAT"]
+    b.close()
+    assert spin_receive(stream, intake, 5.0) == [] and stream.closed
+    a.close()
