@@ -1,6 +1,7 @@
-"""docker-compose.yml: validated by ``docker-compose config`` (no Docker engine here), and its entry
-points run as plain local processes with the compose environment (hosts mapped to 127.0.0.1,
-ports chosen free, ``hsv router`` standing in for the eclipse/zenoh image).
+"""docker-compose.yml: validated by ``docker-compose config`` (Debian's 1.29; no Docker engine here) and
+by ``docker compose config`` (v2: Debian trixie's plugin in a private DOCKER_CONFIG, set up by
+``scripts/compose-v2``), and its entry points run as plain local processes with the compose environment
+(hosts mapped to 127.0.0.1, ports chosen free, ``hsv router`` standing in for the eclipse/zenoh image).
 """
 
 from __future__ import annotations
@@ -26,6 +27,30 @@ DOCKER_COMPOSE = shutil.which("docker-compose")
 SYSTEM_PYTHON = "/usr/bin/python3"  # Debian's docker-compose depends on python3-yaml
 
 needs_compose = pytest.mark.skipif(DOCKER_COMPOSE is None, reason="docker-compose (Debian package) not installed")
+# docker compose v2: the plugin scripts/compose-v2 installs (scripts/test runs it), else the CLI's own.
+COMPOSE_V2_CONFIG = Path(os.environ.get("HSV_COMPOSE_V2_DIR", "/var/tmp/hsv-compose-v2")) / "docker-config"
+
+
+def _compose_v2_env() -> tuple[dict[str, str] | None, str]:
+    """The environment under which ``docker compose`` is v2 (no HSV_* variables: the files' defaults),
+    or None and why not."""
+    docker = shutil.which("docker")
+    if docker is None:
+        return None, "no docker CLI (Debian: docker.io)"
+    base = {k: v for k, v in os.environ.items() if not k.startswith("HSV_") or k == "HSV_TEST_SESSION"}
+    tried = []
+    for env in (dict(base, DOCKER_CONFIG=str(COMPOSE_V2_CONFIG)), base):
+        out = subprocess.run([docker, "compose", "version"], capture_output=True, text=True, timeout=30, env=env)
+        version = out.stdout.split()[-1] if out.returncode == 0 and out.stdout.split() else ""
+        if version.lstrip("v").startswith("2."):
+            return env, version
+        said = (out.stdout if out.returncode == 0 else out.stderr).strip().splitlines()
+        tried.append(f"DOCKER_CONFIG={env.get('DOCKER_CONFIG', '(default)')}: {said[0] if said else out.returncode}")
+    return None, "docker compose v2 not available (run scripts/compose-v2): " + "; ".join(tried)
+
+
+COMPOSE_V2_ENV, COMPOSE_V2_VERSION = _compose_v2_env()
+needs_compose_v2 = pytest.mark.skipif(COMPOSE_V2_ENV is None, reason=COMPOSE_V2_VERSION)
 
 
 def compose_config(path: Path) -> subprocess.CompletedProcess[str]:
@@ -84,6 +109,106 @@ def test_host_network_file_is_the_same_stack_on_loopback() -> None:
         for key, value in svc.get("environment", {}).items():
             if key.endswith("_HOST"):
                 assert value == "127.0.0.1", (name, key)
+
+
+def compose_v2(*files: Path, args: tuple[str, ...] = ("--format", "json"), env: dict[str, str] | None = None,
+               ) -> subprocess.CompletedProcess[str]:
+    """``docker compose -f FILE [-f FILE ...] config ARGS`` (v2), from the checkout."""
+    assert COMPOSE_V2_ENV is not None
+    argv = ["docker", "compose"]
+    for path in files:
+        argv += ["-f", str(path)]
+    return subprocess.run([*argv, "config", *args], capture_output=True, text=True, timeout=60, cwd=ROOT,
+                          env=dict(COMPOSE_V2_ENV, **(env or {})))
+
+
+def compose_v2_services(*files: Path, env: dict[str, str] | None = None) -> dict[str, Any]:
+    out = compose_v2(*files, env=env)
+    assert out.returncode == 0, out.stderr
+    return dict(json.loads(out.stdout)["services"])
+
+
+V2_FILES = {"bridge": (COMPOSE,), "host": (COMPOSE_HOST,), "host-as-override": (COMPOSE, COMPOSE_HOST)}
+
+
+@needs_compose_v2
+@pytest.mark.parametrize("files", list(V2_FILES.values()), ids=list(V2_FILES))
+def test_compose_v2_accepts_the_files_and_rejects_a_broken_one(tmp_path: Path, files: tuple[Path, ...]) -> None:
+    quiet = compose_v2(*files, args=("-q",))
+    assert quiet.returncode == 0 and quiet.stdout == "", quiet.stderr
+    broken = tmp_path / files[-1].name
+    broken.write_text(files[-1].read_text().replace("condition: service_healthy", "condition: whenever", 1))
+    out = compose_v2(*files[:-1], broken, args=("-q",))
+    assert out.returncode != 0 and "condition" in out.stderr
+
+
+@needs_compose_v2
+def test_compose_v2_bridge_file_reaches_services_by_name() -> None:
+    services = compose_v2_services(COMPOSE)
+    assert set(services) == {"zenoh", "rerun", "plant", "fc", "gs", "operator"}
+    assert {svc["image"] for svc in services.values()} == {"hsv-slpv:latest"}
+    assert all("network_mode" not in svc for svc in services.values())  # the project's default bridge network
+    published = {name: sorted((p["target"], int(p["published"])) for p in svc.get("ports", []))
+                 for name, svc in services.items()}
+    assert published == {"zenoh": [(7447, 7447)], "rerun": [(9090, 9090), (9876, 9876)], "plant": [],
+                         "fc": [(5760, 5760)], "gs": [], "operator": []}
+    assert services["fc"]["environment"]["HSV_PLANT_HOST"] == "plant"
+    assert services["gs"]["environment"]["HSV_RERUN_URL"] == "rerun+http://rerun:9876/proxy"
+    for name in ("fc", "gs"):
+        assert services[name]["environment"]["HSV_ZENOH_CONNECT"] == "tcp/zenoh:7447", name
+    assert services["gs"]["depends_on"]["fc"]["condition"] == "service_healthy"
+    volume = services["plant"]["volumes"][0]
+    assert (volume["type"], volume["source"], volume["target"]) == ("bind", str(ROOT / "runs" / "compose"), "/runs")
+
+
+@needs_compose_v2
+@pytest.mark.parametrize("files", [V2_FILES["host"], V2_FILES["host-as-override"]], ids=["alone", "as-override"])
+def test_compose_v2_host_file_puts_every_service_on_loopback(files: tuple[Path, ...]) -> None:
+    """Alone or over docker-compose.yml: host networking, every address and bind 127.0.0.1, the same
+    services, commands and health checks as the bridge file. As an override the base file's port bindings
+    remain (v2 merges lists; the engine discards published ports under host networking); alone there are none."""
+    bridge, host = compose_v2_services(COMPOSE), compose_v2_services(*files)
+    assert set(host) == set(bridge)
+    for name, svc in host.items():
+        assert svc["network_mode"] == "host", name
+        assert svc.get("ports", []) == (bridge[name].get("ports", []) if len(files) == 2 else []), name
+        assert svc["command"][:2] == bridge[name]["command"][:2], name
+        assert svc.get("healthcheck") == bridge[name].get("healthcheck"), name
+        assert svc.get("depends_on") == bridge[name].get("depends_on"), name
+        text = json.dumps({"command": svc["command"], "environment": svc.get("environment", {})})
+        assert "0.0.0.0" not in text and not any(f"{n}:" in text for n in ("tcp/zenoh", "//rerun", "//fc")), name
+        for key, value in svc.get("environment", {}).items():
+            if key.endswith("_HOST"):
+                assert value == "127.0.0.1", (name, key)
+    assert host["zenoh"]["command"] == ["hsv", "router", "--listen", "tcp/127.0.0.1:7447"]
+    assert host["rerun"]["command"][:4] == ["rerun", "--serve-web", "--bind", "127.0.0.1"]
+    assert host["gs"]["environment"]["HSV_RERUN_URL"] == "rerun+http://127.0.0.1:9876/proxy"
+
+
+@needs_compose_v2
+@pytest.mark.parametrize("path", [COMPOSE, COMPOSE_HOST], ids=["bridge", "host"])
+def test_compose_v2_interpolates_the_scenario_and_duration(path: Path) -> None:
+    """``HSV_SCENARIO`` / ``HSV_DURATION`` from the caller's environment (scripts/compose-check flies 40 s)."""
+    default = compose_v2_services(path)
+    chosen = compose_v2_services(path, env={"HSV_SCENARIO": "rapid", "HSV_DURATION": "40"})
+    for name in ("plant", "fc", "gs", "operator"):
+        assert (default[name]["environment"]["HSV_SCENARIO"], default[name]["environment"]["HSV_DURATION"]) \
+            == ("paper", "0"), name
+        assert (chosen[name]["environment"]["HSV_SCENARIO"], chosen[name]["environment"]["HSV_DURATION"]) \
+            == ("rapid", "40"), name
+
+
+@needs_compose
+@needs_compose_v2
+@pytest.mark.parametrize("path", [COMPOSE, COMPOSE_HOST], ids=["bridge", "host"])
+def test_compose_v2_and_1_29_read_the_same_stack(path: Path) -> None:
+    old, new = compose_as_json(path)["services"], compose_v2_services(path)
+    assert set(old) == set(new)
+    for name in new:
+        assert new[name]["command"] == old[name]["command"], name
+        assert new[name].get("environment", {}) == old[name].get("environment", {}), name
+        assert new[name].get("network_mode") == old[name].get("network_mode"), name
+        assert new[name].get("healthcheck", {}).get("test") == old[name].get("healthcheck", {}).get("test"), name
 
 
 def _localise(value: str, ports: dict[str, int], tmp: Path, artifact: Path, scenario: Path, *,
