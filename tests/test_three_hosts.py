@@ -4,10 +4,15 @@ plant (10.211.1.1) -- veth -- (10.211.1.2) fc (10.211.2.1) -- veth -- (10.211.2.
 
 Every address lives inside namespaces this test creates (and deletes). Skipped, with the reason,
 where ``ip netns`` is not permitted (not root, no iproute2, no CAP_SYS_ADMIN).
+
+The delay on the plant-controller link is ``tc netem`` where the kernel has it; where it has not
+(sch_netem missing: "Specified qdisc kind is unknown"), a TCP relay in the controller's namespace
+(``_delay_relay``) that holds every chunk the delay before passing it on, in both directions.
 """
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import shutil
@@ -17,6 +22,7 @@ import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -86,9 +92,11 @@ def _in(ns: str | None, argv: list[str]) -> list[str]:
 
 
 def fly(tmp: Path, artifact: Path, scenario: Path, hosts: dict[str, str] | None, *, lockstep: bool,
-        during: object = None) -> dict[str, object]:
-    """Plant, controller and rerun bridge, each on its host (or all on 127.0.0.1 when ``hosts`` is None)."""
+        during: object = None, plant_via: tuple[str, int] | None = None) -> dict[str, object]:
+    """Plant, controller and rerun bridge, each on its host (or all on 127.0.0.1 when ``hosts`` is None).
+    ``plant_via``: the (address, port) the controller connects to for the plant (a relay) instead of the plant."""
     plant_ip, fc_plant_side, fc_gs_ip = ("10.211.1.1", "10.211.1.2", "10.211.2.1") if hosts else ("127.0.0.1",) * 3
+    fc_plant_host, fc_plant_port = plant_via or (plant_ip, 4560)
     ns = hosts or {}
     procs: list[Proc] = []
     try:
@@ -97,8 +105,8 @@ def fly(tmp: Path, artifact: Path, scenario: Path, hosts: dict[str, str] | None,
                                            *(["--lockstep"] if lockstep else [])]), tmp / "plant.log", stdin=True)
         procs.append(plant)
         plant.wait_event("ready")
-        fc = Proc(_in(ns.get("fc"), [*HSV, "fc", "--artifact", str(artifact), "--plant-host", plant_ip,
-                                     "--plant-port", "4560", "--gs-host", fc_gs_ip, "--gs-port", "5760",
+        fc = Proc(_in(ns.get("fc"), [*HSV, "fc", "--artifact", str(artifact), "--plant-host", fc_plant_host,
+                                     "--plant-port", str(fc_plant_port), "--gs-host", fc_gs_ip, "--gs-port", "5760",
                                      "--zenoh-mode", "peer", "--zenoh-listen", f"tcp/{fc_gs_ip}:7447",
                                      "--zenoh-connect", "", "--log", str(tmp / "fc_log.csv")]), tmp / "fc.log")
         procs.append(fc)
@@ -196,3 +204,174 @@ def test_plant_link_down_fires_the_failsafe_in_time_and_the_flight_recovers(
     assert plant["deadline_misses"] > 0  # type: ignore[index]  # the outage was real
     print(json.dumps({"failsafe_after_s": fired["after_s"], "deadline_misses": plant["deadline_misses"]}),  # type: ignore[index]
           file=sys.stderr)
+
+
+# ------------------------------------------------------------------ delay on the plant-controller link
+
+
+def _delay_relay(listen_host: str, listen_port: int, target_host: str, target_port: int, delay_s: float) -> None:
+    """A TCP relay that holds every chunk ``delay_s`` (from its arrival) before forwarding it, in both
+    directions, in order. Runs as a process of its own (``python -c`` of this function's source): JSON lines
+    on stdout, ``ready`` once listening, ``closed`` per connection with the holds it measured (ms)."""
+    import json
+    import queue
+    import socket
+    import threading
+    import time
+
+    def pump(src: socket.socket, dst: socket.socket, held: list[float]) -> None:
+        chunks: queue.Queue[tuple[float, bytes]] = queue.Queue()
+
+        def forward() -> None:
+            while True:
+                arrived, data = chunks.get()
+                while (left := arrived + delay_s - time.monotonic()) > 0:
+                    time.sleep(left)
+                if not data:
+                    dst.shutdown(socket.SHUT_WR)
+                    return
+                dst.sendall(data)
+                held.append(time.monotonic() - arrived)
+
+        sender = threading.Thread(target=forward, daemon=True)
+        sender.start()
+        while True:
+            try:
+                data = src.recv(65536)
+            except OSError:
+                data = b""
+            chunks.put((time.monotonic(), data))
+            if not data:
+                break
+        sender.join()
+
+    def serve(client: socket.socket) -> None:
+        try:
+            upstream = socket.create_connection((target_host, target_port), timeout=5.0)
+        except OSError:
+            client.close()
+            return
+        upstream.settimeout(None)
+        for sock in (client, upstream):
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        held: dict[str, list[float]] = {"to_plant": [], "to_fc": []}
+        ways = [threading.Thread(target=pump, args=(client, upstream, held["to_plant"])),
+                threading.Thread(target=pump, args=(upstream, client, held["to_fc"]))]
+        for way in ways:
+            way.start()
+        for way in ways:
+            way.join()
+        client.close()
+        upstream.close()
+
+        def stats(values: list[float]) -> dict[str, float | int | None]:
+            ms = sorted(v * 1e3 for v in values)
+
+            def at(q: float) -> float | None:
+                return ms[min(len(ms) - 1, round(q * (len(ms) - 1)))] if ms else None
+
+            return {"chunks": len(ms), "min": ms[0] if ms else None, "p50": at(0.5), "p99": at(0.99),
+                    "max": ms[-1] if ms else None}
+
+        print(json.dumps({"event": "closed", "delay_ms": delay_s * 1e3,
+                          **{way: stats(values) for way, values in held.items()}}), flush=True)
+
+    server = socket.create_server((listen_host, listen_port))
+    print(json.dumps({"event": "ready"}), flush=True)
+    while True:
+        client, _ = server.accept()
+        threading.Thread(target=serve, args=(client,), daemon=True).start()
+
+
+def _netem(hosts: dict[str, str], delay_ms: float) -> str | None:
+    """``tc netem`` delay on both ends of the plant link (each direction ``delay_ms``); None when it worked,
+    else what tc said (the kernel has no sch_netem)."""
+    for ns, dev in ((hosts["plant"], hosts["plant_if"]), (hosts["fc"], hosts["fc_plant_if"])):
+        out = subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "replace", "dev", dev, "root", "netem",
+                              "delay", f"{delay_ms}ms"], capture_output=True, text=True)
+        if out.returncode != 0:
+            return (out.stderr or out.stdout).strip() or f"tc exited {out.returncode}"
+    return None
+
+
+RELAY_PORT = 4561
+"""The relay listens on the controller's own address of the plant link (10.211.1.2) and forwards to the
+plant (10.211.1.1:4560): every byte still crosses the veth pair, held the delay on the way."""
+
+
+def _fly_delayed(hosts: dict[str, str], tmp: Path, artifact: Path, scenario: Path, delay_ms: float,
+                 method: str) -> dict[str, object]:
+    """One real-time flight with ``delay_ms`` one way on the plant link, by ``method`` (netem or relay)."""
+    tmp.mkdir()
+    if method == "netem":
+        assert _netem(hosts, delay_ms) is None
+        out = fly(tmp, artifact, scenario, hosts, lockstep=False)
+        out["plant_log"] = read_csv(tmp / "plant_log.csv")
+        return out
+    source = f"{inspect.getsource(_delay_relay)}\n_delay_relay('10.211.1.2', {RELAY_PORT}, '10.211.1.1', 4560, " \
+             f"{delay_ms / 1e3!r})\n"
+    relay = Proc(_in(hosts["fc"], [sys.executable, "-c", source]), tmp / "relay.log")
+    try:
+        relay.wait_event("ready", 30)
+        out = fly(tmp, artifact, scenario, hosts, lockstep=False, plant_via=("10.211.1.2", RELAY_PORT))
+        out["relay"] = relay.wait_event("closed", 30)  # the plant closed the link at the end of the flight
+    finally:
+        relay.stop()
+    out["plant_log"] = read_csv(tmp / "plant_log.csv")
+    return out
+
+
+def _figures(out: dict[str, object]) -> dict[str, Any]:
+    """What the plant and the controller reported (their summaries), the relay's holds, where it ended."""
+    plant, fc = cast(dict[str, Any], out["plant"]), cast(dict[str, Any], out["fc"])
+    relay = cast("dict[str, Any] | None", out.get("relay"))
+    final = dict(zip(STATE_NAMES, fc["final_state"], strict=True))
+    on_time_ms = [float(r["latency_us"]) / 1e3 for r in cast(list[dict[str, str]], out["plant_log"])
+                  if r["deadline_missed"] == "0"]
+    return {**{key: plant[key] for key in ("steps", "deadline_misses", "late_commands", "held_steps", "trim_steps",
+                                           "controller_losses", "latency_ms", "end_reason")},
+            "fc_deadline_misses": fc["deadline_misses"], "fc_compute_us": fc["compute_us"],
+            "final_altitude_ft": final["altitude_ft"], "final_velocity_ftps": final["velocity_ftps"],
+            "on_time_latency_ms": {"min": min(on_time_ms, default=None), "max": max(on_time_ms, default=None)},
+            "on_time_after_the_deadline": sum(ms > 9.0 for ms in on_time_ms),  # counted on time, read too late
+            "relay_held_ms": None if relay is None else {way: relay[way] for way in ("to_plant", "to_fc")}}
+
+
+def test_delay_on_the_plant_link(hosts: dict[str, str], tmp_path: Path, service_artifact: Path) -> None:
+    """Real time at 100 Hz (a command is on time within 0.9 x 10 ms of its step): one-way delays of 0, 2 and
+    5 ms on the plant-controller link. 2 ms (a 4 ms round trip) fits: the state-to-command latency rises by
+    the round trip and the loop holds. 5 ms (a 10 ms round trip) cannot: no command can reach the plant
+    within 9 ms, the plant counts (nearly) every step a deadline miss, holds the late commands, declares the
+    controller lost after 5 periods and flies its trim command after 20 in a row."""
+    scenario = tmp_path / "hold.toml"
+    duration = 3.0
+    scenario.write_text(HOLD_SCENARIO.format(duration=duration))
+    netem_error = _netem(hosts, 0.0)
+    method = "netem" if netem_error is None else "relay"
+    flights = {ms: _figures(_fly_delayed(hosts, tmp_path / f"{ms}ms", service_artifact, scenario, ms, method))
+               for ms in (0.0, 2.0, 5.0)}
+    print(json.dumps({"method": method, "netem": netem_error or "available", "one_way_delay_ms": flights}),
+          file=sys.stderr)
+    steps = round(duration / 0.01)
+    base, near, far = flights[0.0], flights[2.0], flights[5.0]
+    for fig in flights.values():
+        assert fig["steps"] == steps and fig["end_reason"] == "flight complete", fig
+        assert fig["fc_deadline_misses"] == fig["deadline_misses"], fig  # the controller sees the plant's counter
+    if method == "relay":  # what the relay measured: it held every chunk at least the delay, both ways
+        for ms, fig in flights.items():
+            for way, held in fig["relay_held_ms"].items():
+                assert held["chunks"] > steps // 2 and held["min"] >= ms, (ms, way, held)  # reads may coalesce
+    # 0 and 2 ms: the loop holds (0-1 misses of 300 on a quiet machine; a burst of the shared machine's other
+    # work can cost a quarter of a 3 s flight, and costs the 5 ms flight nothing it has not lost already);
+    # the latency grows by the added round trip (4 ms; at least 3 ms at the median whatever the load does)
+    assert base["deadline_misses"] < steps // 2 and near["deadline_misses"] < steps // 2, (base, near)
+    p50 = {ms: fig["latency_ms"]["p50"] for ms, fig in ((0.0, base), (2.0, near))}
+    assert p50[2.0] >= 4.0 and p50[2.0] - p50[0.0] >= 3.0, p50
+    # 5 ms: no command can be on time. The plant counts most steps missed; the few it counts on time took at
+    # least the 10 ms round trip too (read after their deadline: the plant's wait for them woke up late, and it
+    # does not check the deadline again after the read -- 0-24 of 300 steps, more on a loaded machine)
+    fewest = far["on_time_latency_ms"]["min"]
+    assert fewest is None or fewest >= 10.0, far
+    assert far["deadline_misses"] >= steps // 2 and far["late_commands"] >= far["deadline_misses"] - 5, far
+    assert far["held_steps"] + far["trim_steps"] == far["deadline_misses"], far
+    assert far["controller_losses"] >= 1 and far["trim_steps"] > 0, far
