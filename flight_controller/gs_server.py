@@ -114,8 +114,91 @@ class GroundStationConnection:
         return len(self.out) <= MAX_GS_BACKLOG_BYTES
 
 
-class GroundStationServer:
-    """Ground stations of one controller (module docstring).
+class StationPort:
+    """The ground-station port without its protocol: the listening socket, the stations, their output.
+
+    Parameters
+    ----------
+    dialect : module
+        The generated MAVLink dialect.
+    selector : selectors.BaseSelector
+        The loop's selector: the listening socket is registered with data ``"accept"``, stations with ``"gs"``.
+    """
+
+    def __init__(self, dialect: Any, selector: selectors.BaseSelector) -> None:
+        self.dialect = dialect
+        self.sel = selector
+        self.mav: Any = dialect.MAVLink(None, srcSystem=SYSTEM_ID_VEHICLE, srcComponent=COMPONENT_ID_AUTOPILOT)
+        # one decoder for every station: its signing stream table outlives a reconnect (no replay
+        # after a station reconnects) and its counters are the link's
+        self.rx_mav: Any = dialect.MAVLink(None, srcSystem=SYSTEM_ID_VEHICLE, srcComponent=COMPONENT_ID_AUTOPILOT)
+        self.counters = IntakeCounters()
+        self.stations: dict[int, GroundStationConnection] = {}
+        self._srv: socket.socket | None = None
+
+    def listen_on(self, host: str, port: int) -> int:
+        """Bind and listen on ``host:port``; return the port."""
+        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        srv.bind((host, port))
+        srv.listen(8)
+        srv.setblocking(False)
+        self._srv = srv
+        self.sel.register(srv, selectors.EVENT_READ, "accept")
+        return int(srv.getsockname()[1])
+
+    def close_port(self) -> None:
+        """Send every station's backlog (blocking, 1 s each), drop them, close the port."""
+        for station in list(self.stations.values()):
+            station.stream.sock.setblocking(True)
+            station.stream.sock.settimeout(1.0)
+            try:
+                station.stream.sock.sendall(bytes(station.out))
+            except OSError:
+                pass
+            self.drop(station)
+        if self._srv is not None:
+            self._srv.close()
+
+    def take_station(self) -> GroundStationConnection | None:
+        """Accept a waiting station (None when there is none)."""
+        if self._srv is None:
+            return None
+        try:
+            sock, _ = self._srv.accept()
+        except BlockingIOError:
+            return None
+        stream = MavlinkStream(sock, self.dialect, source_system=SYSTEM_ID_VEHICLE,
+                               source_component=COMPONENT_ID_AUTOPILOT)
+        intake = FrameIntake(self.rx_mav)
+        intake.counters = self.counters  # one count for the ground-station port
+        station = GroundStationConnection(stream, time.monotonic(), intake)
+        self.stations[sock.fileno()] = station
+        self.sel.register(sock, selectors.EVENT_READ, "gs")
+        return station
+
+    def drop(self, station: GroundStationConnection) -> None:
+        fd = station.stream.fileno()
+        self.stations.pop(fd, None)
+        try:
+            self.sel.unregister(station.stream.sock)
+        except (KeyError, ValueError):
+            pass
+        station.stream.close()
+
+    def send_to(self, station: GroundStationConnection, msg: Any) -> None:
+        if not station.queue(msg.pack(self.mav)):
+            self.drop(station)
+
+    def broadcast(self, msg: Any) -> None:
+        data = msg.pack(self.mav)
+        for station in list(self.stations.values()):
+            if not station.queue(data):
+                self.drop(station)
+
+
+class GroundStationServer(StationPort):
+    """Ground stations of one controller (module docstring); the port itself: :class:`StationPort`.
 
     Parameters
     ----------
@@ -136,28 +219,20 @@ class GroundStationServer:
     def __init__(self, config: FlightControllerConfig, dialect: Any, controller: Controller,
                  summary: FlightControllerSummary, telemetry: ZenohTelemetry, vehicle: VehicleView,
                  selector: selectors.BaseSelector) -> None:
+        super().__init__(dialect, selector)
         self.config = config
-        self.dialect = dialect
         self.controller = controller
         self.summary = summary
         self.telemetry = telemetry
         self.vehicle = vehicle
-        self.sel = selector
-        self.mav: Any = dialect.MAVLink(None, srcSystem=SYSTEM_ID_VEHICLE, srcComponent=COMPONENT_ID_AUTOPILOT)
-        # one decoder for every station: its signing stream table outlives a reconnect (no replay
-        # after a station reconnects) and its counters are the link's
-        self.rx_mav: Any = dialect.MAVLink(None, srcSystem=SYSTEM_ID_VEHICLE, srcComponent=COMPONENT_ID_AUTOPILOT)
         self.signed = config.signing_key is not None
         self.guard = (setup_controller_command_signing(self.rx_mav, config.signing_key)
                       if config.signing_key is not None else None)
-        self.counters = IntakeCounters()
-        self.stations: dict[int, GroundStationConnection] = {}
         self.params: dict[str, Parameter] = controller_parameters(config, controller)
         self.param_protocol = ParameterProtocol(self.params, controller, self.mav, dialect.MAV_PARAM_TYPE_REAL32)
         self.nav = DeadReckoning(start_point(self.params))
         self._unsupported_told: set[int] = set()  # command ids a STATUSTEXT said were unsupported
         self.boot_s = time.monotonic()
-        self._srv: socket.socket | None = None
         self._next_hb_s = 0.0
         self._next_stream_s = 0.0
         self.next_due_s = 0.0
@@ -168,67 +243,21 @@ class GroundStationServer:
 
     def listen(self) -> int:
         """Bind and listen on the configured ground-station address; return the port."""
-        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        srv.bind((self.config.gs_host, self.config.gs_port))
-        srv.listen(8)
-        srv.setblocking(False)
-        self._srv = srv
-        self.sel.register(srv, selectors.EVENT_READ, "accept")
-        return int(srv.getsockname()[1])
+        return self.listen_on(self.config.gs_host, self.config.gs_port)
 
     def close(self) -> None:
-        """Flush every station's backlog (blocking, 1 s each), drop them, close the port."""
+        """Count what the stations held back, then :meth:`close_port`."""
         for station in self.stations.values():
             station.intake.flush()  # a partial frame held back at the end is counted, not pending
         self.link_report()
-        for station in list(self.stations.values()):
-            station.stream.sock.setblocking(True)
-            station.stream.sock.settimeout(1.0)
-            try:
-                station.stream.sock.sendall(bytes(station.out))
-            except OSError:
-                pass
-            self.drop(station)
-        if self._srv is not None:
-            self._srv.close()
+        self.close_port()
 
     def accept(self) -> None:
         """Take a waiting station (and greet it with a HEARTBEAT)."""
-        if self._srv is None:
-            return
-        try:
-            sock, _ = self._srv.accept()
-        except BlockingIOError:
-            return
-        stream = MavlinkStream(sock, self.dialect, source_system=SYSTEM_ID_VEHICLE,
-                               source_component=COMPONENT_ID_AUTOPILOT)
-        intake = FrameIntake(self.rx_mav)
-        intake.counters = self.counters  # one count for the ground-station port
-        station = GroundStationConnection(stream, time.monotonic(), intake)
-        self.stations[sock.fileno()] = station
-        self.sel.register(sock, selectors.EVENT_READ, "gs")
-        self.summary.gs_clients += 1
-        self.send_to(station, self.heartbeat())
-
-    def drop(self, station: GroundStationConnection) -> None:
-        fd = station.stream.fileno()
-        self.stations.pop(fd, None)
-        try:
-            self.sel.unregister(station.stream.sock)
-        except (KeyError, ValueError):
-            pass
-        station.stream.close()
-
-    def send_to(self, station: GroundStationConnection, msg: Any) -> None:
-        if not station.queue(msg.pack(self.mav)):
-            self.drop(station)
-
-    def broadcast(self, msg: Any) -> None:
-        data = msg.pack(self.mav)
-        for station in list(self.stations.values()):
-            if not station.queue(data):
-                self.drop(station)
+        station = self.take_station()
+        if station is not None:
+            self.summary.gs_clients += 1
+            self.send_to(station, self.heartbeat())
 
     def on_readable(self, station: GroundStationConnection) -> None:
         msgs = receive(station.stream, station.intake, GS_READ_BYTES)
