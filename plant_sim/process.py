@@ -407,8 +407,9 @@ class _Flight:
     def _await_command(self, step: int, due_s: float | None) -> tuple[Any, Any]:
         """(the command answering ``step`` or None, latest late one).
 
-        Real time (``due_s`` given): None when the deadline passes first; commands for earlier
-        steps that arrive late are counted (``late_commands``) and the latest is returned.
+        Real time (``due_s`` given): None when the deadline passes first, also when this step's
+        command is read only after it (the wait woke late); commands for earlier steps, or this
+        one read late, are counted (``late_commands``) and the latest is returned.
         Lockstep: None when the controller disconnects or stays silent for ``command_timeout_s``
         (a ``failsafe`` event). Other messages (heartbeats) are ignored.
         """
@@ -427,6 +428,9 @@ class _Flight:
                     continue
                 summary.commands_received += 1
                 if msg.step == step:
+                    if due_s is not None and perf() > due_s:  # read after its deadline (the wait woke late)
+                        summary.late_commands += 1
+                        return None, msg
                     return msg, late
                 summary.late_commands += 1
                 late = msg
