@@ -1,18 +1,25 @@
 """zenoh -> rerun bridge (``hsv gs bridge``): live telemetry in the rerun viewer and a ``.rrd`` file.
 
 Subscribes to ``hsv/<vehicle>/fc/telemetry`` (one :class:`interfaces.topics.TelemetrySample` per
-control step, several per payload) and logs it in batches with ``rr.send_columns`` (one call per
-entity per flush, ``flush_period_s`` apart; the series of an entity are the instances of one
-batch), which keeps up at 1 kHz where one ``rr.log`` per scalar would not (SERVICE.md: 35-47 us
-per ``rr.log``, 5-7 ms per 10,000 scalars with ``send_columns``). Time lines: ``sim_time``
-(simulated seconds) and ``step`` (control step index).
+control step, several per payload) and ``hsv/<vehicle>/fc/event``, and logs them in batches with
+``rr.send_columns`` (one call per entity per flush, ``flush_period_s`` apart; the series of an
+entity are the instances of one batch), which keeps up at 1 kHz where one ``rr.log`` per scalar
+would not (SERVICE.md: 35-47 us per ``rr.log``, 5-7 ms per 10,000 scalars with ``send_columns``).
+Time lines: ``sim_time`` (simulated seconds, the layout's default) and ``step`` (control step index).
+
+What is logged and how it is laid out is :mod:`ground_station.layout` (docs/operator.md), the
+logging itself :class:`ground_station.recorder.FlightRecorder`; the plotted columns, the downrange
+integration and the summary's numbers are :mod:`ground_station.derive`, the event log's lines
+:mod:`ground_station.events`.
 
 Viewer: ``web`` (default) hosts a gRPC server and the web viewer and prints the URL; ``spawn``
 starts a native viewer; ``connect`` streams to a remote viewer (``rerun+http://host:9876/proxy``);
-``none`` only records. The recording is always written to ``rrd_path`` as well.
+``none`` only records. The recording is always written to ``rrd_path`` as well, with the default
+blueprint; it is opened once the controller is up (the layout takes the control period and the
+limits from the controller's configuration).
 
 The bridge ends when the controller's ``flight_end`` event has come and every step it announces
-has been logged (or on SIGINT/SIGTERM), after a final flush.
+has been logged (or on SIGINT/SIGTERM), after a final flush and the summary document.
 """
 
 from __future__ import annotations
@@ -28,12 +35,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from ground_station.derive import FlightContext
+from ground_station.layout import COUNT_ENTITY, SERIES, blueprint
+from ground_station.recorder import FlightRecorder
 from interfaces.topics import (
     DEFAULT_VEHICLE,
-    TELEMETRY_FIELDS,
-    TELEMETRY_STRUCT,
     config_key,
     event_key,
     liveliness_key,
@@ -41,57 +47,7 @@ from interfaces.topics import (
     zenoh_config_entries,
 )
 
-SERIES: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
-    ("altitude", (("H_ft", "altitude_ft"), ("H_ref_ft", "reference_altitude_ft"),
-                  ("H_cmd_ft", "commanded_altitude_ft"))),
-    ("velocity", (("V_ftps", "velocity_ftps"), ("V_ref_ftps", "reference_velocity_ftps"),
-                  ("V_cmd_ftps", "commanded_velocity_ftps"))),
-    ("attitude", (("alpha_rad", "alpha_rad"), ("theta_rad", "theta_rad"), ("Q_radps", "pitch_rate_radps"))),
-    ("flex", (("eta1", "eta1"), ("eta2", "eta2"))),
-    ("inputs/phi", (("phi", "phi"),)),
-    ("inputs/delta_e", (("delta_e_rad", "delta_e_rad"),)),
-    ("mode", (("sigma", "mode"), ("proposed", "mode_proposed"), ("waiting", "waiting"))),
-    ("dwell", (("elapsed_s", "dwell_elapsed_s"), ("required_s", "dwell_required_s"))),
-    ("weights", tuple((f"w{j}", f"w{j}") for j in range(6))),
-    ("lyapunov", (("V", "lyapunov"),)),
-    ("timing", (("compute_us", "compute_us"), ("deadline_misses", "deadline_misses"))),
-)
-"""Every logged entity: (entity path, ((series name, TelemetrySample field), ...)). One entity holds
-its series as the instances of one ``Scalars`` batch per step (named by a static ``SeriesLines``),
-so that a flush makes one chunk per entity, not one per series (see :class:`BridgeConfig`)."""
-
-LIMIT_SERIES: dict[str, tuple[tuple[str, str], ...]] = {
-    "inputs/phi": (("min", "phi_min"), ("max", "phi_max")),
-    "inputs/delta_e": (("min_rad", "delta_e_min_rad"), ("max_rad", "delta_e_max_rad")),
-}
-"""Constant series appended to an entity when the controller's configuration gives the input limits."""
-
-COUNT_ENTITY = "altitude"
-"""Entity whose row count equals the number of control steps logged."""
-
-
-def blueprint() -> Any:
-    """The viewer layout: H and V against references, attitude, flexible modes, inputs, mode, dwell, weights."""
-    import rerun.blueprint as rrb
-
-    def ts(name: str, origin: str) -> Any:
-        return rrb.TimeSeriesView(name=name, origin=origin)
-
-    return rrb.Blueprint(
-        rrb.Grid(
-            ts("Altitude H vs reference (ft)", "/altitude"),
-            ts("Velocity V vs reference (ft/s)", "/velocity"),
-            ts("alpha, theta (rad), Q (rad/s)", "/attitude"),
-            ts("Flexible modes eta1, eta2", "/flex"),
-            ts("phi against limits", "/inputs/phi"),
-            ts("delta_e against limits (rad)", "/inputs/delta_e"),
-            ts("Mode sigma", "/mode"),
-            ts("Dwell timers (s)", "/dwell"),
-            ts("Polytope weights", "/weights"),
-            ts("Lyapunov value", "/lyapunov"),
-        ),
-        collapse_panels=True,
-    )
+__all__ = ["COUNT_ENTITY", "SERIES", "BridgeConfig", "RerunBridge"]
 
 
 @dataclass(frozen=True)
@@ -114,10 +70,11 @@ class BridgeConfig:
         zenoh session (explicit endpoints, multicast scouting off).
     flush_period_s : float
         Batching period of ``send_columns`` (default 0.5 s). Each flush makes one chunk per
-        entity (11, :data:`SERIES`), and the ``.rrd`` footer keeps a manifest entry per chunk in
-        memory until the file is closed (about 650 bytes each, measured with rerun-sdk 0.41): one
-        chunk per series (31) at 0.1 s grew the bridge by a third over a 10-minute 1 kHz soak, at
-        0.5 s by 8.5 %. The period is also the live view's delay.
+        entity of :data:`~ground_station.layout.SERIES` (17) and, when the flush has them, of the
+        trajectory and of the events and their marks; the ``.rrd`` footer keeps a manifest entry
+        per chunk in memory until the file is closed (about 650 bytes each, measured with
+        rerun-sdk 0.41): one chunk per series (31) at 0.1 s grew the bridge by a third over a
+        10-minute 1 kHz soak, at 0.5 s by 8.5 %. The period is also the live view's delay.
     fc_wait_s : float
         How long to wait for the controller's liveliness token before giving up.
     end_grace_s : float
@@ -140,17 +97,15 @@ class BridgeConfig:
 
 
 class RerunBridge:
-    """Batching zenoh subscriber that logs telemetry to rerun (see the module docstring)."""
+    """Batching zenoh subscriber that logs telemetry and events to rerun (see the module docstring)."""
 
     def __init__(self, config: BridgeConfig, *, emit: Callable[[dict[str, Any]], None]) -> None:
         self.config = config
         self.emit = emit
         self.queue: deque[bytes] = deque()
+        self.events: deque[dict[str, Any]] = deque()
         self.flight_end: dict[str, Any] | None = None
-        self.rows = 0
-        self.bad_payloads = 0
-        self.last_step = -1
-        self.limits: dict[str, float] = {}
+        self.recorder: FlightRecorder | None = None
         self.stop = threading.Event()
         self.wake = threading.Event()
 
@@ -162,11 +117,14 @@ class RerunBridge:
             event = json.loads(sample.payload.to_bytes())
         except ValueError:
             return
+        if not isinstance(event, dict):
+            return
+        self.events.append(event)
         if event.get("kind") == "flight_end":
             self.flight_end = event
             self.wake.set()
 
-    def _init_rerun(self) -> str | None:
+    def _init_rerun(self, ctx: FlightContext) -> str | None:
         import rerun as rr
 
         cfg = self.config
@@ -182,53 +140,26 @@ class RerunBridge:
             sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{cfg.grpc_port}/proxy"))
         elif cfg.viewer != "none":
             raise ValueError(f"viewer must be web, spawn, connect or none, not {cfg.viewer!r}")
-        rr.set_sinks(*sinks, default_blueprint=blueprint())
+        rr.set_sinks(*sinks, default_blueprint=blueprint(control_period_s=ctx.control_period_s))
         if cfg.viewer == "web":
             grpc_url = f"rerun+http://127.0.0.1:{cfg.grpc_port}/proxy"
             rr.serve_web_viewer(web_port=cfg.web_port, open_browser=False, connect_to=grpc_url)
             url = f"http://127.0.0.1:{cfg.web_port}/?url={urllib.parse.quote(grpc_url, safe='')}"
         return url
 
-    def _limits_of(self, entity: str) -> tuple[tuple[str, str], ...]:
-        """The limit series of ``entity`` the controller's configuration gave (all or none)."""
-        limits = LIMIT_SERIES.get(entity, ())
-        return limits if all(key in self.limits for _, key in limits) else ()
-
-    def _name_series(self) -> None:
-        """Static ``SeriesLines`` names of every entity's instances (after the limits are known)."""
-        import rerun as rr
-
-        for entity, series in SERIES:
-            names = [name for name, _ in series] + [name for name, _ in self._limits_of(entity)]
-            rr.log(entity, rr.SeriesLines(names=names), static=True)
+    @property
+    def rows(self) -> int:
+        """Control steps logged."""
+        return self.recorder.rows if self.recorder is not None else 0
 
     def flush(self) -> int:
-        """Log every queued sample with one ``send_columns`` per entity; return the rows logged."""
-        import rerun as rr
-
+        """Log every queued sample and event (:meth:`FlightRecorder.log`); return the rows logged."""
+        if self.recorder is None:
+            return 0
         raw: list[bytes] = []
         while self.queue:
             raw.append(self.queue.popleft())
-        if not raw:
-            return 0
-        size = TELEMETRY_STRUCT.size
-        good = [r for r in raw if r and len(r) % size == 0]
-        self.bad_payloads += len(raw) - len(good)
-        if not good:
-            return 0
-        table = np.array(list(TELEMETRY_STRUCT.iter_unpack(b"".join(good))), dtype=float)
-        index = {name: i for i, name in enumerate(TELEMETRY_FIELDS)}
-        times = rr.TimeColumn("sim_time", duration=table[:, index["t_s"]])
-        steps = rr.TimeColumn("step", sequence=table[:, index["step"]].astype(np.int64))
-        for entity, series in SERIES:
-            values = table[:, [index[field] for _, field in series]]
-            limits = [self.limits[key] for _, key in self._limits_of(entity)]
-            if limits:
-                values = np.hstack([values, np.broadcast_to(np.array(limits, dtype=float), (len(table), len(limits)))])
-            rr.send_columns(entity, indexes=[times, steps], columns=rr.Scalars.columns(scalars=values))
-        self.rows += len(table)
-        self.last_step = int(table[-1, index["step"]])
-        return len(table)
+        return self.recorder.log(raw, self.events)
 
     def run(self) -> dict[str, Any]:
         """Subscribe, log until the flight ends (or a signal), flush, and return counters."""
@@ -237,12 +168,12 @@ class RerunBridge:
 
         cfg = self.config
         cfg.rrd_path.parent.mkdir(parents=True, exist_ok=True)
-        url = self._init_rerun()
         zconf = zenoh.Config()
         for key, value in zenoh_config_entries(mode=cfg.zenoh_mode, listen=cfg.zenoh_listen,
                                                connect=cfg.zenoh_connect).items():
             zconf.insert_json5(key, value)
         session: Any = zenoh.open(zconf)  # zenoh's Python objects are untyped
+        started = False
         try:
             sub = session.declare_subscriber(telemetry_key(cfg.vehicle), self._on_telemetry)
             ev = session.declare_subscriber(event_key(cfg.vehicle), self._on_event)
@@ -250,9 +181,13 @@ class RerunBridge:
             if not self._wait_for_fc(session):
                 fc_key = liveliness_key("fc", cfg.vehicle)
                 raise TimeoutError(f"no flight controller ({fc_key}) within {cfg.fc_wait_s} s")
-            self.limits = self._query_config(session).get("input_limits", {})
-            self._name_series()
+            ctx = FlightContext.from_config(self._query_config(session))
+            url = self._init_rerun(ctx)
+            started = True
+            self.recorder = FlightRecorder(ctx)
+            self.recorder.log_static()
             self.emit({"event": "ready", "viewer_url": url, "rrd": str(cfg.rrd_path)})
+
             def on_signal(*_: Any) -> None:
                 self.stop.set()
                 self.wake.set()
@@ -271,15 +206,18 @@ class RerunBridge:
                     if time.monotonic() > end_deadline:
                         break
             self.flush()
+            self.recorder.finish(self.flight_end)
             sub.undeclare()
             ev.undeclare()
             token.undeclare()
         finally:
             session.close()
-            rr.disconnect()
+            if started:
+                rr.disconnect()
         expected = int(self.flight_end["steps"]) if self.flight_end else None
-        return {"rows": self.rows, "expected_rows": expected, "last_step": self.last_step,
-                "bad_payloads": self.bad_payloads, "rrd": str(cfg.rrd_path)}
+        rec = self.recorder
+        return {"rows": self.rows, "expected_rows": expected, "last_step": rec.last_step if rec else -1,
+                "bad_payloads": rec.bad_payloads if rec else 0, "rrd": str(cfg.rrd_path)}
 
     def _wait_for_fc(self, session: Any) -> bool:
         key = liveliness_key("fc", self.config.vehicle)

@@ -1,0 +1,193 @@
+"""The operator's rerun layout (docs/operator.md): what the recording of a flight holds, read back.
+
+* ``hsv up --lockstep`` flies the ``paper`` scenario cut to 50 s (the reference steps at 5 s: two
+  accepted commands; the switch 1 -> 2 at 45.8 s) and the bridge records it. Read back with
+  ``rerun.chunk.RrdReader``: the blueprint store makes ``sim_time`` the time panel's time line and
+  holds the time-series, 3-D, text-log and text-document views; the recording has the event log
+  with the switch and the accepted commands, marks at the switch, the 3-D trajectory (downrange
+  equal to the integral of V cos(theta - alpha) over the flight log), the timing series and the
+  tracking errors equal to H - H_ref and V - V_ref of the flight log, one row per control step,
+  and the summary document.
+* The switch gate's columns (:func:`ground_station.derive.derive_columns`) give exactly the
+  supervisor's decision (:meth:`flight_controller.supervisor.Supervisor.may_switch`) along a
+  chattering velocity under PDT with a small tau, T and Q.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from hsv.orchestrator import free_port
+
+HSV = [sys.executable, "-m", "hsv"]
+DURATION_S = 50.0
+
+
+@pytest.fixture(scope="module")
+def artifact(request: pytest.FixtureRequest) -> Path:
+    """The PDT gains artifact (session fixture ``gains_artifacts``; ``HSV_TEST_ARTIFACT`` overrides)."""
+    override = os.environ.get("HSV_TEST_ARTIFACT")
+    return Path(override) if override else Path(request.getfixturevalue("gains_artifacts")["pdt"])
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory, artifact: Path) -> dict[str, Any]:
+    """A lockstep ``paper`` flight cut to :data:`DURATION_S`; its summary, flight log and recording."""
+    import rerun.chunk as rc
+
+    tmp = tmp_path_factory.mktemp("layout")
+    argv = [*HSV, "up", "--lockstep", "--scenario", "paper", "--duration", repr(DURATION_S), "--artifact",
+            str(artifact), "--viewer", "none", "--runs-dir", str(tmp / "runs"), "--plant-port", str(free_port()),
+            "--gs-port", str(free_port()), "--zenoh-port", str(free_port()), "--json", "--quiet"]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout)
+    run_dir = Path(summary["run_dir"])
+    with (run_dir / "fc_log.csv").open() as fh:
+        log = list(csv.DictReader(fh))
+    reader = rc.RrdReader(run_dir / "recording.rrd")
+    (recording,) = reader.recordings()
+    (blueprint,) = reader.blueprints()
+    return {"summary": summary, "log": log, "recording": _by_entity(reader, recording),
+            "blueprint": _by_entity(reader, blueprint)}
+
+
+def _by_entity(reader: Any, store: Any) -> dict[str, list[Any]]:
+    out: dict[str, list[Any]] = {}
+    for chunk in reader.stream(store=store):
+        out.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    return out
+
+
+def _column(batches: list[Any], name: str) -> tuple[np.ndarray, list[Any]]:
+    """(steps, values) of a temporal component over an entity's chunks, in step order."""
+    steps: list[int] = []
+    values: list[Any] = []
+    for rb in batches:
+        if name in rb.schema.names and "step" in rb.schema.names:
+            steps += rb.column("step").to_pylist()
+            values += rb.column(name).to_pylist()
+    order = np.argsort(steps, kind="stable")
+    return np.asarray(steps)[order], [values[i] for i in order]
+
+
+def _log(flight: dict[str, Any], name: str) -> np.ndarray:
+    return np.array([float(r[name]) for r in flight["log"]])
+
+
+def test_blueprint_makes_sim_time_the_default_timeline(flight: dict[str, Any]) -> None:
+    bp = flight["blueprint"]
+    timelines = [v for rb in bp["/time_panel"] if "TimePanelBlueprint:timeline" in rb.schema.names
+                 for v in rb.column("TimePanelBlueprint:timeline").to_pylist()]
+    assert timelines == [["sim_time"]]
+    classes = [c for path, batches in bp.items() if path.startswith("/view/") and path.count("/") == 2
+               for rb in batches for c in rb.column("ViewBlueprint:class_identifier").to_pylist()]
+    kinds = {c[0] for c in classes}
+    assert {"TimeSeries", "3D", "TextLog", "TextDocument"} <= kinds
+    assert classes.count(["TimeSeries"]) >= 16  # every series entity has a whole-flight plot
+
+
+def test_event_log_holds_the_switch_and_the_accepted_commands(flight: dict[str, Any]) -> None:
+    s = flight["summary"]
+    steps, texts = _column(flight["recording"]["/events"], "TextLog:text")
+    _, levels = _column(flight["recording"]["/events"], "TextLog:level")
+    lines = [t[0] for t in texts]
+    switches = [line for line in lines if line.startswith("mode switch")]
+    accepted = [line for line in lines if " accepted" in line]
+    assert s["switches"] == len(switches) == 1 and switches[0].startswith("mode switch 1 -> 2")
+    assert s["commands_accepted"] == len(accepted) == 2
+    assert any(line.startswith("DO_CHANGE_SPEED accepted: reference") for line in accepted)
+    assert lines[-1].startswith(f"flight ended after {s['steps']} steps")
+    mode = _log(flight, "mode")
+    switch_step = int(np.flatnonzero(np.diff(mode))[0]) + 1
+    assert steps[lines.index(switches[0])] == switch_step  # logged at the step it happened
+    assert levels[lines.index(switches[0])] == ["INFO"]
+    # and marked on the tracking plots at the value plotted there
+    mark_steps, marks = _column(flight["recording"]["/errors/altitude/marks/switch"], "Scalars:scalars")
+    h_err = _log(flight, "altitude_ft") - _log(flight, "reference_altitude_ft")
+    assert mark_steps.tolist() == [switch_step] and marks[0] == [pytest.approx(h_err[switch_step], abs=1e-9)]
+
+
+def test_tracking_errors_and_timing_have_one_row_per_step(flight: dict[str, Any]) -> None:
+    rec, n = flight["recording"], flight["summary"]["steps"]
+    assert n == len(flight["log"]) == round(DURATION_S / 0.01)
+    for entity, field, ref in (("/errors/altitude", "altitude_ft", "reference_altitude_ft"),
+                               ("/errors/velocity", "velocity_ftps", "reference_velocity_ftps")):
+        steps, values = _column(rec[entity], "Scalars:scalars")
+        assert steps.tolist() == list(range(n))
+        np.testing.assert_allclose([v[0] for v in values], _log(flight, field) - _log(flight, ref), rtol=0, atol=1e-9)
+    steps, timing = _column(rec["/timing"], "Scalars:scalars")
+    assert steps.tolist() == list(range(n))
+    cycle, compute, period = np.array(timing).T
+    np.testing.assert_allclose(compute, _log(flight, "compute_us"), rtol=1e-6)
+    np.testing.assert_allclose(cycle, _log(flight, "cycle_us"), rtol=1e-6)
+    # a cycle runs from one state's arrival to the next: it holds the previous step's compute time
+    assert np.all(period == 10_000.0) and np.all(compute > 0.0) and np.all(cycle[1:] > compute[:-1])
+
+
+def test_trajectory_is_the_integral_of_the_ground_speed(flight: dict[str, Any]) -> None:
+    rec = flight["recording"]
+    steps, strips = _column(rec["/trajectory/path"], "LineStrips3D:strips")
+    assert steps.tolist() == list(range(0, flight["summary"]["steps"], 10))  # every 0.1 s
+    assert all(len(row) == 1 and len(row[0]) == 2 for row in strips)  # a row is one segment
+    starts, ends = np.array([row[0][0] for row in strips]), np.array([row[0][1] for row in strips])
+    np.testing.assert_array_equal(starts[1:], ends[:-1])  # one connected path
+    t, v = _log(flight, "t_s"), _log(flight, "velocity_ftps")
+    gamma = _log(flight, "theta_rad") - _log(flight, "alpha_rad")
+    ground = v * np.cos(gamma)
+    x_ft = np.concatenate([[0.0], np.cumsum(0.5 * (ground[1:] + ground[:-1]) * np.diff(t))])
+    np.testing.assert_allclose(ends[:, 0], x_ft[steps] / 1000.0, rtol=1e-6)  # float32 positions
+    h = _log(flight, "altitude_ft")
+    np.testing.assert_allclose(ends[:, 2], h[steps] - h[0], rtol=1e-6, atol=1e-6)
+    _, translation = _column(rec["/trajectory/vehicle"], "Transform3D:translation")
+    np.testing.assert_array_equal(np.array([row[0] for row in translation]), ends)  # the vehicle on the path
+    # about V t: the flight-path angle stays small
+    assert math.isclose(ends[-1, 0], float(np.mean(v[: steps[-1] + 1])) * t[steps[-1]] / 1000.0, rel_tol=1e-3)
+
+
+def test_summary_document_at_the_end(flight: dict[str, Any]) -> None:
+    steps, texts = _column(flight["recording"]["/summary"], "TextDocument:text")
+    assert steps.tolist() == [flight["summary"]["steps"] - 1]
+    text = texts[0][0]
+    assert text.startswith("# Flight summary") and "**flight complete**" in text
+    rms = flight["summary"]["tracking"]["altitude_ft"]["rms_error"]
+    assert f"| H - H_ref (ft) | {rms:.3f} |" in text
+    assert "| commands accepted / refused | 2 / 0 |" in text
+
+
+def test_switch_gate_columns_give_the_supervisors_decision(partitions: Any) -> None:
+    """Allowed exactly when the tau-portion is done or the T-portion has a switch and time left."""
+    from flight_controller.supervisor import Supervisor, SwitchingRule
+    from flight_controller.switching import DwellParameters
+    from ground_station.derive import INDEX, FlightContext, derive_columns
+
+    period_s, q_max, dt, h = 3.005, 2, 0.01, 87500.0  # tau and T off the step grid: no ties
+    rule = SwitchingRule("pdt", DwellParameters((5.005,) * 3, period_s, q_max, initial_dwell_satisfied=False))
+    sup = Supervisor(partitions, rule)
+    boundary = partitions.partitions[0].core.velocity_hi_ftps
+    velocities = [boundary + (200.0 if math.sin(0.9 * k * dt) > 0 else -200.0) for k in range(4000)]
+    sup.reset(0.0, velocities[0], h)
+    table = np.zeros((len(velocities), len(INDEX)))
+    for k, v in enumerate(velocities):
+        d = sup.step(k * dt, v, h)
+        for name, value in (("switches", sup.switches), ("dwell_required_s", rule.dwell_for(d.mode)),
+                            ("dwell_elapsed_s", d.dwell_elapsed_s), ("t_portion_switches", d.t_portion_switches),
+                            ("t_portion_elapsed_s", d.t_portion_elapsed_s), ("waiting", d.waiting),
+                            ("switch_allowed", sup.may_switch(k * dt))):
+            table[k, INDEX[name]] = value
+    cols = derive_columns(table, FlightContext(rule="pdt", persistence_period_s=period_s, q_max=q_max,
+                                               initial_dwell_satisfied=False))
+    allowed = cols["allowed"] == 1.0
+    assert sup.switches >= 4 and allowed.any() and not allowed.all() and cols["waiting"].any()
+    predicted = (cols["tau_left_s"] == 0.0) | ((cols["switches_left"] >= 1) & (cols["t_left_s"] > 0.0))
+    np.testing.assert_array_equal(predicted, allowed)
