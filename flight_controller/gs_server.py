@@ -56,6 +56,15 @@ class FailsafeReporter(Protocol):
     def clear(self, bit: int, kind: str, now: float, text: str) -> None: ...
 
 
+class PlantView(Protocol):
+    """What the ground-station side reads of the plant link (:class:`flight_controller.plant_link.PlantLink`)."""
+
+    up: bool
+
+    @property
+    def frames_rejected(self) -> int: ...
+
+
 class VehicleView(Protocol):
     """What the ground-station side reads of the flight (the process loop provides it)."""
 
@@ -69,13 +78,11 @@ class VehicleView(Protocol):
     def linked(self) -> bool: ...
 
     @property
-    def plant_link_up(self) -> bool: ...
+    def plant(self) -> PlantView: ...
 
     @property
     def failsafe(self) -> FailsafeReporter: ...
 
-    @property
-    def plant_frames_rejected(self) -> int: ...
 
     def inject(self, command: int, params: tuple[float, ...]) -> Injection:
         """Queue an injection for the plant (raises :class:`InjectionError` with the reason)."""
@@ -454,7 +461,7 @@ class GroundStationServer(StationPort):
         """SYS_STATUS of the controller's links and failsafes (:func:`sys_status_message`)."""
         sig = self.guard.counters.rejected if self.guard is not None else 0
         return sys_status_message(self.mav, linked=self.vehicle.linked, gs_rejected=self.counters.rejected,
-                                  signing_rejected=sig, plant_rejected=self.vehicle.plant_frames_rejected,
+                                  signing_rejected=sig, plant_rejected=self.vehicle.plant.frames_rejected,
                                   failsafe_bits=self.vehicle.failsafe.bits,
                                   states_rejected=self.summary.states_rejected)
 
@@ -471,4 +478,4 @@ class GroundStationServer(StationPort):
     def stream_messages(self, s: TelemetrySample) -> list[Any]:
         """ATTITUDE, VFR_HUD, GLOBAL_POSITION_INT, ALTITUDE and HSV_CONTROLLER_STATUS of the step ``s``."""
         self.track(s)
-        return stream_messages(self.mav, s, self.nav.fix(), self.boot_s, self.summary, self.vehicle.plant_link_up)
+        return stream_messages(self.mav, s, self.nav.fix(), self.boot_s, self.summary, self.vehicle.plant.up)

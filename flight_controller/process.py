@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 import selectors
-import socket
 import sys
 import time
 from collections.abc import Callable
@@ -38,25 +37,20 @@ from flight_controller.fc_config import (
     FlightControllerSummary,
 )
 from flight_controller.gs_server import GroundStationServer
-from flight_controller.injector import InjectionRelay
-from flight_controller.link import receive, spin_receive
-from flight_controller.telemetry import FlightLogWriter, ZenohTelemetry, telemetry_sample
-from interfaces.frames import FrameIntake
+from flight_controller.plant_link import PlantLink, connect_plant
+from flight_controller.step_record import StepRecord
+from flight_controller.telemetry import ZenohTelemetry
 from interfaces.injection import Injection
 from interfaces.mavlink import (
-    COMPONENT_ID_AUTOPILOT,
     MSG_ID_ACTUATOR_COMMAND,
     MSG_ID_VEHICLE_STATE,
     STATE_FLAG_FINAL,
     STATE_FLAG_INITIAL,
     STATE_FLAG_LOCKSTEP,
     STATE_FLAG_RESUME,
-    SYSTEM_ID_VEHICLE,
-    MavlinkStream,
     load_dialect,
 )
 from interfaces.realtime import enter_realtime
-from interfaces.signing import PLANT_LINK_ID, STRICT_POLICY, install_signing
 from interfaces.topics import FLAG_SATURATED_DELTA_E, FLAG_SATURATED_PHI, TelemetrySample
 
 
@@ -91,16 +85,12 @@ class FlightControllerProcess:
         self.failsafe = Failsafe(self.summary, emit, lambda sev, text: self.gs.statustext(sev, text),
                                  lambda: self.last_step, publish=self.telemetry.event)
         self.gs = GroundStationServer(config, self.dialect, controller, self.summary, self.telemetry, self, self.sel)
-        self.plant_intake: FrameIntake | None = None
-        self._log: FlightLogWriter | None = None
-        self.last: TelemetrySample | None = None
-        self.last_out: Any = None
+        self.record = StepRecord(config, self.summary, self.telemetry)
         self.flying = False
         self.linked = False
         self.lockstep = False
-        self.plant_link_up = False
         self.done = False
-        self.plant: MavlinkStream | None = None
+        self.plant = PlantLink(config, self.summary)
         self._next_periodic_s = 0.0
         self.last_state_s = time.monotonic()
         self.last_command: tuple[float, float] | None = None
@@ -108,44 +98,28 @@ class FlightControllerProcess:
         self._state_perf_s: float | None = None
         self.cycle_us = 0.0
         """Wall time between the last two plant states' arrivals (TelemetrySample.cycle_us)."""
-        self.injections = InjectionRelay(config.control_period_s)
 
     @property
-    def plant_frames_rejected(self) -> int:
-        """Frames the plant link's intake refused (SYS_STATUS ``errors_count2``)."""
-        return self.plant_intake.counters.rejected if self.plant_intake is not None else 0
+    def last(self) -> TelemetrySample | None:
+        """The last step's record (:class:`flight_controller.gs_server.VehicleView`)."""
+        return self.record.last
 
     def inject(self, command: int, params: tuple[float, ...]) -> Injection:
         """Queue a ground station's injection command for the plant (:class:`InjectionRelay`); raises
         :class:`interfaces.injection.InjectionError` with the reason when it cannot be applied."""
-        return self.injections.request(command, params, self.last_step + 1)
-
-    def _forward_injections(self, plant: MavlinkStream, msg: Any) -> None:
-        """Send the injections starting at this step to the plant, before the step's command."""
-        for inj in self.injections.due(msg.step):
-            plant.send_or_close(plant.mav.hsv_injection_encode(
-                round(inj.start_step * self.config.control_period_s * 1e6), inj.start_step, inj.n_steps,
-                list(inj.values), self.injections.sent % 65536, inj.kind))
-            self.summary.injections_applied += 1
-            text = inj.describe(self.config.control_period_s)
-            self.gs.statustext(5, text)
-            self.telemetry.event("injection", injection=inj.name, step=inj.start_step, n_steps=inj.n_steps,
-                                 values=list(inj.values), text=text)
+        return self.plant.injections.request(command, params, self.last_step + 1)
 
     def run(self) -> FlightControllerSummary:
         """Serve one flight: returns after the final state or when the plant link is lost."""
         cfg = self.config
         gs_port = self.gs.listen()
-        if cfg.log_path is not None:
-            self._log = FlightLogWriter(cfg.log_path)
+        self.record.open()
         try:
             self.telemetry.open()
             self.emit({"event": "ready", "gs_port": gs_port, "zenoh": self.telemetry.active})
-            plant = connect_plant(self.config, self.dialect, self.gs.heartbeat(), self._serve_gs_for)
-            self.plant_intake = FrameIntake(plant.mav)
-            self.plant = plant
-            self.plant_link_up = True
-            self.sel.register(plant.sock, selectors.EVENT_READ, "plant")
+            stream = connect_plant(self.config, self.dialect, self.gs.heartbeat(), self._serve_gs_for)
+            self.plant.attach(stream)
+            self.sel.register(stream.sock, selectors.EVENT_READ, "plant")
             # after zenoh's threads exist: they keep normal priority and stay unpinned
             refused = enter_realtime(cfg.rt_priority, cfg.cpu)
             for why in refused:
@@ -172,11 +146,11 @@ class FlightControllerProcess:
             wait_s = max(0.0, min(self._next_periodic_s - now, 0.1))
             if self.flying and not self.failsafe.bits & FAILSAFE_STATE_LOST:
                 wait_s = min(wait_s, max(0.0, self.last_state_s + state_timeout_s(self.config, self.lockstep) - now))
-            intake = self.plant_intake
+            intake = self.plant.intake
             if intake is not None and intake.pending_bytes:
                 wait_s = min(wait_s, IDLE_FLUSH_S)
-            elif self._spins() and self.plant is not None and intake is not None:
-                msgs = spin_receive(self.plant, intake, min(wait_s, self.config.spin_s))
+            elif self.flying and self.config.spin_s > 0 and (self.lockstep or self.config.keep_cpu_awake):
+                msgs = self.plant.spin(wait_s)
                 if msgs is not None:  # the state came while spinning: answer it, then look again
                     self._on_plant_messages(msgs)
                     if self.done or self._plant_closed():
@@ -210,15 +184,11 @@ class FlightControllerProcess:
                 self.summary.end_reason = "plant timeout"
                 return
 
-    def _spins(self) -> bool:
-        """Whether to poll the plant socket before blocking (:attr:`FlightControllerConfig.spin_s`)."""
-        return self.flying and self.config.spin_s > 0 and (self.lockstep or self.config.keep_cpu_awake)
-
     def _plant_closed(self) -> bool:
         """End the flight when the plant link closed (True then)."""
-        if self.plant is None or not self.plant.closed:
+        if not self.plant.closed:
             return False
-        self.plant_link_up = False
+        self.plant.up = False
         self.summary.end_reason = self.summary.end_reason or "plant disconnected"
         self.done = True
         return True
@@ -226,8 +196,8 @@ class FlightControllerProcess:
     def _dispatch(self, kind: str, fileobj: Any) -> None:
         if kind == "accept":
             self.gs.accept()
-        elif kind == "plant" and self.plant is not None and self.plant_intake is not None:
-            self._on_plant_messages(receive(self.plant, self.plant_intake))
+        elif kind == "plant":
+            self._on_plant_messages(self.plant.read())
             if self.done:
                 return
             self._plant_closed()
@@ -316,52 +286,20 @@ class FlightControllerProcess:
         sat = FLAG_SATURATED_PHI if out.saturated_phi else 0
         sat |= FLAG_SATURATED_DELTA_E if out.saturated_delta_e else 0
         compute_us = (time.perf_counter() - t0) * 1e6
-        plant = self.plant
-        if plant is not None and self.injections.pending:
-            self._forward_injections(plant, msg)
-        if plant is None or not self._to_plant(
-            plant.mav.hsv_actuator_command_encode(msg.time_usec, msg.step, phi, de, compute_us, out.mode + 1, sat)
-        ):
+        if not self.plant.answer(msg, phi, de, compute_us, out.mode + 1, sat, self.gs.statustext, self.telemetry.event):
             return
-        self.summary.commands_sent += 1
-        self.summary.steps += 1
-        self.summary.compute_us.append(compute_us)
-        self.summary.switches = out.switches
-        sample = telemetry_sample(msg, x, out, phi, de, compute_us, sat, self.config.dwell_required_s(out.mode),
-                                  self.injections.bits(msg.step), cycle_us=self.cycle_us)
-        self.last = sample
-        self.last_out = out
-        if self._log is not None:
-            self._log.write(sample)
-        self.telemetry.add(sample)
-
-    def _to_plant(self, msg: Any) -> bool:
-        """Send to the plant (:meth:`MavlinkStream.send_or_close`: a reset link ends the flight as
-        "plant disconnected" at the loop's next read)."""
-        return self.plant is not None and self.plant.send_or_close(msg)
+        self.record.answered(msg, x, out, phi, de, compute_us, sat, self.plant.injections.bits(msg.step), self.cycle_us)
 
     def _hold_step(self, msg: Any, t0: float) -> None:
         """Answer step ``msg.step`` with the last safe command (the controller is not stepped)."""
-        plant = self.plant
-        if plant is None or self.last_command is None:
+        if self.last_command is None:
             return
         phi, de = self.last_command
-        if self.injections.pending:
-            self._forward_injections(plant, msg)
         compute_us = (time.perf_counter() - t0) * 1e6
-        if not self._to_plant(plant.mav.hsv_actuator_command_encode(
-                msg.time_usec, msg.step, phi, de, compute_us, (self.last.mode if self.last is not None else 1), 0)):
+        if not self.plant.answer(msg, phi, de, compute_us, self.last.mode if self.last is not None else 1, 0,
+                                 self.gs.statustext, self.telemetry.event):
             return
-        self.summary.commands_sent += 1
-        self.summary.steps += 1
-        self.summary.held_steps += 1
-        if self.last is not None:  # the flight log keeps one row per step; a held row repeats the last state
-            held = self.last._replace(t_s=msg.t_s, step=msg.step, phi=phi, delta_e_rad=de, compute_us=compute_us,
-                                      deadline_misses=msg.deadline_misses, injection=self.injections.bits(msg.step),
-                                      cycle_us=self.cycle_us)
-            if self._log is not None:
-                self._log.write(held)
-            self.last = held
+        self.record.held(msg, phi, de, compute_us, self.plant.injections.bits(msg.step), self.cycle_us)
 
     def _resume(self, msg: Any, x: list[float]) -> None:
         """Re-join a running plant after a restart, without a jump in the command (bumpless start)."""
@@ -383,61 +321,29 @@ class FlightControllerProcess:
         """Telemetry batches, the ground stations' periodic work (its heartbeat to the plant too), the log."""
         self.telemetry.due(now)
         hb = self.gs.periodic(now)
-        if hb is not None and self.plant is not None and self.plant_link_up:
-            self._to_plant(hb)
-        if self._log is not None:
-            self._log.flush_every(now, 1.0)
+        if hb is not None and self.plant.up:
+            self.plant.send(hb)
+        self.record.flush_every(now)
         self._next_periodic_s = self.gs.next_due_s
 
     def link_report(self) -> None:
         """Copy the links' rejection counts into the summary."""
         self.gs.link_report()
-        if self.plant_intake is not None:
-            self.summary.plant_link = self.plant_intake.report()
+        report = self.plant.report()
+        if report is not None:
+            self.summary.plant_link = report
 
     def _shutdown(self) -> None:
-        if self._log is not None:
-            self._log.close()
+        self.record.close()
         for station in self.gs.stations.values():
             station.intake.flush()  # a partial frame held back at the end is counted, not pending
         self.link_report()
         self.telemetry.finish(lambda text: self.gs.statustext(3, text))
         self.gs.close()
-        if self.plant is not None:
-            self.plant.close()
+        self.plant.close()
         self.telemetry.close()
         self.emit({"event": "done", "summary": self.summary.to_json()})
 
-
-def connect_plant(cfg: FlightControllerConfig, dialect: Any, hello: Any,
-                  wait: Callable[[float], None]) -> MavlinkStream:
-    """Connect to the plant, retrying for ``cfg.connect_timeout_s`` (``wait(s)`` between attempts keeps
-    the ground stations served), sign the link when configured, and say hello (the plant waits for
-    our first message before it talks).
-
-    Raises
-    ------
-    ConnectionError
-        The plant did not answer in time.
-    """
-    deadline = time.monotonic() + cfg.connect_timeout_s
-    while True:
-        try:
-            sock = socket.create_connection((cfg.plant_host, cfg.plant_port), timeout=1.0)
-            break
-        except OSError as exc:
-            if time.monotonic() > deadline:
-                raise ConnectionError(
-                    f"plant at {cfg.plant_host}:{cfg.plant_port} not reachable within {cfg.connect_timeout_s} s"
-                ) from exc
-            wait(0.05)
-    sock.settimeout(None)
-    stream = MavlinkStream(sock, dialect, source_system=SYSTEM_ID_VEHICLE, source_component=COMPONENT_ID_AUTOPILOT)
-    if cfg.plant_signing_key is not None:
-        install_signing(stream.mav, cfg.plant_signing_key, policy=STRICT_POLICY, link_id=PLANT_LINK_ID,
-                        sign_outgoing=True)
-    stream.send(hello)
-    return stream
 
 
 def state_timeout_s(cfg: FlightControllerConfig, lockstep: bool) -> float:

@@ -83,6 +83,22 @@ class Stepper(Protocol):
     injected_gust: tuple[float, float]
 
 
+def spin_recv(sock: socket.socket, spin_s: float) -> bytes | None:
+    """Poll ``sock`` without blocking for up to ``spin_s``: the bytes that came (b"" at EOF or a reset),
+    None when none came (the caller then blocks)."""
+    perf = time.perf_counter
+    end = perf() + spin_s
+    while True:
+        try:
+            return sock.recv(65536, socket.MSG_DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            if perf() >= end:
+                return None
+            os.sched_yield()  # the answering process may share this CPU
+        except OSError:
+            return b""
+
+
 class PlantLinkError(RuntimeError):
     """The flight controller did not connect, disconnected, or stopped answering."""
 
@@ -227,7 +243,7 @@ class _Flight:
         assert self.sel is not None and self.link is not None and self.intake is not None
         if self._spin_s > 0 and not self.intake.pending_bytes:
             start = time.perf_counter()
-            data = self._spin_recv(min(timeout_s, self._spin_s))
+            data = spin_recv(self.link.sock, min(timeout_s, self._spin_s))
             if data is not None:
                 if not data:
                     self.link.closed = True
@@ -251,21 +267,6 @@ class _Flight:
             self.link.closed = True
             return self.intake.flush()
         return self.intake.feed(data)
-
-    def _spin_recv(self, spin_s: float) -> bytes | None:
-        """Poll without blocking for up to ``spin_s``: the bytes that came (b"" at EOF or a reset), None if none."""
-        assert self.link is not None
-        sock, perf = self.link.sock, time.perf_counter
-        end = perf() + spin_s
-        while True:
-            try:
-                return sock.recv(65536, socket.MSG_DONTWAIT)
-            except (BlockingIOError, InterruptedError):
-                if perf() >= end:
-                    return None
-                os.sched_yield()  # the answering process may share this CPU
-            except OSError:
-                return b""
 
     def _send_state(self, k: int, t_s: float, flags: int) -> None:
         assert self.link is not None

@@ -327,11 +327,11 @@ def test_controller_marks_a_plant_link_reset_under_a_send_closed_and_does_not_ra
     ours, theirs = socket.socketpair()
     from interfaces.frames import FrameIntake
 
-    proc.plant = MavlinkStream(ours, proc.dialect, source_system=1, source_component=1)
-    proc.plant_intake = FrameIntake(proc.plant.mav)
-    assert proc._to_plant(proc.gs.heartbeat())
+    proc.plant.attach(MavlinkStream(ours, proc.dialect, source_system=1, source_component=1))
+    assert isinstance(proc.plant.intake, FrameIntake)
+    assert proc.plant.send(proc.gs.heartbeat())
     theirs.close()  # the plant died after sending its state
-    assert not proc._to_plant(proc.gs.heartbeat())  # EPIPE: no exception into the loop
+    assert not proc.plant.send(proc.gs.heartbeat())  # EPIPE: no exception into the loop
     assert proc.plant.closed
     proc._dispatch("plant", ours)  # the loop's next look at the link ends the flight
     assert proc.done and proc.summary.end_reason == "plant disconnected"

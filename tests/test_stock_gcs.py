@@ -196,7 +196,8 @@ def test_home_position_and_requested_messages(fc_and_station: Any) -> None:
     proc.gs.on_command(station, command(512, 33))  # no step flown yet: no position to send
     (ack,) = drain(reader)
     assert ack.result == d.MAV_RESULT_DENIED
-    proc.last = sample(step=3, t_s=0.03, velocity_ftps=9000.0, altitude_ft=87000.0, theta_rad=0.03, alpha_rad=0.02)
+    proc.record.last = sample(step=3, t_s=0.03, velocity_ftps=9000.0, altitude_ft=87000.0, theta_rad=0.03,
+                              alpha_rad=0.02)
     proc.gs.on_command(station, command(512, 33))
     ack, pos = drain(reader)
     assert ack.result == d.MAV_RESULT_ACCEPTED and pos.get_type() == "GLOBAL_POSITION_INT"
@@ -241,7 +242,7 @@ def test_start_point_parameters_move_the_track_and_home(fc_and_station: Any) -> 
     proc.gs.on_param_set(station, SimpleNamespace(param_id=b"HSV_START_LAT", param_value=91.0))  # refused
     assert [m.get_type() for m in drain(reader)] == ["STATUSTEXT", "PARAM_VALUE"]
     assert proc.gs.nav.start == StartPoint(34.0, -119.2, 90.0)
-    proc.last = sample(step=100, t_s=1.0, velocity_ftps=9000.0, altitude_ft=87000.0)
+    proc.record.last = sample(step=100, t_s=1.0, velocity_ftps=9000.0, altitude_ft=87000.0)
     proc.gs.nav.update(0, 0.0, 9000.0, 0.0)
     proc.gs.periodic(time.monotonic())  # the loop shows step 100: 1 s at 9000 ft/s, east
     fix = proc.gs.nav.fix()
