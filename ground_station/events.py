@@ -15,8 +15,8 @@ from typing import Any
 
 from ground_station.derive import FlightContext, FlightStats
 
-STATUSTEXT_LEVELS: dict[int, str] = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN", 5: "INFO"}
-"""TextLog level of a STATUSTEXT severity (MAV_SEVERITY; info and debug are DEBUG, hidden by the view)."""
+SEVERITIES: tuple[str, ...] = ("emergency", "alert", "critical", "error", "warning", "notice", "info", "debug")
+"""MAV_SEVERITY names, by value."""
 
 
 @functools.cache
@@ -55,9 +55,10 @@ def describe(event: dict[str, Any]) -> tuple[str, str, str | None] | None:
         return f"failsafe {event['failsafe']} cleared: {event.get('text', '')}", "INFO", None
     if kind == "injection":
         return f"injection applied: {event.get('text', event.get('injection', ''))}", "WARN", "injection"
-    if kind == "statustext":
-        level = STATUSTEXT_LEVELS.get(int(event.get("severity", 6)), "DEBUG")
-        return f"STATUSTEXT: {event.get('text', '')}", level, None
+    if kind == "statustext":  # DEBUG: what matters of it comes as its own event (failsafe, command, end)
+        severity = int(event.get("severity", 6))
+        name = SEVERITIES[severity] if 0 <= severity < len(SEVERITIES) else str(severity)
+        return f"STATUSTEXT ({name}): {event.get('text', '')}", "DEBUG", None
     if kind == "flight_end":
         return f"flight ended after {event.get('steps')} steps: {event.get('reason', '')}", "INFO", None
     return None

@@ -56,24 +56,40 @@ class Series:
         Key of :data:`PALETTE`.
     width : float
         Line width in points.
+    bound : bool
+        A limit (a constant): hidden in the live tab's altitude and velocity plots, whose axes then
+        follow the flight.
+    carries_marks : bool
+        The plot's event marks sit on this series (:func:`marked`).
     """
 
     name: str
     column: str
     colour: str
     width: float = 1.5
+    bound: bool = False
+    carries_marks: bool = False
 
 
 def limit(name: str, column: str) -> Series:
     """A limit drawn as a thin red line."""
-    return Series(name, column, "red", 1.0)
+    return Series(name, column, "red", 1.0, bound=True)
+
+
+def marked(series: tuple[Series, ...]) -> Series:
+    """The series a plot's event marks sit on: the one that carries them, else the first that is
+    neither a band nor a limit."""
+    return next((s for s in series if s.carries_marks), None) or next(
+        s for s in series if not s.bound and not s.colour.endswith("band"))
 
 
 SERIES: Final[tuple[tuple[str, tuple[Series, ...]], ...]] = (
     ("altitude", (Series("H_ref (band)", "H_ref_ft", "orange band", 8.0), Series("H_cmd", "H_cmd_ft", "white", 1.0),
-                  Series("H", "H_ft", "sky", 2.0), limit("envelope", "H_min_ft"), limit("envelope", "H_max_ft"))),
+                  Series("H", "H_ft", "sky", 2.0, carries_marks=True), limit("envelope", "H_min_ft"),
+                  limit("envelope", "H_max_ft"))),
     ("velocity", (Series("V_ref (band)", "V_ref_ftps", "orange band", 8.0), Series("V_cmd", "V_cmd_ftps", "white", 1.0),
-                  Series("V", "V_ftps", "sky", 2.0), limit("envelope", "V_min_ftps"), limit("envelope", "V_max_ftps"))),
+                  Series("V", "V_ftps", "sky", 2.0, carries_marks=True), limit("envelope", "V_min_ftps"),
+                  limit("envelope", "V_max_ftps"))),
     ("errors/altitude", (Series("H - H_ref", "H_err_ft", "sky"),)),
     ("errors/velocity", (Series("V - V_ref", "V_err_ftps", "orange"),)),
     ("angles", (Series("theta (band)", "theta_deg", "sky band", 8.0), Series("alpha", "alpha_deg", "orange"),
@@ -125,7 +141,7 @@ class MarkKind:
     colour : str
         Key of :data:`PALETTE`.
     plots : tuple of str
-        Entities of :data:`SERIES` it is drawn on (at the value of their first series).
+        Entities of :data:`SERIES` it is drawn on (at the value of their :func:`marked` series).
     """
 
     name: str
@@ -159,7 +175,7 @@ TRAJECTORY_PERIOD_S: Final[float] = 0.1
 DOWNRANGE_UNIT_FT: Final[float] = 1000.0
 """The 3-D view's x is downrange in thousands of feet and z is the altitude above the start in feet:
 the vertical scale is 1000 times the horizontal one (a 3500 ft climb over 3.8 million feet)."""
-VEHICLE_HALF_SIZE: Final[tuple[float, float, float]] = (40.0, 12.0, 6.0)
+VEHICLE_HALF_SIZE: Final[tuple[float, float, float]] = (150.0, 45.0, 30.0)
 """Half sizes of the vehicle's body in the 3-D view (view units)."""
 LIVE_WINDOW_S: Final[float] = 30.0
 """Length of the live tab's trailing window."""
@@ -182,6 +198,7 @@ _LIVE = ("altitude", "velocity", "errors/altitude", "errors/velocity", "angles",
 
 def blueprint(*, control_period_s: float | None = None) -> Any:
     """The default layout (module docstring); ``control_period_s`` bounds the timing plot's axis."""
+    import rerun as rr
     import rerun.blueprint as rrb
     from rerun.blueprint.encodings import TextLogColumn, TimelineColumn
 
@@ -189,13 +206,19 @@ def blueprint(*, control_period_s: float | None = None) -> Any:
     trailing = rrb.TimeRange(start=rrb.TimeRangeBoundary.cursor_relative(seconds=-LIVE_WINDOW_S),
                              end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.0))
 
+    series = dict(SERIES)
+
     def plot(entity: str, title: str, time_range: Any) -> Any:
         axis_y = None
         if entity == "timing" and control_period_s:
             axis_y = rrb.ScalarAxis(range=(0.0, 1.5e6 * control_period_s))
         elif entity == "flags":
             axis_y = rrb.ScalarAxis(range=(0.0, 5.0))
-        return rrb.TimeSeriesView(name=title, origin=f"/{entity}", axis_y=axis_y,
+        overrides: dict[Any, Any] | None = None  # rerun types the keys invariantly (EntityPath | str)
+        if time_range is trailing and entity in ("altitude", "velocity"):
+            visible = [not s.bound for s in series[entity]]
+            overrides = {f"/{entity}": rr.SeriesLines.from_fields(visible_series=visible)}
+        return rrb.TimeSeriesView(name=title, origin=f"/{entity}", axis_y=axis_y, overrides=overrides,
                                   time_ranges=rrb.VisibleTimeRange("sim_time", range=time_range),
                                   axis_x=rrb.TimeAxis(view_range=time_range),
                                   plot_legend=rrb.PlotLegend(corner="LeftTop"))

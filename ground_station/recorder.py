@@ -26,6 +26,7 @@ from ground_station.layout import (
     TRAJECTORY,
     VEHICLE_HALF_SIZE,
     Series,
+    marked,
 )
 from interfaces.topics import TELEMETRY_STRUCT
 
@@ -56,7 +57,8 @@ class FlightRecorder:
         self.stats = FlightStats()
         self.mark_counts: dict[str, int] = {}
         self._pending_marks: list[tuple[str, int, float]] = []
-        self._last_values: dict[str, float] = {}
+        self._previous: tuple[Any, dict[str, FloatArray]] = (np.zeros(0, dtype=np.int64), {})
+        """The last flush's steps and the marked series of every plot (an event may come a flush late)."""
         self._deadline_misses = 0.0
 
     def log_static(self) -> None:
@@ -90,9 +92,10 @@ class FlightRecorder:
             steps = table[:, INDEX["step"]].astype(np.int64)
             self._log_table(table, cols, steps)
             rows = len(table)
-        self._log_events(events, cols, steps)
+        marks = {entity: cols[marked(series).column] for entity, series in self.series} if rows else {}
+        self._log_events(events, (steps, marks))
         if rows:
-            self._last_values = {entity: float(cols[series[0].column][-1]) for entity, series in self.series}
+            self._previous = (steps, marks)
         return rows
 
     def _log_table(self, table: FloatArray, cols: dict[str, FloatArray], steps: Any) -> None:
@@ -138,7 +141,7 @@ class FlightRecorder:
         rr.send_columns(f"{TRAJECTORY}/vehicle", indexes=indexes,
                         columns=rr.Transform3D.columns(translation=pos, quaternion=quat))
 
-    def _log_events(self, events: deque[dict[str, Any]], cols: dict[str, FloatArray], steps: Any) -> None:
+    def _log_events(self, events: deque[dict[str, Any]], current: tuple[Any, dict[str, FloatArray]]) -> None:
         """The events as one ``TextLog`` batch; their marks where their step has been logged."""
         import rerun as rr
 
@@ -165,31 +168,33 @@ class FlightRecorder:
             rr.send_columns(EVENTS_ENTITY, indexes=[rr.TimeColumn("sim_time", duration=times),
                                                     rr.TimeColumn("step", sequence=ev_steps)],
                             columns=rr.TextLog.columns(text=texts, level=levels))
-        self._resolve_marks(cols, steps, final=False)
+        self._resolve_marks(current, final=False)
 
-    def _resolve_marks(self, cols: dict[str, FloatArray], steps: Any, *, final: bool) -> None:
-        """Log the marks whose step is in this flush (at the plot's value there), is older (at the
-        last value logged) or, at the end, every one left."""
+    def _resolve_marks(self, current: tuple[Any, dict[str, FloatArray]], *, final: bool) -> None:
+        """Log the marks whose step has been logged, at the plot's value at that step (this flush or
+        the one before), else at the last value logged; at the end, every one left."""
         ready: dict[str, list[tuple[float, int, float]]] = {}
         pending: list[tuple[str, int, float]] = []
-        first = int(steps[0]) if len(steps) else None
         for mark, step, t_s in self._pending_marks:
             if step > self.last_step and not final:
                 pending.append((mark, step, t_s))
                 continue
-            in_flush = first is not None and first <= step
-            row = int(np.searchsorted(steps, step)) if in_flush else None
             for plot in MARKS[mark].plots:
-                column = dict(self.series).get(plot, ())
-                if not column:
-                    continue
-                value = float(cols[column[0].column][row]) if row is not None else self._last_values.get(plot)
+                value = self._value_at(plot, step, current)
                 if value is not None:
                     ready.setdefault(f"{plot}/marks/{mark}", []).append((t_s, step, value))
         self._pending_marks = pending
         for entity, marks in ready.items():
             t, k, v = zip(*marks, strict=True)
             self._send_marks(entity, np.array(t), np.array(k, dtype=np.int64), np.array(v))
+
+    def _value_at(self, plot: str, step: int, current: tuple[Any, dict[str, FloatArray]]) -> float | None:
+        """The value a mark at ``step`` sits on in ``plot`` (None before anything was logged)."""
+        for steps, values in (current, self._previous):
+            if len(steps) and steps[0] <= step <= steps[-1]:
+                return float(values[plot][int(np.searchsorted(steps, step))])
+        steps, values = self._previous
+        return float(values[plot][-1]) if len(steps) else None
 
     @staticmethod
     def _send_marks(entity: str, t_s: Any, steps: Any, values: Any) -> None:
@@ -202,7 +207,7 @@ class FlightRecorder:
         """The marks still pending and, when the flight ended (``flight_end``), the summary document."""
         import rerun as rr
 
-        self._resolve_marks({}, np.zeros(0, dtype=np.int64), final=True)
+        self._resolve_marks((np.zeros(0, dtype=np.int64), {}), final=True)
         if flight_end is not None:
             rr.set_time("sim_time", duration=self.last_t_s)
             rr.set_time("step", sequence=max(self.last_step, 0))

@@ -191,3 +191,58 @@ def test_switch_gate_columns_give_the_supervisors_decision(partitions: Any) -> N
     assert sup.switches >= 4 and allowed.any() and not allowed.all() and cols["waiting"].any()
     predicted = (cols["tau_left_s"] == 0.0) | ((cols["switches_left"] >= 1) & (cols["t_left_s"] > 0.0))
     np.testing.assert_array_equal(predicted, allowed)
+
+
+def test_recorder_logs_waits_refusals_and_failsafes(tmp_path: Path) -> None:
+    """Events the short flight does not have, through the recorder alone: their lines, levels and marks."""
+    from collections import deque
+
+    import rerun as rr
+    import rerun.chunk as rc
+
+    from ground_station.derive import FlightContext
+    from ground_station.recorder import FlightRecorder
+    from interfaces.topics import TelemetrySample
+
+    ints = {"step", "mode", "mode_proposed", "waiting", "flags", "switches", "deadline_misses", "injection",
+            "t_portion_switches", "switch_allowed"}
+    base = TelemetrySample(*[1 if f in ints else 1.0 for f in TelemetrySample._fields])
+    rows = [base._replace(step=k, t_s=0.01 * k, altitude_ft=86000.0 + k, waiting=int(k >= 5), deadline_misses=k // 4)
+            for k in range(10)]
+    events = deque([
+        {"kind": "supervisor_wait", "waiting": True, "mode": 1, "proposed": 2, "dwell_s": 3.0, "tau_s": 400.0,
+         "t_portion_switches": 3, "t_portion_elapsed_s": 10.0, "step": 5, "t_s": 0.05},
+        {"kind": "command", "command": 178, "accepted": False, "reason": "reference refused: outside the envelope",
+         "step": 6, "t_s": 0.06},
+        {"kind": "failsafe", "failsafe": "state_lost", "engaged": True, "text": "state stream lost", "step": 7,
+         "t_s": 0.07},
+        {"kind": "statustext", "severity": 2, "text": "state stream lost", "step": 7, "t_s": 0.07},
+        {"kind": "flight_end", "steps": 10, "reason": "flight complete", "step": 9, "t_s": 0.09},
+    ])
+    rr.init("hsv_slpv", spawn=False)
+    rr.save(str(tmp_path / "r.rrd"))
+    recorder = FlightRecorder(FlightContext(control_period_s=0.01))
+    recorder.log_static()
+    assert recorder.log([b"".join(r.pack() for r in rows[:8])], deque()) == 8
+    assert recorder.log([b"".join(r.pack() for r in rows[8:]), b"short"], events) == 2
+    recorder.finish({"kind": "flight_end", "steps": 10, "reason": "flight complete"})
+    rr.disconnect()
+    assert (recorder.rows, recorder.bad_payloads, recorder.last_step) == (10, 1, 9)
+    reader = rc.RrdReader(tmp_path / "r.rrd")
+    rec = _by_entity(reader, reader.recordings()[0])
+    steps, texts = _column(rec["/events"], "TextLog:text")
+    _, levels = _column(rec["/events"], "TextLog:level")
+    log = dict(zip(steps.tolist(), zip([t[0] for t in texts], [lv[0] for lv in levels], strict=True), strict=False))
+    assert log[5][1] == "WARN" and log[5][0].startswith("supervisor waits: the partitions propose mode 2")
+    assert log[6] == ("DO_CHANGE_SPEED refused: reference refused: outside the envelope", "WARN")
+    assert [line for k, line in zip(steps, zip(texts, levels, strict=True), strict=True) if k == 7] == [
+        (["failsafe state_lost engaged: state stream lost"], ["CRITICAL"]),
+        (["STATUSTEXT (critical): state stream lost"], ["DEBUG"])]
+    for entity, step, value in (("/mode/marks/wait", 5, 1.0), ("/altitude/marks/refused", 6, 86006.0),
+                                ("/altitude/marks/failsafe", 7, 86007.0)):
+        assert _column(rec[entity], "Scalars:scalars") == (np.array([step]), [[value]])
+    misses, _ = _column(rec["/timing/marks/deadline_miss"], "Scalars:scalars")
+    assert misses.tolist() == [4, 8]  # where the plant's counter rose
+    _, doc = _column(rec["/summary"], "TextDocument:text")
+    assert "| supervisor waits | 1 (0.05 s waiting) |" in doc[0][0] and "| failsafes engaged | 1 |" in doc[0][0]
+    assert "| commands accepted / refused | 0 / 1 |" in doc[0][0]
