@@ -95,11 +95,12 @@ class TelemetryPublisher:
 
 
 def telemetry_sample(msg: Any, x: list[float], out: Any, phi: float, de: float, compute_us: float, sat: int,
-                     dwell_required_s: float, *, cycle_us: float = 0.0) -> TelemetrySample:
+                     dwell_required_s: float, injection: int = 0, *, cycle_us: float = 0.0) -> TelemetrySample:
     """The record of one control step: the plant's state message ``msg`` (its state ``x``), the
     controller's output ``out`` and the command (phi, de) sent; ``sat`` the saturation flags;
-    ``cycle_us`` the wall time since the previous state arrived. The dwell gate's T-portion and
-    ``switch_allowed`` come from ``out`` (:class:`flight_controller.controller.ControlOutput`)."""
+    ``injection`` the kinds of :mod:`interfaces.injection` acting at this step; ``cycle_us`` the wall
+    time since the previous state arrived. The dwell gate's T-portion and ``switch_allowed`` come from
+    ``out`` (:class:`flight_controller.controller.ControlOutput`)."""
     w = out.weights
     return TelemetrySample(
         msg.t_s, msg.step, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], phi, de,
@@ -109,7 +110,7 @@ def telemetry_sample(msg: Any, x: list[float], out: Any, phi: float, de: float, 
         float(w[0]), float(w[1]), float(w[2]), float(w[3]), float(w[4]), float(w[5]), compute_us,
         out.mode + 1, out.mode_proposed + 1, int(out.waiting),
         sat | (FLAG_INTEGRATOR_FROZEN if getattr(out, "integrator_frozen", False) else 0),
-        out.switches, msg.deadline_misses, cycle_us,
+        out.switches, msg.deadline_misses, injection, cycle_us,
         float(out.t_portion_elapsed_s), out.t_portion_switches, int(out.switch_allowed),
     )
 

@@ -117,6 +117,8 @@ class TelemetrySample(NamedTuple):
     flags: int
     switches: int
     deadline_misses: int
+    injection: int = 0
+    """Kinds of :mod:`interfaces.injection` acting at this step (bits: 1 gust, 2 kick, 4 actuator, 8 link drop)."""
     cycle_us: float = 0.0
     t_portion_elapsed_s: float = 0.0
     t_portion_switches: int = 0
@@ -139,13 +141,13 @@ class TelemetrySample(NamedTuple):
 
 
 TELEMETRY_STRUCT: Final[struct.Struct] = struct.Struct(
-    "<dI" + "d" * N_STATES + "dd" + "ddddd" + "ff" + "f" * 6 + "f" + "BBBB" + "II" + "ffIB"
+    "<dI" + "d" * N_STATES + "dd" + "ddddd" + "ff" + "f" * 6 + "f" + "BBBB" + "II" + "B" + "ffIB"
 )
 """Little-endian layout: t_s f64, step u32, 9 states f64, phi f64, delta_e f64, 4 references and
 the Lyapunov value f64, dwell elapsed/required f32, 6 weights f32, compute time f32 (us),
 mode u8, proposed mode u8, waiting u8, flags u8 (:data:`FLAG_SATURATED_PHI`, ...), switches u32,
-deadline misses u32, cycle time f32 (us), the open T-portion's closed length f32 (s) and switches
-u32, switch allowed u8."""
+deadline misses u32, injection u8, cycle time f32 (us), the open T-portion's closed length f32 (s)
+and switches u32, switch allowed u8."""
 
 WALL_CLOCK_FIELDS: Final[tuple[str, ...]] = ("compute_us", "cycle_us")
 """Fields measured on the wall clock: they differ between two otherwise identical lockstep flights."""
