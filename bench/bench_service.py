@@ -6,9 +6,10 @@ Prints one JSON object. Every figure has its baseline measured in the same run:
   plant's RK4 integration per control period, one ``controller.step``, and a bare MAVLink TCP round
   trip between two processes (state message out, command back; pymavlink encode/parse included);
 * ``lockstep`` -- ``hsv plant --lockstep`` and ``hsv fc`` as separate processes over TCP in five
-  variants (:data:`LOCKSTEP_VARIANTS`, interleaved, best of ``--repeats``): bare (no zenoh, no logs),
-  spinning before blocking, with the CSV logs, with zenoh and the rerun bridge recording every
-  step, and both as ``hsv up`` runs: steps per second, real-time factor
+  variants (:data:`LOCKSTEP_VARIANTS`, interleaved with the floor's ping-pong, best of ``--repeats``):
+  bare (the default spin before blocking, no zenoh, no logs), blocking at once, with the CSV logs,
+  with zenoh and the rerun bridge recording every step, and both as ``hsv up`` runs: steps per
+  second, real-time factor
   (target >= 50 at 100 Hz control, 1 ms plant step); ``lockstep_no_telemetry`` and
   ``lockstep_with_telemetry`` repeat the bare and telemetry variants;
 * ``lockstep_parts`` -- where a bare lockstep step's wall time goes (:func:`lockstep_parts`);
@@ -55,12 +56,13 @@ def percentiles(values: list[float]) -> dict[str, float | None]:
 
 def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockstep: bool,
         telemetry: bool, rt_priority: int = 0, cpu: str = "", spin_us: float | None = None,
-        logs: bool = False) -> dict[str, Any]:
+        logs: bool = False, awake: bool = False) -> dict[str, Any]:
     """One flight through separate processes; the plant's, controller's and bridge's summaries.
 
     With ``rt_priority`` the plant runs one level above the controller (as ``hsv up`` starts them);
     ``cpu`` pins both loop threads to that CPU. ``spin_us`` sets both processes' ``--spin-us``
-    (None: their default); ``logs`` writes the plant's and the controller's CSV logs as ``hsv up`` does.
+    (None: their default); ``logs`` writes the plant's and the controller's CSV logs as ``hsv up`` does;
+    ``awake`` passes ``--keep-cpu-awake`` to the plant (with ``cpu``).
     """
     run = Path(tempfile.mkdtemp(dir=tmp))
     scenario = run / "bench.toml"
@@ -70,10 +72,11 @@ def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockst
     zenoh_ep = f"tcp/127.0.0.1:{zenoh_port}"
     children: list[Child] = []
     spin = [] if spin_us is None else ["--spin-us", repr(spin_us)]
+    plant_awake = ["--keep-cpu-awake"] if awake else []
     try:
         plant = Child("plant", ["plant", "--port", str(plant_port), "--scenario", str(scenario), "--start-gate",
                                 "--rt-priority", str(rt_priority + 1 if rt_priority else 0), "--cpu", cpu,
-                                *(["--lockstep"] if lockstep else []), *spin,
+                                *(["--lockstep"] if lockstep else []), *spin, *plant_awake,
                                 *(["--log", str(run / "plant_log.csv")] if logs else [])],
                       run, stdin=True)
         children.append(plant)
@@ -122,7 +125,11 @@ ECHO = textwrap.dedent("""
 
 
 def mavlink_round_trip_us(n: int = 3000) -> dict[str, float | None]:
-    """Bare MAVLink state -> command round trip between two processes over TCP loopback."""
+    """Bare MAVLink state -> command round trip between two processes over TCP loopback.
+
+    Both sides block in ``recv`` on a blocking socket and parse with pymavlink: the least a
+    MAVLink exchange of these messages costs here, with the wake-ups a blocking read implies.
+    """
     from interfaces.mavlink import MavlinkStream, load_dialect
 
     d = load_dialect()
@@ -131,13 +138,20 @@ def mavlink_round_trip_us(n: int = 3000) -> dict[str, float | None]:
         assert echo.stdout is not None
         port = int(echo.stdout.readline())
         link = MavlinkStream(socket.create_connection(("127.0.0.1", port)), d, source_system=1, source_component=200)
-        enc = link.mav.hsv_vehicle_state_encode
+        sock, mav = link.sock, link.mav
+        enc = mav.hsv_vehicle_state_encode
         x = [85500.0, 8400.0, 0.02, 0.02, 0.0, 0.2, 0.0, 0.02, 0.0]
         rtt: list[float] = []
         for k in range(n):
             t0 = time.perf_counter()
-            link.send(enc(k * 10000, k, 10 * k, k * 0.01, *x, 0, 1))
-            if link.recv_match("HSV_ACTUATOR_COMMAND", timeout_s=5.0) is None:
+            sock.sendall(enc(k * 10000, k, 10 * k, k * 0.01, *x, 0, 1).pack(mav))
+            answered = False
+            while not answered:
+                data = sock.recv(65536)
+                if not data:
+                    break
+                answered = any(m.get_type() == "HSV_ACTUATOR_COMMAND" for m in mav.parse_buffer(data) or [])
+            if not answered:
                 break
             rtt.append((time.perf_counter() - t0) * 1e6)
         link.close()
@@ -193,15 +207,15 @@ def lockstep_figures(out: dict[str, Any]) -> dict[str, Any]:
 
 LOCKSTEP_VARIANTS: dict[str, dict[str, Any]] = {
     "bare": {"telemetry": False, "logs": False},
-    "spinning": {"telemetry": False, "logs": False, "spin_us": 1000.0},
+    "blocking": {"telemetry": False, "logs": False, "spin_us": 0.0},
     "with_logs": {"telemetry": False, "logs": True},
     "with_telemetry": {"telemetry": True, "logs": False},
     "as_hsv_up": {"telemetry": True, "logs": True},
 }
 """Lockstep flights of the benchmark: ``bare`` is the service's default without zenoh and logs
-(blocking reads); each other one adds one part (1 ms of spinning before each blocking read, the CSV
-logs, zenoh with the rerun bridge, or logs and zenoh as ``hsv up`` runs), so the differences are
-per-part costs per step."""
+(up to 1 ms of polling before each blocking read, ``--spin-us``); each other one changes one part
+(blocking reads at once, the CSV logs, zenoh with the rerun bridge, or logs and zenoh as ``hsv up``
+runs), so the differences are per-part costs per step."""
 
 
 def lockstep_parts(runs: dict[str, dict[str, Any]], base: dict[str, Any]) -> dict[str, Any]:
@@ -228,7 +242,7 @@ def lockstep_parts(runs: dict[str, dict[str, Any]], base: dict[str, Any]) -> dic
         "handling_beyond_ping_pong_us": rtt - compute - ping,
         "plant_side_us": step - rtt,
         "plant_integration_us": base["plant_advance_us_per_control_step"],
-        "spinning_saves_us": step - runs["spinning"]["step_us"],
+        "spinning_saves_us": runs["blocking"]["step_us"] - step,
         "csv_logs_cost_us": runs["with_logs"]["step_us"] - step,
         "telemetry_cost_us": runs["with_telemetry"]["step_us"] - step,
         "as_hsv_up_cost_us": runs["as_hsv_up"]["step_us"] - step,
@@ -263,15 +277,19 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         result["baseline"] = in_process_baseline(artifact, args.lockstep_s)
-        result["baseline"]["mavlink_tcp_round_trip_us"] = mavlink_round_trip_us()
         lockstep: dict[str, dict[str, Any]] = {}
-        for _ in range(args.repeats):  # interleaved, so a load change hits every variant alike
+        pings: list[dict[str, float | None]] = []
+        for _ in range(args.repeats):  # interleaved, so a load change hits every variant and the floor alike
+            pings.append(mavlink_round_trip_us())
             for name, options in LOCKSTEP_VARIANTS.items():
                 fig = lockstep_figures(fly(tmp, artifact, period_s=0.01, duration_s=args.lockstep_s, lockstep=True,
                                            **options))
                 if name not in lockstep or fig["step_us"] < lockstep[name]["step_us"]:
                     lockstep[name] = fig  # the best of the repeats: the machine's noise only slows
         result["lockstep"] = lockstep
+        # the best of the repeats, as for the variants
+        result["baseline"]["mavlink_tcp_round_trip_us"] = min(pings, key=lambda p: p["mean"] or 1e9)
+        result["baseline"]["mavlink_tcp_round_trip_us_repeats"] = pings
         bare = lockstep["bare"]
         result["lockstep_no_telemetry"] = bare
         result["lockstep_with_telemetry"] = lockstep["with_telemetry"]

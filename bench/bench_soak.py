@@ -9,10 +9,12 @@ signed with another key, a replay of a captured signed command and a burst of ra
 Prints one JSON object: deadline misses, late commands, state-to-command latency p50/p99/max
 (measured by the plant), the controller's compute time, RSS of each process at the start (after
 ``--warmup-s``) and at the end with the growth in percent, the rejection counts of every link,
-and the targets of issue 6 (no deadline misses, memory growth <= 5 %). Baselines in the same
-run: ``platform_floor``, a bare two-process ping-pong on the same schedule, pinned and
-prioritised the same way, run first for ``--floor-s`` seconds (what this machine's scheduling
-costs without any of the service's code), and the RSS samples every 10 s.
+and the targets of issues 6 and 14 (no deadline misses, memory growth <= 5 %, p99 <= 0.5 ms, a
+deadline-miss rate at most 3 times the floor's). Baselines in the same run: ``platform_floor``,
+a bare two-process ping-pong on the same schedule, pinned and prioritised the same way, for
+``--floor-s`` seconds, half before and half after the soak (what this machine's scheduling costs
+without any of the service's code; ``miss_rate_over_floor`` is the soak's miss rate over it), and
+the RSS samples every 10 s.
 
 With ``--rt-priority N`` the controller's loop runs at SCHED_FIFO N and the plant's at N + 1;
 ``--cpu C`` pins both loop threads to CPU C (zenoh's and rerun's threads stay unpinned);
@@ -146,8 +148,8 @@ def main() -> int:
     ap.add_argument("--cpu", default="", help="pin the plant's and the controller's loop threads to this CPU")
     ap.add_argument("--keep-cpu-awake", action="store_true",
                     help="with --cpu: keep that CPU from halting (interfaces.realtime.keep_cpu_awake), floor too")
-    ap.add_argument("--floor-s", type=float, default=60.0,
-                    help="seconds of the bare ping-pong baseline run first (0: skip)")
+    ap.add_argument("--floor-s", type=float, default=120.0,
+                    help="seconds of the bare ping-pong baseline, half before and half after the soak (0: skip)")
     ap.add_argument("--keep", metavar="DIR", help="copy the run's logs and recording here (a new directory)")
     args = ap.parse_args()
     artifact = Path(args.artifact)
@@ -168,14 +170,19 @@ def main() -> int:
         print("bench_soak: --keep-cpu-awake needs --cpu", file=sys.stderr)
         return 2
     result["keep_cpu_awake"] = args.keep_cpu_awake
-    if args.floor_s > 0:
+    floors: list[dict[str, Any]] = []
+
+    def measure_floor(seconds: float) -> None:
         spinner = keep_cpu_awake(int(args.cpu)) if args.keep_cpu_awake else None
         try:
-            result["platform_floor"] = platform_floor(args.floor_s, args.cpu, args.rt_priority)
+            floors.append(platform_floor(seconds, args.cpu, args.rt_priority))
         finally:
             if spinner is not None:
                 spinner.terminate()
                 spinner.wait(5)
+
+    if args.floor_s > 0:  # half before the soak, half after: a change of the machine's load hits both
+        measure_floor(args.floor_s / 2)
     with tempfile.TemporaryDirectory() as tmpdir:
         run = Path(tmpdir)
         key_path = run / "soak.key"
@@ -281,7 +288,20 @@ def main() -> int:
     })
     growth = [m["growth_percent"] for m in memory.values() if m["growth_percent"] is not None]
     result["targets_met"] = {"no_deadline_misses": plant_done["deadline_misses"] == 0,
-                             "memory_growth_le_5_percent": bool(growth) and max(growth) <= 5.0}
+                             "memory_growth_le_5_percent": bool(growth) and max(growth) <= 5.0,
+                             "p99_le_0_5_ms": (plant_done["latency_ms"]["p99"] or 1e9) <= 0.5}
+    if args.floor_s > 0:
+        measure_floor(args.floor_s / 2)
+        steps = sum(f["steps"] for f in floors)
+        misses = sum(f["deadline_misses"] for f in floors)
+        floor_rate = misses / steps
+        rate = plant_done["deadline_misses"] / max(1, plant_done["steps"])
+        result["platform_floor"] = {"runs": floors, "steps": steps, "deadline_misses": misses,
+                                    "deadline_miss_percent": 100.0 * floor_rate}
+        result["deadline_miss_percent"] = 100.0 * rate
+        # with no miss in the floor, one miss per floor's worth of steps is the smallest rate it can show
+        result["miss_rate_over_floor"] = rate / max(floor_rate, 1.0 / steps)
+        result["targets_met"]["misses_le_3x_floor"] = result["miss_rate_over_floor"] <= 3.0
     result["load_average_at_end"] = list(os.getloadavg())
     print(json.dumps(result, indent=2, sort_keys=True))
     return 0

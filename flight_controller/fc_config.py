@@ -110,11 +110,10 @@ class FlightControllerConfig:
     cpu : int or None
         CPU the control loop's thread is pinned to (None: not pinned); same time as ``rt_priority``.
     spin_s : float
-        While flying, poll the plant socket this long before blocking on it
-        (:func:`flight_controller.link.spin_receive`): in lockstep always, in real time only with
-        ``keep_cpu_awake`` (a spinning loop holds its CPU). 0 never spins.
-    keep_cpu_awake : bool
-        Real time: spin as in lockstep (the CPU is kept awake anyway, ``hsv up --keep-cpu-awake``).
+        Lockstep: poll the plant socket this long before blocking on it
+        (:func:`flight_controller.link.spin_receive`; the wake-up from a blocking read is a large part
+        of a lockstep step here). Real time never spins: measured at 1 kHz with both loops pinned
+        to one CPU, spinning tripled the deadline misses. 0 never spins.
     start_latitude_deg, start_longitude_deg, start_heading_deg : float
         Where the ground track shown to ground stations starts and its true heading
         (:mod:`flight_controller.navigation`; parameters ``HSV_START_LAT``, ``HSV_START_LON``,
@@ -144,8 +143,7 @@ class FlightControllerConfig:
     control_period_s: float = 0.01
     rt_priority: int = 0
     cpu: int | None = None
-    spin_s: float = 0.0
-    keep_cpu_awake: bool = False
+    spin_s: float = 1e-3
     start_latitude_deg: float = 34.0
     start_longitude_deg: float = -119.2
     start_heading_deg: float = 270.0

@@ -149,7 +149,7 @@ class FlightControllerProcess:
             intake = self.plant.intake
             if intake is not None and intake.pending_bytes:
                 wait_s = min(wait_s, IDLE_FLUSH_S)
-            elif self.flying and self.config.spin_s > 0 and (self.lockstep or self.config.keep_cpu_awake):
+            elif self.flying and self.lockstep and self.config.spin_s > 0:
                 msgs = self.plant.spin(wait_s)
                 if msgs is not None:  # the state came while spinning: answer it, then look again
                     self._on_plant_messages(msgs)

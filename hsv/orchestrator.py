@@ -273,7 +273,7 @@ class _Flight:
         fc = Child("fc", ["fc", "--artifact", str(o.artifact), "--plant-port", str(o.plant_port),
                           "--gs-port", str(o.gs_port), "--control-period", repr(sc.control_period_s),
                           "--zenoh-mode", "peer", "--zenoh-listen", zenoh_ep, "--zenoh-connect", "",
-                          "--rt-priority", str(o.rt_priority), *pin, *awake,
+                          "--rt-priority", str(o.rt_priority), *pin,
                           "--state-timeout-periods", str(o.state_timeout_periods),
                           "--gcs-timeout", repr(o.gcs_timeout_s),
                           *(["--signing-key", str(self.key_path)] if self.key_path is not None else []),

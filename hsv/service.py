@@ -50,10 +50,9 @@ def _add_keep_cpu_awake(p: argparse.ArgumentParser) -> None:
 
 def _add_spin(p: argparse.ArgumentParser) -> None:
     """``--spin-us`` of ``hsv plant`` and ``hsv fc``."""
-    p.add_argument("--spin-us", type=float, default=float(_env("HSV_SPIN_US", "0")),
-                   help="lockstep (and the controller in real time with --keep-cpu-awake): poll the link this long "
-                        "before blocking while the other process answers; 0: always block (default: $HSV_SPIN_US "
-                        "or 0)")
+    p.add_argument("--spin-us", type=float, default=float(_env("HSV_SPIN_US", "1000")),
+                   help="lockstep: poll the link this long before blocking while the other process answers (real "
+                        "time never spins); 0: always block (default: $HSV_SPIN_US or 1000)")
 
 
 def _spin_s(args: argparse.Namespace) -> float:
@@ -262,7 +261,7 @@ def cmd_fc(args: argparse.Namespace) -> int:
         plant_signing_key=_signing_key(args, "plant_signing_key"),
         state_timeout_periods=args.state_timeout_periods, lockstep_state_timeout_s=args.lockstep_state_timeout,
         gcs_timeout_s=args.gcs_timeout, plant_timeout_s=args.plant_timeout, zenoh_lease_ms=args.zenoh_lease_ms,
-        rt_priority=args.rt_priority, cpu=args.cpu, spin_s=_spin_s(args), keep_cpu_awake=args.keep_cpu_awake,
+        rt_priority=args.rt_priority, cpu=args.cpu, spin_s=_spin_s(args),
     )
     if args.state_timeout_periods < 1:
         raise UsageError(f"--state-timeout-periods must be at least 1, got {args.state_timeout_periods}")
@@ -470,8 +469,6 @@ def register(sub: Any) -> None:
                    help="pin the loop thread to this CPU (plant and controller on the same one: no cross-CPU "
                         "wake-up per step; default: $HSV_LOOP_CPU, unpinned)")
     _add_spin(p)
-    p.add_argument("--keep-cpu-awake", action="store_true", default=_env("HSV_KEEP_CPU_AWAKE", "0") == "1",
-                   help="real time: spin on the plant link as in lockstep (the CPU is kept awake anyway)")
     _add_zenoh(p, mode="peer", listen="tcp/127.0.0.1:7447", connect="")
     add_signing_key_argument(p)
     p.add_argument("--plant-signing-key", metavar="PATH", default=None,

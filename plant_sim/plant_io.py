@@ -99,7 +99,7 @@ class PlantConfig:
     rt_priority: int = 0
     cpu: int | None = None
     keep_cpu_awake: bool = False
-    spin_s: float = 0.0
+    spin_s: float = 1e-3
 
     @property
     def plant_steps_per_control(self) -> int:
