@@ -81,16 +81,27 @@ def gains_artifacts(
 ) -> dict[str, Path]:
     """Certified gains artifacts of the four methods (pdt, mpdt, arbitrary, lpv), default settings.
 
-    Synthesised once per session (about 20-30 s on 2 cores) into a temporary directory;
-    maps the method name to the artifact path (load with ``interfaces.artifact.load_artifact``).
+    Synthesised once per run (about 20-30 s on 2 cores) into a temporary directory that the
+    pytest-xdist workers of the run share (the first one synthesises under a lock, the others
+    wait and read); maps the method name to the artifact path (load with
+    ``interfaces.artifact.load_artifact``).
     """
+    import fcntl
+
     from design.synthesis import default_settings, synthesize
     from interfaces.artifact import save_artifact
 
-    out = tmp_path_factory.mktemp("gains")
-    paths: dict[str, Path] = {}
-    for method in ("pdt", "mpdt", "arbitrary", "lpv"):
-        n = 1 if method == "lpv" else partitions.n_modes
-        res = synthesize(vehicle=vehicle, partitions=partitions, settings=default_settings(method, n), lpv=lpv_model)
-        paths[method] = save_artifact(res.artifact, out / f"gains-{method}.json")
+    base = tmp_path_factory.getbasetemp()
+    out = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "gains-shared"
+    out.mkdir(exist_ok=True)
+    methods = ("pdt", "mpdt", "arbitrary", "lpv")
+    paths = {method: out / f"gains-{method}.json" for method in methods}
+    with (out / ".lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        for method in methods:
+            if not paths[method].exists():
+                n = 1 if method == "lpv" else partitions.n_modes
+                res = synthesize(vehicle=vehicle, partitions=partitions, settings=default_settings(method, n),
+                                 lpv=lpv_model)
+                save_artifact(res.artifact, paths[method])
     return paths

@@ -1,6 +1,6 @@
 """The operator's rerun layout (docs/operator.md): what the recording of a flight holds, read back.
 
-* ``hsv up --lockstep`` flies the ``paper`` scenario cut to 50 s (the reference steps at 5 s: two
+* ``hsv up --lockstep`` flies the ``paper`` scenario cut to 60 s (the reference steps at 5 s: two
   accepted commands; the switch 1 -> 2 at 45.8 s) and the bridge records it. Read back with
   ``rerun.chunk.RrdReader``: the blueprint store makes ``sim_time`` the time panel's time line and
   holds the time-series, 3-D, text-log and text-document views; the recording has the event log
@@ -30,7 +30,7 @@ import pytest
 from hsv.orchestrator import free_port
 
 HSV = [sys.executable, "-m", "hsv"]
-DURATION_S = 50.0
+DURATION_S = 60.0
 
 
 @pytest.fixture(scope="module")
