@@ -68,13 +68,15 @@ class BridgeConfig:
         Address the hosted servers bind (0.0.0.0 in a container).
     vehicle, zenoh_mode, zenoh_listen, zenoh_connect
         zenoh session (explicit endpoints, multicast scouting off).
-    flush_period_s : float
-        Batching period of ``send_columns`` (default 0.5 s). Each flush makes one chunk per
+    flush_period_s : float or None
+        Batching period of ``send_columns``; None (the default) picks :func:`auto_flush_period_s` of
+        the controller's control period (0.5 s, 2 s at 200 Hz and above). Each flush makes one chunk per
         entity of :data:`~ground_station.layout.SERIES` (17) and, when the flush has them, of the
         trajectory and of the events and their marks; the ``.rrd`` footer keeps a manifest entry
         per chunk in memory until the file is closed (about 650 bytes each, measured with
         rerun-sdk 0.41): one chunk per series (31) at 0.1 s grew the bridge by a third over a
-        10-minute 1 kHz soak, at 0.5 s by 8.5 %. The period is also the live view's delay.
+        10-minute 1 kHz soak, at 0.5 s by 8.5 %; with the operator's layout (more entities) 0.5 s grew
+        it by 14.8 % and 2 s by 0.8 % over 100 s of 1 kHz. The period is also the live view's delay.
     fc_wait_s : float
         How long to wait for the controller's liveliness token before giving up.
     end_grace_s : float
@@ -91,9 +93,15 @@ class BridgeConfig:
     zenoh_mode: str = "peer"
     zenoh_listen: tuple[str, ...] = ()
     zenoh_connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
-    flush_period_s: float = 0.5
+    flush_period_s: float | None = None
     fc_wait_s: float = 60.0
     end_grace_s: float = 5.0
+
+
+def auto_flush_period_s(control_period_s: float | None) -> float:
+    """The default batching period: 0.5 s, or 2 s when the controller runs at 200 Hz or faster (the
+    footer's per-chunk memory, :class:`BridgeConfig`)."""
+    return 2.0 if control_period_s is not None and control_period_s <= 0.005 else 0.5
 
 
 class RerunBridge:
@@ -195,8 +203,9 @@ class RerunBridge:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(sig, on_signal)
             end_deadline: float | None = None
+            flush_period_s = cfg.flush_period_s or auto_flush_period_s(ctx.control_period_s)
             while not self.stop.is_set():
-                self.wake.wait(cfg.flush_period_s)
+                self.wake.wait(flush_period_s)
                 self.wake.clear()
                 self.flush()
                 if self.flight_end is not None:

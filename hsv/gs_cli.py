@@ -239,7 +239,7 @@ def cmd_gs_bridge(args: argparse.Namespace) -> int:
     from ground_station.rerun_bridge import BridgeConfig, RerunBridge
     from interfaces.topics import split_endpoints
 
-    if not (math.isfinite(args.flush_period) and args.flush_period > 0):
+    if args.flush_period is not None and not (math.isfinite(args.flush_period) and args.flush_period > 0):
         raise UsageError(f"--flush-period must be a positive number of seconds, got {args.flush_period}")
     config = BridgeConfig(
         rrd_path=Path(args.rrd), viewer=args.viewer, connect_url=args.connect_url, grpc_port=args.grpc_port,
@@ -324,7 +324,8 @@ def register(sub: Any) -> None:
     q.add_argument("--web-port", type=int, default=9090)
     q.add_argument("--bind", default=_env("HSV_BIND", "127.0.0.1"))
     q.add_argument("--fc-wait", type=float, default=600.0, help="wait this long for the controller's token")
-    q.add_argument("--flush-period", type=float, default=float(_env("HSV_BRIDGE_FLUSH_S", "0.5")),
-                   help="seconds between send_columns batches (default 0.5; shorter: livelier view, more memory)")
+    q.add_argument("--flush-period", type=float, default=float(_env("HSV_BRIDGE_FLUSH_S", "0")) or None,
+                   help="seconds between send_columns batches (default $HSV_BRIDGE_FLUSH_S, else 0.5, 2 at 200 Hz "
+                        "control and faster; shorter: livelier view, more memory)")
     _add_zenoh(q, mode="peer", listen="", connect="tcp/127.0.0.1:7447")
     q.set_defaults(handler=cmd_gs_bridge)
