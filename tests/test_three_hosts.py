@@ -81,7 +81,7 @@ def hosts() -> Iterator[dict[str, str]]:
             _ip("-n", ns[b], "addr", "add", addr_b, "dev", ib)
             _ip("-n", ns[a], "link", "set", ia, "up")
             _ip("-n", ns[b], "link", "set", ib, "up")
-        yield {**ns, "plant_if": f"p{tag}", "fc_plant_if": f"f{tag}"}
+        yield {**ns, "plant_if": f"p{tag}", "fc_plant_if": f"f{tag}", "gs_if": f"g{tag}"}
     finally:
         for name in ns.values():
             subprocess.run(["ip", "netns", "delete", name], capture_output=True)
@@ -92,9 +92,11 @@ def _in(ns: str | None, argv: list[str]) -> list[str]:
 
 
 def fly(tmp: Path, artifact: Path, scenario: Path, hosts: dict[str, str] | None, *, lockstep: bool,
-        during: object = None, plant_via: tuple[str, int] | None = None) -> dict[str, object]:
+        during: object = None, plant_via: tuple[str, int] | None = None,
+        fc_options: tuple[str, ...] = ()) -> dict[str, object]:
     """Plant, controller and rerun bridge, each on its host (or all on 127.0.0.1 when ``hosts`` is None).
-    ``plant_via``: the (address, port) the controller connects to for the plant (a relay) instead of the plant."""
+    ``plant_via``: the (address, port) the controller connects to for the plant (a relay) instead of the plant;
+    ``fc_options``: more options of ``hsv fc``."""
     plant_ip, fc_plant_side, fc_gs_ip = ("10.211.1.1", "10.211.1.2", "10.211.2.1") if hosts else ("127.0.0.1",) * 3
     fc_plant_host, fc_plant_port = plant_via or (plant_ip, 4560)
     ns = hosts or {}
@@ -108,7 +110,8 @@ def fly(tmp: Path, artifact: Path, scenario: Path, hosts: dict[str, str] | None,
         fc = Proc(_in(ns.get("fc"), [*HSV, "fc", "--artifact", str(artifact), "--plant-host", fc_plant_host,
                                      "--plant-port", str(fc_plant_port), "--gs-host", fc_gs_ip, "--gs-port", "5760",
                                      "--zenoh-mode", "peer", "--zenoh-listen", f"tcp/{fc_gs_ip}:7447",
-                                     "--zenoh-connect", "", "--log", str(tmp / "fc_log.csv")]), tmp / "fc.log")
+                                     "--zenoh-connect", "", "--log", str(tmp / "fc_log.csv"), *fc_options]),
+                  tmp / "fc.log")
         procs.append(fc)
         fc.wait_event("ready", 60)  # its zenoh listener is up: the bridge (a client) can connect
         bridge = Proc(_in(ns.get("gs"), [*HSV, "gs", "bridge", "--viewer", "none", "--rrd", str(tmp / "rec.rrd"),
@@ -204,6 +207,63 @@ def test_plant_link_down_fires_the_failsafe_in_time_and_the_flight_recovers(
     assert plant["deadline_misses"] > 0  # type: ignore[index]  # the outage was real
     print(json.dumps({"failsafe_after_s": fired["after_s"], "deadline_misses": plant["deadline_misses"]}),  # type: ignore[index]
           file=sys.stderr)
+
+
+def test_ground_station_link_down_holds_the_reference_in_time_and_recovers(
+        hosts: dict[str, str], tmp_path: Path, service_artifact: Path) -> None:
+    """Real time: a station on the ground-station host heartbeats (``hsv gs watch``); its link is taken down
+    (``ip link set ... down``) for 3.5 s. The controller's ground-station-loss failsafe (``--gcs-timeout 2``)
+    fires within its timeout of the last message heard, clears when the link is up again and a station
+    is heard, and the flight completes."""
+    scenario = tmp_path / "hold.toml"
+    duration = 14.0
+    scenario.write_text(HOLD_SCENARIO.format(duration=duration))
+    events: list[dict[str, object]] = []
+    gcs_timeout_s = 2.0  # twice the stations' heartbeat period (a shorter one flaps with the heartbeat's jitter)
+    stations: list[Proc] = []
+
+    def station() -> Proc:
+        """A station on the ground-station host, once it hears the vehicle (it answers its heartbeats)."""
+        watch = Proc(_in(hosts["gs"], [*HSV, "gs", "watch", "--host", "10.211.2.1", "--port", "5760",
+                                       "--timeout", "60"]), tmp_path / f"watch{len(stations)}.log")
+        stations.append(watch)  # stopped when the flight has ended
+        deadline = time.monotonic() + 30.0
+        assert watch.p.stdout is not None
+        while not watch.p.stdout.readline().startswith("t="):
+            assert time.monotonic() < deadline, "the station heard nothing"
+        return watch
+
+    def cut_gs_link(fc: Proc) -> None:
+        station()
+        time.sleep(1.5)  # a heartbeat of the station's reaches the controller (1 Hz)
+        _ip("-n", hosts["gs"], "link", "set", hosts["gs_if"], "down")
+        down_s = time.monotonic()
+        failsafe = fc.wait_event("failsafe", 10.0)
+        events.append({**failsafe, "seen_after_s": time.monotonic() - down_s})
+        while time.monotonic() - down_s < 3.5:
+            time.sleep(0.01)
+        _ip("-n", hosts["gs"], "link", "set", hosts["gs_if"], "up")
+        up_s = time.monotonic()
+        station()  # a station connects again, as stock ground stations do (the first one gave up on its link)
+        cleared = fc.wait_event("failsafe_cleared", 20.0)
+        events.append({**cleared, "seen_after_s": time.monotonic() - up_s})
+
+    try:
+        out = fly(tmp_path, service_artifact, scenario, hosts, lockstep=False, during=cut_gs_link,
+                  fc_options=("--gcs-timeout", repr(gcs_timeout_s)))
+    finally:
+        for station in stations:
+            station.stop()
+    fired, cleared = events
+    assert fired["kind"] == "gcs_lost" and cleared["kind"] == "gcs_lost"
+    # measured from the last message heard: at least the timeout, at most one check of the loop (10 Hz) more
+    assert gcs_timeout_s <= float(fired["after_s"]) <= gcs_timeout_s + 0.3  # type: ignore[arg-type]
+    assert float(fired["seen_after_s"]) <= gcs_timeout_s + 0.3  # type: ignore[arg-type]
+    plant, fc = out["plant"], out["fc"]
+    assert plant["end_reason"] == "flight complete" and fc["end_reason"] == "flight complete"  # type: ignore[index]
+    assert fc["gcs_losses"] == 1, fc["failsafe_events"]  # type: ignore[index]
+    print(json.dumps({"gcs_lost_after_s": fired["after_s"], "seen_after_link_down_s": fired["seen_after_s"],
+                      "cleared_after_link_up_s": cleared["seen_after_s"]}), file=sys.stderr)
 
 
 # ------------------------------------------------------------------ delay on the plant-controller link
