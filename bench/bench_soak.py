@@ -61,28 +61,29 @@ def rss_kib(pid: int) -> int | None:
 
 
 def platform_floor(seconds: float, cpu: str, priority: int, deadline_s: float = 0.9e-3,
-                   work_s: float = 100e-6) -> dict[str, Any]:
+                   work_s: float = 100e-6, fc_cpu: str = "") -> dict[str, Any]:
     """The machine's own floor: a bare two-process TCP ping-pong on the soak's 1 kHz schedule.
 
     One process plays the plant (sleeps to each step, sends 60 bytes, waits for the answer), the
     other the controller (``work_s`` of spinning per step, about the law's median, then answers),
-    pinned and prioritised like the soak's plant and controller. Misses against the same
-    ``deadline_s`` are what the machine's scheduling costs without any of the service's code.
+    pinned (``cpu``; the controller stand-in on ``fc_cpu`` when given) and prioritised like the soak's
+    plant and controller. Misses against the same ``deadline_s`` are what the machine's scheduling
+    costs without any of the service's code.
     """
     n = int(seconds * 1000)
     srv = socket.create_server(("127.0.0.1", 0))
     port = srv.getsockname()[1]
 
-    def realtime(prio: int) -> None:
-        if cpu:
-            os.sched_setaffinity(0, {int(cpu)})
+    def realtime(prio: int, on: str = cpu) -> None:
+        if on:
+            os.sched_setaffinity(0, {int(on)})
         if prio:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
 
     pid = os.fork()
     if pid == 0:  # the controller stand-in
         try:
-            realtime(priority)
+            realtime(priority, fc_cpu or cpu)
             c = socket.create_connection(("127.0.0.1", port))
             c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             while data := c.recv(100):
@@ -146,6 +147,8 @@ def main() -> int:
     ap.add_argument("--warmup-s", type=float, default=20.0, help="RSS at start is sampled this long into the flight")
     ap.add_argument("--rt-priority", type=int, default=0)
     ap.add_argument("--cpu", default="", help="pin the plant's and the controller's loop threads to this CPU")
+    ap.add_argument("--fc-cpu", default="", help="pin the controller's loop thread to this CPU instead (with "
+                    "--keep-cpu-awake it is kept awake too)")
     ap.add_argument("--keep-cpu-awake", action="store_true",
                     help="with --cpu: keep that CPU from halting (interfaces.realtime.keep_cpu_awake), floor too")
     ap.add_argument("--floor-s", type=float, default=120.0,
@@ -170,14 +173,18 @@ def main() -> int:
         print("bench_soak: --keep-cpu-awake needs --cpu", file=sys.stderr)
         return 2
     result["keep_cpu_awake"] = args.keep_cpu_awake
+    fc_cpu = args.fc_cpu or args.cpu
+    result["cpus_of_the_loops"] = {"plant": args.cpu, "controller": fc_cpu}
+    # the plant keeps its own CPU awake (hsv plant --keep-cpu-awake); a controller CPU of its own gets one here
+    awake_cpus = sorted({c for c in (args.cpu, fc_cpu) if c}) if args.keep_cpu_awake else []
     floors: list[dict[str, Any]] = []
 
     def measure_floor(seconds: float) -> None:
-        spinner = keep_cpu_awake(int(args.cpu)) if args.keep_cpu_awake else None
+        spinners = [keep_cpu_awake(int(c)) for c in awake_cpus]
         try:
-            floors.append(platform_floor(seconds, args.cpu, args.rt_priority))
+            floors.append(platform_floor(seconds, args.cpu, args.rt_priority, fc_cpu=fc_cpu))
         finally:
-            if spinner is not None:
+            for spinner in spinners:
                 spinner.terminate()
                 spinner.wait(5)
 
@@ -196,6 +203,8 @@ def main() -> int:
         plant_port, gs_port, zenoh_port = free_port(), free_port(), free_port()
         zenoh_ep = f"tcp/127.0.0.1:{zenoh_port}"
         children: list[Child] = []
+        fc_spinners = ([keep_cpu_awake(int(fc_cpu))] if args.keep_cpu_awake and fc_cpu and fc_cpu != args.cpu
+                       else [])
         # on one CPU the plant must preempt the controller's bookkeeping when a command arrives
         plant_priority = args.rt_priority + 1 if args.rt_priority else 0
         try:
@@ -209,7 +218,7 @@ def main() -> int:
             fc = Child("fc", ["fc", "--artifact", str(artifact), "--plant-port", str(plant_port),
                               "--gs-port", str(gs_port), "--control-period", "0.001", "--zenoh-mode", "peer",
                               "--zenoh-listen", zenoh_ep, "--zenoh-connect", "", "--signing-key", str(key_path),
-                              "--rt-priority", str(args.rt_priority), "--cpu", args.cpu], run)
+                              "--rt-priority", str(args.rt_priority), "--cpu", fc_cpu], run)
             children.append(fc)
             fc.wait_event("ready", 120)
             fc.wait_event("linked", 120)
@@ -260,6 +269,9 @@ def main() -> int:
         finally:
             for child in reversed(children):
                 child.stop()
+            for spinner in fc_spinners:
+                spinner.terminate()
+                spinner.wait(5)
             if args.keep:
                 shutil.copytree(run, args.keep, ignore=shutil.ignore_patterns("*.key"))
     memory: dict[str, Any] = {}
