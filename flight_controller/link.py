@@ -21,6 +21,11 @@ def receive(stream: MavlinkStream, intake: FrameIntake, max_bytes: int = 65536) 
     except OSError:
         stream.closed = True
         return []
+    return _take(stream, intake, data)
+
+
+def _take(stream: MavlinkStream, intake: FrameIntake, data: bytes) -> list[Any]:
+    """The messages of ``data`` read from ``stream`` (empty ``data``: the end, the stream then closed)."""
     if not data:
         stream.closed = True
         return intake.flush()
@@ -51,9 +56,4 @@ def spin_receive(stream: MavlinkStream, intake: FrameIntake, spin_s: float) -> l
         except OSError:
             stream.closed = True
             return []
-        if not data:
-            stream.closed = True
-            return intake.flush()
-        msgs = intake.feed(data)
-        stream.messages_received += len(msgs)
-        return msgs
+        return _take(stream, intake, data)

@@ -18,17 +18,25 @@ from interfaces.errors import UsageError
 from interfaces.signing import add_signing_key_argument
 
 
+def _connect(args: argparse.Namespace) -> Any:
+    """The ground-station link of ``--host``/``--port`` (signed with ``--signing-key``), or None after saying
+    why it could not connect (the command then exits 3)."""
+    from ground_station.client import GroundStationLink
+
+    try:
+        return GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout, signing_key=_signing_key(args))
+    except ConnectionError as exc:
+        print(f"hsv gs: {exc}", file=sys.stderr)
+        return None
+
+
 def cmd_gs_set_ref(args: argparse.Namespace) -> int:
     """``hsv gs set-ref``: change the reference; exit 1 when refused, 3 when unanswered."""
-    from ground_station.client import GroundStationLink
 
     if args.velocity is None and args.altitude is None:
         raise UsageError("give --velocity FTPS and/or --altitude FT")
-    try:
-        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout,
-                                 signing_key=_signing_key(args))
-    except ConnectionError as exc:
-        print(f"hsv gs: {exc}", file=sys.stderr)
+    link = _connect(args)
+    if link is None:
         return 3
     try:
         results = link.set_reference(velocity_ftps=args.velocity, altitude_ft=args.altitude,
@@ -96,14 +104,10 @@ def injection_requests(args: argparse.Namespace) -> list[tuple[str, int, tuple[f
 def cmd_gs_inject(args: argparse.Namespace) -> int:
     """``hsv gs inject``: a fault or disturbance injection (:mod:`interfaces.injection`); exit 1 when refused,
     3 when unanswered."""
-    from ground_station.client import GroundStationLink
 
     requests = injection_requests(args)
-    try:
-        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout,
-                                 signing_key=_signing_key(args))
-    except ConnectionError as exc:
-        print(f"hsv gs: {exc}", file=sys.stderr)
+    link = _connect(args)
+    if link is None:
         return 3
     rows: list[dict[str, Any]] = []
     status = 0
@@ -156,13 +160,9 @@ def cmd_gs_status(args: argparse.Namespace) -> int:
 
 def cmd_gs_watch(args: argparse.Namespace) -> int:
     """``hsv gs watch``: live telemetry lines (HSV_CONTROLLER_STATUS, STATUSTEXT)."""
-    from ground_station.client import GroundStationLink
 
-    try:
-        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout,
-                                 signing_key=_signing_key(args))
-    except ConnectionError as exc:
-        print(f"hsv gs: {exc}", file=sys.stderr)
+    link = _connect(args)
+    if link is None:
         return 3
     shown = 0
     try:
@@ -193,14 +193,10 @@ def cmd_gs_watch(args: argparse.Namespace) -> int:
 def cmd_gs_schedule(args: argparse.Namespace) -> int:
     """``hsv gs schedule``: send a scenario's reference steps and injections at their simulated times (compose
     operator)."""
-    from ground_station.client import GroundStationLink
 
     scenario = _load_scenario(args.scenario, None)
-    try:
-        link = GroundStationLink(args.host, args.port, connect_timeout_s=args.timeout,
-                                 signing_key=_signing_key(args))
-    except ConnectionError as exc:
-        print(f"hsv gs: {exc}", file=sys.stderr)
+    link = _connect(args)
+    if link is None:
         return 3
     refused = 0
     # injections carry their own start time: they go out INJECTION_LEAD_S ahead of it
