@@ -318,7 +318,9 @@ def test_plant_and_controller_write_their_summaries_on_sigterm(tmp_path: Path, s
         fc.p.send_signal(signal.SIGTERM)
         assert fc.p.wait(30) == 130
         plant.p.send_signal(signal.SIGTERM)  # it was waiting for its controller to re-join, or flying on
-        assert plant.p.wait(30) in (1, 130)
+        # 1: it ended on its own (the controller left) before the signal; 130: the signal ended it; -SIGTERM:
+        # the signal landed while the interpreter was already exiting after its summary (seen once in CI)
+        assert plant.p.wait(30) in (1, 130, -signal.SIGTERM)
     finally:
         plant.stop()
         if fc is not None:
