@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import os
-import socket
-import time
 from typing import Any
 
 from interfaces.frames import FrameIntake
 from interfaces.mavlink import MavlinkStream
+from interfaces.realtime import poll_recv
 
 
 def receive(stream: MavlinkStream, intake: FrameIntake, max_bytes: int = 65536) -> list[Any]:
@@ -35,25 +33,7 @@ def _take(stream: MavlinkStream, intake: FrameIntake, data: bytes) -> list[Any]:
 
 
 def spin_receive(stream: MavlinkStream, intake: FrameIntake, spin_s: float) -> list[Any] | None:
-    """Poll the socket without blocking for up to ``spin_s``: the messages of the first bytes that come
-    (empty at EOF, the stream then closed), or None when nothing came (the caller then blocks).
-
-    A process blocked in ``select`` is woken by the kernel when the bytes arrive, and on a virtual
-    machine whose CPU halted meanwhile that wake-up goes through the hypervisor (tens of
-    microseconds per step in lockstep); a bounded spin keeps the CPU running for the answer that is
-    about to come.
-    """
-    sock = stream.sock
-    end = time.perf_counter() + spin_s
-    while True:
-        try:
-            data = sock.recv(65536, socket.MSG_DONTWAIT)
-        except (BlockingIOError, InterruptedError):
-            if time.perf_counter() >= end:
-                return None
-            os.sched_yield()  # the answering process may share this CPU
-            continue
-        except OSError:
-            stream.closed = True
-            return []
-        return _take(stream, intake, data)
+    """Poll the socket for up to ``spin_s`` (:func:`interfaces.realtime.poll_recv`): the messages of the
+    first bytes that come (empty at the end, the stream then closed), or None when nothing came."""
+    data = poll_recv(stream.sock, spin_s)
+    return None if data is None else _take(stream, intake, data)

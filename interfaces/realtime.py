@@ -23,8 +23,10 @@ from __future__ import annotations
 
 import gc
 import os
+import socket
 import subprocess
 import sys
+import time
 
 
 def enter_realtime(priority: int, cpu: int | None = None) -> list[str]:
@@ -87,3 +89,25 @@ def keep_cpu_awake(cpu: int) -> subprocess.Popen[bytes]:
     """
     return subprocess.Popen([sys.executable, "-c", _SPIN_CODE, str(cpu), str(os.getpid())],
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def poll_recv(sock: socket.socket, spin_s: float) -> bytes | None:
+    """Poll ``sock`` without blocking for up to ``spin_s``: the bytes that came (b"" at EOF or on a
+    reset), or None when none came (the caller then blocks).
+
+    A process blocked in ``select`` is woken by the kernel when the bytes arrive, and on a virtual
+    machine whose CPU halted meanwhile that wake-up goes through the hypervisor (tens of
+    microseconds per lockstep step here); a bounded spin keeps the CPU running for the answer that
+    is about to come. Each empty poll yields the CPU (the answering process may share it).
+    """
+    perf = time.perf_counter
+    end = perf() + spin_s
+    while True:
+        try:
+            return sock.recv(65536, socket.MSG_DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            if perf() >= end:
+                return None
+            os.sched_yield()
+        except OSError:
+            return b""

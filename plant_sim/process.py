@@ -26,7 +26,6 @@ physics is :class:`plant_sim.stepper.PlantStepper`, the same object the offline 
 from __future__ import annotations
 
 import math
-import os
 import selectors
 import socket
 import subprocess
@@ -49,7 +48,7 @@ from interfaces.mavlink import (
     MavlinkStream,
     load_dialect,
 )
-from interfaces.realtime import enter_realtime, keep_cpu_awake
+from interfaces.realtime import enter_realtime, keep_cpu_awake, poll_recv
 from interfaces.signing import PLANT_LINK_ID, STRICT_POLICY, install_signing
 from plant_sim.injection import PlantInjections
 from plant_sim.plant_io import PlantConfig, PlantLog, PlantSummary
@@ -81,22 +80,6 @@ class Stepper(Protocol):
     def kick(self, dx: tuple[float, ...]) -> None: ...
 
     injected_gust: tuple[float, float]
-
-
-def spin_recv(sock: socket.socket, spin_s: float) -> bytes | None:
-    """Poll ``sock`` without blocking for up to ``spin_s``: the bytes that came (b"" at EOF or a reset),
-    None when none came (the caller then blocks)."""
-    perf = time.perf_counter
-    end = perf() + spin_s
-    while True:
-        try:
-            return sock.recv(65536, socket.MSG_DONTWAIT)
-        except (BlockingIOError, InterruptedError):
-            if perf() >= end:
-                return None
-            os.sched_yield()  # the answering process may share this CPU
-        except OSError:
-            return b""
 
 
 class PlantLinkError(RuntimeError):
@@ -243,7 +226,7 @@ class _Flight:
         assert self.sel is not None and self.link is not None and self.intake is not None
         if self._spin_s > 0 and not self.intake.pending_bytes:
             start = time.perf_counter()
-            data = spin_recv(self.link.sock, min(timeout_s, self._spin_s))
+            data = poll_recv(self.link.sock, min(timeout_s, self._spin_s))
             if data is not None:
                 if not data:
                     self.link.closed = True
