@@ -56,13 +56,12 @@ def percentiles(values: list[float]) -> dict[str, float | None]:
 
 def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockstep: bool,
         telemetry: bool, rt_priority: int = 0, cpu: str = "", spin_us: float | None = None,
-        logs: bool = False, awake: bool = False) -> dict[str, Any]:
+        logs: bool = False) -> dict[str, Any]:
     """One flight through separate processes; the plant's, controller's and bridge's summaries.
 
     With ``rt_priority`` the plant runs one level above the controller (as ``hsv up`` starts them);
     ``cpu`` pins both loop threads to that CPU. ``spin_us`` sets both processes' ``--spin-us``
-    (None: their default); ``logs`` writes the plant's and the controller's CSV logs as ``hsv up`` does;
-    ``awake`` passes ``--keep-cpu-awake`` to the plant (with ``cpu``).
+    (None: their default); ``logs`` writes the plant's and the controller's CSV logs as ``hsv up`` does.
     """
     run = Path(tempfile.mkdtemp(dir=tmp))
     scenario = run / "bench.toml"
@@ -72,11 +71,10 @@ def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockst
     zenoh_ep = f"tcp/127.0.0.1:{zenoh_port}"
     children: list[Child] = []
     spin = [] if spin_us is None else ["--spin-us", repr(spin_us)]
-    plant_awake = ["--keep-cpu-awake"] if awake else []
     try:
         plant = Child("plant", ["plant", "--port", str(plant_port), "--scenario", str(scenario), "--start-gate",
                                 "--rt-priority", str(rt_priority + 1 if rt_priority else 0), "--cpu", cpu,
-                                *(["--lockstep"] if lockstep else []), *spin, *plant_awake,
+                                *(["--lockstep"] if lockstep else []), *spin,
                                 *(["--log", str(run / "plant_log.csv")] if logs else [])],
                       run, stdin=True)
         children.append(plant)

@@ -200,7 +200,7 @@ def cmd_gs_schedule(args: argparse.Namespace) -> int:
         return 3
     refused = 0
     # injections carry their own start time: they go out INJECTION_LEAD_S ahead of it
-    from hsv.orchestrator import INJECTION_LEAD_S
+    from interfaces.injection import INJECTION_LEAD_S
 
     events: list[tuple[float, Any]] = sorted([*((r.t_s, r) for r in scenario.references),
                                               *((i.t_s - INJECTION_LEAD_S, i) for i in scenario.injections)],

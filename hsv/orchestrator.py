@@ -13,7 +13,7 @@ Lockstep: the plant holds before the first control step at or after each referen
 ``hsv up`` sends that reference then (so the flight is that of :func:`hsv.sim.simulate` to the
 bit, whatever the speed). Real time: references go out at their wall-clock times. A scenario's
 injections (``[[injection]]``) carry their simulated start time: in lockstep they go out at a hold
-like the references, in real time :data:`INJECTION_LEAD_S` ahead of it.
+like the references, in real time :data:`interfaces.injection.INJECTION_LEAD_S` ahead of it.
 
 The run directory ``runs/<id>/`` (never overwritten) receives ``recording.rrd`` (bridge),
 ``flight_log.csv`` (every control step, columns of :data:`hsv.sim.CSV_COLUMNS`), ``fc_log.csv``
@@ -39,9 +39,7 @@ from typing import IO, Any
 
 from hsv.run_summary import failsafe_report, flight_log_result, rejection_report, rms
 from interfaces.errors import UsageError
-
-INJECTION_LEAD_S = 0.5
-"""Real time: a scheduled injection is sent this long before its start (it starts at its own step)."""
+from interfaces.injection import INJECTION_LEAD_S
 
 
 @dataclass(frozen=True)

@@ -77,6 +77,10 @@ MAX_KICK_Q_DEGPS: Final[float] = 20.0
 MAX_LINK_DROP_PERIODS: Final[int] = 100_000
 """Bounds an injection is refused beyond (an operator's typo must not fly)."""
 
+INJECTION_LEAD_S: Final[float] = 0.5
+"""Real time: an operator sends a scheduled injection this long before its start (``hsv up``, ``hsv gs
+schedule``); it carries its start time, so it starts at its own step."""
+
 
 class InjectionError(ValueError):
     """An injection that cannot be applied (the reason is the message)."""
