@@ -36,6 +36,10 @@ __all__ = ["service_artifact"]
 SLACK_S = 1.0
 """Allowed lateness of a detection on a loaded 2-core machine (scheduling, not the failsafe logic)."""
 PERIOD_S = 0.01
+ENDED_BY_TEST_S = 300.0
+"""Scheduled length of the flights a test ends itself: no scheduling delay of a loaded machine between
+the start and the test's signals may let such a flight complete on its own first (a 30 s one did once in
+CI, and the plant's final state then ended it as "flight complete")."""
 
 
 def wait_kind(proc: Proc, kind: str, after_s: float, timeout_s: float = 30.0,
@@ -60,7 +64,7 @@ def flown(proc_log: Path, rows: int, timeout_s: float = 30.0) -> None:
 
 def test_controller_stopped_then_killed_is_seen_by_the_plant(tmp_path: Path, service_artifact: Path) -> None:
     hold, trim = 5, 20
-    plant, fc, _ = start_realtime_pair(tmp_path, service_artifact, 30.0,
+    plant, fc, _ = start_realtime_pair(tmp_path, service_artifact, ENDED_BY_TEST_S,
                                        plant_extra=("--hold-periods", str(hold), "--trim-after-periods", str(trim)))
     try:
         flown(tmp_path / "plant_log.csv", 100)
@@ -99,7 +103,8 @@ def test_plant_stopped_then_killed_is_seen_by_the_controller(tmp_path: Path, ser
     from ground_station.client import GroundStationLink
 
     periods = 10
-    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 30.0, "--state-timeout-periods", str(periods))
+    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, ENDED_BY_TEST_S,
+                                          "--state-timeout-periods", str(periods))
     try:
         station = GroundStationLink("127.0.0.1", port, connect_timeout_s=30)
         flown(tmp_path / "plant_log.csv", 100)
@@ -138,7 +143,7 @@ def test_ground_station_lost_holds_the_reference(tmp_path: Path, service_artifac
 
     gcs_tmo = 1.5
     key_path = write_key(tmp_path / "gs.key")
-    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 30.0, "--signing-key", str(key_path),
+    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, ENDED_BY_TEST_S, "--signing-key", str(key_path),
                                           "--gcs-timeout", repr(gcs_tmo))
     watch = None
     try:
