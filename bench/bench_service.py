@@ -142,7 +142,7 @@ def mavlink_round_trip_us(n: int = 3000) -> dict[str, float | None]:
         rtt: list[float] = []
         for k in range(n):
             t0 = time.perf_counter()
-            sock.sendall(enc(k * 10000, k, 10 * k, k * 0.01, *x, 0, 1).pack(mav))
+            sock.sendall(enc(k * 10000, k, 10 * k, k * 0.01, *x, 0, 1, 0.1, 0.2, 1.0, 0.01).pack(mav))  # + truth
             answered = False
             while not answered:
                 data = sock.recv(65536)

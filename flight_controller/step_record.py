@@ -61,7 +61,7 @@ class StepRecord:
     def held(self, msg: Any, phi: float, delta_e_rad: float, compute_us: float, injection: int,
              cycle_us: float) -> None:
         """A step answered with the last safe command: the flight log keeps one row per step, a held row
-        repeats the last state."""
+        repeats the last state (with this state's time, counters and ``truth_*`` disturbances)."""
         s = self.summary
         s.commands_sent += 1
         s.steps += 1
@@ -69,7 +69,10 @@ class StepRecord:
         if self.last is None:
             return
         held = self.last._replace(t_s=msg.t_s, step=msg.step, phi=phi, delta_e_rad=delta_e_rad, compute_us=compute_us,
-                                  deadline_misses=msg.deadline_misses, cycle_us=cycle_us, injection=injection)
+                                  deadline_misses=msg.deadline_misses, cycle_us=cycle_us, injection=injection,
+                                  truth_w1_ftps=msg.truth_w1_ftps, truth_w2_ftps2=msg.truth_w2_ftps2,
+                                  truth_gust_u_ftps=msg.truth_gust_u_ftps,
+                                  truth_gust_alpha_rad=msg.truth_gust_alpha_rad)
         if self.log is not None:
             self.log.write(held)
         self.last = held

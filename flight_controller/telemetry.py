@@ -100,7 +100,8 @@ def telemetry_sample(msg: Any, x: list[float], out: Any, phi: float, de: float, 
     controller's output ``out`` and the command (phi, de) sent; ``sat`` the saturation flags;
     ``injection`` the kinds of :mod:`interfaces.injection` acting at this step; ``cycle_us`` the wall
     time since the previous state arrived. The dwell gate's T-portion and ``switch_allowed`` come from
-    ``out`` (:class:`flight_controller.controller.ControlOutput`)."""
+    ``out`` (:class:`flight_controller.controller.ControlOutput`), the ``truth_*`` disturbances from
+    ``msg`` (recorded only)."""
     w = out.weights
     return TelemetrySample(
         msg.t_s, msg.step, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], phi, de,
@@ -112,6 +113,7 @@ def telemetry_sample(msg: Any, x: list[float], out: Any, phi: float, de: float, 
         sat | (FLAG_INTEGRATOR_FROZEN if getattr(out, "integrator_frozen", False) else 0),
         out.switches, msg.deadline_misses, injection, cycle_us,
         float(out.t_portion_elapsed_s), out.t_portion_switches, int(out.switch_allowed),
+        msg.truth_w1_ftps, msg.truth_w2_ftps2, msg.truth_gust_u_ftps, msg.truth_gust_alpha_rad,
     )
 
 

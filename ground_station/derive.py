@@ -2,7 +2,8 @@
 
 :func:`derive_columns` turns a block of :class:`interfaces.topics.TelemetrySample` records (one row
 per control step) into the named columns of :data:`ground_station.layout.SERIES`: tracking errors,
-angles in degrees, the flight-path angle gamma = theta - alpha, log10 of the Lyapunov value, the
+angles in degrees, the flight-path angle gamma = theta - alpha, the simulator's disturbances (the
+``truth_*`` fields), log10 of the Lyapunov value, the
 dwell gate's time and switches left (the rule of :class:`flight_controller.supervisor.Supervisor`:
 a switch is admissible once the active mode has dwelled its tau, or when it can join the open
 T-portion, that is its switches plus one stay within Q and its length plus the current interval
@@ -108,12 +109,13 @@ def derive_columns(table: FloatArray, ctx: FlightContext) -> dict[str, FloatArra
         "compute_us": col("compute_us"), "cycle_us": col("cycle_us"),
         "eta1": col("eta1"), "eta2": col("eta2"),
         **{f"w{k}": col(f"w{k}") for k in range(6)},
+        "w1_ftps": col("truth_w1_ftps"), "w2_ftps2": col("truth_w2_ftps2"),
+        "gust_u_ftps": col("truth_gust_u_ftps"), "gust_alpha_deg": np.degrees(col("truth_gust_alpha_rad")),
     }
     for lane, bit in (("lane_sat_phi", FLAG_SATURATED_PHI), ("lane_sat_de", FLAG_SATURATED_DELTA_E),
                       ("lane_frozen", FLAG_INTEGRATOR_FROZEN)):
         out[lane] = np.where(flags & bit, FLAG_LANES[lane], np.nan)
-    if "injection" in INDEX:
-        out["lane_injection"] = np.where(col("injection") != 0, FLAG_LANES["lane_injection"], np.nan)
+    out["lane_injection"] = np.where(col("injection") != 0, FLAG_LANES["lane_injection"], np.nan)
     first_interval = (col("switches") == 0) & ctx.initial_dwell_satisfied
     out["tau_left_s"] = np.where(first_interval, 0.0, np.maximum(col("dwell_required_s") - col("dwell_elapsed_s"), 0.0))
     if ctx.has_t_portion:

@@ -7,13 +7,15 @@ event log (:data:`EVENTS_ENTITY`, ``TextLog``) and the run's summary (:data:`SUM
 ``TextDocument``), and :func:`blueprint`, the default layout (docs/operator.md):
 
 * the time line ``sim_time`` (simulated seconds), following the newest data;
-* tab *Whole flight*: every plot from the first step to the newest, 4 x 4;
+* tab *Whole flight*: every plot from the first step to the newest, 4 x 4 cells (the flexible
+  modes and the disturbances share the last one);
 * tab *Live (last 30 s)*: the plots an operator watches, a trailing 30 s window;
 * on the right, always in view: the 3-D trajectory, the event log and the summary.
 
 Each series of a plot has its own named colour (:data:`PALETTE`; no two alike on one plot); limits
 (input limits, envelope, the control period) are thin red lines; the Lyapunov value is shown as
-log10; angles are in degrees.
+log10; angles are in degrees. The disturbances are the simulator's truth (the plant reports them,
+the law never reads them): w1 and w2 at the step, the gust over the period that ended at it.
 """
 
 from __future__ import annotations
@@ -93,7 +95,8 @@ SERIES: Final[tuple[tuple[str, tuple[Series, ...]], ...]] = (
     ("errors/altitude", (Series("H - H_ref", "H_err_ft", "sky"),)),
     ("errors/velocity", (Series("V - V_ref", "V_err_ftps", "orange"),)),
     ("angles", (Series("theta (band)", "theta_deg", "sky band", 8.0), Series("alpha", "alpha_deg", "orange"),
-                Series("gamma", "gamma_deg", "green"))),
+                Series("gamma", "gamma_deg", "green"),
+                Series("alpha_g (gust, last period)", "gust_alpha_deg", "yellow"))),
     ("pitch_rate", (Series("q", "q_degps", "purple"),)),
     ("inputs/phi", (Series("phi", "phi", "green", 2.0), limit("min", "phi_min"), limit("max", "phi_max"))),
     ("inputs/delta_e", (Series("delta_e", "delta_e_deg", "yellow", 2.0), limit("min", "delta_e_min_deg"),
@@ -114,6 +117,8 @@ SERIES: Final[tuple[tuple[str, tuple[Series, ...]], ...]] = (
     ("weights", tuple(Series(f"lambda_{k}", f"w{k}", c) for k, c in
                       enumerate(("sky", "orange", "green", "yellow", "purple", "white")))),
     ("flex", (Series("eta1", "eta1", "sky"), Series("eta2", "eta2", "orange"))),
+    ("disturbances", (Series("w1 on H' (ft/s)", "w1_ftps", "sky"), Series("w2 on V' (ft/s^2)", "w2_ftps2", "orange"),
+                      Series("u_g gust, last period (ft/s)", "gust_u_ftps", "green"))),
 )
 """Every per-step entity: (entity path, its series). One entity holds its series as the instances of
 one ``Scalars`` batch per step, so that a flush makes one chunk per entity (see
@@ -191,7 +196,10 @@ _WHOLE_FLIGHT = (
     ("lyapunov", "Lyapunov value V_sigma (log10)"),
     ("flags", "Saturation, anti-windup, injections (lanes)"), ("timing", "Timing (us): cycle, compute, period"),
     ("weights", "Polytope weights lambda"), ("flex", "Flexible modes eta1, eta2"),
+    ("disturbances", "Disturbances (simulator truth): w1, w2, airspeed gust"),
 )
+_STACKED = ("flex", "disturbances")
+"""Plots of the whole-flight tab that share its last cell, one above the other (4 x 4 cells)."""
 _LIVE = ("altitude", "velocity", "errors/altitude", "errors/velocity", "angles", "pitch_rate", "inputs/phi",
          "inputs/delta_e", "mode", "dwell/time_left", "lyapunov", "timing")
 
@@ -224,8 +232,10 @@ def blueprint(*, control_period_s: float | None = None) -> Any:
                                   plot_legend=rrb.PlotLegend(corner="LeftTop"))
 
     titles = dict(_WHOLE_FLIGHT)
+    cells = [plot(e, t, whole) for e, t in _WHOLE_FLIGHT if e not in _STACKED]
+    cells.append(rrb.Vertical(*(plot(e, titles[e], whole) for e in _STACKED)))
     tabs = rrb.Tabs(
-        rrb.Grid(*(plot(e, t, whole) for e, t in _WHOLE_FLIGHT), grid_columns=4, name="Whole flight"),
+        rrb.Grid(*cells, grid_columns=4, name="Whole flight"),
         rrb.Grid(*(plot(e, titles[e], trailing) for e in _LIVE), grid_columns=4,
                  name=f"Live (last {LIVE_WINDOW_S:g} s)"),
         active_tab=0,

@@ -82,6 +82,11 @@ class TelemetrySample(NamedTuple):
     keep the switching record admissible. ``cycle_us`` is the wall time from the previous plant
     state's arrival at the controller to this one's (0 for the first): in lockstep the round trip
     through the plant, in real time the control period plus the arrival jitter.
+
+    The ``truth_*`` fields are the simulator's disturbances as the plant reports them with the state
+    (``HSV_VEHICLE_STATE`` extensions), kept for the record and never read by the law: w1 on H' and
+    w2 on V' at ``t_s`` (paper eq. 1), and the gust (turbulence plus injection) held over the control
+    period that ended at this state.
     """
 
     t_s: float
@@ -123,6 +128,10 @@ class TelemetrySample(NamedTuple):
     t_portion_elapsed_s: float = 0.0
     t_portion_switches: int = 0
     switch_allowed: int = 0
+    truth_w1_ftps: float = 0.0
+    truth_w2_ftps2: float = 0.0
+    truth_gust_u_ftps: float = 0.0
+    truth_gust_alpha_rad: float = 0.0
 
     def pack(self) -> bytes:
         """The binary payload (:data:`TELEMETRY_STRUCT`)."""
@@ -141,13 +150,13 @@ class TelemetrySample(NamedTuple):
 
 
 TELEMETRY_STRUCT: Final[struct.Struct] = struct.Struct(
-    "<dI" + "d" * N_STATES + "dd" + "ddddd" + "ff" + "f" * 6 + "f" + "BBBB" + "II" + "B" + "ffIB"
+    "<dI" + "d" * N_STATES + "dd" + "ddddd" + "ff" + "f" * 6 + "f" + "BBBB" + "II" + "B" + "ffIB" + "ffff"
 )
 """Little-endian layout: t_s f64, step u32, 9 states f64, phi f64, delta_e f64, 4 references and
 the Lyapunov value f64, dwell elapsed/required f32, 6 weights f32, compute time f32 (us),
 mode u8, proposed mode u8, waiting u8, flags u8 (:data:`FLAG_SATURATED_PHI`, ...), switches u32,
 deadline misses u32, injection u8, cycle time f32 (us), the open T-portion's closed length f32 (s)
-and switches u32, switch allowed u8."""
+and switches u32, switch allowed u8, the four ``truth_*`` disturbances f32."""
 
 WALL_CLOCK_FIELDS: Final[tuple[str, ...]] = ("compute_us", "cycle_us")
 """Fields measured on the wall clock: they differ between two otherwise identical lockstep flights."""

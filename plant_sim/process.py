@@ -75,6 +75,11 @@ class Stepper(Protocol):
     @property
     def gust(self) -> tuple[float, float, float]: ...
 
+    @property
+    def gust_acting(self) -> tuple[float, float]: ...
+
+    def disturbance_at(self, t_s: float) -> tuple[float, float]: ...
+
     def advance(self, phi: float, delta_e_rad: float, n_steps: int) -> list[float]: ...
 
     def kick(self, dx: tuple[float, ...]) -> None: ...
@@ -253,10 +258,13 @@ class _Flight:
 
     def _send_state(self, k: int, t_s: float, flags: int) -> None:
         assert self.link is not None
-        x = self.stepper.x
+        st = self.stepper
+        x = st.x
+        w1, w2 = st.disturbance_at(t_s)
+        gust_u, gust_alpha = st.gust_acting  # over the period that ended at this state (zeros at the first)
         if self._send(self.link.mav.hsv_vehicle_state_encode(
-                round(t_s * 1e6), k, self.stepper.step_index, t_s, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7],
-                x[8], self.summary.deadline_misses, flags)):
+                round(t_s * 1e6), k, st.step_index, t_s, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7],
+                x[8], self.summary.deadline_misses, flags, w1, w2, gust_u, gust_alpha)):
             self.summary.states_sent += 1
 
     def _send(self, msg: Any) -> bool:

@@ -109,6 +109,19 @@ class PlantStepper:
         """Number of plant steps taken."""
         return self._k
 
+    def disturbance_at(self, t_s: float) -> tuple[float, float]:
+        """The additive disturbances (w1 on H' ft/s, w2 on V' ft/s^2; paper eq. 1) at ``t_s``, zeros without one."""
+        if self._disturbance is None:
+            return (0.0, 0.0)
+        w1, w2 = self._disturbance(t_s)
+        return float(w1), float(w2)
+
+    @property
+    def gust_acting(self) -> tuple[float, float]:
+        """The gust the aerodynamic terms saw over the last steps advanced: (u ft/s, alpha rad), the
+        turbulence (:attr:`gust`) plus :attr:`injected_gust`."""
+        return self.gust[0] + self.injected_gust[0], self.gust[2] + self.injected_gust[1]
+
     def kick(self, dx: Sequence[float]) -> None:
         """Add ``dx`` (9 entries, order of :mod:`interfaces.state`) to the state (an injected state kick)."""
         if len(dx) != 9 or not all(math.isfinite(v) for v in dx):

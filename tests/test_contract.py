@@ -219,7 +219,11 @@ class RecordingStepper:
         self.t_s = 0.0
         self.saturated = (False, False)
         self.gust = (0.0, 0.0, 0.0)
+        self.gust_acting = (0.0, 0.0)
         self.held: list[tuple[float, float]] = []
+
+    def disturbance_at(self, t_s: float) -> tuple[float, float]:
+        return (0.0, 0.0)
 
     def advance(self, phi: float, delta_e_rad: float, n_steps: int) -> list[float]:
         self.held.append((phi, delta_e_rad))

@@ -201,6 +201,11 @@ def test_gs_inject_in_a_lockstep_flight_is_logged_and_repeatable(tmp_path: Path,
     assert active == list(range(200, 300))  # applied at the hold's step, for 1 s
     plant_rows = _rows(first["plant_log"])
     assert [int(r["step"]) for r in plant_rows if int(r["injection"]) == INJECT_GUST] == active
+    # the plant reports the gust it applied with the next state (truth, recorded, not read by the law)
+    gust_deg = {int(r["step"]): math.degrees(float(r["truth_gust_alpha_rad"])) for r in rows}
+    felt = [k for k, g in gust_deg.items() if g != 0.0]
+    assert felt == [k + 1 for k in active]
+    assert all(gust_deg[k] == pytest.approx(0.5, rel=1e-6) for k in felt)  # float32 on the wire
     # the gust is felt: alpha departs from the flight without it only after step 200
     second = _flight(tmp_path / "b", service_artifact, key, unsigned_attempt=False)
     assert _without_wall_clock(second["fc_log"].read_text()) == _without_wall_clock(first["fc_log"].read_text())

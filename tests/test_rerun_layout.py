@@ -7,7 +7,7 @@
   with the switch and the accepted commands, marks at the switch, the 3-D trajectory (downrange
   equal to the integral of V cos(theta - alpha) over the flight log), the timing series and the
   tracking errors equal to H - H_ref and V - V_ref of the flight log, one row per control step,
-  and the summary document.
+  the plant's disturbances w1, w2 equal to the paper's formula, and the summary document.
 * The switch gate's columns (:func:`ground_station.derive.derive_columns`) give exactly the
   supervisor's decision (:meth:`flight_controller.supervisor.Supervisor.may_switch`) along a
   chattering velocity under PDT with a small tau, T and Q.
@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from ground_station.layout import SERIES
 from hsv.orchestrator import free_port
 
 HSV = [sys.executable, "-m", "hsv"]
@@ -94,7 +95,7 @@ def test_blueprint_makes_sim_time_the_default_timeline(flight: dict[str, Any]) -
                for rb in batches for c in rb.column("ViewBlueprint:class_identifier").to_pylist()]
     kinds = {c[0] for c in classes}
     assert {"TimeSeries", "3D", "TextLog", "TextDocument"} <= kinds
-    assert classes.count(["TimeSeries"]) >= 16  # every series entity has a whole-flight plot
+    assert classes.count(["TimeSeries"]) >= len(SERIES)  # every series entity has a whole-flight plot
 
 
 def test_event_log_holds_the_switch_and_the_accepted_commands(flight: dict[str, Any]) -> None:
@@ -133,6 +134,23 @@ def test_tracking_errors_and_timing_have_one_row_per_step(flight: dict[str, Any]
     np.testing.assert_allclose(cycle, _log(flight, "cycle_us"), rtol=1e-6)
     # a cycle runs from one state's arrival to the next: it holds the previous step's compute time
     assert np.all(period == 10_000.0) and np.all(compute > 0.0) and np.all(cycle[1:] > compute[:-1])
+
+
+def test_disturbances_are_the_papers_w1_w2_at_each_step(flight: dict[str, Any]) -> None:
+    """The plant's truth (``HSV_VEHICLE_STATE`` extensions) reaches the recording: w1, w2 against the
+    paper's formula (Section 4) written here, as float32; no turbulence in ``paper``: no gust."""
+    steps, values = _column(flight["recording"]["/disturbances"], "Scalars:scalars")
+    n = flight["summary"]["steps"]
+    assert steps.tolist() == list(range(n))
+    w1, w2, gust_u = np.array(values).T
+    t = 0.01 * steps
+    s = np.exp(-0.001 * t) * np.sin(0.1 * t + np.pi)
+    np.testing.assert_array_equal(w1, (0.1 * s).astype(np.float32).astype(float))
+    np.testing.assert_array_equal(w2, (0.2 * s).astype(np.float32).astype(float))
+    assert np.all(gust_u == 0.0) and np.max(np.abs(w1)) > 0.09  # the disturbance is there, the gust is not
+    np.testing.assert_array_equal(_log(flight, "truth_w1_ftps"), w1)  # the flight log holds the same
+    _, angles = _column(flight["recording"]["/angles"], "Scalars:scalars")
+    assert all(row[3] == 0.0 for row in angles)  # alpha_g, the fourth series of the angles plot
 
 
 def test_trajectory_is_the_integral_of_the_ground_speed(flight: dict[str, Any]) -> None:

@@ -87,6 +87,11 @@
       <field type="double" name="eta2_dot_per_s">Rate of eta2, 1/s.</field>
       <field type="uint32_t" name="deadline_misses">Control steps so far whose command was late or missing (real-time mode).</field>
       <field type="uint8_t" name="flags" enum="HSV_STATE_FLAGS">HSV_STATE_FLAGS bitmask.</field>
+      <extensions/>
+      <field type="float" name="truth_w1_ftps" units="ft/s">Simulator truth, for the record only (the law never reads it): the additive disturbance w1 on H' at t_s.</field>
+      <field type="float" name="truth_w2_ftps2" units="ft/s/s">Simulator truth, for the record only: the additive disturbance w2 on V' at t_s.</field>
+      <field type="float" name="truth_gust_u_ftps" units="ft/s">Simulator truth, for the record only: the airspeed gust (turbulence plus injection) held over the control period that ended at this state.</field>
+      <field type="float" name="truth_gust_alpha_rad" units="rad">Simulator truth, for the record only: the angle-of-attack gust (turbulence plus injection) held over the control period that ended at this state.</field>
     </message>
     <message id="52001" name="HSV_ACTUATOR_COMMAND">
       <description>Controller to plant: the input u_k answering HSV_VEHICLE_STATE step k, held for one control period (zero-order hold).</description>
