@@ -86,7 +86,7 @@ class SimResult:
     refused_references: list[str] = field(default_factory=list)
     gust: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     injection: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    """Kinds of :mod:`interfaces.injection` acting per step (``hsv up`` only; empty offline)."""
+    """Kinds of :mod:`interfaces.injection` acting per step (the scenario's ``[[injection]]``)."""
 
     @property
     def n_steps(self) -> int:

@@ -20,7 +20,7 @@ stem (``paper``, ``rapid``). Layout::
     velocity_ftps = 8900.0
     altitude_ft = 85500.0
 
-    [[injection]]                # optional: fault / disturbance injections (hsv up only)
+    [[injection]]                # optional: fault / disturbance injections (hsv up and hsv sim)
     t_s = 20.0
     kind = "gust"                # "gust" | "kick" | "actuator" | "link_drop"
     alpha_deg = 0.5              # fields of interfaces.injection.injection_command
@@ -30,7 +30,8 @@ The vehicle starts at the level-flight trim of ``[initial]``; the controller's r
 starts there too, and each ``[[reference]]`` step is handed to the controller at its time
 (before the control step at that time) and shaped by its prefilter. ``hsv up`` sends each
 ``[[injection]]`` to the controller as ``hsv gs inject --at-s t_s`` would (in lockstep at a hold,
-so the flight is repeatable); ``hsv sim`` flies without them.
+so the flight is repeatable); ``hsv sim`` applies them as the plant does (:func:`hsv.sim.simulate`),
+and a lockstep ``hsv up`` flight of the same scenario equals it to the bit.
 """
 
 from __future__ import annotations

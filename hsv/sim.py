@@ -11,6 +11,12 @@ t_k = k * control_period_s,
 Row k of the result holds t_k, x_k and the command and status computed from x_k. The run has
 round(duration_s / control_period_s) rows; the state after the last row is ``final_state``.
 The record and its metrics (tracking, switching, the linear L2 gain) are in :mod:`hsv.metrics`.
+
+A scenario's injections (``[[injection]]``) act as the plant process applies them
+(:class:`plant_sim.injection.PlantInjections`, the same code): at step 3, before the period is
+integrated, a gust, a state kick or an actuator fault starts at its step; a link drop discards
+the command of its first step (the plant holds the last one) and keeps the next N - 1 states from
+the controller, which is not stepped then, and those steps have no row (as in the service's log).
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from hsv.metrics import SimResult, json_default, method_metrics
 from hsv.scenario import Scenario, initial_state
 from interfaces.artifact import GainsArtifact
 from interfaces.state import STATE_NAMES
+from plant_sim.injection import PlantInjections
 from plant_sim.params import VehicleParams, default_vehicle
 from plant_sim.stepper import PlantStepper
 from plant_sim.turbulence import DrydenGust, turbulence_params
@@ -102,6 +109,12 @@ def simulate(*, scenario: Scenario, artifact: GainsArtifact, plant_dt_s: float |
     stepper = PlantStepper(params, dt_s=dt, x0=x0, disturbance=disturbance, gust=gust)
     ctrl = SwitchedLPVController(artifact, cfg)
     ctrl.reset(0.0, x0)
+    plan = scheduled_injections(scenario, period)
+    if plan is not None:
+        from design.trim import trim
+
+        tp = trim(params, scenario.initial_velocity_ftps, scenario.initial_altitude_ft)
+        held = applied = (float(tp.input[0]), float(tp.input[1]))  # the plant's initial (trim) command
     n = round(scenario.duration_s / period)
     refs = list(scenario.references)
     ri = 0
@@ -112,42 +125,72 @@ def simulate(*, scenario: Scenario, artifact: GainsArtifact, plant_dt_s: float |
     wts = np.empty((n, 6))
     ws = np.zeros((n, 2))
     gs = np.zeros((n, 2))
+    bits = np.zeros(n, dtype=np.int64)
     refused: list[str] = []
     x = x0
     every = max(1, n // 100)
+    j = 0  # rows written: the steps the controller answered
     t_start = time.perf_counter()
     for k in range(n):
         t = k * period
+        if progress is not None and k and k % every == 0:
+            progress(k, n)
         while ri < len(refs) and refs[ri].t_s <= t + 1e-9:
             why = ctrl.set_reference(refs[ri].altitude_ft, refs[ri].velocity_ftps, rate_limited=scenario.rate_limited)
             if why is not None:
                 refused.append(f"t = {refs[ri].t_s} s: {why}")
             ri += 1
+        if plan is not None and plan.silenced(k):  # a link drop: the state never reaches the controller
+            held, applied, _ = plan.apply(k, stepper, held, held, applied, False)
+            x = stepper.advance(applied[0], applied[1], ratio)
+            continue
         o = ctrl.step(t, x)
-        rows_x[k] = x
-        out_f[k] = (t, o.phi, o.delta_e_rad, o.dwell_elapsed_s, o.lyapunov, o.reference_altitude_ft,
+        rows_x[j] = x
+        out_f[j] = (t, o.phi, o.delta_e_rad, o.dwell_elapsed_s, o.lyapunov, o.reference_altitude_ft,
                     o.reference_velocity_ftps, o.commanded_altitude_ft, o.commanded_velocity_ftps, 0.0, 0.0)
-        out_i[k] = (o.mode, o.mode_proposed, o.switches)
-        out_b[k] = (o.waiting, o.saturated_phi, o.saturated_delta_e, o.integrator_frozen)
-        wts[k] = o.weights
+        out_i[j] = (o.mode, o.mode_proposed, o.switches)
+        out_b[j] = (o.waiting, o.saturated_phi, o.saturated_delta_e, o.integrator_frozen)
+        wts[j] = o.weights
         if disturbance is not None:
-            ws[k] = disturbance(t)
-        x = stepper.advance(o.phi, o.delta_e_rad, ratio)
-        gs[k] = stepper.gust[:2]
-        if progress is not None and (k + 1) % every == 0:
-            progress(k + 1, n)
+            ws[j] = disturbance(t)
+        if plan is not None:
+            held, applied, bits[j] = plan.apply(k, stepper, (o.phi, o.delta_e_rad), held, applied, True)
+            x = stepper.advance(applied[0], applied[1], ratio)
+        else:
+            x = stepper.advance(o.phi, o.delta_e_rad, ratio)
+        gs[j] = stepper.gust[:2]
+        j += 1
+    if progress is not None:
+        progress(n, n)
     wall = time.perf_counter() - t_start
     return SimResult(
-        method=artifact.method, scenario=scenario, t_s=out_f[:, 0].copy(), x=rows_x,
-        phi=out_f[:, 1].copy(), delta_e_rad=out_f[:, 2].copy(), mode=out_i[:, 0].copy(),
-        mode_proposed=out_i[:, 1].copy(), switches=out_i[:, 2].copy(), waiting=out_b[:, 0].copy(),
-        saturated_phi=out_b[:, 1].copy(), saturated_delta_e=out_b[:, 2].copy(),
-        integrator_frozen=out_b[:, 3].copy(), dwell_elapsed_s=out_f[:, 3].copy(), lyapunov=out_f[:, 4].copy(),
-        reference_altitude_ft=out_f[:, 5].copy(), reference_velocity_ftps=out_f[:, 6].copy(),
-        commanded_altitude_ft=out_f[:, 7].copy(), commanded_velocity_ftps=out_f[:, 8].copy(), w=ws,
-        weights=wts, final_state=np.array(x), wall_time_s=wall, plant_dt_s=dt, control_period_s=period,
-        refused_references=refused, gust=gs,
+        method=artifact.method, scenario=scenario, t_s=out_f[:j, 0].copy(), x=rows_x[:j],
+        phi=out_f[:j, 1].copy(), delta_e_rad=out_f[:j, 2].copy(), mode=out_i[:j, 0].copy(),
+        mode_proposed=out_i[:j, 1].copy(), switches=out_i[:j, 2].copy(), waiting=out_b[:j, 0].copy(),
+        saturated_phi=out_b[:j, 1].copy(), saturated_delta_e=out_b[:j, 2].copy(),
+        integrator_frozen=out_b[:j, 3].copy(), dwell_elapsed_s=out_f[:j, 3].copy(), lyapunov=out_f[:j, 4].copy(),
+        reference_altitude_ft=out_f[:j, 5].copy(), reference_velocity_ftps=out_f[:j, 6].copy(),
+        commanded_altitude_ft=out_f[:j, 7].copy(), commanded_velocity_ftps=out_f[:j, 8].copy(), w=ws[:j],
+        weights=wts[:j], final_state=np.array(x), wall_time_s=wall, plant_dt_s=dt, control_period_s=period,
+        refused_references=refused, gust=gs[:j], injection=bits[:j],
     )
+
+
+def scheduled_injections(scenario: Scenario, control_period_s: float) -> PlantInjections | None:
+    """The scenario's ``[[injection]]`` entries as the plant holds them before the flight (None: none).
+
+    Each is the :class:`interfaces.injection.Injection` the controller makes of its command
+    (:func:`interfaces.injection.injection_from_command`), starting at the step nearest its time.
+    """
+    if not scenario.injections:
+        return None
+    from interfaces.injection import injection_from_command
+
+    plan = PlantInjections()
+    for step in scenario.injections:
+        plan.pending.append(injection_from_command(step.command, step.params, next_step=0,
+                                                   control_period_s=control_period_s))
+    return plan
 
 
 def turbulence_gust(level: str, seed: int, scenario: Scenario, period_s: float) -> DrydenGust | None:

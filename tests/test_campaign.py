@@ -139,6 +139,12 @@ def test_campaign_cli_refuses_bad_input(tmp_path: Path, capsys: pytest.CaptureFi
     assert main(["campaign", "--runs", "3", "--turbulence", "stormy", "--out", str(tmp_path / "o")]) == 2
     assert "light, moderate, severe" in capsys.readouterr().err
     assert main(["campaign", "--runs", "0", "--out", str(tmp_path / "o")]) == 2
+    capsys.readouterr()
+    injected = tmp_path / "inject.toml"
+    injected.write_text('name = "i"\nduration_s = 2.0\n[initial]\nvelocity_ftps = 8500.0\naltitude_ft = 86000.0\n'
+                        '[[injection]]\nt_s = 1.0\nkind = "kick"\naltitude_ft = 5.0\n')
+    assert main(["campaign", "--runs", "3", "--scenario", str(injected), "--out", str(tmp_path / "o")]) == 2
+    assert "[[injection]]" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 

@@ -17,6 +17,7 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from test_service import HSV, Proc, _without_wall_clock, hsv_up, service_artifact, write_scenario
 
@@ -272,3 +273,33 @@ def test_a_scenario_schedules_every_kind_through_hsv_up(tmp_path: Path, service_
     # the link drop: the command of 700 and the states of 701..704 never crossed
     assert [k for k in range(695, 710) if k not in log] == [701, 702, 703, 704]
     assert float(plant[700]["phi_held"]) == float(plant[699]["phi_held"])
+    # and the offline loop flies the same scenario to the bit (same steps answered, same states)
+    from hsv.scenario import load_scenario
+    from hsv.sim import simulate
+    from interfaces.artifact import load_artifact
+    from interfaces.state import STATE_NAMES
+
+    offline = simulate(scenario=load_scenario(scenario), artifact=load_artifact(service_artifact))
+    steps = sorted(log)
+    np.testing.assert_array_equal(np.rint(offline.t_s / 0.01).astype(int), steps)
+    np.testing.assert_array_equal(offline.x, [[float(log[k][n]) for n in STATE_NAMES] for k in steps])
+    np.testing.assert_array_equal(offline.delta_e_rad, [float(log[k]["delta_e_rad"]) for k in steps])
+    np.testing.assert_array_equal(offline.injection, [int(plant[k]["injection"]) for k in steps])
+
+
+def test_hsv_sim_flies_a_scenarios_injections_and_reports_them(tmp_path: Path, service_artifact: Path) -> None:
+    from hsv.cli import main
+
+    scenario = tmp_path / "inject.toml"
+    scenario.write_text(INJECTION_SCENARIO)
+    out = tmp_path / "sim"
+    assert main(["sim", "--scenario", str(scenario), "--method", "pdt", "--artifact", str(service_artifact),
+                 "--out", str(out), "--quiet"]) == 0
+    rows = _rows(out / "timeseries.csv")
+    steps = [int(r["step"]) for r in rows]
+    assert [k for k in range(1000) if k not in steps] == [701, 702, 703, 704]  # the link drop's silent steps
+    bits = {int(r["step"]): int(r["injection"]) for r in rows}
+    assert sorted(k for k, b in bits.items() if b & INJECT_KICK) == [300]
+    assert sorted(k for k, b in bits.items() if b & INJECT_GUST) == list(range(100, 150))
+    report = (out / "report.md").read_text()
+    assert "inject kick dH = 20 ft" in report and "inject plant link dropped at step 700" in report

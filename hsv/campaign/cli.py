@@ -52,6 +52,9 @@ def run_campaign_command(args: Any) -> int:
         dispersions = load_dispersions(args.dispersions)
     except (ScenarioError, DispersionError) as exc:
         raise UsageError(str(exc)) from exc
+    if scenario.injections:
+        raise UsageError(f"{args.scenario}: has [[injection]] entries; a campaign's compiled loop flies without "
+                         "injections (hsv sim and hsv up fly them): remove them for a campaign")
     if args.duration is not None:
         if not args.duration > 0:
             raise UsageError("--duration must be positive")
