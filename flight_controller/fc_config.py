@@ -109,6 +109,9 @@ class FlightControllerConfig:
         runs and the plant is linked (:func:`interfaces.realtime.enter_realtime`).
     cpu : int or None
         CPU the control loop's thread is pinned to (None: not pinned); same time as ``rt_priority``.
+    keep_cpu_awake : bool
+        With ``cpu``: a SCHED_IDLE busy loop keeps that CPU from halting between steps (for a
+        controller on a CPU of its own; the plant keeps its own one awake).
     spin_s : float
         Lockstep: poll the plant socket this long before blocking on it
         (:func:`flight_controller.link.spin_receive`; the wake-up from a blocking read is a large part
@@ -143,6 +146,7 @@ class FlightControllerConfig:
     control_period_s: float = 0.01
     rt_priority: int = 0
     cpu: int | None = None
+    keep_cpu_awake: bool = False
     spin_s: float = 1e-3
     start_latitude_deg: float = 34.0
     start_longitude_deg: float = -119.2

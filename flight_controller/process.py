@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import selectors
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -50,7 +51,7 @@ from interfaces.mavlink import (
     STATE_FLAG_RESUME,
     load_dialect,
 )
-from interfaces.realtime import enter_realtime
+from interfaces.realtime import enter_realtime, keep_cpu_awake
 from interfaces.topics import FLAG_SATURATED_DELTA_E, FLAG_SATURATED_PHI, TelemetrySample
 
 
@@ -114,18 +115,19 @@ class FlightControllerProcess:
         cfg = self.config
         gs_port = self.gs.listen()
         self.record.open()
+        spinner = None
         try:
             self.telemetry.open()
             self.emit({"event": "ready", "gs_port": gs_port, "zenoh": self.telemetry.active})
             stream = connect_plant(self.config, self.dialect, self.gs.heartbeat(), self._serve_gs_for)
             self.plant.attach(stream)
             self.sel.register(stream.sock, selectors.EVENT_READ, "plant")
-            # after zenoh's threads exist: they keep normal priority and stay unpinned
-            refused = enter_realtime(cfg.rt_priority, cfg.cpu)
-            for why in refused:
-                print(f"hsv fc: {why}", file=sys.stderr)
+            spinner = _enter_loop_realtime(cfg)  # after zenoh's threads exist: they stay unpinned
             self._loop()
         finally:
+            if spinner is not None:
+                spinner.terminate()
+                spinner.wait(5)
             self._shutdown()
         return self.summary
 
@@ -390,3 +392,11 @@ def bumpless_reset(controller: Controller, t_s: float, x: list[float], u_last: t
     impl._x_u[:] = x_u
     if np.all(np.isfinite(x_e)):
         impl._x_e[:] = x_e
+
+
+def _enter_loop_realtime(cfg: FlightControllerConfig) -> subprocess.Popen[bytes] | None:
+    """Put the loop's thread at ``cfg.rt_priority`` on ``cfg.cpu`` (refusals said on stderr) and keep that
+    CPU awake when asked (:func:`interfaces.realtime.keep_cpu_awake`; the caller stops the spinner)."""
+    for why in enter_realtime(cfg.rt_priority, cfg.cpu):
+        print(f"hsv fc: {why}", file=sys.stderr)
+    return keep_cpu_awake(cfg.cpu) if cfg.keep_cpu_awake and cfg.cpu is not None else None

@@ -61,6 +61,7 @@ class UpOptions:
     progress: bool = True
     rt_priority: int = 0
     cpu: int | None = None
+    fc_cpu: int | None = None
     keep_cpu_awake: bool = False
     ready_timeout_s: float = 120.0
     signing_key_path: str | None = None
@@ -253,6 +254,10 @@ class _Flight:
         plant_priority = o.rt_priority + 1 if o.rt_priority else 0
         pin = ["--cpu", str(o.cpu)] if o.cpu is not None else []
         awake = ["--keep-cpu-awake"] if o.keep_cpu_awake and o.cpu is not None else []
+        fc_cpu = o.fc_cpu if o.fc_cpu is not None else o.cpu
+        fc_pin = ["--cpu", str(fc_cpu)] if fc_cpu is not None else []
+        if awake and fc_cpu != o.cpu:
+            fc_pin += awake  # a controller CPU of its own: the plant keeps only its own awake
         plant_argv = ["plant", "--port", str(o.plant_port), "--scenario", str(source), *pin, *awake,
                       "--duration", repr(sc.duration_s), "--start-gate", "--rt-priority", str(plant_priority),
                       "--log", str(self.run_dir / "plant_log.csv"), "--command-timeout", repr(o.command_timeout_s),
@@ -271,7 +276,7 @@ class _Flight:
         fc = Child("fc", ["fc", "--artifact", str(o.artifact), "--plant-port", str(o.plant_port),
                           "--gs-port", str(o.gs_port), "--control-period", repr(sc.control_period_s),
                           "--zenoh-mode", "peer", "--zenoh-listen", zenoh_ep, "--zenoh-connect", "",
-                          "--rt-priority", str(o.rt_priority), *pin,
+                          "--rt-priority", str(o.rt_priority), *fc_pin,
                           "--state-timeout-periods", str(o.state_timeout_periods),
                           "--gcs-timeout", repr(o.gcs_timeout_s),
                           *(["--signing-key", str(self.key_path)] if self.key_path is not None else []),

@@ -41,7 +41,7 @@ def _cpu(text: str) -> int | None:
 
 
 def _add_keep_cpu_awake(p: argparse.ArgumentParser) -> None:
-    """``--keep-cpu-awake`` of ``hsv up`` and ``hsv plant`` (:func:`interfaces.realtime.keep_cpu_awake`)."""
+    """``--keep-cpu-awake`` of ``hsv up``, ``hsv plant`` and ``hsv fc`` (:func:`interfaces.realtime.keep_cpu_awake`)."""
     p.add_argument("--keep-cpu-awake", action="store_true", default=_env("HSV_KEEP_CPU_AWAKE", "0") == "1",
                    help="with --cpu: a SCHED_IDLE busy loop keeps that CPU from halting between steps (on a virtual "
                         "machine the wake-up from a halt costs most of the step's latency; it takes no time from "
@@ -229,6 +229,8 @@ def cmd_fc(args: argparse.Namespace) -> int:
     from interfaces.artifact import ArtifactError, load_artifact
     from interfaces.topics import split_endpoints
 
+    if args.keep_cpu_awake and args.cpu is None:
+        raise UsageError("--keep-cpu-awake needs --cpu (the CPU to keep awake)")
     try:
         artifact = load_artifact(args.artifact)
     except (ArtifactError, OSError) as exc:
@@ -261,7 +263,7 @@ def cmd_fc(args: argparse.Namespace) -> int:
         plant_signing_key=_signing_key(args, "plant_signing_key"),
         state_timeout_periods=args.state_timeout_periods, lockstep_state_timeout_s=args.lockstep_state_timeout,
         gcs_timeout_s=args.gcs_timeout, plant_timeout_s=args.plant_timeout, zenoh_lease_ms=args.zenoh_lease_ms,
-        rt_priority=args.rt_priority, cpu=args.cpu, spin_s=_spin_s(args),
+        rt_priority=args.rt_priority, cpu=args.cpu, keep_cpu_awake=args.keep_cpu_awake, spin_s=_spin_s(args),
     )
     if args.state_timeout_periods < 1:
         raise UsageError(f"--state-timeout-periods must be at least 1, got {args.state_timeout_periods}")
@@ -324,6 +326,8 @@ def cmd_up(args: argparse.Namespace) -> int:
 
     if args.keep_cpu_awake and args.cpu is None:
         raise UsageError("--keep-cpu-awake needs --cpu (the CPU to keep awake)")
+    if args.fc_cpu is not None and args.cpu is None:
+        raise UsageError("--fc-cpu needs --cpu (the plant's CPU)")
 
     def interrupted(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
@@ -337,7 +341,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         artifact=Path(args.artifact), runs_dir=Path(args.runs_dir), viewer=args.viewer,
         plant_port=args.plant_port, gs_port=args.gs_port, zenoh_port=args.zenoh_port,
         grpc_port=args.grpc_port, web_port=args.web_port, progress=not args.json and not args.quiet,
-        rt_priority=args.rt_priority, cpu=args.cpu, keep_cpu_awake=args.keep_cpu_awake,
+        rt_priority=args.rt_priority, cpu=args.cpu, fc_cpu=args.fc_cpu, keep_cpu_awake=args.keep_cpu_awake,
         signing_key_path=args.signing_key,
         state_timeout_periods=args.state_timeout_periods, gcs_timeout_s=args.gcs_timeout,
         command_timeout_s=args.command_timeout, turbulence=args.turbulence, seed=args.seed,
@@ -408,6 +412,9 @@ def register(sub: Any) -> None:
     p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),
                    help="pin the plant's and the controller's loop threads to this CPU (default: $HSV_LOOP_CPU, "
                         "unpinned)")
+    p.add_argument("--fc-cpu", type=_cpu, default=_env("HSV_FC_CPU", ""),
+                   help="with --cpu: pin the controller's loop thread to this CPU instead (with --keep-cpu-awake "
+                        "it is kept awake too; default: $HSV_FC_CPU, the plant's)")
     _add_keep_cpu_awake(p)
     _add_turbulence(p)
     p.add_argument("--json", action="store_true", help="print summary.json on stdout")
@@ -468,6 +475,7 @@ def register(sub: Any) -> None:
     p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),
                    help="pin the loop thread to this CPU (plant and controller on the same one: no cross-CPU "
                         "wake-up per step; default: $HSV_LOOP_CPU, unpinned)")
+    _add_keep_cpu_awake(p)
     _add_spin(p)
     _add_zenoh(p, mode="peer", listen="tcp/127.0.0.1:7447", connect="")
     add_signing_key_argument(p)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import json
 import os
 import subprocess
 import sys
@@ -10,6 +11,9 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
+
+import pytest
 
 from flight_controller.telemetry import TelemetryPublisher
 from interfaces.realtime import enter_realtime, keep_cpu_awake
@@ -150,3 +154,66 @@ def test_spin_receive_returns_what_comes_gives_up_and_sees_the_end() -> None:
     b.close()
     assert spin_receive(stream, intake, 5.0) == [] and stream.closed
     a.close()
+
+
+def _processes() -> dict[int, tuple[int, list[str]]]:
+    """pid -> (parent pid, argv) of every process readable in /proc."""
+    out: dict[int, tuple[int, list[str]]] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+            ppid = int(next(line for line in (entry / "status").read_text().splitlines()
+                            if line.startswith("PPid:")).split()[1])
+        except (OSError, StopIteration, ValueError):
+            continue
+        out[int(entry.name)] = (ppid, [a.decode(errors="replace") for a in argv if a])
+    return out
+
+
+def test_the_flag_combinations_that_cannot_work_are_usage_errors() -> None:
+    for argv, message in ((["up", "--fc-cpu", "0"], "--fc-cpu needs --cpu"),
+                          (["fc", "--keep-cpu-awake", "--artifact", "missing.json"], "--keep-cpu-awake needs --cpu")):
+        proc = subprocess.run([*HSV, *argv], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+
+
+def test_hsv_up_pins_the_controller_to_its_own_cpu_and_keeps_it_awake(tmp_path: Path, gains_artifacts: dict[str, Path]
+                                                                      ) -> None:
+    """``--cpu P --fc-cpu C --keep-cpu-awake``: the controller's loop thread on C with a SCHED_IDLE spinner
+    of its own there (the plant keeps P awake), and every one of them gone when the flight ends."""
+    from hsv.orchestrator import free_port
+
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        pytest.skip("needs two CPUs")
+    plant_cpu, fc_cpu = cpus[-1], cpus[0]
+    gs_port = free_port()
+    up = subprocess.Popen([*HSV, "up", "--scenario", "paper", "--duration", "6", "--artifact",
+                           str(gains_artifacts["pdt"]), "--viewer", "none", "--runs-dir", str(tmp_path / "runs"),
+                           "--plant-port", str(free_port()), "--gs-port", str(gs_port), "--zenoh-port",
+                           str(free_port()), "--cpu", str(plant_cpu), "--fc-cpu", str(fc_cpu), "--keep-cpu-awake",
+                           "--json", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen: dict[str, Any] = {}
+    try:
+        def pinned() -> bool:
+            procs = _processes()
+            fc = [pid for pid, (_, argv) in procs.items() if "fc" in argv and str(gs_port) in argv]
+            if len(fc) != 1 or os.sched_getaffinity(fc[0]) != {fc_cpu}:
+                return False
+            spinners = [pid for pid, (ppid, _) in procs.items() if ppid == fc[0]]
+            if len(spinners) != 1 or os.sched_getscheduler(spinners[0]) != os.SCHED_IDLE:
+                return False
+            seen.update(fc=fc[0], spinner=spinners[0], spinner_cpus=os.sched_getaffinity(spinners[0]))
+            return True
+
+        assert _wait(pinned, timeout_s=60.0), "the controller was never pinned with its spinner"
+        out, err = up.communicate(timeout=120)
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.wait()
+    assert up.returncode == 0 and json.loads(out)["ok"], err[-2000:]
+    assert seen["spinner_cpus"] == {fc_cpu}
+    assert not any(pid in _processes() for pid in (seen["fc"], seen["spinner"]))
