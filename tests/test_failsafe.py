@@ -72,7 +72,10 @@ def test_controller_stopped_then_killed_is_seen_by_the_plant(tmp_path: Path, ser
         os.kill(fc.p.pid, signal.SIGSTOP)
         ev = wait_kind(plant, "command_lost", t_stop)
         detection_s = ev["monotonic_s"] - t_stop
-        assert (hold - 1) * PERIOD_S <= detection_s <= hold * PERIOD_S + SLACK_S, detection_s
+        # no earlier than the hold: counted in missed periods below (a step missed under load just
+        # before the signal is one of them, so the wall-clock lower bound would not hold there)
+        assert detection_s <= hold * PERIOD_S + SLACK_S, detection_s
+        lost_step = int(ev["step"])
         time.sleep(0.4)  # let the plant pass the trim fallback (20 periods)
         os.kill(fc.p.pid, signal.SIGCONT)
         t_kill = time.monotonic()
@@ -87,6 +90,8 @@ def test_controller_stopped_then_killed_is_seen_by_the_plant(tmp_path: Path, ser
     assert s["controller_losses"] >= 1 and s["trim_steps"] >= 1 and s["held_steps"] >= hold
     rows = read_csv(tmp_path / "plant_log.csv")
     assert len(rows) == s["steps"]  # flushed although the flight failed
+    # the loss was declared at the hold-th period missed in a row, not before
+    assert [r["deadline_missed"] for r in rows[lost_step - hold:lost_step + 1]] == ["0", *["1"] * hold]
     # the held command, then the trim command (the plant's initial command) after `trim` missed steps
     from design.trim import trim as trim_point
     from plant_sim.params import default_vehicle
@@ -112,7 +117,10 @@ def test_plant_stopped_then_killed_is_seen_by_the_controller(tmp_path: Path, ser
         os.kill(plant.p.pid, signal.SIGSTOP)
         ev = wait_kind(fc, "state_lost", t_stop)
         detection_s = ev["monotonic_s"] - t_stop
-        assert (periods - 1) * PERIOD_S <= detection_s <= periods * PERIOD_S + SLACK_S, detection_s
+        # not before the timeout of silence (counted from the last state, which a loaded machine may
+        # have delivered a period or more before the signal), and within it of the signal
+        assert ev["after_s"] > periods * PERIOD_S, ev
+        assert detection_s <= periods * PERIOD_S + SLACK_S, detection_s
         deadline = time.monotonic() + 10.0  # SYS_STATUS is 1 Hz and older ones are queued: poll
         while "state_lost" not in station.status(timeout_s=5).get("failsafe", []):
             assert time.monotonic() < deadline, "SYS_STATUS never showed state_lost"

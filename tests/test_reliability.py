@@ -246,10 +246,17 @@ def test_fuzz_ground_station_port_of_a_running_controller(tmp_path: Path, servic
         assert nan_cmd.result_name == "MAV_RESULT_DENIED"
         assert station.command(31010, (1.0,)).result_name == "MAV_RESULT_UNSUPPORTED"
         # the controller reads the fuzz connection concurrently: wait (bounded) until its
-        # rejection counter shows the bulk of it, as a status query sees it
+        # rejection counter shows the bulk of it, as a status query sees it; the commanded velocity
+        # a status carries is that of the last control step (one sent between the ACK and the next
+        # step, as under load, still shows the previous command)
         deadline = time.monotonic() + 30.0
+
+        def settled(st: dict[str, Any]) -> bool:
+            return (st.get("rejected", {}).get("ground_station_frames", 0) > 1000
+                    and (st.get("controller") or {}).get("commanded_velocity_ftps") == 8540.0)
+
         status = station.status(timeout_s=5)
-        while status.get("rejected", {}).get("ground_station_frames", 0) <= 1000 and time.monotonic() < deadline:
+        while not settled(status) and time.monotonic() < deadline:
             status = station.status(timeout_s=5)
         assert status["controller"]["commanded_velocity_ftps"] == pytest.approx(8540.0, abs=1e-6)
         assert status["rejected"]["ground_station_frames"] > 1000
