@@ -172,12 +172,9 @@ def write_report(out: Path, scenario: Scenario, results: Sequence[SimResult], ar
     lines.append("Reference steps (t, H, V): " + ", ".join(
         f"({r.t_s:g} s, {r.altitude_ft:g} ft, {r.velocity_ftps:g} ft/s)" for r in scenario.references) + ".\n")
     if scenario.injections:
-        from interfaces.injection import injection_from_command
-
         period = results[0].control_period_s
         lines.append("Injections (`[[injection]]`, applied as the plant applies them): " + "; ".join(
-            injection_from_command(i.command, i.params, next_step=0, control_period_s=period).describe(period)
-            for i in scenario.injections) + ".\n")
+            inj.describe(period) for inj in scenario.planned_injections(period)) + ".\n")
     lines.append(f"Tolerance for *tracks*: final |V error| < {TOLERANCE_VELOCITY_FTPS:g} ft/s and final |H error| < "
                  f"{TOLERANCE_ALTITUDE_FT:g} ft against the last operator command. *Inputs within limits*: the "
                  f"controller never had to clip its command (the plant also clips).\n")

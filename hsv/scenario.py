@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from interfaces.envelope import DEFAULT_ENVELOPE, Envelope
+from interfaces.injection import Injection, InjectionError, injection_command, injection_from_command
 from plant_sim.stepper import Disturbance, paper_disturbance
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -125,6 +126,12 @@ class Scenario:
     def disturbance_fn(self) -> Disturbance | None:
         """The disturbance callable t_s -> (w1, w2), or None."""
         return DISTURBANCES[self.disturbance]
+
+    def planned_injections(self, control_period_s: float) -> list[Injection]:
+        """The ``[[injection]]`` entries as the controller makes them of their commands
+        (:func:`interfaces.injection.injection_from_command`), each starting at the step nearest its time."""
+        return [injection_from_command(i.command, i.params, next_step=0, control_period_s=control_period_s)
+                for i in self.injections]
 
     def with_duration(self, duration_s: float) -> Scenario:
         """The same scenario cut (or extended) to ``duration_s``."""
@@ -211,8 +218,6 @@ def scenario_from_dict(raw: dict[str, Any], source: str = "<scenario>",
 
 def _injections(raw: Any, source: str, duration_s: float, control_period_s: float) -> tuple[InjectionStep, ...]:
     """The ``[[injection]]`` tables, each checked as the controller will check it."""
-    from interfaces.injection import InjectionError, injection_command, injection_from_command
-
     if not isinstance(raw, list):
         raise ScenarioError(f"{source}: [[injection]] must be an array of tables")
     out: list[InjectionStep] = []
@@ -326,9 +331,15 @@ def shipped_scenarios() -> list[str]:
     return sorted(q.stem for q in SCENARIO_DIR.glob("*.toml"))
 
 
-def initial_state(scenario: Scenario, params: Any) -> list[float]:
-    """The level-flight trim state at the scenario's initial (V, H) (exact trim of ``design.trim``)."""
+def initial_trim(scenario: Scenario, params: Any) -> tuple[list[float], tuple[float, float]]:
+    """The level-flight trim at the scenario's initial (V, H) (exact trim of ``design.trim``): the state
+    and the input (phi, delta_e_rad), the command the plant holds before the controller's first."""
     from design.trim import trim
 
     tp = trim(params, scenario.initial_velocity_ftps, scenario.initial_altitude_ft)
-    return [float(v) for v in tp.state]
+    return [float(v) for v in tp.state], (float(tp.input[0]), float(tp.input[1]))
+
+
+def initial_state(scenario: Scenario, params: Any) -> list[float]:
+    """The level-flight trim state at the scenario's initial (V, H) (:func:`initial_trim`)."""
+    return initial_trim(scenario, params)[0]

@@ -40,6 +40,12 @@ def _cpu(text: str) -> int | None:
     return cpu
 
 
+def _check_keep_cpu_awake(args: argparse.Namespace) -> None:
+    """``--keep-cpu-awake`` keeps the CPU of ``--cpu`` awake: a usage error without one."""
+    if args.keep_cpu_awake and args.cpu is None:
+        raise UsageError("--keep-cpu-awake needs --cpu (the CPU to keep awake)")
+
+
 def _add_keep_cpu_awake(p: argparse.ArgumentParser) -> None:
     """``--keep-cpu-awake`` of ``hsv up``, ``hsv plant`` and ``hsv fc`` (:func:`interfaces.realtime.keep_cpu_awake`)."""
     p.add_argument("--keep-cpu-awake", action="store_true", default=_env("HSV_KEEP_CPU_AWAKE", "0") == "1",
@@ -119,17 +125,6 @@ def _load_scenario(name: str, duration_s: float | None) -> Any:
     return scenario
 
 
-def _initial_trim(scenario: Any) -> tuple[list[float], tuple[float, float]]:
-    """Initial state (:func:`hsv.scenario.initial_state`, as ``hsv sim``) and the trim input."""
-    from design.trim import trim
-    from hsv.scenario import initial_state
-    from plant_sim.params import default_vehicle
-
-    params = default_vehicle()
-    tp = trim(params, scenario.initial_velocity_ftps, scenario.initial_altitude_ft)
-    return initial_state(scenario, params), (float(tp.input[0]), float(tp.input[1]))
-
-
 def _add_turbulence(p: argparse.ArgumentParser) -> None:
     """``--turbulence LEVEL --seed K``: the plant flies Dryden gusts (those of ``hsv sim`` with the same seed)."""
     p.add_argument("--turbulence", default=_env("HSV_TURBULENCE", "none"),
@@ -141,13 +136,14 @@ def _add_turbulence(p: argparse.ArgumentParser) -> None:
 
 def cmd_plant(args: argparse.Namespace) -> int:
     """``hsv plant``: serve one flight to one flight controller."""
+    from hsv.scenario import initial_trim
     from plant_sim.params import default_vehicle
     from plant_sim.plant_io import PlantConfig, PlantSummary
     from plant_sim.process import PlantLinkError, run_plant
     from plant_sim.stepper import PlantStepper
 
     scenario = _load_scenario(args.scenario, args.duration)
-    x0, u0 = _initial_trim(scenario)
+    x0, u0 = initial_trim(scenario, default_vehicle())  # as hsv sim
     try:
         holds = tuple(float(t) for t in args.hold_at.split(",") if t.strip()) if args.hold_at else ()
     except ValueError as exc:
@@ -164,8 +160,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
         signing_key=_signing_key(args, "plant_signing_key"), rt_priority=args.rt_priority, cpu=args.cpu,
         keep_cpu_awake=args.keep_cpu_awake, spin_s=_spin_s(args),
     )
-    if args.keep_cpu_awake and args.cpu is None:
-        raise UsageError("--keep-cpu-awake needs --cpu (the CPU to keep awake)")
+    _check_keep_cpu_awake(args)
     for name in ("command_timeout", "accept_timeout"):
         if not getattr(args, name) > 0:
             raise UsageError(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
@@ -229,8 +224,7 @@ def cmd_fc(args: argparse.Namespace) -> int:
     from interfaces.artifact import ArtifactError, load_artifact
     from interfaces.topics import split_endpoints
 
-    if args.keep_cpu_awake and args.cpu is None:
-        raise UsageError("--keep-cpu-awake needs --cpu (the CPU to keep awake)")
+    _check_keep_cpu_awake(args)
     try:
         artifact = load_artifact(args.artifact)
     except (ArtifactError, OSError) as exc:
@@ -324,8 +318,7 @@ def cmd_up(args: argparse.Namespace) -> int:
 
     from hsv.orchestrator import ChildFailed, UpOptions, up
 
-    if args.keep_cpu_awake and args.cpu is None:
-        raise UsageError("--keep-cpu-awake needs --cpu (the CPU to keep awake)")
+    _check_keep_cpu_awake(args)
     if args.fc_cpu is not None and args.cpu is None:
         raise UsageError("--fc-cpu needs --cpu (the plant's CPU)")
 

@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 from flight_controller.controller import ControllerConfig, SwitchedLPVController
 from flight_controller.prefilter import PrefilterConfig
 from hsv.metrics import SimResult, json_default, method_metrics
-from hsv.scenario import Scenario, initial_state
+from hsv.scenario import Scenario, initial_trim
 from interfaces.artifact import GainsArtifact
 from interfaces.state import STATE_NAMES
 from plant_sim.injection import PlantInjections
@@ -103,7 +103,7 @@ def simulate(*, scenario: Scenario, artifact: GainsArtifact, plant_dt_s: float |
     overrides: dict[str, Any] = dict(scenario.prefilter)  # numeric fields, checked when the scenario was read
     shaping = prefilter if prefilter is not None else replace(base.prefilter, **overrides)
     cfg = replace(base, control_period_s=period, prefilter=shaping)
-    x0 = initial_state(scenario, params)
+    x0, u0 = initial_trim(scenario, params)
     disturbance = scenario.disturbance_fn()
     gust = turbulence_gust(turbulence, seed, scenario, period)
     stepper = PlantStepper(params, dt_s=dt, x0=x0, disturbance=disturbance, gust=gust)
@@ -111,10 +111,7 @@ def simulate(*, scenario: Scenario, artifact: GainsArtifact, plant_dt_s: float |
     ctrl.reset(0.0, x0)
     plan = scheduled_injections(scenario, period)
     if plan is not None:
-        from design.trim import trim
-
-        tp = trim(params, scenario.initial_velocity_ftps, scenario.initial_altitude_ft)
-        held = applied = (float(tp.input[0]), float(tp.input[1]))  # the plant's initial (trim) command
+        held = applied = u0  # the plant's initial (trim) command
     n = round(scenario.duration_s / period)
     refs = list(scenario.references)
     ri = 0
@@ -177,19 +174,12 @@ def simulate(*, scenario: Scenario, artifact: GainsArtifact, plant_dt_s: float |
 
 
 def scheduled_injections(scenario: Scenario, control_period_s: float) -> PlantInjections | None:
-    """The scenario's ``[[injection]]`` entries as the plant holds them before the flight (None: none).
-
-    Each is the :class:`interfaces.injection.Injection` the controller makes of its command
-    (:func:`interfaces.injection.injection_from_command`), starting at the step nearest its time.
-    """
+    """The scenario's ``[[injection]]`` entries as the plant holds them before the flight
+    (:meth:`hsv.scenario.Scenario.planned_injections`; None: none)."""
     if not scenario.injections:
         return None
-    from interfaces.injection import injection_from_command
-
     plan = PlantInjections()
-    for step in scenario.injections:
-        plan.pending.append(injection_from_command(step.command, step.params, next_step=0,
-                                                   control_period_s=control_period_s))
+    plan.pending.extend(scenario.planned_injections(control_period_s))
     return plan
 
 
