@@ -49,6 +49,8 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from design.conic import ACCEPTED, CLARABEL_STATUS, ConicData, sym_basis, with_border
+
 Objective = Literal["gamma", "kappa", "cost"]
 
 
@@ -287,13 +289,7 @@ class FixedStates:
     free: tuple[int, ...]
 
 
-_CLARABEL_STATUS = {
-    "Solved": "optimal", "AlmostSolved": "optimal_inaccurate", "PrimalInfeasible": "infeasible",
-    "AlmostPrimalInfeasible": "infeasible_inaccurate", "DualInfeasible": "unbounded",
-    "AlmostDualInfeasible": "unbounded_inaccurate", "MaxIterations": "user_limit", "MaxTime": "user_limit",
-}
-"""Clarabel's status names -> the cvxpy names used everywhere else (anything else: "solver_error")."""
-_ACCEPTED = ("optimal", "optimal_inaccurate")
+
 
 
 def _folded_g(g: float, eps: float) -> float:
@@ -341,86 +337,6 @@ def _unit_points(points: NDArray[np.float64] | None) -> tuple[NDArray[np.float64
     return pts / math.sqrt(norm2), norm2
 
 
-def _svec_pattern(d: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
-    """Rows, columns and weights of Clarabel's packed PSD triangle (upper, column by column, sqrt 2)."""
-    rows = np.array([i for j in range(d) for i in range(j + 1)], dtype=np.intp)
-    cols = np.array([j for j in range(d) for _ in range(j + 1)], dtype=np.intp)
-    return rows, cols, np.where(rows == cols, 1.0, math.sqrt(2.0))
-
-
-def _svec(m: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Pack the last two (symmetric) axes, shape (..., d, d) -> (..., d (d + 1) / 2)."""
-    rows, cols, weight = _svec_pattern(m.shape[-1])
-    out: NDArray[np.float64] = m[..., rows, cols] * weight
-    return out
-
-
-def _sym_basis(n: int, idx: tuple[int, ...]) -> NDArray[np.float64]:
-    """Coefficient matrices of the free entries (p <= q) of a symmetric block on the states ``idx``.
-
-    Entry order: column by column of the block's upper triangle. Shape (len(idx) (len(idx) + 1) / 2, n, n).
-    """
-    rows, cols, _ = _svec_pattern(len(idx))
-    out = np.zeros((rows.size, n, n))
-    pos = np.arange(rows.size)
-    r, c = np.asarray(idx)[rows], np.asarray(idx)[cols]
-    out[pos, r, c] = 1.0
-    out[pos, c, r] = 1.0
-    return out
-
-
-def _with_border(top: NDArray[np.float64], d: int) -> NDArray[np.float64]:
-    """Embed (..., n, n) coefficient matrices in the top-left corner of (..., d, d) zeros."""
-    out = np.zeros((*top.shape[:-2], d, d))
-    n = top.shape[-1]
-    out[..., :n, :n] = top
-    return out
-
-
-class _ConicData:
-    """Clarabel's ``A x + s = b, s in K`` assembled cone by cone.
-
-    Each PSD cone is G(x) = G0 + sum_j x_j G_j >= 0 with s = svec(G(x)): its rows of b are
-    svec(G0) and its rows of A are -svec(G_j). One nonnegative row (the scalar variable >= 0)
-    comes first, as cvxpy orders its cones.
-    """
-
-    def __init__(self, n_var: int, nonneg_col: int | None) -> None:
-        self.n_var = n_var
-        self.rows: list[NDArray[np.intp]] = []
-        self.cols: list[NDArray[np.intp]] = []
-        self.vals: list[NDArray[np.float64]] = []
-        self.b: list[NDArray[np.float64]] = []
-        self.psd_dims: list[int] = []
-        self.n_rows = 0
-        self.nonneg = nonneg_col is not None
-        if nonneg_col is not None:
-            self.rows.append(np.array([0], dtype=np.intp))
-            self.cols.append(np.array([nonneg_col], dtype=np.intp))
-            self.vals.append(np.array([-1.0]))
-            self.b.append(np.zeros(1))
-            self.n_rows = 1
-
-    def psd(self, const: NDArray[np.float64], terms: list[tuple[NDArray[np.intp], NDArray[np.float64]]]) -> None:
-        """Append G0 + sum x_j G_j >= 0; ``terms``: (columns (k,), coefficient matrices (k, d, d))."""
-        d = const.shape[0]
-        self.b.append(_svec(const))
-        for cols, coef in terms:
-            packed = -_svec(coef)
-            j, r = np.nonzero(packed)
-            self.rows.append(self.n_rows + r)
-            self.cols.append(cols[j])
-            self.vals.append(packed[j, r])
-        self.n_rows += d * (d + 1) // 2
-        self.psd_dims.append(d)
-
-    def matrices(self) -> tuple[Any, NDArray[np.float64]]:
-        """(A as CSC, b)."""
-        a = sp.csc_matrix((np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
-                          shape=(self.n_rows, self.n_var))
-        return a, np.concatenate(self.b)
-
-
 def _solve_clarabel_direct(
     data: LMIData, *, objective: Objective, g_fixed: float | None, region: PoleRegion, bound: GainBound,
     opts: SolverOptions, fixed: FixedStates | None,
@@ -437,7 +353,7 @@ def _solve_clarabel_direct(
     free = tuple(range(n)) if fixed is None else tuple(fixed.free)
     others = tuple(q for q in range(n) if q not in free)
     blocks = [free] + ([others] if others else [])
-    x_basis = np.concatenate([_sym_basis(n, blk) for blk in blocks])           # (px, n, n)
+    x_basis = np.concatenate([sym_basis(n, blk) for blk in blocks])           # (px, n, n)
     w_basis = np.zeros((m * len(free), m, n))                                 # (pw, m, n), row by row
     for a_row in range(m):
         for b_col, q in enumerate(free):
@@ -456,7 +372,7 @@ def _solve_clarabel_direct(
     if objective in ("gamma", "cost") and bound.kappa_cap is not None:
         kappa_const = float(bound.kappa_cap)
     gain_bound = objective == "kappa" or kappa_const is not None
-    cone = _ConicData(n_var, scalar_col if has_scalar else None)
+    cone = ConicData(n_var, scalar_col if has_scalar else None)
     scalar = np.array([scalar_col], dtype=np.intp)
 
     floor = bound.floor(n, eps)
@@ -480,12 +396,12 @@ def _solve_clarabel_direct(
     vert_const -= eps * np.eye(d_v)
     if g_fixed is not None:
         vert_const[:n, :n] -= b1b1 / _folded_g(float(g_fixed), eps)
-    vert_w = -_with_border(he_w, d_v)
+    vert_w = -with_border(he_w, d_v)
     if data.d is not None:
         wd = np.einsum("kaq,za->kqz", w_basis, data.d)                        # W^T D^T
         vert_w[:, :n, n:] -= wd
         vert_w[:, n:, :n] -= np.swapaxes(wd, 1, 2)
-    h_coef = -_with_border(b1b1[None], d_v)
+    h_coef = -with_border(b1b1[None], d_v)
     for i in range(nm):
         li = 0 if data.common_x else i
         for k in range(nv):
@@ -580,8 +496,8 @@ def _solve_clarabel_direct(
     except (ValueError, RuntimeError) as exc:
         raise LMIInfeasible(f"{opts.name} failed: {exc}") from exc
     wall = time.perf_counter() - t0
-    status = _CLARABEL_STATUS.get(str(sol.status), "solver_error")
-    if status not in _ACCEPTED:
+    status = CLARABEL_STATUS.get(str(sol.status), "solver_error")
+    if status not in ACCEPTED:
         raise LMIInfeasible(f"{opts.name} reports '{status}'")
     xs = np.asarray(sol.x, dtype=float)
     x_lyap = [np.tensordot(xs[cols], x_basis, axes=1) for cols in x_cols]

@@ -30,43 +30,48 @@ Entry point :func:`synthesize` (keyword-only). The design, for every method:
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import math
 import multiprocessing
 import time
-import tomllib
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from design.augment import AugmentedPolytope, FilterMatrices, actuator_filter, augment_polytope
+from design.budget import BudgetFileError as BudgetFileError  # re-exported for the command line
+from design.budget import RegionBudget as RegionBudget
+from design.budget import load_budget as load_budget
 from design.cascade import lift_flexible, plan_cascade, rigid_data
 from design.certificate import CertificateReport, check_certificate
 from design.dwell import default_dwell_times, dwell_time_bounds, gamma_bound, q_bar
-from design.lmi import (
-    FixedStates,
-    GainBound,
-    LMIData,
-    LMIInfeasible,
-    LMISolution,
-    PoleRegion,
-    SolverOptions,
-    solve_lmi,
-)
+from design.lmi import FixedStates, GainBound, LMIData, LMIInfeasible, LMISolution, solve_lmi
 from design.lpv import LPVModel, fit_lpv
 from design.polytope import build_polytope, build_polytopes
+from design.problem import (
+    FLEX,
+    RIGID,
+    SOLVER_BALANCE,
+    STATE_SCALE,
+    envelope_partition_set,
+    fit_trim_table,
+    input_headroom,
+    is_cascade,
+    paper_vertex_data,
+)
+from design.problem import SynthesisError as SynthesisError  # re-exported: what a refused design raises
+from design.sector import Level
+from design.sector_design import saturated_loop, synthesize_sector
+from design.settings import FORMULATIONS as FORMULATIONS
+from design.settings import DesignSettings, SynthesisResult
+from design.settings import default_settings as default_settings
 from interfaces.artifact import (
     IDX_XU,
     METHODS,
     N_CL_STATES,
-    REGION_BOX_AXES,
-    TRIM_OUTPUTS,
     ActuatorFilter,
     Certificate,
     CertifiedRegion,
@@ -74,405 +79,12 @@ from interfaces.artifact import (
     GainsArtifact,
     InputLimits,
     SolverInfo,
-    TrimTable,
 )
-from interfaces.partitions import Partition, PartitionSet
+from interfaces.partitions import PartitionSet
 from interfaces.state import N_OUTPUTS
-from interfaces.weights import PolytopeDomain
 from plant_sim.params import VehicleParams
 
 Progress = Callable[[str], None]
-
-STATE_SCALE: tuple[float, ...] = (
-    1.0, 1.0,                      # H ft, V ft/s: z is measured in these units
-    1e-4, 1e-4, 1e-4,              # alpha rad, theta rad, Q rad/s
-    1e-3, 2e-2, 2e-4, 1e-2,        # eta1, eta1_dot, eta2, eta2_dot
-    1.0, 1.0,                      # integrals of the H and V errors (ft s, ft)
-    1e-3, 1e-2, 5e-4, 5e-3,        # f_phi, f_phi_dot, f_de rad, f_de_dot rad/s
-)
-"""Solver unit of each closed-loop state, in physical units: the state change that a 1 ft
-(1 ft/s) tracking excursion typically produces (MODEL.md: the raw model spans ten
-orders of magnitude)."""
-
-SOLVER_BALANCE: tuple[float, ...] = (
-    1.0, 1.0, 32.0, 32.0, 128.0, 400.0, 400.0, 400.0, 400.0, 8.0, 8.0, 128.0, 128.0, 128.0, 128.0,
-)
-"""Extra diagonal equilibration of the solver coordinates (x_design = diag(SOLVER_BALANCE) x_solver),
-about sqrt(X_ii) of a typical solution in design coordinates, so that the solver sees X_ii ~ 1
-and the eigenvalue margins are meaningful. Pure numerics: the bound X >= x_min I stays stated in
-the design coordinates of :data:`STATE_SCALE`."""
-
-RIGID = (0, 1, 2, 3, 4, 9, 10, 11, 12, 13, 14)
-"""x_cl indices of the rigid body, the integrators and the filter."""
-FLEX = (5, 6, 7, 8)
-"""x_cl indices of the flexible states."""
-
-
-class SynthesisError(RuntimeError):
-    """The design could not be certified (infeasible, or the certificate check failed)."""
-
-
-BOX_AXES: tuple[tuple[str, int, float], ...] = tuple((k, idx, unit) for k, (idx, unit) in REGION_BOX_AXES.items())
-"""The axes of the certified deviation box (interfaces.artifact.REGION_BOX_AXES): key, closed-loop
-state index, factor to the state's unit."""
-
-
-@dataclass(frozen=True)
-class RegionBudget:
-    """The saturation budget: one for all four designs (the same set, bounds and effort weights).
-
-    The closed loop must keep every input inside its headroom from any initial deviation in
-    the box (the other closed-loop states at zero: integrators and filter start empty, the
-    flexible modes at their trim), with a margin for the nonlinear plant (``headroom_fraction``).
-
-    Besides the certified box, the budget sets the performance output and the cost box that
-    step 2 of the design minimises the guaranteed cost over (Petersen's guaranteed-cost
-    control: with d = 0 the z rows of eq. (15)/(17) make V(x0) a bound on the energy of z).
-    The defaults are LQR-like weights (z = [0.01 H, 0.1 V, 10 v_phi, 100 v_de]) and the
-    one-offset-at-a-time acceptance set of the saturation issue as the cost box; the
-    docs/synthesis.md section on the certified region gives the measurements behind them.
-
-    Attributes
-    ----------
-    alpha_deg, theta_deg, q_degps, altitude_ft, velocity_ftps : float
-        Half-widths of the certified deviation box (physical units).
-    headroom_fraction : float
-        Share of the distance to each input limit, at the worst trim of the mode, that the
-        linear certificate may use (the rest covers the nonlinear plant and the LPV fit).
-    elevator_share : float
-        A further share of that headroom for the elevator.
-    effort_phi, effort_delta_e_per_rad : float
-        Weights of the controller output v (the actuator filter's input) in the performance
-        output z = [w_H H, w_V V, r_phi v_phi, r_de v_de].
-    weight_altitude_per_ft, weight_velocity_per_ftps : float
-        w_H and w_V of z (the paper's z is [H, V]: both 1).
-    elevator_gain_weight : float
-        R = diag(1, this) in a kappa step 2: R K X K^T R <= kappa I.
-    cost_points : {"vertices", "axes"}
-        The cost box's vertices (one of each +- pair) or its face centres.
-    cost_alpha_deg, cost_theta_deg, cost_q_degps, cost_altitude_ft, cost_velocity_ftps : float
-        Half-widths of the cost box (all 0: the certified box).
-    """
-
-    alpha_deg: float = 0.01
-    theta_deg: float = 0.01
-    q_degps: float = 0.03
-    altitude_ft: float = 1.5
-    velocity_ftps: float = 0.6
-    headroom_fraction: float = 0.8
-    elevator_share: float = 1.0
-    effort_phi: float = 10.0
-    effort_delta_e_per_rad: float = 100.0
-    weight_altitude_per_ft: float = 0.01
-    weight_velocity_per_ftps: float = 0.1
-    elevator_gain_weight: float = 1.0
-    cost_points: str = "vertices"
-    cost_alpha_deg: float = 1.0
-    cost_theta_deg: float = 1.0
-    cost_q_degps: float = 2.0
-    cost_altitude_ft: float = 200.0
-    cost_velocity_ftps: float = 50.0
-
-    def __post_init__(self) -> None:
-        if self.cost_points not in ("vertices", "axes"):
-            raise ValueError(f"cost_points must be 'vertices' or 'axes', got {self.cost_points!r}")
-        for name, value in dataclasses.asdict(self).items():
-            if name == "cost_points":
-                continue
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"region budget {name} must be finite and >= 0, got {value!r}")
-        for name in ("headroom_fraction", "elevator_share"):
-            if not 0 < getattr(self, name) <= 1:
-                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)!r}")
-
-    def box(self) -> dict[str, float]:
-        """The box half-widths by axis name (as in ``certified_region``)."""
-        return {key: float(getattr(self, key)) for key, _, _ in BOX_AXES}
-
-    def cost_box(self) -> dict[str, float]:
-        """The box of the guaranteed-cost objective: the ``cost_*`` half-widths, or the certified box."""
-        cost = {key: float(getattr(self, f"cost_{key}")) for key, _, _ in BOX_AXES}
-        return cost if any(v > 0 for v in cost.values()) else self.box()
-
-    def cost_point_set(self, n_states: int) -> NDArray[np.float64]:
-        """The points of the guaranteed-cost objective (``cost_points``: box vertices or face centres)."""
-        box = self.cost_box()
-        return axis_points(box, n_states) if self.cost_points == "axes" else box_vertices(box, n_states)
-
-    def box_vertices(self, n_states: int) -> NDArray[np.float64]:
-        """One vertex of each +- pair of the certified box, physical closed-loop coordinates (n_box, n_states)."""
-        return box_vertices(self.box(), n_states)
-
-
-def axis_points(box: dict[str, float], n_states: int) -> NDArray[np.float64]:
-    """A box's face centres (one axis at a time, both signs), physical closed-loop coordinates."""
-    out = []
-    for key, idx, unit in BOX_AXES:
-        for sgn in (1.0, -1.0):
-            if box[key] > 0:
-                v = np.zeros(n_states)
-                v[idx] = sgn * box[key] * unit
-                out.append(v)
-    return np.array(out) if out else np.zeros((0, n_states))
-
-
-def box_vertices(box: dict[str, float], n_states: int) -> NDArray[np.float64]:
-    """One vertex of each +- pair of a box (half-widths by :data:`BOX_AXES` key), physical coordinates."""
-    half = [(idx, box[key] * unit) for key, idx, unit in BOX_AXES if box[key] > 0]
-    if not half:
-        return np.zeros((0, n_states))
-    out = []
-    for signs in itertools.product((1.0, -1.0), repeat=len(half) - 1):
-        v = np.zeros(n_states)
-        for (idx, h), sgn in zip(half, (1.0, *signs), strict=True):
-            v[idx] = sgn * h
-        out.append(v)
-    return np.array(out)
-
-
-@dataclass(frozen=True)
-class DesignSettings:
-    """Everything that defines one design (defaults: the paper's parameters, our choices).
-
-    Attributes
-    ----------
-    method : {"pdt", "mpdt", "arbitrary", "lpv"}
-    alpha, mu : tuple of float
-        Per mode (PDT: equal values). Arbitrary and LPV use mu = 1 (one X).
-    q_max : int
-        Q_max of Lemma 1.
-    dwell_time_s : tuple of float or None
-        Dwell times at which gamma = beta gamma0 is evaluated; default twice the bounds.
-    gamma0_factor : float
-        Step 2 fixes gamma0 = gamma0_factor x the step-1 optimum.
-    kappa_cap : float
-        Gain bound K X K^T <= kappa_cap I during step 1.
-    x_min : float
-        X_i >= x_min I in the design coordinates of :data:`STATE_SCALE`.
-    pole_region : PoleRegion
-        Closed-loop pole region at every vertex.
-    structured : bool
-        Exploit the structure (cascade reduction, Schur fold, solver settings) or solve the
-        full 15-state problem with 21 x 21 blocks and the solver's tight defaults.
-    scaled : bool
-        Solve in scaled, equilibrated coordinates or in physical ones. Ours: both True;
-        the straightforward formulation: both False.
-    solver : SolverOptions
-    interior_samples : int
-        Random interior points per mode in the certificate check.
-    region : RegionBudget or None
-        The saturation budget (certified box, input headroom, control effort in z); None
-        for the paper's LMIs alone.
-    step2_objective : {"kappa", "cost"}
-        Step 2 at the fixed gamma0: minimise the gain bound kappa (the paper's two-step design),
-        or the guaranteed cost max_v v^T X_i^-1 v >= integral |z|^2 over the box vertices
-        (needs a region budget with a box).
-    """
-
-    method: str
-    alpha: tuple[float, ...]
-    mu: tuple[float, ...]
-    q_max: int = 3
-    dwell_time_s: tuple[float, ...] | None = None
-    gamma0_factor: float = 1.2
-    kappa_cap: float = 1.0
-    x_min: float = 1e-2
-    pole_region: PoleRegion = field(default_factory=lambda: PoleRegion(max_real_part=-0.1))
-    structured: bool = True
-    scaled: bool = True
-    solver: SolverOptions = field(default_factory=SolverOptions)
-    interior_samples: int = 200
-    region: RegionBudget | None = None
-    step2_objective: str = "kappa"
-
-    def to_json(self) -> dict[str, Any]:
-        """JSON-ready settings (stored in the artifact's diagnostics)."""
-        return {
-            "method": self.method, "alpha": list(self.alpha), "mu": list(self.mu), "q_max": self.q_max,
-            "dwell_time_s": None if self.dwell_time_s is None else list(self.dwell_time_s),
-            "gamma0_factor": self.gamma0_factor, "kappa_cap": self.kappa_cap, "x_min": self.x_min,
-            "pole_region": self.pole_region.to_json(), "structured": self.structured, "scaled": self.scaled,
-            "solver": self.solver.name, "solver_margin": self.solver.margin,
-            "interior_samples": self.interior_samples, "state_scale": list(STATE_SCALE),
-            "solver_balance": list(SOLVER_BALANCE),
-            "region": None if self.region is None else dataclasses.asdict(self.region),
-            "step2_objective": self.step2_objective,
-        }
-
-
-FORMULATIONS: tuple[str, ...] = ("region", "paper")
-"""``"region"`` (default): the paper's LMIs plus the saturation budget (:class:`RegionBudget`),
-step 2 minimising the guaranteed cost over the cost box, pole region Re < -0.025, gamma0 twice its
-optimum. ``"paper"``: the paper's LMIs alone, step 2 minimising the gain bound kappa,
-Re < -0.1, gamma0 1.2 times its optimum (the designs before the budget)."""
-
-
-def default_settings(method: str, n_modes: int = 3, formulation: str = "region", **overrides: Any) -> DesignSettings:
-    """The paper's parameters: PDT alpha 0.005, mu 1.65; MPDT alpha [0.005, 0.007, 0.009]; Q_max 3.
-
-    Arbitrary switching and the single LPV controller use alpha = 0.005 and mu = 1. The
-    ``formulation`` (:data:`FORMULATIONS`) sets the budget, step 2's objective, the pole region
-    and the gamma0 factor; ``overrides`` replace any field after that.
-    """
-    if formulation not in FORMULATIONS:
-        raise ValueError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if method == "pdt":
-        alpha, mu = (0.005,) * n_modes, (1.65,) * n_modes
-    elif method == "mpdt":
-        base = (0.005, 0.007, 0.009)
-        alpha = base if n_modes == 3 else tuple(np.linspace(0.005, 0.009, n_modes).tolist())
-        mu = (1.65,) * n_modes
-    elif method == "arbitrary":
-        alpha, mu = (0.005,) * n_modes, (1.0,) * n_modes
-    else:
-        alpha, mu = (0.005,), (1.0,)
-    chosen = DesignSettings(method=method, alpha=alpha, mu=mu)
-    if formulation == "region":
-        chosen = dataclasses.replace(chosen, region=RegionBudget(), step2_objective="cost", gamma0_factor=2.0,
-                                     pole_region=PoleRegion(max_real_part=-0.025))
-    return dataclasses.replace(chosen, **overrides)
-
-
-@dataclass(frozen=True)
-class SynthesisResult:
-    """A certified design: the artifact, its certificate report and the two solves.
-
-    ``total_time_s`` is the wall time of :func:`synthesize` and ``cpu_time_s`` the CPU time
-    of the process over the same span (independent of other jobs on the machine).
-    """
-
-    artifact: GainsArtifact
-    report: CertificateReport
-    step1: LMISolution
-    step2: LMISolution
-    total_time_s: float
-    cpu_time_s: float = 0.0
-
-    def summary(self) -> dict[str, Any]:
-        """The JSON printed by ``hsv design synthesize --json``."""
-        a = self.artifact
-        return {
-            "method": a.method, "n_modes": a.n_modes, "gamma0": a.gamma0, "gamma0_opt": self.step1.gamma0,
-            "gamma": a.gamma, "beta": a.beta, "alpha": list(a.alpha), "mu": list(a.mu), "q_max": a.q_max,
-            "dwell_time_s": list(a.dwell_time_s),
-            "dwell_time_used_s": a.diagnostics.settings.get("dwell_time_used_s"),
-            "certificate_min_margin": self.report.min_margin,
-            "interior_max_eig": self.report.interior_max_eig,
-            "solve_time_s": self.step1.solve_time_s + self.step2.solve_time_s,
-            "build_time_s": self.step1.build_time_s + self.step2.build_time_s,
-            "total_time_s": self.total_time_s, "cpu_time_s": self.cpu_time_s,
-            "status": self.step2.status, "status_step1": self.step1.status, "solver": self.step2.solver,
-            "kappa": self.step2.kappa, "guaranteed_cost": self.step2.cost,
-            "formulation": "paper" if a.certified_region is None else "region",
-            "max_gain": a.diagnostics.max_gain, "max_pole_modulus": a.diagnostics.max_pole_modulus_rad_per_s,
-            "max_closed_loop_real_part": float(self.report.closed_loop_max_real.max()),
-            "vehicle_sha256": a.vehicle_sha256,
-            "certified_region": None if a.certified_region is None else a.certified_region.to_json(),
-        }
-
-
-class BudgetFileError(ValueError):
-    """A budget file that cannot be read or holds a bad value (the message names the file and key)."""
-
-
-_BUDGET_TABLES: dict[str, tuple[str, ...]] = {
-    "box": tuple(key for key, _, _ in BOX_AXES),
-    "cost_box": (*(key for key, _, _ in BOX_AXES), "points"),
-    "inputs": ("headroom_fraction", "elevator_share"),
-    "performance": ("weight_altitude_per_ft", "weight_velocity_per_ftps", "effort_phi", "effort_delta_e_per_rad",
-                    "elevator_gain_weight"),
-    "pole_region": ("max_real_part",),
-}
-
-
-def load_budget(path: str | Path) -> tuple[RegionBudget, PoleRegion | None]:
-    """Read a budget file (TOML; ``design/data/budget_example.toml`` shows every key).
-
-    Returns the :class:`RegionBudget` and the pole region it asks for (None: the default).
-
-    Raises
-    ------
-    BudgetFileError
-        Missing or malformed file, an unknown table or key, a non-numeric or out-of-range value.
-    """
-    p = Path(path)
-    try:
-        raw = tomllib.loads(p.read_text())
-    except FileNotFoundError as exc:
-        raise BudgetFileError(f"{p}: budget file not found") from exc
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise BudgetFileError(f"{p}: cannot read the budget file: {exc}") from exc
-    values: dict[str, Any] = {}
-    pole: PoleRegion | None = None
-    for table, body in raw.items():
-        if table not in _BUDGET_TABLES or not isinstance(body, dict):
-            raise BudgetFileError(f"{p}: unknown table [{table}] (expected {sorted(_BUDGET_TABLES)})")
-        for key, val in body.items():
-            if key not in _BUDGET_TABLES[table]:
-                raise BudgetFileError(f"{p}: [{table}] has no key {key!r} (expected {list(_BUDGET_TABLES[table])})")
-            if table == "cost_box" and key == "points":
-                if val not in ("vertices", "axes"):
-                    raise BudgetFileError(f"{p}: [cost_box] points must be 'vertices' or 'axes', got {val!r}")
-                values["cost_points"] = val
-                continue
-            if isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):
-                raise BudgetFileError(f"{p}: [{table}] {key} must be a finite number, got {val!r}")
-            if table == "pole_region":
-                if not val < 0:
-                    raise BudgetFileError(f"{p}: [pole_region] max_real_part must be negative, got {val!r}")
-                pole = PoleRegion(max_real_part=float(val))
-            else:
-                values[f"cost_{key}" if table == "cost_box" else key] = float(val)
-    try:
-        return RegionBudget(**values), pole
-    except ValueError as exc:
-        raise BudgetFileError(f"{p}: {exc}") from exc
-
-
-def envelope_partition_set(partitions: PartitionSet) -> PartitionSet:
-    """One partition covering the whole envelope (the single LPV controller)."""
-    e = partitions.envelope
-    box = PolytopeDomain(e.velocity_min_ftps, e.velocity_max_ftps, e.altitude_min_ft, e.altitude_max_ft)
-    return PartitionSet(e, (Partition("envelope", box, box),), 0.0, 0.0)
-
-
-def fit_trim_table(lpv: LPVModel) -> TrimTable:
-    """Least-squares fit of [alpha, phi, delta_e, eta1, eta2] on the LPV trim grid (paper form)."""
-    rows, targets = [], []
-    for i, v in enumerate(lpv.grid.velocities_ftps):
-        for j, h in enumerate(lpv.grid.altitudes_ft):
-            tp = lpv.grid.points[i][j]
-            rows.append(lpv.basis(float(v), float(h)))
-            targets.append([tp.alpha_rad, tp.phi, tp.delta_e_rad, tp.eta1, tp.eta2])
-    phi = np.array(rows)
-    y = np.array(targets)
-    coef, *_ = np.linalg.lstsq(phi, y, rcond=None)
-    err = np.max(np.abs(phi @ coef - y), axis=0)
-    assert len(TRIM_OUTPUTS) == y.shape[1]
-    return TrimTable(lpv.v_center_ftps, lpv.v_scale_ftps, lpv.h_center_ft, lpv.h_scale_ft, coef.T.copy(), err)
-
-
-def input_headroom(trim_table: TrimTable, domain: PolytopeDomain, limits: InputLimits,
-                   n_grid: int = 9) -> NDArray[np.float64]:
-    """Distance from the trim input to the nearer limit, per channel, at the worst trim of a domain.
-
-    The trim table (its polynomial fit of the level-flight trims) is evaluated on an
-    ``n_grid`` x ``n_grid`` grid over the domain; returns [phi, delta_e_rad].
-    """
-    lo = np.array([limits.phi_min, limits.delta_e_min_rad])
-    hi = np.array([limits.phi_max, limits.delta_e_max_rad])
-    worst = np.full(2, np.inf)
-    for v in np.linspace(domain.velocity_lo_ftps, domain.velocity_hi_ftps, n_grid):
-        for h in np.linspace(domain.altitude_lo_ft, domain.altitude_hi_ft, n_grid):
-            out = trim_table.evaluate(float(v), float(h))
-            u = np.array([out[TRIM_OUTPUTS.index("phi")], out[TRIM_OUTPUTS.index("delta_e_rad")]])
-            worst = np.minimum(worst, np.minimum(hi - u, u - lo))
-    if not np.all(worst > 0):
-        raise SynthesisError(f"a trim input of the domain {domain} is at or beyond its limit (headroom {worst})")
-    return worst
-
 
 def growth_level(s: DesignSettings) -> float:
     """1 / (the largest growth of V across switches): mu_max^Qbar under (M)PDT (Lemma 2), 1 for one X.
@@ -487,13 +99,9 @@ def growth_level(s: DesignSettings) -> float:
 
 def _lmi_data(augs: list[AugmentedPolytope], scale: NDArray[np.float64], s: DesignSettings,
               headroom: NDArray[np.float64] | None = None) -> LMIData:
+    data = paper_vertex_data(augs, scale, s.alpha, s.mu, s.method == "arbitrary" or len(augs) == 1)
+    c = data.c
     ti = 1.0 / scale
-    a = np.array([[ti[:, None] * ak * scale[None, :] for ak in ap.a] for ap in augs])
-    c = augs[0].c * scale[None, :]
-    data = LMIData(
-        a=a, b=ti[:, None] * augs[0].b, b1=ti[:, None] * augs[0].b1, c=c,
-        alpha=tuple(s.alpha), mu=tuple(s.mu), common_x=s.method == "arbitrary" or len(augs) == 1,
-    )
     r = s.region
     if r is None:
         return data
@@ -515,15 +123,6 @@ def _lmi_data(augs: list[AugmentedPolytope], scale: NDArray[np.float64], s: Desi
         data, box=box * ti[None, :], box_level=(growth_level(s),) * len(augs),
         input_rows=input_rows, input_bound=np.array(headroom) * np.array(
             [r.headroom_fraction, r.headroom_fraction * r.elevator_share])[None, :],
-    )
-
-
-def is_cascade(data: LMIData) -> bool:
-    """True when nothing outside the flexible states depends on them (MODEL.md section 1 default)."""
-    r, f = np.array(RIGID), np.array(FLEX)
-    return bool(
-        np.all(data.a[:, :, r][:, :, :, f] == 0) and np.all(data.b[f] == 0)
-        and np.all(data.b1[f] == 0) and np.all(data.c[:, f] == 0)
     )
 
 
@@ -594,6 +193,35 @@ def _solve_two_step(
     return step1, step2, x, w, report, how
 
 
+def _problem(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, lpv: LPVModel,
+             filt: FilterMatrices | None) -> tuple[list[AugmentedPolytope], FilterMatrices, Any, InputLimits,
+                                                   NDArray[np.float64]]:
+    """The augmented polytopes, the filter, the trim table, the input limits and each mode's headroom."""
+    f = filt if filt is not None else actuator_filter()
+    polys = [build_polytope(lpv, parts.partitions[0])] if s.method == "lpv" else build_polytopes(lpv, parts)
+    augs = [augment_polytope(p, f) for p in polys]
+    trim_tab = fit_trim_table(lpv)
+    limits = InputLimits(vehicle.phi_min, vehicle.phi_max, vehicle.delta_e_min_rad, vehicle.delta_e_max_rad)
+    headroom = np.array([input_headroom(trim_tab, p.domain, limits) for p in parts.partitions])
+    return augs, f, trim_tab, limits, headroom
+
+
+def design_levels(*, vehicle: VehicleParams, partitions: PartitionSet, settings: DesignSettings, lpv: LPVModel,
+                  progress: Progress | None = None) -> list[Level]:
+    """The sector schedule of a design (the same for every switched method on the same partitions and budget)."""
+    from design.schedule import design_schedule
+
+    s = settings
+    if s.sector is None:
+        raise ValueError("design_levels needs the sector formulation")
+    parts = envelope_partition_set(partitions) if s.method == "lpv" else partitions
+    augs, _, _, _, headroom = _problem(vehicle, parts, s, lpv, None)
+    try:
+        return design_schedule(saturated_loop(augs, headroom, s.sector.headroom_fraction), s.sector, progress)
+    except RuntimeError as exc:
+        raise SynthesisError(f"{s.method}: {exc}") from exc
+
+
 def synthesize(
     *,
     vehicle: VehicleParams,
@@ -602,6 +230,7 @@ def synthesize(
     lpv: LPVModel | None = None,
     filt: FilterMatrices | None = None,
     progress: Progress | None = None,
+    levels: list[Level] | None = None,
 ) -> SynthesisResult:
     """Design and certify switched-LPV gains (Theorem 1 / Corollary 1 of Zhang et al. 2019).
 
@@ -618,6 +247,9 @@ def synthesize(
         The actuator filter (default omega_n 12 rad/s, zeta 0.8).
     progress : callable, optional
         Receives one line per stage.
+    levels : list of design.sector.Level, optional
+        The sector formulation's schedule, designed before for the same polytopes and budget
+        (:func:`design_levels`; the switched methods share it).
 
     Raises
     ------
@@ -644,13 +276,13 @@ def synthesize(
     if lpv is None:
         say("fitting the LPV model")
         lpv = fit_lpv(vehicle, envelope=parts.envelope)
-    f = filt if filt is not None else actuator_filter()
-    polys = [build_polytope(lpv, parts.partitions[0])] if s.method == "lpv" else build_polytopes(lpv, parts)
-    augs = [augment_polytope(p, f) for p in polys]
+    augs, f, trim_tab, limits, headroom = _problem(vehicle, parts, s, lpv, filt)
     scale = np.array(STATE_SCALE) * np.array(SOLVER_BALANCE) if s.scaled else np.ones(N_CL_STATES)
-    trim_tab = fit_trim_table(lpv)
-    limits = InputLimits(vehicle.phi_min, vehicle.phi_max, vehicle.delta_e_min_rad, vehicle.delta_e_max_rad)
-    headroom = np.array([input_headroom(trim_tab, p.domain, limits) for p in parts.partitions])
+    if s.sector is not None:
+        return synthesize_sector(
+            vehicle=vehicle, partitions=partitions, parts=parts, settings=s, augs=augs, filt=f, trim_table=trim_tab,
+            limits=limits, headroom=headroom, scale=scale, dwell=(dwell_bounds, tuple(tau_used), beta_val), say=say,
+            started=(t0, c0), levels=levels)
     full = _lmi_data(augs, scale, s, headroom)
     try:
         step1, step2, x, w, report, how = _solve_two_step(full, s, say)
@@ -705,9 +337,18 @@ def synthesize(
 
 def _synthesize_job(
     vehicle: VehicleParams, partitions: PartitionSet, settings: DesignSettings, lpv: LPVModel,
+    levels: list[Level] | None = None,
 ) -> SynthesisResult | SynthesisError:
     try:
-        return synthesize(vehicle=vehicle, partitions=partitions, settings=settings, lpv=lpv)
+        return synthesize(vehicle=vehicle, partitions=partitions, settings=settings, lpv=lpv, levels=levels)
+    except SynthesisError as exc:
+        return exc
+
+
+def _levels_job(vehicle: VehicleParams, partitions: PartitionSet, settings: DesignSettings,
+                lpv: LPVModel) -> list[Level] | SynthesisError:
+    try:
+        return design_levels(vehicle=vehicle, partitions=partitions, settings=settings, lpv=lpv)
     except SynthesisError as exc:
         return exc
 
@@ -720,9 +361,19 @@ def _init_worker(vehicle: VehicleParams, partitions: PartitionSet, lpv: LPVModel
     _WORKER_INPUTS.update(vehicle=vehicle, partitions=partitions, lpv=lpv)
 
 
-def _worker_job(settings: DesignSettings) -> SynthesisResult | SynthesisError:
+def _worker_job(settings: DesignSettings, levels: list[Level] | None) -> SynthesisResult | SynthesisError:
     w = _WORKER_INPUTS
-    return _synthesize_job(w["vehicle"], w["partitions"], settings, w["lpv"])
+    return _synthesize_job(w["vehicle"], w["partitions"], settings, w["lpv"], levels)
+
+
+def _worker_levels(settings: DesignSettings) -> list[Level] | SynthesisError:
+    w = _WORKER_INPUTS
+    return _levels_job(w["vehicle"], w["partitions"], settings, w["lpv"])
+
+
+def _schedule_key(s: DesignSettings) -> tuple[bool, Any] | None:
+    """Designs with the same key share their sector schedule (the polytopes and the budget)."""
+    return None if s.sector is None else (s.method == "lpv", s.sector)
 
 
 def synthesize_methods(
@@ -737,11 +388,13 @@ def synthesize_methods(
     """Several independent designs (e.g. the four methods), in ``jobs`` processes.
 
     Every design is the single-process :func:`synthesize` (Clarabel on one thread), so the
-    results do not depend on ``jobs``; with ``jobs > 1`` they run in a pool of worker
-    processes, the largest problems first. The workers are forked where the platform allows:
-    no second import, and they inherit the LPV model (fitted once) bit for bit, so their
-    results equal the serial ones exactly (with "spawn" the model is pickled, and gamma0 may
-    differ from a serial run by about 1e-5).
+    results do not depend on ``jobs``. The sector formulation's schedule depends only on the
+    polytopes and the budget: it is designed once for the switched methods (pdt, mpdt, arbitrary
+    on the same partitions) and once for ``"lpv"``, then each method certifies its class. With
+    ``jobs > 1`` the work runs in a pool of worker processes, the schedules first, then the
+    designs, the largest problems first. The workers are forked where the platform allows: no
+    second import, and they inherit the LPV model (fitted once) bit for bit, so their results
+    equal the serial ones exactly.
 
     Parameters
     ----------
@@ -766,27 +419,48 @@ def synthesize_methods(
         say("fitting the LPV model")
         lpv = fit_lpv(vehicle, envelope=partitions.envelope)
     out: list[SynthesisResult | SynthesisError | None] = [None] * len(settings)
+    keys = [_schedule_key(s) for s in settings]
+    firsts = {k: i for i, k in reversed(list(enumerate(keys))) if k is not None}
+    shared: dict[Any, list[Level] | SynthesisError] = {}
 
     def done(i: int, res: SynthesisResult | SynthesisError) -> None:
         out[i] = res
         what = f"{res.total_time_s:.2f} s" if isinstance(res, SynthesisResult) else f"refused: {res}"
         say(f"{settings[i].method}: {what}")
 
+    def levels_of(i: int) -> list[Level] | None:
+        got = shared.get(keys[i]) if keys[i] is not None else None
+        return None if got is None or isinstance(got, SynthesisError) else got
+
+    # longest first: the number of vertex blocks, then one X per mode before a common X
+    order = sorted(range(len(settings)), key=lambda i: (
+        -(1 if settings[i].method == "lpv" else partitions.n_modes), settings[i].method in ("arbitrary", "lpv")))
     if jobs == 1:
+        for k, i in firsts.items():
+            shared[k] = _levels_job(vehicle, partitions, settings[i], lpv)
         for i, s in enumerate(settings):
-            done(i, _synthesize_job(vehicle, partitions, s, lpv))
-    else:
-        # longest first: the number of vertex blocks, then one X per mode before a common X
-        order = sorted(range(len(settings)), key=lambda i: (
-            -(1 if settings[i].method == "lpv" else partitions.n_modes), settings[i].method in ("arbitrary", "lpv")))
-        # forked workers inherit the inputs as they are in memory: a pickled copy of the LPV model
-        # is C-contiguous where the fitted one holds strided views, which changes the rounding
-        # of the polytope products (1e-15) and, through the solver's path, gamma0 by ~1e-5
-        methods = multiprocessing.get_all_start_methods()
-        ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(vehicle, partitions, lpv)) as pool:
-            futures = {i: pool.submit(_worker_job, settings[i]) for i in order}
-            for i in order:
+            got = shared.get(keys[i]) if keys[i] is not None else None
+            done(i, got if isinstance(got, SynthesisError) else _synthesize_job(vehicle, partitions, s, lpv,
+                                                                                  levels_of(i)))
+        return [r for r in out if r is not None]
+    # forked workers inherit the inputs as they are in memory: a pickled copy of the LPV model
+    # is C-contiguous where the fitted one holds strided views, which changes the rounding
+    # of the polytope products (1e-15) and, through the solver's path, gamma0 by ~1e-5
+    methods = multiprocessing.get_all_start_methods()
+    ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker,
+                             initargs=(vehicle, partitions, lpv)) as pool:
+        level_futures = {k: pool.submit(_worker_levels, settings[i]) for k, i in firsts.items()}
+        for k, fut in level_futures.items():
+            shared[k] = fut.result()
+        futures = {}
+        for i in order:
+            got = shared.get(keys[i]) if keys[i] is not None else None
+            if isinstance(got, SynthesisError):
+                done(i, got)
+            else:
+                futures[i] = pool.submit(_worker_job, settings[i], levels_of(i))
+        for i in order:
+            if i in futures:
                 done(i, futures[i].result())
     return [r for r in out if r is not None]

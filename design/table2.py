@@ -85,6 +85,7 @@ def table2(
                                  dwell_time_s=(tau,) * n)
             try:
                 res = synthesize(vehicle=vehicle, partitions=partitions, settings=s, lpv=lpv, progress=say)
+                assert res.step1 is not None  # the two-step formulations only
                 designs[mu] = (res.step1.gamma0, res.artifact.gamma0)
             except SynthesisError as exc:
                 if formulation == "paper":

@@ -1,6 +1,6 @@
 """The switched-LPV controller over N trajectories at once (Monte Carlo batches, the region of attraction).
 
-Same law, filter, anti-windup, feed-forward and supervisor rule as
+Same law (with the gain level of the schedule), filter, anti-windup, feed-forward and supervisor rule as
 :class:`flight_controller.controller.SwitchedLPVController`, vectorised with numpy over state-major
 (9, N) arrays; the reference is shared by all trajectories.
 """
@@ -18,6 +18,7 @@ from flight_controller.controller import (
     SwitchedLPVController,
 )
 from interfaces.artifact import IDX_XE, IDX_XU, GainsArtifact
+from interfaces.schedule import SCHEDULE_STATES, select_levels
 
 FloatArray = NDArray[np.float64]
 
@@ -44,8 +45,12 @@ class BatchSwitchedLPVController:
         self.config = config if config is not None else ControllerConfig()
         self._scalar = SwitchedLPVController(artifact, self.config)  # reference, trim and filter data
         self.supervisor = BatchSupervisor(artifact.partitions, self._scalar.rule, n)
-        g = artifact.gains_physical
-        self._k = g  # (modes, 6, 2, 15)
+        sched = artifact.schedule
+        # (levels, modes, 6, 2, 15): one level without a schedule
+        self._k = (artifact.gains_physical[None] if sched is None else np.array([lv.gains for lv in sched.levels]))
+        self._p = None if sched is None else sched.lyapunov_stack()
+        self._entry = 1.0 if sched is None else sched.entry_value
+        self.level = np.zeros(n, dtype=np.int64)
         self._dom = np.array([[d.velocity_lo_ftps, d.velocity_hi_ftps, d.altitude_lo_ft, d.altitude_hi_ft]
                               for d in artifact.domains])
         self._x_e = np.zeros((2, n))
@@ -61,6 +66,7 @@ class BatchSwitchedLPVController:
         self._scalar.prefilter.reset(reference_altitude_ft, reference_velocity_ftps)
         self._x_e[:] = 0.0
         self._x_u[:] = 0.0
+        self.level[:] = 0
         self.supervisor.reset(t_s, x[1], x[0])
 
     @property
@@ -90,7 +96,6 @@ class BatchSwitchedLPVController:
         x_eq, u_eq = sc.equilibrium(v_r, h_r)
         mode, _ = self.supervisor.step(t_s, x[1], x[0])
         lam = self.weights(mode, x[1], x[0])
-        k = np.einsum("nv,nvij->nij", lam, self._k[mode])          # (N, 2, 15)
         # the shared equilibrium broadcasts over the columns; per-column only with the feed-forward
         x_eq_n: FloatArray = x_eq[:, None]
         u_eq_n: FloatArray = np.array(u_eq)[:, None]
@@ -104,6 +109,10 @@ class BatchSwitchedLPVController:
             x_eq_n[list(FF_COLUMNS)] += dev[:4]
             u_eq_n = u_eq_n + dev[4:]
         x_cl = np.concatenate([x - x_eq_n, self._x_e, self._x_u], axis=0)  # (15, N)
+        if self._p is not None:
+            x_r = x_cl[list(SCHEDULE_STATES)]
+            self.level = select_levels(np.einsum("in,lij,jn->ln", x_r, self._p, x_r), self.level, self._entry)
+        k = np.einsum("nv,nvij->nij", lam, self._k[self.level, mode])  # (N, 2, 15)
         v = np.einsum("nij,jn->in", k, x_cl)                          # (2, N)
         f_avg = sc._c_avg @ self._x_u + sc._d_avg @ v
         u = u_eq_n + f_avg

@@ -41,6 +41,7 @@ from flight_controller.prefilter import PrefilterConfig, ReferencePrefilter
 from flight_controller.supervisor import Supervisor, SwitchingClass, SwitchingRule
 from flight_controller.switching import DwellParameters
 from interfaces.artifact import IDX_XE, IDX_XU, GainsArtifact
+from interfaces.schedule import SCHEDULE_STATES, select_level
 from interfaces.state import IDX_ALPHA, IDX_ETA1, IDX_ETA2, IDX_THETA, N_STATES
 from interfaces.weights import N_VERTICES
 
@@ -127,6 +128,10 @@ class ControlOutput:
     switch_allowed : bool
         Whether leaving the active mode at this step would keep the record admissible
         (:meth:`flight_controller.supervisor.Supervisor.may_switch`).
+    level : int
+        The gain level flown (0: the outer one; always 0 without a schedule).
+    level_value : float
+        x' P_l x of that level's certified set (<= 1 inside; 0 without a schedule).
     """
 
     phi: float
@@ -149,6 +154,8 @@ class ControlOutput:
     t_portion_switches: int = 0
     t_portion_elapsed_s: float = 0.0
     switch_allowed: bool = False
+    level: int = 0
+    level_value: float = 0.0
 
 
 FF_ROWS: tuple[int, ...] = (0, 1, 2, 4, 6, 8)
@@ -245,10 +252,20 @@ class SwitchedLPVController:
         cert = artifact.certificate
         t_inv = np.linalg.inv(cert.scaling)
         self._lyap = np.array([t_inv.T @ np.linalg.inv(x) @ t_inv for x in cert.x])
-        self._stacks, self._filter_v, self._k_xe = self._fused_matrices()
+        sched = artifact.schedule
+        level_gains = [artifact.gains_physical] if sched is None else [lv.gains for lv in sched.levels]
+        fused = [self._fused_matrices(g) for g in level_gains]
+        self._stacks = [f[0] for f in fused]
+        self._filter_v = fused[0][1]
+        self._k_xe = [f[2] for f in fused]
+        # the schedule's certified sets as one (n_levels n, n) matrix: P_l x_r for every level in one product
+        self._entry = 1.0 if sched is None else sched.entry_value
+        self._p_stack = None if sched is None else sched.lyapunov_stack().reshape(-1, len(SCHEDULE_STATES))
+        self._n_levels = len(level_gains)
+        self._level = 0
         # rows of the fused matrices: 2 per vertex, then the filter's [f_avg; x_u(k+1)], then P_i
         self._filter_row = N_VERTICES * self.law.n_inputs
-        self._lyap_row = self._stacks[0].shape[0] - self.law.n_states
+        self._lyap_row = self._stacks[0][0].shape[0] - self.law.n_states
         # the tail of x_cl: x_e = integral of (y - y_r) and x_u = actuator filter state, with views
         # _x_e and _x_u (written in place by flight_controller.process.bumpless_reset)
         self._tail = np.zeros(self.law.n_states - IDX_XE)
@@ -259,8 +276,8 @@ class SwitchedLPVController:
         self._u_eq = (0.0, 0.0)
         self._ff = feedforward_matrices(artifact) if self.config.reference_feedforward else None
 
-    def _fused_matrices(self) -> tuple[list[FloatArray], list[tuple[float, float]],
-                                       list[tuple[tuple[float, ...], ...]]]:
+    def _fused_matrices(self, gains: FloatArray) -> tuple[list[FloatArray], list[tuple[float, float]],
+                                                          list[tuple[tuple[float, ...], ...]]]:
         """Per mode, everything of one step that is linear in x_cl as one matrix (one product per step).
 
         Rows of mode i's (12 + 2 + n_u + 15, 15) matrix: the six vertex gains K_ik (row 2k + j:
@@ -268,10 +285,10 @@ class SwitchedLPVController:
         to its own state ([C_avg; A_d] x_u of [f_avg; x_u(k+1)] = [C_avg D_avg; A_d B_d] [x_u; v]),
         and P_i (the Lyapunov value x_cl' P_i x_cl). Also returns the filter's response to v
         per row ([D_avg; B_d] as pairs) and, per mode, the six vertex gains of (input j, integrator
-        state c) for (j, c) = (0, H), (0, V), (1, H), (1, V) (the anti-windup test).
+        state c) for (j, c) = (0, H), (0, V), (1, H), (1, V) (the anti-windup test). ``gains`` are one
+        level's (modes, 6, 2, 15).
         """
         n_u = self._a_d.shape[0]
-        gains = self.law.gains  # (modes, 6, 2, 15)
         n_modes, n_vert, n_in, n_cl = gains.shape
         x_part = np.zeros((n_in + n_u, n_cl))
         x_part[:n_in, IDX_XU:] = self._c_avg
@@ -317,6 +334,7 @@ class SwitchedLPVController:
             self.prefilter.reset(float(reference[0]), float(reference[1]))
         self._tail[:] = 0.0
         self._trim_key = None
+        self._level = 0
         self.supervisor.reset(t_s, velocity_ftps, altitude_ft)
 
     def set_reference(self, altitude_ft: float, velocity_ftps: float, *, rate_limited: bool = False) -> str | None:
@@ -382,7 +400,9 @@ class SwitchedLPVController:
         tail = self._tail.tolist()
         x_cl = [altitude_ft - eh, velocity_ftps - ev, xs[2] - ea, xs[3] - et, xs[4], xs[5] - e1, xs[6], xs[7] - e2,
                 xs[8], *tail]
-        y = (self._stacks[mode] @ np.array(x_cl)).tolist()
+        x_arr = np.array(x_cl)
+        level, level_value = self._select_level(x_arr)
+        y = (self._stacks[level][mode] @ x_arr).tolist()
         l0, l1, l2, l3, l4, l5 = lam
         v0 = l0 * y[0] + l1 * y[2] + l2 * y[4] + l3 * y[6] + l4 * y[8] + l5 * y[10]
         v1 = l0 * y[1] + l1 * y[3] + l2 * y[5] + l3 * y[7] + l4 * y[9] + l5 * y[11]
@@ -404,7 +424,7 @@ class SwitchedLPVController:
         frozen = False
         if self.config.anti_windup and (sat_hi[0] or sat_hi[1] or sat_lo[0] or sat_lo[1]):
             # dv_j = [K_i(rho)]_{j, x_e} dx_e with K_i(rho) = sum_k lambda_k K_ik
-            k0h, k0v, k1h, k1v = (sum(map(operator.mul, lam, col)) for col in self._k_xe[mode])
+            k0h, k0v, k1h, k1v = (sum(map(operator.mul, lam, col)) for col in self._k_xe[level][mode])
             for j, dv in enumerate((k0h * dxe_h + k0v * dxe_v, k1h * dxe_h + k1v * dxe_v)):
                 if (sat_hi[j] and dv > 0.0) or (sat_lo[j] and dv < 0.0):
                     frozen = True
@@ -423,7 +443,17 @@ class SwitchedLPVController:
             saturated_phi=sat_hi[0] or sat_lo[0], saturated_delta_e=sat_hi[1] or sat_lo[1],
             integrator_frozen=frozen, filter_input=(v0, v1), t_portion_switches=dec.t_portion_switches,
             t_portion_elapsed_s=dec.t_portion_elapsed_s, switch_allowed=self.supervisor.may_switch(t_s),
+            level=level, level_value=level_value,
         )
+
+    def _select_level(self, x_cl: FloatArray) -> tuple[int, float]:
+        """The level to fly (:func:`interfaces.schedule.select_level`) and its x' P_l x (0 and 0 without schedule)."""
+        if self._p_stack is None:
+            return 0, 0.0
+        x_r = x_cl[list(SCHEDULE_STATES)]
+        values = ((self._p_stack @ x_r).reshape(self._n_levels, -1) @ x_r).tolist()
+        self._level = select_level(values, self._level, self._entry)
+        return self._level, values[self._level]
 
     # ------------------------------------------------------------------ introspection
 

@@ -25,7 +25,8 @@ JSON layout (``schema_version`` 1)
 ``schema``
     The string ``"hsv-slpv-gains"``.
 ``schema_version``
-    Integer, :data:`SCHEMA_VERSION`. A file with another version is refused.
+    Integer, :data:`SCHEMA_VERSION` (2); version 1 files (without ``schedule``) are read too, any
+    other version is refused.
 ``method``
     ``"pdt"`` (Corollary 1, eq. 17), ``"mpdt"`` (Theorem 1, eq. 15), ``"arbitrary"``
     (one common Lyapunov matrix for all modes) or ``"lpv"`` (a single polytope over the
@@ -108,11 +109,23 @@ import numpy as np
 from numpy.typing import NDArray
 
 from interfaces.partitions import PartitionFileError, PartitionSet, partitions_from_dict
-from interfaces.state import IDX_ALPHA, IDX_H, IDX_Q, IDX_THETA, IDX_V, N_INPUTS, N_OUTPUTS, N_STATES, STATE_NAMES
+from interfaces.schedule import REGION_BOX_AXES as REGION_BOX_AXES  # re-exported: the box's axes
+from interfaces.schedule import (
+    REGION_BOX_KEYS,
+    GainSchedule,
+    SectorRegion,
+    region_from_json,
+    schedule_from_json,
+    schedule_to_json,
+    verify_schedule,
+)
+from interfaces.state import N_INPUTS, N_OUTPUTS, N_STATES, STATE_NAMES
 from interfaces.weights import N_VERTICES, PolytopeDomain, polytope_weights
 
 SCHEMA_NAME: Final[str] = "hsv-slpv-gains"
-SCHEMA_VERSION: Final[int] = 1
+SCHEMA_VERSION: Final[int] = 2
+"""Written by this version; version 1 (no ``schedule``) is still read."""
+READABLE_VERSIONS: Final[tuple[int, ...]] = (1, 2)
 METHODS: Final[tuple[str, ...]] = ("pdt", "mpdt", "arbitrary", "lpv")
 WEIGHT_TYPE: Final[str] = "bernstein-tp"
 
@@ -262,14 +275,6 @@ class Diagnostics:
     settings: dict[str, Any] = field(default_factory=dict)
 
 
-REGION_BOX_AXES: Final[dict[str, tuple[int, float]]] = {
-    "alpha_deg": (IDX_ALPHA, math.pi / 180.0), "theta_deg": (IDX_THETA, math.pi / 180.0),
-    "q_degps": (IDX_Q, math.pi / 180.0), "altitude_ft": (IDX_H, 1.0), "velocity_ftps": (IDX_V, 1.0),
-}
-"""Axes of the certified deviation box: key -> (plant state index, factor from the key's unit to the
-state's). The synthesis (design.synthesis) and the measured region (hsv.roa) use these too."""
-REGION_BOX_KEYS: Final[tuple[str, ...]] = tuple(REGION_BOX_AXES)
-"""Axes of the certified deviation box (half-widths, physical units)."""
 
 
 @dataclass(frozen=True)
@@ -332,7 +337,8 @@ class GainsArtifact:
     solver: SolverInfo
     diagnostics: Diagnostics
     schema_version: int = SCHEMA_VERSION
-    certified_region: CertifiedRegion | None = None
+    certified_region: CertifiedRegion | SectorRegion | None = None
+    schedule: GainSchedule | None = None
 
     @property
     def n_modes(self) -> int:
@@ -449,6 +455,8 @@ def to_json(art: GainsArtifact) -> dict[str, Any]:
     }
     if art.certified_region is not None:
         doc["certified_region"] = art.certified_region.to_json()
+    if art.schedule is not None:
+        doc["schedule"] = schedule_to_json(art.schedule)
     doc["content_sha256"] = hashlib.sha256(_canonical(doc)).hexdigest()
     return doc
 
@@ -540,8 +548,8 @@ def artifact_from_dict(
     if r.get(top, "schema", "") != SCHEMA_NAME:
         raise r.fail("schema", f"expected {SCHEMA_NAME!r}, got {top.get('schema')!r}")
     version = r.get(top, "schema_version", "")
-    if isinstance(version, bool) or not isinstance(version, int) or version != SCHEMA_VERSION:
-        raise r.fail("schema_version", f"this loader reads version {SCHEMA_VERSION}, file has {version!r}")
+    if isinstance(version, bool) or not isinstance(version, int) or version not in READABLE_VERSIONS:
+        raise r.fail("schema_version", f"this loader reads versions {list(READABLE_VERSIONS)}, file has {version!r}")
     method = r.text(top, "method", "")
     if method not in METHODS:
         raise r.fail("method", f"must be one of {METHODS}, got {method!r}")
@@ -668,31 +676,54 @@ def artifact_from_dict(
         interior, settings,
     )
 
-    region = None
+    region: CertifiedRegion | SectorRegion | None = None
     if "certified_region" in top:
         rg = r.table(r.get(top, "certified_region", ""), "certified_region")
-        bx = r.table(r.get(rg, "box", "certified_region"), "certified_region.box")
-        box = {k: r.num(bx, k, "certified_region.box") for k in REGION_BOX_KEYS}
-        region = CertifiedRegion(
-            box=box, level=r.num(rg, "level", "certified_region"),
-            box_level=r.vector(rg, "box_level", "certified_region", n),
-            growth=r.num(rg, "growth", "certified_region"),
-            input_bound=r.array(rg, "input_bound", "certified_region", (n, N_INPUTS)),
-        )
-        if any(v < 0 for v in box.values()) or not region.level > 0 or region.growth < 1:
-            raise r.fail("certified_region", "needs box half-widths >= 0, level > 0 and growth >= 1")
+        if rg.get("certificate") == "sector":
+            region = region_from_json(r, rg, n, N_VERTICES, REGION_BOX_KEYS)
+        else:
+            region = _saturation_free_region(r, rg, n)
+    schedule = None
+    if "schedule" in top:
+        if version < 2:
+            raise r.fail("schedule", "a version-1 artifact has no schedule")
+        schedule = schedule_from_json(r, top["schedule"], n, N_VERTICES, N_CL_STATES)
 
     digest = r.text(top, "content_sha256", "")
     if hashlib.sha256(_canonical(top)).hexdigest() != digest:
         raise r.fail("content_sha256", "does not match the content (file corrupted or edited by hand)")
 
-    return GainsArtifact(
+    art = GainsArtifact(
         method=method, created_utc=created, vehicle_name=vehicle_name, vehicle_sha256=vehicle_sha,
         alpha=alpha, mu=mu, q_max=q_raw, dwell_time_s=dwell, gamma0=gamma0, beta=beta, gamma=gamma,
         partitions=parts, domains=tuple(domains), gains_physical=gains, input_limits=limits,
         actuator_filter=filt, trim_table=trim_tab, certificate=cert, solver=solver, diagnostics=diag,
-        schema_version=version, certified_region=region,
+        schema_version=version, certified_region=region, schedule=schedule,
     )
+    if schedule is not None:
+        t = cert.scaling
+        t_inv = np.linalg.inv(t)
+        a_phys = np.einsum("ij,mkjl,lp->mkip", t, cert.a, t_inv)
+        failures = verify_schedule(schedule, region if isinstance(region, SectorRegion) else None, gains, a_phys,
+                                   t @ cert.b[0, 0])
+        if failures:
+            raise r.fail("schedule", "the sector certificates do not hold: " + "; ".join(failures))
+    return art
+
+
+def _saturation_free_region(r: _Reader, rg: dict[str, Any], n: int) -> CertifiedRegion:
+    """The ``certified_region`` of the region formulation (saturation-free box)."""
+    bx = r.table(r.get(rg, "box", "certified_region"), "certified_region.box")
+    box = {k: r.num(bx, k, "certified_region.box") for k in REGION_BOX_KEYS}
+    region = CertifiedRegion(
+        box=box, level=r.num(rg, "level", "certified_region"),
+        box_level=r.vector(rg, "box_level", "certified_region", n),
+        growth=r.num(rg, "growth", "certified_region"),
+        input_bound=r.array(rg, "input_bound", "certified_region", (n, N_INPUTS)),
+    )
+    if any(v < 0 for v in box.values()) or not region.level > 0 or region.growth < 1:
+        raise r.fail("certified_region", "needs box half-widths >= 0, level > 0 and growth >= 1")
+    return region
 
 
 def load_artifact(path: str | Path, *, expected_vehicle_sha256: str | None = None) -> GainsArtifact:

@@ -1,0 +1,198 @@
+"""The saturation budget of the region formulation and the budget files of ``hsv design synthesize --budget``.
+
+:class:`RegionBudget` (the saturation-free box, its headroom and LQR-like weights; docs/synthesis.md
+section 8, "History") and the reader of ``design/data/budget_example.toml``; the sector formulation's
+budget is :class:`design.schedule.SectorBudget`, read from the same file's ``[sector]`` table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from design.lmi import PoleRegion
+from interfaces.artifact import REGION_BOX_AXES
+
+BOX_AXES: tuple[tuple[str, int, float], ...] = tuple((k, idx, unit) for k, (idx, unit) in REGION_BOX_AXES.items())
+"""The axes of the certified deviation box (interfaces.artifact.REGION_BOX_AXES): key, closed-loop
+state index, factor to the state's unit."""
+
+
+@dataclass(frozen=True)
+class RegionBudget:
+    """The saturation budget: one for all four designs (the same set, bounds and effort weights).
+
+    The closed loop must keep every input inside its headroom from any initial deviation in
+    the box (the other closed-loop states at zero: integrators and filter start empty, the
+    flexible modes at their trim), with a margin for the nonlinear plant (``headroom_fraction``).
+
+    Besides the certified box, the budget sets the performance output and the cost box that
+    step 2 of the design minimises the guaranteed cost over (Petersen's guaranteed-cost
+    control: with d = 0 the z rows of eq. (15)/(17) make V(x0) a bound on the energy of z).
+    The defaults are LQR-like weights (z = [0.01 H, 0.1 V, 10 v_phi, 100 v_de]) and the
+    one-offset-at-a-time acceptance set of the saturation issue as the cost box; the
+    docs/synthesis.md section on the certified region gives the measurements behind them.
+
+    Attributes
+    ----------
+    alpha_deg, theta_deg, q_degps, altitude_ft, velocity_ftps : float
+        Half-widths of the certified deviation box (physical units).
+    headroom_fraction : float
+        Share of the distance to each input limit, at the worst trim of the mode, that the
+        linear certificate may use (the rest covers the nonlinear plant and the LPV fit).
+    elevator_share : float
+        A further share of that headroom for the elevator.
+    effort_phi, effort_delta_e_per_rad : float
+        Weights of the controller output v (the actuator filter's input) in the performance
+        output z = [w_H H, w_V V, r_phi v_phi, r_de v_de].
+    weight_altitude_per_ft, weight_velocity_per_ftps : float
+        w_H and w_V of z (the paper's z is [H, V]: both 1).
+    elevator_gain_weight : float
+        R = diag(1, this) in a kappa step 2: R K X K^T R <= kappa I.
+    cost_points : {"vertices", "axes"}
+        The cost box's vertices (one of each +- pair) or its face centres.
+    cost_alpha_deg, cost_theta_deg, cost_q_degps, cost_altitude_ft, cost_velocity_ftps : float
+        Half-widths of the cost box (all 0: the certified box).
+    """
+
+    alpha_deg: float = 0.01
+    theta_deg: float = 0.01
+    q_degps: float = 0.03
+    altitude_ft: float = 1.5
+    velocity_ftps: float = 0.6
+    headroom_fraction: float = 0.8
+    elevator_share: float = 1.0
+    effort_phi: float = 10.0
+    effort_delta_e_per_rad: float = 100.0
+    weight_altitude_per_ft: float = 0.01
+    weight_velocity_per_ftps: float = 0.1
+    elevator_gain_weight: float = 1.0
+    cost_points: str = "vertices"
+    cost_alpha_deg: float = 1.0
+    cost_theta_deg: float = 1.0
+    cost_q_degps: float = 2.0
+    cost_altitude_ft: float = 200.0
+    cost_velocity_ftps: float = 50.0
+
+    def __post_init__(self) -> None:
+        if self.cost_points not in ("vertices", "axes"):
+            raise ValueError(f"cost_points must be 'vertices' or 'axes', got {self.cost_points!r}")
+        for name, value in dataclasses.asdict(self).items():
+            if name == "cost_points":
+                continue
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"region budget {name} must be finite and >= 0, got {value!r}")
+        for name in ("headroom_fraction", "elevator_share"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)!r}")
+
+    def box(self) -> dict[str, float]:
+        """The box half-widths by axis name (as in ``certified_region``)."""
+        return {key: float(getattr(self, key)) for key, _, _ in BOX_AXES}
+
+    def cost_box(self) -> dict[str, float]:
+        """The box of the guaranteed-cost objective: the ``cost_*`` half-widths, or the certified box."""
+        cost = {key: float(getattr(self, f"cost_{key}")) for key, _, _ in BOX_AXES}
+        return cost if any(v > 0 for v in cost.values()) else self.box()
+
+    def cost_point_set(self, n_states: int) -> NDArray[np.float64]:
+        """The points of the guaranteed-cost objective (``cost_points``: box vertices or face centres)."""
+        box = self.cost_box()
+        return axis_points(box, n_states) if self.cost_points == "axes" else box_vertices(box, n_states)
+
+    def box_vertices(self, n_states: int) -> NDArray[np.float64]:
+        """One vertex of each +- pair of the certified box, physical closed-loop coordinates (n_box, n_states)."""
+        return box_vertices(self.box(), n_states)
+
+
+def axis_points(box: dict[str, float], n_states: int) -> NDArray[np.float64]:
+    """A box's face centres (one axis at a time, both signs), physical closed-loop coordinates."""
+    out = []
+    for key, idx, unit in BOX_AXES:
+        for sgn in (1.0, -1.0):
+            if box[key] > 0:
+                v = np.zeros(n_states)
+                v[idx] = sgn * box[key] * unit
+                out.append(v)
+    return np.array(out) if out else np.zeros((0, n_states))
+
+
+def box_vertices(box: dict[str, float], n_states: int) -> NDArray[np.float64]:
+    """One vertex of each +- pair of a box (half-widths by :data:`BOX_AXES` key), physical coordinates."""
+    half = [(idx, box[key] * unit) for key, idx, unit in BOX_AXES if box[key] > 0]
+    if not half:
+        return np.zeros((0, n_states))
+    out = []
+    for signs in itertools.product((1.0, -1.0), repeat=len(half) - 1):
+        v = np.zeros(n_states)
+        for (idx, h), sgn in zip(half, (1.0, *signs), strict=True):
+            v[idx] = sgn * h
+        out.append(v)
+    return np.array(out)
+
+
+
+class BudgetFileError(ValueError):
+    """A budget file that cannot be read or holds a bad value (the message names the file and key)."""
+
+
+_BUDGET_TABLES: dict[str, tuple[str, ...]] = {
+    "box": tuple(key for key, _, _ in BOX_AXES),
+    "cost_box": (*(key for key, _, _ in BOX_AXES), "points"),
+    "inputs": ("headroom_fraction", "elevator_share"),
+    "performance": ("weight_altitude_per_ft", "weight_velocity_per_ftps", "effort_phi", "effort_delta_e_per_rad",
+                    "elevator_gain_weight"),
+    "pole_region": ("max_real_part",),
+}
+
+
+def load_budget(path: str | Path) -> tuple[RegionBudget, PoleRegion | None]:
+    """Read a budget file (TOML; ``design/data/budget_example.toml`` shows every key).
+
+    Returns the :class:`RegionBudget` and the pole region it asks for (None: the default).
+
+    Raises
+    ------
+    BudgetFileError
+        Missing or malformed file, an unknown table or key, a non-numeric or out-of-range value.
+    """
+    p = Path(path)
+    try:
+        raw = tomllib.loads(p.read_text())
+    except FileNotFoundError as exc:
+        raise BudgetFileError(f"{p}: budget file not found") from exc
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise BudgetFileError(f"{p}: cannot read the budget file: {exc}") from exc
+    values: dict[str, Any] = {}
+    pole: PoleRegion | None = None
+    for table, body in raw.items():
+        if table not in _BUDGET_TABLES or not isinstance(body, dict):
+            raise BudgetFileError(f"{p}: unknown table [{table}] (expected {sorted(_BUDGET_TABLES)})")
+        for key, val in body.items():
+            if key not in _BUDGET_TABLES[table]:
+                raise BudgetFileError(f"{p}: [{table}] has no key {key!r} (expected {list(_BUDGET_TABLES[table])})")
+            if table == "cost_box" and key == "points":
+                if val not in ("vertices", "axes"):
+                    raise BudgetFileError(f"{p}: [cost_box] points must be 'vertices' or 'axes', got {val!r}")
+                values["cost_points"] = val
+                continue
+            if isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):
+                raise BudgetFileError(f"{p}: [{table}] {key} must be a finite number, got {val!r}")
+            if table == "pole_region":
+                if not val < 0:
+                    raise BudgetFileError(f"{p}: [pole_region] max_real_part must be negative, got {val!r}")
+                pole = PoleRegion(max_real_part=float(val))
+            else:
+                values[f"cost_{key}" if table == "cost_box" else key] = float(val)
+    try:
+        return RegionBudget(**values), pole
+    except ValueError as exc:
+        raise BudgetFileError(f"{p}: {exc}") from exc

@@ -1,0 +1,256 @@
+"""The sector budget, the level-scheduled gains and the certified region of any gains (docs/synthesis.md §8).
+
+One quadratic function trades the slowest pole against the certified size (``hsv design tradeoff``:
+the product of the two stays near 0.02). The default designs therefore fly a **schedule** of levels
+(:mod:`interfaces.schedule`; after Wredenhagen and Belanger, Automatica 30 (1994), with the
+generalized sector condition of :mod:`design.sector` in place of the saturation-free ellipsoids):
+
+1. the **outer** level: the largest certified box s x (the required offsets: alpha and theta
+   +-1 deg, q +-2 deg/s, H +-200 ft, V +-50 ft/s) with its linear poles in Re < -0.02;
+2. the **axes** level: the largest s with each required offset *alone* (the ten face centres of
+   the box) inside its set, poles in Re < -0.04;
+3. a **ladder** of faster levels, each the largest fraction c of the previous level's set that it
+   certifies (c^2 E_(l-1) inside E_l), poles in Re < -0.046 ... -0.2,
+
+all with their poles in the disk |s| < 25 rad/s (the controller runs at 100 Hz behind a 12 rad/s
+filter). The law moves inward as soon as the state is in a faster level's set, so an offset in the
+box is flown by the outer gains until the state enters the ladder, then ever faster ones.
+
+:func:`certify_region` is the analysis of ``hsv design certify`` for any gains: the box scale
+envelope-wide (one common P, or mode-wise P_i with the (M)PDT growth; the better is used) and
+frozen at each trim.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from design.sector import Level, SaturatedLoop, SectorError, analyse, design_level, sector_scale
+from interfaces.partitions import PartitionSet
+from interfaces.schedule import (
+    DEFAULT_ENTRY_VALUE,
+    REGION_BOX_KEYS,
+    SectorSet,
+    axis_points,
+    box_half_widths,
+    box_scale_of,
+    box_vertices,
+)
+from interfaces.weights import polytope_weights
+
+FloatArray = NDArray[np.float64]
+Progress = Callable[[str], None]
+
+REQUIRED_BOX: dict[str, float] = {
+    "alpha_deg": 1.0, "theta_deg": 1.0, "q_degps": 2.0, "altitude_ft": 200.0, "velocity_ftps": 50.0}
+"""The offsets every default design must recover from and the certificate is measured against."""
+
+PAPER_INITIAL_POINT: tuple[float, float] = (8400.0, 85500.0)
+"""(V ft/s, H ft) where the paper's scenario starts (Section 4): one of the four trims of the certificate."""
+
+
+@dataclass(frozen=True)
+class SectorBudget:
+    """The required box, the headroom the certificate may use and the levels of the schedule.
+
+    Attributes
+    ----------
+    alpha_deg, theta_deg, q_degps, altitude_ft, velocity_ftps : float
+        Half-widths of the required box (the box scale is measured against it).
+    headroom_fraction : float
+        Share of the distance from each trim input to its nearer limit (worst trim of the mode)
+        the sector condition may saturate at (1: the actual limits).
+    outer_pole_max_real, axes_pole_max_real : float
+        Pole half-planes of the outer and the axes levels (rad/s, negative).
+    ladder_pole_max_real : tuple of float
+        The ladder's half-planes, each left of the one before.
+    disk_radius_rad_per_s : float
+        Every level's poles in |s| < this.
+    entry_value : float
+        The law moves inward to level j once x' P_j x <= this.
+    """
+
+    alpha_deg: float = 1.0
+    theta_deg: float = 1.0
+    q_degps: float = 2.0
+    altitude_ft: float = 200.0
+    velocity_ftps: float = 50.0
+    headroom_fraction: float = 1.0
+    outer_pole_max_real: float = -0.02
+    axes_pole_max_real: float = -0.04
+    ladder_pole_max_real: tuple[float, ...] = (-0.046, -0.052, -0.06, -0.07, -0.08, -0.094, -0.11, -0.13, -0.16,
+                                               -0.2)
+    disk_radius_rad_per_s: float = 25.0
+    entry_value: float = DEFAULT_ENTRY_VALUE
+
+    def __post_init__(self) -> None:
+        for key in REGION_BOX_KEYS:
+            v = getattr(self, key)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"box half-width {key} must be finite and > 0, got {v!r}")
+        if not 0 < self.headroom_fraction <= 1:
+            raise ValueError(f"headroom_fraction must be in (0, 1], got {self.headroom_fraction!r}")
+        poles = (self.outer_pole_max_real, self.axes_pole_max_real, *self.ladder_pole_max_real)
+        if not all(math.isfinite(p) and p < 0 for p in poles):
+            raise ValueError(f"pole half-planes must be negative, got {poles}")
+        if any(b >= a for a, b in itertools.pairwise((self.axes_pole_max_real, *self.ladder_pole_max_real))):
+            raise ValueError("each ladder level's half-plane must lie left of the one before (more negative)")
+        if not (math.isfinite(self.disk_radius_rad_per_s) and self.disk_radius_rad_per_s > -min(poles)):
+            raise ValueError(f"disk radius {self.disk_radius_rad_per_s!r} must exceed every half-plane's distance")
+        if not 0 < self.entry_value <= 1:
+            raise ValueError(f"entry_value must be in (0, 1], got {self.entry_value!r}")
+
+    def box(self) -> dict[str, float]:
+        """The required box by :data:`REGION_BOX_KEYS`."""
+        return {k: float(getattr(self, k)) for k in REGION_BOX_KEYS}
+
+    def half_widths(self) -> FloatArray:
+        """Half-widths on H, V, alpha, theta, q (physical: ft, ft/s, rad, rad, rad/s)."""
+        return box_half_widths(self.box())
+
+    def scale(self) -> FloatArray:
+        """The solver scaling of :func:`design.sector.sector_scale`."""
+        return sector_scale(self.half_widths())
+
+
+def design_schedule(loop: SaturatedLoop, budget: SectorBudget, progress: Progress | None = None) -> list[Level]:
+    """The levels of the schedule, outer to inner (module docstring); raises SectorError if one fails."""
+    say: Progress = progress if progress is not None else (lambda _m: None)
+    hw = budget.half_widths()
+    scale = budget.scale()
+    r = budget.disk_radius_rad_per_s
+    t0 = time.perf_counter()
+    outer = design_level(loop, scale, pole_max_real=budget.outer_pole_max_real, disk_radius=r,
+                         points=box_vertices(hw))
+    say(f"  outer level (Re < {budget.outer_pole_max_real:g}): box scale {outer.fraction:.3f}")
+    axes = design_level(loop, scale, pole_max_real=budget.axes_pole_max_real, disk_radius=r, points=axis_points(hw))
+    say(f"  axes level (Re < {budget.axes_pole_max_real:g}): each offset alone x {axes.fraction:.3f}")
+    levels = [outer, axes]
+    for pole in budget.ladder_pole_max_real:
+        lv = design_level(loop, scale, pole_max_real=pole, disk_radius=r, nested=levels[-1].certificate)
+        say(f"  ladder level (Re < {pole:g}): {lv.fraction:.3f} of the previous set")
+        levels.append(lv)
+    say(f"  {len(levels)} levels in {time.perf_counter() - t0:.1f} s")
+    return levels
+
+
+@dataclass(frozen=True)
+class TrimPoint:
+    """A trim of the frozen certificate: where, which mode, its weights and its own headroom."""
+
+    label: str
+    velocity_ftps: float
+    altitude_ft: float
+    mode: int
+    weights: FloatArray
+    headroom: FloatArray
+
+
+def certify_trims(partitions: PartitionSet, domains: Sequence[Any], headroom_at: Callable[[float, float], FloatArray],
+                  ) -> list[TrimPoint]:
+    """The four trims: the centre of each partition's core and the paper's initial point.
+
+    ``domains`` are the design's polytope boxes (one for a single LPV polytope); the mode of a trim
+    is the first whose box holds it. ``headroom_at(V, H)`` gives the headroom of the trim there.
+    """
+    pts = [(f"centre of {p.name}", 0.5 * (p.core.velocity_lo_ftps + p.core.velocity_hi_ftps),
+            0.5 * (p.core.altitude_lo_ft + p.core.altitude_hi_ft)) for p in partitions.partitions]
+    pts.append(("paper initial point", *PAPER_INITIAL_POINT))
+    out = []
+    for label, v, h in pts:
+        mode = next((i for i, d in enumerate(domains)
+                     if d.velocity_lo_ftps <= v <= d.velocity_hi_ftps and d.altitude_lo_ft <= h <= d.altitude_hi_ft), 0)
+        lam = np.asarray(polytope_weights(domains[mode], v, h), dtype=float)
+        out.append(TrimPoint(label, v, h, mode, lam, np.asarray(headroom_at(v, h), dtype=float)))
+    return out
+
+
+def frozen_loop(loop: SaturatedLoop, trim: TrimPoint) -> tuple[SaturatedLoop, FloatArray]:
+    """The loop frozen at a trim (one mode, one vertex: the weighted system) and the weights to apply to gains."""
+    lam = trim.weights
+    a = np.tensordot(lam, loop.a[trim.mode], axes=1)[None, None]
+    bp = np.tensordot(lam, loop.bp[trim.mode], axes=1)[None, None]
+    return SaturatedLoop(a, loop.b, bp, loop.cs, trim.headroom[None, :]), lam
+
+
+@dataclass(frozen=True)
+class RegionReport:
+    """``certified_region`` of ``hsv design certify`` / ``synthesize`` (one analysed gain set)."""
+
+    certificate: SectorSet
+    structure: str
+    box_scale: float
+    box_scale_common: float
+    box_scale_modewise: float | None
+    axes: dict[str, float]
+    per_trim: list[dict[str, Any]]
+    required: dict[str, float]
+    seconds: float
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON keys of the issue's contract (and the structure of P that certified the box)."""
+        return {"certificate": "sector", "box_scale": self.box_scale, "axes": self.axes, "per_trim": self.per_trim,
+                "required": self.required, "lyapunov_structure": self.structure,
+                "box_scale_common_p": self.box_scale_common, "box_scale_modewise_p": self.box_scale_modewise,
+                "seconds": self.seconds}
+
+
+def axis_reach(cert: SectorSet, budget: SectorBudget) -> dict[str, float]:
+    """The largest offset along each axis alone inside the certified set (axis units)."""
+    hw = budget.half_widths()
+    pts = axis_points(hw)
+    return {key: float(getattr(budget, key)) * box_scale_of(cert, pts[q:q + 1])
+            for q, key in enumerate(REGION_BOX_KEYS)}
+
+
+def certify_region(loop: SaturatedLoop, gains: FloatArray, budget: SectorBudget, trims: Sequence[TrimPoint], *,
+                   modewise: tuple[tuple[float, ...], float, int] | None = None,
+                   progress: Progress | None = None) -> RegionReport:
+    """The certified region of gains (n_modes, n_vertices, m, n on the schedule's states).
+
+    Envelope-wide: one common P over every vertex of every mode (any switching) and, with
+    ``modewise`` = (alpha, mu, Q_max) of a (M)PDT design, mode-wise P_i with the growth
+    mu^(Q_max + 1); the larger box scale is reported. Frozen at each trim: the weighted system
+    there, its own headroom, reference held.
+    """
+    say: Progress = progress if progress is not None else (lambda _m: None)
+    t0 = time.perf_counter()
+    hw, scale = budget.half_widths(), budget.scale()
+    verts = box_vertices(hw)
+    common = analyse(loop, gains, verts, scale)
+    say(f"  envelope-wide, one P: box scale {common.box_scale:.3f}")
+    best = common
+    mw_scale: float | None = None
+    if modewise is not None and loop.n_modes > 1:
+        try:
+            mw = analyse(loop, gains, verts, scale, modewise=modewise)
+            mw_scale = mw.box_scale
+            say(f"  envelope-wide, mode-wise P with growth {mw.certificate.growth:.3g}: box scale {mw_scale:.3f}")
+            if mw.box_scale > best.box_scale:
+                best = mw
+        except SectorError as exc:
+            say(f"  mode-wise P: no certificate ({exc})")
+    per_trim = []
+    for tp in trims:
+        fl, lam = frozen_loop(loop, tp)
+        k = np.tensordot(lam, gains[tp.mode], axes=1)[None, None]
+        an = analyse(fl, k, verts, scale)
+        per_trim.append({"label": tp.label, "velocity_ftps": tp.velocity_ftps, "altitude_ft": tp.altitude_ft,
+                         "box_scale": an.box_scale})
+        say(f"  frozen at {tp.label} ({tp.velocity_ftps:g} ft/s, {tp.altitude_ft:g} ft): box scale {an.box_scale:.3f}")
+    return RegionReport(best.certificate, best.structure, best.box_scale, common.box_scale, mw_scale,
+                        axis_reach(best.certificate, budget), per_trim, budget.box(), time.perf_counter() - t0)
+
+
+def budget_with(budget: SectorBudget, **changes: Any) -> SectorBudget:
+    """A copy with fields replaced (validated)."""
+    return dataclasses.replace(budget, **changes)

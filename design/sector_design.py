@@ -1,0 +1,181 @@
+"""The default formulation: level-scheduled gains certified by the generalized sector condition.
+
+:func:`synthesize_sector` is the ``"sector"`` branch of :func:`design.synthesis.synthesize`:
+
+1. the saturated loop of every vertex system (:mod:`design.sector`), with the headroom of the
+   worst trim of each mode;
+2. the schedule of levels (:func:`design.schedule.design_schedule`: outer, axes, ladder), one
+   common P per level, so that every level's set holds under any switching of the modes and the
+   method's supervisor (PDT, MPDT, arbitrary, none) is covered by it;
+3. per level, the H-infinity certificate of eq. (15)/(17) that these gains carry in the method's
+   class (:func:`design.performance.certify_gains`: mode-wise X_i with mu and alpha_i for PDT and
+   MPDT, one X for arbitrary switching and the LPV polytope);
+4. the certified region of the outer gains (:func:`design.schedule.certify_region`: the box scale
+   envelope-wide and frozen at the four trims);
+5. the artifact: the outer gains and their certificate as ``gains`` / ``certificate`` (what a
+   version-1 reader flies), all levels as ``schedule``, re-checked (:func:`interfaces.schedule.verify_schedule`).
+
+The gains do not depend on the switching class (one P per level certifies them all): what the
+class changes is the supervisor, the dwell-time bound, beta and the H-infinity certificate.
+``gamma0`` of the artifact is the largest over the levels (every level's gains meet it).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from datetime import UTC, datetime
+
+import numpy as np
+from numpy.typing import NDArray
+
+from design.augment import AugmentedPolytope, FilterMatrices
+from design.performance import PerformanceCertificate, certify_gains
+from design.problem import FLEX, RIGID, SynthesisError
+from design.schedule import RegionReport, certify_region, certify_trims, design_schedule
+from design.sector import Level, SaturatedLoop, SectorError, loop_from_augmented
+from design.settings import DesignSettings, SynthesisResult
+from interfaces.artifact import (
+    N_CL_STATES,
+    ActuatorFilter,
+    Certificate,
+    Diagnostics,
+    GainsArtifact,
+    InputLimits,
+    SolverInfo,
+    TrimTable,
+)
+from interfaces.partitions import PartitionSet
+from interfaces.schedule import GainLevel, GainSchedule, SectorRegion, verify_schedule
+from interfaces.state import N_OUTPUTS
+from plant_sim.params import VehicleParams
+
+FloatArray = NDArray[np.float64]
+Progress = Callable[[str], None]
+
+
+def saturated_loop(augs: list[AugmentedPolytope], headroom: FloatArray, fraction: float) -> SaturatedLoop:
+    """The saturated loop of a design's augmented polytopes (headroom per mode, times ``fraction``)."""
+    return loop_from_augmented(np.array([ap.a for ap in augs]), augs[0].b, np.asarray(headroom) * fraction)
+
+
+def trim_headroom(vehicle: VehicleParams, limits: InputLimits, fraction: float) -> Callable[[float, float], FloatArray]:
+    """headroom_at(V, H): the exact level-flight trim's distance to the nearer limit per input (x fraction)."""
+    from design.trim import trim
+
+    lo = np.array([limits.phi_min, limits.delta_e_min_rad])
+    hi = np.array([limits.phi_max, limits.delta_e_max_rad])
+
+    def at(v: float, h: float) -> FloatArray:
+        u = np.asarray(trim(vehicle, v, h).input, dtype=float)
+        out: FloatArray = np.minimum(u - lo, hi - u) * fraction
+        return out
+
+    return at
+
+
+def full_gains(levels_gains: FloatArray) -> FloatArray:
+    """Gains on the schedule's states (..., m, 11) -> on all 15 closed-loop states (zero on the flexible ones)."""
+    out = np.zeros((*levels_gains.shape[:-1], N_CL_STATES))
+    out[..., list(RIGID)] = levels_gains
+    return out
+
+
+def synthesize_sector(
+    *, vehicle: VehicleParams, partitions: PartitionSet, parts: PartitionSet, settings: DesignSettings,
+    augs: list[AugmentedPolytope], filt: FilterMatrices, trim_table: TrimTable, limits: InputLimits,
+    headroom: FloatArray, scale: FloatArray, dwell: tuple[tuple[float, ...], tuple[float, ...], float],
+    say: Progress, started: tuple[float, float], levels: list[Level] | None = None,
+) -> SynthesisResult:
+    """The sector formulation's design (module docstring); ``levels`` reuses a schedule designed before.
+
+    ``dwell`` is (dwell-time bounds, dwell times used, beta); ``started`` the wall and CPU clocks at
+    the start of the synthesis; ``partitions`` the input set (its core centres are the trims of the
+    frozen certificate), ``parts`` the design's modes (one for ``"lpv"``).
+
+    Raises
+    ------
+    SynthesisError
+        A level, its H-infinity certificate or the region cannot be certified.
+    """
+    s = settings
+    budget = s.sector
+    if budget is None:
+        raise ValueError("synthesize_sector needs a sector budget (DesignSettings.sector)")
+    t_solve = time.perf_counter()
+    loop = saturated_loop(augs, headroom, budget.headroom_fraction)
+    try:
+        if levels is None:
+            say(f"designing the schedule ({loop.n_modes} mode(s) x {loop.n_vertices} vertices, "
+                f"{len(budget.ladder_pole_max_real) + 2} levels)")
+            levels = design_schedule(loop, budget, say)
+        common = s.method == "arbitrary" or len(augs) == 1
+        perfs: list[PerformanceCertificate] = []
+        for q, lv in enumerate(levels):
+            perf = certify_gains(augs, scale, s.alpha, s.mu, common, full_gains(lv.gains), RIGID, FLEX)
+            say(f"  level {q}: eq. (15)/(17) in the {s.method} class: gamma0 {perf.gamma0:.4g}")
+            perfs.append(perf)
+        trims = certify_trims(partitions, [p.domain for p in parts.partitions],
+                              trim_headroom(vehicle, limits, budget.headroom_fraction))
+        region = certify_region(loop, levels[0].gains, budget, trims, progress=say)
+    except (SectorError, RuntimeError) as exc:
+        raise SynthesisError(f"{s.method}: {exc}") from exc
+    solve_time = time.perf_counter() - t_solve
+    return _artifact(vehicle, parts, s, augs, filt, trim_table, limits, dwell, levels, perfs, region, started,
+                     solve_time)
+
+
+def _artifact(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, augs: list[AugmentedPolytope],
+              filt: FilterMatrices, trim_table: TrimTable, limits: InputLimits,
+              dwell: tuple[tuple[float, ...], tuple[float, ...], float], levels: list[Level],
+              perfs: list[PerformanceCertificate], region: RegionReport, started: tuple[float, float],
+              solve_time: float) -> SynthesisResult:
+    budget = s.sector
+    assert budget is not None
+    bounds, tau_used, beta = dwell
+    outer = perfs[0]
+    full = outer.data
+    gamma0 = max(p.gamma0 for p in perfs)
+    n, nv = full.n_modes, full.n_vertices
+    schedule = GainSchedule(tuple(
+        GainLevel(gains=full_gains(lv.gains), sector=lv.certificate, pole_max_real=lv.pole_max_real,
+                  fraction=lv.fraction, gamma0=p.gamma0, x=p.x, scaling=p.scale)
+        for lv, p in zip(levels, perfs, strict=True)),
+        budget.entry_value)
+    sector_region = SectorRegion(region.certificate, region.required, region.box_scale, region.axes,
+                                 tuple(region.per_trim), region.structure)
+    gains = schedule.levels[0].gains
+    failures = verify_schedule(schedule, sector_region, gains, np.array([ap.a for ap in augs]), augs[0].b)
+    if failures:
+        raise SynthesisError(f"{s.method}: the schedule's re-check fails: " + "; ".join(failures))
+    cert = Certificate(
+        x=outer.x, w=outer.w, a=full.a, b=np.broadcast_to(full.b, (n, nv, *full.b.shape)).copy(),
+        c=np.broadcast_to(full.c[:N_OUTPUTS], (n, nv, N_OUTPUTS, full.c.shape[1])).copy(), b1=full.b1,
+        alpha=tuple(s.alpha), mu=tuple(s.mu), gamma0=outer.gamma0, scaling=np.diag(outer.scale),
+        common_x=full.common_x, min_margin=outer.report.min_margin,
+    )
+    moduli = [max_pole_modulus(augs, lv.gains) for lv in schedule.levels]
+    total = time.perf_counter() - started[0]
+    art = GainsArtifact(
+        method=s.method, created_utc=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        vehicle_name=vehicle.name, vehicle_sha256=vehicle.sha256(), alpha=tuple(s.alpha), mu=tuple(s.mu),
+        q_max=s.q_max, dwell_time_s=bounds, gamma0=gamma0, beta=beta, gamma=beta * gamma0, partitions=parts,
+        domains=tuple(p.domain for p in parts.partitions), gains_physical=gains, input_limits=limits,
+        actuator_filter=ActuatorFilter(filt.omega_n_rad_per_s, filt.zeta, filt.a_u, filt.b_u, filt.c_u),
+        trim_table=trim_table, certificate=cert, solver=SolverInfo("CLARABEL", "certified", solve_time),
+        diagnostics=Diagnostics(
+            max_gain=float(max(np.abs(lv.gains).max() for lv in schedule.levels)),
+            max_pole_modulus_rad_per_s=float(max(moduli)), interior_max_eig=outer.report.interior_max_eig,
+            settings=s.to_json() | {"dwell_time_used_s": list(tau_used), "formulation": "sector",
+                                    "region_seconds": region.seconds, "certificate_margins": [
+                                        p.report.min_margin for p in perfs]},
+        ),
+        certified_region=sector_region, schedule=schedule,
+    )
+    return SynthesisResult(art, outer.report, None, None, total, time.process_time() - started[1], solve_time)
+
+
+def max_pole_modulus(augs: list[AugmentedPolytope], gains: FloatArray) -> float:
+    """Largest closed-loop eigenvalue modulus of A_ik + B K_ik over every vertex (rad/s)."""
+    return float(max(np.abs(np.linalg.eigvals(ak + augs[0].b @ k)).max()
+                     for ap, kk in zip(augs, gains, strict=True) for ak, k in zip(ap.a, kk, strict=True)))
