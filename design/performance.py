@@ -29,7 +29,7 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from design.augment import AugmentedPolytope
-from design.cascade import lift_flexible, plan_cascade, rigid_data
+from design.cascade import Cascade, lift_flexible, plan_cascade, rigid_data
 from design.certificate import CertificateReport, check_certificate
 from design.conic import ConicError, ConicProblem, ConicSettings, block
 from design.lmi import LMIData, PoleRegion
@@ -38,7 +38,7 @@ from design.problem import paper_vertex_data
 FloatArray = NDArray[np.float64]
 
 MARGIN = 1e-5
-"""The certificate's margin eps (as :class:`design.lmi.SolverOptions`); the rigid problem keeps 1.1 eps."""
+"""The certificate's margin eps (as :class:`design.lmi.SolverOptions`); the rigid problem keeps more."""
 
 
 class PerformanceError(RuntimeError):
@@ -93,10 +93,25 @@ def certify_gains(augs: list[AugmentedPolytope], scale: FloatArray, alpha: tuple
     plan = plan_cascade(full, PoleRegion(), rigid, flex)
     if plan is None:
         raise PerformanceError("the flexible block cannot be lifted in closed form for this model")
+    last: PerformanceError | None = None
+    for factor in RIGID_MARGIN_FACTORS:
+        try:
+            return _certify(full, plan, k_solver, rigid, flex, balanced, factor)
+        except PerformanceError as exc:
+            last = exc
+    assert last is not None
+    raise last
+
+
+RIGID_MARGIN_FACTORS: tuple[float, ...] = (1.1, 2.0, 5.0)
+"""The rigid problem's margins in units of :data:`MARGIN`, tried in turn: the lift needs slack above eps."""
+
+
+def _certify(full: LMIData, plan: Cascade, k_solver: FloatArray, rigid: tuple[int, ...], flex: tuple[int, ...],
+             balanced: FloatArray, factor: float) -> PerformanceCertificate:
     data = rigid_data(full, rigid)
-    r = list(rigid)
-    k_r = k_solver[:, :, :, r]
-    eps = 1.1 * MARGIN
+    k_r = k_solver[:, :, :, list(rigid)]
+    eps = factor * MARGIN
     n, nz = data.a.shape[-1], data.c.shape[0]
     prob = ConicProblem()
     n_x = 1 if data.common_x else data.n_modes
@@ -110,9 +125,8 @@ def certify_gains(augs: list[AugmentedPolytope], scale: FloatArray, alpha: tuple
     b1b1 = data.b1 @ data.b1.T / gamma_ref**2
     const = -eps * np.eye(d)
     const[n:, n:] += np.eye(nz)
-    floor = eps * np.eye(n)
     for x in xs:
-        prob.psd(-floor, [(x, x.basis)])
+        prob.psd(-eps * np.eye(n), [(x, x.basis)])
     for i in range(data.n_modes):
         x = xs[0 if data.common_x else i]
         for k in range(data.n_vertices):
@@ -127,6 +141,7 @@ def certify_gains(augs: list[AugmentedPolytope], scale: FloatArray, alpha: tuple
                 if i != j:
                     prob.psd(-eps * np.eye(n), [(xs[j], -xs[j].basis), (xs[i], data.mu[j] * xs[i].basis)])
     sol = None
+    last: ConicError | None = None
     for extra in ({"equilibrate_enable": False}, {}):  # Clarabel's equilibration stopped at its first step here
         try:
             sol = prob.solve([(h, -np.ones(1))], ConicSettings(tol_gap=1e-7, tol_feas=1e-8, extra=extra))
@@ -143,10 +158,9 @@ def certify_gains(augs: list[AugmentedPolytope], scale: FloatArray, alpha: tuple
     x_r = np.array([xs[0 if data.common_x else i].value(sol.x) for i in range(data.n_modes)])
     x_r = 0.5 * (x_r + np.swapaxes(x_r, 1, 2))
     w_r = np.einsum("ikmc,icq->ikmq", k_r, x_r)
-    flex_floor = np.zeros((len(flex), len(flex)))
     try:
         x_full, w_full, _ = lift_flexible(full, plan, x_r, w_r, g, region=PoleRegion(), margin=MARGIN,
-                                          x_floor_flex=flex_floor)
+                                          x_floor_flex=np.zeros((len(flex), len(flex))))
     except RuntimeError as exc:
         raise PerformanceError(f"flexible lift: {exc}") from exc
     report = check_certificate(full, x_full, w_full, g, interior_samples=50)
@@ -180,14 +194,14 @@ def _sampled_gain(data: LMIData, k_r: FloatArray) -> float:
     """The largest sampled H-infinity norm over the vertices of (A_cl + alpha_i / 2 I, B1, C): gamma0 >= it."""
     n = data.a.shape[-1]
     freqs = np.concatenate([[0.0], np.logspace(-4, 3, 240)])
+    eye = np.eye(n)
     best = 1e-6
     for i in range(data.n_modes):
         for k in range(data.n_vertices):
-            a = data.a[i, k] + data.b @ k_r[i, k] + 0.5 * data.alpha[i] * np.eye(n)
-            for w in freqs:
-                try:
-                    resp = data.c @ np.linalg.solve(1j * w * np.eye(n) - a, data.b1)
-                except np.linalg.LinAlgError:
-                    continue
-                best = max(best, float(np.linalg.svd(resp, compute_uv=False)[0]))
+            a = data.a[i, k] + data.b @ k_r[i, k] + 0.5 * data.alpha[i] * eye
+            lhs = 1j * freqs[:, None, None] * eye[None] - a[None]
+            with np.errstate(all="ignore"):
+                resp = data.c[None] @ np.linalg.solve(lhs, np.broadcast_to(data.b1, (freqs.size, *data.b1.shape)))
+            sv = np.linalg.svd(resp, compute_uv=False)[:, 0]
+            best = max(best, float(np.max(sv[np.isfinite(sv)], initial=0.0)))
     return best

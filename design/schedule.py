@@ -77,6 +77,10 @@ class SectorBudget:
         Every level's poles in |s| < this.
     entry_value : float
         The law moves inward to level j once x' P_j x <= this.
+    hinf_levels : {"ends", "all"}
+        Which levels get the H-infinity certificate of eq. (15)/(17): the outer and the innermost
+        (what flies from the box, and near the trim), or every level (about 1.5 s more per level
+        and method).
     """
 
     alpha_deg: float = 1.0
@@ -91,8 +95,11 @@ class SectorBudget:
                                                -0.2)
     disk_radius_rad_per_s: float = 25.0
     entry_value: float = DEFAULT_ENTRY_VALUE
+    hinf_levels: str = "ends"
 
     def __post_init__(self) -> None:
+        if self.hinf_levels not in ("ends", "all"):
+            raise ValueError(f"hinf_levels must be 'ends' or 'all', got {self.hinf_levels!r}")
         for key in REGION_BOX_KEYS:
             v = getattr(self, key)
             if not (math.isfinite(v) and v > 0):
@@ -254,3 +261,18 @@ def certify_region(loop: SaturatedLoop, gains: FloatArray, budget: SectorBudget,
 def budget_with(budget: SectorBudget, **changes: Any) -> SectorBudget:
     """A copy with fields replaced (validated)."""
     return dataclasses.replace(budget, **changes)
+
+
+@dataclass(frozen=True)
+class SectorSchedule:
+    """A designed schedule and the certified region of its outer gains (shared by the switched methods)."""
+
+    levels: list[Level]
+    region: RegionReport
+
+
+def design_sector_schedule(loop: SaturatedLoop, budget: SectorBudget, trims: Sequence[TrimPoint],
+                           progress: Progress | None = None) -> SectorSchedule:
+    """:func:`design_schedule`, then :func:`certify_region` of the outer level (common P)."""
+    levels = design_schedule(loop, budget, progress)
+    return SectorSchedule(levels, certify_region(loop, levels[0].gains, budget, trims, progress=progress))

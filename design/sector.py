@@ -47,7 +47,7 @@ from interfaces.schedule import SectorSet, box_scale_of, check_sector, loop_matr
 FloatArray = NDArray[np.float64]
 _T = TypeVar("_T")
 
-MARGINS: tuple[float, ...] = (1e-7, 1e-6, 1e-5, 1e-4, 1e-3)
+MARGINS: tuple[float, ...] = (1e-5, 1e-4, 1e-3)
 """Margins of the strict LMIs in the scaled coordinates (W there is of order 1 to 100), tried in turn
 until the solution passes the numpy check (a solver stops a little inside its tolerance)."""
 
@@ -363,9 +363,15 @@ def _design(loop: SaturatedLoop, scale: FloatArray, pole_max_real: float, disk_r
             b.sector(i, k, aw, [(ys[i][k], _he(by))], 0.0)
             b.inclusion(i, k)
             b.prob.psd(-eps * np.eye(n), [(w, -(_he(aw) + 2.0 * sigma * w.basis)), (ys[i][k], -_he(by))])
-            b.prob.psd(-eps * np.eye(2 * n), [
-                (w, -block(2 * n, [(0, 0, -r * w.basis), (n, n, -r * w.basis), (0, n, aw)])),
-                (ys[i][k], -block(2 * n, [(0, n, by)]))])
+        # the disk at the mode's centre system (the mean of its vertices: A W + B Y is affine in the
+        # weights) instead of at every vertex: it keeps the gains implementable at 100 Hz (the largest
+        # vertex pole modulus is checked after the design) at a sixth of the cost of the largest blocks
+        a_mid = b.a_times(sc.a[i].mean(axis=0), w)
+        terms = [(w, -block(2 * n, [(0, 0, -r * w.basis), (n, n, -r * w.basis), (0, n, a_mid)]))]
+        for k in range(nv):
+            by = np.einsum("rm,pmc->prc", sc.b, ys[i][k].basis) / nv
+            terms.append((ys[i][k], -block(2 * n, [(0, n, by)])))
+        b.prob.psd(-eps * np.eye(2 * n), terms)
     obj = b.prob.scalar()
     if points is not None:
         b.contains(w, np.asarray(points, dtype=float) * sc.d[None, :], obj)

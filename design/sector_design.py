@@ -17,7 +17,9 @@
 
 The gains do not depend on the switching class (one P per level certifies them all): what the
 class changes is the supervisor, the dwell-time bound, beta and the H-infinity certificate.
-``gamma0`` of the artifact is the largest over the levels (every level's gains meet it).
+``gamma0`` of the artifact is the innermost level's (the law near the trim, where it flies after any
+offset and while it tracks); the outer level's is in its ``schedule`` entry, and every level's with
+``hinf_levels = "all"`` in the budget.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from numpy.typing import NDArray
 from design.augment import AugmentedPolytope, FilterMatrices
 from design.performance import PerformanceCertificate, certify_gains
 from design.problem import FLEX, RIGID, SynthesisError
-from design.schedule import RegionReport, certify_region, certify_trims, design_schedule
+from design.schedule import RegionReport, SectorBudget, SectorSchedule, certify_trims, design_sector_schedule
 from design.sector import Level, SaturatedLoop, SectorError, loop_from_augmented
 from design.settings import DesignSettings, SynthesisResult
 from interfaces.artifact import (
@@ -81,13 +83,28 @@ def full_gains(levels_gains: FloatArray) -> FloatArray:
     return out
 
 
+def sector_schedule(vehicle: VehicleParams, partitions: PartitionSet, parts: PartitionSet, budget: SectorBudget,
+                    augs: list[AugmentedPolytope], limits: InputLimits, headroom: FloatArray,
+                    say: Progress) -> SectorSchedule:
+    """The schedule and the certified region of a design's polytopes (the same for every method on them)."""
+    loop = saturated_loop(augs, headroom, budget.headroom_fraction)
+    say(f"designing the schedule ({loop.n_modes} mode(s) x {loop.n_vertices} vertices, "
+        f"{len(budget.ladder_pole_max_real) + 2} levels)")
+    trims = certify_trims(partitions, [p.domain for p in parts.partitions],
+                          trim_headroom(vehicle, limits, budget.headroom_fraction))
+    try:
+        return design_sector_schedule(loop, budget, trims, say)
+    except (SectorError, RuntimeError) as exc:
+        raise SynthesisError(f"sector schedule: {exc}") from exc
+
+
 def synthesize_sector(
     *, vehicle: VehicleParams, partitions: PartitionSet, parts: PartitionSet, settings: DesignSettings,
     augs: list[AugmentedPolytope], filt: FilterMatrices, trim_table: TrimTable, limits: InputLimits,
     headroom: FloatArray, scale: FloatArray, dwell: tuple[tuple[float, ...], tuple[float, ...], float],
-    say: Progress, started: tuple[float, float], levels: list[Level] | None = None,
+    say: Progress, started: tuple[float, float], schedule: SectorSchedule | None = None,
 ) -> SynthesisResult:
-    """The sector formulation's design (module docstring); ``levels`` reuses a schedule designed before.
+    """The sector formulation's design (module docstring); ``schedule`` reuses one designed before.
 
     ``dwell`` is (dwell-time bounds, dwell times used, beta); ``started`` the wall and CPU clocks at
     the start of the synthesis; ``partitions`` the input set (its core centres are the trims of the
@@ -103,44 +120,41 @@ def synthesize_sector(
     if budget is None:
         raise ValueError("synthesize_sector needs a sector budget (DesignSettings.sector)")
     t_solve = time.perf_counter()
-    loop = saturated_loop(augs, headroom, budget.headroom_fraction)
+    if schedule is None:
+        schedule = sector_schedule(vehicle, partitions, parts, budget, augs, limits, headroom, say)
+    levels = schedule.levels
+    common = s.method == "arbitrary" or len(augs) == 1
+    chosen = range(len(levels)) if budget.hinf_levels == "all" else sorted({0, len(levels) - 1})
+    perfs: dict[int, PerformanceCertificate] = {}
     try:
-        if levels is None:
-            say(f"designing the schedule ({loop.n_modes} mode(s) x {loop.n_vertices} vertices, "
-                f"{len(budget.ladder_pole_max_real) + 2} levels)")
-            levels = design_schedule(loop, budget, say)
-        common = s.method == "arbitrary" or len(augs) == 1
-        perfs: list[PerformanceCertificate] = []
-        for q, lv in enumerate(levels):
-            perf = certify_gains(augs, scale, s.alpha, s.mu, common, full_gains(lv.gains), RIGID, FLEX)
-            say(f"  level {q}: eq. (15)/(17) in the {s.method} class: gamma0 {perf.gamma0:.4g}")
-            perfs.append(perf)
-        trims = certify_trims(partitions, [p.domain for p in parts.partitions],
-                              trim_headroom(vehicle, limits, budget.headroom_fraction))
-        region = certify_region(loop, levels[0].gains, budget, trims, progress=say)
-    except (SectorError, RuntimeError) as exc:
+        for q in chosen:
+            perfs[q] = certify_gains(augs, scale, s.alpha, s.mu, common, full_gains(levels[q].gains), RIGID, FLEX)
+            say(f"  level {q}: eq. (15)/(17) in the {s.method} class: gamma0 {perfs[q].gamma0:.4g}")
+    except RuntimeError as exc:
         raise SynthesisError(f"{s.method}: {exc}") from exc
     solve_time = time.perf_counter() - t_solve
-    return _artifact(vehicle, parts, s, augs, filt, trim_table, limits, dwell, levels, perfs, region, started,
-                     solve_time)
+    return _artifact(vehicle, parts, s, augs, filt, trim_table, limits, dwell, levels, perfs, schedule.region,
+                     started, solve_time)
 
 
 def _artifact(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, augs: list[AugmentedPolytope],
               filt: FilterMatrices, trim_table: TrimTable, limits: InputLimits,
               dwell: tuple[tuple[float, ...], tuple[float, ...], float], levels: list[Level],
-              perfs: list[PerformanceCertificate], region: RegionReport, started: tuple[float, float],
+              perfs: dict[int, PerformanceCertificate], region: RegionReport, started: tuple[float, float],
               solve_time: float) -> SynthesisResult:
     budget = s.sector
     assert budget is not None
     bounds, tau_used, beta = dwell
     outer = perfs[0]
     full = outer.data
-    gamma0 = max(p.gamma0 for p in perfs)
+    inner = perfs[max(perfs)]
+    gamma0 = inner.gamma0
     n, nv = full.n_modes, full.n_vertices
     schedule = GainSchedule(tuple(
         GainLevel(gains=full_gains(lv.gains), sector=lv.certificate, pole_max_real=lv.pole_max_real,
-                  fraction=lv.fraction, gamma0=p.gamma0, x=p.x, scaling=p.scale)
-        for lv, p in zip(levels, perfs, strict=True)),
+                  fraction=lv.fraction, gamma0=None if q not in perfs else perfs[q].gamma0,
+                  x=None if q not in perfs else perfs[q].x, scaling=None if q not in perfs else perfs[q].scale)
+        for q, lv in enumerate(levels)),
         budget.entry_value)
     sector_region = SectorRegion(region.certificate, region.required, region.box_scale, region.axes,
                                  tuple(region.per_trim), region.structure)
@@ -167,8 +181,8 @@ def _artifact(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, au
             max_gain=float(max(np.abs(lv.gains).max() for lv in schedule.levels)),
             max_pole_modulus_rad_per_s=float(max(moduli)), interior_max_eig=outer.report.interior_max_eig,
             settings=s.to_json() | {"dwell_time_used_s": list(tau_used), "formulation": "sector",
-                                    "region_seconds": region.seconds, "certificate_margins": [
-                                        p.report.min_margin for p in perfs]},
+                                    "region_seconds": region.seconds, "certificate_margins": {
+                                        str(q): p.report.min_margin for q, p in perfs.items()}},
         ),
         certified_region=sector_region, schedule=schedule,
     )

@@ -178,4 +178,5 @@ class SynthesisResult:
         if a.schedule is not None:
             out["levels"] = [{"pole_max_real": lv.pole_max_real, "fraction": lv.fraction, "gamma0": lv.gamma0,
                               "max_gain": float(np.abs(lv.gains).max())} for lv in a.schedule.levels]
+            out["gamma0_outer"] = a.schedule.levels[0].gamma0
         return out

@@ -63,8 +63,8 @@ from design.problem import (
     paper_vertex_data,
 )
 from design.problem import SynthesisError as SynthesisError  # re-exported: what a refused design raises
-from design.sector import Level
-from design.sector_design import saturated_loop, synthesize_sector
+from design.schedule import SectorSchedule
+from design.sector_design import sector_schedule, synthesize_sector
 from design.settings import FORMULATIONS as FORMULATIONS
 from design.settings import DesignSettings, SynthesisResult
 from design.settings import default_settings as default_settings
@@ -207,19 +207,16 @@ def _problem(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, lpv
 
 
 def design_levels(*, vehicle: VehicleParams, partitions: PartitionSet, settings: DesignSettings, lpv: LPVModel,
-                  progress: Progress | None = None) -> list[Level]:
-    """The sector schedule of a design (the same for every switched method on the same partitions and budget)."""
-    from design.schedule import design_schedule
-
+                  progress: Progress | None = None) -> SectorSchedule:
+    """The sector schedule and region of a design (the same for every switched method on the same
+    partitions and budget)."""
     s = settings
     if s.sector is None:
         raise ValueError("design_levels needs the sector formulation")
     parts = envelope_partition_set(partitions) if s.method == "lpv" else partitions
-    augs, _, _, _, headroom = _problem(vehicle, parts, s, lpv, None)
-    try:
-        return design_schedule(saturated_loop(augs, headroom, s.sector.headroom_fraction), s.sector, progress)
-    except RuntimeError as exc:
-        raise SynthesisError(f"{s.method}: {exc}") from exc
+    augs, _, _, limits, headroom = _problem(vehicle, parts, s, lpv, None)
+    say: Progress = progress if progress is not None else (lambda _m: None)
+    return sector_schedule(vehicle, partitions, parts, s.sector, augs, limits, headroom, say)
 
 
 def synthesize(
@@ -230,7 +227,7 @@ def synthesize(
     lpv: LPVModel | None = None,
     filt: FilterMatrices | None = None,
     progress: Progress | None = None,
-    levels: list[Level] | None = None,
+    levels: SectorSchedule | None = None,
 ) -> SynthesisResult:
     """Design and certify switched-LPV gains (Theorem 1 / Corollary 1 of Zhang et al. 2019).
 
@@ -247,9 +244,9 @@ def synthesize(
         The actuator filter (default omega_n 12 rad/s, zeta 0.8).
     progress : callable, optional
         Receives one line per stage.
-    levels : list of design.sector.Level, optional
-        The sector formulation's schedule, designed before for the same polytopes and budget
-        (:func:`design_levels`; the switched methods share it).
+    levels : design.schedule.SectorSchedule, optional
+        The sector formulation's schedule and region, designed before for the same polytopes and
+        budget (:func:`design_levels`; the switched methods share it).
 
     Raises
     ------
@@ -282,7 +279,7 @@ def synthesize(
         return synthesize_sector(
             vehicle=vehicle, partitions=partitions, parts=parts, settings=s, augs=augs, filt=f, trim_table=trim_tab,
             limits=limits, headroom=headroom, scale=scale, dwell=(dwell_bounds, tuple(tau_used), beta_val), say=say,
-            started=(t0, c0), levels=levels)
+            started=(t0, c0), schedule=levels)
     full = _lmi_data(augs, scale, s, headroom)
     try:
         step1, step2, x, w, report, how = _solve_two_step(full, s, say)
@@ -337,7 +334,7 @@ def synthesize(
 
 def _synthesize_job(
     vehicle: VehicleParams, partitions: PartitionSet, settings: DesignSettings, lpv: LPVModel,
-    levels: list[Level] | None = None,
+    levels: SectorSchedule | None = None,
 ) -> SynthesisResult | SynthesisError:
     try:
         return synthesize(vehicle=vehicle, partitions=partitions, settings=settings, lpv=lpv, levels=levels)
@@ -346,7 +343,7 @@ def _synthesize_job(
 
 
 def _levels_job(vehicle: VehicleParams, partitions: PartitionSet, settings: DesignSettings,
-                lpv: LPVModel) -> list[Level] | SynthesisError:
+                lpv: LPVModel) -> SectorSchedule | SynthesisError:
     try:
         return design_levels(vehicle=vehicle, partitions=partitions, settings=settings, lpv=lpv)
     except SynthesisError as exc:
@@ -361,12 +358,12 @@ def _init_worker(vehicle: VehicleParams, partitions: PartitionSet, lpv: LPVModel
     _WORKER_INPUTS.update(vehicle=vehicle, partitions=partitions, lpv=lpv)
 
 
-def _worker_job(settings: DesignSettings, levels: list[Level] | None) -> SynthesisResult | SynthesisError:
+def _worker_job(settings: DesignSettings, levels: SectorSchedule | None) -> SynthesisResult | SynthesisError:
     w = _WORKER_INPUTS
     return _synthesize_job(w["vehicle"], w["partitions"], settings, w["lpv"], levels)
 
 
-def _worker_levels(settings: DesignSettings) -> list[Level] | SynthesisError:
+def _worker_levels(settings: DesignSettings) -> SectorSchedule | SynthesisError:
     w = _WORKER_INPUTS
     return _levels_job(w["vehicle"], w["partitions"], settings, w["lpv"])
 
@@ -421,14 +418,14 @@ def synthesize_methods(
     out: list[SynthesisResult | SynthesisError | None] = [None] * len(settings)
     keys = [_schedule_key(s) for s in settings]
     firsts = {k: i for i, k in reversed(list(enumerate(keys))) if k is not None}
-    shared: dict[Any, list[Level] | SynthesisError] = {}
+    shared: dict[Any, SectorSchedule | SynthesisError] = {}
 
     def done(i: int, res: SynthesisResult | SynthesisError) -> None:
         out[i] = res
         what = f"{res.total_time_s:.2f} s" if isinstance(res, SynthesisResult) else f"refused: {res}"
         say(f"{settings[i].method}: {what}")
 
-    def levels_of(i: int) -> list[Level] | None:
+    def levels_of(i: int) -> SectorSchedule | None:
         got = shared.get(keys[i]) if keys[i] is not None else None
         return None if got is None or isinstance(got, SynthesisError) else got
 

@@ -234,11 +234,12 @@ class GainLevel:
         The linear closed-loop poles of every vertex lie left of this (rad/s).
     fraction : float
         Outer level: the box scale its design certified; inner: the largest c with c E_(l-1) in E_l.
-    gamma0 : float
-        The weighted L2 gain of eq. (15)/(17) these gains are certified for (the method's class).
-    x : ndarray (n_modes, 15, 15)
+    gamma0 : float or None
+        The weighted L2 gain of eq. (15)/(17) these gains are certified for (the method's class);
+        None where it was not computed (the budget's ``hinf_levels``).
+    x : ndarray (n_modes, 15, 15) or None
         That certificate's X_i, in the coordinates x_phys = diag(scaling) x_solver.
-    scaling : ndarray (15,)
+    scaling : ndarray (15,) or None
         Those coordinates (balanced for this level's gains).
     """
 
@@ -246,9 +247,9 @@ class GainLevel:
     sector: SectorSet
     pole_max_real: float
     fraction: float
-    gamma0: float
-    x: FloatArray
-    scaling: FloatArray
+    gamma0: float | None
+    x: FloatArray | None
+    scaling: FloatArray | None
 
 
 @dataclass(frozen=True)
@@ -396,7 +397,8 @@ def schedule_to_json(s: GainSchedule) -> dict[str, Any]:
     """JSON form of a :class:`GainSchedule`."""
     return {"entry_value": s.entry_value, "states": list(SCHEDULE_STATES), "levels": [
         {"gains": _lst(lv.gains), "pole_max_real": lv.pole_max_real, "fraction": lv.fraction, "gamma0": lv.gamma0,
-         "certificate_x": _lst(lv.x), "certificate_scaling": _lst(lv.scaling),
+         "certificate_x": None if lv.x is None else _lst(lv.x),
+         "certificate_scaling": None if lv.scaling is None else _lst(lv.scaling),
          **sector_to_json(lv.sector)} for lv in s.levels]}
 
 
@@ -421,7 +423,9 @@ def schedule_from_json(r: FieldReader, raw: Any, n_modes: int, n_vertices: int, 
         levels.append(GainLevel(
             gains=r.array(lv, "gains", where, (n_modes, n_vertices, 2, n_cl)), sector=sector,
             pole_max_real=r.num(lv, "pole_max_real", where), fraction=r.num(lv, "fraction", where),
-            gamma0=r.num(lv, "gamma0", where), x=r.array(lv, "certificate_x", where, (n_modes, n_cl, n_cl)),
-            scaling=r.array(lv, "certificate_scaling", where, (n_cl,)),
+            gamma0=None if lv.get("gamma0") is None else r.num(lv, "gamma0", where),
+            x=None if lv.get("certificate_x") is None else r.array(lv, "certificate_x", where, (n_modes, n_cl, n_cl)),
+            scaling=None if lv.get("certificate_scaling") is None
+            else r.array(lv, "certificate_scaling", where, (n_cl,)),
         ))
     return GainSchedule(tuple(levels), entry)
