@@ -9,8 +9,9 @@ generalized sector condition of :mod:`design.sector` in place of the saturation-
    +-1 deg, q +-2 deg/s, H +-200 ft, V +-50 ft/s) with its linear poles in Re < -0.02;
 2. the **axes** level: the largest s with each required offset *alone* (the ten face centres of
    the box) inside its set, poles in Re < -0.04;
-3. a **ladder** of faster levels, each the largest fraction c of the previous level's set that it
-   certifies (c^2 E_(l-1) inside E_l), poles in Re < -0.046 ... -0.2,
+3. a **ladder** of faster levels, each the largest fraction c of the axes level's set that it
+   certifies (c^2 E_axes inside E_l), poles in Re < -0.046 ... -0.2 (independent of one another:
+   :func:`synthesize_methods` designs them in parallel),
 
 all with their poles in the disk |s| < 25 rad/s (the controller runs at 100 Hz behind a 12 rad/s
 filter). The law moves inward as soon as the state is in a faster level's set, so an offset in the
@@ -58,6 +59,10 @@ PAPER_INITIAL_POINT: tuple[float, float] = (8400.0, 85500.0)
 """(V ft/s, H ft) where the paper's scenario starts (Section 4): one of the four trims of the certificate."""
 
 
+HINF_LEVELS: tuple[str, ...] = ("inner", "ends", "all")
+"""Choices of :attr:`SectorBudget.hinf_levels`."""
+
+
 @dataclass(frozen=True)
 class SectorBudget:
     """The required box, the headroom the certificate may use and the levels of the schedule.
@@ -72,15 +77,16 @@ class SectorBudget:
     outer_pole_max_real, axes_pole_max_real : float
         Pole half-planes of the outer and the axes levels (rad/s, negative).
     ladder_pole_max_real : tuple of float
-        The ladder's half-planes, each left of the one before.
+        The ladder's half-planes, each left of the one before (each level holds the largest fraction
+        of the axes level's set it can).
     disk_radius_rad_per_s : float
         Every level's poles in |s| < this.
     entry_value : float
         The law moves inward to level j once x' P_j x <= this.
-    hinf_levels : {"ends", "all"}
-        Which levels get the H-infinity certificate of eq. (15)/(17): the outer and the innermost
-        (what flies from the box, and near the trim), or every level (about 1.5 s more per level
-        and method).
+    hinf_levels : {"inner", "ends", "all"}
+        Which levels get the H-infinity certificate of eq. (15)/(17): the innermost (what flies near
+        the trim, after any offset and while tracking), also the outer one (what flies from the box's
+        corners), or every level (about 1.3 s more per level and method).
     """
 
     alpha_deg: float = 1.0
@@ -95,11 +101,11 @@ class SectorBudget:
                                                -0.2)
     disk_radius_rad_per_s: float = 25.0
     entry_value: float = DEFAULT_ENTRY_VALUE
-    hinf_levels: str = "ends"
+    hinf_levels: str = "inner"
 
     def __post_init__(self) -> None:
-        if self.hinf_levels not in ("ends", "all"):
-            raise ValueError(f"hinf_levels must be 'ends' or 'all', got {self.hinf_levels!r}")
+        if self.hinf_levels not in HINF_LEVELS:
+            raise ValueError(f"hinf_levels must be one of {HINF_LEVELS}, got {self.hinf_levels!r}")
         for key in REGION_BOX_KEYS:
             v = getattr(self, key)
             if not (math.isfinite(v) and v > 0):
@@ -129,23 +135,47 @@ class SectorBudget:
         return sector_scale(self.half_widths())
 
 
+LevelTask = tuple[str, float]
+"""One level of the schedule to design: ("outer" | "axes" | "ladder", its pole half-plane)."""
+
+
+def level_tasks(budget: SectorBudget) -> list[LevelTask]:
+    """The schedule's levels outer to inner: the outer, the axes and the ladder levels."""
+    return [("outer", budget.outer_pole_max_real), ("axes", budget.axes_pole_max_real),
+            *(("ladder", p) for p in budget.ladder_pole_max_real)]
+
+
+def design_one_level(loop: SaturatedLoop, budget: SectorBudget, task: LevelTask,
+                     axes: SectorSet | None = None) -> Level:
+    """One level (module docstring); a ladder level needs the axes level's set (it holds the largest
+    fraction c of it: c^2 E_axes inside E_l). The ladder levels are independent of one another."""
+    kind, pole = task
+    hw = budget.half_widths()
+    r = budget.disk_radius_rad_per_s
+    if kind == "outer":
+        return design_level(loop, budget.scale(), pole_max_real=pole, disk_radius=r, points=box_vertices(hw))
+    if kind == "axes":
+        return design_level(loop, budget.scale(), pole_max_real=pole, disk_radius=r, points=axis_points(hw))
+    if axes is None:
+        raise ValueError("a ladder level needs the axes level's set")
+    return design_level(loop, budget.scale(), pole_max_real=pole, disk_radius=r, nested=axes)
+
+
+def describe_level(task: LevelTask, level: Level) -> str:
+    """One progress line for a designed level."""
+    kind, pole = task
+    what = {"outer": "box scale", "axes": "each offset alone x", "ladder": "of the axes level's set:"}[kind]
+    return f"  {kind} level (Re < {pole:g}): {what} {level.fraction:.3f}"
+
+
 def design_schedule(loop: SaturatedLoop, budget: SectorBudget, progress: Progress | None = None) -> list[Level]:
     """The levels of the schedule, outer to inner (module docstring); raises SectorError if one fails."""
     say: Progress = progress if progress is not None else (lambda _m: None)
-    hw = budget.half_widths()
-    scale = budget.scale()
-    r = budget.disk_radius_rad_per_s
     t0 = time.perf_counter()
-    outer = design_level(loop, scale, pole_max_real=budget.outer_pole_max_real, disk_radius=r,
-                         points=box_vertices(hw))
-    say(f"  outer level (Re < {budget.outer_pole_max_real:g}): box scale {outer.fraction:.3f}")
-    axes = design_level(loop, scale, pole_max_real=budget.axes_pole_max_real, disk_radius=r, points=axis_points(hw))
-    say(f"  axes level (Re < {budget.axes_pole_max_real:g}): each offset alone x {axes.fraction:.3f}")
-    levels = [outer, axes]
-    for pole in budget.ladder_pole_max_real:
-        lv = design_level(loop, scale, pole_max_real=pole, disk_radius=r, nested=levels[-1].certificate)
-        say(f"  ladder level (Re < {pole:g}): {lv.fraction:.3f} of the previous set")
-        levels.append(lv)
+    levels: list[Level] = []
+    for task in level_tasks(budget):
+        levels.append(design_one_level(loop, budget, task, levels[1].certificate if len(levels) > 1 else None))
+        say(describe_level(task, levels[-1]))
     say(f"  {len(levels)} levels in {time.perf_counter() - t0:.1f} s")
     return levels
 

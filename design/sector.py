@@ -47,9 +47,13 @@ from interfaces.schedule import SectorSet, box_scale_of, check_sector, loop_matr
 FloatArray = NDArray[np.float64]
 _T = TypeVar("_T")
 
-MARGINS: tuple[float, ...] = (1e-5, 1e-4, 1e-3)
-"""Margins of the strict LMIs in the scaled coordinates (W there is of order 1 to 100), tried in turn
-until the solution passes the numpy check (a solver stops a little inside its tolerance)."""
+DESIGN_MARGINS: tuple[float, ...] = (1e-5, 1e-4, 1e-3)
+"""Margins of the strict LMIs of :func:`design_level` in the scaled coordinates (W there is of order 1
+to 100), tried in turn until the solution passes the numpy check (a solver stops a little inside its
+tolerance)."""
+ANALYSIS_MARGINS: tuple[float, ...] = (1e-4, 1e-3, 1e-5)
+"""The same for :func:`analyse` (a single frozen system's optimum is tight: 1e-5 failed the check there
+three times in four)."""
 
 FILTER_SCALE: tuple[float, ...] = (1e-4, 1e-3, 0.3, 0.03, 3.0, 0.3)
 """Scale of the integrator and filter states in :func:`sector_scale` (per ft s, ft, unit throttle,
@@ -146,14 +150,19 @@ def _he(m: FloatArray) -> FloatArray:
 class _Builder:
     """The sector LMIs of one problem, common or mode-wise W, on a :class:`ConicProblem`."""
 
-    def __init__(self, sc: _Scaled, n_w: int, eps: float) -> None:
+    def __init__(self, sc: _Scaled, n_w: int, eps: float, z_per_vertex: bool = True) -> None:
         self.sc = sc
         self.eps = eps
         self.prob = ConicProblem()
         n, m = sc.a.shape[-1], sc.b.shape[1]
         self.n, self.m = n, m
         self.w = [self.prob.symmetric(n) for _ in range(n_w)]
-        self.z = [[self.prob.matrix(m, n) for _ in range(sc.a.shape[1])] for _ in range(sc.a.shape[0])]
+        # Z (G = Z W^-1) per vertex, or one per mode (the design: a sixth of the slab LMIs)
+        self.z_per_vertex = z_per_vertex
+        if z_per_vertex:
+            self.z = [[self.prob.matrix(m, n) for _ in range(sc.a.shape[1])] for _ in range(sc.a.shape[0])]
+        else:
+            self.z = [[self.prob.matrix(m, n)] * sc.a.shape[1] for _ in range(sc.a.shape[0])]
         self.s = [self.prob.diagonal(m) for _ in range(sc.a.shape[0])]
 
     def w_of(self, mode: int) -> Variable:
@@ -176,6 +185,8 @@ class _Builder:
 
     def inclusion(self, mode: int, vertex: int) -> None:
         """[[W, (c_j W - Z_j)'], [*, u0_j^2]] >= 0 per channel (E inside the sector condition's slab)."""
+        if vertex > 0 and not self.z_per_vertex:
+            return
         n = self.n
         w = self.w_of(mode)
         z = self.z[mode][vertex]
@@ -249,10 +260,10 @@ class Analysis:
     structure: str
 
 
-def _with_margins(attempt: Callable[[float], _T]) -> _T:
-    """The first margin of :data:`MARGINS` whose solution passes the numpy check."""
+def _with_margins(margins: tuple[float, ...], attempt: Callable[[float], _T]) -> _T:
+    """The first of the margins whose solution passes the numpy check."""
     last: SectorError | None = None
-    for eps in MARGINS:
+    for eps in margins:
         try:
             return attempt(eps)
         except SectorError as exc:
@@ -283,7 +294,7 @@ def analyse(loop: SaturatedLoop, gains: FloatArray, points: FloatArray, scale: F
     SectorError
         Infeasible, or no margin gives a solution that passes the numpy check.
     """
-    return _with_margins(lambda eps: _analyse(loop, gains, points, scale, modewise, eps))
+    return _with_margins(ANALYSIS_MARGINS, lambda eps: _analyse(loop, gains, points, scale, modewise, eps))
 
 
 def _analyse(loop: SaturatedLoop, gains: FloatArray, points: FloatArray, scale: FloatArray,
@@ -344,14 +355,15 @@ def design_level(loop: SaturatedLoop, scale: FloatArray, *, pole_max_real: float
     """
     if (points is None) == (nested is None):
         raise ValueError("design_level needs points or a nested set, not both")
-    return _with_margins(lambda eps: _design(loop, scale, pole_max_real, disk_radius, points, nested, eps))
+    return _with_margins(DESIGN_MARGINS,
+                         lambda eps: _design(loop, scale, pole_max_real, disk_radius, points, nested, eps))
 
 
 def _design(loop: SaturatedLoop, scale: FloatArray, pole_max_real: float, disk_radius: float,
             points: FloatArray | None, nested: SectorSet | None, eps: float) -> Level:
     sc = _scaled(loop, scale)
     nm, nv, n, m = loop.n_modes, loop.n_vertices, loop.a.shape[-1], loop.b.shape[1]
-    b = _Builder(sc, 1, eps)
+    b = _Builder(sc, 1, eps, z_per_vertex=False)
     w = b.w[0]
     ys = [[b.prob.matrix(m, n) for _ in range(nv)] for _ in range(nm)]
     sigma = -float(pole_max_real)

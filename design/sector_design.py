@@ -12,8 +12,10 @@
    MPDT, one X for arbitrary switching and the LPV polytope);
 4. the certified region of the outer gains (:func:`design.schedule.certify_region`: the box scale
    envelope-wide and frozen at the four trims);
-5. the artifact: the outer gains and their certificate as ``gains`` / ``certificate`` (what a
-   version-1 reader flies), all levels as ``schedule``, re-checked (:func:`interfaces.schedule.verify_schedule`).
+5. the artifact: the innermost level's gains and their certificate as ``gains`` / ``certificate``
+   (what a version-1 reader flies: the law near the trim), all levels as ``schedule`` (the outer
+   first; the certified region is the outer level's), re-checked
+   (:func:`interfaces.schedule.verify_schedule`).
 
 The gains do not depend on the switching class (one P per level certifies them all): what the
 class changes is the supervisor, the dwell-time bound, beta and the H-infinity certificate.
@@ -124,7 +126,8 @@ def synthesize_sector(
         schedule = sector_schedule(vehicle, partitions, parts, budget, augs, limits, headroom, say)
     levels = schedule.levels
     common = s.method == "arbitrary" or len(augs) == 1
-    chosen = range(len(levels)) if budget.hinf_levels == "all" else sorted({0, len(levels) - 1})
+    last = len(levels) - 1
+    chosen = {"inner": [last], "ends": sorted({0, last}), "all": list(range(len(levels)))}[budget.hinf_levels]
     perfs: dict[int, PerformanceCertificate] = {}
     try:
         for q in chosen:
@@ -145,9 +148,8 @@ def _artifact(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, au
     budget = s.sector
     assert budget is not None
     bounds, tau_used, beta = dwell
-    outer = perfs[0]
-    full = outer.data
     inner = perfs[max(perfs)]
+    full = inner.data
     gamma0 = inner.gamma0
     n, nv = full.n_modes, full.n_vertices
     schedule = GainSchedule(tuple(
@@ -158,15 +160,15 @@ def _artifact(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, au
         budget.entry_value)
     sector_region = SectorRegion(region.certificate, region.required, region.box_scale, region.axes,
                                  tuple(region.per_trim), region.structure)
-    gains = schedule.levels[0].gains
+    gains = schedule.levels[-1].gains
     failures = verify_schedule(schedule, sector_region, gains, np.array([ap.a for ap in augs]), augs[0].b)
     if failures:
         raise SynthesisError(f"{s.method}: the schedule's re-check fails: " + "; ".join(failures))
     cert = Certificate(
-        x=outer.x, w=outer.w, a=full.a, b=np.broadcast_to(full.b, (n, nv, *full.b.shape)).copy(),
+        x=inner.x, w=inner.w, a=full.a, b=np.broadcast_to(full.b, (n, nv, *full.b.shape)).copy(),
         c=np.broadcast_to(full.c[:N_OUTPUTS], (n, nv, N_OUTPUTS, full.c.shape[1])).copy(), b1=full.b1,
-        alpha=tuple(s.alpha), mu=tuple(s.mu), gamma0=outer.gamma0, scaling=np.diag(outer.scale),
-        common_x=full.common_x, min_margin=outer.report.min_margin,
+        alpha=tuple(s.alpha), mu=tuple(s.mu), gamma0=inner.gamma0, scaling=np.diag(inner.scale),
+        common_x=full.common_x, min_margin=inner.report.min_margin,
     )
     moduli = [max_pole_modulus(augs, lv.gains) for lv in schedule.levels]
     total = time.perf_counter() - started[0]
@@ -179,14 +181,14 @@ def _artifact(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, au
         trim_table=trim_table, certificate=cert, solver=SolverInfo("CLARABEL", "certified", solve_time),
         diagnostics=Diagnostics(
             max_gain=float(max(np.abs(lv.gains).max() for lv in schedule.levels)),
-            max_pole_modulus_rad_per_s=float(max(moduli)), interior_max_eig=outer.report.interior_max_eig,
+            max_pole_modulus_rad_per_s=float(max(moduli)), interior_max_eig=inner.report.interior_max_eig,
             settings=s.to_json() | {"dwell_time_used_s": list(tau_used), "formulation": "sector",
                                     "region_seconds": region.seconds, "certificate_margins": {
                                         str(q): p.report.min_margin for q, p in perfs.items()}},
         ),
         certified_region=sector_region, schedule=schedule,
     )
-    return SynthesisResult(art, outer.report, None, None, total, time.process_time() - started[1], solve_time)
+    return SynthesisResult(art, inner.report, None, None, total, time.process_time() - started[1], solve_time)
 
 
 def max_pole_modulus(augs: list[AugmentedPolytope], gains: FloatArray) -> float:

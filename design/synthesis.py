@@ -63,8 +63,20 @@ from design.problem import (
     paper_vertex_data,
 )
 from design.problem import SynthesisError as SynthesisError  # re-exported: what a refused design raises
-from design.schedule import SectorSchedule
-from design.sector_design import sector_schedule, synthesize_sector
+from design.schedule import (
+    LevelTask,
+    RegionReport,
+    SectorSchedule,
+    TrimPoint,
+    certify_region,
+    certify_trims,
+    describe_level,
+    design_one_level,
+    design_sector_schedule,
+    level_tasks,
+)
+from design.sector import Level, SaturatedLoop
+from design.sector_design import saturated_loop, synthesize_sector, trim_headroom
 from design.settings import FORMULATIONS as FORMULATIONS
 from design.settings import DesignSettings, SynthesisResult
 from design.settings import default_settings as default_settings
@@ -81,6 +93,7 @@ from interfaces.artifact import (
     SolverInfo,
 )
 from interfaces.partitions import PartitionSet
+from interfaces.schedule import SectorSet
 from interfaces.state import N_OUTPUTS
 from plant_sim.params import VehicleParams
 
@@ -206,17 +219,28 @@ def _problem(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, lpv
     return augs, f, trim_tab, limits, headroom
 
 
+def _sector_loop(vehicle: VehicleParams, partitions: PartitionSet, s: DesignSettings,
+                 lpv: LPVModel) -> tuple[SaturatedLoop, list[TrimPoint]]:
+    """The saturated loop of a sector design's polytopes and the trims of its frozen certificate."""
+    assert s.sector is not None
+    parts = envelope_partition_set(partitions) if s.method == "lpv" else partitions
+    augs, _, _, limits, headroom = _problem(vehicle, parts, s, lpv, None)
+    trims = certify_trims(partitions, [p.domain for p in parts.partitions],
+                          trim_headroom(vehicle, limits, s.sector.headroom_fraction))
+    return saturated_loop(augs, headroom, s.sector.headroom_fraction), trims
+
+
 def design_levels(*, vehicle: VehicleParams, partitions: PartitionSet, settings: DesignSettings, lpv: LPVModel,
                   progress: Progress | None = None) -> SectorSchedule:
     """The sector schedule and region of a design (the same for every switched method on the same
     partitions and budget)."""
-    s = settings
-    if s.sector is None:
+    if settings.sector is None:
         raise ValueError("design_levels needs the sector formulation")
-    parts = envelope_partition_set(partitions) if s.method == "lpv" else partitions
-    augs, _, _, limits, headroom = _problem(vehicle, parts, s, lpv, None)
-    say: Progress = progress if progress is not None else (lambda _m: None)
-    return sector_schedule(vehicle, partitions, parts, s.sector, augs, limits, headroom, say)
+    loop, trims = _sector_loop(vehicle, partitions, settings, lpv)
+    try:
+        return design_sector_schedule(loop, settings.sector, trims, progress)
+    except RuntimeError as exc:
+        raise SynthesisError(f"sector schedule: {exc}") from exc
 
 
 def synthesize(
@@ -350,8 +374,8 @@ def _levels_job(vehicle: VehicleParams, partitions: PartitionSet, settings: Desi
         return exc
 
 
-_WORKER_INPUTS: dict[str, Any] = {}
-"""In a worker process of :func:`synthesize_methods`: the vehicle, partitions and LPV model."""
+_WORKER_INPUTS: dict[Any, Any] = {}
+"""In a worker process of :func:`synthesize_methods`: the vehicle, partitions and LPV model (and its loops)."""
 
 
 def _init_worker(vehicle: VehicleParams, partitions: PartitionSet, lpv: LPVModel) -> None:
@@ -363,14 +387,74 @@ def _worker_job(settings: DesignSettings, levels: SectorSchedule | None) -> Synt
     return _synthesize_job(w["vehicle"], w["partitions"], settings, w["lpv"], levels)
 
 
-def _worker_levels(settings: DesignSettings) -> SectorSchedule | SynthesisError:
+def _worker_loop(settings: DesignSettings) -> tuple[SaturatedLoop, list[TrimPoint]]:
     w = _WORKER_INPUTS
-    return _levels_job(w["vehicle"], w["partitions"], settings, w["lpv"])
+    key = ("loop", _schedule_key(settings))
+    if key not in w:
+        w[key] = _sector_loop(w["vehicle"], w["partitions"], settings, w["lpv"])
+    out: tuple[SaturatedLoop, list[TrimPoint]] = w[key]
+    return out
+
+
+def _worker_level(settings: DesignSettings, task: LevelTask, axes: SectorSet | None) -> Level | SynthesisError:
+    assert settings.sector is not None
+    try:
+        return design_one_level(_worker_loop(settings)[0], settings.sector, task, axes)
+    except RuntimeError as exc:
+        return SynthesisError(f"sector schedule, {task[0]} level (Re < {task[1]:g}): {exc}")
+
+
+def _worker_region(settings: DesignSettings, gains: NDArray[np.float64]) -> RegionReport | SynthesisError:
+    assert settings.sector is not None
+    loop, trims = _worker_loop(settings)
+    try:
+        return certify_region(loop, gains, settings.sector, trims)
+    except RuntimeError as exc:
+        return SynthesisError(f"certified region: {exc}")
 
 
 def _schedule_key(s: DesignSettings) -> tuple[bool, Any] | None:
     """Designs with the same key share their sector schedule (the polytopes and the budget)."""
     return None if s.sector is None else (s.method == "lpv", s.sector)
+
+
+def _schedules_in_pool(pool: ProcessPoolExecutor, firsts: dict[Any, DesignSettings],
+                       say: Progress) -> dict[Any, SectorSchedule | SynthesisError]:
+    """Every shared schedule, its levels and regions as parallel tasks: the outer and axes levels,
+    then the ladder levels (each needs only the axes level) and the region (the outer level)."""
+    tasks = {k: level_tasks(s.sector) for k, s in firsts.items() if s.sector is not None}
+    first = {(k, q): pool.submit(_worker_level, firsts[k], tasks[k][q], None) for k in tasks for q in (0, 1)}
+    levels: dict[Any, dict[int, Level | SynthesisError]] = {k: {} for k in tasks}
+    for (k, q), fut in first.items():
+        levels[k][q] = fut.result()
+    rest: dict[tuple[Any, Any], Any] = {}
+    for k, got in levels.items():
+        outer, axes = got[0], got[1]
+        if isinstance(outer, SynthesisError) or isinstance(axes, SynthesisError):
+            continue
+        for q in range(2, len(tasks[k])):
+            rest[(k, q)] = pool.submit(_worker_level, firsts[k], tasks[k][q], axes.certificate)
+        rest[(k, "region")] = pool.submit(_worker_region, firsts[k], outer.gains)
+    regions: dict[Any, RegionReport | SynthesisError] = {}
+    for (k, q), fut in rest.items():
+        if q == "region":
+            regions[k] = fut.result()
+        else:
+            levels[k][q] = fut.result()
+    out: dict[Any, SectorSchedule | SynthesisError] = {}
+    for k, got in levels.items():
+        failed = [v for v in [*got.values(), regions.get(k)] if isinstance(v, SynthesisError)]
+        if failed or k not in regions:
+            out[k] = failed[0] if failed else SynthesisError("sector schedule: not designed")
+            continue
+        region = regions[k]
+        assert isinstance(region, RegionReport)
+        lv = [got[q] for q in range(len(tasks[k]))]
+        sched = SectorSchedule([v for v in lv if isinstance(v, Level)], region)
+        out[k] = sched
+        for task, level in zip(tasks[k], sched.levels, strict=True):
+            say(describe_level(task, level))
+    return out
 
 
 def synthesize_methods(
@@ -388,10 +472,10 @@ def synthesize_methods(
     results do not depend on ``jobs``. The sector formulation's schedule depends only on the
     polytopes and the budget: it is designed once for the switched methods (pdt, mpdt, arbitrary
     on the same partitions) and once for ``"lpv"``, then each method certifies its class. With
-    ``jobs > 1`` the work runs in a pool of worker processes, the schedules first, then the
-    designs, the largest problems first. The workers are forked where the platform allows: no
-    second import, and they inherit the LPV model (fitted once) bit for bit, so their results
-    equal the serial ones exactly.
+    ``jobs > 1`` the work runs in a pool of worker processes: the schedules' levels (the ladder's
+    in parallel) and regions first, then the designs, the largest first. The workers are forked
+    where the platform allows: no second import, and they inherit the LPV model (fitted once) bit
+    for bit, so their results equal the serial ones exactly.
 
     Parameters
     ----------
@@ -417,28 +501,21 @@ def synthesize_methods(
         lpv = fit_lpv(vehicle, envelope=partitions.envelope)
     out: list[SynthesisResult | SynthesisError | None] = [None] * len(settings)
     keys = [_schedule_key(s) for s in settings]
-    firsts = {k: i for i, k in reversed(list(enumerate(keys))) if k is not None}
-    shared: dict[Any, SectorSchedule | SynthesisError] = {}
+    firsts = {k: settings[i] for i, k in reversed(list(enumerate(keys))) if k is not None}
 
     def done(i: int, res: SynthesisResult | SynthesisError) -> None:
         out[i] = res
         what = f"{res.total_time_s:.2f} s" if isinstance(res, SynthesisResult) else f"refused: {res}"
         say(f"{settings[i].method}: {what}")
 
-    def levels_of(i: int) -> SectorSchedule | None:
-        got = shared.get(keys[i]) if keys[i] is not None else None
-        return None if got is None or isinstance(got, SynthesisError) else got
-
     # longest first: the number of vertex blocks, then one X per mode before a common X
     order = sorted(range(len(settings)), key=lambda i: (
         -(1 if settings[i].method == "lpv" else partitions.n_modes), settings[i].method in ("arbitrary", "lpv")))
     if jobs == 1:
-        for k, i in firsts.items():
-            shared[k] = _levels_job(vehicle, partitions, settings[i], lpv)
+        shared = {k: _levels_job(vehicle, partitions, s, lpv) for k, s in firsts.items()}
         for i, s in enumerate(settings):
-            got = shared.get(keys[i]) if keys[i] is not None else None
-            done(i, got if isinstance(got, SynthesisError) else _synthesize_job(vehicle, partitions, s, lpv,
-                                                                                  levels_of(i)))
+            got = shared.get(keys[i])
+            done(i, got if isinstance(got, SynthesisError) else _synthesize_job(vehicle, partitions, s, lpv, got))
         return [r for r in out if r is not None]
     # forked workers inherit the inputs as they are in memory: a pickled copy of the LPV model
     # is C-contiguous where the fitted one holds strided views, which changes the rounding
@@ -447,16 +524,14 @@ def synthesize_methods(
     ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
     with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker,
                              initargs=(vehicle, partitions, lpv)) as pool:
-        level_futures = {k: pool.submit(_worker_levels, settings[i]) for k, i in firsts.items()}
-        for k, fut in level_futures.items():
-            shared[k] = fut.result()
+        shared = _schedules_in_pool(pool, firsts, say)
         futures = {}
         for i in order:
-            got = shared.get(keys[i]) if keys[i] is not None else None
+            got = shared.get(keys[i])
             if isinstance(got, SynthesisError):
                 done(i, got)
             else:
-                futures[i] = pool.submit(_worker_job, settings[i], levels_of(i))
+                futures[i] = pool.submit(_worker_job, settings[i], got)
         for i in order:
             if i in futures:
                 done(i, futures[i].result())

@@ -266,7 +266,7 @@ class GainSchedule:
 
 @dataclass(frozen=True)
 class SectorRegion:
-    """The certified region of a design's outer gains (``certified_region`` with ``"certificate": "sector"``).
+    """The certified region of a design's outer gains, the schedule's level 0 (``certified_region``, ``"sector"``).
 
     Attributes
     ----------
@@ -302,16 +302,17 @@ def verify_schedule(schedule: GainSchedule, region: SectorRegion | None, gains: 
                     b_full: FloatArray) -> list[str]:
     """What fails when every level's and the region's sector certificate is re-checked (empty: all hold).
 
-    ``gains`` are the artifact's (level-0) gains, ``a_full``, ``b_full`` its vertex systems (physical).
+    ``gains`` are the artifact's gains (the innermost level's), ``a_full``, ``b_full`` its vertex systems
+    (physical); the region is the outer level's.
     """
     a, b, bp, cs = loop_matrices(a_full, b_full)
     r = list(SCHEDULE_STATES)
     out = []
-    if not np.array_equal(schedule.levels[0].gains, gains):
-        out.append("the schedule's outer level is not the artifact's gains")
+    if not np.array_equal(schedule.levels[-1].gains, gains):
+        out.append("the schedule's innermost level is not the artifact's gains")
     checks = [(f"level {q}", lv.sector, lv.gains) for q, lv in enumerate(schedule.levels)]
     if region is not None:
-        checks.append(("certified region", region.sector, gains))
+        checks.append(("certified region", region.sector, schedule.levels[0].gains))
     for name, cert, k in checks:
         a_cl = a + np.einsum("rm,ikmc->ikrc", b, k[:, :, :, r])
         worst, use = check_sector(cert, a_cl, bp, cs)
