@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from design.lmi import PoleRegion
+from design.schedule import HINF_LEVELS, SectorBudget
 from interfaces.artifact import REGION_BOX_AXES
 
 BOX_AXES: tuple[tuple[str, int, float], ...] = tuple((k, idx, unit) for k, (idx, unit) in REGION_BOX_AXES.items())
@@ -144,7 +145,14 @@ class BudgetFileError(ValueError):
     """A budget file that cannot be read or holds a bad value (the message names the file and key)."""
 
 
+_SECTOR_KEYS: tuple[str, ...] = (
+    "alpha_deg", "theta_deg", "q_degps", "altitude_ft", "velocity_ftps", "headroom_fraction", "outer_pole_max_real",
+    "axes_pole_max_real", "ladder_pole_max_real", "disk_radius_rad_per_s", "entry_value", "hinf_levels",
+)
+"""Keys of the ``[sector]`` table (:class:`design.schedule.SectorBudget`)."""
+
 _BUDGET_TABLES: dict[str, tuple[str, ...]] = {
+    "sector": _SECTOR_KEYS,
     "box": tuple(key for key, _, _ in BOX_AXES),
     "cost_box": (*(key for key, _, _ in BOX_AXES), "points"),
     "inputs": ("headroom_fraction", "elevator_share"),
@@ -164,21 +172,13 @@ def load_budget(path: str | Path) -> tuple[RegionBudget, PoleRegion | None]:
     BudgetFileError
         Missing or malformed file, an unknown table or key, a non-numeric or out-of-range value.
     """
-    p = Path(path)
-    try:
-        raw = tomllib.loads(p.read_text())
-    except FileNotFoundError as exc:
-        raise BudgetFileError(f"{p}: budget file not found") from exc
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise BudgetFileError(f"{p}: cannot read the budget file: {exc}") from exc
+    p, raw = _read(path)
     values: dict[str, Any] = {}
     pole: PoleRegion | None = None
     for table, body in raw.items():
-        if table not in _BUDGET_TABLES or not isinstance(body, dict):
-            raise BudgetFileError(f"{p}: unknown table [{table}] (expected {sorted(_BUDGET_TABLES)})")
+        if table == "sector":
+            continue
         for key, val in body.items():
-            if key not in _BUDGET_TABLES[table]:
-                raise BudgetFileError(f"{p}: [{table}] has no key {key!r} (expected {list(_BUDGET_TABLES[table])})")
             if table == "cost_box" and key == "points":
                 if val not in ("vertices", "axes"):
                     raise BudgetFileError(f"{p}: [cost_box] points must be 'vertices' or 'axes', got {val!r}")
@@ -196,3 +196,60 @@ def load_budget(path: str | Path) -> tuple[RegionBudget, PoleRegion | None]:
         return RegionBudget(**values), pole
     except ValueError as exc:
         raise BudgetFileError(f"{p}: {exc}") from exc
+
+
+def _read(path: str | Path) -> tuple[Path, dict[str, dict[str, Any]]]:
+    """The budget file's tables (unknown tables and keys refused)."""
+    p = Path(path)
+    try:
+        raw = tomllib.loads(p.read_text())
+    except FileNotFoundError as exc:
+        raise BudgetFileError(f"{p}: budget file not found") from exc
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise BudgetFileError(f"{p}: cannot read the budget file: {exc}") from exc
+    for table, body in raw.items():
+        if table not in _BUDGET_TABLES or not isinstance(body, dict):
+            raise BudgetFileError(f"{p}: unknown table [{table}] (expected {sorted(_BUDGET_TABLES)})")
+        for key in body:
+            if key not in _BUDGET_TABLES[table]:
+                raise BudgetFileError(f"{p}: [{table}] has no key {key!r} (expected {list(_BUDGET_TABLES[table])})")
+    return p, raw
+
+
+def has_sector_table(path: str | Path) -> bool:
+    """True when the budget file holds a ``[sector]`` table (the default formulation's budget)."""
+    return "sector" in _read(path)[1]
+
+
+def load_sector_budget(path: str | Path) -> SectorBudget:
+    """The ``[sector]`` table of a budget file as a :class:`design.schedule.SectorBudget` (missing keys: defaults).
+
+    Raises
+    ------
+    BudgetFileError
+        Missing or malformed file, an unknown key, a value of the wrong type or out of range.
+    """
+    p, raw = _read(path)
+    body = raw.get("sector", {})
+    values: dict[str, Any] = {}
+    for key, val in body.items():
+        if key == "hinf_levels":
+            if val not in HINF_LEVELS:
+                raise BudgetFileError(f"{p}: [sector] hinf_levels must be one of {list(HINF_LEVELS)}, got {val!r}")
+            values[key] = val
+        elif key == "ladder_pole_max_real":
+            if not isinstance(val, list) or not val or not all(_number(v) for v in val):
+                raise BudgetFileError(f"{p}: [sector] ladder_pole_max_real must be a non-empty list of numbers")
+            values[key] = tuple(float(v) for v in val)
+        elif not _number(val):
+            raise BudgetFileError(f"{p}: [sector] {key} must be a finite number, got {val!r}")
+        else:
+            values[key] = float(val)
+    try:
+        return SectorBudget(**values)
+    except ValueError as exc:
+        raise BudgetFileError(f"{p}: [sector] {exc}") from exc
+
+
+def _number(val: Any) -> bool:
+    return not isinstance(val, bool) and isinstance(val, int | float) and math.isfinite(val)

@@ -2,7 +2,8 @@
 
 The model half (trim, linearize, lpv, polytopes, poles, validate) lives in
 :mod:`design.cli_model`, the synthesis half (synthesize, table2) in
-:mod:`design.cli_synth`. Both import their heavy dependencies inside the handlers.
+:mod:`design.cli_synth`, the certified region (certify, tradeoff) in :mod:`design.cli_certify`.
+All import their heavy dependencies inside the handlers.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import argparse
 import importlib
 from typing import Any
 
-DESIGN_COMMAND_MODULES: tuple[str, ...] = ("design.cli_model", "design.cli_synth")
+DESIGN_COMMAND_MODULES: tuple[str, ...] = ("design.cli_model", "design.cli_synth", "design.cli_certify")
 
 
 def register(sub: Any) -> Any:

@@ -67,12 +67,32 @@ def _per_mode(vals: tuple[float, ...] | None, n: int, name: str) -> tuple[float,
 def _settings(args: argparse.Namespace, n_modes: int) -> Any:
     import dataclasses
 
+    from design.budget import BudgetFileError, has_sector_table, load_sector_budget
     from design.lmi import PoleRegion
     from design.synthesis import default_settings
 
     n = 1 if args.method == "lpv" else n_modes
-    # a budget is the region formulation's data: --budget implies --formulation region
-    s = default_settings(args.method, n, formulation="region" if args.budget is not None else args.formulation)
+    formulation = args.formulation
+    if args.budget is not None:
+        try:
+            sector_file = has_sector_table(args.budget)
+        except BudgetFileError as exc:
+            raise _usage_error(str(exc)) from exc
+        if formulation is None:
+            # a budget file with a [sector] table is the default formulation's; without it, the region's
+            formulation = "sector" if sector_file else "region"
+    formulation = formulation or "sector"
+    s = default_settings(args.method, n, formulation=formulation)
+    if formulation == "sector":
+        two_step = [name for name, val in (("--gamma0-factor", args.gamma0_factor), ("--kappa-cap", args.kappa_cap),
+                                           ("--x-min", args.x_min), ("--pole-max-real", args.pole_max_real),
+                                           ("--pole-disk-radius", args.pole_disk_radius)) if val is not None]
+        two_step += ["--no-pole-region"] if args.no_pole_region else []
+        two_step += ["--straightforward"] if args.straightforward else []
+        if two_step or args.solver != "CLARABEL" or args.modeller != "direct":
+            raise _usage_error(f"{', '.join(two_step) or '--solver/--modeller'} apply to the two-step formulations "
+                               "(--formulation region or paper); the sector formulation's levels are set in the "
+                               "[sector] table of a budget file (design/data/budget_example.toml)")
     over: dict[str, Any] = {}
     for key, name in (("alpha", "alpha"), ("mu", "mu"), ("dwell_time_s", "dwell-time")):
         vals = _per_mode(getattr(args, key), n, name)
@@ -90,8 +110,13 @@ def _settings(args: argparse.Namespace, n_modes: int) -> Any:
                 args.pole_max_real if args.pole_max_real is not None else s.pole_region.max_real_part),
             disk_radius=args.pole_disk_radius, disk_center=args.pole_disk_center,
         )
-    if args.budget is not None:
-        from design.synthesis import BudgetFileError, load_budget
+    if args.budget is not None and formulation == "sector":
+        try:
+            over["sector"] = load_sector_budget(args.budget)
+        except BudgetFileError as exc:
+            raise _usage_error(str(exc)) from exc
+    elif args.budget is not None:
+        from design.budget import load_budget
 
         try:
             budget, pole = load_budget(args.budget)
@@ -137,10 +162,12 @@ def _cmd_synthesize(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary, indent=2, allow_nan=False))
     else:
+        region = summary["certified_region"] or {}
+        box = f", certified box x {region['box_scale']:.3g}" if "box_scale" in region else ""
         print(f"{summary['method']}: gamma0 = {summary['gamma0']:.6g}, beta = {summary['beta']:.4g}, "
               f"gamma = {summary['gamma']:.4g}, dwell time >= {[round(t, 1) for t in summary['dwell_time_s']]} s, "
               f"certificate margin {summary['certificate_min_margin']:.3g}, max gain {summary['max_gain']:.4g}, "
-              f"max pole modulus {summary['max_pole_modulus']:.4g} rad/s -> {out}")
+              f"max pole modulus {summary['max_pole_modulus']:.4g} rad/s{box} -> {out}")
     return 0
 
 
@@ -197,7 +224,8 @@ def register(dsub: Any) -> None:
     p.add_argument("--dwell-time", dest="dwell_time_s", type=_floats, default=None,
                    help="dwell time(s) in s at which gamma is evaluated (default: twice the bound); "
                         "a value below the (M)PDT bound is refused")
-    p.add_argument("--gamma0-factor", type=float, default=None, help="step 2: gamma0 = factor x optimum (1.2)")
+    p.add_argument("--gamma0-factor", type=float, default=None,
+                   help="two-step formulations, step 2: gamma0 = factor x optimum (1.2)")
     p.add_argument("--kappa-cap", type=float, default=None, help="step 1 gain cap K X K^T <= cap I (1.0)")
     p.add_argument("--x-min", type=float, default=None, help="X_i >= x_min I in design coordinates (1e-2)")
     p.add_argument("--pole-max-real", type=float, default=None, help="pole half-plane Re(s) < value (-0.1)")
@@ -205,13 +233,15 @@ def register(dsub: Any) -> None:
     p.add_argument("--pole-disk-center", type=float, default=0.0, help="pole disk centred at -value (0)")
     p.add_argument("--no-pole-region", action="store_true", help="drop the half-plane constraint")
     p.add_argument("--interior-samples", type=int, default=None, help="interior points per mode checked (200)")
-    p.add_argument("--formulation", choices=("region", "paper"), default="region",
-                   help="region (default): the paper's LMIs plus the saturation budget (certified box, input "
-                        "headroom, LQR-like z, guaranteed cost over the acceptance box); paper: the paper's LMIs "
-                        "alone with the kappa step 2 (the designs before the budget)")
+    p.add_argument("--formulation", choices=("sector", "region", "paper"), default=None,
+                   help="sector (default): gains scheduled by the Lyapunov level, certified over the required box "
+                        "by the generalized sector condition, and the H-infinity certificate of eq. (15)/(17) in the "
+                        "method's class; region: the paper's LMIs plus the saturation-free box, LQR-like z and the "
+                        "guaranteed cost; paper: the paper's LMIs alone with the kappa step 2")
     p.add_argument("--budget", metavar="TOML", default=None,
-                   help="saturation budget replacing the default one: certified box, cost box, input headroom, "
-                        "weights, pole region (design/data/budget_example.toml holds the defaults)")
+                   help="budget file: its [sector] table sets the default formulation's box, headroom and levels, "
+                        "its other tables the region formulation's (design/data/budget_example.toml holds the "
+                        "defaults of both); without --formulation, a file with [sector] means sector, else region")
     p.add_argument("--straightforward", action="store_true",
                    help="the straightforward formulation (no scaling, full 15-state problem), for comparison")
     p.add_argument("--solver", choices=("CLARABEL", "SCS"), default="CLARABEL", help="conic solver (CLARABEL)")
