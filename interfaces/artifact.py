@@ -110,8 +110,8 @@ from numpy.typing import NDArray
 
 from interfaces.partitions import PartitionFileError, PartitionSet, partitions_from_dict
 from interfaces.schedule import REGION_BOX_AXES as REGION_BOX_AXES  # re-exported: the box's axes
+from interfaces.schedule import REGION_BOX_KEYS as REGION_BOX_KEYS
 from interfaces.schedule import (
-    REGION_BOX_KEYS,
     GainSchedule,
     SectorRegion,
     region_from_json,

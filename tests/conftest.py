@@ -81,14 +81,14 @@ def gains_artifacts(
 ) -> dict[str, Path]:
     """Certified gains artifacts of the four methods (pdt, mpdt, arbitrary, lpv), default settings.
 
-    Synthesised once per run (about 20-30 s on 2 cores) into a temporary directory that the
+    Synthesised once per run (about 16 s on 2 cores) into a temporary directory that the
     pytest-xdist workers of the run share (the first one synthesises under a lock, the others
     wait and read); maps the method name to the artifact path (load with
     ``interfaces.artifact.load_artifact``).
     """
     import fcntl
 
-    from design.synthesis import default_settings, synthesize
+    from design.synthesis import SynthesisResult, default_settings, synthesize_methods
     from interfaces.artifact import save_artifact
 
     base = tmp_path_factory.getbasetemp()
@@ -98,10 +98,13 @@ def gains_artifacts(
     paths = {method: out / f"gains-{method}.json" for method in methods}
     with (out / ".lock").open("w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        for method in methods:
-            if not paths[method].exists():
-                n = 1 if method == "lpv" else partitions.n_modes
-                res = synthesize(vehicle=vehicle, partitions=partitions, settings=default_settings(method, n),
-                                 lpv=lpv_model)
+        missing = [m for m in methods if not paths[m].exists()]
+        if missing:
+            # the switched methods share their sector schedule; two workers design it (about 16 s)
+            settings = [default_settings(m, 1 if m == "lpv" else partitions.n_modes) for m in missing]
+            for method, res in zip(missing, synthesize_methods(vehicle=vehicle, partitions=partitions,
+                                                               settings=settings, lpv=lpv_model, jobs=2),
+                                   strict=True):
+                assert isinstance(res, SynthesisResult), f"{method}: {res}"
                 save_artifact(res.artifact, paths[method])
     return paths

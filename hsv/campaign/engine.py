@@ -223,8 +223,14 @@ def shared_data(spec: CampaignSpec) -> _Shared:
     g_phi, g_lf, g_c = (filters[0], filters[1], filters[2]) if filters is not None else (
         np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((2, 3)))
     env_every = max(1, round(ENVELOPE_PERIOD_S / sc.control_period_s))
+    sched = art.schedule
+    gains = art.gains_physical[None] if sched is None else np.array([lv.gains for lv in sched.levels])
+    # the kernel evaluates x' P_l x as |R_l x|^2 with P_l = R_l' R_l
+    lyap = np.zeros((1, 11, 11)) if sched is None else np.swapaxes(np.linalg.cholesky(sched.lyapunov_stack()), 1, 2)
+    entry = 1.0 if sched is None else sched.entry_value
     args = (
-        np.ascontiguousarray(ref), np.ascontiguousarray(art.gains_physical), lam_dom, sup_dom, core, tau,
+        np.ascontiguousarray(ref), np.ascontiguousarray(gains), np.ascontiguousarray(lyap), float(entry),
+        lam_dom, sup_dom, core, tau,
         RULE_CODES[rule.kind], int(art.q_max), float(cfg.persistence_period_s), bool(cfg.initial_dwell_satisfied),
         np.ascontiguousarray(ff) if ff is not None else np.zeros((len(parts), 6, 6, 6)), ff is not None,
         np.ascontiguousarray(a_d), np.ascontiguousarray(b_d), np.ascontiguousarray(c_avg),

@@ -19,7 +19,9 @@ decisions; ``tests/test_campaign.py`` checks it against :func:`hsv.sim.simulate`
 3. the supervisor proposes and gates the mode (hysteresis on the measured V, H; the PDT/MPDT
    tau- and T-portion rule of :class:`flight_controller.supervisor.Supervisor`), and records
    every switch;
-4. v = K_i(rho) x_cl (eq. 14), the actuator filter's period average, saturation and
+4. the gain level of the schedule (the innermost certified set holding x_cl, with the law's inward
+   threshold: :func:`interfaces.schedule.select_level`, the same function compiled), v = K^l_i(rho) x_cl
+   (eq. 14), the actuator filter's period average, saturation and
    conditional integration, the filter's exact discretisation;
 5. the vehicle (its own, dispersed constants) flies the clipped command over h / dt RK4 steps
    (:func:`plant_sim.compiled._rk4_point`) under the scenario's disturbance (a table per plant step,
@@ -29,9 +31,9 @@ decisions; ``tests/test_campaign.py`` checks it against :func:`hsv.sim.simulate`
 A run departs when its state is not finite or its angle of attack leaves the reference's trim
 by more than ``depart_alpha_rad``; it is then frozen (the rest of its record is NaN).
 
-Numba caches this kernel on disk; it inlines functions of :mod:`plant_sim.compiled` and
-:mod:`plant_sim.turbulence`, and numba's cache does not see edits there: after changing them,
-delete ``hsv/campaign/__pycache__``.
+Numba caches this kernel on disk; it inlines functions of :mod:`plant_sim.compiled`,
+:mod:`plant_sim.turbulence` and :mod:`interfaces.schedule`, and numba's cache does not see edits there:
+after changing them, delete ``hsv/campaign/__pycache__``.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from flight_controller.switching import TIME_TOL_S
+from interfaces.schedule import select_level
 from plant_sim import compiled as _model
 from plant_sim import turbulence as _turb
 
@@ -53,7 +56,7 @@ N_REF = 11
 N_REC = 18
 """Columns of a recorded run: t, x (9), phi, de, mode, H_r, V_r, u_g, w_g, saturated."""
 F_XE, F_XU, F_ENTERED, F_RUN_LEN, N_F = 0, 2, 6, 7, 8
-I_MODE, I_FIRST, I_RUN_COUNT, I_SWITCHES, I_DEPARTED, I_CLIPPED, N_I = 0, 1, 2, 3, 4, 5, 6
+I_MODE, I_FIRST, I_RUN_COUNT, I_SWITCHES, I_DEPARTED, I_CLIPPED, I_LEVEL, N_I = 0, 1, 2, 3, 4, 5, 6, 7
 O_DEPART_T, O_MAX_EH, O_MAX_EV, N_O = 0, 1, 2, 3
 
 
@@ -85,6 +88,17 @@ def _solve6(m: Any, r0: float, r1: float) -> tuple[float, float, float, float, f
     return d[0], d[1], d[2], d[3], d[4], d[5]
 
 
+def _quadratic(r: Any, x: Any) -> float:
+    """x' P x = |R x|^2 with R the upper Cholesky factor of P (half the products of x' P x)."""
+    acc = 0.0
+    for a in range(x.shape[0]):
+        row = 0.0
+        for b in range(a, x.shape[0]):
+            row += r[a, b] * x[b]
+        acc += row * row
+    return acc
+
+
 def _nearest_core(core: Any, v: float, h: float) -> int:
     """First partition whose core holds (V, H), else the nearest core (as the supervisor)."""
     best, best_d = 0, math.inf
@@ -98,7 +112,8 @@ def _nearest_core(core: Any, v: float, h: float) -> int:
 
 
 def fly_block(
-    k0: int, k1: int, ref: Any, gains: Any, lam_dom: Any, sup_dom: Any, core: Any, tau: Any,
+    k0: int, k1: int, ref: Any, gains: Any, lyap: Any, entry_value: float, lam_dom: Any, sup_dom: Any, core: Any,
+    tau: Any,
     rule: int, q_max: int, period_t_s: float, init_dwell: bool, ff: Any, ff_on: bool,
     a_d: Any, b_d: Any, c_avg: Any, d_avg: Any, lim: Any, anti_windup: bool,
     h: float, dt: float, ratio: int, dist: Any,
@@ -108,7 +123,11 @@ def fly_block(
 ) -> None:
     """Advance every run (row) of the chunk over control steps k0 .. k1 - 1 (module docstring).
 
-    Shared: ``ref`` (K, :data:`N_REF`); ``gains`` (M, 6, 2, 15); ``lam_dom``, ``sup_dom``,
+    Shared: ``ref`` (K, :data:`N_REF`); ``gains`` (L, M, 6, 2, 15) per gain level (L = 1 without a
+    schedule); ``lyap`` (L, 11, 11) the upper Cholesky factors R_l of the levels' certified sets
+P_l = R_l' R_l on the schedule's states and
+    ``entry_value`` the inward threshold (:func:`interfaces.schedule.select_level`, compiled here);
+    ``lam_dom``, ``sup_dom``,
     ``core`` (M, 4) boxes [V_lo, V_hi, H_lo, H_hi] of the weights, the hysteresis and the
     partition cores; ``tau`` (M,); ``ff`` (M, 6, 6, 6); the filter's ``a_d`` (4, 4), ``b_d``
     (4, 2), ``c_avg`` (2, 4), ``d_avg`` (2, 2); ``lim`` = [phi_lo, phi_hi, de_lo, de_hi]; the
@@ -131,6 +150,9 @@ def fly_block(
     kv = np.empty((2, 15))
     xcl = np.empty(15)
     mm = np.empty((6, 6))
+    n_lev = gains.shape[0]
+    vals = np.empty(n_lev)
+    xr = np.empty(11)
     has_dist = dist.shape[0] > 0
     for j in range(n_run):
         c = consts[j]
@@ -215,10 +237,28 @@ def fly_block(
             xcl[5], xcl[6], xcl[7], xcl[8] = xm[5] - e1q, xm[6], xm[7] - e2q, xm[8]
             for i in range(6):
                 xcl[9 + i] = xf[j, F_XE + i]
+            lev = xi[j, I_LEVEL]
+            if n_lev > 1:
+                for i in range(5):
+                    xr[i] = xcl[i]
+                for i in range(6):
+                    xr[5 + i] = xcl[9 + i]
+                # select_level reads the outer levels' values only when the state has left the active
+                # level's set: inside it, only the active and the inner levels' forms are evaluated
+                vals[lev] = _quadratic_c(lyap[lev], xr)
+                lo = 0 if vals[lev] > 1.0 else lev
+                for q_l in range(lo):
+                    vals[q_l] = math.inf
+                for q_l in range(lo, n_lev):
+                    if q_l != lev:
+                        vals[q_l] = _quadratic_c(lyap[q_l], xr)
+                lev = _select_level_c(vals, lev, entry_value)
+                xi[j, I_LEVEL] = lev
+            g = gains[lev]
             for r in range(2):
                 for q in range(15):
-                    kv[r, q] = (l0 * gains[mode, 0, r, q] + l1 * gains[mode, 1, r, q] + l2 * gains[mode, 2, r, q]
-                                + l3 * gains[mode, 3, r, q] + l4 * gains[mode, 4, r, q] + l5 * gains[mode, 5, r, q])
+                    kv[r, q] = (l0 * g[mode, 0, r, q] + l1 * g[mode, 1, r, q] + l2 * g[mode, 2, r, q]
+                                + l3 * g[mode, 3, r, q] + l4 * g[mode, 4, r, q] + l5 * g[mode, 5, r, q])
             v0 = 0.0
             v1 = 0.0
             for q in range(15):
@@ -294,11 +334,13 @@ _compiled: Callable[..., None] | None = None
 # compiled twins the kernel resolves at compile time (set by compiled_fly_block)
 _solve6_c: Callable[..., tuple[float, float, float, float, float, float]] = _solve6
 _nearest_core_c: Callable[..., int] = _nearest_core
+_select_level_c: Callable[..., int] = select_level
+_quadratic_c: Callable[..., float] = _quadratic
 
 
 def compiled_fly_block() -> Callable[..., None]:
     """:func:`fly_block` compiled by numba (on first use; cached on disk)."""
-    global _compiled, _solve6_c, _nearest_core_c
+    global _compiled, _solve6_c, _nearest_core_c, _select_level_c, _quadratic_c
     if _compiled is None:
         import numba
 
@@ -306,5 +348,7 @@ def compiled_fly_block() -> Callable[..., None]:
         _turb._compiled_filter()
         _solve6_c = numba.njit(cache=True, inline="always")(_solve6)
         _nearest_core_c = numba.njit(cache=True, inline="always")(_nearest_core)
+        _select_level_c = numba.njit(cache=True, inline="always")(select_level)
+        _quadratic_c = numba.njit(cache=True, inline="always")(_quadratic)
         _compiled = numba.njit(cache=True)(fly_block)
     return _compiled
