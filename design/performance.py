@@ -62,6 +62,8 @@ class PerformanceCertificate:
         The coordinates of x and w: x_phys = diag(scale) x_solver.
     data : LMIData
         The vertex systems in those coordinates.
+    flex_lift_t : float
+        The flexible block X_f = t P of the closed-form lift (:mod:`design.cascade`).
     """
 
     gamma0: float
@@ -70,6 +72,7 @@ class PerformanceCertificate:
     report: CertificateReport
     scale: FloatArray
     data: LMIData
+    flex_lift_t: float
 
 
 def certify_gains(augs: list[AugmentedPolytope], scale: FloatArray, alpha: tuple[float, ...], mu: tuple[float, ...],
@@ -159,14 +162,14 @@ def _certify(full: LMIData, plan: Cascade, k_solver: FloatArray, rigid: tuple[in
     x_r = 0.5 * (x_r + np.swapaxes(x_r, 1, 2))
     w_r = np.einsum("ikmc,icq->ikmq", k_r, x_r)
     try:
-        x_full, w_full, _ = lift_flexible(full, plan, x_r, w_r, g, region=PoleRegion(), margin=MARGIN,
-                                          x_floor_flex=np.zeros((len(flex), len(flex))))
+        x_full, w_full, lift_t = lift_flexible(full, plan, x_r, w_r, g, region=PoleRegion(), margin=MARGIN,
+                                               x_floor_flex=np.zeros((len(flex), len(flex))))
     except RuntimeError as exc:
         raise PerformanceError(f"flexible lift: {exc}") from exc
     report = check_certificate(full, x_full, w_full, g, interior_samples=50)
     if not report.passed:
         raise PerformanceError("certificate of eq. (15)/(17) fails: " + "; ".join(report.failures))
-    return PerformanceCertificate(math.sqrt(g), x_full, w_full, report, balanced, full)
+    return PerformanceCertificate(math.sqrt(g), x_full, w_full, report, balanced, full, lift_t)
 
 
 def balanced_scale(full: LMIData, scale: FloatArray, k_solver: FloatArray, rigid: tuple[int, ...]) -> FloatArray:

@@ -183,6 +183,7 @@ def _artifact(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, au
             max_gain=float(max(np.abs(lv.gains).max() for lv in schedule.levels)),
             max_pole_modulus_rad_per_s=float(max(moduli)), interior_max_eig=inner.report.interior_max_eig,
             settings=s.to_json() | {"dwell_time_used_s": list(tau_used), "formulation": "sector",
+                                    "cascade_reduction": "rigid_lift", "flex_lift_t": inner.flex_lift_t,
                                     "region_seconds": region.seconds, "certificate_margins": {
                                         str(q): p.report.min_margin for q, p in perfs.items()}},
         ),

@@ -48,7 +48,7 @@ from design.budget import load_budget as load_budget
 from design.cascade import lift_flexible, plan_cascade, rigid_data
 from design.certificate import CertificateReport, check_certificate
 from design.dwell import default_dwell_times, dwell_time_bounds, gamma_bound, q_bar
-from design.lmi import FixedStates, GainBound, LMIData, LMIInfeasible, LMISolution, solve_lmi
+from design.lmi import FixedStates, GainBound, LMIData, LMIInfeasible, LMISolution, PoleRegion, solve_lmi
 from design.lpv import LPVModel, fit_lpv
 from design.polytope import build_polytope, build_polytopes
 from design.problem import (
@@ -290,6 +290,9 @@ def synthesize(
         raise ValueError(f"alpha and mu need {parts.n_modes} values for {parts.n_modes} modes")
     if s.method in ("arbitrary", "lpv") and any(m != 1.0 for m in s.mu):
         raise ValueError(f"method {s.method!r} uses one Lyapunov matrix: mu must be 1")
+    if s.sector is not None and (s.region is not None or s.pole_region != PoleRegion()):
+        raise ValueError("the sector formulation sets its levels' pole regions in its budget (SectorBudget): a "
+                         "pole region or a region budget applies to the two-step formulations")
     dwell_bounds = dwell_time_bounds(s.alpha, s.mu, s.q_max)
     tau_used = s.dwell_time_s if s.dwell_time_s is not None else default_dwell_times(s.alpha, s.mu, s.q_max)
     beta_val, _ = gamma_bound(1.0, s.alpha, s.mu, s.q_max, tau_used)  # checks tau before solving

@@ -185,8 +185,8 @@ def test_compiled_loop_equals_the_scalar_law_through_saturation(pdt: GainsArtifa
     from hsv.campaign.engine import controller_config
     from plant_sim.stepper import PlantStepper
 
-    offset = {"velocity_ftps": {"distribution": "uniform", "low": 60.0, "high": 60.0},
-              "alpha_deg": {"distribution": "uniform", "low": -0.5, "high": -0.5}}
+    offset = {"velocity_ftps": {"distribution": "uniform", "low": 100.0, "high": 100.0},
+              "alpha_deg": {"distribution": "uniform", "low": -1.0, "high": -1.0}}
     spec = dataclasses.replace(_spec(pdt, 15.0), dispersions=dispersions_from_dict({"initial": offset}))
     res = fly_runs(spec, [0], record=True)
     assert res.record is not None and res.clipped_steps[0] > 0

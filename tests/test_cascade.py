@@ -76,7 +76,7 @@ def test_without_the_lift_the_block_diagonal_problem_is_solved(
     vehicle: VehicleParams, lpv_model: LPVModel, partitions: PartitionSet,
 ) -> None:
     # a disk region switches the lift off: the 15-state problem with K = 0 on the flexible states
-    s = default_settings("lpv", 1)
+    s = default_settings("lpv", 1, formulation="paper")
     s = dataclasses.replace(s, pole_region=PoleRegion(max_real_part=-0.1, disk_radius=200.0, disk_center=0.0))
     res = synthesize(vehicle=vehicle, partitions=partitions, settings=s, lpv=lpv_model)
     assert res.artifact.diagnostics.settings["cascade_reduction"] == "block_diagonal"

@@ -38,7 +38,10 @@ def test_stored_certificate_rechecks_and_matches_the_gains(gains_artifacts: dict
             a_phys = cert.scaling @ cert.a[i, k] @ t_inv
             b_phys = cert.scaling @ cert.b[i, k]
             ev = np.linalg.eigvals(a_phys + b_phys @ art.gains(i)[k])
-            assert ev.real.max() < region.max_real_part  # type: ignore[operator]
+            # the pole region the gains were designed in: the settings' (two-step formulations) or,
+            # for a sector schedule, its innermost level's half-plane (the artifact's gains)
+            bound = region.max_real_part if art.schedule is None else art.schedule.levels[-1].pole_max_real
+            assert bound is not None and ev.real.max() < bound
             flex_open = np.linalg.eigvals(a_phys[np.ix_(FLEX, FLEX)])
             for lam in flex_open:
                 assert np.min(np.abs(ev - lam)) < 1e-6 * abs(lam)

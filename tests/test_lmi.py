@@ -61,6 +61,6 @@ def test_synthesis_with_an_unreachable_pole_region_is_infeasible_not_a_crash(
 ) -> None:
     # Re(s) < -0.5 would need the flexible mode at -0.42 +- 21.2j to move, which the
     # gains cannot do (they are zero on the flexible states): infeasible
-    s = default_settings("lpv", pole_region=PoleRegion(max_real_part=-0.5))
+    s = default_settings("lpv", formulation="paper", pole_region=PoleRegion(max_real_part=-0.5))
     with pytest.raises(SynthesisError, match="infeasible"):
         synthesize(vehicle=vehicle, partitions=partitions, settings=s, lpv=lpv_model)

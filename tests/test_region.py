@@ -1,4 +1,4 @@
-"""Saturation-aware synthesis: the certified box, the input bound and the budget file.
+"""The region formulation (saturation-free box): the certified box, the input bound and the budget file.
 
 Every certified quantity is re-derived here from the artifact alone, in physical coordinates,
 with numpy eigenvalues (never the solver's word), and the certified box is flown on the
@@ -17,18 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from design.budget import BOX_AXES, BudgetFileError, RegionBudget, load_budget
 from design.lmi import LMIInfeasible, SolverOptions, solve_lmi
 from design.lpv import LPVModel
-from design.synthesis import (
-    BOX_AXES,
-    RIGID,
-    BudgetFileError,
-    RegionBudget,
-    SynthesisResult,
-    default_settings,
-    load_budget,
-    synthesize,
-)
+from design.synthesis import RIGID, SynthesisResult, default_settings, synthesize
 from interfaces.artifact import IDX_XU, GainsArtifact, InputLimits, load_artifact, save_artifact
 from interfaces.partitions import PartitionSet
 from plant_sim.params import VehicleParams
@@ -226,6 +218,7 @@ def test_synthesize_cli_refuses_a_bad_budget_and_writes_nothing(tmp_path: Path) 
     f = tmp_path / "b.toml"
     f.write_text("[box]\nalpha_deg = -1.0\n")
     out = tmp_path / "g.json"
+    # a file without a [sector] table is the region formulation's
     r = subprocess.run([sys.executable, "-c", "from hsv.cli import main; raise SystemExit(main())", "design",
                         "synthesize", "--method", "lpv", "--budget", str(f), "--out", str(out)],
                        capture_output=True, text=True, cwd=ROOT, timeout=120)

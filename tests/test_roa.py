@@ -1,8 +1,9 @@
 """The measured region of attraction (hsv.roa, ``hsv design roa``) on the nonlinear saturated loop.
 
-Artifacts come from ``hsv design synthesize --method arbitrary`` run as a subprocess (with the
-shipped saturation budget when the command takes ``--budget``, for the certified region).
-Flights are short (5-15 s) and the bisection has few iterations, to keep the runtime small.
+Artifacts: ``hsv design synthesize --method arbitrary --formulation region`` run as a subprocess
+(the saturation-free certified box), and the session's default arbitrary design (the sector
+certificate, ``gains_artifacts``). Flights are short (5-15 s) and the bisection has few
+iterations, to keep the runtime small.
 """
 
 from __future__ import annotations
@@ -30,9 +31,9 @@ from interfaces.artifact import GainsArtifact, load_artifact
 from plant_sim.params import VehicleParams
 
 ROOT = Path(__file__).resolve().parents[1]
-BUDGET = ROOT / "design" / "data" / "budget_example.toml"
 JSON_KEYS = {"method", "points", "certified_region", "certified_inside_measured", "rule", "map_png", "wall_s",
-             "required_box", "required_inside_measured"}
+             "required_box", "required_inside_measured", "certified_box", "certified_boundary_recovered",
+             "certified_boundary"}
 
 
 def _hsv(*args: str, cwd: Path, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
@@ -42,20 +43,14 @@ def _hsv(*args: str, cwd: Path, timeout: float = 300.0) -> subprocess.CompletedP
 
 
 @pytest.fixture(scope="module")
-def artifacts(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """``plain``: ``hsv design synthesize --method arbitrary``; ``budget``: the same with the shipped
-    budget (only when the command accepts it)."""
+def artifacts(tmp_path_factory: pytest.TempPathFactory, gains_artifacts: dict[str, Path]) -> dict[str, Path]:
+    """``plain``: ``hsv design synthesize --method arbitrary --formulation region`` (the saturation-free
+    box); ``sector``: the default (sector-certified) arbitrary design."""
     out = tmp_path_factory.mktemp("roa")
-    paths = {}
-    res = _hsv("design", "synthesize", "--method", "arbitrary", "--out", str(out / "gains.json"), cwd=out)
+    res = _hsv("design", "synthesize", "--method", "arbitrary", "--formulation", "region",
+               "--out", str(out / "gains.json"), cwd=out)
     assert res.returncode == 0, res.stderr
-    paths["plain"] = out / "gains.json"
-    if BUDGET.exists():
-        res = _hsv("design", "synthesize", "--method", "arbitrary", "--budget", str(BUDGET),
-                   "--out", str(out / "gains-budget.json"), cwd=out)
-        if res.returncode == 0:
-            paths["budget"] = out / "gains-budget.json"
-    return paths
+    return {"plain": out / "gains.json", "sector": gains_artifacts["arbitrary"]}
 
 
 @pytest.fixture(scope="module")
@@ -238,7 +233,7 @@ def test_map_classifies_and_is_drawn_with_the_box(
 
 
 def test_cli_json(artifacts: dict[str, Path], tmp_path: Path) -> None:
-    path = artifacts.get("budget", artifacts["plain"])
+    path = artifacts["sector"]
     res = _hsv("design", "roa", "--artifact", str(path), "--horizon", "5", "--iterations", "1",
                "--map-points", "3", "--out", str(tmp_path / "maps"), "--json", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
@@ -253,11 +248,14 @@ def test_cli_json(artifacts: dict[str, Path], tmp_path: Path) -> None:
         for neg, pos in p["axes"].values():
             assert neg <= 0.0 <= pos
     assert doc["points"][-1]["velocity_ftps"] == 8400.0 and doc["points"][-1]["altitude_ft"] == 85500.0
-    if art.certified_region is None:
-        assert doc["certified_region"] is None and doc["certified_inside_measured"] is None
-    else:
-        assert doc["certified_region"]["box"] == art.certified_region.to_json()["box"]
-        assert isinstance(doc["certified_inside_measured"], bool)
+    region = art.certified_region
+    assert region is not None and doc["certified_region"]["certificate"] == "sector"
+    scale = doc["certified_region"]["box_scale"]
+    assert doc["certified_box"] == pytest.approx({k: v * scale for k, v in region.box.items()})
+    assert isinstance(doc["certified_inside_measured"], bool)
+    # the boundary flown at the four trims and the envelope's four corners, 42 points each
+    assert [b["flights"] for b in doc["certified_boundary"]] == [42] * 8
+    assert doc["certified_boundary_recovered"] == all(b["recovered"] == 42 for b in doc["certified_boundary"])
     assert "|alpha - alpha_trim| > 5 deg" in doc["rule"] and "after 5 s" in doc["rule"]
     assert Path(doc["map_png"]).read_bytes()[:4] == b"\x89PNG"
     assert doc["wall_s"] > 0

@@ -124,7 +124,9 @@ def test_certificate_coordinates(artifacts: dict[str, GainsArtifact]) -> None:
         _, _, b1, c = physical_vertex_systems(art)
         np.testing.assert_allclose(b1, exogenous_matrix(), atol=1e-9)
         w_hv, _ = performance_weights(art)
-        assert art.certified_region is None or w_hv.tolist() == [0.01, 0.1]
+        # the region formulation's LQR-like z; the paper's and the sector formulation's z = [H, V]
+        region_budget = art.diagnostics.settings.get("region")
+        assert w_hv.tolist() == ([0.01, 0.1] if region_budget is not None else [1.0, 1.0])
         for m in range(c.shape[0]):
             for k in range(c.shape[1]):
                 np.testing.assert_allclose(c[m, k], w_hv[:, None] * performance_matrix(), atol=1e-9)

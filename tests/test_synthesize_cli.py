@@ -29,9 +29,16 @@ def test_every_method_is_certified_with_negative_margins(
     assert art.method == method
     assert art.certificate.min_margin < 0
     assert art.diagnostics.interior_max_eig is not None and art.diagnostics.interior_max_eig < 0
-    assert 1.0 < art.gamma0 < 1.5
+    # the innermost level's L2 gain to z = [H, V] (the paper's designs, whose gains are ten times
+    # larger and which depart from a 0.05 deg offset, reach 1.2; perfect tracking is 1)
+    assert 1.0 < art.gamma0 < 10.0
     assert art.diagnostics.max_pole_modulus_rad_per_s < 60.0  # the flexible mode at 53.9 rad/s stays
     assert art.diagnostics.max_gain < 1e4
+    # the sector certificate over the required box: >= 0.7 envelope-wide, >= 1.0 at every trim
+    region = art.certified_region
+    assert region is not None and art.schedule is not None and len(art.schedule.levels) == 12
+    assert region.box_scale >= 0.7
+    assert len(region.per_trim) == 4 and all(tr["box_scale"] >= 1.0 for tr in region.per_trim)
     if method in ("pdt", "mpdt"):
         assert art.gamma == pytest.approx(art.beta * art.gamma0)
         assert art.dwell_time_s[0] == pytest.approx(4 * math.log(1.65) / 0.005)
@@ -86,24 +93,26 @@ def test_cli_bad_vehicle_file_is_a_usage_error(tmp_path: Path) -> None:
 
 def test_cli_infeasible_design_exits_nonzero_and_writes_nothing(tmp_path: Path) -> None:
     out = tmp_path / "g.json"
-    res = _hsv("design", "synthesize", "--method", "lpv", "--pole-max-real", "-0.5", "--out", str(out),
-               cwd=tmp_path)
+    res = _hsv("design", "synthesize", "--method", "lpv", "--formulation", "region", "--pole-max-real", "-0.5",
+               "--out", str(out), cwd=tmp_path)
     assert res.returncode == 1
     assert "nothing written" in res.stderr and "infeasible" in res.stderr
     assert not out.exists()
 
 
-def test_cli_cvxpy_modeller_gives_the_same_design(gains_artifacts: dict[str, Path], tmp_path: Path) -> None:
-    """The LMIs modelled in cvxpy (Clarabel through cvxpy) give the direct-data design's gamma0."""
-    out = tmp_path / "lpv-cvxpy.json"
-    proc = subprocess.run(
-        [sys.executable, "-m", "hsv", "design", "synthesize", "--method", "lpv", "--modeller", "cvxpy",
-         "--out", str(out), "--json"],
-        capture_output=True, text=True, timeout=300,
-    )
-    assert proc.returncode == 0, proc.stderr
-    summary = json.loads(proc.stdout)
-    assert summary["certificate_min_margin"] < 0
+def test_cli_cvxpy_modeller_gives_the_same_design(tmp_path: Path) -> None:
+    """The LMIs modelled in cvxpy (Clarabel through cvxpy) give the direct-data design's gamma0 (region formulation)."""
+    summaries = []
+    for modeller in ("direct", "cvxpy"):
+        out = tmp_path / f"lpv-{modeller}.json"
+        proc = subprocess.run(
+            [sys.executable, "-m", "hsv", "design", "synthesize", "--method", "lpv", "--formulation", "region",
+             "--modeller", modeller, "--out", str(out), "--json"],
+            capture_output=True, text=True, timeout=300,
+        )
+        assert proc.returncode == 0, proc.stderr
+        summaries.append(json.loads(proc.stdout))
+    assert all(s["certificate_min_margin"] < 0 for s in summaries)
     # gamma0 = 2 x the step-1 optimum, which is solved to a 1e-4 duality gap: the two modellers'
     # solver paths agree to a few 1e-4
-    assert summary["gamma0"] == pytest.approx(load_artifact(gains_artifacts["lpv"]).gamma0, rel=5e-4)
+    assert summaries[1]["gamma0"] == pytest.approx(summaries[0]["gamma0"], rel=5e-4)

@@ -43,6 +43,7 @@ def _positive(text: str) -> float:
 
 def _cmd_roa(args: argparse.Namespace) -> int:
     from design.trim import TrimError
+    from hsv.roa.certified import certified_box, certified_section
     from hsv.roa.flight import REQUIRED_BOX, RecoveryRule, default_cases
     from hsv.roa.region import certified_inside_measured, map_half_widths, measure_roa, plot_roa_map, roa_map
     from interfaces.artifact import ArtifactError, load_artifact
@@ -67,7 +68,7 @@ def _cmd_roa(args: argparse.Namespace) -> int:
     except TrimError as exc:
         raise _usage_error(f"cannot trim the measurement points: {exc}") from exc
     region = getattr(art, "certified_region", None)
-    box = None if region is None else dict(region.box)
+    box = certified_box(region)
     _progress(f"{art.method}: {len(cases)} trims x 5 axes x 2 signs, {rule.horizon_s:g} s flights, "
               f"1 + {args.iterations} batched runs")
     # the certified half-widths are flown too (seeds), so "certified inside measured" is decided by
@@ -86,7 +87,7 @@ def _cmd_roa(args: argparse.Namespace) -> int:
                        n_points=args.map_points, rule=rule)
         out = Path(args.out) / f"roa-map-{art.method}.png"
         try:
-            plot_roa_map(rmap, out, box=box, measured=measured,
+            plot_roa_map(rmap, out, box=box, measured=measured, section=certified_section(region),
                          title=f"{art.method}: region of attraction at V = {measured.case.velocity_ftps:g} ft/s, "
                                f"H = {measured.case.altitude_ft:g} ft ({rule.horizon_s:g} s)")
         except OSError as exc:
@@ -94,6 +95,7 @@ def _cmd_roa(args: argparse.Namespace) -> int:
         map_png = str(out)
         _progress(f"map: {rmap.counts()} -> {out}")
     inside = None if box is None else certified_inside_measured(result, box)
+    boundary = None if box is None or not args.boundary else _fly_boundary(art, vehicle, cases, box, rule)
     doc: dict[str, Any] = {
         "method": art.method,
         "points": [p.to_json() for p in result.points],
@@ -101,6 +103,10 @@ def _cmd_roa(args: argparse.Namespace) -> int:
         "certified_inside_measured": inside,
         "required_box": dict(REQUIRED_BOX),
         "required_inside_measured": certified_inside_measured(result, REQUIRED_BOX),
+        "certified_box": box,
+        "certified_boundary_recovered": None if boundary is None else all(b["recovered"] == b["flights"]
+                                                                            for b in boundary),
+        "certified_boundary": boundary,
         "rule": rule.describe(),
         "map_png": map_png,
         "wall_s": time.perf_counter() - t_start,
@@ -110,6 +116,34 @@ def _cmd_roa(args: argparse.Namespace) -> int:
         return 0
     _print_table(doc, result, box)
     return 0
+
+
+def _fly_boundary(art: Any, vehicle: Any, cases: list[Any], box: dict[str, float], rule: Any) -> list[dict[str, Any]]:
+    """The certified box's 32 vertices and 10 face centres flown at every trim and the envelope's corners."""
+    from hsv.roa.certified import envelope_corner_cases
+    from hsv.roa.region import fly_certified_boundary
+
+    trims = [*cases, *envelope_corner_cases(art, vehicle)]
+    _progress(f"certified boundary: 42 points x {len(trims)} trims (the four and the envelope's corners), "
+              f"{rule.horizon_s:g} s flights")
+    out = []
+    for b in fly_certified_boundary(art, vehicle, trims, box=box, rule=rule):
+        o = b.outcome
+        out.append({"label": b.case.label, "velocity_ftps": b.case.velocity_ftps, "altitude_ft": b.case.altitude_ft,
+                    "flights": int(o.settled.size), "recovered": int(o.settled.sum()),
+                    "departed": int(o.departed.sum()),
+                    "worst_altitude_error_ft": _finite_max(o.altitude_error_ft),
+                    "worst_velocity_error_ftps": _finite_max(o.velocity_error_ftps)})
+        _progress(f"  {b.case.label}: {out[-1]['recovered']} of {out[-1]['flights']} recover")
+    return out
+
+
+def _finite_max(values: Any) -> float | None:
+    import numpy as np
+
+    v = np.abs(np.asarray(values, dtype=float))
+    v = v[np.isfinite(v)]
+    return float(v.max()) if v.size else None
 
 
 def _print_table(doc: dict[str, Any], result: Any, box: dict[str, float] | None) -> None:
@@ -140,6 +174,9 @@ def _print_table(doc: dict[str, Any], result: Any, box: dict[str, float] | None)
               f"{'yes' if doc['certified_inside_measured'] else 'NO'}")
     print(f"required set {doc['required_box']} inside the measured region at every point: "
           f"{'yes' if doc['required_inside_measured'] else 'NO'}")
+    if doc["certified_boundary"] is not None:
+        for b in doc["certified_boundary"]:
+            print(f"certified boundary at {b['label']}: {b['recovered']} of {b['flights']} recover")
     if doc["map_png"] is not None:
         print(f"map: {doc['map_png']}")
     print(f"wall time {doc['wall_s']:.1f} s (values marked >= reached the search bound)")
@@ -158,7 +195,8 @@ def register(dsub: Any) -> None:
         description="Largest initial offset from trim (alpha, theta, Q, H, V; both signs) that recovers, by "
                     "bisection, at each partition centre and the paper's initial point, all flights of one "
                     "bisection iteration batched; a 2-D map (alpha x H) at the paper's point with the certified "
-                    "box. Progress goes to stderr.",
+                    "box and the certified set's section; the certified box's boundary flown at the four trims and "
+                    "the envelope's corners. Progress goes to stderr.",
     )
     p.add_argument("--artifact", metavar="PATH", required=True, help="gains artifact (hsv design synthesize)")
     p.add_argument("--vehicle", metavar="TOML", default=None, help="vehicle parameter file (default: shipped)")
@@ -169,5 +207,8 @@ def register(dsub: Any) -> None:
     p.add_argument("--out", metavar="DIR", default="artifacts", help="directory of the map PNG (default artifacts)")
     p.add_argument("--map-points", metavar="N", type=int, default=21,
                    help="the map is N x N flights (default 21; 0: no map)")
+    p.add_argument("--no-boundary", dest="boundary", action="store_false",
+                   help="skip flying the certified box's 32 vertices and 10 face centres at the trims and the "
+                        "envelope's corners (certified_boundary_recovered)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(handler=_cmd_roa)

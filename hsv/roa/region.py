@@ -19,6 +19,7 @@ if TYPE_CHECKING:
     from interfaces.artifact import CertifiedRegion, GainsArtifact
     from plant_sim.params import VehicleParams
 
+from hsv.roa.certified import certified_box
 from hsv.roa.flight import (
     AXES,
     DEFAULT_MAX_OFFSETS,
@@ -306,7 +307,7 @@ def fly_certified_boundary(
     cases : sequence of TrimCase, optional
         The trims (default :func:`default_cases`).
     box : mapping of str to float, optional
-        Half-widths per axis (default: the artifact's ``certified_region.box``).
+        Half-widths per axis (default: the artifact's certified box, :func:`certified_box`).
     rule : RecoveryRule, optional
         Horizon and recovery rule.
 
@@ -316,10 +317,9 @@ def fly_certified_boundary(
         No ``box`` given and the artifact has no certified region.
     """
     if box is None:
-        region = getattr(artifact, "certified_region", None)
-        if region is None:
+        box = certified_box(getattr(artifact, "certified_region", None))
+        if box is None:
             raise ValueError("the artifact has no certified region (an older artifact); give box=")
-        box = region.box
     cases = list(cases) if cases is not None else default_cases(artifact, params)
     samples = box_boundary_samples(box)
     outs = fly(artifact, params, cases, [samples] * len(cases), rule)
@@ -381,7 +381,7 @@ def roa_map(
 
 def plot_roa_map(
     rmap: RegionMap, path: str | Path, *, box: Mapping[str, float] | None = None,
-    measured: PointRegion | None = None, title: str = "",
+    measured: PointRegion | None = None, title: str = "", section: FloatArray | None = None,
 ) -> Path:
     """Write the map as a PNG (matplotlib, Agg), with the certified box as a rectangle.
 
@@ -397,6 +397,9 @@ def plot_roa_map(
         The measured axis intervals at the same trim, drawn as a cross.
     title : str
         Figure title (default: the trim).
+    section : ndarray (2, 2), optional
+        The certified set's alpha x H section {[a, h] S [a, h]' <= 1} (a in deg, h in ft), drawn
+        as an ellipse (:func:`certified_section`).
 
     Returns
     -------
@@ -424,6 +427,13 @@ def plot_roa_map(
         ax.add_patch(Rectangle((-wa, -wh), 2 * wa, 2 * wh, fill=False, edgecolor="black", linewidth=2.0))
         handles.append(Patch(facecolor="none", edgecolor="black", linewidth=2.0,
                              label=f"certified box (+-{wa:g} deg, +-{wh:g} ft)"))
+    if section is not None:
+        t = np.linspace(0.0, 2.0 * math.pi, 361)
+        vals, vecs = np.linalg.eigh(section)
+        pts = vecs @ (np.vstack([np.cos(t), np.sin(t)]) / np.sqrt(vals)[:, None])
+        (ell,) = ax.plot(pts[0], pts[1], color="black", linestyle="--", linewidth=1.5,
+                         label="certified set (sector condition), alpha x H section")
+        handles.append(ell)
     if measured is not None:
         a, h = measured.axes["alpha_deg"], measured.axes["altitude_ft"]
         (line,) = ax.plot([a[0], a[1]], [0.0, 0.0], color="navy", marker="|", markersize=14, linewidth=1.5,
@@ -453,3 +463,4 @@ def map_half_widths(
         cap = float(max_offsets[key])
         out.append(min(factor * ext, cap) if ext > 0 else cap)
     return out[0], out[1]
+
