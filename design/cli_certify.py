@@ -197,7 +197,7 @@ def register(dsub: Any) -> None:
                    help="a scheduled artifact: its loop and where its law lands (default: artifacts/gains-pdt.json "
                         "when present, else the shipped model's switched polytopes and no marker)")
     t.add_argument("--poles", type=_floats, default=None, metavar="LIST",
-                   help="comma-separated pole half-planes, rad/s (default -0.01 ... -0.2)")
+                   help="comma-separated pole half-planes, rad/s, written --poles=-0.02,-0.08 (default -0.01 ... -0.2)")
     t.add_argument("--vehicle", metavar="TOML", default=None, help="vehicle parameter file (default: shipped)")
     t.add_argument("--partitions", metavar="TOML", default=None, help="partition file (default: shipped)")
     t.add_argument("--budget", metavar="TOML", default=None, help="budget file ([sector] table)")
