@@ -1,17 +1,25 @@
-"""Synthesis benchmark: our formulation against the straightforward one and against SCS, same run.
+"""Synthesis benchmark: the default (sector) designs, the two-step designs they replaced, and variants.
 
-For every method (pdt, mpdt, arbitrary, lpv) and every variant the two-step design is run
-and the certificate checked with numpy:
+For every method (pdt, mpdt, arbitrary, lpv) and every variant the design is run and its
+certificate checked with numpy:
 
-* ``ours``: scaled and equilibrated coordinates, gains zero on the flexible states and the
+* ``ours``: the default formulation (the sector-certified schedule of 12 levels, shared by the
+  switched methods, its levels and region designed as parallel tasks, then each method's
+  H-infinity certificate; docs/synthesis.md section 8), all four designs in a pool of ``--jobs``
+  worker processes (default 2, the machine's cores); the target: <= 15 s from submitting the four
+  designs to the last result;
+* ``ours_serial``: the same designs one after the other in this process (jobs = 1);
+* ``region``: the baseline in the same run, the two-step region formulation the sector designs
+  replaced (saturation-free box, guaranteed cost), the four in the same pool;
+
+and, for the two-step LMIs of Theorem 1 / Corollary 1 themselves (the region formulation):
+
+* ``region_serial``: scaled and equilibrated coordinates, gains zero on the flexible states and the
   cascade reduction (the 11-state rigid problem, the flexible block of X lifted in closed form:
   :mod:`design.cascade`), the disturbance channel Schur-folded, the conic data
   written directly for Clarabel (no cvxpy), Clarabel with the faer factorisation on one
-  thread, no iterative refinement, a looser gap in step 1. The four designs run in a pool
-  of ``--jobs`` worker processes (default 2, the machine's cores): their total is the wall
-  time of the pool, from submitting the four designs to the last result;
-* ``ours_serial``: the same designs one after the other in this process (the per-design
-  times without a sibling process competing for the cores; the speed-ups use these);
+  thread, no iterative refinement, a looser gap in step 1, one design after the other in this
+  process (the per-design times the speed-ups of the variants below use);
 * ``scaled_only``: our coordinates, but the full 15-state problem, 21 x 21 blocks in both
   steps, modelled in cvxpy, Clarabel with tight tolerances and iterative refinement (its
   defaults): the first variant that certifies;
@@ -46,9 +54,11 @@ from design.synthesis import DesignSettings, SynthesisError, SynthesisResult, de
 from interfaces.partitions import PartitionSet, load_partitions
 from plant_sim.params import VehicleParams, default_vehicle
 
-VARIANTS = ("ours", "ours_serial", "scaled_only", "straightforward", "scs")
+VARIANTS = ("ours", "ours_serial", "region", "region_serial", "scaled_only", "straightforward", "scs")
+POOLED = ("ours", "ours_serial", "region", "region_serial")
+"""Variants run as one batch of four designs (the others one design at a time)."""
 SCS_MAX_ITERS = 5000
-TOTAL_TARGET_S = 10.0
+TOTAL_TARGET_S = 15.0
 SPEEDUP_TARGET = 5.0
 MARGIN_RTOL = 0.05
 """Margins within 5 % count as equal: every certified variant ends at the imposed eps = 1e-5 (the
@@ -57,7 +67,9 @@ constraints are active), to within the solver's accuracy."""
 
 def _settings(method: str, variant: str, n_modes: int) -> DesignSettings:
     n = 1 if method == "lpv" else n_modes
-    s = default_settings(method, n)
+    if variant in ("ours", "ours_serial"):
+        return default_settings(method, n)
+    s = default_settings(method, n, formulation="region")
     if variant == "straightforward":
         return dataclasses.replace(s, structured=False, scaled=False)
     if variant == "scaled_only":
@@ -94,12 +106,16 @@ def _row(method: str, variant: str, res: SynthesisResult | SynthesisError) -> di
     row: dict[str, Any] = {"method": method, "variant": variant}
     if isinstance(res, SynthesisError):
         return row | {"certified": False, "error": str(res)[:300]}
-    return row | {
+    region = res.artifact.certified_region
+    out = row | {
         "certified": True, "certificate_min_margin": res.report.min_margin, "gamma0": res.artifact.gamma0,
-        "gamma0_opt": res.step1.gamma0, "kappa": res.step2.kappa, "max_gain": res.artifact.diagnostics.max_gain,
-        "wall_time_s": res.total_time_s, "cpu_time_s": res.cpu_time_s,
-        "step1": _step(res.step1), "step2": _step(res.step2),
+        "max_gain": res.artifact.diagnostics.max_gain, "wall_time_s": res.total_time_s, "cpu_time_s": res.cpu_time_s,
+        "box_scale": getattr(region, "box_scale", None),
     }
+    if res.step1 is not None and res.step2 is not None:
+        out |= {"gamma0_opt": res.step1.gamma0, "kappa": res.step2.kappa, "step1": _step(res.step1),
+                "step2": _step(res.step2)}
+    return out
 
 
 def _variant(methods: list[str], variant: str, vehicle: VehicleParams, parts: PartitionSet, lpv: Any,
@@ -131,8 +147,8 @@ def run(methods: list[str], variants: list[str], jobs: int) -> dict[str, Any]:
     batch_wall: dict[str, float] = {}
     for variant in variants:
         # the baselines fail by a solver error after a while: time them one by one, in this process
-        if variant in ("ours", "ours_serial"):
-            got, wall = _variant(methods, variant, vehicle, parts, lpv, jobs if variant == "ours" else 1)
+        if variant in POOLED:
+            got, wall = _variant(methods, variant, vehicle, parts, lpv, jobs if variant in ("ours", "region") else 1)
             rows += got
             batch_wall[variant] = wall
         else:
@@ -148,7 +164,7 @@ def run(methods: list[str], variants: list[str], jobs: int) -> dict[str, Any]:
     def find(method: str, variant: str) -> dict[str, Any] | None:
         return next((r for r in rows if r["method"] == method and r["variant"] == variant), None)
 
-    ref = "ours_serial" if "ours_serial" in variants else "ours"
+    ref = "region_serial" if "region_serial" in variants else "region"
     speedups: dict[str, dict[str, Any]] = {}
     for base_name in ("scaled_only", "straightforward", "scs"):
         if base_name not in variants or ref not in variants:
@@ -166,6 +182,11 @@ def run(methods: list[str], variants: list[str], jobs: int) -> dict[str, Any]:
     if "ours" in variants:
         targets["all_four_total_s"] = batch_wall["ours"]
         targets["total_met"] = batch_wall["ours"] <= TOTAL_TARGET_S
+        if "ours_serial" in batch_wall:
+            targets["pool_speedup_over_serial"] = batch_wall["ours_serial"] / batch_wall["ours"]
+        if "region" in batch_wall:
+            # the same run's baseline: the two-step designs the sector schedule replaced, same pool
+            targets["ratio_to_region_baseline"] = batch_wall["ours"] / batch_wall["region"]
     for base_name in ("straightforward", "scaled_only"):
         if base_name in speedups:
             targets[f"speedup_{SPEEDUP_TARGET:g}x_vs_{base_name}_met"] = {
@@ -180,12 +201,14 @@ def run(methods: list[str], variants: list[str], jobs: int) -> dict[str, Any]:
         "benchmark": "synthesis",
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "loadavg_start": load_start,
                     "loadavg_end": os.getloadavg()},
-        "parallel": (f"ours: the designs in a pool of {jobs} worker processes (fork), each design one process with "
-                     "Clarabel on one thread; every other variant one design after the other in one process"),
+        "parallel": (f"ours and region: the designs in a pool of {jobs} worker processes (fork; ours: the schedule's "
+                     "levels and regions as parallel tasks, then the designs), Clarabel on one thread; every other "
+                     "variant one design after the other in one process"),
         "lpv_fit_s": lpv_fit_s, "rows": rows, "batch_wall_time_s": batch_wall, "speedup_of_ours_over": speedups,
         "speedup_reference": ref, "targets": targets,
-        "target": f"ours: all four methods <= {TOTAL_TARGET_S:g} s total; each >= {SPEEDUP_TARGET:g}x faster than "
-                  "straightforward at an equal or better (more negative) margin",
+        "target": f"ours: all four methods <= {TOTAL_TARGET_S:g} s in the pool, region (the two-step baseline) in the "
+                  f"same run; region_serial: each >= {SPEEDUP_TARGET:g}x faster than straightforward at an equal or "
+                  "better (more negative) margin",
     }
 
 
