@@ -1,7 +1,7 @@
 """The saturation budget of the region formulation and the budget files of ``hsv design synthesize --budget``.
 
 :class:`RegionBudget` (the saturation-free box, its headroom and LQR-like weights; docs/synthesis.md
-section 8, "History") and the reader of ``design/data/budget_example.toml``; the sector formulation's
+section 9) and the reader of ``design/data/budget_example.toml``; the sector formulation's
 budget is :class:`design.schedule.SectorBudget`, read from the same file's ``[sector]`` table.
 """
 

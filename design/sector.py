@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from typing import TypeVar
 
 import numpy as np
+import scipy.linalg
 from numpy.typing import NDArray
 
 from design.conic import ConicError, ConicProblem, ConicSettings, Variable, block
@@ -51,6 +52,10 @@ DESIGN_MARGINS: tuple[float, ...] = (1e-5, 1e-4, 1e-3)
 """Margins of the strict LMIs of :func:`design_level` in the scaled coordinates (W there is of order 1
 to 100), tried in turn until the solution passes the numpy check (a solver stops a little inside its
 tolerance)."""
+ANALYSIS_ZOOMS: tuple[float, ...] = (1.0, 10.0, 100.0)
+"""Factors on the solver scaling :func:`analyse` tries in turn (after the first, the balanced scaling of
+:func:`balanced_scale`): W is of order (box scale)^-2 there, and for gains whose certified set is a
+hundredth of the box the margins could swamp it."""
 ANALYSIS_MARGINS: tuple[float, ...] = (1e-4, 1e-3, 1e-5)
 """The same for :func:`analyse` (a single frozen system's optimum is tight: 1e-5 failed the check there
 three times in four)."""
@@ -212,18 +217,23 @@ class _Builder:
         return out
 
 
-def _settings(refine: bool) -> ConicSettings:
-    return ConicSettings(tol_gap=1e-8, tol_feas=1e-8, iterative_refinement=refine)
+SOLVER_TRIES: tuple[ConicSettings, ...] = (
+    ConicSettings(tol_gap=1e-8, tol_feas=1e-8, iterative_refinement=False),
+    ConicSettings(tol_gap=1e-8, tol_feas=1e-8, iterative_refinement=True),
+    ConicSettings(tol_gap=1e-8, tol_feas=1e-8, iterative_refinement=True, extra={"equilibrate_enable": False}),
+)
+"""Clarabel settings tried in turn: the fast one, with iterative refinement, and without Clarabel's
+equilibration (which stopped at its first step on the high-gain loops of the paper formulation)."""
 
 
 def _solve(b: _Builder, objective: list[tuple[Variable, FloatArray]]) -> FloatArray:
-    try:
-        return b.prob.solve(objective, _settings(False)).x
-    except ConicError:
+    last: ConicError | None = None
+    for opts in SOLVER_TRIES:
         try:
-            return b.prob.solve(objective, _settings(True)).x
+            return b.prob.solve(objective, opts).x
         except ConicError as exc:
-            raise SectorError(f"sector LMIs: {exc}") from exc
+            last = exc
+    raise SectorError(f"sector LMIs: {last}")
 
 
 def _physical(sc: _Scaled, w_s: list[FloatArray], z_s: list[list[FloatArray]],
@@ -249,6 +259,19 @@ def _certificate(loop: SaturatedLoop, gains: FloatArray, p: FloatArray, g: Float
         cert = SectorSet(p=p * inclusion, g=g, t=t * inclusion, u0=loop.u0, scale=cert.scale, decay=decay,
                          growth=growth)
     return cert
+
+
+def balanced_scale(loop: SaturatedLoop, gains: FloatArray, scale: FloatArray) -> FloatArray:
+    """``scale`` times the diagonal that balances the mean closed loop (scipy's matrix_balance, powers of 2).
+
+    The high-gain loops of the paper formulation have entries of 1e4 in the box's coordinates, which
+    stopped Clarabel at its first step; balanced, they are of order one.
+    """
+    d = np.asarray(scale, dtype=float)
+    a = np.mean(loop.closed(gains).reshape(-1, *loop.a.shape[2:]), axis=0)
+    _, t = scipy.linalg.matrix_balance(d[:, None] * a / d[None, :], permute=False, separate=True)
+    out: FloatArray = d / np.asarray(t[0], dtype=float)
+    return out
 
 
 @dataclass(frozen=True)
@@ -294,7 +317,19 @@ def analyse(loop: SaturatedLoop, gains: FloatArray, points: FloatArray, scale: F
     SectorError
         Infeasible, or no margin gives a solution that passes the numpy check.
     """
-    return _with_margins(ANALYSIS_MARGINS, lambda eps: _analyse(loop, gains, points, scale, modewise, eps))
+    last: SectorError | None = None
+    zooms = [np.asarray(scale, dtype=float) * z for z in ANALYSIS_ZOOMS]
+    zooms.insert(1, balanced_scale(loop, gains, scale))
+    for zoom in zooms:
+        def attempt(eps: float, z: FloatArray = zoom) -> Analysis:
+            return _analyse(loop, gains, points, z, modewise, eps)
+
+        try:
+            return _with_margins(ANALYSIS_MARGINS, attempt)
+        except SectorError as exc:
+            last = exc
+    assert last is not None
+    raise last
 
 
 def _analyse(loop: SaturatedLoop, gains: FloatArray, points: FloatArray, scale: FloatArray,

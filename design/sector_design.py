@@ -105,8 +105,10 @@ def synthesize_sector(
     augs: list[AugmentedPolytope], filt: FilterMatrices, trim_table: TrimTable, limits: InputLimits,
     headroom: FloatArray, scale: FloatArray, dwell: tuple[tuple[float, ...], tuple[float, ...], float],
     say: Progress, started: tuple[float, float], schedule: SectorSchedule | None = None,
+    performance: dict[int, PerformanceCertificate] | None = None,
 ) -> SynthesisResult:
-    """The sector formulation's design (module docstring); ``schedule`` reuses one designed before.
+    """The sector formulation's design (module docstring); ``schedule`` reuses one designed before and
+    ``performance`` the levels' H-infinity certificates computed before (:func:`hinf_levels`).
 
     ``dwell`` is (dwell-time bounds, dwell times used, beta); ``started`` the wall and CPU clocks at
     the start of the synthesis; ``partitions`` the input set (its core centres are the trims of the
@@ -125,19 +127,31 @@ def synthesize_sector(
     if schedule is None:
         schedule = sector_schedule(vehicle, partitions, parts, budget, augs, limits, headroom, say)
     levels = schedule.levels
-    common = s.method == "arbitrary" or len(augs) == 1
-    last = len(levels) - 1
-    chosen = {"inner": [last], "ends": sorted({0, last}), "all": list(range(len(levels)))}[budget.hinf_levels]
-    perfs: dict[int, PerformanceCertificate] = {}
+    perfs = dict(performance) if performance is not None else {}
     try:
-        for q in chosen:
-            perfs[q] = certify_gains(augs, scale, s.alpha, s.mu, common, full_gains(levels[q].gains), RIGID, FLEX)
+        for q in hinf_levels(budget, len(levels)):
+            if q not in perfs:
+                perfs[q] = certify_level(augs, scale, s, levels[q].gains)
             say(f"  level {q}: eq. (15)/(17) in the {s.method} class: gamma0 {perfs[q].gamma0:.4g}")
     except RuntimeError as exc:
         raise SynthesisError(f"{s.method}: {exc}") from exc
     solve_time = time.perf_counter() - t_solve
     return _artifact(vehicle, parts, s, augs, filt, trim_table, limits, dwell, levels, perfs, schedule.region,
                      started, solve_time)
+
+
+def hinf_levels(budget: SectorBudget, n_levels: int) -> list[int]:
+    """The levels that get the H-infinity certificate (the budget's ``hinf_levels``), innermost last."""
+    last = n_levels - 1
+    return {"inner": [last], "ends": sorted({0, last}), "all": list(range(n_levels))}[budget.hinf_levels]
+
+
+def certify_level(augs: list[AugmentedPolytope], scale: FloatArray, s: DesignSettings,
+                  gains: FloatArray) -> PerformanceCertificate:
+    """The H-infinity certificate of eq. (15)/(17) that one level's gains (on the schedule's states) carry
+    in the method's class (:func:`design.performance.certify_gains`)."""
+    common = s.method == "arbitrary" or len(augs) == 1
+    return certify_gains(augs, scale, s.alpha, s.mu, common, full_gains(gains), RIGID, FLEX)
 
 
 def _artifact(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, augs: list[AugmentedPolytope],

@@ -1,6 +1,8 @@
 """Certified switched-LPV gains under PDT / MPDT switching, and the paper's baselines.
 
-Entry point :func:`synthesize` (keyword-only). The design, for every method:
+Entry point :func:`synthesize` (keyword-only); :func:`synthesize_methods` runs several designs in a
+pool. The default formulation (``"sector"``) is :mod:`design.sector_design`; the two-step
+formulations (``"region"``, ``"paper"``), for every method:
 
 1. Augment every vertex of every partition polytope (:mod:`design.augment`); for
    ``"lpv"`` one polytope covers the whole envelope.
@@ -21,8 +23,9 @@ Entry point :func:`synthesize` (keyword-only). The design, for every method:
 4. Two-step design (MODEL.md section 4): minimise g = gamma0^2 with the gain bounded by
    ``kappa_cap`` (minimising gamma0 alone has no minimiser: its infimum, about 1, needs
    unbounded gains); then fix gamma0 = ``gamma0_factor`` x that optimum and minimise kappa
-   (``formulation="paper"``) or the guaranteed cost over the cost box (the default, section 8
-   of docs/synthesis.md; the saturation budget adds the certified box and input bound).
+   (``formulation="paper"``) or the guaranteed cost over the cost box (``formulation="region"``,
+   section 9 of docs/synthesis.md; the saturation budget adds the certified box and input bound).
+   The default sector formulation (section 8) is :mod:`design.sector_design`.
 5. Check the certificate with numpy (:mod:`design.certificate`); refuse it on failure.
 6. Dwell times and gamma (:mod:`design.dwell`), the trim table, and the artifact.
 """
@@ -50,6 +53,7 @@ from design.certificate import CertificateReport, check_certificate
 from design.dwell import default_dwell_times, dwell_time_bounds, gamma_bound, q_bar
 from design.lmi import FixedStates, GainBound, LMIData, LMIInfeasible, LMISolution, PoleRegion, solve_lmi
 from design.lpv import LPVModel, fit_lpv
+from design.performance import PerformanceCertificate
 from design.polytope import build_polytope, build_polytopes
 from design.problem import (
     FLEX,
@@ -76,7 +80,7 @@ from design.schedule import (
     level_tasks,
 )
 from design.sector import Level, SaturatedLoop
-from design.sector_design import saturated_loop, synthesize_sector, trim_headroom
+from design.sector_design import certify_level, hinf_levels, saturated_loop, synthesize_sector, trim_headroom
 from design.settings import FORMULATIONS as FORMULATIONS
 from design.settings import DesignSettings, SynthesisResult
 from design.settings import default_settings as default_settings
@@ -252,6 +256,7 @@ def synthesize(
     filt: FilterMatrices | None = None,
     progress: Progress | None = None,
     levels: SectorSchedule | None = None,
+    performance: dict[int, PerformanceCertificate] | None = None,
 ) -> SynthesisResult:
     """Design and certify switched-LPV gains (Theorem 1 / Corollary 1 of Zhang et al. 2019).
 
@@ -271,6 +276,8 @@ def synthesize(
     levels : design.schedule.SectorSchedule, optional
         The sector formulation's schedule and region, designed before for the same polytopes and
         budget (:func:`design_levels`; the switched methods share it).
+    performance : dict, optional
+        The sector schedule's H-infinity certificates by level, computed before for this method.
 
     Raises
     ------
@@ -306,7 +313,7 @@ def synthesize(
         return synthesize_sector(
             vehicle=vehicle, partitions=partitions, parts=parts, settings=s, augs=augs, filt=f, trim_table=trim_tab,
             limits=limits, headroom=headroom, scale=scale, dwell=(dwell_bounds, tuple(tau_used), beta_val), say=say,
-            started=(t0, c0), schedule=levels)
+            started=(t0, c0), schedule=levels, performance=performance)
     full = _lmi_data(augs, scale, s, headroom)
     try:
         step1, step2, x, w, report, how = _solve_two_step(full, s, say)
@@ -361,10 +368,11 @@ def synthesize(
 
 def _synthesize_job(
     vehicle: VehicleParams, partitions: PartitionSet, settings: DesignSettings, lpv: LPVModel,
-    levels: SectorSchedule | None = None,
+    levels: SectorSchedule | None = None, performance: dict[int, PerformanceCertificate] | None = None,
 ) -> SynthesisResult | SynthesisError:
     try:
-        return synthesize(vehicle=vehicle, partitions=partitions, settings=settings, lpv=lpv, levels=levels)
+        return synthesize(vehicle=vehicle, partitions=partitions, settings=settings, lpv=lpv, levels=levels,
+                          performance=performance)
     except SynthesisError as exc:
         return exc
 
@@ -416,15 +424,30 @@ def _worker_region(settings: DesignSettings, gains: NDArray[np.float64]) -> Regi
         return SynthesisError(f"certified region: {exc}")
 
 
+def _worker_hinf(settings: DesignSettings, gains: NDArray[np.float64]) -> PerformanceCertificate | SynthesisError:
+    w = _WORKER_INPUTS
+    parts = envelope_partition_set(w["partitions"]) if settings.method == "lpv" else w["partitions"]
+    augs = _problem(w["vehicle"], parts, settings, w["lpv"], None)[0]
+    scale = np.array(STATE_SCALE) * np.array(SOLVER_BALANCE)
+    try:
+        return certify_level(augs, scale, settings, gains)
+    except RuntimeError as exc:
+        return SynthesisError(f"{settings.method}: {exc}")
+
+
 def _schedule_key(s: DesignSettings) -> tuple[bool, Any] | None:
     """Designs with the same key share their sector schedule (the polytopes and the budget)."""
     return None if s.sector is None else (s.method == "lpv", s.sector)
 
 
-def _schedules_in_pool(pool: ProcessPoolExecutor, firsts: dict[Any, DesignSettings],
-                       say: Progress) -> dict[Any, SectorSchedule | SynthesisError]:
-    """Every shared schedule, its levels and regions as parallel tasks: the outer and axes levels,
-    then the ladder levels (each needs only the axes level) and the region (the outer level)."""
+def _schedules_in_pool(pool: ProcessPoolExecutor, firsts: dict[Any, DesignSettings], settings: Sequence[DesignSettings],
+                       say: Progress) -> tuple[dict[Any, SectorSchedule | SynthesisError],
+                                               dict[int, dict[int, PerformanceCertificate] | SynthesisError]]:
+    """Every shared schedule's levels and region, and each sector design's H-infinity certificates, as
+    parallel tasks: the outer and axes levels first; then the ladder levels (each needs only the axes
+    level; the innermost first), the region (the outer level) and, as soon as the innermost level is
+    there, every design's H-infinity certificate of it. Returns the schedules by key and the
+    certificates by design index."""
     tasks = {k: level_tasks(s.sector) for k, s in firsts.items() if s.sector is not None}
     first = {(k, q): pool.submit(_worker_level, firsts[k], tasks[k][q], None) for k in tasks for q in (0, 1)}
     levels: dict[Any, dict[int, Level | SynthesisError]] = {k: {} for k in tasks}
@@ -435,15 +458,21 @@ def _schedules_in_pool(pool: ProcessPoolExecutor, firsts: dict[Any, DesignSettin
         outer, axes = got[0], got[1]
         if isinstance(outer, SynthesisError) or isinstance(axes, SynthesisError):
             continue
-        for q in range(2, len(tasks[k])):
-            rest[(k, q)] = pool.submit(_worker_level, firsts[k], tasks[k][q], axes.certificate)
         rest[(k, "region")] = pool.submit(_worker_region, firsts[k], outer.gains)
+        for q in range(len(tasks[k]) - 1, 1, -1):  # the innermost first: the certificates need it
+            rest[(k, q)] = pool.submit(_worker_level, firsts[k], tasks[k][q], axes.certificate)
     regions: dict[Any, RegionReport | SynthesisError] = {}
+    hinf: dict[int, Any] = {}
     for (k, q), fut in rest.items():
+        got_q = fut.result()
         if q == "region":
-            regions[k] = fut.result()
-        else:
-            levels[k][q] = fut.result()
+            regions[k] = got_q
+            continue
+        levels[k][q] = got_q
+        if q == len(tasks[k]) - 1 and isinstance(got_q, Level):
+            for i, s in enumerate(settings):
+                if _schedule_key(s) == k and s.sector is not None and hinf_levels(s.sector, len(tasks[k])) == [q]:
+                    hinf[i] = pool.submit(_worker_hinf, s, got_q.gains)
     out: dict[Any, SectorSchedule | SynthesisError] = {}
     for k, got in levels.items():
         failed = [v for v in [*got.values(), regions.get(k)] if isinstance(v, SynthesisError)]
@@ -452,12 +481,18 @@ def _schedules_in_pool(pool: ProcessPoolExecutor, firsts: dict[Any, DesignSettin
             continue
         region = regions[k]
         assert isinstance(region, RegionReport)
-        lv = [got[q] for q in range(len(tasks[k]))]
-        sched = SectorSchedule([v for v in lv if isinstance(v, Level)], region)
+        sched = SectorSchedule([lv for lv in (got[q] for q in range(len(tasks[k]))) if isinstance(lv, Level)],
+                               region)
         out[k] = sched
         for task, level in zip(tasks[k], sched.levels, strict=True):
             say(describe_level(task, level))
-    return out
+    perf: dict[int, dict[int, PerformanceCertificate] | SynthesisError] = {}
+    for i, fut in hinf.items():
+        got_p = fut.result()
+        key = _schedule_key(settings[i])
+        n = len(tasks[key])
+        perf[i] = got_p if isinstance(got_p, SynthesisError) else {n - 1: got_p}
+    return out, perf
 
 
 def synthesize_methods(
@@ -527,12 +562,18 @@ def synthesize_methods(
     ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
     with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker,
                              initargs=(vehicle, partitions, lpv)) as pool:
-        shared = _schedules_in_pool(pool, firsts, say)
+        shared, perf = _schedules_in_pool(pool, firsts, settings, say)
         futures = {}
         for i in order:
             got = shared.get(keys[i])
-            if isinstance(got, SynthesisError):
-                done(i, got)
+            got_perf = perf.get(i)
+            if isinstance(got, SynthesisError) or isinstance(got_perf, SynthesisError):
+                failure = got if isinstance(got, SynthesisError) else got_perf
+                assert isinstance(failure, SynthesisError)
+                done(i, failure)
+            elif got_perf is not None:
+                # the certificates are done: the artifact is assembled here (no solve left)
+                done(i, _synthesize_job(vehicle, partitions, settings[i], lpv, got, got_perf))
             else:
                 futures[i] = pool.submit(_worker_job, settings[i], got)
         for i in order:

@@ -287,10 +287,15 @@ def method_metrics(result: SimResult, artifact: GainsArtifact, *, with_l2: bool 
                             & (result.delta_e_rad <= lim.delta_e_max_rad)))
     saturated = int(np.sum(result.saturated_phi | result.saturated_delta_e))
     final = result.final_state
+    region = artifact.certified_region
+    per_trim = getattr(region, "per_trim", None)
     out: dict[str, Any] = {
         "gamma0": artifact.gamma0,
         "gamma": artifact.gamma,
         "beta": artifact.beta,
+        "box_scale": getattr(region, "box_scale", None),
+        "box_scale_per_trim_min": None if not per_trim else float(min(t["box_scale"] for t in per_trim)),
+        "gain_levels": 1 if artifact.schedule is None else len(artifact.schedule.levels),
         "max_gain": float(np.max(np.abs(artifact.gains_physical))),
         "admissible": own,
         "admissible_by_class": verdicts.by_class(),

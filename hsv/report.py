@@ -183,6 +183,9 @@ def write_report(out: Path, scenario: Scenario, results: Sequence[SimResult], ar
     rows: list[tuple[str, Callable[[dict[str, Any]], str]]] = [
         ("certified gamma0", lambda m: _fmt(m["gamma0"])),
         ("certified gamma = beta gamma0", lambda m: _fmt(m["gamma"])),
+        ("certified box scale, envelope-wide (sector)", lambda m: _fmt(m.get("box_scale"))),
+        ("certified box scale, frozen at the trims (smallest)", lambda m: _fmt(m.get("box_scale_per_trim_min"))),
+        ("gain levels flown (schedule)", lambda m: _fmt(m.get("gain_levels"))),
         ("measured L2 gain (linear LPV loop)", lambda m: _fmt(m.get("measured_l2_gain"))),
         ("measured <= certified", lambda m: _fmt(m.get("l2_gain_within_certificate"))),
         ("largest gain entry", lambda m: _fmt(m["max_gain"])),
@@ -249,9 +252,18 @@ def _why_not(metrics: dict[str, dict[str, Any]], results: Sequence[SimResult]) -
     parts.append("- certified gamma0: " + ", ".join(f"{m} {g0[m]:.4g}" for m in names) + f" (spread {spread:.2g} %).")
     switched = [m for m in ("pdt", "mpdt") if m in g0]
     common = [m for m in ("arbitrary", "lpv") if m in g0]
-    if switched and common and min(g0[m] for m in common) < min(g0[m] for m in switched):
+    scheduled = [m for m in names if (metrics[m].get("gain_levels") or 1) > 1]
+    if scheduled:
+        parts.append("  The sector-certified designs (docs/synthesis.md section 8) fly gains certified by one common "
+                     "quadratic function per level: the only structure that certifies the required box (mode-wise "
+                     "P_i with the growth mu^Qbar = 1.65^4 certify a fraction of it), so PDT, MPDT and arbitrary "
+                     "switching fly the same gains and respond alike; the class changes the supervisor, beta and "
+                     "gamma = beta gamma0 (" + ", ".join(f"{m} beta {metrics[m]['beta']:.3g}" for m in names)
+                     + "), which orders them the other way round: the growth across switches that makes (M)PDT's "
+                     "bound, not its response, worse.")
+    elif switched and common and min(g0[m] for m in common) < min(g0[m] for m in switched):
         parts.append("  One Lyapunov matrix gives the lower gamma0 here. Under the saturation budget "
-                     "(docs/synthesis.md section 8) the certified box must sit at 1/mu^Qbar of the invariant level "
+                     "(docs/synthesis.md section 9) the certified box must sit at 1/mu^Qbar of the invariant level "
                      "of PDT/MPDT (the growth of V across switches, 1.65^4 = 7.4), which a common X does not pay; "
                      "the per-mode X_i buy little because the three modes' polytopes differ little.")
     elif spread < 2:

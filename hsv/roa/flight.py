@@ -24,7 +24,7 @@ when |alpha - alpha_trim| > 5 deg or the state is not finite at any plant step; 
 and |V - V_ref| <= 0.1 ft/s, with the reference held at the trim (H, V); otherwise it **does
 not settle**. The horizon is 150 s, not 60 s: the slowest closed-loop poles of the default
 designs sit at Re about -0.03 rad/s (the velocity loop's thrust authority; faster loops depart
-from a 1 deg dive, docs/synthesis.md section 8), and from H +-200 ft or V +-50 ft/s they reach
+from a 1 deg dive, docs/synthesis.md section 9), and from H +-200 ft or V +-50 ft/s they reach
 1 ft and 0.1 ft/s after about 120 s. No disturbance (w = 0). The offsets are applied to the exact level-flight trim
 of :func:`design.trim.trim`; every other state (flexible modes, controller integrators and
 filter) starts at trim / zero.
