@@ -390,8 +390,17 @@ def design_level(loop: SaturatedLoop, scale: FloatArray, *, pole_max_real: float
     """
     if (points is None) == (nested is None):
         raise ValueError("design_level needs points or a nested set, not both")
-    return _with_margins(DESIGN_MARGINS,
-                         lambda eps: _design(loop, scale, pole_max_real, disk_radius, points, nested, eps))
+    last: SectorError | None = None
+    for zoomed in [np.asarray(scale, dtype=float) * z for z in ANALYSIS_ZOOMS]:
+        def attempt(eps: float, z: FloatArray = zoomed) -> Level:
+            return _design(loop, z, pole_max_real, disk_radius, points, nested, eps)
+
+        try:
+            return _with_margins(DESIGN_MARGINS, attempt)
+        except SectorError as exc:
+            last = exc
+    assert last is not None
+    raise last
 
 
 def _design(loop: SaturatedLoop, scale: FloatArray, pole_max_real: float, disk_radius: float,
