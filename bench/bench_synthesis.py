@@ -184,6 +184,9 @@ def run(methods: list[str], variants: list[str], jobs: int) -> dict[str, Any]:
         targets["total_met"] = batch_wall["ours"] <= TOTAL_TARGET_S
         if "ours_serial" in batch_wall:
             targets["pool_speedup_over_serial"] = batch_wall["ours_serial"] / batch_wall["ours"]
+            # the machine's floor for the pool: the same designs' serial time spread over the workers
+            targets["pool_floor_s"] = batch_wall["ours_serial"] / jobs
+            targets["ratio_to_pool_floor"] = batch_wall["ours"] / targets["pool_floor_s"]
         if "region" in batch_wall:
             # the same run's baseline: the two-step designs the sector schedule replaced, same pool
             targets["ratio_to_region_baseline"] = batch_wall["ours"] / batch_wall["region"]

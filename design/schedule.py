@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from design.sector import Level, SaturatedLoop, SectorError, analyse, design_level, sector_scale
+from design.sector import Analysis, Level, SaturatedLoop, SectorError, analyse, design_level, sector_scale
 from interfaces.partitions import PartitionSet
 from interfaces.schedule import (
     DEFAULT_ENTRY_VALUE,
@@ -249,6 +249,15 @@ def axis_reach(cert: SectorSet, budget: SectorBudget) -> dict[str, float]:
             for q, key in enumerate(REGION_BOX_KEYS)}
 
 
+def trim_box_scale(loop: SaturatedLoop, gains: FloatArray, budget: SectorBudget, trim: TrimPoint) -> dict[str, Any]:
+    """The box scale frozen at one trim (the weighted system there, its own headroom): a ``per_trim`` entry."""
+    fl, lam = frozen_loop(loop, trim)
+    k = np.tensordot(lam, gains[trim.mode], axes=1)[None, None]
+    an = analyse(fl, k, box_vertices(budget.half_widths()), budget.scale())
+    return {"label": trim.label, "velocity_ftps": trim.velocity_ftps, "altitude_ft": trim.altitude_ft,
+            "box_scale": an.box_scale}
+
+
 def certify_region(loop: SaturatedLoop, gains: FloatArray, budget: SectorBudget, trims: Sequence[TrimPoint], *,
                    modewise: tuple[tuple[float, ...], float, int] | None = None,
                    progress: Progress | None = None) -> RegionReport:
@@ -256,20 +265,19 @@ def certify_region(loop: SaturatedLoop, gains: FloatArray, budget: SectorBudget,
 
     Envelope-wide: one common P over every vertex of every mode (any switching) and, with
     ``modewise`` = (alpha, mu, Q_max) of a (M)PDT design, mode-wise P_i with the growth
-    mu^(Q_max + 1); the larger box scale is reported. Frozen at each trim: the weighted system
-    there, its own headroom, reference held.
+    mu^(Q_max + 1); the larger box scale is reported. Frozen at each trim (:func:`trim_box_scale`):
+    the weighted system there, its own headroom, reference held.
     """
     say: Progress = progress if progress is not None else (lambda _m: None)
     t0 = time.perf_counter()
-    hw, scale = budget.half_widths(), budget.scale()
-    verts = box_vertices(hw)
-    common = analyse(loop, gains, verts, scale)
+    verts = box_vertices(budget.half_widths())
+    common = analyse(loop, gains, verts, budget.scale())
     say(f"  envelope-wide, one P: box scale {common.box_scale:.3f}")
     best = common
     mw_scale: float | None = None
     if modewise is not None and loop.n_modes > 1:
         try:
-            mw = analyse(loop, gains, verts, scale, modewise=modewise)
+            mw = analyse(loop, gains, verts, budget.scale(), modewise=modewise)
             mw_scale = mw.box_scale
             say(f"  envelope-wide, mode-wise P with growth {mw.certificate.growth:.3g}: box scale {mw_scale:.3f}")
             if mw.box_scale > best.box_scale:
@@ -278,14 +286,17 @@ def certify_region(loop: SaturatedLoop, gains: FloatArray, budget: SectorBudget,
             say(f"  mode-wise P: no certificate ({exc})")
     per_trim = []
     for tp in trims:
-        fl, lam = frozen_loop(loop, tp)
-        k = np.tensordot(lam, gains[tp.mode], axes=1)[None, None]
-        an = analyse(fl, k, verts, scale)
-        per_trim.append({"label": tp.label, "velocity_ftps": tp.velocity_ftps, "altitude_ft": tp.altitude_ft,
-                         "box_scale": an.box_scale})
-        say(f"  frozen at {tp.label} ({tp.velocity_ftps:g} ft/s, {tp.altitude_ft:g} ft): box scale {an.box_scale:.3f}")
-    return RegionReport(best.certificate, best.structure, best.box_scale, common.box_scale, mw_scale,
-                        axis_reach(best.certificate, budget), per_trim, budget.box(), time.perf_counter() - t0)
+        per_trim.append(trim_box_scale(loop, gains, budget, tp))
+        say(f"  frozen at {tp.label} ({tp.velocity_ftps:g} ft/s, {tp.altitude_ft:g} ft): box scale "
+            f"{per_trim[-1]['box_scale']:.3f}")
+    return region_report(best, common.box_scale, mw_scale, per_trim, budget, time.perf_counter() - t0)
+
+
+def region_report(best: Analysis, common_scale: float, modewise_scale: float | None,
+                  per_trim: list[dict[str, Any]], budget: SectorBudget, seconds: float) -> RegionReport:
+    """The :class:`RegionReport` of an envelope-wide analysis and the frozen ones."""
+    return RegionReport(best.certificate, best.structure, best.box_scale, common_scale, modewise_scale,
+                        axis_reach(best.certificate, budget), per_trim, budget.box(), seconds)
 
 
 def budget_with(budget: SectorBudget, **changes: Any) -> SectorBudget:

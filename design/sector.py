@@ -33,6 +33,7 @@ computed from the returned P, never taken from the solver.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -226,9 +227,18 @@ SOLVER_TRIES: tuple[ConicSettings, ...] = (
 equilibration (which stopped at its first step on the high-gain loops of the paper formulation)."""
 
 
-def _solve(b: _Builder, objective: list[tuple[Variable, FloatArray]]) -> FloatArray:
+DESIGN_TOLERANCE = 1e-7
+"""Clarabel's gap and feasibility tolerance in :func:`design_level`: 6 % fewer iterations over a
+schedule than at 1e-8, the fractions equal to three digits; the numpy check decides either way."""
+ANALYSIS_TOLERANCE = 1e-6
+"""The same in :func:`analyse`: a quarter fewer iterations than at 1e-8, box scales 0.1 % smaller (the
+scale is computed from the checked P, so a looser stop certifies a little less, never more)."""
+
+
+def _solve(b: _Builder, objective: list[tuple[Variable, FloatArray]], tol: float = 1e-8) -> FloatArray:
     last: ConicError | None = None
-    for opts in SOLVER_TRIES:
+    for base in SOLVER_TRIES:
+        opts = dataclasses.replace(base, tol_gap=tol, tol_feas=tol)
         try:
             return b.prob.solve(objective, opts).x
         except ConicError as exc:
@@ -357,7 +367,7 @@ def _analyse(loop: SaturatedLoop, gains: FloatArray, points: FloatArray, scale: 
     pts = np.asarray(points, dtype=float) * sc.d[None, :]
     for w in b.w:
         b.contains(w, pts, beta, 1.0 / growth)
-    x = _solve(b, [(beta, np.ones(1))])
+    x = _solve(b, [(beta, np.ones(1))], ANALYSIS_TOLERANCE)
     p, g, t = _physical(sc, [w.value(x) for w in b.w], [[z.value(x) for z in row] for row in b.z],
                         [s.value(x) for s in b.s])
     cert = _certificate(loop, gains, p, g, t, scale, decay, growth)
@@ -438,7 +448,7 @@ def _design(loop: SaturatedLoop, scale: FloatArray, pole_max_real: float, disk_r
         w_prev = np.linalg.inv(0.5 * (p_prev_s + p_prev_s.T))
         b.prob.psd(-eps * np.eye(n), [(w, w.basis), (obj, -w_prev[None])])
         sign = -1.0
-    x = _solve(b, [(obj, np.array([sign]))])
+    x = _solve(b, [(obj, np.array([sign]))], DESIGN_TOLERANCE)
     w_val = w.value(x)
     w_inv = np.linalg.inv(0.5 * (w_val + w_val.T))
     gains = np.array([[ys[i][k].value(x) @ w_inv * sc.d[None, :] for k in range(nv)] for i in range(nm)])

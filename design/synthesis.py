@@ -37,7 +37,7 @@ import math
 import multiprocessing
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from datetime import UTC, datetime
 from typing import Any
 
@@ -69,17 +69,17 @@ from design.problem import (
 from design.problem import SynthesisError as SynthesisError  # re-exported: what a refused design raises
 from design.schedule import (
     LevelTask,
-    RegionReport,
     SectorSchedule,
     TrimPoint,
-    certify_region,
     certify_trims,
     describe_level,
     design_one_level,
     design_sector_schedule,
     level_tasks,
+    region_report,
+    trim_box_scale,
 )
-from design.sector import Level, SaturatedLoop
+from design.sector import Analysis, Level, SaturatedLoop, analyse
 from design.sector_design import certify_level, hinf_levels, saturated_loop, synthesize_sector, trim_headroom
 from design.settings import FORMULATIONS as FORMULATIONS
 from design.settings import DesignSettings, SynthesisResult
@@ -97,7 +97,7 @@ from interfaces.artifact import (
     SolverInfo,
 )
 from interfaces.partitions import PartitionSet
-from interfaces.schedule import SectorSet
+from interfaces.schedule import SectorSet, box_vertices
 from interfaces.state import N_OUTPUTS
 from plant_sim.params import VehicleParams
 
@@ -415,13 +415,22 @@ def _worker_level(settings: DesignSettings, task: LevelTask, axes: SectorSet | N
         return SynthesisError(f"sector schedule, {task[0]} level (Re < {task[1]:g}): {exc}")
 
 
-def _worker_region(settings: DesignSettings, gains: NDArray[np.float64]) -> RegionReport | SynthesisError:
+def _worker_envelope(settings: DesignSettings, gains: NDArray[np.float64]) -> Analysis | SynthesisError:
+    assert settings.sector is not None
+    loop, _ = _worker_loop(settings)
+    try:
+        return analyse(loop, gains, box_vertices(settings.sector.half_widths()), settings.sector.scale())
+    except RuntimeError as exc:
+        return SynthesisError(f"certified region: {exc}")
+
+
+def _worker_trim(settings: DesignSettings, gains: NDArray[np.float64], index: int) -> dict[str, Any] | SynthesisError:
     assert settings.sector is not None
     loop, trims = _worker_loop(settings)
     try:
-        return certify_region(loop, gains, settings.sector, trims)
+        return trim_box_scale(loop, gains, settings.sector, trims[index])
     except RuntimeError as exc:
-        return SynthesisError(f"certified region: {exc}")
+        return SynthesisError(f"certified region at {trims[index].label}: {exc}")
 
 
 def _worker_hinf(settings: DesignSettings, gains: NDArray[np.float64]) -> PerformanceCertificate | SynthesisError:
@@ -441,56 +450,73 @@ def _schedule_key(s: DesignSettings) -> tuple[bool, Any] | None:
 
 
 def _schedules_in_pool(pool: ProcessPoolExecutor, firsts: dict[Any, DesignSettings], settings: Sequence[DesignSettings],
-                       say: Progress) -> tuple[dict[Any, SectorSchedule | SynthesisError],
+                       n_trims: int, say: Progress) -> tuple[dict[Any, SectorSchedule | SynthesisError],
                                                dict[int, dict[int, PerformanceCertificate] | SynthesisError]]:
     """Every shared schedule's levels and region, and each sector design's H-infinity certificates, as
-    parallel tasks: the outer and axes levels first; then the ladder levels (each needs only the axes
-    level; the innermost first), the region (the outer level) and, as soon as the innermost level is
-    there, every design's H-infinity certificate of it. Returns the schedules by key and the
-    certificates by design index."""
+    parallel tasks submitted as soon as what they need is there: the outer and axes levels first; on
+    the outer level, the envelope-wide region and each trim's; on the axes level, the ladder levels
+    (the innermost first); on the innermost level, every design's H-infinity certificate. Returns the
+    schedules by key and the certificates by design index."""
     tasks = {k: level_tasks(s.sector) for k, s in firsts.items() if s.sector is not None}
-    first = {(k, q): pool.submit(_worker_level, firsts[k], tasks[k][q], None) for k in tasks for q in (0, 1)}
+    pending: dict[Any, tuple[Any, ...]] = {}
+
+    def submit(what: tuple[Any, ...], fn: Callable[..., Any], *args: Any) -> None:
+        pending[pool.submit(fn, *args)] = what
+
+    for k in tasks:
+        submit((k, "level", 1), _worker_level, firsts[k], tasks[k][1], None)
+        submit((k, "level", 0), _worker_level, firsts[k], tasks[k][0], None)
     levels: dict[Any, dict[int, Level | SynthesisError]] = {k: {} for k in tasks}
-    for (k, q), fut in first.items():
-        levels[k][q] = fut.result()
-    rest: dict[tuple[Any, Any], Any] = {}
-    for k, got in levels.items():
-        outer, axes = got[0], got[1]
-        if isinstance(outer, SynthesisError) or isinstance(axes, SynthesisError):
-            continue
-        rest[(k, "region")] = pool.submit(_worker_region, firsts[k], outer.gains)
-        for q in range(len(tasks[k]) - 1, 1, -1):  # the innermost first: the certificates need it
-            rest[(k, q)] = pool.submit(_worker_level, firsts[k], tasks[k][q], axes.certificate)
-    regions: dict[Any, RegionReport | SynthesisError] = {}
-    hinf: dict[int, Any] = {}
-    for (k, q), fut in rest.items():
-        got_q = fut.result()
-        if q == "region":
-            regions[k] = got_q
-            continue
-        levels[k][q] = got_q
-        if q == len(tasks[k]) - 1 and isinstance(got_q, Level):
-            for i, s in enumerate(settings):
-                if _schedule_key(s) == k and s.sector is not None and hinf_levels(s.sector, len(tasks[k])) == [q]:
-                    hinf[i] = pool.submit(_worker_hinf, s, got_q.gains)
+    envelope: dict[Any, Analysis | SynthesisError] = {}
+    trims: dict[Any, dict[int, dict[str, Any] | SynthesisError]] = {k: {} for k in tasks}
+    hinf: dict[int, PerformanceCertificate | SynthesisError] = {}
+    while pending:
+        finished, _ = wait(list(pending), return_when=FIRST_COMPLETED)
+        for fut in finished:
+            what = pending.pop(fut)
+            got = fut.result()
+            k, kind = what[0], what[1]
+            if kind == "level":
+                q = what[2]
+                levels[k][q] = got
+                if isinstance(got, Level) and q == 0:
+                    for t in range(n_trims):
+                        submit((k, "trim", t), _worker_trim, firsts[k], got.gains, t)
+                    submit((k, "envelope"), _worker_envelope, firsts[k], got.gains)
+                elif isinstance(got, Level) and q == 1:
+                    for qq in range(len(tasks[k]) - 1, 1, -1):  # the innermost first: the certificates need it
+                        submit((k, "level", qq), _worker_level, firsts[k], tasks[k][qq], got.certificate)
+                elif isinstance(got, Level) and q == len(tasks[k]) - 1:
+                    for i, s in enumerate(settings):
+                        if _schedule_key(s) == k and s.sector is not None and \
+                                hinf_levels(s.sector, len(tasks[k])) == [q]:
+                            submit((k, "hinf", i), _worker_hinf, s, got.gains)
+            elif kind == "trim":
+                trims[k][what[2]] = got
+            elif kind == "envelope":
+                envelope[k] = got
+            else:
+                hinf[what[2]] = got
     out: dict[Any, SectorSchedule | SynthesisError] = {}
-    for k, got in levels.items():
-        failed = [v for v in [*got.values(), regions.get(k)] if isinstance(v, SynthesisError)]
-        if failed or k not in regions:
+    for k, got_levels in levels.items():
+        parts = [*got_levels.values(), envelope.get(k), *trims[k].values()]
+        failed = [v for v in parts if isinstance(v, SynthesisError)]
+        env = envelope.get(k)
+        if failed or not isinstance(env, Analysis) or len(got_levels) != len(tasks[k]):
             out[k] = failed[0] if failed else SynthesisError("sector schedule: not designed")
             continue
-        region = regions[k]
-        assert isinstance(region, RegionReport)
-        sched = SectorSchedule([lv for lv in (got[q] for q in range(len(tasks[k]))) if isinstance(lv, Level)],
+        budget = firsts[k].sector
+        assert budget is not None
+        per_trim = [t for t in (trims[k][i] for i in range(n_trims)) if isinstance(t, dict)]
+        region = region_report(env, env.box_scale, None, per_trim, budget, 0.0)
+        sched = SectorSchedule([lv for lv in (got_levels[q] for q in range(len(tasks[k]))) if isinstance(lv, Level)],
                                region)
         out[k] = sched
         for task, level in zip(tasks[k], sched.levels, strict=True):
             say(describe_level(task, level))
     perf: dict[int, dict[int, PerformanceCertificate] | SynthesisError] = {}
-    for i, fut in hinf.items():
-        got_p = fut.result()
-        key = _schedule_key(settings[i])
-        n = len(tasks[key])
+    for i, got_p in hinf.items():
+        n = len(tasks[_schedule_key(settings[i])])
         perf[i] = got_p if isinstance(got_p, SynthesisError) else {n - 1: got_p}
     return out, perf
 
@@ -540,6 +566,9 @@ def synthesize_methods(
     out: list[SynthesisResult | SynthesisError | None] = [None] * len(settings)
     keys = [_schedule_key(s) for s in settings]
     firsts = {k: settings[i] for i, k in reversed(list(enumerate(keys))) if k is not None}
+    # the largest schedules first (the switched methods' three modes before the one LPV polytope): the
+    # pool runs its tasks in the order they are submitted, and the long ones first pack it best
+    firsts = dict(sorted(firsts.items(), key=lambda item: item[1].method == "lpv"))
 
     def done(i: int, res: SynthesisResult | SynthesisError) -> None:
         out[i] = res
@@ -562,7 +591,8 @@ def synthesize_methods(
     ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
     with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker,
                              initargs=(vehicle, partitions, lpv)) as pool:
-        shared, perf = _schedules_in_pool(pool, firsts, settings, say)
+        # the trims of the frozen certificate: the partitions' centres and the paper's initial point
+        shared, perf = _schedules_in_pool(pool, firsts, settings, partitions.n_modes + 1, say)
         futures = {}
         for i in order:
             got = shared.get(keys[i])

@@ -80,14 +80,15 @@ def _cmd_roa(args: argparse.Namespace) -> int:
     map_png: str | None = None
     if args.map_points:
         measured = result.points[-1]  # the paper's initial point (last of default_cases)
-        wa, wh = map_half_widths(measured, box, result.max_offsets)
+        section = certified_section(region)
+        wa, wh = map_half_widths(measured, box, result.max_offsets, section=section)
         _progress(f"map at {measured.case.label}: {args.map_points} x {args.map_points} flights over "
                   f"alpha +-{wa:.3g} deg x H +-{wh:.3g} ft")
         rmap = roa_map(art, vehicle, measured.case, alpha_half_width_deg=wa, altitude_half_width_ft=wh,
                        n_points=args.map_points, rule=rule)
         out = Path(args.out) / f"roa-map-{art.method}.png"
         try:
-            plot_roa_map(rmap, out, box=box, measured=measured, section=certified_section(region),
+            plot_roa_map(rmap, out, box=box, measured=measured, section=section,
                          title=f"{art.method}: region of attraction at V = {measured.case.velocity_ftps:g} ft/s, "
                                f"H = {measured.case.altitude_ft:g} ft ({rule.horizon_s:g} s)")
         except OSError as exc:

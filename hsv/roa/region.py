@@ -453,14 +453,18 @@ def plot_roa_map(
 
 def map_half_widths(
     measured: PointRegion, box: Mapping[str, float] | None, max_offsets: Mapping[str, float], factor: float = 1.5,
+    section: FloatArray | None = None,
 ) -> tuple[float, float]:
     """Map extents (alpha_deg, altitude_ft): ``factor`` x the larger of the measured extent and the
-    certified half-width on each axis, capped at the search maximum (the search maximum when both are 0)."""
+    certified half-width on each axis, capped at the search maximum (the search maximum when both are 0),
+    and at least 1.1 x the certified set's section (``section``: S of [alpha_deg, H_ft] S [.]' <= 1), so
+    that the map shows what the certified set covers."""
     out = []
-    for key in ("alpha_deg", "altitude_ft"):
+    reach = None if section is None else np.sqrt(np.diag(np.linalg.inv(section)))
+    for q, key in enumerate(("alpha_deg", "altitude_ft")):
         neg, pos = measured.axes[key]
         ext = max(-neg, pos, float(box[key]) if box is not None else 0.0)
         cap = float(max_offsets[key])
-        out.append(min(factor * ext, cap) if ext > 0 else cap)
+        width = min(factor * ext, cap) if ext > 0 else cap
+        out.append(width if reach is None else max(width, 1.1 * float(reach[q])))
     return out[0], out[1]
-
