@@ -85,6 +85,21 @@ JSON layout (``schema_version`` 1)
     largest closed-loop pole modulus over all vertices, the worst LMI eigenvalue found
     at random interior points of each polytope (null when not checked) and the design
     settings (pole region, gain bound; informational).
+``certified_region`` (optional)
+    The region formulation's saturation-free box (``{"box", "level", "box_level", "growth",
+    "input_bound"}``: :class:`CertifiedRegion`), or, with ``"certificate": "sector"``, the sector
+    formulation's certified region of its outer gains (:class:`interfaces.schedule.SectorRegion`:
+    ``box`` (the required box), ``box_scale``, ``axes``, ``per_trim`` [{``label``,
+    ``velocity_ftps``, ``altitude_ft``, ``box_scale``}], ``lyapunov_structure``, and the set that
+    certifies it: ``lyapunov`` P (1 or n_modes, 11, 11), ``sector_g`` (n_modes, 6, 2, 11),
+    ``sector_t`` (n_modes, 2), ``input_bound`` u0 (n_modes, 2), ``scale`` (11,), ``decay``,
+    ``growth``; physical units on the states of :data:`interfaces.schedule.SCHEDULE_STATES`).
+``schedule`` (optional, version 2)
+    The gain levels of a sector design (:class:`interfaces.schedule.GainSchedule`):
+    ``{"entry_value", "states", "levels": [{"gains" (n_modes, 6, 2, 15), "pole_max_real",
+    "fraction", "gamma0" | null, "certificate_x" | null, "certificate_scaling" | null, and the level's
+    sector set as above}]}``, outer to inner; ``gains`` above are the innermost level's. The loader
+    re-checks every stored sector set against the vertex systems and refuses the file when one fails.
 ``content_sha256``
     SHA-256 of the canonical JSON (sorted keys, compact separators) of the document
     without this key: detects a corrupted file whose numbers still parse.
