@@ -24,7 +24,6 @@ frozen at each trim.
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 import time
@@ -297,11 +296,6 @@ def region_report(best: Analysis, common_scale: float, modewise_scale: float | N
     """The :class:`RegionReport` of an envelope-wide analysis and the frozen ones."""
     return RegionReport(best.certificate, best.structure, best.box_scale, common_scale, modewise_scale,
                         axis_reach(best.certificate, budget), per_trim, budget.box(), seconds)
-
-
-def budget_with(budget: SectorBudget, **changes: Any) -> SectorBudget:
-    """A copy with fields replaced (validated)."""
-    return dataclasses.replace(budget, **changes)
 
 
 @dataclass(frozen=True)
