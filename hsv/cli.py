@@ -1,4 +1,4 @@
-"""``hsv``: the single command (subcommands: design, sim, campaign, up, plant, fc, gs, keygen, bench).
+"""``hsv``: the single command (subcommands: design, sim, campaign, up, plant, fc, gs, keygen, bench, fsw).
 
 Each area registers its own subcommands from a light module (heavy imports such as
 cvxpy happen inside the handlers), so that ``hsv fc`` never loads the design chain.
@@ -27,6 +27,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "hsv.service",
     "hsv.gs_cli",
     "hsv.bench",
+    "hsv.fsw.cli",
 )
 
 

@@ -1,0 +1,1 @@
+"""The flight software in C (``fsw/``): its start-up tables, its build and its Python binding."""

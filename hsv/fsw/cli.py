@@ -1,0 +1,73 @@
+"""``hsv fsw export | build``: the C flight software's start-up tables and its build.
+
+Imported whenever ``hsv`` builds its parser: only the standard library at module level.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+
+def _usage_error(message: str) -> Exception:
+    from interfaces.errors import UsageError
+
+    return UsageError(message)
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from hsv.fsw.export import artifact_sha, export_tables
+    from interfaces.artifact import ArtifactError, load_artifact
+
+    try:
+        art = load_artifact(args.artifact)
+    except ArtifactError as exc:
+        raise _usage_error(str(exc)) from exc
+    try:
+        path = export_tables(art, args.out)
+    except OSError as exc:
+        raise _usage_error(f"cannot write {args.out}: {exc}") from exc
+    doc = {"tables": str(path), "bytes": path.stat().st_size, "artifact": str(args.artifact),
+           "artifact_sha256": artifact_sha(art), "method": art.method,
+           "levels": 1 if art.schedule is None else len(art.schedule.levels), "modes": art.n_modes}
+    print(json.dumps(doc, indent=2) if args.json else f"wrote {path} ({doc['bytes']} bytes, {art.method}, "
+          f"{doc['levels']} level(s)) from {args.artifact}")
+    return 0
+
+
+def _cmd_build(args: argparse.Namespace) -> int:
+    from hsv.fsw.build import BuildError, build
+
+    try:
+        res = build()
+    except BuildError as exc:
+        print(f"hsv: fsw build: {exc}", file=sys.stderr)
+        return 1
+    doc = {"library": str(res.library), "compiler": res.compiler, "seconds": res.seconds}
+    print(json.dumps(doc, indent=2) if args.json else f"built {res.library} with {res.compiler} in {res.seconds:.2f} s")
+    return 0
+
+
+def register(sub: Any) -> Any:
+    """Add the ``fsw`` command group."""
+    parser = sub.add_parser("fsw", help="the flight software in C: start-up tables and build",
+                            description="The C flight software (fsw/): its start-up tables from a gains artifact, "
+                                        "and its build (gcc and make; build/fsw/, git-ignored).")
+    fsub = parser.add_subparsers(dest="fsw_command", metavar="STEP")
+    fsub.required = True
+    e = fsub.add_parser("export", help="write the C code's start-up tables from a gains artifact",
+                        description="Every matrix the controller computes at start-up, computed by the Python "
+                                    "controller's code, with the artifact's content hash and a checksum "
+                                    "(hsv/fsw/export.py documents the layout).")
+    e.add_argument("--artifact", metavar="PATH", required=True, help="gains artifact")
+    e.add_argument("--out", metavar="FILE", required=True, help="table file to write")
+    e.add_argument("--json", action="store_true", help="print JSON")
+    e.set_defaults(handler=_cmd_export)
+    b = fsub.add_parser("build", help="compile the C flight software (build/fsw/libhsvfsw.so)",
+                        description="make in flight_controller/fsw/ with gcc (or $CC): "
+                                    "-std=c11 -O2 -Wall -Wextra -Wpedantic -Werror.")
+    b.add_argument("--json", action="store_true", help="print JSON")
+    b.set_defaults(handler=_cmd_build)
+    return fsub
