@@ -1,6 +1,6 @@
 """The project's MAVLink 2 dialect: generated from ``interfaces/dialect/hsv.xml`` at start time.
 
-The dialect includes pymavlink's ``common.xml`` and adds three private messages with float
+The dialect includes pymavlink's ``common.xml`` and adds five private messages with float
 fields (ids 52000+; SERVICE.md: the standard HIL messages overflow at hypersonic speed):
 
 ``HSV_VEHICLE_STATE`` (52000)
@@ -16,6 +16,10 @@ fields (ids 52000+; SERVICE.md: the standard HIL messages overflow at hypersonic
 ``HSV_INJECTION`` (52003)
     controller -> plant, a fault or disturbance injection (:mod:`interfaces.injection`), sent just
     before the command of the control step it starts at.
+``HSV_TELEMETRY`` (52004)
+    controller -> a ground station that asked for it (``MAV_CMD_SET_MESSAGE_INTERVAL``): one
+    control step, the fields and types of :class:`interfaces.topics.TelemetrySample` (how the C
+    flight software, which has no zenoh library, reaches the zenoh topics and the recording).
 
 :func:`load_dialect` runs pymavlink's mavgen once per dialect content (about 0.1 s) into a
 cache directory (``$HSV_MAVLINK_CACHE`` or ``~/.cache/hsv-slpv/mavlink``) and imports the
@@ -46,6 +50,7 @@ MSG_ID_VEHICLE_STATE: Final[int] = 52000
 MSG_ID_ACTUATOR_COMMAND: Final[int] = 52001
 MSG_ID_CONTROLLER_STATUS: Final[int] = 52002
 MSG_ID_INJECTION: Final[int] = 52003
+MSG_ID_TELEMETRY: Final[int] = 52004
 
 SYSTEM_ID_VEHICLE: Final[int] = 1
 """MAVLink system id of the vehicle (plant and flight controller)."""

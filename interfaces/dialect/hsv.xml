@@ -137,5 +137,45 @@
       <field type="uint16_t" name="seq">Sequence number of the injection in this flight.</field>
       <field type="uint8_t" name="kind">Kind bit: 1 gust, 2 kick, 4 actuator, 8 link drop.</field>
     </message>
+    <message id="52004" name="HSV_TELEMETRY">
+      <description>One control step as the flight controller saw and answered it: the fields of interfaces/topics.py TelemetrySample with its types (the zenoh telemetry record), sent every control step (or every N-th) to a ground station that asked for it with MAV_CMD_SET_MESSAGE_INTERVAL. A controller without a zenoh library (the C flight software) reaches the zenoh topics and the recording through it.</description>
+      <field type="double" name="t_s" units="s">Simulated time of the state.</field>
+      <field type="uint32_t" name="step">Control step index k.</field>
+      <field type="double" name="altitude_ft">Altitude H, ft.</field>
+      <field type="double" name="velocity_ftps">Velocity V, ft/s.</field>
+      <field type="double" name="alpha_rad">Angle of attack, rad.</field>
+      <field type="double" name="theta_rad">Pitch angle, rad.</field>
+      <field type="double" name="pitch_rate_radps">Pitch rate Q, rad/s.</field>
+      <field type="double" name="eta1">First flexible mode amplitude.</field>
+      <field type="double" name="eta1_dot_per_s">Rate of eta1, 1/s.</field>
+      <field type="double" name="eta2">Second flexible mode amplitude.</field>
+      <field type="double" name="eta2_dot_per_s">Rate of eta2, 1/s.</field>
+      <field type="double" name="phi">Fuel-equivalence ratio command.</field>
+      <field type="double" name="delta_e_rad">Elevator command, rad.</field>
+      <field type="double" name="reference_altitude_ft">Prefiltered altitude reference, ft.</field>
+      <field type="double" name="reference_velocity_ftps">Prefiltered velocity reference, ft/s.</field>
+      <field type="double" name="commanded_altitude_ft">Operator's altitude target, ft.</field>
+      <field type="double" name="commanded_velocity_ftps">Operator's velocity target, ft/s.</field>
+      <field type="double" name="lyapunov">Lyapunov function value V_sigma(x_cl).</field>
+      <field type="float" name="dwell_elapsed_s" units="s">Time in the active mode.</field>
+      <field type="float" name="dwell_required_s" units="s">Dwell-time bound of the active mode.</field>
+      <field type="float[6]" name="weights">Bernstein weights lambda_k (TelemetrySample w0..w5).</field>
+      <field type="float" name="compute_us" units="us">Wall time from the state's arrival to the command.</field>
+      <field type="uint8_t" name="mode">Active mode (1-based).</field>
+      <field type="uint8_t" name="mode_proposed">Proposed mode (1-based).</field>
+      <field type="uint8_t" name="waiting">1 while a switch waits for the dwell time.</field>
+      <field type="uint8_t" name="flags">Saturation and anti-windup bits (interfaces/topics.py FLAG_*).</field>
+      <field type="uint32_t" name="switches">Mode switches so far.</field>
+      <field type="uint32_t" name="deadline_misses">Plant-reported deadline misses so far.</field>
+      <field type="uint8_t" name="injection">Injection kinds acting at this step (1 gust, 2 kick, 4 actuator, 8 link drop).</field>
+      <field type="float" name="cycle_us" units="us">Wall time between the previous state's arrival and this one's.</field>
+      <field type="float" name="t_portion_elapsed_s" units="s">Closed length of the open T-portion.</field>
+      <field type="uint32_t" name="t_portion_switches">Switches in the open T-portion.</field>
+      <field type="uint8_t" name="switch_allowed">1 when leaving the active mode now keeps the switching record admissible.</field>
+      <field type="float" name="truth_w1_ftps" units="ft/s">Simulator truth: w1 on H'.</field>
+      <field type="float" name="truth_w2_ftps2" units="ft/s/s">Simulator truth: w2 on V'.</field>
+      <field type="float" name="truth_gust_u_ftps" units="ft/s">Simulator truth: airspeed gust.</field>
+      <field type="float" name="truth_gust_alpha_rad" units="rad">Simulator truth: angle-of-attack gust.</field>
+    </message>
   </messages>
 </mavlink>
