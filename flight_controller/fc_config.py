@@ -65,6 +65,11 @@ class FlightControllerConfig:
     ----------
     plant_host, plant_port : str, int
         Where the plant listens (PX4's simulator port 4560).
+    plant_serial : str
+        When set, the plant link is this serial device instead of TCP
+        (:class:`interfaces.serial_link.SerialPort`; the same byte stream and handshake).
+    plant_baud : int
+        Line rate of ``plant_serial`` (8N1).
     gs_host, gs_port : str, int
         Ground-station listen address (ArduPilot SITL's 5760; 0 picks a free port).
     vehicle : str
@@ -125,6 +130,8 @@ class FlightControllerConfig:
 
     plant_host: str = "127.0.0.1"
     plant_port: int = 4560
+    plant_serial: str = ""
+    plant_baud: int = 921600
     gs_host: str = "127.0.0.1"
     gs_port: int = 5760
     vehicle: str = DEFAULT_VEHICLE

@@ -1,4 +1,5 @@
-"""The controller's plant link: one MAVLink 2 TCP stream to the plant, read without blocking or raising.
+"""The controller's plant link: one MAVLink 2 stream to the plant (TCP, or a serial line), read without blocking
+or raising.
 
 :class:`PlantLink` is what the process loop (:mod:`flight_controller.process`) talks to the plant
 through: it connects (:func:`connect_plant`), reads (a bounded spin first when configured,
@@ -20,6 +21,7 @@ from flight_controller.injector import InjectionRelay
 from flight_controller.link import receive, spin_receive
 from interfaces.frames import FrameIntake
 from interfaces.mavlink import COMPONENT_ID_AUTOPILOT, SYSTEM_ID_VEHICLE, MavlinkStream
+from interfaces.serial_link import open_serial
 from interfaces.signing import PLANT_LINK_ID, STRICT_POLICY, install_signing
 
 
@@ -109,15 +111,24 @@ def connect_plant(cfg: FlightControllerConfig, dialect: Any, hello: Any,
                   wait: Callable[[float], None]) -> MavlinkStream:
     """Connect to the plant, retrying for ``cfg.connect_timeout_s`` (``wait(s)`` between attempts keeps
     the ground stations served), sign the link when configured, and say hello (the plant waits for
-    our first message before it talks).
+    our first message before it talks). With ``cfg.plant_serial`` the link is that serial device
+    (:func:`interfaces.serial_link.open_serial`; the loop's heartbeats to the plant repeat the hello).
 
     Raises
     ------
     ConnectionError
-        The plant did not answer in time.
+        The plant did not answer in time (the serial device could not be opened in time).
     """
     deadline = time.monotonic() + cfg.connect_timeout_s
-    while True:
+    while cfg.plant_serial:
+        try:
+            sock = open_serial(cfg.plant_serial, cfg.plant_baud, 0.0).as_socket()
+            break
+        except ConnectionError:
+            if time.monotonic() > deadline:
+                raise
+            wait(0.05)
+    while not cfg.plant_serial:
         try:
             sock = socket.create_connection((cfg.plant_host, cfg.plant_port), timeout=1.0)
             break

@@ -26,6 +26,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "hsv.keygen",
     "hsv.service",
     "hsv.gs_cli",
+    "hsv.serial_cli",
     "hsv.bench",
     "hsv.fsw.cli",
 )

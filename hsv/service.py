@@ -61,6 +61,13 @@ def _add_spin(p: argparse.ArgumentParser) -> None:
                         "time never spins); 0: always block (default: $HSV_SPIN_US or 1000)")
 
 
+def _add_baud(p: argparse.ArgumentParser) -> None:
+    """``--baud`` of ``hsv plant --serial`` and ``hsv fc --plant-serial`` (both ends must agree)."""
+    p.add_argument("--baud", type=int, default=int(_env("HSV_PLANT_BAUD", "921600")),
+                   help="serial line rate, 8N1 (default: $HSV_PLANT_BAUD or 921600: 100 Hz with room, not 1 kHz; "
+                        "docs/service.md)")
+
+
 def _spin_s(args: argparse.Namespace) -> float:
     if not (args.spin_us >= 0 and args.spin_us < 1e6):
         raise UsageError(f"--spin-us must be in [0, 1e6), got {args.spin_us}")
@@ -150,8 +157,11 @@ def cmd_plant(args: argparse.Namespace) -> int:
         raise UsageError(f"--hold-at must be comma-separated seconds, got {args.hold_at!r}") from exc
     if args.speed_factor is not None and not args.speed_factor > 0:
         raise UsageError(f"--speed-factor must be positive, got {args.speed_factor}")
+    if args.baud <= 0:
+        raise UsageError(f"--baud must be positive, got {args.baud}")
     config = PlantConfig(
-        host=args.host, port=args.port, dt_s=scenario.plant_dt_s, control_period_s=scenario.control_period_s,
+        host=args.host, port=args.port, serial_device=args.serial, baud=args.baud, dt_s=scenario.plant_dt_s,
+        control_period_s=scenario.control_period_s,
         duration_s=scenario.duration_s, lockstep=args.lockstep, speed_factor=args.speed_factor,
         deadline_fraction=args.deadline_fraction, initial_command=u0, hold_times_s=holds,
         start_gate=args.start_gate, log_path=Path(args.log) if args.log else None,
@@ -181,7 +191,9 @@ def cmd_plant(args: argparse.Namespace) -> int:
     summary = PlantSummary()
     _terminate_as_interrupt()
     try:
-        run_plant(config, stepper, on_ready=lambda port: _emit({"event": "ready", "port": port}), hold=hold,
+        run_plant(config, stepper, on_ready=lambda port: _emit({"event": "ready", "port": port,
+                                                                **({"serial": args.serial} if args.serial else {})}),
+                  hold=hold,
                   on_event=_emit, summary=summary)
     except PlantLinkError as exc:
         print(f"hsv plant: {exc}", file=sys.stderr)
@@ -247,7 +259,8 @@ def cmd_fc(args: argparse.Namespace) -> int:
                      "altitude_min_ft": env.altitude_min_ft, "altitude_max_ft": env.altitude_max_ft},
     }
     config = FlightControllerConfig(
-        plant_host=args.plant_host, plant_port=args.plant_port, gs_host=args.gs_host, gs_port=args.gs_port,
+        plant_host=args.plant_host, plant_port=args.plant_port, plant_serial=args.plant_serial, plant_baud=args.baud,
+        gs_host=args.gs_host, gs_port=args.gs_port,
         vehicle=args.vehicle, zenoh_mode="" if args.zenoh_mode == "off" else args.zenoh_mode,
         zenoh_listen=split_endpoints(args.zenoh_listen), zenoh_connect=split_endpoints(args.zenoh_connect),
         envelope=env, dwell_required_s=controller.rule.dwell_for, control_period_s=args.control_period,
@@ -261,6 +274,8 @@ def cmd_fc(args: argparse.Namespace) -> int:
     )
     if args.state_timeout_periods < 1:
         raise UsageError(f"--state-timeout-periods must be at least 1, got {args.state_timeout_periods}")
+    if args.baud <= 0:
+        raise UsageError(f"--baud must be positive, got {args.baud}")
     for flag, value, low, high in (("--start-lat", args.start_lat, -90.0, 90.0),
                                    ("--start-lon", args.start_lon, -180.0, 180.0),
                                    ("--start-heading", args.start_heading, 0.0, 360.0)):
@@ -419,6 +434,10 @@ def register(sub: Any) -> None:
     p = sub.add_parser("plant", help="run the plant simulator process (clock owner, TCP 4560)")
     p.add_argument("--host", default=_env("HSV_PLANT_HOST", "127.0.0.1"))
     p.add_argument("--port", type=int, default=int(_env("HSV_PLANT_PORT", "4560")))
+    p.add_argument("--serial", metavar="DEVICE", default=_env("HSV_PLANT_SERIAL", ""),
+                   help="the controller's link on this serial device instead of the TCP listener (the same MAVLink "
+                        "stream; the controller's HEARTBEAT opens it; default: $HSV_PLANT_SERIAL, TCP)")
+    _add_baud(p)
     p.add_argument("--scenario", default=scenario_default)
     p.add_argument("--duration", type=float, default=float(_env("HSV_DURATION", "0")) or None,
                    help="cut the flight to S simulated seconds (default: $HSV_DURATION, else the scenario's)")
@@ -449,6 +468,10 @@ def register(sub: Any) -> None:
     p.add_argument("--artifact", default=_env("HSV_ARTIFACT", str(DEFAULT_ARTIFACT)))
     p.add_argument("--plant-host", default=_env("HSV_PLANT_HOST", "127.0.0.1"))
     p.add_argument("--plant-port", type=int, default=int(_env("HSV_PLANT_PORT", "4560")))
+    p.add_argument("--plant-serial", metavar="DEVICE", default=_env("HSV_PLANT_SERIAL", ""),
+                   help="reach the plant on this serial device instead of TCP (hsv plant --serial on the other end; "
+                        "default: $HSV_PLANT_SERIAL, TCP)")
+    _add_baud(p)
     p.add_argument("--gs-host", default=_env("HSV_GS_HOST", "127.0.0.1"))
     p.add_argument("--gs-port", type=int, default=int(_env("HSV_GS_PORT", "5760")))
     p.add_argument("--control-period", type=float, default=float(_env("HSV_CONTROL_PERIOD_S", "0.01")))

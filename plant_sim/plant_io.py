@@ -22,6 +22,12 @@ class PlantConfig:
     ----------
     host, port : str, int
         TCP listen address for the flight controller (PX4's simulator port 4560; 0 picks one).
+    serial_device : str
+        When set, the link is this serial device instead of the TCP listener
+        (:class:`interfaces.serial_link.SerialPort`): the same MAVLink byte stream and handshake
+        (the plant opens the device and waits for the controller's HEARTBEAT).
+    baud : int
+        Line rate of ``serial_device`` (8N1).
     dt_s : float
         Plant integration step, s.
     control_period_s : float
@@ -80,6 +86,8 @@ class PlantConfig:
 
     host: str = "127.0.0.1"
     port: int = 4560
+    serial_device: str = ""
+    baud: int = 921600
     dt_s: float = 1e-3
     control_period_s: float = 0.01
     duration_s: float = 60.0

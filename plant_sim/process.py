@@ -49,6 +49,7 @@ from interfaces.mavlink import (
     load_dialect,
 )
 from interfaces.realtime import enter_realtime, keep_cpu_awake, poll_recv
+from interfaces.serial_link import open_serial
 from interfaces.signing import PLANT_LINK_ID, STRICT_POLICY, install_signing
 from plant_sim.injection import PlantInjections
 from plant_sim.plant_io import PlantConfig, PlantLog, PlantSummary
@@ -144,13 +145,14 @@ def run_plant(
     """
     summary = summary if summary is not None else PlantSummary()
     flight = _Flight(config, stepper, hold, on_event, summary)
-    srv = _listen(config.host, config.port)
+    srv = _listen(config.host, config.port) if not config.serial_device else None
     flight.srv = srv
-    on_ready(srv.getsockname()[1])
+    on_ready(srv.getsockname()[1] if srv is not None else 0)
     try:
         flight.fly()
     finally:
-        srv.close()
+        if srv is not None:
+            srv.close()
         flight.finish()
     return summary
 
@@ -183,14 +185,22 @@ class _Flight:
     # ------------------------------------------------------------------ link
 
     def _accept(self, why: str) -> None:
-        """Wait for a controller; it says hello with a HEARTBEAT."""
+        """Wait for a controller; it says hello with a HEARTBEAT (on TCP after connecting; on a serial
+        line the device is opened and the HEARTBEAT is the connection)."""
         cfg = self.config
-        assert self.srv is not None
-        self.srv.settimeout(cfg.accept_timeout_s)
-        try:
-            conn, _ = self.srv.accept()
-        except TimeoutError as exc:
-            raise PlantLinkError(f"no flight controller connected within {cfg.accept_timeout_s} s ({why})") from exc
+        if cfg.serial_device:
+            try:
+                conn = open_serial(cfg.serial_device, cfg.baud, cfg.accept_timeout_s).as_socket()
+            except ConnectionError as exc:
+                raise PlantLinkError(f"{exc} ({why})") from exc
+        else:
+            assert self.srv is not None
+            self.srv.settimeout(cfg.accept_timeout_s)
+            try:
+                conn, _ = self.srv.accept()
+            except TimeoutError as exc:
+                raise PlantLinkError(
+                    f"no flight controller connected within {cfg.accept_timeout_s} s ({why})") from exc
         link = MavlinkStream(conn, self.dialect, source_system=SYSTEM_ID_VEHICLE,
                              source_component=COMPONENT_ID_SIMULATOR)
         if cfg.signing_key is not None:
