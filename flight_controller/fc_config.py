@@ -42,6 +42,12 @@ GS_READ_BYTES = 1024
 kilobyte (random bytes through :class:`interfaces.frames.FrameIntake`), and the loop must be back in
 ``select`` for the next state well within the control period."""
 MAX_GS_BACKLOG_BYTES = 1 << 20
+TELEMETRY_BACKLOG_BYTES = 1 << 18
+"""A station's backlog past which its ``HSV_TELEMETRY`` frames are dropped (and counted) instead of queued:
+about 1,100 frames of 229 bytes, 1.1 s of 1 kHz telemetry beyond what the kernel's socket buffer holds,
+well below :data:`MAX_GS_BACKLOG_BYTES` (a station is dropped there), so a slow recorder loses
+telemetry it is told about (the step numbers have a gap, the summary counts it) rather than its link."""
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
 IDLE_FLUSH_S = 0.002
 """A link idle this long with a partial frame held back is flushed (:meth:`FrameIntake.flush`)."""
@@ -200,6 +206,10 @@ class FlightControllerSummary:
     injections_accepted: int = 0
     injections_refused: int = 0
     injections_applied: int = 0
+    gs_telemetry_sent: int = 0
+    """``HSV_TELEMETRY`` frames queued to ground stations (all stations)."""
+    gs_telemetry_dropped: int = 0
+    """``HSV_TELEMETRY`` frames not queued because the station's backlog was full (:data:`TELEMETRY_BACKLOG_BYTES`)."""
     failsafe_events: list[dict[str, Any]] = field(default_factory=list)
     gs_link: dict[str, dict[str, int]] = field(default_factory=dict)
     plant_link: dict[str, dict[str, int]] = field(default_factory=dict)

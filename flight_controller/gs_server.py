@@ -9,7 +9,19 @@ ALTITUDE and HSV_CONTROLLER_STATUS (``gs_stream_hz``; what stock stations make o
 envelope is DENIED with its reason), the requests for messages (MAV_CMD_GET_HOME_POSITION,
 MAV_CMD_REQUEST_MESSAGE), the mission list (empty) and the PARAM protocol, and tracks whether an
 (authenticated, with signing) station is heard. Any other command is UNSUPPORTED, said once by
-STATUSTEXT per command id. The position shown is dead-reckoned from the flown trajectory
+STATUSTEXT per command id.
+
+``HSV_TELEMETRY`` (one control step's :class:`interfaces.topics.TelemetrySample`, what the
+zenoh telemetry carries) goes to each station that asked for it with
+MAV_CMD_SET_MESSAGE_INTERVAL (511, param1 = 52004): every step when param2 is 0 or at most the
+control period in us, every ``round(param2 / period_us)``-th step (``step % n == 0``) when larger,
+none after param2 = -1. The frames of a step go into the station's ordered backlog with everything
+else (a STATUSTEXT never overtakes the steps before it) and are written in batches of up to
+:data:`~interfaces.topics.TELEMETRY_BATCH_MAX` or :data:`~interfaces.topics.TELEMETRY_BATCH_PERIOD_S`,
+like the zenoh batches; a station whose backlog passes
+:data:`~flight_controller.fc_config.TELEMETRY_BACKLOG_BYTES` (the bounded queue) has its frames
+dropped and counted (summary ``gs_telemetry_dropped``, a STATUSTEXT the first time) rather than its
+link. The position shown is dead-reckoned from the flown trajectory
 (:mod:`flight_controller.navigation`, from the ``HSV_START_*`` parameters); the reference
 commands' units and rounding: :mod:`flight_controller.gcs_commands`. What it shows of the vehicle
 and the failsafes it raises come through a :class:`VehicleView` (the process loop): the server
@@ -18,6 +30,7 @@ never touches the plant link.
 
 from __future__ import annotations
 
+import math
 import selectors
 import socket
 import time
@@ -26,8 +39,10 @@ from typing import Any, Protocol
 from flight_controller.fc_config import (
     FAILSAFE_GCS_LOST,
     GS_READ_BYTES,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
     MAX_GS_BACKLOG_BYTES,
     REFERENCE_COMMANDS,
+    TELEMETRY_BACKLOG_BYTES,
     Controller,
     FlightControllerConfig,
     FlightControllerSummary,
@@ -41,9 +56,15 @@ from flight_controller.parameters import START_PARAMETERS, ParameterProtocol, co
 from flight_controller.telemetry import ZenohTelemetry
 from interfaces.frames import FrameIntake, IntakeCounters
 from interfaces.injection import INJECTION_COMMANDS, Injection, InjectionError
-from interfaces.mavlink import COMPONENT_ID_AUTOPILOT, SYSTEM_ID_VEHICLE, MavlinkStream
+from interfaces.mavlink import (
+    COMPONENT_ID_AUTOPILOT,
+    MSG_ID_TELEMETRY,
+    SYSTEM_ID_VEHICLE,
+    MavlinkStream,
+    telemetry_message,
+)
 from interfaces.signing import is_authenticated, setup_controller_command_signing
-from interfaces.topics import TelemetrySample
+from interfaces.topics import TELEMETRY_BATCH_MAX, TELEMETRY_BATCH_PERIOD_S, TelemetrySample
 
 
 class FailsafeReporter(Protocol):
@@ -101,15 +122,44 @@ class GroundStationConnection:
         self.last_bytes_s = now_s
         self.heard = False  # an (authenticated) message came from this station
         self.lost_reported = False
+        self.telemetry_every = 0
+        """Send ``HSV_TELEMETRY`` every this many control steps (0: not asked for)."""
+        self.telemetry_sent = 0
+        self.telemetry_dropped = 0
+        self.held_frames = 0
+        """``HSV_TELEMETRY`` frames at the end of :attr:`out` not yet offered to the socket (the open batch)."""
+        self.held_since_s = 0.0
         stream.sock.setblocking(False)
 
     def queue(self, data: bytes) -> bool:
-        """Queue bytes and send what the socket takes now; False when the station must be dropped."""
+        """Queue bytes and send what the socket takes now (the open telemetry batch first, in order); False when
+        the station must be dropped."""
         self.out += data
         return self.flush()
 
+    def queue_telemetry(self, data: bytes, now_s: float) -> bool:
+        """Append one ``HSV_TELEMETRY`` frame to the open batch; False (and counted) when the backlog is past
+        :data:`~flight_controller.fc_config.TELEMETRY_BACKLOG_BYTES`."""
+        if len(self.out) + len(data) > TELEMETRY_BACKLOG_BYTES:
+            self.telemetry_dropped += 1
+            return False
+        if not self.held_frames:
+            self.held_since_s = now_s
+        self.out += data
+        self.held_frames += 1
+        self.telemetry_sent += 1
+        return True
+
+    def release_due(self, now_s: float) -> bool:
+        """Whether :meth:`flush` should run now: a backlog with no open batch, or a batch that is full or old."""
+        if not self.held_frames:
+            return bool(self.out)
+        return self.held_frames >= TELEMETRY_BATCH_MAX or now_s - self.held_since_s >= TELEMETRY_BATCH_PERIOD_S
+
     def flush(self) -> bool:
-        """Send what the socket takes now; False when the station must be dropped."""
+        """Send what the socket takes now (this closes the open telemetry batch); False when the station must
+        be dropped."""
+        self.held_frames = 0
         if self.out:
             try:
                 sent = self.stream.sock.send(self.out)
@@ -317,6 +367,10 @@ class GroundStationServer(StationPort):
         if msg.command in REQUEST_COMMANDS:
             self.on_request(station, msg)
             return
+        if msg.command == MAV_CMD_SET_MESSAGE_INTERVAL and math.isfinite(msg.param1) \
+                and int(msg.param1) == MSG_ID_TELEMETRY:
+            self.on_telemetry_interval(station, msg)
+            return
         if msg.command not in REFERENCE_COMMANDS:
             result, reason = d.MAV_RESULT_UNSUPPORTED, ""
             self.summary.commands_unsupported += 1
@@ -370,6 +424,43 @@ class GroundStationServer(StationPort):
                                                           msg.get_srcComponent()))
         self.telemetry.event("command", command=msg.command, confirmation=msg.confirmation, accepted=accepted,
                              reason=reason)
+
+    def on_telemetry_interval(self, station: GroundStationConnection, msg: Any) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for ``HSV_TELEMETRY`` (module docstring): param2 the interval in us,
+        0 or up to the control period every step, -1 none; any other negative or non-finite value DENIED."""
+        d = self.dialect
+        interval_us = msg.param2
+        period_us = self.config.control_period_s * 1e6
+        result = d.MAV_RESULT_ACCEPTED
+        if interval_us == -1.0:
+            station.telemetry_every = 0
+        elif math.isfinite(interval_us) and interval_us >= 0.0:
+            station.telemetry_every = 1 if interval_us <= period_us else max(1, round(interval_us / period_us))
+        else:
+            result = d.MAV_RESULT_DENIED
+        self.send_to(station, self.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                                          msg.get_srcComponent()))
+
+    def stream_telemetry(self, sample: TelemetrySample) -> None:
+        """Queue ``sample`` as ``HSV_TELEMETRY`` for every station that asked for this step (packed once)."""
+        data: bytes | None = None
+        now = 0.0
+        for station in list(self.stations.values()):
+            every = station.telemetry_every
+            if not every or sample.step % every:
+                continue
+            if data is None:
+                data = telemetry_message(self.mav, sample).pack(self.mav)
+                now = time.monotonic()
+            if station.queue_telemetry(data, now):
+                self.summary.gs_telemetry_sent += 1
+                if station.held_frames >= TELEMETRY_BATCH_MAX and not station.flush():
+                    self.drop(station)
+                continue
+            self.summary.gs_telemetry_dropped += 1
+            if station.telemetry_dropped == 1:
+                self.statustext(4, f"telemetry to a ground station dropped from step {sample.step}: its backlog "
+                                   f"is full (counted in gs_telemetry_dropped)")
 
     def on_request(self, station: GroundStationConnection, msg: Any) -> None:
         """MAV_CMD_GET_HOME_POSITION, MAV_CMD_REQUEST_MESSAGE (param1 the message id; the answer goes to
@@ -451,10 +542,13 @@ class GroundStationServer(StationPort):
             if self.vehicle.last is not None and self.stations:
                 for msg in self.stream_messages(self.vehicle.last):
                     self.broadcast(msg)
+        due_s = min(self._next_hb_s, self._next_stream_s)
         for station in list(self.stations.values()):
-            if not station.flush():
+            if station.release_due(now) and not station.flush():
                 self.drop(station)
-        self.next_due_s = min(self._next_hb_s, self._next_stream_s)
+            elif station.held_frames:
+                due_s = min(due_s, station.held_since_s + TELEMETRY_BATCH_PERIOD_S)
+        self.next_due_s = due_s
         return hb
 
     def sys_status(self) -> Any:

@@ -86,7 +86,7 @@ class FlightControllerProcess:
         self.failsafe = Failsafe(self.summary, emit, lambda sev, text: self.gs.statustext(sev, text),
                                  lambda: self.last_step, publish=self.telemetry.event)
         self.gs = GroundStationServer(config, self.dialect, controller, self.summary, self.telemetry, self, self.sel)
-        self.record = StepRecord(config, self.summary, self.telemetry)
+        self.record = StepRecord(config, self.summary, self.telemetry, self.gs.stream_telemetry)
         self.flying = False
         self.linked = False
         self.lockstep = False

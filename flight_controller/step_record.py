@@ -3,12 +3,14 @@
 The process loop answers the plant first and then hands the step to :class:`StepRecord`, which
 counts it, builds its :class:`interfaces.topics.TelemetrySample`, appends it to the flight log
 (:class:`flight_controller.telemetry.FlightLogWriter`, when configured) and queues it for zenoh
-(:class:`flight_controller.telemetry.ZenohTelemetry`). A held step (the last safe command
-repeated by a failsafe) repeats the last row with the new time, command and counters.
+(:class:`flight_controller.telemetry.ZenohTelemetry`) and for the ground stations that asked for it.
+A held step (the last safe command repeated by a failsafe) repeats the last row with the new time,
+command and counters.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from flight_controller.fc_config import FlightControllerConfig, FlightControllerSummary
@@ -27,13 +29,17 @@ class StepRecord:
         Receives the step counters and compute times.
     telemetry : ZenohTelemetry
         Receives every sample.
+    stations : callable, optional
+        Receives every sample too (the ground stations' ``HSV_TELEMETRY``,
+        :meth:`flight_controller.gs_server.GroundStationServer.stream_telemetry`).
     """
 
     def __init__(self, config: FlightControllerConfig, summary: FlightControllerSummary,
-                 telemetry: ZenohTelemetry) -> None:
+                 telemetry: ZenohTelemetry, stations: Callable[[TelemetrySample], None] | None = None) -> None:
         self.config = config
         self.summary = summary
         self.telemetry = telemetry
+        self.stations = stations
         self.log: FlightLogWriter | None = None
         self.last: TelemetrySample | None = None
         """The last step's sample (what ground stations are shown)."""
@@ -57,6 +63,8 @@ class StepRecord:
         if self.log is not None:
             self.log.write(sample)
         self.telemetry.add(sample)
+        if self.stations is not None:
+            self.stations(sample)
 
     def held(self, msg: Any, phi: float, delta_e_rad: float, compute_us: float, injection: int,
              cycle_us: float) -> None:

@@ -43,6 +43,8 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any, Final
 
+from interfaces.topics import TelemetrySample
+
 DIALECT_XML: Final[Path] = Path(__file__).with_name("dialect") / "hsv.xml"
 """The dialect definition (includes common.xml)."""
 
@@ -233,3 +235,21 @@ class MavlinkStream:
         self.closed = True
         with contextlib.suppress(OSError):
             self.sock.close()
+
+
+def telemetry_message(mav: Any, sample: TelemetrySample) -> Any:
+    """``HSV_TELEMETRY`` of one control step (the fields of ``sample`` in order, the weights as one array)."""
+    s = tuple(sample)
+    return mav.hsv_telemetry_encode(*s[:20], list(s[20:26]), *s[26:])
+
+
+def telemetry_sample_of(msg: Any) -> TelemetrySample:
+    """The :class:`interfaces.topics.TelemetrySample` an ``HSV_TELEMETRY`` carries (float32 fields as
+    float32 on both sides, so the packed record is byte for byte the controller's)."""
+    weights = list(msg.weights)
+    values = [getattr(msg, name) for name in _TELEMETRY_HEAD] + weights + [getattr(msg, n) for n in _TELEMETRY_TAIL]
+    return TelemetrySample(*values)
+
+
+_TELEMETRY_HEAD: Final[tuple[str, ...]] = TelemetrySample._fields[:20]
+_TELEMETRY_TAIL: Final[tuple[str, ...]] = TelemetrySample._fields[26:]
