@@ -31,7 +31,7 @@ import math
 import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -219,6 +219,30 @@ def switching_rule(artifact: GainsArtifact, config: ControllerConfig) -> Switchi
         q_max=artifact.q_max, initial_dwell_satisfied=config.initial_dwell_satisfied,
     )
     return SwitchingRule(kind, params)
+
+
+def controller_description(artifact: GainsArtifact, control_period_s: float) -> dict[str, Any]:
+    """What ``hsv/<vehicle>/fc/config`` serves for a controller flying ``artifact`` at ``control_period_s``
+    (:mod:`interfaces.topics`): the method, the modes and their dwell times, the switching rule, the
+    control period, the input limits and the envelope. The Python controller's and, built from the
+    same artifact by the relay, the C controller's (``hsv gs relay``)."""
+    rule = switching_rule(artifact, ControllerConfig(control_period_s=control_period_s))
+    lim = artifact.input_limits
+    env = artifact.partitions.envelope
+    return {
+        "method": artifact.method,
+        "n_modes": artifact.n_modes,
+        "dwell_time_s": list(artifact.dwell_time_s),
+        "switching": {"rule": rule.kind, "persistence_period_s": rule.params.period_s,
+                      "q_max": rule.params.q_max,
+                      "initial_dwell_satisfied": rule.params.initial_dwell_satisfied,
+                      "tau_s": [rule.dwell_for(i) for i in range(artifact.n_modes)]},
+        "control_period_s": control_period_s,
+        "input_limits": {"phi_min": lim.phi_min, "phi_max": lim.phi_max,
+                         "delta_e_min_rad": lim.delta_e_min_rad, "delta_e_max_rad": lim.delta_e_max_rad},
+        "envelope": {"velocity_min_ftps": env.velocity_min_ftps, "velocity_max_ftps": env.velocity_max_ftps,
+                     "altitude_min_ft": env.altitude_min_ft, "altitude_max_ft": env.altitude_max_ft},
+    }
 
 
 class SwitchedLPVController:

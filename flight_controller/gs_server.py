@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 import selectors
-import socket
 import time
 from typing import Any, Protocol
 
@@ -40,9 +39,7 @@ from flight_controller.fc_config import (
     FAILSAFE_GCS_LOST,
     GS_READ_BYTES,
     MAV_CMD_SET_MESSAGE_INTERVAL,
-    MAX_GS_BACKLOG_BYTES,
     REFERENCE_COMMANDS,
-    TELEMETRY_BACKLOG_BYTES,
     Controller,
     FlightControllerConfig,
     FlightControllerSummary,
@@ -50,21 +47,17 @@ from flight_controller.fc_config import (
 )
 from flight_controller.gcs_commands import REQUEST_COMMANDS, reference_command, requested_message_id
 from flight_controller.gcs_messages import heartbeat_message, home_position_message, stream_messages, sys_status_message
+from flight_controller.gs_port import GroundStationConnection, StationPort, telemetry_every
 from flight_controller.link import receive
 from flight_controller.navigation import DeadReckoning
 from flight_controller.parameters import START_PARAMETERS, ParameterProtocol, controller_parameters, start_point
 from flight_controller.telemetry import ZenohTelemetry
-from interfaces.frames import FrameIntake, IntakeCounters
 from interfaces.injection import INJECTION_COMMANDS, Injection, InjectionError
-from interfaces.mavlink import (
-    COMPONENT_ID_AUTOPILOT,
-    MSG_ID_TELEMETRY,
-    SYSTEM_ID_VEHICLE,
-    MavlinkStream,
-    telemetry_message,
-)
+from interfaces.mavlink import MSG_ID_TELEMETRY, SYSTEM_ID_VEHICLE
 from interfaces.signing import is_authenticated, setup_controller_command_signing
-from interfaces.topics import TELEMETRY_BATCH_MAX, TELEMETRY_BATCH_PERIOD_S, TelemetrySample
+from interfaces.topics import TELEMETRY_BATCH_PERIOD_S, TelemetrySample
+
+__all__ = ["GroundStationConnection", "GroundStationServer", "StationPort", "VehicleView"]
 
 
 class FailsafeReporter(Protocol):
@@ -109,149 +102,6 @@ class VehicleView(Protocol):
         """Queue an injection for the plant (raises :class:`InjectionError` with the reason)."""
         ...
 
-
-
-class GroundStationConnection:
-    """One connected ground station: parser, non-blocking output backlog, link health."""
-
-    def __init__(self, stream: MavlinkStream, now_s: float, intake: FrameIntake | None = None) -> None:
-        self.stream = stream
-        self.intake = intake if intake is not None else FrameIntake(stream.mav)
-        self.out = bytearray()
-        self.last_heard_s = now_s
-        self.last_bytes_s = now_s
-        self.heard = False  # an (authenticated) message came from this station
-        self.lost_reported = False
-        self.telemetry_every = 0
-        """Send ``HSV_TELEMETRY`` every this many control steps (0: not asked for)."""
-        self.telemetry_sent = 0
-        self.telemetry_dropped = 0
-        self.held_frames = 0
-        """``HSV_TELEMETRY`` frames at the end of :attr:`out` not yet offered to the socket (the open batch)."""
-        self.held_since_s = 0.0
-        stream.sock.setblocking(False)
-
-    def queue(self, data: bytes) -> bool:
-        """Queue bytes and send what the socket takes now (the open telemetry batch first, in order); False when
-        the station must be dropped."""
-        self.out += data
-        return self.flush()
-
-    def queue_telemetry(self, data: bytes, now_s: float) -> bool:
-        """Append one ``HSV_TELEMETRY`` frame to the open batch; False (and counted) when the backlog is past
-        :data:`~flight_controller.fc_config.TELEMETRY_BACKLOG_BYTES`."""
-        if len(self.out) + len(data) > TELEMETRY_BACKLOG_BYTES:
-            self.telemetry_dropped += 1
-            return False
-        if not self.held_frames:
-            self.held_since_s = now_s
-        self.out += data
-        self.held_frames += 1
-        self.telemetry_sent += 1
-        return True
-
-    def release_due(self, now_s: float) -> bool:
-        """Whether :meth:`flush` should run now: a backlog with no open batch, or a batch that is full or old."""
-        if not self.held_frames:
-            return bool(self.out)
-        return self.held_frames >= TELEMETRY_BATCH_MAX or now_s - self.held_since_s >= TELEMETRY_BATCH_PERIOD_S
-
-    def flush(self) -> bool:
-        """Send what the socket takes now (this closes the open telemetry batch); False when the station must
-        be dropped."""
-        self.held_frames = 0
-        if self.out:
-            try:
-                sent = self.stream.sock.send(self.out)
-            except BlockingIOError:
-                sent = 0
-            except OSError:
-                return False
-            del self.out[:sent]
-        return len(self.out) <= MAX_GS_BACKLOG_BYTES
-
-
-class StationPort:
-    """The ground-station port without its protocol: the listening socket, the stations, their output.
-
-    Parameters
-    ----------
-    dialect : module
-        The generated MAVLink dialect.
-    selector : selectors.BaseSelector
-        The loop's selector: the listening socket is registered with data ``"accept"``, stations with ``"gs"``.
-    """
-
-    def __init__(self, dialect: Any, selector: selectors.BaseSelector) -> None:
-        self.dialect = dialect
-        self.sel = selector
-        self.mav: Any = dialect.MAVLink(None, srcSystem=SYSTEM_ID_VEHICLE, srcComponent=COMPONENT_ID_AUTOPILOT)
-        # one decoder for every station: its signing stream table outlives a reconnect (no replay
-        # after a station reconnects) and its counters are the link's
-        self.rx_mav: Any = dialect.MAVLink(None, srcSystem=SYSTEM_ID_VEHICLE, srcComponent=COMPONENT_ID_AUTOPILOT)
-        self.counters = IntakeCounters()
-        self.stations: dict[int, GroundStationConnection] = {}
-        self._srv: socket.socket | None = None
-
-    def listen_on(self, host: str, port: int) -> int:
-        """Bind and listen on ``host:port``; return the port."""
-        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        srv.bind((host, port))
-        srv.listen(8)
-        srv.setblocking(False)
-        self._srv = srv
-        self.sel.register(srv, selectors.EVENT_READ, "accept")
-        return int(srv.getsockname()[1])
-
-    def close_port(self) -> None:
-        """Send every station's backlog (blocking, 1 s each), drop them, close the port."""
-        for station in list(self.stations.values()):
-            station.stream.sock.setblocking(True)
-            station.stream.sock.settimeout(1.0)
-            try:
-                station.stream.sock.sendall(bytes(station.out))
-            except OSError:
-                pass
-            self.drop(station)
-        if self._srv is not None:
-            self._srv.close()
-
-    def take_station(self) -> GroundStationConnection | None:
-        """Accept a waiting station (None when there is none)."""
-        if self._srv is None:
-            return None
-        try:
-            sock, _ = self._srv.accept()
-        except BlockingIOError:
-            return None
-        stream = MavlinkStream(sock, self.dialect, source_system=SYSTEM_ID_VEHICLE,
-                               source_component=COMPONENT_ID_AUTOPILOT)
-        intake = FrameIntake(self.rx_mav)
-        intake.counters = self.counters  # one count for the ground-station port
-        station = GroundStationConnection(stream, time.monotonic(), intake)
-        self.stations[sock.fileno()] = station
-        self.sel.register(sock, selectors.EVENT_READ, "gs")
-        return station
-
-    def drop(self, station: GroundStationConnection) -> None:
-        fd = station.stream.fileno()
-        self.stations.pop(fd, None)
-        try:
-            self.sel.unregister(station.stream.sock)
-        except (KeyError, ValueError):
-            pass
-        station.stream.close()
-
-    def send_to(self, station: GroundStationConnection, msg: Any) -> None:
-        if not station.queue(msg.pack(self.mav)):
-            self.drop(station)
-
-    def broadcast(self, msg: Any) -> None:
-        data = msg.pack(self.mav)
-        for station in list(self.stations.values()):
-            if not station.queue(data):
-                self.drop(station)
 
 
 class GroundStationServer(StationPort):
@@ -426,41 +276,17 @@ class GroundStationServer(StationPort):
                              reason=reason)
 
     def on_telemetry_interval(self, station: GroundStationConnection, msg: Any) -> None:
-        """MAV_CMD_SET_MESSAGE_INTERVAL for ``HSV_TELEMETRY`` (module docstring): param2 the interval in us,
-        0 or up to the control period every step, -1 none; any other negative or non-finite value DENIED."""
-        d = self.dialect
-        interval_us = msg.param2
-        period_us = self.config.control_period_s * 1e6
-        result = d.MAV_RESULT_ACCEPTED
-        if interval_us == -1.0:
-            station.telemetry_every = 0
-        elif math.isfinite(interval_us) and interval_us >= 0.0:
-            station.telemetry_every = 1 if interval_us <= period_us else max(1, round(interval_us / period_us))
-        else:
-            result = d.MAV_RESULT_DENIED
+        """MAV_CMD_SET_MESSAGE_INTERVAL for ``HSV_TELEMETRY`` (:func:`~flight_controller.gs_port.telemetry_every`)."""
+        every = telemetry_every(msg.param2, self.config.control_period_s)
+        if every is not None:
+            station.telemetry_every = every
+        result = self.dialect.MAV_RESULT_ACCEPTED if every is not None else self.dialect.MAV_RESULT_DENIED
         self.send_to(station, self.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(),
                                                           msg.get_srcComponent()))
 
     def stream_telemetry(self, sample: TelemetrySample) -> None:
-        """Queue ``sample`` as ``HSV_TELEMETRY`` for every station that asked for this step (packed once)."""
-        data: bytes | None = None
-        now = 0.0
-        for station in list(self.stations.values()):
-            every = station.telemetry_every
-            if not every or sample.step % every:
-                continue
-            if data is None:
-                data = telemetry_message(self.mav, sample).pack(self.mav)
-                now = time.monotonic()
-            if station.queue_telemetry(data, now):
-                self.summary.gs_telemetry_sent += 1
-                if station.held_frames >= TELEMETRY_BATCH_MAX and not station.flush():
-                    self.drop(station)
-                continue
-            self.summary.gs_telemetry_dropped += 1
-            if station.telemetry_dropped == 1:
-                self.statustext(4, f"telemetry to a ground station dropped from step {sample.step}: its backlog "
-                                   f"is full (counted in gs_telemetry_dropped)")
+        """``sample`` as ``HSV_TELEMETRY`` to the stations that asked (:meth:`StationPort.send_telemetry`)."""
+        self.send_telemetry(sample, self.summary, self.statustext)
 
     def on_request(self, station: GroundStationConnection, msg: Any) -> None:
         """MAV_CMD_GET_HOME_POSITION, MAV_CMD_REQUEST_MESSAGE (param1 the message id; the answer goes to

@@ -1,4 +1,4 @@
-"""``hsv gs ...``: the ground station's commands (set-ref, inject, status, watch, schedule, bridge).
+"""``hsv gs ...``: the ground station's commands (set-ref, inject, status, watch, schedule, bridge, relay).
 
 Thin handlers over :mod:`ground_station` (the MAVLink command client and the rerun bridge); the
 shared option helpers come from :mod:`hsv.service`.
@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -253,6 +254,46 @@ def cmd_gs_bridge(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_gs_relay(args: argparse.Namespace) -> int:
+    """``hsv gs relay``: a controller's MAVLink telemetry (HSV_TELEMETRY, STATUSTEXT) republished on zenoh."""
+    from ground_station.relay import RelayConfig, TelemetryRelay
+    from interfaces.fc_zenoh import ZenohEndpoints
+    from interfaces.topics import split_endpoints
+
+    if args.if_fc_impl and os.environ.get("HSV_FC_IMPL", "python") != args.if_fc_impl:
+        _emit({"event": "skipped", "reason": f"HSV_FC_IMPL is not {args.if_fc_impl}: the controller publishes "
+                                              f"on zenoh itself"})
+        return 0
+    if args.zenoh_mode == "off":
+        raise UsageError("the relay publishes on zenoh: --zenoh-mode peer or client")
+    if not (math.isfinite(args.interval_us) and args.interval_us >= 0):
+        raise UsageError(f"--interval-us must be 0 (every step) or a positive interval, got {args.interval_us}")
+    from flight_controller.controller import controller_description
+    from interfaces.artifact import ArtifactError, load_artifact
+
+    try:
+        artifact = load_artifact(args.artifact)
+    except (ArtifactError, OSError) as exc:
+        raise UsageError(str(exc)) from exc
+    config = RelayConfig(
+        gs_host=args.host, gs_port=args.port, signing_key=_signing_key(args),
+        endpoints=ZenohEndpoints(mode=args.zenoh_mode, listen=split_endpoints(args.zenoh_listen),
+                                 connect=split_endpoints(args.zenoh_connect), vehicle=args.vehicle,
+                                 lease_ms=args.zenoh_lease_ms),
+        description=controller_description(artifact, args.control_period), control_period_s=args.control_period,
+        interval_us=args.interval_us, connect_timeout_s=args.timeout,
+        fc_summary=Path(args.fc_summary) if args.fc_summary else None, summary_wait_s=args.summary_wait,
+    )
+    relay = TelemetryRelay(config, emit=_emit)
+    try:
+        result = relay.run()
+    except ConnectionError as exc:
+        print(f"hsv gs relay: {exc}", file=sys.stderr)
+        _emit({"event": "done", "summary": relay.report(), "failed": str(exc)})
+        return 3
+    _emit({"event": "done", "summary": result})
+    return 0
+
 
 def _add_inject_options(q: argparse.ArgumentParser) -> None:
     """Options of ``hsv gs inject`` (interfaces/injection.py holds the bounds each is checked against)."""
@@ -283,7 +324,7 @@ def _add_inject_options(q: argparse.ArgumentParser) -> None:
 def register(sub: Any) -> None:
     """Add ``hsv gs`` and its actions to the top-level subparsers."""
     scenario_default = _env("HSV_SCENARIO", "paper")
-    gs = sub.add_parser("gs", help="ground station: set-ref, inject, status, watch, schedule, bridge")
+    gs = sub.add_parser("gs", help="ground station: set-ref, inject, status, watch, schedule, bridge, relay")
     gsub = gs.add_subparsers(dest="gs_command", metavar="ACTION")
     gsub.required = True
     for name, fn, help_text in (("set-ref", cmd_gs_set_ref, "change the reference (ft/s, ft)"),
@@ -325,3 +366,26 @@ def register(sub: Any) -> None:
                         "control and faster; shorter: livelier view, more memory)")
     _add_zenoh(q, mode="peer", listen="", connect="tcp/127.0.0.1:7447")
     q.set_defaults(handler=cmd_gs_bridge)
+    q = gsub.add_parser("relay", help="a controller without zenoh (the C one) on the zenoh topics: its MAVLink "
+                                      "telemetry republished",
+                        description="Connect to the controller's ground-station port, ask for HSV_TELEMETRY every "
+                                    "step and publish what the Python controller publishes on zenoh: telemetry "
+                                    "batches, events, fc/config (from the artifact), the alive/fc token.")
+    q.add_argument("--host", default=_env("HSV_GS_HOST", "127.0.0.1"), help="the controller's ground-station host")
+    q.add_argument("--port", type=int, default=int(_env("HSV_GS_PORT", "5760")))
+    q.add_argument("--timeout", type=float, default=600.0, help="wait this long for the controller, s")
+    q.add_argument("--artifact", default=_env("HSV_ARTIFACT", "artifacts/gains-pdt.json"),
+                   help="the gains artifact the controller flies (fc/config is built from it)")
+    q.add_argument("--control-period", type=float, default=float(_env("HSV_CONTROL_PERIOD_S", "0.01")))
+    q.add_argument("--interval-us", type=float, default=0.0,
+                   help="HSV_TELEMETRY interval asked for (0: every control step, the recording's need)")
+    q.add_argument("--fc-summary", default=_env("HSV_FC_SUMMARY", ""),
+                   help="the controller's --summary file: flight_end carries it when it appears after the link "
+                        "closes (default: $HSV_FC_SUMMARY; none: what the relay counted)")
+    q.add_argument("--summary-wait", type=float, default=5.0, help="wait this long for --fc-summary, s")
+    q.add_argument("--if-fc-impl", default="", metavar="IMPL",
+                   help="run only when $HSV_FC_IMPL is IMPL (compose: the relay of the C controller), else exit 0")
+    q.add_argument("--zenoh-lease-ms", type=int, default=int(_env("HSV_ZENOH_LEASE_MS", "10000")))
+    add_signing_key_argument(q)
+    _add_zenoh(q, mode="peer", listen="tcp/127.0.0.1:7447", connect="")
+    q.set_defaults(handler=cmd_gs_relay)

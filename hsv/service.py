@@ -230,7 +230,7 @@ def _write_summary(path: str, doc: dict[str, Any]) -> None:
 
 def cmd_fc(args: argparse.Namespace) -> int:
     """``hsv fc``: load and validate the artifact, fly one flight, serve ground stations."""
-    from flight_controller.controller import ControllerConfig, SwitchedLPVController
+    from flight_controller.controller import ControllerConfig, SwitchedLPVController, controller_description
     from flight_controller.fc_config import FlightControllerConfig
     from flight_controller.process import FlightControllerProcess
     from interfaces.artifact import ArtifactError, load_artifact
@@ -242,22 +242,8 @@ def cmd_fc(args: argparse.Namespace) -> int:
     except (ArtifactError, OSError) as exc:
         raise UsageError(str(exc)) from exc
     controller = SwitchedLPVController(artifact, ControllerConfig(control_period_s=args.control_period))
-    lim = artifact.input_limits
     env = artifact.partitions.envelope
-    description = {
-        "method": artifact.method,
-        "n_modes": artifact.n_modes,
-        "dwell_time_s": list(artifact.dwell_time_s),
-        "switching": {"rule": controller.rule.kind, "persistence_period_s": controller.rule.params.period_s,
-                      "q_max": controller.rule.params.q_max,
-                      "initial_dwell_satisfied": controller.rule.params.initial_dwell_satisfied,
-                      "tau_s": [controller.rule.dwell_for(i) for i in range(artifact.n_modes)]},
-        "control_period_s": args.control_period,
-        "input_limits": {"phi_min": lim.phi_min, "phi_max": lim.phi_max,
-                         "delta_e_min_rad": lim.delta_e_min_rad, "delta_e_max_rad": lim.delta_e_max_rad},
-        "envelope": {"velocity_min_ftps": env.velocity_min_ftps, "velocity_max_ftps": env.velocity_max_ftps,
-                     "altitude_min_ft": env.altitude_min_ft, "altitude_max_ft": env.altitude_max_ft},
-    }
+    description = controller_description(artifact, args.control_period)
     config = FlightControllerConfig(
         plant_host=args.plant_host, plant_port=args.plant_port, plant_serial=args.plant_serial, plant_baud=args.baud,
         gs_host=args.gs_host, gs_port=args.gs_port,

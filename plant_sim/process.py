@@ -100,6 +100,22 @@ def _listen(host: str, port: int) -> socket.socket:
     return srv
 
 
+def _open_link(cfg: PlantConfig, srv: socket.socket | None, why: str) -> socket.socket:
+    """The controller's byte stream: the next TCP connection on ``srv``, or the serial device opened."""
+    if cfg.serial_device:
+        try:
+            return open_serial(cfg.serial_device, cfg.baud, cfg.accept_timeout_s).as_socket()
+        except ConnectionError as exc:
+            raise PlantLinkError(f"{exc} ({why})") from exc
+    assert srv is not None
+    srv.settimeout(cfg.accept_timeout_s)
+    try:
+        conn, _ = srv.accept()
+    except TimeoutError as exc:
+        raise PlantLinkError(f"no flight controller connected within {cfg.accept_timeout_s} s ({why})") from exc
+    return conn
+
+
 def _wait_until(target_s: float) -> None:
     """Sleep, then spin, until ``time.perf_counter() >= target_s`` (sub-100-us wake-up)."""
     spin_s = 1e-4
@@ -188,20 +204,7 @@ class _Flight:
         """Wait for a controller; it says hello with a HEARTBEAT (on TCP after connecting; on a serial
         line the device is opened and the HEARTBEAT is the connection)."""
         cfg = self.config
-        if cfg.serial_device:
-            try:
-                conn = open_serial(cfg.serial_device, cfg.baud, cfg.accept_timeout_s).as_socket()
-            except ConnectionError as exc:
-                raise PlantLinkError(f"{exc} ({why})") from exc
-        else:
-            assert self.srv is not None
-            self.srv.settimeout(cfg.accept_timeout_s)
-            try:
-                conn, _ = self.srv.accept()
-            except TimeoutError as exc:
-                raise PlantLinkError(
-                    f"no flight controller connected within {cfg.accept_timeout_s} s ({why})") from exc
-        link = MavlinkStream(conn, self.dialect, source_system=SYSTEM_ID_VEHICLE,
+        link = MavlinkStream(_open_link(cfg, self.srv, why), self.dialect, source_system=SYSTEM_ID_VEHICLE,
                              source_component=COMPONENT_ID_SIMULATOR)
         if cfg.signing_key is not None:
             install_signing(link.mav, cfg.signing_key, policy=STRICT_POLICY, link_id=PLANT_LINK_ID,
