@@ -38,15 +38,18 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
-    from hsv.fsw.build import BuildError, build
+    from hsv.fsw.build import BuildError, build, build_lock
 
     try:
-        res = build()
+        with build_lock():
+            res = build()
     except BuildError as exc:
         print(f"hsv: fsw build: {exc}", file=sys.stderr)
         return 1
-    doc = {"library": str(res.library), "compiler": res.compiler, "seconds": res.seconds}
-    print(json.dumps(doc, indent=2) if args.json else f"built {res.library} with {res.compiler} in {res.seconds:.2f} s")
+    doc = {"library": str(res.library), "executable": str(res.executable), "compiler": res.compiler,
+           "seconds": res.seconds}
+    print(json.dumps(doc, indent=2) if args.json else f"built {res.library} and {res.executable} with {res.compiler} "
+          f"in {res.seconds:.2f} s")
     return 0
 
 
@@ -65,9 +68,10 @@ def register(sub: Any) -> Any:
     e.add_argument("--out", metavar="FILE", required=True, help="table file to write")
     e.add_argument("--json", action="store_true", help="print JSON")
     e.set_defaults(handler=_cmd_export)
-    b = fsub.add_parser("build", help="compile the C flight software (build/fsw/libhsvfsw.so)",
+    b = fsub.add_parser("build", help="compile the C flight software (build/fsw/libhsvfsw.so, build/fsw/hsv-fc)",
                         description="make in flight_controller/fsw/ with gcc (or $CC): "
-                                    "-std=c11 -O2 -Wall -Wextra -Wpedantic -Werror.")
+                                    "-std=c11 -O2 -Wall -Wextra -Wpedantic -Werror; the MAVLink C headers of the "
+                                    "project's dialect are generated first (pymavlink's mavgen, build/fsw/mavlink).")
     b.add_argument("--json", action="store_true", help="print JSON")
     b.set_defaults(handler=_cmd_build)
     return fsub

@@ -93,15 +93,25 @@ void hsv_ctrl_init(hsv_ctrl *c, const hsv_tables *t);
 /* Start at t_s in state x: filter and integrators at zero, the mode from the partitions; the
  * reference at x's (H, V) or at ref[0] = H, ref[1] = V when ref is not NULL. -1 for a non-finite state. */
 int hsv_ctrl_reset(hsv_ctrl *c, double t_s, const double x[HSV_N_STATES], const double *ref);
-/* A new reference; 0 accepted, else -1 with the reason in why (the reference is unchanged). */
+/* A new reference; 0 accepted, else -1 with the reason in why (the reference is unchanged; the reasons
+ * are interfaces.envelope.Envelope.why_outside's). */
 int hsv_ctrl_set_reference(hsv_ctrl *c, double altitude_ft, double velocity_ftps, int rate_limited, char *why,
                            size_t why_len);
+/* Re-join a running plant without a jump (flight_controller.process.bumpless_reset): hsv_ctrl_reset at
+ * (t_s, x), then the actuator filter at u_last - u_eq with zero rates and the integrator so that the
+ * filter input equals that output; u_last NULL keeps the plain reset. -1 for a non-finite state. */
+int hsv_ctrl_bumpless_reset(hsv_ctrl *c, double t_s, const double x[HSV_N_STATES], const double *u_last);
+/* The dwell time the rule applies to a (0-based) mode (telemetry's dwell_required_s). */
+double hsv_ctrl_dwell_required(const hsv_ctrl *c, int mode);
 /* One control period; -1 (and no output) for a non-finite state. */
 int hsv_ctrl_step(hsv_ctrl *c, double t_s, const double x[HSV_N_STATES], hsv_output *out);
 /* sizeof(hsv_tables), sizeof(hsv_ctrl), sizeof(hsv_output): for bindings that allocate them. */
 size_t hsv_sizeof_tables(void);
 size_t hsv_sizeof_ctrl(void);
 size_t hsv_sizeof_output(void);
+/* v as Python's repr() writes it (shortest round trip; "nan", "inf", "-0.0", "1e-05", "86000.0"):
+ * the flight log's and the JSON lines' numbers. Returns the length (out holds at most cap - 1 of it). */
+size_t hsv_repr_double(double v, char *out, size_t cap);
 /* The level rule of interfaces.schedule.select_level. */
 int hsv_select_level(const double *values, int n, int current, double entry_value);
 

@@ -247,14 +247,38 @@ int hsv_ctrl_reset(hsv_ctrl *c, double t_s, const double x[HSV_N_STATES], const 
     return 0;
 }
 
+static void say(char *why, size_t why_len, const char *fmt, double a, double b, double c) {
+    if (why != NULL && why_len > 0) {
+        snprintf(why, why_len, fmt, a, b, c);
+    }
+}
+
+static const char *nonfinite_text(double v) {
+    return isnan(v) ? "nan" : (v > 0 ? "inf" : "-inf");
+}
+
 int hsv_ctrl_set_reference(hsv_ctrl *c, double altitude_ft, double velocity_ftps, int rate_limited, char *why,
                            size_t why_len) {
+    /* the reasons of interfaces.envelope.Envelope.why_outside, word for word */
     const double *e = c->t->envelope;
-    if (!isfinite(altitude_ft) || !isfinite(velocity_ftps) || !in_box(e, velocity_ftps, altitude_ft)) {
+    if (!isfinite(velocity_ftps)) {
         if (why != NULL && why_len > 0) {
-            snprintf(why, why_len, "reference (V %.6g ft/s, H %.6g ft) outside the envelope V [%g, %g] ft/s, "
-                     "H [%g, %g] ft", velocity_ftps, altitude_ft, e[0], e[1], e[2], e[3]);
+            snprintf(why, why_len, "velocity %s ft/s is not finite", nonfinite_text(velocity_ftps));
         }
+        return -1;
+    }
+    if (!isfinite(altitude_ft)) {
+        if (why != NULL && why_len > 0) {
+            snprintf(why, why_len, "altitude %s ft is not finite", nonfinite_text(altitude_ft));
+        }
+        return -1;
+    }
+    if (!(e[0] <= velocity_ftps && velocity_ftps <= e[1])) {
+        say(why, why_len, "velocity %g ft/s outside the envelope [%g, %g] ft/s", velocity_ftps, e[0], e[1]);
+        return -1;
+    }
+    if (!(e[2] <= altitude_ft && altitude_ft <= e[3])) {
+        say(why, why_len, "altitude %g ft outside the envelope [%g, %g] ft", altitude_ft, e[2], e[3]);
         return -1;
     }
     int kind = rate_limited ? HSV_PF_RATE : (int)c->t->prefilter_kind;
@@ -262,6 +286,99 @@ int hsv_ctrl_set_reference(hsv_ctrl *c, double altitude_ft, double velocity_ftps
     c->altitude.kind = kind;
     c->velocity.target = velocity_ftps;
     c->velocity.kind = kind;
+    return 0;
+}
+
+double hsv_ctrl_dwell_required(const hsv_ctrl *c, int mode) {
+    if (mode < 0 || (uint32_t)mode >= c->t->n_modes) {
+        return 0.0;
+    }
+    return dwell_for(c->t, mode);
+}
+
+/* lambda_k(V, H) of a mode, (V, H) clipped to its box (flight_controller.law.SwitchedLPVLaw.weights) */
+static void weights_at(const hsv_tables *t, int mode, double velocity_ftps, double altitude_ft,
+                       double lam[HSV_N_VERTICES]) {
+    const double *d = t->domain[mode];
+    double tt = (velocity_ftps - d[0]) * (1.0 / (d[1] - d[0]));
+    double ss = (altitude_ft - d[2]) * (1.0 / (d[3] - d[2]));
+    tt = tt < 0.0 ? 0.0 : (tt > 1.0 ? 1.0 : tt);
+    ss = ss < 0.0 ? 0.0 : (ss > 1.0 ? 1.0 : ss);
+    double u = 1.0 - tt, r = 1.0 - ss;
+    double b0 = u * u, b1 = 2.0 * tt * u, b2 = tt * tt;
+    lam[0] = b0 * r;
+    lam[1] = b0 * ss;
+    lam[2] = b1 * r;
+    lam[3] = b1 * ss;
+    lam[4] = b2 * r;
+    lam[5] = b2 * ss;
+}
+
+int hsv_ctrl_bumpless_reset(hsv_ctrl *c, double t_s, const double x[HSV_N_STATES], const double *u_last) {
+    /* flight_controller.process.bumpless_reset, in its order */
+    if (hsv_ctrl_reset(c, t_s, x, NULL) != 0) {
+        return -1;
+    }
+    if (u_last == NULL) {
+        return 0;
+    }
+    const hsv_tables *t = c->t;
+    double altitude_ft = x[0], velocity_ftps = x[1];
+    double tr[5];
+    trim_at(t, velocity_ftps, altitude_ft, tr);
+    double x_eq[HSV_N_STATES] = {altitude_ft, velocity_ftps, tr[0], tr[0], 0.0, tr[3], 0.0, tr[4], 0.0};
+    double f0 = u_last[0] - tr[1], f1 = u_last[1] - tr[2];
+    double x_u[4] = {f0, 0.0, f1, 0.0};
+    int mode = c->mode;
+    double lam[HSV_N_VERTICES];
+    weights_at(t, mode, velocity_ftps, altitude_ft, lam);
+    /* the law's gain: the innermost level (the artifact's gains_physical) */
+    uint32_t level = t->n_levels - 1;
+    double k[2][HSV_N_CL];
+    for (int i = 0; i < 2; i++) {
+        for (int j = 0; j < HSV_N_CL; j++) {
+            double acc = 0.0;
+            for (int v = 0; v < HSV_N_VERTICES; v++) {
+                acc += lam[v] * t->gains[level][mode][v][i][j];
+            }
+            k[i][j] = acc;
+        }
+    }
+    double rhs[2];
+    for (int i = 0; i < 2; i++) {
+        double acc = 0.0;
+        for (int j = 0; j < HSV_N_STATES; j++) {
+            acc += k[i][j] * (x[j] - x_eq[j]);
+        }
+        double acc_u = 0.0;
+        for (int j = 0; j < 4; j++) {
+            acc_u += k[i][11 + j] * x_u[j];
+        }
+        rhs[i] = (i == 0 ? f0 : f1) - (acc + acc_u);
+    }
+    /* solve k[:, 9:11] x_e = rhs (LU with partial pivoting; a singular block keeps x_e at zero) */
+    double a00 = k[0][9], a01 = k[0][10], a10 = k[1][9], a11 = k[1][10];
+    double b0 = rhs[0], b1 = rhs[1];
+    if (fabs(a10) > fabs(a00)) {
+        double s;
+        s = a00; a00 = a10; a10 = s;
+        s = a01; a01 = a11; a11 = s;
+        s = b0; b0 = b1; b1 = s;
+    }
+    double x_e[2] = {0.0, 0.0};
+    if (a00 != 0.0) {
+        double l = a10 / a00;
+        double u11 = a11 - l * a01;
+        if (u11 != 0.0) {
+            x_e[1] = (b1 - l * b0) / u11;
+            x_e[0] = (b0 - a01 * x_e[1]) / a00;
+        }
+    }
+    memcpy(c->tail + 2, x_u, sizeof x_u);
+    if (isfinite(x_e[0]) && isfinite(x_e[1])) {
+        c->tail[0] = x_e[0];
+        c->tail[1] = x_e[1];
+    }
     return 0;
 }
 

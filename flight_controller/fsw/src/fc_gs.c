@@ -1,0 +1,1022 @@
+/*
+ * fc_gs.c: the ground-station side of hsv-fc, message for message the Python server's
+ * (flight_controller/gs_server.py with gcs_commands.py, gcs_messages.py, parameters.py, navigation.py).
+ *
+ * Any number of stations (up to FC_MAX_STATIONS at once) on one TCP port; sends never block (a station
+ * whose backlog passes 1 MiB is dropped); HEARTBEAT and SYS_STATUS at 1 Hz, ATTITUDE, VFR_HUD,
+ * GLOBAL_POSITION_INT, ALTITUDE and HSV_CONTROLLER_STATUS at HSV_GS_RATE, STATUSTEXT on events; the
+ * reference commands (178, 186, 43000, 43001) checked against the envelope by hsv_ctrl_set_reference
+ * and ACKed; the injection commands; GET_HOME_POSITION and REQUEST_MESSAGE; the PARAM protocol; the
+ * (empty) mission list; COMMAND_INT answered COMMAND_LONG_ONLY; any other command UNSUPPORTED (said
+ * once per id). New here and in the Python server alike: MAV_CMD_SET_MESSAGE_INTERVAL for
+ * HSV_TELEMETRY (52004) streams one control step per message to the station that asked.
+ */
+#define _GNU_SOURCE
+#include "fc.h"
+
+#include <errno.h>
+#include <math.h>
+#include <netdb.h>
+#include <netinet/in.h>
+#include <netinet/tcp.h>
+#include <poll.h>
+#include <stdarg.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#define M_PER_FT 0.3048
+#define FT_PER_M (1.0 / 0.3048)
+#define REFERENCE_RESOLUTION 0.01
+#define EARTH_RADIUS_M 6371008.8
+#define PI 3.14159265358979323846
+#define GUIDED_CUSTOM_MODE 15
+#define CONTROLLERS ((1u << 11) | (1u << 13) | (1u << 15))
+#define NO_FENCE_HEALTHY (1u << 20)
+#define MAV_CMD_HSV_INJECT_GUST 52100
+#define MAV_CMD_HSV_INJECT_LINK_DROP 52103
+#define CMD_DO_CHANGE_SPEED 178
+#define CMD_DO_CHANGE_ALTITUDE 186
+#define CMD_GUIDED_CHANGE_SPEED 43000
+#define CMD_GUIDED_CHANGE_ALTITUDE 43001
+#define CMD_GET_HOME_POSITION 410
+#define CMD_SET_MESSAGE_INTERVAL 511
+#define CMD_REQUEST_MESSAGE 512
+#define MSG_ID_HSV_TELEMETRY 52004
+
+static uint8_t out_buffers[FC_MAX_STATIONS][FC_OUT_CAP];
+
+/* ------------------------------------------------------------------------------------------ helpers */
+
+static float f32(double v) {
+    if (isnan(v)) {
+        return NAN;
+    }
+    if (v > 3.4028234663852886e38) {
+        return INFINITY;
+    }
+    if (v < -3.4028234663852886e38) {
+        return -INFINITY;
+    }
+    return (float)v;
+}
+
+static int64_t clamp_i64(double v, int64_t lo, int64_t hi) {
+    if (!(v >= (double)lo)) {
+        return lo;
+    }
+    if (v >= (double)hi) {
+        return hi;
+    }
+    return (int64_t)v;
+}
+
+/* Python's round() of a float to an int (half to even), clamped to [lo, hi] */
+static int64_t pyround(double v, int64_t lo, int64_t hi) { return clamp_i64(nearbyint(v), lo, hi); }
+
+static int64_t pymod(int64_t a, int64_t m) {
+    int64_t r = a % m;
+    return r < 0 ? r + m : r;
+}
+
+static uint16_t u16(uint64_t n) { return n > 65535u ? 65535u : (uint16_t)n; }
+
+/* ------------------------------------------------------------------------------------------ stations */
+
+static void drop(fc_station *st) {
+    if (!st->used || st->dead) {
+        return;
+    }
+    st->dead = 1;
+    close(st->fd);
+    st->fd = -1;
+}
+
+static void reap(fc_gs *gs) {
+    for (int i = 0; i < FC_MAX_STATIONS; i++) {
+        if (gs->stations[i].used && gs->stations[i].dead) {
+            gs->stations[i].used = 0;
+        }
+    }
+}
+
+int fc_gs_station_pollable(const fc_station *st) { return st->used && !st->dead; }
+
+/* send what the socket takes now (this closes the open telemetry batch); 0 when the station must be dropped */
+static int flush_station(fc_station *st) {
+    st->held_frames = 0;
+    while (st->out_len > 0) {
+        ssize_t n = send(st->fd, st->out + st->out_head, st->out_len, MSG_NOSIGNAL | MSG_DONTWAIT);
+        if (n < 0) {
+            if (errno == EAGAIN || errno == EWOULDBLOCK) {
+                break;
+            }
+            if (errno == EINTR) {
+                continue;
+            }
+            return 0;
+        }
+        st->out_head += (size_t)n;
+        st->out_len -= (size_t)n;
+    }
+    if (st->out_len == 0) {
+        st->out_head = 0;
+    }
+    return st->out_len <= FC_MAX_GS_BACKLOG;
+}
+
+static int append(fc_station *st, const uint8_t *data, size_t n) {
+    if (st->out_head + st->out_len + n > FC_OUT_CAP) {
+        memmove(st->out, st->out + st->out_head, st->out_len);
+        st->out_head = 0;
+    }
+    if (st->out_len + n > FC_OUT_CAP) {
+        return 0;
+    }
+    memcpy(st->out + st->out_head + st->out_len, data, n);
+    st->out_len += n;
+    return 1;
+}
+
+static void queue(fc_station *st, const uint8_t *data, size_t n) {
+    if (!fc_gs_station_pollable(st)) {
+        return;
+    }
+    if (!append(st, data, n) || !flush_station(st)) {
+        drop(st);
+    }
+}
+
+static void send_to(fc_gs *gs, fc_station *st, mavlink_message_t *msg) {
+    (void)gs;
+    uint8_t buf[MAVLINK_MAX_PACKET_LEN];
+    uint16_t n = fc_to_bytes(msg, buf);
+    queue(st, buf, n);
+}
+
+static void broadcast(fc_gs *gs, mavlink_message_t *msg) {
+    uint8_t buf[MAVLINK_MAX_PACKET_LEN];
+    uint16_t n = fc_to_bytes(msg, buf);
+    for (int i = 0; i < FC_MAX_STATIONS; i++) {
+        queue(&gs->stations[i], buf, n);
+    }
+}
+
+static int any_station(const fc_gs *gs) {
+    for (int i = 0; i < FC_MAX_STATIONS; i++) {
+        if (fc_gs_station_pollable(&gs->stations[i])) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------------------------------ parameters */
+
+static void add_param(fc_gs *gs, const char *name, double value, double lo, double hi, const char *unit,
+                      int prefilter) {
+    fc_param *p = &gs->params[gs->n_params++];
+    memset(p, 0, sizeof *p);
+    snprintf(p->name, sizeof p->name, "%s", name);
+    p->value = value;
+    p->minimum = lo;
+    p->maximum = hi;
+    p->unit = unit;
+    p->prefilter = prefilter;
+}
+
+static int param_index(const fc_gs *gs, const char *name) {
+    for (int i = 0; i < gs->n_params; i++) {
+        if (strcmp(gs->params[i].name, name) == 0) {
+            return i;
+        }
+    }
+    return -1;
+}
+
+double fc_param_value(const fc_gs *gs, const char *name) {
+    int i = param_index(gs, name);
+    return i >= 0 ? gs->params[i].value : 0.0;
+}
+
+/* a PARAM_* message's param_id: up to 16 bytes, trailing NULs removed; 0 when it holds other NULs or
+ * bytes that are not printable ASCII (no parameter has such a name) */
+static int param_name(const char raw[16], char out[17]) {
+    size_t n = 16;
+    while (n > 0 && raw[n - 1] == '\0') {
+        n--;
+    }
+    int clean = 1;
+    for (size_t i = 0; i < n; i++) {
+        unsigned char c = (unsigned char)raw[i];
+        out[i] = (c >= 0x20 && c < 0x7f) ? (char)c : '?';
+        if (c < 0x20 || c >= 0x7f) {
+            clean = 0;
+        }
+    }
+    out[n] = '\0';
+    return clean;
+}
+
+static void param_value_msg(fc_gs *gs, int i, mavlink_message_t *msg) {
+    char id[16] = {0};
+    memcpy(id, gs->params[i].name, strlen(gs->params[i].name));
+    mavlink_msg_param_value_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, msg, id, f32(gs->params[i].value),
+                                        MAV_PARAM_TYPE_REAL32, (uint16_t)gs->n_params, (uint16_t)i);
+}
+
+static void apply_param(fc_gs *gs, int i, double value) {
+    fc_param *p = &gs->params[i];
+    hsv_tables *t = &FC->tables;
+    switch (p->prefilter) {
+    case 1:
+        t->velocity.rate_up = value;
+        break;
+    case 2:
+        t->velocity.rate_down = value;
+        break;
+    case 3:
+        t->altitude.rate_up = value;
+        break;
+    case 4:
+        t->altitude.rate_down = value;
+        break;
+    default:
+        break;
+    }
+    p->value = value;
+}
+
+/* ------------------------------------------------------------------------------------------ navigation */
+
+static fc_start start_point(const fc_gs *gs) {
+    fc_start s = {fc_param_value(gs, "HSV_START_LAT"), fc_param_value(gs, "HSV_START_LON"),
+                  fc_param_value(gs, "HSV_START_HDG")};
+    return s;
+}
+
+static double radians(double deg) { return deg * (PI / 180.0); }
+static double degrees(double rad) { return rad * (180.0 / PI); }
+
+static double wrap_360(double angle_deg) {
+    double wrapped = fmod(angle_deg, 360.0);
+    if (wrapped != 0.0 && wrapped < 0.0) {
+        wrapped += 360.0; /* Python's % takes the divisor's sign */
+    }
+    return wrapped >= 360.0 ? 0.0 : wrapped;
+}
+
+/* navigation.great_circle_point */
+static void great_circle_point(const fc_start *start, double distance_m, double *lat_deg, double *lon_deg,
+                               double *heading_deg) {
+    double lat0 = radians(start->lat), lon0 = radians(start->lon), psi0 = radians(start->heading);
+    double n0[3] = {cos(lat0) * cos(lon0), cos(lat0) * sin(lon0), sin(lat0)};
+    double north0[3] = {-sin(lat0) * cos(lon0), -sin(lat0) * sin(lon0), cos(lat0)};
+    double east0[3] = {-sin(lon0), cos(lon0), 0.0};
+    double e0[3];
+    for (int i = 0; i < 3; i++) {
+        e0[i] = cos(psi0) * north0[i] + sin(psi0) * east0[i];
+    }
+    double delta = distance_m / EARTH_RADIUS_M;
+    double c = cos(delta), s = sin(delta);
+    double n[3], t[3];
+    for (int i = 0; i < 3; i++) {
+        n[i] = c * n0[i] + s * e0[i];
+        t[i] = c * e0[i] - s * n0[i];
+    }
+    double lat = atan2(n[2], hypot(n[0], n[1]));
+    double lon = atan2(n[1], n[0]);
+    double north[3] = {-sin(lat) * cos(lon), -sin(lat) * sin(lon), cos(lat)};
+    double east[3] = {-sin(lon), cos(lon), 0.0};
+    double te = t[0] * east[0] + t[1] * east[1] + t[2] * east[2];
+    double tn = t[0] * north[0] + t[1] * north[1] + t[2] * north[2];
+    *lat_deg = degrees(lat);
+    *lon_deg = degrees(lon);
+    *heading_deg = wrap_360(degrees(atan2(te, tn)));
+}
+
+static void nav_update(fc_nav *nav, int64_t step, double t_s, double velocity_ftps, double gamma_rad) {
+    if (step == nav->step) {
+        return;
+    }
+    double speed = velocity_ftps * M_PER_FT;
+    double ground = speed * cos(gamma_rad);
+    if (step < nav->step || nav->step < 0) {
+        nav->distance_m = 0.0;
+    } else {
+        nav->distance_m += 0.5 * (nav->ground_mps + ground) * (t_s - nav->t_s);
+    }
+    nav->step = step;
+    nav->t_s = t_s;
+    nav->ground_mps = ground;
+    nav->climb_mps = speed * sin(gamma_rad);
+}
+
+static void track(fc_gs *gs, const fc_sample *s) {
+    nav_update(&gs->nav, s->step, s->t_s, s->x[1], s->x[3] - s->x[2]);
+}
+
+/* ------------------------------------------------------------------------------------------ messages */
+
+void fc_gs_heartbeat(fc_gs *gs, mavlink_message_t *msg) {
+    uint8_t base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED | MAV_MODE_FLAG_GUIDED_ENABLED;
+    uint8_t status = MAV_STATE_STANDBY;
+    if (FC->flying) {
+        base |= MAV_MODE_FLAG_SAFETY_ARMED;
+        status = FC->failsafe_bits ? MAV_STATE_CRITICAL : MAV_STATE_ACTIVE;
+    }
+    mavlink_msg_heartbeat_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, msg, MAV_TYPE_FIXED_WING,
+                                      MAV_AUTOPILOT_GENERIC, base, GUIDED_CUSTOM_MODE, status);
+}
+
+static void sys_status(fc_gs *gs, mavlink_message_t *msg) {
+    unsigned bits = FC->failsafe_bits;
+    uint32_t enabled = FC->linked ? CONTROLLERS : 0;
+    uint32_t holding = FC_FAILSAFE_STATE_LOST | FC_FAILSAFE_STATE_REJECTED;
+    uint32_t health = NO_FENCE_HEALTHY | ((bits & holding) ? 0 : CONTROLLERS);
+    uint64_t sig = gs->guard.enabled ? fc_sign_rejected(&gs->guard.counters) : 0;
+    uint64_t plant = FC->plant.attached ? fc_intake_rejected(&FC->plant.counters) : 0;
+    mavlink_msg_sys_status_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, msg, CONTROLLERS, enabled, health, 0,
+                                       65535, -1, -1, 0, u16(fc_intake_rejected(&gs->counters)), u16(sig), u16(plant),
+                                       u16(bits), u16(FC->summary.states_rejected), 0, 0, 0);
+}
+
+static void home_position(fc_gs *gs, mavlink_message_t *msg) {
+    const fc_start *s = &gs->nav.start;
+    double half = radians(s->heading) / 2.0;
+    float q[4] = {f32(cos(half)), 0.0f, 0.0f, f32(sin(half))};
+    uint64_t usec = (uint64_t)clamp_i64((fc_mono() - gs->boot_s) * 1e6, 0, INT64_MAX);
+    mavlink_msg_home_position_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, msg,
+                                          (int32_t)pyround(s->lat * 1e7, INT32_MIN, INT32_MAX),
+                                          (int32_t)pyround(s->lon * 1e7, INT32_MIN, INT32_MAX), 0, 0.0f, 0.0f, 0.0f, q,
+                                          0.0f, 0.0f, 0.0f, usec);
+}
+
+static int16_t cm_s(double v_mps) { return (int16_t)pyround(v_mps * 100.0, -32768, 32767); }
+
+enum { STREAM_ATTITUDE, STREAM_VFR_HUD, STREAM_GLOBAL_POSITION, STREAM_ALTITUDE, STREAM_STATUS, N_STREAM };
+
+/* gcs_messages.stream_messages of the step s */
+static void stream_messages(fc_gs *gs, const fc_sample *s, mavlink_message_t msgs[N_STREAM]) {
+    track(gs, s);
+    double lat, lon, heading_deg;
+    great_circle_point(&gs->nav.start, gs->nav.distance_m, &lat, &lon, &heading_deg);
+    int64_t boot_us = clamp_i64((fc_mono() - gs->boot_s) * 1e6, 0, INT64_MAX);
+    uint32_t boot_ms = (uint32_t)((boot_us / 1000) & 0xFFFFFFFF);
+    double heading_rad = radians(heading_deg);
+    double alt_m = s->x[0] * M_PER_FT;
+    int32_t alt_mm = (int32_t)pyround(alt_m * 1000.0, INT32_MIN, INT32_MAX);
+    double th = 100.0 * s->phi;
+    th = th > 100.0 ? 100.0 : (th < 0.0 ? 0.0 : th);
+    uint16_t throttle = (uint16_t)(isnan(th) ? 0 : (int)th);
+    double ground = gs->nav.ground_mps, climb = gs->nav.climb_mps;
+    mavlink_msg_attitude_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, &msgs[STREAM_ATTITUDE], boot_ms, 0.0f,
+                                     f32(s->x[3]), f32(remainder(heading_rad, 2.0 * PI)), 0.0f, f32(s->x[4]), 0.0f);
+    mavlink_msg_vfr_hud_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, &msgs[STREAM_VFR_HUD],
+                                    f32(s->x[1] * M_PER_FT), f32(ground),
+                                    (int16_t)pymod(pyround(heading_deg, -1000000, 1000000), 360), throttle, f32(alt_m),
+                                    f32(climb));
+    mavlink_msg_global_position_int_pack_status(
+        FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, &msgs[STREAM_GLOBAL_POSITION], boot_ms,
+        (int32_t)pyround(lat * 1e7, INT32_MIN, INT32_MAX), (int32_t)pyround(lon * 1e7, INT32_MIN, INT32_MAX), alt_mm,
+        alt_mm, cm_s(ground * cos(heading_rad)), cm_s(ground * sin(heading_rad)), cm_s(-climb),
+        (uint16_t)pymod(pyround(heading_deg * 100.0, -100000000, 100000000), 36000));
+    mavlink_msg_altitude_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, &msgs[STREAM_ALTITUDE], (uint64_t)boot_us,
+                                     f32(alt_m), f32(alt_m), f32(alt_m), f32(alt_m), f32(alt_m), -1.0f);
+    float w[6];
+    for (int i = 0; i < 6; i++) {
+        w[i] = f32(s->w[i]);
+    }
+    mavlink_msg_hsv_controller_status_pack_status(
+        FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, &msgs[STREAM_STATUS], (uint64_t)pyround(s->t_s * 1e6, 0, INT64_MAX),
+        (uint32_t)s->step, f32(s->x[1]), f32(s->x[0]), f32(s->dwell_elapsed_s), f32(s->dwell_required_s), w,
+        f32(s->lyapunov), f32(s->commanded_altitude_ft), f32(s->commanded_velocity_ftps),
+        f32(s->reference_altitude_ft), f32(s->reference_velocity_ftps), f32(s->phi), f32(s->delta_e_rad),
+        (uint32_t)s->switches, (uint32_t)s->deadline_misses, (uint32_t)FC->summary.states_received,
+        (uint32_t)FC->summary.commands_refused, (uint8_t)s->mode, (uint8_t)s->mode_proposed, (uint8_t)s->waiting,
+        (uint8_t)(FC->plant.up ? 1 : 0));
+}
+
+void fc_gs_statustext(int severity, const char *fmt, ...) {
+    fc_gs *gs = &FC->gs;
+    char text[512];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(text, sizeof text, fmt, ap);
+    va_end(ap);
+    size_t n = strlen(text);
+    if (n > 400) {
+        n = 400;
+    }
+    size_t chunks = n == 0 ? 1 : (n + 49) / 50;
+    uint16_t ident = chunks > 1 ? (uint16_t)(((int64_t)(fc_mono() * 1000.0) % 65535) + 1) : 0;
+    for (size_t c = 0; c < chunks; c++) {
+        char chunk[50] = {0};
+        size_t off = c * 50, len = n - off < 50 ? n - off : 50;
+        memcpy(chunk, text + off, len);
+        mavlink_message_t msg;
+        mavlink_msg_statustext_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, &msg, (uint8_t)severity, chunk,
+                                           ident, (uint8_t)c);
+        broadcast(gs, &msg);
+    }
+}
+
+static void ack(fc_gs *gs, fc_station *st, const mavlink_message_t *req, uint16_t command, uint8_t result) {
+    mavlink_message_t msg;
+    mavlink_msg_command_ack_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, &msg, command, result, 0, 0,
+                                        req->sysid, req->compid);
+    send_to(gs, st, &msg);
+}
+
+/* ------------------------------------------------------------------------------------------ commands */
+
+/* gcs_commands.reference_command: the MAV_RESULT and the reason (or acceptance note) */
+static uint8_t reference_command(const mavlink_command_long_t *cmd, char *reason, size_t reason_len) {
+    reason[0] = '\0';
+    if (!FC->linked) {
+        snprintf(reason, reason_len, "not linked to the plant yet");
+        return MAV_RESULT_TEMPORARILY_REJECTED;
+    }
+    double h_new = FC->ctrl.altitude.target, v_new = FC->ctrl.velocity.target;
+    if (!(isfinite(cmd->param1) && isfinite(cmd->param2) && isfinite(cmd->param7))) {
+        snprintf(reason, reason_len, "reference refused: a parameter is not finite");
+        return MAV_RESULT_DENIED;
+    }
+    uint16_t c = cmd->command;
+    if (c == CMD_DO_CHANGE_SPEED || c == CMD_GUIDED_CHANGE_SPEED) {
+        double speed_mps = cmd->param2;
+        if (c == CMD_DO_CHANGE_SPEED && speed_mps == -1.0) {
+            return MAV_RESULT_ACCEPTED;
+        }
+        v_new = nearbyint(speed_mps * FT_PER_M / REFERENCE_RESOLUTION) * REFERENCE_RESOLUTION;
+    } else {
+        double alt_m = c == CMD_DO_CHANGE_ALTITUDE ? cmd->param1 : cmd->param7;
+        h_new = nearbyint(alt_m * FT_PER_M / REFERENCE_RESOLUTION) * REFERENCE_RESOLUTION;
+    }
+    char why[256];
+    int rate_limited = c == CMD_GUIDED_CHANGE_SPEED || c == CMD_GUIDED_CHANGE_ALTITUDE;
+    if (hsv_ctrl_set_reference(&FC->ctrl, h_new, v_new, rate_limited, why, sizeof why) != 0) {
+        snprintf(reason, reason_len, "reference refused: %s", why);
+        return MAV_RESULT_DENIED;
+    }
+    snprintf(reason, reason_len, "reference H=%.2f ft V=%.2f ft/s", h_new, v_new);
+    return MAV_RESULT_ACCEPTED;
+}
+
+static void on_injection(fc_gs *gs, fc_station *st, const mavlink_message_t *req, const mavlink_command_long_t *cmd) {
+    float params[7] = {cmd->param1, cmd->param2, cmd->param3, cmd->param4, cmd->param5, cmd->param6, cmd->param7};
+    int same = gs->have_last_injection && gs->last_injection_sys == req->sysid &&
+               gs->last_injection_comp == req->compid && gs->last_injection_cmd == cmd->command;
+    for (int i = 0; same && i < 7; i++) {
+        same = params[i] == gs->last_injection_params[i];
+    }
+    char reason[400] = "";
+    uint8_t result;
+    if (cmd->confirmation > 0 && same) {
+        result = MAV_RESULT_ACCEPTED;
+    } else if (!FC->linked) {
+        result = MAV_RESULT_TEMPORARILY_REJECTED;
+        snprintf(reason, sizeof reason, "injection refused: not linked to the plant yet");
+    } else {
+        char text[300];
+        if (fc_inject(cmd->command, params, text, sizeof text) != 0) {
+            result = MAV_RESULT_DENIED;
+            snprintf(reason, sizeof reason, "injection refused: %s", text);
+        } else {
+            result = MAV_RESULT_ACCEPTED;
+            snprintf(reason, sizeof reason, "queued: %s", text);
+            gs->have_last_injection = 1;
+            gs->last_injection_sys = req->sysid;
+            gs->last_injection_comp = req->compid;
+            gs->last_injection_cmd = cmd->command;
+            memcpy(gs->last_injection_params, params, sizeof params);
+        }
+    }
+    int accepted = result == MAV_RESULT_ACCEPTED;
+    if (reason[0]) {
+        fc_gs_statustext(accepted ? 6 : 4, "%s", reason);
+        if (accepted) {
+            FC->summary.injections_accepted++;
+        } else {
+            FC->summary.injections_refused++;
+        }
+    }
+    ack(gs, st, req, cmd->command, result);
+}
+
+static void on_request(fc_gs *gs, fc_station *st, const mavlink_message_t *req, const mavlink_command_long_t *cmd) {
+    int64_t msg_id;
+    if (cmd->command == CMD_GET_HOME_POSITION) {
+        msg_id = MAVLINK_MSG_ID_HOME_POSITION;
+    } else {
+        msg_id = isfinite(cmd->param1) ? (int64_t)cmd->param1 : -1; /* int() truncates */
+    }
+    mavlink_message_t reply;
+    int have = 1;
+    if (msg_id == MAVLINK_MSG_ID_HEARTBEAT) {
+        fc_gs_heartbeat(gs, &reply);
+    } else if (msg_id == MAVLINK_MSG_ID_SYS_STATUS) {
+        sys_status(gs, &reply);
+    } else if (msg_id == MAVLINK_MSG_ID_HOME_POSITION) {
+        home_position(gs, &reply);
+    } else if (FC->have_last) {
+        mavlink_message_t msgs[N_STREAM];
+        stream_messages(gs, &FC->last, msgs);
+        have = 0;
+        for (int i = 0; i < N_STREAM; i++) {
+            if ((int64_t)msgs[i].msgid == msg_id) {
+                reply = msgs[i];
+                have = 1;
+            }
+        }
+    } else {
+        have = 0;
+    }
+    ack(gs, st, req, cmd->command, have ? MAV_RESULT_ACCEPTED : MAV_RESULT_DENIED);
+    if (have) {
+        send_to(gs, st, &reply);
+    }
+}
+
+/* MAV_CMD_SET_MESSAGE_INTERVAL for HSV_TELEMETRY (gs_port.telemetry_every): param2 = 0 or at most the control
+ * period (us) streams every control step, a longer interval every round(param2 / period)-th, -1 stops it;
+ * another negative or a non-finite value is DENIED */
+static void on_telemetry_interval(fc_gs *gs, fc_station *st, const mavlink_message_t *req,
+                                  const mavlink_command_long_t *cmd) {
+    double interval_us = cmd->param2;
+    double period_us = FC->cfg.control_period_s * 1e6;
+    uint8_t result = MAV_RESULT_ACCEPTED;
+    if (interval_us == -1.0) {
+        st->telemetry_every = 0;
+    } else if (isfinite(interval_us) && interval_us >= 0.0) {
+        st->telemetry_every = interval_us <= period_us ? 1 : pyround(interval_us / period_us, 1, INT32_MAX);
+    } else {
+        result = MAV_RESULT_DENIED;
+    }
+    ack(gs, st, req, cmd->command, result);
+}
+
+static int told_unsupported(fc_gs *gs, uint16_t command) {
+    for (int i = 0; i < gs->n_unsupported_told; i++) {
+        if (gs->unsupported_told[i] == command) {
+            return 1;
+        }
+    }
+    if (gs->n_unsupported_told < FC_MAX_UNSUPPORTED_TOLD) {
+        gs->unsupported_told[gs->n_unsupported_told++] = command;
+        return 0;
+    }
+    return 1; /* the table is full: stay quiet rather than repeat */
+}
+
+static void on_command(fc_gs *gs, fc_station *st, const mavlink_message_t *req) {
+    mavlink_command_long_t cmd;
+    mavlink_msg_command_long_decode(req, &cmd);
+    if (cmd.target_system != 0 && cmd.target_system != FC_SYSTEM_ID) {
+        return;
+    }
+    uint16_t c = cmd.command;
+    if (c >= MAV_CMD_HSV_INJECT_GUST && c <= MAV_CMD_HSV_INJECT_LINK_DROP) {
+        on_injection(gs, st, req, &cmd);
+        return;
+    }
+    if (c == CMD_GET_HOME_POSITION || c == CMD_REQUEST_MESSAGE) {
+        on_request(gs, st, req, &cmd);
+        return;
+    }
+    if (c == CMD_SET_MESSAGE_INTERVAL && isfinite(cmd.param1) && fabs(cmd.param1) < 1e9 &&
+        (int64_t)cmd.param1 == MSG_ID_HSV_TELEMETRY) {
+        on_telemetry_interval(gs, st, req, &cmd);
+        return;
+    }
+    int reference = c == CMD_DO_CHANGE_SPEED || c == CMD_DO_CHANGE_ALTITUDE || c == CMD_GUIDED_CHANGE_SPEED ||
+                    c == CMD_GUIDED_CHANGE_ALTITUDE;
+    char reason[400] = "";
+    uint8_t result;
+    if (!reference) {
+        result = MAV_RESULT_UNSUPPORTED;
+        FC->summary.commands_unsupported++;
+        if (!told_unsupported(gs, c)) {
+            snprintf(reason, sizeof reason, "command %u unsupported", (unsigned)c);
+        }
+    } else {
+        result = reference_command(&cmd, reason, sizeof reason);
+    }
+    int accepted = result == MAV_RESULT_ACCEPTED;
+    if (reference) {
+        if (accepted) {
+            FC->summary.commands_accepted++;
+        } else {
+            FC->summary.commands_refused++;
+        }
+    }
+    if (reason[0]) {
+        fc_gs_statustext(accepted ? 6 : 4, "%s", reason);
+    }
+    ack(gs, st, req, c, result);
+}
+
+static void on_param_set(fc_gs *gs, const mavlink_message_t *req) {
+    mavlink_param_set_t ps;
+    mavlink_msg_param_set_decode(req, &ps);
+    char name[17];
+    int clean = param_name(ps.param_id, name);
+    int i = clean ? param_index(gs, name) : -1;
+    if (i < 0) {
+        fc_gs_statustext(4, "unknown parameter %s", name);
+        return;
+    }
+    fc_param *p = &gs->params[i];
+    double value = (double)ps.param_value;
+    int refused = !(isfinite(value) && p->minimum <= value && value <= p->maximum);
+    if (refused) {
+        fc_gs_statustext(4, "%s=%g refused: outside [%g, %g] %s", name, value, p->minimum, p->maximum, p->unit);
+    } else {
+        apply_param(gs, i, value);
+    }
+    mavlink_message_t msg;
+    param_value_msg(gs, i, &msg);
+    broadcast(gs, &msg);
+    if (!refused && strncmp(name, "HSV_START_", 10) == 0) {
+        gs->nav.start = start_point(gs);
+        home_position(gs, &msg);
+        broadcast(gs, &msg);
+    }
+}
+
+static void on_message(fc_gs *gs, fc_station *st, const mavlink_message_t *msg, int authenticated, double now) {
+    int authentic = authenticated || !gs->guard.enabled;
+    if (authentic) {
+        st->last_heard_s = now;
+        st->heard = 1;
+        gs->gcs_last_heard_s = now;
+        st->lost_reported = 0;
+        gs->gcs_ever_heard = 1;
+        fc_failsafe_clear(FC_FAILSAFE_GCS_LOST, "gcs_lost", now, "ground station back");
+    }
+    uint32_t id = msg->msgid;
+    if ((id == MAVLINK_MSG_ID_COMMAND_LONG || id == MAVLINK_MSG_ID_COMMAND_INT || id == MAVLINK_MSG_ID_PARAM_SET ||
+         id == MAVLINK_MSG_ID_SET_MODE) &&
+        !authentic) {
+        FC->summary.commands_unauthenticated++;
+        return;
+    }
+    mavlink_message_t out;
+    switch (id) {
+    case MAVLINK_MSG_ID_COMMAND_LONG:
+        on_command(gs, st, msg);
+        break;
+    case MAVLINK_MSG_ID_COMMAND_INT: {
+        mavlink_command_int_t ci;
+        mavlink_msg_command_int_decode(msg, &ci);
+        ack(gs, st, msg, ci.command, MAV_RESULT_COMMAND_LONG_ONLY);
+        break;
+    }
+    case MAVLINK_MSG_ID_MISSION_REQUEST_LIST: {
+        mavlink_mission_request_list_t rl;
+        mavlink_msg_mission_request_list_decode(msg, &rl);
+        mavlink_msg_mission_count_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, &out, msg->sysid, msg->compid,
+                                              0, rl.mission_type);
+        send_to(gs, st, &out);
+        break;
+    }
+    case MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
+        for (int i = 0; i < gs->n_params; i++) {
+            param_value_msg(gs, i, &out);
+            send_to(gs, st, &out);
+        }
+        break;
+    case MAVLINK_MSG_ID_PARAM_REQUEST_READ: {
+        mavlink_param_request_read_t rr;
+        mavlink_msg_param_request_read_decode(msg, &rr);
+        char name[17];
+        int i = param_name(rr.param_id, name) ? param_index(gs, name) : -1;
+        if (i < 0 && rr.param_index >= 0 && rr.param_index < gs->n_params) {
+            i = rr.param_index;
+        }
+        if (i >= 0) {
+            param_value_msg(gs, i, &out);
+            send_to(gs, st, &out);
+        }
+        break;
+    }
+    case MAVLINK_MSG_ID_PARAM_SET:
+        on_param_set(gs, msg);
+        break;
+    default:
+        break;
+    }
+}
+
+typedef struct {
+    fc_gs *gs;
+    fc_station *st;
+    double now;
+} msg_ctx;
+
+static void station_message(void *ctx, const mavlink_message_t *msg, int authenticated) {
+    msg_ctx *c = ctx;
+    on_message(c->gs, c->st, msg, authenticated, c->now);
+}
+
+/* ------------------------------------------------------------------------------------------ the port */
+
+void fc_gs_init(fc_gs *gs) {
+    const fc_config *cfg = &FC->cfg;
+    memset(gs, 0, sizeof *gs);
+    gs->listen_fd = -1;
+    for (int i = 0; i < FC_MAX_STATIONS; i++) {
+        gs->stations[i].fd = -1;
+        gs->stations[i].out = out_buffers[i];
+    }
+    if (cfg->have_signing_key) {
+        fc_guard_init(&gs->guard, cfg->signing_key, FC_POLICY_COMMANDS, 0, 0);
+    }
+    add_param(gs, "HSV_PLANT_TMO", cfg->plant_timeout_s, 0.1, 600.0, "s", 0);
+    add_param(gs, "HSV_GCS_TMO", cfg->gcs_timeout_s, 0.5, 600.0, "s", 0);
+    add_param(gs, "HSV_GS_RATE", cfg->gs_stream_hz, 0.1, 50.0, "Hz", 0);
+    add_param(gs, "HSV_START_LAT", cfg->start_lat, -90.0, 90.0, "deg", 0);
+    add_param(gs, "HSV_START_LON", cfg->start_lon, -180.0, 180.0, "deg", 0);
+    add_param(gs, "HSV_START_HDG", cfg->start_heading, 0.0, 360.0, "deg", 0);
+    const hsv_tables *t = &FC->tables;
+    add_param(gs, "HSV_RATE_V_UP", t->velocity.rate_up, 0.1, 100.0, "ft/s^2", 1);
+    add_param(gs, "HSV_RATE_V_DN", t->velocity.rate_down, 0.1, 100.0, "ft/s^2", 2);
+    add_param(gs, "HSV_RATE_H_UP", t->altitude.rate_up, 0.1, 500.0, "ft/s", 3);
+    add_param(gs, "HSV_RATE_H_DN", t->altitude.rate_down, 0.1, 500.0, "ft/s", 4);
+    gs->nav.start = start_point(gs);
+    gs->nav.step = -1;
+    gs->boot_s = fc_mono();
+}
+
+int fc_gs_listen(fc_gs *gs, char *err, size_t err_len) {
+    const fc_config *cfg = &FC->cfg;
+    struct addrinfo hints, *res = NULL;
+    memset(&hints, 0, sizeof hints);
+    hints.ai_family = AF_INET;
+    hints.ai_socktype = SOCK_STREAM;
+    hints.ai_flags = AI_PASSIVE;
+    char port[16];
+    snprintf(port, sizeof port, "%d", cfg->gs_port);
+    int rc = getaddrinfo(cfg->gs_host, port, &hints, &res);
+    if (rc != 0 || res == NULL) {
+        snprintf(err, err_len, "cannot resolve the ground-station address %s: %s", cfg->gs_host, gai_strerror(rc));
+        return -1;
+    }
+    int fd = socket(AF_INET, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
+    int one = 1;
+    if (fd < 0 || setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one) != 0 ||
+        bind(fd, res->ai_addr, res->ai_addrlen) != 0 || listen(fd, 8) != 0) {
+        snprintf(err, err_len, "cannot listen on %s:%d: %s", cfg->gs_host, cfg->gs_port, strerror(errno));
+        if (fd >= 0) {
+            close(fd);
+        }
+        freeaddrinfo(res);
+        return -1;
+    }
+    freeaddrinfo(res);
+    struct sockaddr_in addr;
+    socklen_t len = sizeof addr;
+    getsockname(fd, (struct sockaddr *)&addr, &len);
+    gs->listen_fd = fd;
+    gs->port = ntohs(addr.sin_port);
+    return gs->port;
+}
+
+void fc_gs_accept(fc_gs *gs) {
+    int fd = accept4(gs->listen_fd, NULL, NULL, SOCK_NONBLOCK | SOCK_CLOEXEC);
+    if (fd < 0) {
+        return;
+    }
+    int one = 1;
+    setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+    reap(gs);
+    fc_station *st = NULL;
+    for (int i = 0; i < FC_MAX_STATIONS && st == NULL; i++) {
+        if (!gs->stations[i].used) {
+            st = &gs->stations[i];
+        }
+    }
+    if (st == NULL) {
+        close(fd); /* every slot taken */
+        return;
+    }
+    uint8_t *out = st->out;
+    memset(st, 0, sizeof *st);
+    st->out = out;
+    st->fd = fd;
+    st->used = 1;
+    st->order = gs->next_order++;
+    double now = fc_mono();
+    st->last_heard_s = now;
+    st->last_bytes_s = now;
+    fc_intake_init(&st->intake, st->inbuf, sizeof st->inbuf, &gs->counters, gs->guard.enabled ? &gs->guard : NULL);
+    FC->summary.gs_clients++;
+    mavlink_message_t hb;
+    fc_gs_heartbeat(gs, &hb);
+    send_to(gs, st, &hb);
+}
+
+void fc_gs_readable(fc_gs *gs, fc_station *st) {
+    uint8_t data[FC_GS_READ_BYTES];
+    ssize_t n = recv(st->fd, data, sizeof data, MSG_DONTWAIT);
+    if (n < 0 && (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR)) {
+        return;
+    }
+    if (n <= 0) {
+        fc_intake_flush(&st->intake, NULL, NULL); /* counted; what it held is not acted on */
+        drop(st);
+        reap(gs);
+        return;
+    }
+    double now = fc_mono();
+    st->last_bytes_s = now;
+    msg_ctx ctx = {gs, st, now};
+    fc_intake_feed(&st->intake, data, (size_t)n, station_message, &ctx);
+    reap(gs);
+}
+
+/* gs_port.StationPort.send_telemetry: HSV_TELEMETRY (packed once) for every station that asked for this step
+ * (step % every == 0), appended to its ordered backlog as the open batch (written when full, or by the next
+ * write, or by fc_gs_periodic when TELEMETRY_BATCH_PERIOD_S old); a frame the backlog has no room for
+ * (TELEMETRY_BACKLOG_BYTES) is counted, never the station's link, and told once per station */
+void fc_gs_telemetry(fc_gs *gs, const fc_sample *s) {
+    int packed = 0;
+    uint8_t buf[MAVLINK_MAX_PACKET_LEN];
+    uint16_t n = 0;
+    double now = 0.0;
+    for (int i = 0; i < FC_MAX_STATIONS; i++) {
+        fc_station *st = &gs->stations[i];
+        if (!fc_gs_station_pollable(st) || st->telemetry_every <= 0 || s->step % st->telemetry_every != 0) {
+            continue;
+        }
+        if (!packed) {
+            float w[6];
+            for (int k = 0; k < 6; k++) {
+                w[k] = f32(s->w[k]);
+            }
+            mavlink_message_t msg;
+            mavlink_msg_hsv_telemetry_pack_status(
+                FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, &msg, s->t_s, (uint32_t)s->step, s->x[0], s->x[1], s->x[2],
+                s->x[3], s->x[4], s->x[5], s->x[6], s->x[7], s->x[8], s->phi, s->delta_e_rad, s->reference_altitude_ft,
+                s->reference_velocity_ftps, s->commanded_altitude_ft, s->commanded_velocity_ftps, s->lyapunov,
+                f32(s->dwell_elapsed_s), f32(s->dwell_required_s), w, f32(s->compute_us), (uint8_t)s->mode,
+                (uint8_t)s->mode_proposed, (uint8_t)s->waiting, (uint8_t)s->flags, (uint32_t)s->switches,
+                (uint32_t)s->deadline_misses, (uint8_t)s->injection, f32(s->cycle_us), f32(s->t_portion_elapsed_s),
+                (uint32_t)s->t_portion_switches, (uint8_t)s->switch_allowed, f32(s->truth[0]), f32(s->truth[1]),
+                f32(s->truth[2]), f32(s->truth[3]));
+            n = fc_to_bytes(&msg, buf);
+            now = fc_mono();
+            packed = 1;
+        }
+        if (st->out_len + n > FC_TELEMETRY_BACKLOG || !append(st, buf, n)) {
+            st->telemetry_dropped++;
+            FC->summary.gs_telemetry_dropped++;
+            if (st->telemetry_dropped == 1) {
+                fc_gs_statustext(4, "telemetry to a ground station dropped from step %lld: its backlog is full "
+                                    "(counted in gs_telemetry_dropped)", (long long)s->step);
+            }
+            continue;
+        }
+        if (st->held_frames == 0) {
+            st->held_since_s = now;
+        }
+        st->held_frames++;
+        FC->summary.gs_telemetry_sent++;
+        if (st->held_frames >= FC_TELEMETRY_BATCH_MAX && !flush_station(st)) {
+            drop(st);
+        }
+    }
+    reap(gs);
+}
+
+/* GroundStationConnection.release_due: a backlog with no open batch, or a batch that is full or old */
+static int release_due(const fc_station *st, double now) {
+    if (st->held_frames == 0) {
+        return st->out_len > 0;
+    }
+    return st->held_frames >= FC_TELEMETRY_BATCH_MAX || now - st->held_since_s >= FC_TELEMETRY_BATCH_PERIOD_S;
+}
+
+int fc_gs_periodic(fc_gs *gs, double now, mavlink_message_t *hb_out) {
+    int hb = 0;
+    mavlink_message_t msg;
+    if (now >= gs->next_hb_s) {
+        gs->next_hb_s = now + FC->cfg.heartbeat_period_s;
+        fc_gs_heartbeat(gs, &msg);
+        broadcast(gs, &msg);
+        sys_status(gs, &msg);
+        broadcast(gs, &msg);
+        hb = 1;
+    }
+    double gcs_tmo = fc_param_value(gs, "HSV_GCS_TMO");
+    for (int i = 0; i < FC_MAX_STATIONS; i++) {
+        fc_station *st = &gs->stations[i];
+        if (!fc_gs_station_pollable(st)) {
+            continue;
+        }
+        if (!st->lost_reported && now - st->last_heard_s > gcs_tmo) {
+            st->lost_reported = 1;
+            fc_gs_statustext(4, "ground station silent: reference holds");
+        }
+        if (st->intake.len > 0 && now - st->last_bytes_s > 0.1) {
+            msg_ctx ctx = {gs, st, now};
+            fc_intake_flush(&st->intake, station_message, &ctx); /* an idle stream with a false start held back */
+        }
+    }
+    if (gs->gcs_ever_heard && !(FC->failsafe_bits & FC_FAILSAFE_GCS_LOST)) {
+        int heard = 0;
+        for (int i = 0; i < FC_MAX_STATIONS; i++) {
+            const fc_station *st = &gs->stations[i];
+            heard |= fc_gs_station_pollable(st) && st->heard && !st->lost_reported;
+        }
+        if (!heard) {
+            char text[200];
+            snprintf(text, sizeof text,
+                     "ground station lost (%g s without an authenticated message): holding the current reference",
+                     gcs_tmo);
+            FC->summary.gcs_losses++;
+            fc_failsafe_engage(FC_FAILSAFE_GCS_LOST, "gcs_lost", now, now - gs->gcs_last_heard_s, text);
+        }
+    }
+    if (FC->have_last) {
+        track(gs, &FC->last);
+    }
+    if (now >= gs->next_stream_s) {
+        gs->next_stream_s = now + 1.0 / fc_param_value(gs, "HSV_GS_RATE");
+        if (FC->have_last && any_station(gs)) {
+            mavlink_message_t msgs[N_STREAM];
+            stream_messages(gs, &FC->last, msgs);
+            for (int i = 0; i < N_STREAM; i++) {
+                broadcast(gs, &msgs[i]);
+            }
+        }
+    }
+    double due_s = gs->next_hb_s < gs->next_stream_s ? gs->next_hb_s : gs->next_stream_s;
+    for (int i = 0; i < FC_MAX_STATIONS; i++) {
+        fc_station *st = &gs->stations[i];
+        if (!fc_gs_station_pollable(st)) {
+            continue;
+        }
+        if (release_due(st, now)) {
+            if (!flush_station(st)) {
+                drop(st);
+            }
+        } else if (st->held_frames > 0 && st->held_since_s + FC_TELEMETRY_BATCH_PERIOD_S < due_s) {
+            due_s = st->held_since_s + FC_TELEMETRY_BATCH_PERIOD_S;
+        }
+    }
+    reap(gs);
+    gs->next_due_s = due_s;
+    if (hb && hb_out != NULL) {
+        fc_gs_heartbeat(gs, hb_out); /* the same heartbeat, for the plant (packed again there) */
+    }
+    return hb;
+}
+
+void fc_gs_flush_pending(fc_gs *gs) {
+    for (int i = 0; i < FC_MAX_STATIONS; i++) {
+        if (fc_gs_station_pollable(&gs->stations[i])) {
+            fc_intake_flush(&gs->stations[i].intake, NULL, NULL);
+        }
+    }
+}
+
+void fc_gs_link_report(fc_gs *gs) {
+    fc_summary *s = &FC->summary;
+    s->gs_link_set = 1;
+    s->gs_frames = gs->counters;
+    s->gs_link_signing = gs->guard.enabled;
+    s->gs_signing = gs->guard.counters;
+}
+
+void fc_gs_close(fc_gs *gs) {
+    fc_gs_flush_pending(gs);
+    fc_gs_link_report(gs);
+    /* send every station's backlog (up to 1 s each), then drop them */
+    for (int i = 0; i < FC_MAX_STATIONS; i++) {
+        fc_station *st = &gs->stations[i];
+        if (!fc_gs_station_pollable(st)) {
+            continue;
+        }
+        double deadline = fc_mono() + 1.0;
+        while (st->out_len > 0 && fc_mono() < deadline) {
+            ssize_t n = send(st->fd, st->out + st->out_head, st->out_len, MSG_NOSIGNAL | MSG_DONTWAIT);
+            if (n > 0) {
+                st->out_head += (size_t)n;
+                st->out_len -= (size_t)n;
+                continue;
+            }
+            if (n < 0 && errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR) {
+                break;
+            }
+            struct pollfd pfd = {st->fd, POLLOUT, 0};
+            fc_poll(&pfd, 1, deadline - fc_mono());
+        }
+        drop(st);
+    }
+    reap(gs);
+    if (gs->listen_fd >= 0) {
+        close(gs->listen_fd);
+        gs->listen_fd = -1;
+    }
+}
