@@ -236,6 +236,13 @@ def cmd_fc(args: argparse.Namespace) -> int:
     from interfaces.artifact import ArtifactError, load_artifact
     from interfaces.topics import split_endpoints
 
+    impl = "python" if args.impl == "python-relay" else args.impl  # hsv up's relay flight runs the Python one
+    if impl not in ("python", "c"):
+        raise UsageError(f"--impl must be python or c, got {args.impl!r}")
+    if impl == "c":
+        from hsv.fsw.launch import run_c
+
+        return run_c(args)  # execs build/fsw/hsv-fc: returns only on a refusal
     _check_keep_cpu_awake(args)
     try:
         artifact = load_artifact(args.artifact)
@@ -452,6 +459,10 @@ def register(sub: Any) -> None:
 
     p = sub.add_parser("fc", help="run the flight controller process (GS on TCP 5760)")
     p.add_argument("--artifact", default=_env("HSV_ARTIFACT", str(DEFAULT_ARTIFACT)))
+    p.add_argument("--impl", default=_env("HSV_FC_IMPL", "python"),
+                   help="python (flight_controller/) or c (the C flight software, build/fsw/hsv-fc, built when "
+                        "missing; the same flags, ports and keys, no zenoh: its telemetry reaches zenoh through hsv gs "
+                        "relay); default: $HSV_FC_IMPL or python")
     p.add_argument("--plant-host", default=_env("HSV_PLANT_HOST", "127.0.0.1"))
     p.add_argument("--plant-port", type=int, default=int(_env("HSV_PLANT_PORT", "4560")))
     p.add_argument("--plant-serial", metavar="DEVICE", default=_env("HSV_PLANT_SERIAL", ""),
