@@ -24,6 +24,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "hsv.sim",
     "hsv.campaign.cli",
     "hsv.keygen",
+    "hsv.up_cli",
     "hsv.service",
     "hsv.gs_cli",
     "hsv.serial_cli",

@@ -23,23 +23,23 @@ The run directory ``runs/<id>/`` (never overwritten) receives ``recording.rrd`` 
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import queue
 import selectors
 import signal
 import subprocess
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
-from hsv.run_summary import failsafe_report, flight_log_result, rejection_report, rms
+from hsv.children import Child, ChildFailed, free_port, new_run_dir
+from hsv.run_summary import failsafe_report, rejection_report
+from hsv.up_summary import up_summary
 from interfaces.errors import UsageError
 from interfaces.injection import INJECTION_LEAD_S
+
+__all__ = ["FC_IMPLS", "PLANT_LINKS", "Child", "ChildFailed", "UpOptions", "free_port", "new_run_dir", "up"]
 
 
 @dataclass(frozen=True)
@@ -70,112 +70,16 @@ class UpOptions:
     command_timeout_s: float = 10.0
     turbulence: str = "none"
     seed: int = 0
+    fc_impl: str = "python"
+    """``python`` (zenoh from the controller), ``c`` (the C flight software, zenoh through the relay) or
+    ``python-relay`` (the Python controller with its zenoh off, through the relay: the relay's own test)."""
+    plant_link: str = "tcp"
+    """``tcp``, or ``serial``: the plant link over a pseudo-terminal pair (``hsv pty-pair``)."""
+    baud: int = 921600
 
 
-class ChildFailed(RuntimeError):
-    """A child process exited or said it failed before it was done."""
-
-
-class Child:
-    """One ``hsv`` subprocess whose stdout carries JSON event lines."""
-
-    def __init__(self, name: str, argv: list[str], run_dir: Path, *, stdin: bool = False) -> None:
-        self.name = name
-        self.err_path = run_dir / f"{name}.stderr.log"
-        self._err: IO[str] = self.err_path.open("w")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hsv", *argv], stdout=subprocess.PIPE, stderr=self._err,
-            stdin=subprocess.PIPE if stdin else subprocess.DEVNULL, text=True, env=env,
-            start_new_session=True,  # Ctrl-C reaches hsv up only; it shuts the children down in order
-        )
-        self.events: queue.Queue[dict[str, Any]] = queue.Queue()
-        self._reader = threading.Thread(target=self._read, name=f"{name}-stdout", daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                self.events.put(json.loads(line))
-            except ValueError:
-                self.events.put({"event": "text", "text": line})
-        self.events.put({"event": "exit", "returncode": self.proc.wait()})
-
-    def next_event(self, timeout_s: float) -> dict[str, Any] | None:
-        """The next event line, or None after ``timeout_s``."""
-        try:
-            return self.events.get(timeout=timeout_s)
-        except queue.Empty:
-            return None
-
-    def wait_event(self, name: str, timeout_s: float) -> dict[str, Any]:
-        """Wait for event ``name``; raise :class:`ChildFailed` on exit, failure or timeout."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            ev = self.next_event(max(0.0, deadline - time.monotonic()))
-            if ev is None:
-                raise ChildFailed(f"{self.name}: no '{name}' within {timeout_s:.0f} s ({self.tail()})")
-            if ev.get("event") == name:
-                return ev
-            if ev.get("event") in ("exit", "failed"):
-                raise ChildFailed(f"{self.name} {ev.get('event')} before '{name}': {ev} ({self.tail()})")
-
-    def send_line(self, text: str = "") -> None:
-        """Write one line to the child's stdin (releases a plant hold)."""
-        assert self.proc.stdin is not None
-        self.proc.stdin.write(text + "\n")
-        self.proc.stdin.flush()
-
-    def tail(self, n: int = 5) -> str:
-        """Last lines of the child's stderr."""
-        self._err.flush()
-        try:
-            lines = self.err_path.read_text().strip().splitlines()
-        except OSError:
-            return ""
-        return " | ".join(lines[-n:])
-
-    def stop(self, timeout_s: float = 10.0) -> int | None:
-        """SIGINT, then SIGTERM, then SIGKILL, each after ``timeout_s``; return the exit status."""
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            if self.proc.poll() is not None:
-                break
-            with contextlib.suppress(ProcessLookupError):
-                self.proc.send_signal(sig)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.proc.wait(timeout_s)
-        if self.proc.stdin is not None:
-            with contextlib.suppress(OSError):
-                self.proc.stdin.close()
-        self._err.close()
-        return self.proc.poll()
-
-
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 now (a process started next binds it; tests and benchmarks)."""
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def new_run_dir(runs_dir: Path) -> Path:
-    """A fresh ``runs/<UTC time>-<n>`` directory (never an existing one)."""
-    runs_dir.mkdir(parents=True, exist_ok=True)
-    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-    for n in range(1000):
-        path = runs_dir / f"{stamp}-{n:03d}"
-        try:
-            path.mkdir()
-            return path
-        except FileExistsError:
-            continue
-    raise RuntimeError(f"no free run directory under {runs_dir}")
+FC_IMPLS = ("python", "c", "python-relay")
+PLANT_LINKS = ("tcp", "serial")
 
 
 def _ensure_artifact(path: Path, progress: bool) -> None:
@@ -204,6 +108,12 @@ def up(options: UpOptions) -> dict[str, Any]:
         scenario = scenario.with_duration(options.duration_s)
     if options.speed_factor is not None and not (options.lockstep and options.speed_factor > 0):
         raise UsageError("--speed-factor needs --lockstep and a positive value")
+    if options.fc_impl not in FC_IMPLS:
+        raise UsageError(f"--fc-impl must be one of {', '.join(FC_IMPLS)}, not {options.fc_impl!r}")
+    if options.plant_link not in PLANT_LINKS:
+        raise UsageError(f"--plant-link must be one of {', '.join(PLANT_LINKS)}, not {options.plant_link!r}")
+    if options.baud <= 0:
+        raise UsageError(f"--baud must be positive, got {options.baud}")
     from interfaces.signing import KeyFileError, configured_key_path, load_key
 
     key_path = configured_key_path(options.signing_key_path)
@@ -246,8 +156,43 @@ class _Flight:
         if self.o.progress:
             print(f"hsv up: {text}", file=sys.stderr, flush=True)
 
-    def _start(self) -> tuple[Child, Child, Child]:
+    @property
+    def relayed(self) -> bool:
+        """Whether the controller's zenoh side is the relay (``hsv gs relay``)."""
+        return self.o.fc_impl != "python"
+
+    def _serial_pair(self) -> tuple[list[str], list[str]]:
+        """The plant's and the controller's serial options (a pseudo-terminal pair started here), or none."""
+        if self.o.plant_link != "serial":
+            return [], []
+        pair = Child("pty-pair", ["pty-pair"], self.run_dir)
+        self.children.append(pair)
+        a, b = pair.wait_event("ready", self.o.ready_timeout_s)["devices"]
+        self._say(f"serial plant link: {a} <-> {b} ({self.o.baud} baud; a pseudo-terminal has no line rate)")
+        baud = ["--baud", str(self.o.baud)]
+        return ["--serial", a, *baud], ["--plant-serial", b, *baud]
+
+    def _start_relay(self, zenoh_ep: str) -> Child | None:
+        """The relay of a controller without zenoh, on the endpoint the bridge expects (ready: telemetry asked
+        for, alive/fc declared)."""
+        if not self.relayed:
+            return None
+        o = self.o
+        relay = Child("relay", ["gs", "relay", "--port", str(o.gs_port), "--artifact", str(o.artifact),
+                                "--control-period", repr(self.scenario.control_period_s), "--zenoh-mode", "peer",
+                                "--zenoh-listen", zenoh_ep, "--zenoh-connect", "",
+                                "--fc-summary", str(self.run_dir / "fc_summary.json"),
+                                "--timeout", repr(o.ready_timeout_s),
+                                *(["--signing-key", str(self.key_path)] if self.key_path is not None else [])],
+                      self.run_dir)
+        self.children.append(relay)
+        relay.wait_event("ready", o.ready_timeout_s)
+        self._say(f"relay ready: the {o.fc_impl} controller's MAVLink telemetry on zenoh {zenoh_ep}")
+        return relay
+
+    def _start(self) -> tuple[Child, Child, Child, Child | None]:
         o, sc = self.o, self.scenario
+        plant_serial, fc_serial = self._serial_pair()
         source = sc.source if sc.source and Path(sc.source).exists() else o.scenario
         later = sorted({t for t in [*(r.t_s for r in sc.references), *(i.t_s for i in sc.injections)] if t > 1e-9})
         # one level above the controller: on a shared CPU an arriving command preempts its bookkeeping
@@ -261,7 +206,7 @@ class _Flight:
         plant_argv = ["plant", "--port", str(o.plant_port), "--scenario", str(source), *pin, *awake,
                       "--duration", repr(sc.duration_s), "--start-gate", "--rt-priority", str(plant_priority),
                       "--log", str(self.run_dir / "plant_log.csv"), "--command-timeout", repr(o.command_timeout_s),
-                      "--turbulence", o.turbulence, "--seed", str(o.seed)]
+                      "--turbulence", o.turbulence, "--seed", str(o.seed), *plant_serial]
         if o.lockstep:
             plant_argv.append("--lockstep")
             if later:
@@ -271,20 +216,26 @@ class _Flight:
         plant = Child("plant", plant_argv, self.run_dir, stdin=True)
         self.children.append(plant)
         plant.wait_event("ready", o.ready_timeout_s)
-        self._say(f"plant ready on 127.0.0.1:{o.plant_port}")
+        self._say(f"plant ready on {plant_serial[1] if plant_serial else f'127.0.0.1:{o.plant_port}'}")
         zenoh_ep = f"tcp/127.0.0.1:{o.zenoh_port}"
-        fc = Child("fc", ["fc", "--artifact", str(o.artifact), "--plant-port", str(o.plant_port),
-                          "--gs-port", str(o.gs_port), "--control-period", repr(sc.control_period_s),
-                          "--zenoh-mode", "peer", "--zenoh-listen", zenoh_ep, "--zenoh-connect", "",
-                          "--rt-priority", str(o.rt_priority), *fc_pin,
+        # the Python controller publishes on zenoh itself; the C one (and python-relay) through the relay
+        zenoh = (["--zenoh-mode", "off"] if self.relayed else
+                 ["--zenoh-mode", "peer", "--zenoh-listen", zenoh_ep, "--zenoh-connect", ""])
+        impl = ["--impl", "c"] if o.fc_impl == "c" else []
+        fc = Child("fc", ["fc", *impl, "--artifact", str(o.artifact), "--plant-port", str(o.plant_port),
+                          *fc_serial, "--gs-port", str(o.gs_port), "--control-period", repr(sc.control_period_s),
+                          *zenoh, "--rt-priority", str(o.rt_priority), *fc_pin,
                           "--state-timeout-periods", str(o.state_timeout_periods),
                           "--gcs-timeout", repr(o.gcs_timeout_s),
                           *(["--signing-key", str(self.key_path)] if self.key_path is not None else []),
-                          "--log", str(self.run_dir / "fc_log.csv")], self.run_dir)
+                          "--summary", str(self.run_dir / "fc_summary.json"),
+                          "--log", str(self.run_dir / "fc_log.csv")], self.run_dir,
+                   env={"HSV_FC_IMPL": "c" if o.fc_impl == "c" else "python"})
         self.children.append(fc)
         fc.wait_event("ready", o.ready_timeout_s)
         fc.wait_event("linked", o.ready_timeout_s)
-        self._say(f"flight controller ready, ground stations on 127.0.0.1:{o.gs_port}")
+        self._say(f"flight controller ({o.fc_impl}) ready, ground stations on 127.0.0.1:{o.gs_port}")
+        relay = self._start_relay(zenoh_ep)
         bridge = Child("bridge", ["gs", "bridge", "--rrd", str(self.run_dir / "recording.rrd"),
                                   "--viewer", o.viewer, "--grpc-port", str(o.grpc_port),
                                   "--web-port", str(o.web_port), "--zenoh-mode", "peer",
@@ -294,7 +245,7 @@ class _Flight:
         ev = bridge.wait_event("ready", o.ready_timeout_s)
         if ev.get("viewer_url"):
             self._say(f"rerun viewer: {ev['viewer_url']}")
-        return plant, fc, bridge
+        return plant, fc, bridge, relay
 
     def _send_reference(self, ref: Any) -> None:
         results = self.link.set_reference(velocity_ftps=ref.velocity_ftps, altitude_ft=ref.altitude_ft,
@@ -330,7 +281,7 @@ class _Flight:
 
         o, sc = self.o, self.scenario
         t_wall0 = time.monotonic()
-        plant, fc, bridge = self._start()
+        plant, fc, bridge, relay = self._start()
         self.link = GroundStationLink("127.0.0.1", o.gs_port, connect_timeout_s=o.ready_timeout_s,
                                       signing_key=self.key)
         refs = list(sc.references)
@@ -342,13 +293,25 @@ class _Flight:
         self._say(f"flying '{sc.name}' for {sc.duration_s:g} s ({'lockstep' if o.lockstep else 'real time'})")
         plant_done = self._fly(plant, refs, injections, t_flight0)
         fc_done = fc.wait_event("done", o.ready_timeout_s)
+        relay_done = relay.wait_event("done", o.ready_timeout_s)["summary"] if relay is not None else None
         bridge_done = bridge.wait_event("done", o.ready_timeout_s)
         self.link.close()
         self.link = None
+        serial_bytes = self._stop_serial_pair()
         for child in self.children:
             child.proc.wait(timeout=o.ready_timeout_s)
-        return self._summarise(plant_done["summary"], fc_done["summary"], bridge_done["summary"],
-                               time.monotonic() - t_wall0)
+        return up_summary(self, plant_done["summary"], fc_done["summary"], bridge_done["summary"],
+                          time.monotonic() - t_wall0, relay_done, serial_bytes)
+
+    def _stop_serial_pair(self) -> dict[str, Any] | None:
+        """Stop the pseudo-terminal pair (it copies until told) and return what it carried each way."""
+        pair = next((c for c in self.children if c.name == "pty-pair"), None)
+        if pair is None:
+            return None
+        pair.proc.send_signal(signal.SIGINT)
+        done = pair.wait_event("done", self.o.ready_timeout_s)
+        return {"plant_to_fc": done["bytes"]["a_to_b"], "fc_to_plant": done["bytes"]["b_to_a"],
+                "baud": self.o.baud}
 
     def _fly(self, plant: Child, refs: list[Any], injections: list[Any], t_flight0: float) -> dict[str, Any]:
         o, sc = self.o, self.scenario
@@ -398,72 +361,6 @@ class _Flight:
             if self.link.stream.closed or not msgs:
                 break
         return out
-
-    def _summarise(self, plant: dict[str, Any], fc: dict[str, Any], bridge: dict[str, Any],
-                   wall_s: float) -> dict[str, Any]:
-        from hsv.metrics import method_metrics
-        from hsv.sim import write_timeseries_csv
-        from interfaces.artifact import load_artifact
-
-        artifact = load_artifact(self.o.artifact)
-        result = flight_log_result(self.run_dir / "fc_log.csv", self.scenario, artifact.method, fc["final_state"],
-                                   plant_log=self.run_dir / "plant_log.csv")
-        write_timeseries_csv(result, self.run_dir / "flight_log.csv")
-        metrics = method_metrics(result, artifact, with_l2=False)
-        h_err = result.x[:, 0] - result.reference_altitude_ft
-        v_err = result.x[:, 1] - result.reference_velocity_ftps
-        summary: dict[str, Any] = {
-            # an injected link drop keeps its steps' states from the controller: it answers fewer
-            "ok": bool(fc["end_reason"] == "flight complete"
-                       and plant["steps"] - plant.get("injections", {}).get("silent_steps", 0) == fc["steps"]),
-            "scenario": self.scenario.name,
-            "mode": "lockstep" if self.o.lockstep else "realtime",
-            "speed_factor": self.o.speed_factor,
-            "turbulence": {"level": self.o.turbulence, "seed": self.o.seed},
-            "steps": plant["steps"],
-            "plant_steps": plant["plant_steps"],
-            "duration_s": plant["duration_s"],
-            "wall_s": plant["wall_s"],
-            "realtime_factor": plant["realtime_factor"],
-            "deadline_misses": plant["deadline_misses"],
-            "late_commands": plant["late_commands"],
-            "latency_ms": plant["latency_ms"],
-            "controller_compute_us": fc["compute_us"],
-            "switches": fc["switches"],
-            "admissible": metrics["admissible"],
-            "tracks": metrics["tracks"],
-            "commands_accepted": fc["commands_accepted"],
-            "commands_refused": fc["commands_refused"],
-            "signing": "required for commands" if self.key is not None else "off",
-            "rejected": rejection_report(plant, fc),
-            "failsafe": failsafe_report(plant, fc),
-            "interrupted": False,
-            "schedule_refusals": self.refusals,
-            "injections": {"scheduled": len(self.scenario.injections), "accepted": self.injections_accepted,
-                           "applied_by_plant": plant.get("injections", {}).get("applied", 0)},
-            "tracking": {
-                "altitude_ft": {"final_error": metrics["final_error_altitude_ft"],
-                                "rms_error": rms(h_err),
-                                "max_abs_error": metrics["max_abs_tracking_error"]["altitude_ft"]},
-                "velocity_ftps": {"final_error": metrics["final_error_velocity_ftps"],
-                                  "rms_error": rms(v_err),
-                                  "max_abs_error": metrics["max_abs_tracking_error"]["velocity_ftps"]},
-                "note": "final error against the operator's reference, RMS and max against the prefiltered one",
-            },
-            "messages": {
-                "plant_states_sent": plant["states_sent"], "plant_commands_received": plant["commands_received"],
-                "fc_states_received": fc["states_received"], "fc_commands_sent": fc["commands_sent"],
-                "fc_telemetry_published": fc["telemetry_published"], "rrd_rows": bridge["rows"],
-            },
-            "artifact": str(self.o.artifact),
-            "method": artifact.method,
-            "total_wall_s": wall_s,
-            "run_dir": str(self.run_dir),
-        }
-        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
-        self._say(f"done: {summary['steps']} steps, real-time factor {summary['realtime_factor']:.1f}, "
-                  f"deadline misses {summary['deadline_misses']}, switches {summary['switches']}; {self.run_dir}")
-        return summary
 
     def stop_all(self) -> None:
         if self.stopped:

@@ -1,4 +1,4 @@
-"""``hsv up``, ``hsv plant``, ``hsv fc``, ``hsv gs``: the three-process real-time service.
+"""``hsv plant``, ``hsv fc``, ``hsv router``: the processes of the real-time service (``hsv up``: :mod:`hsv.up_cli`).
 
 ``hsv plant``, ``hsv fc`` and ``hsv gs bridge`` each run one process, configured by flags and
 environment variables (``HSV_*``, used by docker-compose); they print one JSON object per line on
@@ -317,46 +317,6 @@ def cmd_router(args: argparse.Namespace) -> int:
     return 0
 
 
-# ----------------------------------------------------------------------------------------- hsv up
-
-
-def cmd_up(args: argparse.Namespace) -> int:
-    """``hsv up``: bring up plant, controller and bridge; fly; write runs/<id>/."""
-    import signal
-
-    from hsv.orchestrator import ChildFailed, UpOptions, up
-
-    _check_keep_cpu_awake(args)
-    if args.fc_cpu is not None and args.cpu is None:
-        raise UsageError("--fc-cpu needs --cpu (the plant's CPU)")
-
-    def interrupted(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    # Ctrl-C and SIGTERM both end the flight and shut the children down in order (a shell starts
-    # background jobs with SIGINT ignored, so install the handlers explicitly)
-    signal.signal(signal.SIGINT, interrupted)
-    signal.signal(signal.SIGTERM, interrupted)
-    options = UpOptions(
-        scenario=args.scenario, duration_s=args.duration, lockstep=args.lockstep, speed_factor=args.speed_factor,
-        artifact=Path(args.artifact), runs_dir=Path(args.runs_dir), viewer=args.viewer,
-        plant_port=args.plant_port, gs_port=args.gs_port, zenoh_port=args.zenoh_port,
-        grpc_port=args.grpc_port, web_port=args.web_port, progress=not args.json and not args.quiet,
-        rt_priority=args.rt_priority, cpu=args.cpu, fc_cpu=args.fc_cpu, keep_cpu_awake=args.keep_cpu_awake,
-        signing_key_path=args.signing_key,
-        state_timeout_periods=args.state_timeout_periods, gcs_timeout_s=args.gcs_timeout,
-        command_timeout_s=args.command_timeout, turbulence=args.turbulence, seed=args.seed,
-    )
-    try:
-        summary = up(options)
-    except ChildFailed as exc:
-        print(f"hsv up: {exc}", file=sys.stderr)
-        return 1
-    if args.json:
-        print(json.dumps(summary, sort_keys=True, indent=2))
-    return 0 if summary.get("ok") else 1
-
-
 # ------------------------------------------------------------------------------------ registration
 
 
@@ -388,41 +348,8 @@ def _add_zenoh(p: argparse.ArgumentParser, *, mode: str, listen: str, connect: s
 
 
 def register(sub: Any) -> None:
-    """Add ``up``, ``plant``, ``fc`` and ``gs`` to the top-level subparsers."""
+    """Add ``plant``, ``fc`` and ``router`` to the top-level subparsers (``up``: :mod:`hsv.up_cli`)."""
     scenario_default = _env("HSV_SCENARIO", "paper")
-
-    p = sub.add_parser("up", help="bring up plant, flight controller and ground station; fly a scenario",
-                       description="Start the three processes on loopback, fly a scenario, write runs/<id>/.")
-    p.add_argument("--scenario", default=scenario_default, help="scenario name or TOML path (default paper)")
-    p.add_argument("--duration", type=float, default=None, help="cut the flight to S simulated seconds")
-    p.add_argument("--lockstep", action="store_true", help="deterministic lockstep, faster than real time")
-    p.add_argument("--speed-factor", type=float, default=None, help="lockstep pacing (default: as fast as possible)")
-    p.add_argument("--artifact", default=_env("HSV_ARTIFACT", str(DEFAULT_ARTIFACT)),
-                   help="gains artifact (synthesised with the PDT method when missing)")
-    p.add_argument("--runs-dir", default="runs", help="parent of the run directory")
-    p.add_argument("--viewer", default="web", choices=["web", "spawn", "connect", "none"],
-                   help="rerun viewer: web (default), spawn, connect or none (the .rrd is always written)")
-    p.add_argument("--plant-port", type=int, default=4560)
-    p.add_argument("--gs-port", type=int, default=5760)
-    p.add_argument("--zenoh-port", type=int, default=7447)
-    p.add_argument("--grpc-port", type=int, default=9876)
-    p.add_argument("--web-port", type=int, default=9090)
-    p.add_argument("--rt-priority", type=int, default=0,
-                   help="run the controller's loop at SCHED_FIFO priority N and the plant's at N + 1 "
-                        "(needs CAP_SYS_NICE)")
-    p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),
-                   help="pin the plant's and the controller's loop threads to this CPU (default: $HSV_LOOP_CPU, "
-                        "unpinned)")
-    p.add_argument("--fc-cpu", type=_cpu, default=_env("HSV_FC_CPU", ""),
-                   help="with --cpu: pin the controller's loop thread to this CPU instead (with --keep-cpu-awake "
-                        "it is kept awake too; default: $HSV_FC_CPU, the plant's)")
-    _add_keep_cpu_awake(p)
-    _add_turbulence(p)
-    p.add_argument("--json", action="store_true", help="print summary.json on stdout")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
-    add_signing_key_argument(p)
-    _add_failsafe_timeouts(p, fc=True, plant=True)
-    p.set_defaults(handler=cmd_up)
 
     p = sub.add_parser("plant", help="run the plant simulator process (clock owner, TCP 4560)")
     p.add_argument("--host", default=_env("HSV_PLANT_HOST", "127.0.0.1"))

@@ -1,0 +1,122 @@
+"""The child processes of ``hsv up``: one ``hsv`` subprocess each, its JSON event lines read on a thread."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import IO, Any
+
+
+class ChildFailed(RuntimeError):
+    """A child process exited or said it failed before it was done."""
+
+
+class Child:
+    """One ``hsv`` subprocess whose stdout carries JSON event lines."""
+
+    def __init__(self, name: str, argv: list[str], run_dir: Path, *, stdin: bool = False,
+                 env: dict[str, str] | None = None) -> None:
+        self.name = name
+        self.err_path = run_dir / f"{name}.stderr.log"
+        self._err: IO[str] = self.err_path.open("w")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "hsv", *argv], stdout=subprocess.PIPE, stderr=self._err,
+            stdin=subprocess.PIPE if stdin else subprocess.DEVNULL, text=True, env=env,
+            start_new_session=True,  # Ctrl-C reaches hsv up only; it shuts the children down in order
+        )
+        self.events: queue.Queue[dict[str, Any]] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, name=f"{name}-stdout", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                self.events.put(json.loads(line))
+            except ValueError:
+                self.events.put({"event": "text", "text": line})
+        self.events.put({"event": "exit", "returncode": self.proc.wait()})
+
+    def next_event(self, timeout_s: float) -> dict[str, Any] | None:
+        """The next event line, or None after ``timeout_s``."""
+        try:
+            return self.events.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+    def wait_event(self, name: str, timeout_s: float) -> dict[str, Any]:
+        """Wait for event ``name``; raise :class:`ChildFailed` on exit, failure or timeout."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            ev = self.next_event(max(0.0, deadline - time.monotonic()))
+            if ev is None:
+                raise ChildFailed(f"{self.name}: no '{name}' within {timeout_s:.0f} s ({self.tail()})")
+            if ev.get("event") == name:
+                return ev
+            if ev.get("event") in ("exit", "failed"):
+                raise ChildFailed(f"{self.name} {ev.get('event')} before '{name}': {ev} ({self.tail()})")
+
+    def send_line(self, text: str = "") -> None:
+        """Write one line to the child's stdin (releases a plant hold)."""
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(text + "\n")
+        self.proc.stdin.flush()
+
+    def tail(self, n: int = 5) -> str:
+        """Last lines of the child's stderr."""
+        self._err.flush()
+        try:
+            lines = self.err_path.read_text().strip().splitlines()
+        except OSError:
+            return ""
+        return " | ".join(lines[-n:])
+
+    def stop(self, timeout_s: float = 10.0) -> int | None:
+        """SIGINT, then SIGTERM, then SIGKILL, each after ``timeout_s``; return the exit status."""
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if self.proc.poll() is not None:
+                break
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.send_signal(sig)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.wait(timeout_s)
+        if self.proc.stdin is not None:
+            with contextlib.suppress(OSError):
+                self.proc.stdin.close()
+        self._err.close()
+        return self.proc.poll()
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 now (a process started next binds it; tests and benchmarks)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def new_run_dir(runs_dir: Path) -> Path:
+    """A fresh ``runs/<UTC time>-<n>`` directory (never an existing one)."""
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    for n in range(1000):
+        path = runs_dir / f"{stamp}-{n:03d}"
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            continue
+    raise RuntimeError(f"no free run directory under {runs_dir}")
