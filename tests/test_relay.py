@@ -231,3 +231,30 @@ def test_hsv_up_through_the_relay_records_every_step(tmp_path: Path, service_art
             rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
     assert rows["/" + COUNT_ENTITY] == STEPS
     assert all(rows["/" + entity] == STEPS for entity, _ in SERIES)
+
+
+def test_hsv_up_with_the_c_controller_records_every_step(tmp_path: Path, service_artifact: Path) -> None:
+    """``hsv up --fc-impl c``: the C flight software (no zenoh) through the relay; the bridge records every step and
+    the flight is the Python controller's (issue 20: the same flight log to 1e-9 of each column's scale)."""
+    import shutil
+
+    from hsv.fsw.build import compiler
+
+    if compiler() is None or shutil.which("make") is None:
+        pytest.skip("no C compiler (gcc, cc or $CC) or make: the C flight software cannot be built")
+    scenario = write_scenario(tmp_path / "short.toml", DURATION_S)
+    c = hsv_up(tmp_path, scenario, service_artifact, "--fc-impl", "c")
+    assert c["ok"] is True and c["steps"] == STEPS and c["fc_impl"] == "c"
+    assert c["messages"]["rrd_rows"] == c["messages"]["relay_telemetry_published"] == STEPS
+    assert c["messages"]["relay_missing_steps"] == 0 and c["messages"]["fc_gs_telemetry_dropped"] == 0
+    assert c["commands_accepted"] == 6
+    py = hsv_up(tmp_path, scenario, service_artifact)
+    rows_c = read_csv(Path(c["run_dir"]) / "flight_log.csv")
+    rows_py = read_csv(Path(py["run_dir"]) / "flight_log.csv")
+    assert len(rows_c) == len(rows_py) == STEPS
+    assert [r["mode"] for r in rows_c] == [r["mode"] for r in rows_py]
+    for name in ("altitude_ft", "velocity_ftps", "phi", "delta_e_rad"):
+        a = [float(r[name]) for r in rows_c]
+        b = [float(r[name]) for r in rows_py]
+        scale = max(abs(v) for v in b) or 1.0
+        assert max(abs(x - y) for x, y in zip(a, b, strict=True)) <= 1e-9 * scale, name
