@@ -21,6 +21,7 @@ BENCHMARKS: dict[str, str] = {
     "campaign": "bench_campaign.py",
     "service": "bench_service.py",
     "soak": "bench_soak.py",
+    "serial": "bench_serial.py",
 }
 
 
