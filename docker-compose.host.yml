@@ -2,6 +2,7 @@
 # --bridge=none, or a real-time rig), everything on 127.0.0.1. A file of its own, usable alone:
 #
 #   docker compose -f docker-compose.host.yml up            # or: docker-compose -f docker-compose.host.yml up
+#   HSV_FC_IMPL=c docker compose -f docker-compose.host.yml up   # the C flight software (telemetry: the relay)
 #   docker run --rm --network host hsv-slpv hsv gs set-ref --velocity 9000 --altitude 87000
 #   docker run --rm --network host hsv-slpv hsv gs status
 #
@@ -21,6 +22,7 @@ x-hsv: &hsv
     HSV_SCENARIO: ${HSV_SCENARIO:-paper}
     HSV_DURATION: ${HSV_DURATION:-0}
     HSV_ARTIFACT: /app/artifacts/gains-pdt.json
+    HSV_FC_IMPL: ${HSV_FC_IMPL:-python}
 
 services:
   zenoh:
@@ -105,6 +107,28 @@ services:
       fc:
         condition: service_healthy
       rerun:
+        condition: service_healthy
+
+  relay:
+    # the C flight software (HSV_FC_IMPL=c) has no zenoh: its MAVLink telemetry reaches the topics the
+    # bridge reads through this ground station (`hsv gs relay`); with the Python controller, which
+    # publishes itself, it exits at once
+    <<: *hsv
+    command: ["hsv", "gs", "relay", "--if-fc-impl", "c"]
+    environment:
+      <<: *hsv-env
+      HSV_GS_HOST: 127.0.0.1
+      HSV_GS_PORT: "5760"
+      HSV_ZENOH_MODE: client
+      HSV_ZENOH_LISTEN: ""
+      HSV_ZENOH_CONNECT: tcp/127.0.0.1:7447
+      HSV_FC_SUMMARY: /runs/fc_summary.json
+    volumes:
+      - ./runs/compose:/runs
+    depends_on:
+      fc:
+        condition: service_healthy
+      zenoh:
         condition: service_healthy
 
   operator:

@@ -7,6 +7,7 @@
 # controller's; both are written when the stack stops, SIGTERM included).
 #
 #   docker compose up --build                 # fly the default scenario in real time
+#   HSV_FC_IMPL=c docker compose up --build   # the same with the C flight software (telemetry: the relay)
 #   open http://localhost:9090/?url=rerun%2Bhttp://localhost:9876/proxy   # live viewer
 #   docker compose run --rm gs hsv gs set-ref --velocity 9000 --altitude 87000
 #   docker compose run --rm gs hsv gs status
@@ -22,6 +23,7 @@ x-hsv: &hsv
     HSV_SCENARIO: ${HSV_SCENARIO:-paper}
     HSV_DURATION: ${HSV_DURATION:-0}
     HSV_ARTIFACT: /app/artifacts/gains-pdt.json
+    HSV_FC_IMPL: ${HSV_FC_IMPL:-python}
 
 services:
   zenoh:
@@ -117,6 +119,28 @@ services:
       fc:
         condition: service_healthy
       rerun:
+        condition: service_healthy
+
+  relay:
+    # the C flight software (HSV_FC_IMPL=c) has no zenoh: its MAVLink telemetry reaches the topics the
+    # bridge reads through this ground station (`hsv gs relay`); with the Python controller, which
+    # publishes itself, it exits at once
+    <<: *hsv
+    command: ["hsv", "gs", "relay", "--if-fc-impl", "c"]
+    environment:
+      <<: *hsv-env
+      HSV_GS_HOST: fc
+      HSV_GS_PORT: "5760"
+      HSV_ZENOH_MODE: client
+      HSV_ZENOH_LISTEN: ""
+      HSV_ZENOH_CONNECT: tcp/zenoh:7447
+      HSV_FC_SUMMARY: /runs/fc_summary.json
+    volumes:
+      - ./runs/compose:/runs
+    depends_on:
+      fc:
+        condition: service_healthy
+      zenoh:
         condition: service_healthy
 
   operator:

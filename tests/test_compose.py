@@ -53,15 +53,16 @@ COMPOSE_V2_ENV, COMPOSE_V2_VERSION = _compose_v2_env()
 needs_compose_v2 = pytest.mark.skipif(COMPOSE_V2_ENV is None, reason=COMPOSE_V2_VERSION)
 
 
-def compose_config(path: Path) -> subprocess.CompletedProcess[str]:
+def compose_config(path: Path, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     assert DOCKER_COMPOSE is not None
+    base = {k: v for k, v in os.environ.items() if not k.startswith("HSV_") or k == "HSV_TEST_SESSION"}
     return subprocess.run([DOCKER_COMPOSE, "-f", str(path), "config"], capture_output=True, text=True, timeout=60,
-                          cwd=path.parent)
+                          cwd=path.parent, env=dict(base, **(env or {})))
 
 
-def compose_as_json(path: Path = COMPOSE) -> dict[str, Any]:
-    """The normalised compose file (``docker-compose config``) as a dict."""
-    out = compose_config(path)
+def compose_as_json(path: Path = COMPOSE, env: dict[str, str] | None = None) -> dict[str, Any]:
+    """The normalised compose file (``docker-compose config``, the caller's ``env`` interpolated) as a dict."""
+    out = compose_config(path, env)
     assert out.returncode == 0, out.stderr
     conv = subprocess.run([SYSTEM_PYTHON, "-c", "import json,sys,yaml; print(json.dumps(yaml.safe_load(sys.stdin)))"],
                           input=out.stdout, capture_output=True, text=True, timeout=30)
@@ -81,10 +82,15 @@ def test_compose_file_is_valid_and_an_invalid_one_is_rejected(tmp_path: Path, pa
 @needs_compose
 def test_compose_services_endpoints_and_health_checks() -> None:
     services = compose_as_json()["services"]
-    assert set(services) == {"zenoh", "rerun", "plant", "fc", "gs", "operator"}
+    assert set(services) == {"zenoh", "rerun", "plant", "fc", "gs", "relay", "operator"}
     assert {svc["image"] for svc in services.values()} == {"hsv-slpv:latest"}  # the project's image only
     assert services["zenoh"]["command"][:2] == ["hsv", "router"]
-    for name in ("fc", "gs"):
+    # the C controller's telemetry through the relay: it runs only when HSV_FC_IMPL=c, on the router like fc
+    assert services["relay"]["command"] == ["hsv", "gs", "relay", "--if-fc-impl", "c"]
+    assert services["relay"]["environment"]["HSV_GS_HOST"] == "fc"
+    assert services["relay"]["depends_on"]["fc"]["condition"] == "service_healthy"
+    assert all(svc["environment"]["HSV_FC_IMPL"] == "python" for svc in services.values())  # the default
+    for name in ("fc", "gs", "relay"):
         env = services[name]["environment"]
         assert env["HSV_ZENOH_CONNECT"] == "tcp/zenoh:7447" and env["HSV_ZENOH_MODE"] == "client"
     for name in ("rerun", "plant", "fc"):
@@ -145,16 +151,16 @@ def test_compose_v2_accepts_the_files_and_rejects_a_broken_one(tmp_path: Path, f
 @needs_compose_v2
 def test_compose_v2_bridge_file_reaches_services_by_name() -> None:
     services = compose_v2_services(COMPOSE)
-    assert set(services) == {"zenoh", "rerun", "plant", "fc", "gs", "operator"}
+    assert set(services) == {"zenoh", "rerun", "plant", "fc", "gs", "relay", "operator"}
     assert {svc["image"] for svc in services.values()} == {"hsv-slpv:latest"}
     assert all("network_mode" not in svc for svc in services.values())  # the project's default bridge network
     published = {name: sorted((p["target"], int(p["published"])) for p in svc.get("ports", []))
                  for name, svc in services.items()}
     assert published == {"zenoh": [(7447, 7447)], "rerun": [(9090, 9090), (9876, 9876)], "plant": [],
-                         "fc": [(5760, 5760)], "gs": [], "operator": []}
+                         "fc": [(5760, 5760)], "gs": [], "relay": [], "operator": []}
     assert services["fc"]["environment"]["HSV_PLANT_HOST"] == "plant"
     assert services["gs"]["environment"]["HSV_RERUN_URL"] == "rerun+http://rerun:9876/proxy"
-    for name in ("fc", "gs"):
+    for name in ("fc", "gs", "relay"):
         assert services[name]["environment"]["HSV_ZENOH_CONNECT"] == "tcp/zenoh:7447", name
     assert services["gs"]["depends_on"]["fc"]["condition"] == "service_healthy"
     volume = services["plant"]["volumes"][0]
@@ -188,14 +194,14 @@ def test_compose_v2_host_file_puts_every_service_on_loopback(files: tuple[Path, 
 @needs_compose_v2
 @pytest.mark.parametrize("path", [COMPOSE, COMPOSE_HOST], ids=["bridge", "host"])
 def test_compose_v2_interpolates_the_scenario_and_duration(path: Path) -> None:
-    """``HSV_SCENARIO`` / ``HSV_DURATION`` from the caller's environment (scripts/compose-check flies 40 s)."""
+    """``HSV_SCENARIO`` / ``HSV_DURATION`` / ``HSV_FC_IMPL`` from the caller's environment (scripts/compose-check
+    flies 40 s, with each controller)."""
     default = compose_v2_services(path)
-    chosen = compose_v2_services(path, env={"HSV_SCENARIO": "rapid", "HSV_DURATION": "40"})
-    for name in ("plant", "fc", "gs", "operator"):
-        assert (default[name]["environment"]["HSV_SCENARIO"], default[name]["environment"]["HSV_DURATION"]) \
-            == ("paper", "0"), name
-        assert (chosen[name]["environment"]["HSV_SCENARIO"], chosen[name]["environment"]["HSV_DURATION"]) \
-            == ("rapid", "40"), name
+    chosen = compose_v2_services(path, env={"HSV_SCENARIO": "rapid", "HSV_DURATION": "40", "HSV_FC_IMPL": "c"})
+    keys = ("HSV_SCENARIO", "HSV_DURATION", "HSV_FC_IMPL")
+    for name in ("plant", "fc", "gs", "relay", "operator"):
+        assert tuple(default[name]["environment"][k] for k in keys) == ("paper", "0", "python"), name
+        assert tuple(chosen[name]["environment"][k] for k in keys) == ("rapid", "40", "c"), name
 
 
 @needs_compose
@@ -232,10 +238,24 @@ def _localise(value: str, ports: dict[str, int], tmp: Path, artifact: Path, scen
     return value
 
 
+def _needs_c(impl: str) -> None:
+    if impl == "c":
+        from hsv.fsw.build import compiler
+
+        if compiler() is None or shutil.which("make") is None:
+            pytest.skip("no C compiler (gcc, cc or $CC) or make: the C flight software cannot be built")
+
+
 @needs_compose
+@pytest.mark.parametrize("impl", ["python", "c"])
 @pytest.mark.parametrize("path", [COMPOSE, COMPOSE_HOST], ids=["bridge", "host"])
-def test_compose_entry_points_run_as_plain_processes(tmp_path: Path, service_artifact: Path, path: Path) -> None:
-    services = compose_as_json(path)["services"]
+def test_compose_entry_points_run_as_plain_processes(tmp_path: Path, service_artifact: Path, path: Path,
+                                                     impl: str) -> None:
+    """Each service's command and environment as ``HSV_FC_IMPL=python|c docker compose up`` gives them, started as
+    plain processes: with ``c`` the C flight software flies and the relay carries its telemetry to the bridge; with
+    ``python`` the relay steps aside."""
+    _needs_c(impl)
+    services = compose_as_json(path, {"HSV_FC_IMPL": impl})["services"]
     ports = {name: free_port() for name in ("zenoh", "plant", "gs", "grpc", "web")}
     scenario = write_scenario(tmp_path / "compose.toml", 5.0)
 
@@ -275,17 +295,30 @@ def test_compose_entry_points_run_as_plain_processes(tmp_path: Path, service_art
         healthy("plant", plant)
         fc = start("fc", *argv("fc"))
         healthy("fc", fc)
+        relay = start("relay", *argv("relay"))
+        if impl == "python":
+            relay.wait_event("skipped")
+            assert relay.p.wait(30) == 0
+        else:
+            relay.wait_event("ready")
         bridge = start("gs", *argv("gs"))
         operator = start("operator", *argv("operator"))
         plant_done = plant.wait_event("done", timeout_s=60)["summary"]
         fc_done = fc.wait_event("done", timeout_s=30)["summary"]
-        bridge.wait_event("done", timeout_s=30)
+        relay_done = relay.wait_event("done", timeout_s=30)["summary"] if impl == "c" else None
+        bridge_done = bridge.wait_event("done", timeout_s=30)["summary"]
         assert operator.p.wait(30) == 0
-        assert plant.p.wait(30) == 0 and fc.p.wait(30) == 0 and bridge.p.wait(30) == 0
+        assert plant.p.wait(30) == 0 and fc.p.wait(30) == 0 and bridge.p.wait(30) == 0 and relay.p.wait(30) == 0
     finally:
         for proc in reversed(procs):
             proc.stop()
     steps = round(5.0 / 0.01)
+    # real time without a start gate (as in compose): the recording starts when the bridge is up, then every step
+    assert 0 < bridge_done["rows"] <= steps and bridge_done["last_step"] == steps - 1
+    if relay_done is not None:
+        assert relay_done["telemetry_published"] >= bridge_done["rows"] and relay_done["missing_steps"] == 0
+        assert relay_done["last_step"] == steps - 1
+        assert fc_done.get("telemetry_published", 0) == 0  # the C controller has no zenoh
     assert plant_done["steps"] == fc_done["commands_sent"] == steps
     assert fc_done["commands_accepted"] == 6 and fc_done["commands_refused"] == 0  # the scenario's 3 steps
     assert len(read_csv(tmp_path / "fc_log.csv")) == steps
