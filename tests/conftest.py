@@ -108,3 +108,24 @@ def gains_artifacts(
                 assert isinstance(res, SynthesisResult), f"{method}: {res}"
                 save_artifact(res.artifact, paths[method])
     return paths
+
+
+@pytest.fixture(scope="session", params=["python", "c"])
+def fc_impl(request: pytest.FixtureRequest) -> str:
+    """The flight controller a process test runs (``hsv fc --impl``): ``python``, then ``c``.
+
+    For ``c`` the C flight software (``build/fsw/hsv-fc``) is built here first when it is missing or
+    older than its sources (under the build's lock, so pytest-xdist workers build it once); without a C
+    compiler and make those runs skip and say so.
+    """
+    if request.param == "c":
+        import shutil
+
+        from hsv.fsw.build import compiler
+
+        if compiler() is None or shutil.which("make") is None:
+            pytest.skip("no C compiler (gcc, cc or $CC) and make here: the C flight controller cannot be built")
+        from hsv.fsw.launch import ensure_built
+
+        ensure_built()
+    return str(request.param)

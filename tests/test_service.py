@@ -230,21 +230,35 @@ class Proc:
         self.p.stdin.flush()
 
     def wait_event(self, name: str, timeout_s: float = 60.0) -> dict[str, Any]:
+        """The next event line ``name`` (earlier lines of other events are skipped).
+
+        Lines are split from the raw descriptor's bytes here: a buffered ``readline`` after ``select``
+        would strand a line that came in the same chunk as the one before it (a C process prints
+        ``ready`` and ``linked`` within microseconds) in the reader's buffer, where ``select`` cannot see it.
+        """
         import selectors
 
         assert self.p.stdout is not None
+        fd = self.p.stdout.fileno()
+        pending: bytearray = self.__dict__.setdefault("_pending", bytearray())
         deadline = time.monotonic() + timeout_s
         with selectors.DefaultSelector() as sel:
-            sel.register(self.p.stdout, selectors.EVENT_READ)
-            while time.monotonic() < deadline:
-                if not sel.select(deadline - time.monotonic()):
+            sel.register(fd, selectors.EVENT_READ)
+            while True:
+                while b"\n" in pending:
+                    cut = pending.index(b"\n") + 1
+                    line = bytes(pending[:cut])
+                    del pending[:cut]
+                    ev = json.loads(line)
+                    if ev.get("event") == name:
+                        return dict(ev)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not sel.select(remaining):
                     break
-                line = self.p.stdout.readline()
-                if not line:
+                chunk = os.read(fd, 65536)
+                if not chunk:
                     raise AssertionError(f"process exited waiting for {name}: rc {self.p.wait()}")
-                ev = json.loads(line)
-                if ev.get("event") == name:
-                    return dict(ev)
+                pending += chunk
         raise AssertionError(f"no {name} within {timeout_s} s")
 
     def stop(self) -> None:
