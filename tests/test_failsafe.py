@@ -14,6 +14,9 @@ process woken late, Python start-up of the neighbours); it never asserts real-ti
   ground station sees its link close (SIGKILL) or its heartbeats stop (SIGSTOP);
 * the controller SIGKILLed mid-flight in lockstep and started again: it re-joins the waiting plant,
   the command does not jump, the vehicle stays in the envelope, the plant log records the gap.
+
+The controller-side tests run with both controllers (the ``fc_impl`` fixture: ``hsv fc --impl python``
+and ``--impl c``); the zenoh liveliness test is the Python controller's (the C one has no zenoh).
 """
 
 from __future__ import annotations
@@ -104,12 +107,13 @@ def test_controller_stopped_then_killed_is_seen_by_the_plant(tmp_path: Path, ser
     assert float(rows[start + trim + 1]["delta_e_rad_held"]) == trim_de
 
 
-def test_plant_stopped_then_killed_is_seen_by_the_controller(tmp_path: Path, service_artifact: Path) -> None:
+def test_plant_stopped_then_killed_is_seen_by_the_controller(tmp_path: Path, service_artifact: Path,
+                                                             fc_impl: str) -> None:
     from ground_station.client import GroundStationLink
 
     periods = 10
     plant, fc, port = start_realtime_pair(tmp_path, service_artifact, ENDED_BY_TEST_S,
-                                          "--state-timeout-periods", str(periods))
+                                          "--state-timeout-periods", str(periods), "--impl", fc_impl)
     try:
         station = GroundStationLink("127.0.0.1", port, connect_timeout_s=30)
         flown(tmp_path / "plant_log.csv", 100)
@@ -145,14 +149,15 @@ def test_plant_stopped_then_killed_is_seen_by_the_controller(tmp_path: Path, ser
 
 
 @pytest.mark.parametrize("sig", [signal.SIGSTOP, signal.SIGKILL])
-def test_ground_station_lost_holds_the_reference(tmp_path: Path, service_artifact: Path, sig: int) -> None:
+def test_ground_station_lost_holds_the_reference(tmp_path: Path, service_artifact: Path, sig: int,
+                                                 fc_impl: str) -> None:
     from ground_station.client import GroundStationLink
     from interfaces.signing import load_key
 
     gcs_tmo = 1.5
     key_path = write_key(tmp_path / "gs.key")
     plant, fc, port = start_realtime_pair(tmp_path, service_artifact, ENDED_BY_TEST_S, "--signing-key", str(key_path),
-                                          "--gcs-timeout", repr(gcs_tmo))
+                                          "--gcs-timeout", repr(gcs_tmo), "--impl", fc_impl)
     watch = None
     try:
         station = GroundStationLink("127.0.0.1", port, connect_timeout_s=30, signing_key=load_key(key_path))
@@ -256,7 +261,8 @@ def test_zenoh_liveliness_sees_a_dead_controller_within_one_lease(tmp_path: Path
 # ------------------------------------------------------------------------------------------ restart
 
 
-def test_controller_killed_mid_flight_rejoins_the_lockstep_plant(tmp_path: Path, service_artifact: Path) -> None:
+def test_controller_killed_mid_flight_rejoins_the_lockstep_plant(tmp_path: Path, service_artifact: Path,
+                                                                  fc_impl: str) -> None:
     from interfaces.artifact import load_artifact
 
     duration_s = 12.0
@@ -266,7 +272,7 @@ def test_controller_killed_mid_flight_rejoins_the_lockstep_plant(tmp_path: Path,
     port = plant.wait_event("ready")["port"]
 
     def start_fc(n: int) -> Proc:
-        return Proc([*HSV, "fc", "--artifact", str(service_artifact), "--plant-port", str(port),
+        return Proc([*HSV, "fc", "--impl", fc_impl, "--artifact", str(service_artifact), "--plant-port", str(port),
                      "--gs-port", str(free_port()), "--zenoh-mode", "off",
                      "--log", str(tmp_path / f"fc{n}_log.csv")], tmp_path / f"fc{n}.log")
 

@@ -12,6 +12,9 @@ nothing lost.
   of the wrong size are counted by the bridge.
 * Bad files: corrupt artifact, bad scenario, bad key -> exit 2 naming the file (and field).
 * Nothing lost: SIGTERM of ``hsv up`` flushes the logs and writes ``summary.json`` marked interrupted.
+
+The tests of a controller's links run with both controllers (the ``fc_impl`` fixture: ``hsv fc --impl
+python`` and ``--impl c``, the C flight software): the same inputs, the same refusals and counts.
 """
 
 from __future__ import annotations
@@ -88,13 +91,14 @@ def start_realtime_pair(tmp: Path, artifact: Path, duration_s: float, *fc_extra:
 # ------------------------------------------------------------------------------------------ signing
 
 
-def test_signed_commands_only_and_no_lockout(tmp_path: Path, service_artifact: Path) -> None:
+def test_signed_commands_only_and_no_lockout(tmp_path: Path, service_artifact: Path, fc_impl: str) -> None:
     from ground_station.client import GroundStationLink
     from interfaces.signing import load_key
 
     key_path = write_key(tmp_path / "gs.key")
     key = load_key(key_path)
-    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 30.0, "--signing-key", str(key_path))
+    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 30.0, "--signing-key", str(key_path),
+                                          "--impl", fc_impl)
     try:
         station = GroundStationLink("127.0.0.1", port, connect_timeout_s=30, signing_key=key)
 
@@ -140,14 +144,15 @@ def test_signed_commands_only_and_no_lockout(tmp_path: Path, service_artifact: P
     assert 8600.0 not in commanded  # no forged reference ever reached the prefilter
 
 
-def test_signing_counts_in_the_controller_summary(tmp_path: Path, service_artifact: Path) -> None:
+def test_signing_counts_in_the_controller_summary(tmp_path: Path, service_artifact: Path, fc_impl: str) -> None:
     """The done summary (what ``hsv up`` puts in summary.json) counts every rejection by reason."""
     from ground_station.client import GroundStationLink
     from interfaces.signing import load_key
 
     key_path = write_key(tmp_path / "gs.key")
     key = load_key(key_path)
-    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 6.0, "--signing-key", str(key_path))
+    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 6.0, "--signing-key", str(key_path),
+                                          "--impl", fc_impl)
     try:
         plain = D.MAVLink(None, srcSystem=GCS_SYS, srcComponent=GCS_COMP)
         other = D.MAVLink(None, srcSystem=GCS_SYS, srcComponent=GCS_COMP)
@@ -220,10 +225,11 @@ def _fuzz_frames(rng: random.Random, n: int, skip: str = "") -> list[bytes]:
     return out
 
 
-def test_fuzz_ground_station_port_of_a_running_controller(tmp_path: Path, service_artifact: Path) -> None:
+def test_fuzz_ground_station_port_of_a_running_controller(tmp_path: Path, service_artifact: Path,
+                                                          fc_impl: str) -> None:
     from ground_station.client import GroundStationLink
 
-    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 15.0)
+    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 15.0, "--impl", fc_impl)
     rng = random.Random(5760)
     frames = _fuzz_frames(rng, 10_000)  # the issue's 10,000 inputs per port
     try:
@@ -321,14 +327,15 @@ class FakePlant:
         self.srv.close()
 
 
-def test_fuzz_plant_link_into_the_controller_and_nan_state_failsafe(tmp_path: Path, service_artifact: Path) -> None:
+def test_fuzz_plant_link_into_the_controller_and_nan_state_failsafe(tmp_path: Path, service_artifact: Path,
+                                                                    fc_impl: str) -> None:
     from hsv.scenario import initial_state, load_scenario
     from plant_sim.params import default_vehicle
 
     scenario = load_scenario(write_scenario(tmp_path / "s.toml", 5.0))
     x0 = [float(v) for v in initial_state(scenario, default_vehicle())]
     fake = FakePlant()
-    fc = Proc([*HSV, "fc", "--artifact", str(service_artifact), "--plant-port", str(fake.port),
+    fc = Proc([*HSV, "fc", "--impl", fc_impl, "--artifact", str(service_artifact), "--plant-port", str(fake.port),
                "--gs-port", str(free_port()), "--zenoh-mode", "off"], tmp_path / "fc.log")
     rng = random.Random(4560)
     garbage = _fuzz_frames(rng, 10_200, skip="HSV_VEHICLE_STATE")  # 34 per step, 300 steps
@@ -528,7 +535,7 @@ def test_hsv_up_with_a_signing_key_from_the_environment(tmp_path: Path, service_
     assert key_path.read_bytes().hex() not in (Path(s["run_dir"]) / "fc.stderr.log").read_text() + r.stdout
 
 
-def test_signed_plant_link_flies_with_every_frame_signed(tmp_path: Path, service_artifact: Path) -> None:
+def test_signed_plant_link_flies_with_every_frame_signed(tmp_path: Path, service_artifact: Path, fc_impl: str) -> None:
     """``--plant-signing-key`` / ``$HSV_PLANT_SIGNING_KEY`` on both ends: the lockstep flight completes
     and every frame on the plant link, both ways, verified against the key."""
     key_path = write_key(tmp_path / "plant.key")
@@ -538,8 +545,9 @@ def test_signed_plant_link_flies_with_every_frame_signed(tmp_path: Path, service
     fc = None
     try:
         port = plant.wait_event("ready")["port"]
-        fc = Proc([*HSV, "fc", "--artifact", str(service_artifact), "--plant-port", str(port), "--gs-port",
-                   str(free_port()), "--zenoh-mode", "off", "--plant-signing-key", str(key_path)], tmp_path / "fc.log")
+        fc = Proc([*HSV, "fc", "--impl", fc_impl, "--artifact", str(service_artifact), "--plant-port", str(port),
+                   "--gs-port", str(free_port()), "--zenoh-mode", "off", "--plant-signing-key", str(key_path)],
+                  tmp_path / "fc.log")
         done = plant.wait_event("done", timeout_s=60)["summary"]
         fc_done = fc.wait_event("done", timeout_s=30)["summary"]
     finally:

@@ -124,3 +124,28 @@ def test_the_pair_carried_the_frames_of_every_step(flights: dict[str, dict[str, 
     assert 100 < down < 135  # a 9-double state frame: 129 bytes untrimmed
     assert 40 < up < 50  # a command frame: 46 bytes, plus a 21-byte heartbeat a wall second
     assert carried["baud"] == 921600
+
+
+def test_the_c_controller_over_the_serial_pair_flies_the_tcp_flight(tmp_path: Path, service_artifact: Path,
+                                                                     flights: dict[str, dict[str, Any]]) -> None:
+    """The same acceptance with the C flight software on the serial pair (its own serial link), against the Python
+    controller's TCP flight above: the same modes and states (the C step equals the Python one to round-off)."""
+    import shutil
+
+    from hsv.fsw.build import compiler
+
+    if compiler() is None or shutil.which("make") is None:
+        pytest.skip("no C compiler (gcc, cc or $CC) or make: the C flight software cannot be built")
+    scenario = write_scenario(tmp_path / "minute.toml", FLIGHT_S)
+    c = hsv_up(tmp_path, scenario, service_artifact, "--fc-impl", "c", "--plant-link", "serial")
+    assert c["ok"] is True and c["steps"] == STEPS and (c["fc_impl"], c["plant_link"]) == ("c", "serial")
+    assert c["messages"]["rrd_rows"] == STEPS
+    carried = c["plant_link_bytes"]
+    assert carried["plant_to_fc"] == flights["serial"]["plant_link_bytes"]["plant_to_fc"]  # the same states
+    rows_c = list(csv.DictReader((Path(c["run_dir"]) / "flight_log.csv").open()))
+    rows_tcp = list(csv.DictReader((Path(flights["tcp"]["run_dir"]) / "flight_log.csv").open()))
+    assert [r["mode"] for r in rows_c] == [r["mode"] for r in rows_tcp]
+    for name in ("altitude_ft", "velocity_ftps", "phi", "delta_e_rad"):
+        a, b = [float(r[name]) for r in rows_c], [float(r[name]) for r in rows_tcp]
+        scale = max(abs(v) for v in b) or 1.0
+        assert max(abs(x - y) for x, y in zip(a, b, strict=True)) <= 1e-9 * scale, name
