@@ -15,7 +15,7 @@ NAMED = [
     ["design", "trim"], ["design", "linearize"], ["design", "lpv"], ["design", "polytopes"],
     ["design", "poles"], ["design", "validate"], ["design", "synthesize"], ["design", "table2"],
     ["sim"], ["up"], ["plant"], ["fc"], ["gs", "set-ref"], ["gs", "status"], ["gs", "watch"],
-    ["keygen"], ["bench"], ["fsw", "export"], ["fsw", "build"],
+    ["keygen"], ["bench"], ["fsw", "export"], ["fsw", "build"], ["fsw", "compare"],
 ]
 
 

@@ -1,4 +1,5 @@
-"""``hsv fsw export | build``: the C flight software's start-up tables and its build.
+"""``hsv fsw export | build | compare``: the C flight software's start-up tables, its build, and its flights
+against the Python controller's.
 
 Imported whenever ``hsv`` builds its parser: only the standard library at module level.
 """
@@ -53,9 +54,46 @@ def _cmd_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from hsv.fsw.compare import CompareError, compare_scenario
+    from hsv.scenario import ScenarioError, load_scenario
+
+    names = args.scenario or ["paper"]
+    for name in names:
+        try:
+            load_scenario(name)
+        except ScenarioError as exc:
+            raise _usage_error(str(exc)) from exc
+    if not Path(args.artifact).exists():
+        raise _usage_error(f"{args.artifact}: no such gains artifact (hsv design synthesize --out {args.artifact})")
+    runs_dir = Path(args.runs_dir)
+    results = []
+    for name in names:
+        try:
+            results.append(compare_scenario(name, artifact=args.artifact, runs_dir=runs_dir,
+                                            duration_s=args.duration, tolerance=args.tolerance))
+        except CompareError as exc:
+            print(f"hsv: fsw compare: {exc}", file=sys.stderr)
+            return 1
+    doc = {"equal": all(r["equal"] for r in results), "tolerance": args.tolerance, "artifact": args.artifact,
+           "scenarios": results}
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    else:
+        for r in results:
+            verdict = "equal" if r["equal"] else "DIFFERENT"
+            print(f"{r['scenario']}: {verdict}: {r['steps']} steps, worst {r['worst_column']} "
+                  f"{r['worst_relative_error']:.2e} of its scale, modes {'equal' if r['modes_equal'] else 'differ'} "
+                  f"({len(r['switch_steps'])} switches), {r['saturated_steps']} saturated steps, commands accepted "
+                  f"{r['counts']['commands_accepted']['python']}/{r['counts']['commands_accepted']['c']}")
+    return 0 if doc["equal"] else 1
+
+
 def register(sub: Any) -> Any:
     """Add the ``fsw`` command group."""
-    parser = sub.add_parser("fsw", help="the flight software in C: start-up tables and build",
+    parser = sub.add_parser("fsw", help="the flight software in C: start-up tables, build, back-to-back flights",
                             description="The C flight software (fsw/): its start-up tables from a gains artifact, "
                                         "and its build (gcc and make; build/fsw/, git-ignored).")
     fsub = parser.add_subparsers(dest="fsw_command", metavar="STEP")
@@ -74,4 +112,17 @@ def register(sub: Any) -> Any:
                                     "project's dialect are generated first (pymavlink's mavgen, build/fsw/mavlink).")
     b.add_argument("--json", action="store_true", help="print JSON")
     b.set_defaults(handler=_cmd_build)
+    c = fsub.add_parser("compare", help="fly scenarios with the Python and the C controller, compare the logs",
+                        description="Each scenario flown by hsv up --lockstep twice, --fc-impl python then c; the "
+                                    "flight_log.csv files compared in every numeric column to --tolerance of the "
+                                    "column's scale, the modes step by step, and the command and injection counts. "
+                                    "Exit 0 when every scenario is equal, 1 when one differs or a flight fails.")
+    c.add_argument("--scenario", action="append", metavar="NAME|TOML",
+                   help="scenario to fly (repeatable; default paper)")
+    c.add_argument("--duration", type=float, default=None, help="cut each flight to S simulated seconds")
+    c.add_argument("--artifact", default="artifacts/gains-pdt.json", help="gains artifact both controllers fly")
+    c.add_argument("--runs-dir", default="runs", help="parent of the two run directories of each scenario")
+    c.add_argument("--tolerance", type=float, default=1e-9, help="relative to each column's scale (1e-9)")
+    c.add_argument("--json", action="store_true", help="print JSON")
+    c.set_defaults(handler=_cmd_compare)
     return fsub
