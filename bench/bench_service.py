@@ -56,8 +56,13 @@ def percentiles(values: list[float]) -> dict[str, float | None]:
 
 def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockstep: bool,
         telemetry: bool, rt_priority: int = 0, cpu: str = "", spin_us: float | None = None,
-        logs: bool = False) -> dict[str, Any]:
+        logs: bool = False, impl: str = "python") -> dict[str, Any]:
     """One flight through separate processes; the plant's, controller's and bridge's summaries.
+
+    ``impl`` is the controller (``hsv fc --impl``; the C one has no zenoh: fly it with ``telemetry`` off).
+    The returned ``released_to_done_s`` is this process's clock from the release of the plant at its hold
+    (the first step follows at once) to the plant's done line (the last step's): the flight's wall time
+    measured outside the plant.
 
     With ``rt_priority`` the plant runs one level above the controller (as ``hsv up`` starts them);
     ``cpu`` pins both loop threads to that CPU. ``spin_us`` sets both processes' ``--spin-us``
@@ -79,8 +84,9 @@ def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockst
                       run, stdin=True)
         children.append(plant)
         plant.wait_event("ready", 120)
-        fc = Child("fc", ["fc", "--artifact", str(artifact), "--plant-port", str(plant_port), "--gs-port", str(gs_port),
-                          "--control-period", repr(period_s), "--zenoh-mode", "peer" if telemetry else "off",
+        fc = Child("fc", ["fc", "--impl", impl, "--artifact", str(artifact), "--plant-port", str(plant_port),
+                          "--gs-port", str(gs_port), "--control-period", repr(period_s),
+                          "--zenoh-mode", "peer" if telemetry else "off",
                           "--zenoh-listen", zenoh_ep, "--zenoh-connect", "", "--rt-priority", str(rt_priority),
                           "--cpu", cpu, *spin, *(["--log", str(run / "fc_log.csv")] if logs else [])], run)
         children.append(fc)
@@ -93,9 +99,11 @@ def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockst
             children.append(bridge)
             bridge.wait_event("ready", 120)
         plant.wait_event("hold", 120)
+        released = time.monotonic()
         plant.send_line()
-        out = {"plant": plant.wait_event("done", duration_s * 20 + 120)["summary"],
-               "fc": fc.wait_event("done", 120)["summary"]}
+        out: dict[str, Any] = {"plant": plant.wait_event("done", duration_s * 20 + 120)["summary"]}
+        out["released_to_done_s"] = time.monotonic() - released
+        out["fc"] = fc.wait_event("done", 120)["summary"]
         if bridge is not None:
             out["bridge"] = bridge.wait_event("done", 120)["summary"]
         return out

@@ -20,7 +20,13 @@ With ``--rt-priority N`` the controller's loop runs at SCHED_FIFO N and the plan
 ``--cpu C`` pins both loop threads to CPU C (zenoh's and rerun's threads stay unpinned);
 ``--keep-cpu-awake`` adds the plant's SCHED_IDLE spinner on C (and one for the floor).
 
-Usage: ``python bench/bench_soak.py [--minutes 10] [--artifact artifacts/gains-pdt.json] [--keep DIR]``
+With ``--fc-impl python,c`` the soak is flown once with each controller, one after the other between the
+two halves of the floor (the C one's telemetry through ``hsv gs relay``, as ``hsv up --fc-impl c`` runs
+it): ``by_impl`` holds each flight's figures, ``deadline_misses_by_impl`` the misses, and the targets add
+``c_misses_le_python`` (issue 20) and each flight's ``misses_le_3x_floor``.
+
+Usage: ``python bench/bench_soak.py [--minutes 10] [--fc-impl python,c] [--artifact artifacts/gains-pdt.json]
+[--keep DIR]``
 (``--keep``: the plant and controller logs, the recording and the processes' output are copied to
 ``DIR``, a new directory; the signing key is not).
 """
@@ -140,56 +146,18 @@ def hostile_burst(port: int, other_key: bytes, captured: bytes | None, rng: rand
         sock.sendall(bytes(rng.getrandbits(8) for _ in range(2000)))
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--artifact", default="artifacts/gains-pdt.json")
-    ap.add_argument("--minutes", type=float, default=10.0)
-    ap.add_argument("--warmup-s", type=float, default=20.0, help="RSS at start is sampled this long into the flight")
-    ap.add_argument("--rt-priority", type=int, default=0)
-    ap.add_argument("--cpu", default="", help="pin the plant's and the controller's loop threads to this CPU")
-    ap.add_argument("--fc-cpu", default="", help="pin the controller's loop thread to this CPU instead (with "
-                    "--keep-cpu-awake it is kept awake too)")
-    ap.add_argument("--keep-cpu-awake", action="store_true",
-                    help="with --cpu: keep that CPU from halting (interfaces.realtime.keep_cpu_awake), floor too")
-    ap.add_argument("--floor-s", type=float, default=120.0,
-                    help="seconds of the bare ping-pong baseline, half before and half after the soak (0: skip)")
-    ap.add_argument("--keep", metavar="DIR", help="copy the run's logs and recording here (a new directory)")
-    args = ap.parse_args()
-    artifact = Path(args.artifact)
-    if args.keep and Path(args.keep).exists():
-        print(f"bench_soak: {args.keep} exists (a run directory is never overwritten)", file=sys.stderr)
-        return 2
-    if not artifact.exists():
-        print(f"bench_soak: {artifact} missing (hsv design synthesize --method pdt --out {artifact})", file=sys.stderr)
-        return 2
+def soak(args: argparse.Namespace, artifact: Path, impl: str, keep: Path | None) -> dict[str, Any]:
+    """One soak flight with the ``impl`` controller (``hsv fc --impl``): its figures (see the module's docstring).
+
+    The C controller has no zenoh: ``hsv gs relay`` (signed, as ``hsv up --fc-impl c`` starts it) asks for its
+    HSV_TELEMETRY every step and publishes it where the Python controller would, for the bridge to record.
+    """
     from ground_station.client import GroundStationLink
     from interfaces.signing import load_key
 
     duration_s = args.minutes * 60.0
     rng = random.Random(6)
-    result: dict[str, Any] = {"cpus": os.cpu_count(), "load_average_at_start": list(os.getloadavg()),
-                              "minutes": args.minutes, "control_hz": 1000, "telemetry": True, "signing": True}
-    if args.keep_cpu_awake and not args.cpu:
-        print("bench_soak: --keep-cpu-awake needs --cpu", file=sys.stderr)
-        return 2
-    result["keep_cpu_awake"] = args.keep_cpu_awake
     fc_cpu = args.fc_cpu or args.cpu
-    result["cpus_of_the_loops"] = {"plant": args.cpu, "controller": fc_cpu}
-    # the plant keeps its own CPU awake (hsv plant --keep-cpu-awake); a controller CPU of its own gets one here
-    awake_cpus = sorted({c for c in (args.cpu, fc_cpu) if c}) if args.keep_cpu_awake else []
-    floors: list[dict[str, Any]] = []
-
-    def measure_floor(seconds: float) -> None:
-        spinners = [keep_cpu_awake(int(c)) for c in awake_cpus]
-        try:
-            floors.append(platform_floor(seconds, args.cpu, args.rt_priority, fc_cpu=fc_cpu))
-        finally:
-            for spinner in spinners:
-                spinner.terminate()
-                spinner.wait(5)
-
-    if args.floor_s > 0:  # half before the soak, half after: a change of the machine's load hits both
-        measure_floor(args.floor_s / 2)
     with tempfile.TemporaryDirectory() as tmpdir:
         run = Path(tmpdir)
         key_path = run / "soak.key"
@@ -207,6 +175,7 @@ def main() -> int:
                        else [])
         # on one CPU the plant must preempt the controller's bookkeeping when a command arrives
         plant_priority = args.rt_priority + 1 if args.rt_priority else 0
+        relay_done: dict[str, Any] | None = None
         try:
             plant = Child("plant", ["plant", "--port", str(plant_port), "--scenario", str(scenario), "--start-gate",
                                     "--rt-priority", str(plant_priority), "--cpu", args.cpu,
@@ -215,13 +184,21 @@ def main() -> int:
                           run, stdin=True)
             children.append(plant)
             plant.wait_event("ready", 120)
-            fc = Child("fc", ["fc", "--artifact", str(artifact), "--plant-port", str(plant_port),
-                              "--gs-port", str(gs_port), "--control-period", "0.001", "--zenoh-mode", "peer",
+            fc = Child("fc", ["fc", "--impl", impl, "--artifact", str(artifact), "--plant-port", str(plant_port),
+                              "--gs-port", str(gs_port), "--control-period", "0.001",
+                              "--zenoh-mode", "peer" if impl == "python" else "off",
                               "--zenoh-listen", zenoh_ep, "--zenoh-connect", "", "--signing-key", str(key_path),
                               "--rt-priority", str(args.rt_priority), "--cpu", fc_cpu], run)
             children.append(fc)
             fc.wait_event("ready", 120)
             fc.wait_event("linked", 120)
+            relay = None
+            if impl != "python":
+                relay = Child("relay", ["gs", "relay", "--port", str(gs_port), "--artifact", str(artifact),
+                                        "--control-period", "0.001", "--zenoh-mode", "peer", "--zenoh-listen",
+                                        zenoh_ep, "--zenoh-connect", "", "--signing-key", str(key_path)], run)
+                children.append(relay)
+                relay.wait_event("ready", 120)
             bridge = Child("bridge", ["gs", "bridge", "--viewer", "none", "--rrd", str(run / "soak.rrd"),
                                       "--zenoh-listen", "", "--zenoh-connect", zenoh_ep], run)
             children.append(bridge)
@@ -265,6 +242,8 @@ def main() -> int:
                 rss[c.name].append((time.monotonic() - t0, rss_kib(c.proc.pid)))
             plant_done = plant.wait_event("done", 300)["summary"]
             fc_done = fc.wait_event("done", 120)["summary"]
+            if relay is not None:
+                relay_done = relay.wait_event("done", 120).get("summary")
             bridge_done = bridge.wait_event("done", 120)["summary"]
         finally:
             for child in reversed(children):
@@ -272,8 +251,8 @@ def main() -> int:
             for spinner in fc_spinners:
                 spinner.terminate()
                 spinner.wait(5)
-            if args.keep:
-                shutil.copytree(run, args.keep, ignore=shutil.ignore_patterns("*.key"))
+            if keep is not None:
+                shutil.copytree(run, keep, ignore=shutil.ignore_patterns("*.key"))
     memory: dict[str, Any] = {}
     for name, samples in rss.items():
         valid = [(t, v) for t, v in samples if v is not None]
@@ -282,7 +261,8 @@ def main() -> int:
         memory[name] = {"rss_start_kib": start, "rss_end_kib": end,
                         "growth_percent": 100.0 * (end - start) / start if start and end else None,
                         "samples_kib": [v for _, v in valid]}
-    result.update({
+    out: dict[str, Any] = {
+        "fc_impl": impl,
         "steps": plant_done["steps"], "duration_s": plant_done["duration_s"], "wall_s": plant_done["wall_s"],
         "realtime_factor": plant_done["realtime_factor"], "deadline_misses": plant_done["deadline_misses"],
         "late_commands": plant_done["late_commands"], "latency_ms": plant_done["latency_ms"],
@@ -297,23 +277,99 @@ def main() -> int:
                      "plant_held_steps": plant_done["held_steps"], "plant_trim_steps": plant_done["trim_steps"],
                      "clock_slips": plant_done["clock_slips"]},
         "gs_status_at_end": status,
-    })
+    }
+    if relay_done is not None:
+        out["relay"] = relay_done
     growth = [m["growth_percent"] for m in memory.values() if m["growth_percent"] is not None]
-    result["targets_met"] = {"no_deadline_misses": plant_done["deadline_misses"] == 0,
-                             "memory_growth_le_5_percent": bool(growth) and max(growth) <= 5.0,
-                             "p99_le_0_5_ms": (plant_done["latency_ms"]["p99"] or 1e9) <= 0.5}
+    out["targets_met"] = {"no_deadline_misses": plant_done["deadline_misses"] == 0,
+                          "memory_growth_le_5_percent": bool(growth) and max(growth) <= 5.0,
+                          "p99_le_0_5_ms": (plant_done["latency_ms"]["p99"] or 1e9) <= 0.5}
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--artifact", default="artifacts/gains-pdt.json")
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--warmup-s", type=float, default=20.0, help="RSS at start is sampled this long into the flight")
+    ap.add_argument("--rt-priority", type=int, default=0)
+    ap.add_argument("--cpu", default="", help="pin the plant's and the controller's loop threads to this CPU")
+    ap.add_argument("--fc-cpu", default="", help="pin the controller's loop thread to this CPU instead (with "
+                    "--keep-cpu-awake it is kept awake too)")
+    ap.add_argument("--keep-cpu-awake", action="store_true",
+                    help="with --cpu: keep that CPU from halting (interfaces.realtime.keep_cpu_awake), floor too")
+    ap.add_argument("--floor-s", type=float, default=120.0,
+                    help="seconds of the bare ping-pong baseline, half before and half after the soak (0: skip)")
+    ap.add_argument("--fc-impl", default="python",
+                    help="comma-separated controllers to soak one after the other: python, c (default python)")
+    ap.add_argument("--keep", metavar="DIR", help="copy the run's logs and recording here (a new directory)")
+    args = ap.parse_args()
+    artifact = Path(args.artifact)
+    impls = [s.strip() for s in args.fc_impl.split(",") if s.strip()]
+    if not impls or any(i not in ("python", "c") for i in impls) or len(set(impls)) != len(impls):
+        print(f"bench_soak: --fc-impl {args.fc_impl!r}: a comma-separated list of python and c", file=sys.stderr)
+        return 2
+    if args.keep and Path(args.keep).exists():
+        print(f"bench_soak: {args.keep} exists (a run directory is never overwritten)", file=sys.stderr)
+        return 2
+    if not artifact.exists():
+        print(f"bench_soak: {artifact} missing (hsv design synthesize --method pdt --out {artifact})", file=sys.stderr)
+        return 2
+    if args.keep_cpu_awake and not args.cpu:
+        print("bench_soak: --keep-cpu-awake needs --cpu", file=sys.stderr)
+        return 2
+    if "c" in impls:
+        from hsv.fsw.launch import ensure_built
+
+        ensure_built()
+    result: dict[str, Any] = {"cpus": os.cpu_count(), "load_average_at_start": list(os.getloadavg()),
+                              "minutes": args.minutes, "control_hz": 1000, "telemetry": True, "signing": True}
+    result["keep_cpu_awake"] = args.keep_cpu_awake
+    fc_cpu = args.fc_cpu or args.cpu
+    result["cpus_of_the_loops"] = {"plant": args.cpu, "controller": fc_cpu}
+    # the plant keeps its own CPU awake (hsv plant --keep-cpu-awake); a controller CPU of its own gets one here
+    awake_cpus = sorted({c for c in (args.cpu, fc_cpu) if c}) if args.keep_cpu_awake else []
+    floors: list[dict[str, Any]] = []
+
+    def measure_floor(seconds: float) -> None:
+        spinners = [keep_cpu_awake(int(c)) for c in awake_cpus]
+        try:
+            floors.append(platform_floor(seconds, args.cpu, args.rt_priority, fc_cpu=fc_cpu))
+        finally:
+            for spinner in spinners:
+                spinner.terminate()
+                spinner.wait(5)
+
+    if args.floor_s > 0:  # half before the soaks, half after: a change of the machine's load hits both
+        measure_floor(args.floor_s / 2)
+    keep = Path(args.keep) if args.keep else None
+    flights = {impl: soak(args, artifact, impl, None if keep is None else
+                          (keep if len(impls) == 1 else keep / impl)) for impl in impls}
+    first = flights[impls[0]]
+    result.update(first)  # the first controller's figures at the top level, as with one controller
+    result["targets_met"] = dict(first["targets_met"])
+    if len(impls) > 1:
+        result["by_impl"] = flights
+        misses = {impl: f["deadline_misses"] for impl, f in flights.items()}
+        result["deadline_misses_by_impl"] = misses
+        if "c" in misses and "python" in misses:
+            result["targets_met"]["c_misses_le_python"] = misses["c"] <= misses["python"]
     if args.floor_s > 0:
         measure_floor(args.floor_s / 2)
         steps = sum(f["steps"] for f in floors)
-        misses = sum(f["deadline_misses"] for f in floors)
-        floor_rate = misses / steps
-        rate = plant_done["deadline_misses"] / max(1, plant_done["steps"])
-        result["platform_floor"] = {"runs": floors, "steps": steps, "deadline_misses": misses,
+        misses_floor = sum(f["deadline_misses"] for f in floors)
+        floor_rate = misses_floor / steps
+        result["platform_floor"] = {"runs": floors, "steps": steps, "deadline_misses": misses_floor,
                                     "deadline_miss_percent": 100.0 * floor_rate}
-        result["deadline_miss_percent"] = 100.0 * rate
-        # with no miss in the floor, one miss per floor's worth of steps is the smallest rate it can show
-        result["miss_rate_over_floor"] = rate / max(floor_rate, 1.0 / steps)
-        result["targets_met"]["misses_le_3x_floor"] = result["miss_rate_over_floor"] <= 3.0
+        for f in flights.values():
+            rate = f["deadline_misses"] / max(1, f["steps"])
+            f["deadline_miss_percent"] = 100.0 * rate
+            # with no miss in the floor, one miss per floor's worth of steps is the smallest rate it can show
+            f["miss_rate_over_floor"] = rate / max(floor_rate, 1.0 / steps)
+            f["targets_met"]["misses_le_3x_floor"] = f["miss_rate_over_floor"] <= 3.0
+        for key in ("deadline_miss_percent", "miss_rate_over_floor"):
+            result[key] = first[key]
+        result["targets_met"]["misses_le_3x_floor"] = first["targets_met"]["misses_le_3x_floor"]
     result["load_average_at_end"] = list(os.getloadavg())
     print(json.dumps(result, indent=2, sort_keys=True))
     return 0

@@ -22,6 +22,7 @@ BENCHMARKS: dict[str, str] = {
     "service": "bench_service.py",
     "soak": "bench_soak.py",
     "serial": "bench_serial.py",
+    "fsw": "bench_fsw.py",
 }
 
 

@@ -7,7 +7,7 @@
   SYS_STATUS bits, HOME_POSITION on request, requests for messages it does not send, unsupported
   commands (one STATUSTEXT per command id), COMMAND_INT, the empty mission list, the start-point
   parameters.
-* One real-time ``hsv up`` flight with MAVProxy (from PyPI, ``--non-interactive``) connected for
+* One real-time ``hsv up`` flight with each controller (``--fc-impl python`` and ``c``) with MAVProxy (from PyPI, ``--non-interactive``) connected for
   20 s: no wrong mode name, no ``fence breach``, no repeated ``unsupported`` line, and its
   ``setspeed`` becomes the controller's commanded velocity (flight log); meanwhile a client that
   knows only the common dialect sees GLOBAL_POSITION_INT move as VFR_HUD's groundspeed and heading say.
@@ -317,8 +317,10 @@ def stop_group(p: subprocess.Popen[str], sig: int = signal.SIGTERM) -> None:
 
 
 @pytest.fixture(scope="module")
-def stock_flight(tmp_path_factory: pytest.TempPathFactory, service_artifact: Path) -> Iterator[dict[str, Any]]:
-    """``hsv up`` in real time; MAVProxy connected from the moment it flies."""
+def stock_flight(tmp_path_factory: pytest.TempPathFactory, service_artifact: Path,
+                 fc_impl: str) -> Iterator[dict[str, Any]]:
+    """``hsv up --fc-impl`` in real time with each controller (the Python one, then the C flight software);
+    MAVProxy connected from the moment it flies."""
     if not MAVPROXY.exists():
         pytest.skip(f"MAVProxy is not installed ({MAVPROXY}: pip install -e '.[test]')")
     tmp = tmp_path_factory.mktemp("stock_gcs")
@@ -327,7 +329,7 @@ def stock_flight(tmp_path_factory: pytest.TempPathFactory, service_artifact: Pat
     gs_port = free_port()
     argv = [*HSV, "up", "--scenario", str(scenario), "--artifact", str(service_artifact), "--viewer", "none",
             "--runs-dir", str(tmp / "runs"), "--plant-port", str(free_port()), "--gs-port", str(gs_port),
-            "--zenoh-port", str(free_port())]  # progress lines on stderr, summary.json in the run directory
+            "--zenoh-port", str(free_port()), "--fc-impl", fc_impl]  # progress on stderr, summary.json in the run
     up = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
                           start_new_session=True)
     mavproxy: subprocess.Popen[str] | None = None
