@@ -24,6 +24,7 @@ The run directory ``runs/<id>/`` (never overwritten) receives ``recording.rrd`` 
 from __future__ import annotations
 
 import json
+import math
 import selectors
 import signal
 import subprocess
@@ -76,6 +77,10 @@ class UpOptions:
     plant_link: str = "tcp"
     """``tcp``, or ``serial``: the plant link over a pseudo-terminal pair (``hsv pty-pair``)."""
     baud: int = 921600
+    web_bind: str = "127.0.0.1"
+    """Address of the viewer's web and gRPC servers (``--web-bind``)."""
+    viewer_linger_s: float | None = None
+    """How long the viewer serves after the flight; None: until Ctrl-C in real time, not at all in lockstep."""
 
 
 FC_IMPLS = ("python", "c", "python-relay")
@@ -92,6 +97,22 @@ def _ensure_artifact(path: Path, progress: bool) -> None:
                               "--out", str(path)], stdout=subprocess.DEVNULL if not progress else None)
     if status != 0 or not path.exists():
         raise UsageError(f"synthesis of {path} failed (exit status {status})")
+
+
+def _check_viewer(options: UpOptions) -> None:
+    """The viewer's options: its ports free on ``--web-bind`` (else a usage error naming the flag, before anything
+    starts), a warning for a non-loopback address."""
+    from ground_station.viewer import check_port_free, exposure_warning
+
+    if options.viewer_linger_s is not None and not options.viewer_linger_s >= 0:
+        raise UsageError(f"--viewer-linger must be a number of seconds >= 0 (or inf), got {options.viewer_linger_s}")
+    if options.viewer not in ("web", "spawn"):
+        return
+    check_port_free(options.web_bind, options.grpc_port, "--grpc-port")
+    if options.viewer == "web":
+        check_port_free(options.web_bind, options.web_port, "--web-port")
+    if warning := exposure_warning(options.web_bind, "--web-bind"):
+        print(f"hsv up: {warning}", file=sys.stderr, flush=True)
 
 
 def up(options: UpOptions) -> dict[str, Any]:
@@ -114,6 +135,7 @@ def up(options: UpOptions) -> dict[str, Any]:
         raise UsageError(f"--plant-link must be one of {', '.join(PLANT_LINKS)}, not {options.plant_link!r}")
     if options.baud <= 0:
         raise UsageError(f"--baud must be positive, got {options.baud}")
+    _check_viewer(options)
     from interfaces.signing import KeyFileError, configured_key_path, load_key
 
     key_path = configured_key_path(options.signing_key_path)
@@ -151,6 +173,7 @@ class _Flight:
         self.injections_accepted = 0
         self.refusals: list[str] = []
         self.interrupted = False
+        self.viewer_url: str | None = None
 
     def _say(self, text: str) -> None:
         if self.o.progress:
@@ -238,12 +261,14 @@ class _Flight:
         relay = self._start_relay(zenoh_ep)
         bridge = Child("bridge", ["gs", "bridge", "--rrd", str(self.run_dir / "recording.rrd"),
                                   "--viewer", o.viewer, "--grpc-port", str(o.grpc_port),
-                                  "--web-port", str(o.web_port), "--zenoh-mode", "peer",
+                                  "--web-port", str(o.web_port), "--bind", o.web_bind,
+                                  "--viewer-linger", repr(self.viewer_linger_s), "--zenoh-mode", "peer",
                                   "--zenoh-listen", "", "--zenoh-connect", zenoh_ep,
                                   "--fc-wait", repr(o.ready_timeout_s)], self.run_dir)
         self.children.append(bridge)
         ev = bridge.wait_event("ready", o.ready_timeout_s)
         if ev.get("viewer_url"):
+            self.viewer_url = ev["viewer_url"]
             self._say(f"rerun viewer: {ev['viewer_url']}")
         return plant, fc, bridge, relay
 
@@ -293,15 +318,44 @@ class _Flight:
         self._say(f"flying '{sc.name}' for {sc.duration_s:g} s ({'lockstep' if o.lockstep else 'real time'})")
         plant_done = self._fly(plant, refs, injections, t_flight0)
         fc_done = fc.wait_event("done", o.ready_timeout_s)
+        p, f = plant_done["summary"], fc_done["summary"]
+        # said when the flight is over, before the logs are merged (seconds for a long flight)
+        rtf = p["realtime_factor"]
+        self._say(f"done: {p['steps']} steps, real-time factor {'-' if rtf is None else f'{rtf:.1f}'}, "
+                  f"deadline misses {p['deadline_misses']}, switches {f['switches']}; {self.run_dir}")
         relay_done = relay.wait_event("done", o.ready_timeout_s)["summary"] if relay is not None else None
         bridge_done = bridge.wait_event("done", o.ready_timeout_s)
         self.link.close()
         self.link = None
         serial_bytes = self._stop_serial_pair()
         for child in self.children:
-            child.proc.wait(timeout=o.ready_timeout_s)
-        return up_summary(self, plant_done["summary"], fc_done["summary"], bridge_done["summary"],
-                          time.monotonic() - t_wall0, relay_done, serial_bytes)
+            if child is not bridge or not self.viewer_linger_s:
+                child.proc.wait(timeout=o.ready_timeout_s)
+        summary = up_summary(self, plant_done["summary"], fc_done["summary"], bridge_done["summary"],
+                             time.monotonic() - t_wall0, relay_done, serial_bytes)
+        self._linger(bridge)
+        return summary
+
+    @property
+    def viewer_linger_s(self) -> float:
+        """Seconds the bridge's viewer serves after the flight (``inf``: until Ctrl-C)."""
+        if self.o.viewer not in ("web", "spawn"):
+            return 0.0
+        if self.o.viewer_linger_s is not None:
+            return self.o.viewer_linger_s
+        return 0.0 if self.o.lockstep else math.inf
+
+    def _linger(self, bridge: Child) -> None:
+        """While the viewer serves after the flight (summary written): wait for the bridge's end, or Ctrl-C."""
+        if bridge.proc.poll() is not None:
+            return
+        until = "Ctrl-C" if math.isinf(self.viewer_linger_s) else f"{self.viewer_linger_s:g} s or Ctrl-C"
+        print(f"hsv up: flight over, summary in {self.run_dir}; the viewer serves {self.viewer_url or ''} "
+              f"until {until}", file=sys.stderr, flush=True)
+        try:
+            bridge.proc.wait()
+        except KeyboardInterrupt:
+            self.stop_all()
 
     def _stop_serial_pair(self) -> dict[str, Any] | None:
         """Stop the pseudo-terminal pair (it copies until told) and return what it carried each way."""

@@ -37,6 +37,7 @@ def up_summary(self: Any, plant: dict[str, Any], fc: dict[str, Any], bridge: dic
         "plant_steps": plant["plant_steps"],
         "duration_s": plant["duration_s"],
         "wall_s": plant["wall_s"],
+        "hold_wall_s": plant["hold_wall_s"],
         "realtime_factor": plant["realtime_factor"],
         "deadline_misses": plant["deadline_misses"],
         "late_commands": plant["late_commands"],
@@ -80,6 +81,5 @@ def up_summary(self: Any, plant: dict[str, Any], fc: dict[str, Any], bridge: dic
         "run_dir": str(self.run_dir),
     }
     (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
-    self._say(f"done: {summary['steps']} steps, real-time factor {summary['realtime_factor']:.1f}, "
-              f"deadline misses {summary['deadline_misses']}, switches {summary['switches']}; {self.run_dir}")
+    self._say(f"wrote flight_log.csv and summary.json in {self.run_dir}")
     return summary

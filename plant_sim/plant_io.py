@@ -126,12 +126,18 @@ class PlantConfig:
 
 @dataclass
 class PlantSummary:
-    """What the plant measured over one flight (wall-clock latencies, simulated steps)."""
+    """What the plant measured over one flight (wall-clock latencies, simulated steps).
+
+    ``wall_s`` is the wall time from the first control step to the last, holds included; ``hold_wall_s`` the
+    part of it spent in lockstep holds (:attr:`PlantConfig.hold_times_s`, the start gate before the first step
+    is not in either); the real-time factor is ``duration_s / wall_s``.
+    """
 
     steps: int = 0
     plant_steps: int = 0
     duration_s: float = 0.0
     wall_s: float = 0.0
+    hold_wall_s: float = 0.0
     deadline_misses: int = 0
     late_commands: int = 0
     states_sent: int = 0
@@ -164,6 +170,7 @@ class PlantSummary:
             "plant_steps": self.plant_steps,
             "duration_s": self.duration_s,
             "wall_s": self.wall_s,
+            "hold_wall_s": self.hold_wall_s,
             "realtime_factor": self.duration_s / self.wall_s if self.wall_s > 0 else None,
             "deadline_misses": self.deadline_misses,
             "late_commands": self.late_commands,

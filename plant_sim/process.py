@@ -197,6 +197,12 @@ class _Flight:
         self.injections = PlantInjections()
         self._spin_s = config.spin_s if config.lockstep else 0.0
         self.t0 = 0.0
+        """The pacing origin (perf_counter s): step k is due at ``t0 + k * period`` (re-anchored at holds and clock
+        slips)."""
+        self.first_step_s = 0.0
+        """perf_counter s when the first step went out (0: not yet); the flight's wall time runs from here."""
+        self.last_step_s = 0.0
+        """perf_counter s when the final state went out (0: not yet)."""
 
     # ------------------------------------------------------------------ link
 
@@ -315,7 +321,9 @@ class _Flight:
             t_s = k * period_s  # t_k exactly as the offline loop computes it (hsv.sim.simulate)
             while holds and holds[0] <= t_s + 1e-9 * period_s:
                 holds.pop(0)
+                hold_start_s = perf()
                 self.hold(k, t_s)
+                summary.hold_wall_s += perf() - hold_start_s
                 self.t0 = perf() - (k * pace_s if pace_s else 0.0)  # a hold does not count against the pace
             if not cfg.lockstep:
                 lag_s = perf() - (self.t0 + k * period_s)
@@ -333,9 +341,12 @@ class _Flight:
             if any(st.saturated):
                 flags |= STATE_FLAG_INPUT_SATURATED
             sent_s = perf()
+            if not self.first_step_s:
+                self.first_step_s = sent_s
             if not silent:
                 self._send_state(k, t_s, flags)
             if final:
+                self.last_step_s = sent_s
                 break
             gap = ""
             held = self.command
@@ -367,8 +378,11 @@ class _Flight:
                     summary.held_steps += 1
             else:
                 missed_in_row = 0
-                latency_us = (perf() - sent_s) * 1e6
-                summary.latency_us.append(latency_us)
+                if gap:  # answered by a re-joined controller: its wait is the gap, not a step's latency
+                    latency_us = math.nan
+                else:
+                    latency_us = (perf() - sent_s) * 1e6
+                    summary.latency_us.append(latency_us)
                 self.command = (cmd.phi, cmd.delta_e_rad)
             injected = 0
             if self.injections.pending or self.injections.acting:
@@ -460,7 +474,8 @@ class _Flight:
             self.spinner = None
         self._close_link()
         st, summary = self.stepper, self.summary
-        summary.wall_s = time.perf_counter() - self.t0 if self.t0 else 0.0
+        if self.first_step_s:  # from the first step to the last (or to now, when the flight ended before it)
+            summary.wall_s = (self.last_step_s or time.perf_counter()) - self.first_step_s
         summary.plant_steps = st.step_index
         summary.duration_s = st.t_s
         inj = self.injections

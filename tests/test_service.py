@@ -160,6 +160,54 @@ def test_speed_factor_does_not_change_the_flight(lockstep_run: dict[str, Any], s
     assert paced["realtime_factor"] == pytest.approx(5.0, rel=0.2)
 
 
+HOLDS_SCENARIO = """
+name = "holds-test"
+description = "a reference change every 5 s: a lockstep hold every 5 s"
+duration_s = {duration}
+disturbance = "none"
+[initial]
+velocity_ftps = 8500.0
+altitude_ft = 86000.0
+"""
+
+
+def test_realtime_factor_covers_the_whole_flight_with_its_holds(tmp_path: Path, service_artifact: Path) -> None:
+    """A 40 s lockstep flight at 10x with a hold every 5 s: the plant's wall time and real-time factor against
+    this process's monotonic clock of ``hsv up``'s "flying" and "done" lines (a factor over the time since the
+    last hold only would come out about eight times too high)."""
+    duration_s = 40.0
+    refs = "".join(f"[[reference]]\nt_s = {t:.1f}\nvelocity_ftps = {8500.0 + 4 * t:.1f}\naltitude_ft = 86000.0\n"
+                   for t in np.arange(0.0, duration_s, 5.0))
+    scenario = tmp_path / "holds.toml"
+    scenario.write_text(HOLDS_SCENARIO.format(duration=duration_s) + refs)
+    argv = [*HSV, "up", "--lockstep", "--speed-factor", "10", "--scenario", str(scenario), "--artifact",
+            str(service_artifact), "--viewer", "none", "--runs-dir", str(tmp_path / "runs"), "--plant-port",
+            str(free_port()), "--gs-port", str(free_port()), "--zenoh-port", str(free_port())]  # progress on stderr
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    seen: dict[str, float] = {}
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:  # lines as they come, each stamped when read
+            for tag in ("flying", "done:"):
+                if line.startswith(f"hsv up: {tag}"):
+                    seen.setdefault(tag, time.monotonic())
+        assert proc.wait(120) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    s = json.loads((run_dir / "summary.json").read_text())
+    between_s = seen["done:"] - seen["flying"]
+    assert s["commands_accepted"] == 16  # eight reference changes, seven of them at holds
+    assert 0.0 < s["hold_wall_s"] < s["wall_s"]
+    assert s["realtime_factor"] == pytest.approx(duration_s / s["wall_s"])
+    # the plant's first step follows the release, its last precedes the controller's done: inside the lines,
+    # less what the controller's shutdown takes (generous: a shared machine)
+    assert 0.8 * between_s < s["wall_s"] < between_s + 0.05
+    assert s["realtime_factor"] == pytest.approx(duration_s / between_s, rel=0.25)
+
+
 def test_two_lockstep_runs_give_identical_flight_logs(lockstep_run: dict[str, Any], service_artifact: Path) -> None:
     again = hsv_up(lockstep_run["_tmp"], lockstep_run["_scenario"], service_artifact)
     assert again["run_dir"] != lockstep_run["run_dir"]
