@@ -27,12 +27,17 @@ How the stations read them (MAVProxy 1.8.75, QGroundControl):
   MAVProxy's map and QGroundControl place the vehicle by GLOBAL_POSITION_INT.
 * **HOME_POSITION** -- the start point at sea level, sent on MAV_CMD_GET_HOME_POSITION or
   MAV_CMD_REQUEST_MESSAGE and when the start point changes.
+
+The vehicle's clock is the simulation's, as in PX4 and ArduPilot SITL: ``time_boot_ms`` (ATTITUDE,
+GLOBAL_POSITION_INT) and ``time_usec`` (ALTITUDE, HOME_POSITION) are the simulated time ``t_s`` of the
+step the message describes (HOME_POSITION: of the last step flown, 0 before the first), counted from the
+flight's t = 0, in lockstep and in real time alike; so positions and their times agree with the speeds
+whatever the pace of the flight.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 from flight_controller.fc_config import FAILSAFE_STATE_LOST, FAILSAFE_STATE_REJECTED, FlightControllerSummary
@@ -81,10 +86,17 @@ def sys_status_message(mav: Any, *, linked: bool, gs_rejected: int, signing_reje
                                  u16(signing_rejected), u16(plant_rejected), u16(failsafe_bits), u16(states_rejected))
 
 
-def stream_messages(mav: Any, s: TelemetrySample, fix: GroundFix, boot_s: float, summary: FlightControllerSummary,
+def vehicle_time_us(t_s: float) -> int:
+    """The vehicle's clock of a step at simulated time ``t_s`` (us, the ``time_usec`` fields; ``// 1000``
+    with 32 bits is ``time_boot_ms``)."""
+    return max(0, round(t_s * 1e6))
+
+
+def stream_messages(mav: Any, s: TelemetrySample, fix: GroundFix, summary: FlightControllerSummary,
                     plant_link_up: bool) -> list[Any]:
-    """ATTITUDE, VFR_HUD, GLOBAL_POSITION_INT, ALTITUDE (SI units) and HSV_CONTROLLER_STATUS of one step."""
-    boot_us = int((time.monotonic() - boot_s) * 1e6)
+    """ATTITUDE, VFR_HUD, GLOBAL_POSITION_INT, ALTITUDE (SI units) and HSV_CONTROLLER_STATUS of one step,
+    stamped with its simulated time (module docstring)."""
+    boot_us = vehicle_time_us(s.t_s)
     boot_ms = (boot_us // 1000) & 0xFFFFFFFF
     heading_rad = math.radians(fix.heading_deg)
     alt_m = s.altitude_ft * M_PER_FT
@@ -115,10 +127,11 @@ def stream_messages(mav: Any, s: TelemetrySample, fix: GroundFix, boot_s: float,
     ]
 
 
-def home_position_message(mav: Any, start: StartPoint, boot_s: float) -> Any:
-    """HOME_POSITION: the start point at sea level, the local frame's origin, facing the start heading."""
+def home_position_message(mav: Any, start: StartPoint, t_s: float) -> Any:
+    """HOME_POSITION: the start point at sea level, the local frame's origin, facing the start heading;
+    stamped with the simulated time ``t_s`` of the last step flown."""
     half_rad = math.radians(start.heading_deg) / 2.0
     return mav.home_position_encode(
         round(start.latitude_deg * 1e7), round(start.longitude_deg * 1e7), 0, 0.0, 0.0, 0.0,
-        [math.cos(half_rad), 0.0, 0.0, math.sin(half_rad)], 0.0, 0.0, 0.0, int((time.monotonic() - boot_s) * 1e6),
+        [math.cos(half_rad), 0.0, 0.0, math.sin(half_rad)], 0.0, 0.0, 0.0, vehicle_time_us(t_s),
     )

@@ -139,7 +139,6 @@ class GroundStationServer(StationPort):
         self.param_protocol = ParameterProtocol(self.params, controller, self.mav, dialect.MAV_PARAM_TYPE_REAL32)
         self.nav = DeadReckoning(start_point(self.params))
         self._unsupported_told: set[int] = set()  # command ids a STATUSTEXT said were unsupported
-        self.boot_s = time.monotonic()
         self._next_hb_s = 0.0
         self._next_stream_s = 0.0
         self.next_due_s = 0.0
@@ -324,7 +323,8 @@ class GroundStationServer(StationPort):
 
     def home_position(self) -> Any:
         """HOME_POSITION: the start point (:func:`~flight_controller.gcs_messages.home_position_message`)."""
-        return home_position_message(self.mav, self.nav.start, self.boot_s)
+        last = self.vehicle.last
+        return home_position_message(self.mav, self.nav.start, last.t_s if last is not None else 0.0)
 
     def statustext(self, severity: int, text: str) -> None:
         """STATUSTEXT to every station (chunked past 50 bytes) and a ``statustext`` zenoh event."""
@@ -398,4 +398,4 @@ class GroundStationServer(StationPort):
     def stream_messages(self, s: TelemetrySample) -> list[Any]:
         """ATTITUDE, VFR_HUD, GLOBAL_POSITION_INT, ALTITUDE and HSV_CONTROLLER_STATUS of the step ``s``."""
         self.track(s)
-        return stream_messages(self.mav, s, self.nav.fix(), self.boot_s, self.summary, self.vehicle.plant.up)
+        return stream_messages(self.mav, s, self.nav.fix(), self.summary, self.vehicle.plant.up)

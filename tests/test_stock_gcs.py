@@ -7,10 +7,13 @@
   SYS_STATUS bits, HOME_POSITION on request, requests for messages it does not send, unsupported
   commands (one STATUSTEXT per command id), COMMAND_INT, the empty mission list, the start-point
   parameters.
-* One real-time ``hsv up`` flight with each controller (``--fc-impl python`` and ``c``) with MAVProxy (from PyPI, ``--non-interactive``) connected for
-  20 s: no wrong mode name, no ``fence breach``, no repeated ``unsupported`` line, and its
-  ``setspeed`` becomes the controller's commanded velocity (flight log); meanwhile a client that
-  knows only the common dialect sees GLOBAL_POSITION_INT move as VFR_HUD's groundspeed and heading say.
+* One real-time ``hsv up`` flight with each controller (``--fc-impl python`` and ``c``) with MAVProxy
+  (from PyPI, ``--non-interactive``) connected for 20 s: no wrong mode name, no ``fence breach``, no
+  repeated ``unsupported`` line, and its ``setspeed`` becomes the controller's commanded velocity (flight
+  log); meanwhile a client that knows only the common dialect sees GLOBAL_POSITION_INT move as VFR_HUD's
+  groundspeed and heading say.
+* One lockstep flight at ten times real time with each controller: the vehicle's clock is the
+  simulation's, so the fixes over their ``time_boot_ms`` still move at VFR_HUD's groundspeed.
 """
 
 from __future__ import annotations
@@ -414,3 +417,66 @@ def test_mavproxy_names_the_mode_raises_no_alarm_and_sets_the_speed(stock_flight
     assert commanded[0] == 8500.0 and commanded[-1] == pytest.approx(target_ftps, abs=1e-6)
     assert float(rows[-1]["reference_velocity_ftps"]) > 8500.0  # the prefilter follows MAVProxy's speed
     assert summary["commands_accepted"] >= 3  # two of the scenario, MAVProxy's setspeed
+
+
+# ------------------------------------------------------------------ the vehicle's clock in lockstep
+
+PACED_FLIGHT_S = 60.0
+"""Lockstep at 10x: 6 s of wall time, of which the client listens 3 s (30 s of the vehicle's clock)."""
+
+
+@pytest.fixture(scope="module")
+def paced_flight(tmp_path_factory: pytest.TempPathFactory, service_artifact: Path,
+                 fc_impl: str) -> Iterator[dict[str, Any]]:
+    """``hsv up --lockstep --speed-factor 10`` with each controller, flying (its "flying" line seen)."""
+    tmp = tmp_path_factory.mktemp("paced_gcs")
+    scenario = tmp / "level.toml"
+    scenario.write_text(SCENARIO.format(duration=PACED_FLIGHT_S))
+    gs_port = free_port()
+    argv = [*HSV, "up", "--lockstep", "--speed-factor", "10", "--scenario", str(scenario), "--artifact",
+            str(service_artifact), "--viewer", "none", "--runs-dir", str(tmp / "runs"), "--plant-port",
+            str(free_port()), "--gs-port", str(gs_port), "--zenoh-port", str(free_port()), "--fc-impl", fc_impl]
+    up = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
+                          start_new_session=True)
+    try:
+        up_err = LineReader(up.stderr)
+        up_err.wait_for("flying", 90.0)
+        yield {"up": up, "up_err": up_err, "gs_port": gs_port}
+    finally:
+        stop_group(up, signal.SIGINT)
+
+
+def test_lockstep_fixes_move_at_the_groundspeed_by_the_vehicles_clock(paced_flight: dict[str, Any]) -> None:
+    """At 10x the fixes cover ten times the ground per wall second; by ``time_boot_ms`` they move at VFR_HUD's
+    groundspeed (by the wall clock they would seem ten times faster)."""
+    from pymavlink import mavutil
+
+    stock = mavutil.mavlink_connection(f"tcp:127.0.0.1:{paced_flight['gs_port']}", dialect="common", source_system=253)
+    fixes: list[Any] = []
+    huds: list[Any] = []
+    try:
+        stock.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        deadline = time.monotonic() + 15.0
+        while len(fixes) < 30 and time.monotonic() < deadline:  # 3 s of the 10 Hz stream, 30 s of flight
+            m = stock.recv_match(type=["GLOBAL_POSITION_INT", "VFR_HUD", "ALTITUDE", "ATTITUDE"], blocking=True,
+                                 timeout=2)
+            if m is not None:
+                (fixes if m.get_type() == "GLOBAL_POSITION_INT" else huds).append(m)
+    finally:
+        stock.close()
+    assert len(fixes) >= 30
+    first, last = fixes[0], fixes[-1]
+    dt_s = (last.time_boot_ms - first.time_boot_ms) / 1000.0
+    assert dt_s > 15.0  # ten times the wall time listened
+    ground = [h.groundspeed for h in huds if h.get_type() == "VFR_HUD"]
+    ground_mps = float(np.median(ground))
+    assert 8400.0 * M_PER_FT < ground_mps < 8650.0 * M_PER_FT
+    distance_m = haversine_m(first.lat * 1e-7, first.lon * 1e-7, last.lat * 1e-7, last.lon * 1e-7)
+    assert distance_m / dt_s == pytest.approx(ground_mps, rel=0.03)
+    # every stamp is a control step's simulated time (10 ms steps), and the other messages carry the same clock
+    assert all(f.time_boot_ms % 10 == 0 for f in fixes)
+    altitude_us = [m.time_usec for m in huds if m.get_type() == "ALTITUDE"]
+    attitude_ms = [m.time_boot_ms for m in huds if m.get_type() == "ATTITUDE"]
+    assert altitude_us and attitude_ms
+    assert first.time_boot_ms <= altitude_us[-1] / 1000 <= last.time_boot_ms + 1000
+    assert first.time_boot_ms <= attitude_ms[-1] <= last.time_boot_ms + 1000

@@ -6,6 +6,10 @@
   messages (ids 52000+) with IEEE double fields: the service must reproduce the offline
   simulation to floating-point round-off. Units follow interfaces/state.py (ft, ft/s, rad).
   Every message carries the simulated time time_usec and the control step index it refers to.
+  Two clocks: the simulation's (the plant's t_s from the flight's t = 0; every time_usec and t_s,
+  the dwell and T-portion times, the injection start times; the vehicle's clock of the stock
+  messages too: time_boot_ms and time_usec of ATTITUDE, GLOBAL_POSITION_INT, ALTITUDE and
+  HOME_POSITION), and the flight controller's monotonic wall clock (compute_us, cycle_us only).
 -->
 <mavlink>
   <include>common.xml</include>
@@ -99,7 +103,7 @@
       <field type="uint32_t" name="step">Control step index k this command answers.</field>
       <field type="double" name="phi">Fuel-equivalence ratio phi (dimensionless).</field>
       <field type="double" name="delta_e_rad">Elevator deflection delta_e, rad.</field>
-      <field type="float" name="compute_us" units="us">Wall time the controller spent from receiving the state to sending this command.</field>
+      <field type="float" name="compute_us" units="us">Wall time (the controller's monotonic clock) from receiving the state to sending this command.</field>
       <field type="uint8_t" name="mode">Active mode sigma (1-based).</field>
       <field type="uint8_t" name="flags" enum="HSV_COMMAND_FLAGS">HSV_COMMAND_FLAGS bitmask.</field>
     </message>
@@ -110,7 +114,7 @@
       <field type="float" name="sched_velocity_ftps">Scheduling point: velocity V, ft/s.</field>
       <field type="float" name="sched_altitude_ft">Scheduling point: altitude H, ft.</field>
       <field type="float" name="dwell_elapsed_s" units="s">Time spent in the active mode since the last switch (simulated).</field>
-      <field type="float" name="dwell_required_s" units="s">Dwell-time bound tau* of the active mode (Corollary 1).</field>
+      <field type="float" name="dwell_required_s" units="s">Dwell-time bound tau* of the active mode (Corollary 1), simulated time.</field>
       <field type="float[6]" name="weights">Bernstein tensor-product weights lambda_k (k = 2 i_V + j_H).</field>
       <field type="float" name="lyapunov">Lyapunov function value V_sigma(x_cl).</field>
       <field type="float" name="commanded_altitude_ft">Altitude commanded by the operator (prefilter target), ft.</field>
@@ -157,10 +161,10 @@
       <field type="double" name="commanded_altitude_ft">Operator's altitude target, ft.</field>
       <field type="double" name="commanded_velocity_ftps">Operator's velocity target, ft/s.</field>
       <field type="double" name="lyapunov">Lyapunov function value V_sigma(x_cl).</field>
-      <field type="float" name="dwell_elapsed_s" units="s">Time in the active mode.</field>
-      <field type="float" name="dwell_required_s" units="s">Dwell-time bound of the active mode.</field>
+      <field type="float" name="dwell_elapsed_s" units="s">Time in the active mode since the last switch (simulated).</field>
+      <field type="float" name="dwell_required_s" units="s">Dwell-time bound of the active mode, simulated time.</field>
       <field type="float[6]" name="weights">Bernstein weights lambda_k (TelemetrySample w0..w5).</field>
-      <field type="float" name="compute_us" units="us">Wall time from the state's arrival to the command.</field>
+      <field type="float" name="compute_us" units="us">Wall time (the controller's monotonic clock) from the state's arrival to the command.</field>
       <field type="uint8_t" name="mode">Active mode (1-based).</field>
       <field type="uint8_t" name="mode_proposed">Proposed mode (1-based).</field>
       <field type="uint8_t" name="waiting">1 while a switch waits for the dwell time.</field>
@@ -168,8 +172,8 @@
       <field type="uint32_t" name="switches">Mode switches so far.</field>
       <field type="uint32_t" name="deadline_misses">Plant-reported deadline misses so far.</field>
       <field type="uint8_t" name="injection">Injection kinds acting at this step (1 gust, 2 kick, 4 actuator, 8 link drop).</field>
-      <field type="float" name="cycle_us" units="us">Wall time between the previous state's arrival and this one's.</field>
-      <field type="float" name="t_portion_elapsed_s" units="s">Closed length of the open T-portion.</field>
+      <field type="float" name="cycle_us" units="us">Wall time (the controller's monotonic clock) between the previous state's arrival and this one's.</field>
+      <field type="float" name="t_portion_elapsed_s" units="s">Closed length of the open T-portion, simulated time.</field>
       <field type="uint32_t" name="t_portion_switches">Switches in the open T-portion.</field>
       <field type="uint8_t" name="switch_allowed">1 when leaving the active mode now keeps the switching record admissible.</field>
       <field type="float" name="truth_w1_ftps" units="ft/s">Simulator truth: w1 on H'.</field>

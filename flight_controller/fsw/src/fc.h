@@ -290,7 +290,7 @@ typedef struct {
     fc_nav nav;
     uint16_t unsupported_told[FC_MAX_UNSUPPORTED_TOLD];
     int n_unsupported_told;
-    double boot_s, next_hb_s, next_stream_s, next_due_s;
+    double next_hb_s, next_stream_s, next_due_s;
     int gcs_ever_heard;
     double gcs_last_heard_s;
     int have_last_injection;

@@ -341,11 +341,14 @@ static void sys_status(fc_gs *gs, mavlink_message_t *msg) {
                                        u16(bits), u16(FC->summary.states_rejected), 0, 0, 0);
 }
 
+/* gcs_messages.vehicle_time_us: the vehicle's clock is the simulation's (the step's t_s, in us) */
+static uint64_t vehicle_time_us(double t_s) { return (uint64_t)pyround(t_s * 1e6, 0, INT64_MAX); }
+
 static void home_position(fc_gs *gs, mavlink_message_t *msg) {
     const fc_start *s = &gs->nav.start;
     double half = radians(s->heading) / 2.0;
     float q[4] = {f32(cos(half)), 0.0f, 0.0f, f32(sin(half))};
-    uint64_t usec = (uint64_t)clamp_i64((fc_mono() - gs->boot_s) * 1e6, 0, INT64_MAX);
+    uint64_t usec = vehicle_time_us(FC->have_last ? FC->last.t_s : 0.0); /* the last step flown's */
     mavlink_msg_home_position_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, msg,
                                           (int32_t)pyround(s->lat * 1e7, INT32_MIN, INT32_MAX),
                                           (int32_t)pyround(s->lon * 1e7, INT32_MIN, INT32_MAX), 0, 0.0f, 0.0f, 0.0f, q,
@@ -361,8 +364,8 @@ static void stream_messages(fc_gs *gs, const fc_sample *s, mavlink_message_t msg
     track(gs, s);
     double lat, lon, heading_deg;
     great_circle_point(&gs->nav.start, gs->nav.distance_m, &lat, &lon, &heading_deg);
-    int64_t boot_us = clamp_i64((fc_mono() - gs->boot_s) * 1e6, 0, INT64_MAX);
-    uint32_t boot_ms = (uint32_t)((boot_us / 1000) & 0xFFFFFFFF);
+    uint64_t boot_us = vehicle_time_us(s->t_s);
+    uint32_t boot_ms = (uint32_t)((boot_us / 1000u) & 0xFFFFFFFFu);
     double heading_rad = radians(heading_deg);
     double alt_m = s->x[0] * M_PER_FT;
     int32_t alt_mm = (int32_t)pyround(alt_m * 1000.0, INT32_MIN, INT32_MAX);
@@ -381,7 +384,7 @@ static void stream_messages(fc_gs *gs, const fc_sample *s, mavlink_message_t msg
         (int32_t)pyround(lat * 1e7, INT32_MIN, INT32_MAX), (int32_t)pyround(lon * 1e7, INT32_MIN, INT32_MAX), alt_mm,
         alt_mm, cm_s(ground * cos(heading_rad)), cm_s(ground * sin(heading_rad)), cm_s(-climb),
         (uint16_t)pymod(pyround(heading_deg * 100.0, -100000000, 100000000), 36000));
-    mavlink_msg_altitude_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, &msgs[STREAM_ALTITUDE], (uint64_t)boot_us,
+    mavlink_msg_altitude_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, &msgs[STREAM_ALTITUDE], boot_us,
                                      f32(alt_m), f32(alt_m), f32(alt_m), f32(alt_m), f32(alt_m), -1.0f);
     float w[6];
     for (int i = 0; i < 6; i++) {
@@ -745,7 +748,6 @@ void fc_gs_init(fc_gs *gs) {
     add_param(gs, "HSV_RATE_H_DN", t->altitude.rate_down, 0.1, 500.0, "ft/s", 4);
     gs->nav.start = start_point(gs);
     gs->nav.step = -1;
-    gs->boot_s = fc_mono();
 }
 
 int fc_gs_listen(fc_gs *gs, char *err, size_t err_len) {
