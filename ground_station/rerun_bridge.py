@@ -12,14 +12,17 @@ logging itself :class:`ground_station.recorder.FlightRecorder`; the plotted colu
 integration and the summary's numbers are :mod:`ground_station.derive`, the event log's lines
 :mod:`ground_station.events`.
 
-Viewer: ``web`` (default) hosts a gRPC server and the web viewer and prints the URL; ``spawn``
-starts a native viewer; ``connect`` streams to a remote viewer (``rerun+http://host:9876/proxy``);
-``none`` only records. The recording is always written to ``rrd_path`` as well, with the default
-blueprint; it is opened once the controller is up (the layout takes the control period and the
-limits from the controller's configuration).
+Viewer: ``web`` (default) starts a viewer process serving the web viewer and its gRPC server on
+``bind_ip`` (127.0.0.1 unless asked; :mod:`ground_station.viewer`) and prints the URL; ``spawn``
+starts a native viewer the same way; ``connect`` streams to a remote viewer
+(``rerun+http://host:9876/proxy``); ``none`` only records. The recording is always written to
+``rrd_path`` as well, with the default blueprint; it is opened once the controller is up (the
+layout takes the control period and the limits from the controller's configuration).
 
-The bridge ends when the controller's ``flight_end`` event has come and every step it announces
-has been logged (or on SIGINT/SIGTERM), after a final flush and the summary document.
+The flight's part ends when the controller's ``flight_end`` event has come and every step it
+announces has been logged (or on SIGINT/SIGTERM), after a final flush and the summary document;
+a viewer of ours keeps serving ``viewer_linger_s`` longer (a page still loading receives the end
+of the flight), until SIGINT/SIGTERM or until a native viewer's window is closed.
 """
 
 from __future__ import annotations
@@ -28,7 +31,6 @@ import json
 import signal
 import threading
 import time
-import urllib.parse
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -38,6 +40,7 @@ from typing import Any
 from ground_station.derive import FlightContext
 from ground_station.layout import COUNT_ENTITY, SERIES, blueprint
 from ground_station.recorder import FlightRecorder
+from ground_station.viewer import RerunViewer, check_port_free, grpc_url
 from interfaces.topics import (
     DEFAULT_VEHICLE,
     config_key,
@@ -63,9 +66,9 @@ class BridgeConfig:
     connect_url : str
         gRPC URL of a remote viewer (``viewer="connect"``).
     grpc_port, web_port : int
-        Ports of the hosted gRPC server and web viewer (``viewer="web"``).
+        Ports of the viewer's gRPC server (``viewer="web"`` and ``"spawn"``) and of the web viewer.
     bind_ip : str
-        Address the hosted servers bind (0.0.0.0 in a container).
+        Address the viewer's servers bind (loopback unless the viewer is opened to a network on purpose).
     vehicle, zenoh_mode, zenoh_listen, zenoh_connect
         zenoh session (explicit endpoints, multicast scouting off).
     flush_period_s : float or None
@@ -81,6 +84,8 @@ class BridgeConfig:
         How long to wait for the controller's liveliness token before giving up.
     end_grace_s : float
         After ``flight_end``, how long to wait for announced steps still in flight.
+    viewer_linger_s : float
+        After the flight, how long a viewer of ours keeps serving (``inf``: until SIGINT/SIGTERM).
     """
 
     rrd_path: Path
@@ -96,6 +101,7 @@ class BridgeConfig:
     flush_period_s: float | None = None
     fc_wait_s: float = 60.0
     end_grace_s: float = 5.0
+    viewer_linger_s: float = 0.0
 
 
 def auto_flush_period_s(control_period_s: float | None) -> float:
@@ -116,6 +122,7 @@ class RerunBridge:
         self.recorder: FlightRecorder | None = None
         self.stop = threading.Event()
         self.wake = threading.Event()
+        self.viewer: RerunViewer | None = None
 
     def _on_telemetry(self, sample: Any) -> None:
         self.queue.append(sample.payload.to_bytes())
@@ -132,28 +139,38 @@ class RerunBridge:
             self.flight_end = event
             self.wake.set()
 
-    def _init_rerun(self, ctx: FlightContext) -> str | None:
+    def _start_viewer(self) -> RerunViewer | None:
+        """The viewer process of ``web`` and ``spawn``, listening (see :class:`RerunViewer`)."""
+        cfg = self.config
+        if cfg.viewer not in ("web", "spawn", "connect", "none"):
+            raise ValueError(f"viewer must be web, spawn, connect or none, not {cfg.viewer!r}")
+        if cfg.viewer not in ("web", "spawn"):
+            return None
+        check_port_free(cfg.bind_ip, cfg.grpc_port, "--grpc-port")
+        log = cfg.rrd_path.with_suffix(".viewer.log")
+        if cfg.viewer == "web":
+            check_port_free(cfg.bind_ip, cfg.web_port, "--web-port")
+            viewer = RerunViewer.web(bind=cfg.bind_ip, grpc_port=cfg.grpc_port, web_port=cfg.web_port, log=log)
+        else:
+            viewer = RerunViewer.native(bind=cfg.bind_ip, grpc_port=cfg.grpc_port, log=log)
+        try:
+            viewer.wait_ready()
+        except RuntimeError:
+            viewer.stop()
+            raise
+        return viewer
+
+    def _init_rerun(self, ctx: FlightContext) -> None:
         import rerun as rr
 
         cfg = self.config
         rr.init("hsv_slpv", spawn=False)
         sinks: list[Any] = [rr.FileSink(str(cfg.rrd_path))]
-        url = None
-        if cfg.viewer == "web":
-            sinks.append(rr.GrpcServerSink(bind_ip=cfg.bind_ip, port=cfg.grpc_port))
+        if self.viewer is not None:
+            sinks.append(rr.GrpcSink(grpc_url(cfg.bind_ip, cfg.grpc_port)))
         elif cfg.viewer == "connect":
             sinks.append(rr.GrpcSink(cfg.connect_url))
-        elif cfg.viewer == "spawn":
-            rr.spawn(port=cfg.grpc_port, connect=False)
-            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{cfg.grpc_port}/proxy"))
-        elif cfg.viewer != "none":
-            raise ValueError(f"viewer must be web, spawn, connect or none, not {cfg.viewer!r}")
         rr.set_sinks(*sinks, default_blueprint=blueprint(control_period_s=ctx.control_period_s))
-        if cfg.viewer == "web":
-            grpc_url = f"rerun+http://127.0.0.1:{cfg.grpc_port}/proxy"
-            rr.serve_web_viewer(web_port=cfg.web_port, open_browser=False, connect_to=grpc_url)
-            url = f"http://127.0.0.1:{cfg.web_port}/?url={urllib.parse.quote(grpc_url, safe='')}"
-        return url
 
     @property
     def rows(self) -> int:
@@ -176,6 +193,7 @@ class RerunBridge:
 
         cfg = self.config
         cfg.rrd_path.parent.mkdir(parents=True, exist_ok=True)
+        self.viewer = self._start_viewer()  # before zenoh's threads (RerunViewer forks with a preexec_fn)
         zconf = zenoh.Config()
         for key, value in zenoh_config_entries(mode=cfg.zenoh_mode, listen=cfg.zenoh_listen,
                                                connect=cfg.zenoh_connect).items():
@@ -190,11 +208,12 @@ class RerunBridge:
                 fc_key = liveliness_key("fc", cfg.vehicle)
                 raise TimeoutError(f"no flight controller ({fc_key}) within {cfg.fc_wait_s} s")
             ctx = FlightContext.from_config(self._query_config(session))
-            url = self._init_rerun(ctx)
+            self._init_rerun(ctx)
             started = True
             self.recorder = FlightRecorder(ctx)
             self.recorder.log_static()
-            self.emit({"event": "ready", "viewer_url": url, "rrd": str(cfg.rrd_path)})
+            self.emit({"event": "ready", "viewer_url": self.viewer.url if self.viewer is not None else None,
+                       "rrd": str(cfg.rrd_path)})
 
             def on_signal(*_: Any) -> None:
                 self.stop.set()
@@ -227,6 +246,23 @@ class RerunBridge:
         rec = self.recorder
         return {"rows": self.rows, "expected_rows": expected, "last_step": rec.last_step if rec else -1,
                 "bad_payloads": rec.bad_payloads if rec else 0, "rrd": str(cfg.rrd_path)}
+
+    def serve_after_flight(self) -> None:
+        """Keep a viewer of ours serving for ``viewer_linger_s`` (``inf``: until SIGINT/SIGTERM), or until its
+        native window is closed."""
+        if self.viewer is None:
+            return
+        deadline = time.monotonic() + self.config.viewer_linger_s
+        while not self.stop.is_set() and self.viewer.alive():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            self.stop.wait(min(remaining, 0.5))  # also polls the native viewer's exit
+
+    def close(self) -> None:
+        """Stop the viewer of ours, if any."""
+        if self.viewer is not None:
+            self.viewer.stop()
 
     def _wait_for_fc(self, session: Any) -> bool:
         key = liveliness_key("fc", self.config.vehicle)

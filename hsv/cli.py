@@ -1,4 +1,4 @@
-"""``hsv``: the single command (subcommands: design, sim, campaign, up, plant, fc, gs, keygen, bench, fsw).
+"""``hsv``: the single command (subcommands: design, sim, campaign, up, view, plant, fc, gs, keygen, bench, fsw).
 
 Each area registers its own subcommands from a light module (heavy imports such as
 cvxpy happen inside the handlers), so that ``hsv fc`` never loads the design chain.
@@ -25,6 +25,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "hsv.campaign.cli",
     "hsv.keygen",
     "hsv.up_cli",
+    "hsv.view_cli",
     "hsv.service",
     "hsv.gs_cli",
     "hsv.serial_cli",

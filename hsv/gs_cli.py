@@ -234,23 +234,31 @@ def cmd_gs_schedule(args: argparse.Namespace) -> int:
 def cmd_gs_bridge(args: argparse.Namespace) -> int:
     """``hsv gs bridge``: zenoh telemetry -> rerun (web viewer by default) and a .rrd file."""
     from ground_station.rerun_bridge import BridgeConfig, RerunBridge
+    from ground_station.viewer import exposure_warning
     from interfaces.topics import split_endpoints
 
     if args.flush_period is not None and not (math.isfinite(args.flush_period) and args.flush_period > 0):
         raise UsageError(f"--flush-period must be a positive number of seconds, got {args.flush_period}")
+    if not args.viewer_linger >= 0:
+        raise UsageError(f"--viewer-linger must be a number of seconds >= 0 (or inf), got {args.viewer_linger}")
+    if args.viewer in ("web", "spawn") and (warning := exposure_warning(args.bind, "--bind")):
+        print(f"hsv gs bridge: {warning}", file=sys.stderr)
     config = BridgeConfig(
         rrd_path=Path(args.rrd), viewer=args.viewer, connect_url=args.connect_url, grpc_port=args.grpc_port,
         web_port=args.web_port, bind_ip=args.bind, vehicle=args.vehicle, zenoh_mode=args.zenoh_mode,
         zenoh_listen=split_endpoints(args.zenoh_listen), zenoh_connect=split_endpoints(args.zenoh_connect),
-        fc_wait_s=args.fc_wait, flush_period_s=args.flush_period,
+        fc_wait_s=args.fc_wait, flush_period_s=args.flush_period, viewer_linger_s=args.viewer_linger,
     )
     bridge = RerunBridge(config, emit=_emit)
     try:
         result = bridge.run()
-    except TimeoutError as exc:
+        _emit({"event": "done", "summary": result})
+        bridge.serve_after_flight()
+    except (TimeoutError, RuntimeError) as exc:
         print(f"hsv gs bridge: {exc}", file=sys.stderr)
         return 1
-    _emit({"event": "done", "summary": result})
+    finally:
+        bridge.close()
     return 0
 
 
@@ -359,7 +367,12 @@ def register(sub: Any) -> None:
     q.add_argument("--connect-url", default=_env("HSV_RERUN_URL", "rerun+http://127.0.0.1:9876/proxy"))
     q.add_argument("--grpc-port", type=int, default=9876)
     q.add_argument("--web-port", type=int, default=9090)
-    q.add_argument("--bind", default=_env("HSV_BIND", "127.0.0.1"))
+    q.add_argument("--bind", default=_env("HSV_BIND", "127.0.0.1"),
+                   help="address of the viewer's web and gRPC servers (default $HSV_BIND, else 127.0.0.1; another "
+                        "opens the flight's telemetry to that network, with a warning)")
+    q.add_argument("--viewer-linger", type=float, default=0.0, metavar="S",
+                   help="web/spawn: keep the viewer serving S seconds after the flight (inf: until SIGINT/SIGTERM), "
+                        "so that a page still loading receives the end")
     q.add_argument("--fc-wait", type=float, default=600.0, help="wait this long for the controller's token")
     q.add_argument("--flush-period", type=float, default=float(_env("HSV_BRIDGE_FLUSH_S", "0")) or None,
                    help="seconds between send_columns batches (default $HSV_BRIDGE_FLUSH_S, else 0.5, 2 at 200 Hz "

@@ -51,7 +51,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         signing_key_path=args.signing_key,
         state_timeout_periods=args.state_timeout_periods, gcs_timeout_s=args.gcs_timeout,
         command_timeout_s=args.command_timeout, turbulence=args.turbulence, seed=args.seed,
-        fc_impl=args.fc_impl, plant_link=args.plant_link, baud=args.baud,
+        fc_impl=args.fc_impl, plant_link=args.plant_link, baud=args.baud, web_bind=args.web_bind,
+        viewer_linger_s=args.viewer_linger,
     )
     try:
         summary = up(options)
@@ -85,6 +86,12 @@ def register(sub: Any) -> None:
     p.add_argument("--zenoh-port", type=int, default=7447)
     p.add_argument("--grpc-port", type=int, default=9876)
     p.add_argument("--web-port", type=int, default=9090)
+    p.add_argument("--web-bind", default="127.0.0.1", metavar="ADDR",
+                   help="address of the viewer's web and gRPC servers (default 127.0.0.1; another address opens the "
+                        "flight's telemetry to that network, with a warning)")
+    p.add_argument("--viewer-linger", type=float, default=None, metavar="S",
+                   help="keep the viewer serving S seconds after the flight (inf: until Ctrl-C); default: until Ctrl-C "
+                        "in real time (the page receives the end of the flight), not at all in lockstep")
     p.add_argument("--rt-priority", type=int, default=0,
                    help="run the controller's loop at SCHED_FIFO priority N and the plant's at N + 1 "
                         "(needs CAP_SYS_NICE)")

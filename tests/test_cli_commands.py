@@ -14,7 +14,7 @@ from hsv.cli import build_parser
 NAMED = [
     ["design", "trim"], ["design", "linearize"], ["design", "lpv"], ["design", "polytopes"],
     ["design", "poles"], ["design", "validate"], ["design", "synthesize"], ["design", "table2"],
-    ["sim"], ["up"], ["plant"], ["fc"], ["gs", "set-ref"], ["gs", "status"], ["gs", "watch"],
+    ["sim"], ["up"], ["view"], ["plant"], ["fc"], ["gs", "set-ref"], ["gs", "status"], ["gs", "watch"],
     ["keygen"], ["bench"], ["fsw", "export"], ["fsw", "build"], ["fsw", "compare"],
 ]
 
