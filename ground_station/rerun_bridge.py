@@ -21,8 +21,9 @@ layout takes the control period and the limits from the controller's configurati
 
 The flight's part ends when the controller's ``flight_end`` event has come and every step it
 announces has been logged (or on SIGINT/SIGTERM), after a final flush and the summary document;
-a viewer of ours keeps serving ``viewer_linger_s`` longer (a page still loading receives the end
-of the flight), until SIGINT/SIGTERM or until a native viewer's window is closed.
+the file is then compacted (``rerun rrd optimize``: the live stream's small chunks merged, so that it
+opens fast). A viewer of ours keeps serving ``viewer_linger_s`` longer (a page still loading
+receives the end of the flight), until SIGINT/SIGTERM or until a native viewer's window is closed.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from typing import Any
 from ground_station.derive import FlightContext
 from ground_station.layout import COUNT_ENTITY, SERIES, blueprint
 from ground_station.recorder import FlightRecorder
-from ground_station.viewer import RerunViewer, check_port_free, grpc_url
+from ground_station.viewer import RerunViewer, check_port_free, compact_recording, grpc_url
 from interfaces.topics import (
     DEFAULT_VEHICLE,
     config_key,
@@ -86,6 +87,8 @@ class BridgeConfig:
         After ``flight_end``, how long to wait for announced steps still in flight.
     viewer_linger_s : float
         After the flight, how long a viewer of ours keeps serving (``inf``: until SIGINT/SIGTERM).
+    compact : bool
+        Compact the finished recording (:func:`ground_station.viewer.compact_recording`).
     """
 
     rrd_path: Path
@@ -102,6 +105,7 @@ class BridgeConfig:
     fc_wait_s: float = 60.0
     end_grace_s: float = 5.0
     viewer_linger_s: float = 0.0
+    compact: bool = True
 
 
 def auto_flush_period_s(control_period_s: float | None) -> float:
@@ -244,8 +248,9 @@ class RerunBridge:
                 rr.disconnect()
         expected = int(self.flight_end["steps"]) if self.flight_end else None
         rec = self.recorder
+        compaction = compact_recording(cfg.rrd_path) if cfg.compact and cfg.rrd_path.is_file() else None
         return {"rows": self.rows, "expected_rows": expected, "last_step": rec.last_step if rec else -1,
-                "bad_payloads": rec.bad_payloads if rec else 0, "rrd": str(cfg.rrd_path)}
+                "bad_payloads": rec.bad_payloads if rec else 0, "rrd": str(cfg.rrd_path), "compaction": compaction}
 
     def serve_after_flight(self) -> None:
         """Keep a viewer of ours serving for ``viewer_linger_s`` (``inf``: until SIGINT/SIGTERM), or until its

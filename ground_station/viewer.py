@@ -1,4 +1,4 @@
-"""The rerun viewer as a process of ours: the web viewer on a chosen address, a native viewer.
+"""The rerun viewer as a process of ours: the web viewer on a chosen address, a native viewer, compaction.
 
 rerun-sdk 0.41's ``rr.serve_web_viewer`` takes no bind address and listens on 0.0.0.0; the rerun CLI
 binary shipped in the same wheel (``rerun_cli/rerun``) does take one:
@@ -34,8 +34,8 @@ from typing import IO, Any
 
 from interfaces.errors import UsageError
 
-__all__ = ["LOOPBACK", "RerunViewer", "check_port_free", "exposure_warning", "is_loopback", "rerun_env",
-           "rerun_executable", "viewer_url"]
+__all__ = ["LOOPBACK", "RerunViewer", "check_port_free", "compact_recording", "exposure_warning",
+           "is_loopback", "recording_chunks", "rerun_env", "rerun_executable", "viewer_url"]
 
 LOOPBACK = "127.0.0.1"
 """The default bind address of the viewer's servers."""
@@ -228,3 +228,30 @@ class RerunViewer:
                 self.proc.wait(timeout_s)
         self._log.close()
         return self.proc.poll()
+
+
+def recording_chunks(path: Path) -> int:
+    """Chunks of the recording store of an ``.rrd`` file (its blueprint's left out)."""
+    import rerun.chunk as rc
+
+    reader = rc.RrdReader(str(path))
+    return sum(sum(1 for _ in reader.stream(store=store)) for store in reader.recordings())
+
+
+def compact_recording(path: Path, timeout_s: float = 600.0) -> dict[str, Any]:
+    """Compact a finished ``.rrd`` in place with ``rerun rrd optimize`` (fewer, larger chunks: a viewer loads it
+    faster); return chunks and bytes before and after and the seconds it took. On failure the file is left as
+    it was and the result says why (``error``)."""
+    t0 = time.monotonic()
+    before = {"chunks_before": recording_chunks(path), "bytes_before": path.stat().st_size}
+    tmp = path.with_name(path.name + ".compacting")
+    done = subprocess.run([rerun_executable(), "rrd", "optimize", str(path), "-o", str(tmp)], env=rerun_env(),
+                          stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                          timeout=timeout_s, check=False)
+    if done.returncode != 0 or not tmp.is_file():
+        tmp.unlink(missing_ok=True)
+        lines = done.stderr.strip().splitlines()
+        return {**before, "error": f"rerun rrd optimize exited {done.returncode}: {lines[-1] if lines else ''}"}
+    os.replace(tmp, path)
+    return {**before, "chunks_after": recording_chunks(path), "bytes_after": path.stat().st_size,
+            "seconds": round(time.monotonic() - t0, 3)}

@@ -248,6 +248,7 @@ def cmd_gs_bridge(args: argparse.Namespace) -> int:
         web_port=args.web_port, bind_ip=args.bind, vehicle=args.vehicle, zenoh_mode=args.zenoh_mode,
         zenoh_listen=split_endpoints(args.zenoh_listen), zenoh_connect=split_endpoints(args.zenoh_connect),
         fc_wait_s=args.fc_wait, flush_period_s=args.flush_period, viewer_linger_s=args.viewer_linger,
+        compact=not args.no_compact,
     )
     bridge = RerunBridge(config, emit=_emit)
     try:
@@ -373,6 +374,8 @@ def register(sub: Any) -> None:
     q.add_argument("--viewer-linger", type=float, default=0.0, metavar="S",
                    help="web/spawn: keep the viewer serving S seconds after the flight (inf: until SIGINT/SIGTERM), "
                         "so that a page still loading receives the end")
+    q.add_argument("--no-compact", action="store_true",
+                   help="leave the finished recording as streamed (default: compacted with rerun rrd optimize)")
     q.add_argument("--fc-wait", type=float, default=600.0, help="wait this long for the controller's token")
     q.add_argument("--flush-period", type=float, default=float(_env("HSV_BRIDGE_FLUSH_S", "0")) or None,
                    help="seconds between send_columns batches (default $HSV_BRIDGE_FLUSH_S, else 0.5, 2 at 200 Hz "

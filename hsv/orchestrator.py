@@ -325,6 +325,8 @@ class _Flight:
                   f"deadline misses {p['deadline_misses']}, switches {f['switches']}; {self.run_dir}")
         relay_done = relay.wait_event("done", o.ready_timeout_s)["summary"] if relay is not None else None
         bridge_done = bridge.wait_event("done", o.ready_timeout_s)
+        if (c := bridge_done["summary"].get("compaction")) is not None:
+            self._say(f"recording compacted: {c['chunks_before']} -> {c.get('chunks_after', c.get('error'))} chunks")
         self.link.close()
         self.link = None
         serial_bytes = self._stop_serial_pair()

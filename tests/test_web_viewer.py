@@ -1,11 +1,12 @@
 """The web viewer: loopback only unless asked, a taken port is a usage error, it serves after the flight, it
-dies with its starter; ``hsv view`` serves a finished run."""
+dies with its starter; ``hsv view`` serves a finished run; the finished recording is compacted."""
 
 from __future__ import annotations
 
 import os
 import signal
 import subprocess
+import sys
 import time
 import urllib.request
 from collections.abc import Callable
@@ -94,16 +95,31 @@ def _get(url: str) -> tuple[int, bytes]:
 
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory: pytest.TempPathFactory, service_artifact: Path) -> Path:
-    """The run directory of a 6 s lockstep flight (no viewer)."""
+    """The run directory of a 6 s lockstep flight (no viewer; the recording compacted); ``hsv up``'s progress
+    lines in its ``up.stderr``."""
     tmp = tmp_path_factory.mktemp("viewer")
     scenario = write_scenario(tmp / "s.toml", 6.0)
     done = subprocess.run([*HSV, "up", "--lockstep", "--scenario", str(scenario), "--artifact", str(service_artifact),
                            "--viewer", "none", "--runs-dir", str(tmp / "runs"), "--plant-port", str(free_port()),
-                           "--gs-port", str(free_port()), "--zenoh-port", str(free_port()), "--quiet"],
+                           "--gs-port", str(free_port()), "--zenoh-port", str(free_port())],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     (run,) = (tmp / "runs").iterdir()
+    (run / "up.stderr").write_text(done.stderr)
     return run
+
+
+def test_hsv_up_compacts_the_finished_recording(finished_run: Path) -> None:
+    """The bridge compacts the recording it closed and ``hsv up`` says how many chunks it had and has."""
+    import re
+
+    from ground_station.viewer import recording_chunks
+
+    found = re.search(r"recording compacted: (\d+) -> (\d+) chunks", (finished_run / "up.stderr").read_text())
+    assert found is not None
+    before, after = int(found[1]), int(found[2])
+    assert after < before and recording_chunks(finished_run / "recording.rrd") == after
+    assert not list(finished_run.glob("*.compacting"))
 
 
 def test_hsv_view_web_serves_a_finished_run_on_loopback_and_stops_with_sigterm(finished_run: Path,
@@ -230,6 +246,41 @@ def test_sigterm_to_hsv_up_while_it_flies_stops_the_web_viewer_too(tmp_path: Pat
         if up.poll() is None:
             up.kill()
             up.wait()
+
+
+def test_compaction_keeps_the_data_in_fewer_chunks(tmp_path: Path) -> None:
+    """Many small flushes (one chunk each) compacted: fewer chunks, the same data (``rerun rrd compare``)."""
+    script = f"""
+import numpy as np, rerun as rr
+rr.init("compaction_test", spawn=False)
+rr.save({str(tmp_path / "small.rrd")!r})
+for k in range(200):
+    t = np.arange(k * 10, (k + 1) * 10) * 0.01
+    rr.send_columns("x", indexes=[rr.TimeColumn("sim_time", duration=t)], columns=rr.Scalars.columns(scalars=t))
+rr.disconnect()
+"""
+    subprocess.run([sys.executable, "-c", script], check=True, timeout=120)
+    from ground_station.viewer import compact_recording
+
+    def rows(path: Path) -> list[tuple[object, object]]:
+        import pyarrow as pa
+        import rerun.chunk as rc
+
+        reader = rc.RrdReader(str(path))
+        out = []
+        for chunk in reader.stream(store=reader.recordings()[0]):
+            if chunk.entity_path == "/x":
+                batch = chunk.to_record_batch()
+                times = batch.column("sim_time").cast(pa.int64()).to_pylist()
+                out += list(zip(times, batch.column("Scalars:scalars").to_pylist(), strict=True))
+        return sorted(out)
+
+    before = rows(tmp_path / "small.rrd")
+    result = compact_recording(tmp_path / "small.rrd")
+    assert result["chunks_before"] >= 200 and result["chunks_after"] <= 5, result
+    assert result["bytes_after"] < result["bytes_before"]
+    assert len(before) == 2000 and rows(tmp_path / "small.rrd") == before
+    assert not list(tmp_path.glob("*.compacting"))
 
 
 def test_exposure_warning_is_given_off_loopback_only() -> None:
