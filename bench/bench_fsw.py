@@ -2,11 +2,12 @@
 
 Prints one JSON object:
 
-* ``step_compute_us`` -- the controller's compute per control step as each process measures it around its
-  step (state in, command out: the law, the prefilter, the supervisor), p50 / p99 / max over lockstep
-  flights of the same scenario; and in this process on the same replayed states, ``controller.step`` of
-  the Python controller against the C library's ``hsv_ctrl_step`` through ctypes (the ctypes call's own
-  cost is in the latter: an upper bound on the C step);
+* ``replayed_step_us`` -- the step alone on the same replayed states: the Python ``controller.step`` in
+  this process, the C ``hsv_ctrl_step`` in a C program (bench/fsw_step_bench.c, the flight code's -O2;
+  its commands checked against the Python ones), and the C step through ctypes (the call's cost in it);
+* ``step_compute_us`` -- the compute per control step as each controller process measures it (from the
+  state frame's arrival to the command's: decoding, the checks, the step, the bookkeeping), p50 / p99 /
+  max over the lockstep flights below (a process that waited on its socket starts each step cold);
 * ``lockstep`` -- ``hsv plant --lockstep`` with each controller as separate processes over TCP (no zenoh,
   no logs), interleaved ``--repeats`` times, the best of each: steps per second timed by this process from
   the plant's release to its done line (the first step to the last, not the plant's own counter, which is
@@ -15,8 +16,8 @@ Prints one JSON object:
   processes plus the plant's integration per control period plus the C step, and the C loop's rate
   over it.
 
-Targets (issue 20): C step compute p50 <= 2 us; the lockstep loop with the C controller >= 1.5x the rate
-with the Python one. The real-time soak of both controllers is ``bench_soak.py --fc-impl python,c``.
+Targets (issue 20): C step compute p50 <= 2 us (the step alone); the lockstep loop with the C controller
+>= 1.5x the rate with the Python one. The real-time soak of both controllers is ``bench_soak.py --fc-impl python,c``.
 
 Usage: ``python bench/bench_fsw.py [--artifact artifacts/gains-pdt.json] [--lockstep-s 60] [--repeats 3]``.
 """
@@ -26,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -35,9 +37,27 @@ from typing import Any
 from bench_service import fly, in_process_baseline, mavlink_round_trip_us, percentiles
 
 
-def replayed_step_us(artifact: Path, n: int = 20000) -> dict[str, Any]:
-    """Per-step time of both controllers in this process on the same states (a held trim with the
-    paper's disturbance acting on the plant that feeds them: the states move, the law does every step)."""
+def step_bench_binary(tmp: Path) -> Path:
+    """bench/fsw_step_bench.c compiled with the flight code's flags against build/fsw/libhsvfsw.so."""
+    from hsv.fsw.build import LIBRARY, SOURCE, compiler
+
+    cc = compiler() or "gcc"
+    out = tmp / "fsw_step_bench"
+    subprocess.run([cc, "-std=c11", "-O2", "-Wall", "-Wextra", "-Werror", f"-I{SOURCE / 'include'}",
+                    str(Path(__file__).with_name("fsw_step_bench.c")), str(LIBRARY), f"-Wl,-rpath,{LIBRARY.parent}",
+                    "-lm", "-o", str(out)], check=True)
+    return out
+
+
+def replayed_step_us(artifact: Path, tmp: Path, n: int = 20000) -> dict[str, Any]:
+    """Per-step time of both controllers on the same states (a held trim with the paper's disturbance on
+    the plant that feeds them, and a reference step, so the states move and the law does every step).
+
+    ``python``: ``controller.step`` in this process. ``c``: ``hsv_ctrl_step`` timed alone in a C program
+    (bench/fsw_step_bench.c, the flight code's -O2), with the sum of its commands against the Python
+    controller's on the same states (``command_sum_relative_difference``). ``c_through_ctypes``: the same
+    step called from Python through ctypes (the call's own cost included).
+    """
     import numpy as np
 
     from flight_controller.controller import ControllerConfig, SwitchedLPVController
@@ -53,26 +73,41 @@ def replayed_step_us(artifact: Path, n: int = 20000) -> dict[str, Any]:
     sc = load_scenario("paper")
     vehicle = default_vehicle()
     x0 = initial_state(sc, vehicle)
+    ref0 = (sc.initial_altitude_ft, sc.initial_velocity_ftps)
+    ref = (sc.initial_altitude_ft + 200.0, sc.initial_velocity_ftps + 50.0)
     stepper = PlantStepper(vehicle, dt_s=0.001, x0=list(x0), disturbance=sc.disturbance_fn())
     py = SwitchedLPVController(art, cfg)
-    states = []
-    py.reset(0.0, x0, reference=(sc.initial_altitude_ft, sc.initial_velocity_ftps))
-    py.set_reference(sc.initial_altitude_ft + 200.0, sc.initial_velocity_ftps + 50.0)
+    rows = []
+    py.reset(0.0, x0, reference=ref0)
+    py.set_reference(*ref)
     for k in range(n):
         x = np.array(stepper.x, dtype=float)
-        states.append(x)
+        rows.append([k * 0.01, *x])
         out = py.step(k * 0.01, x)
         stepper.advance(out.phi, out.delta_e_rad, 10)
-    timings: dict[str, list[float]] = {"python": [], "c": []}
-    c = CController(tables_bytes(art, cfg), load_library())
-    for name, ctrl in (("python", SwitchedLPVController(art, cfg)), ("c", c)):
-        ctrl.reset(0.0, x0, reference=(sc.initial_altitude_ft, sc.initial_velocity_ftps))
-        ctrl.set_reference(sc.initial_altitude_ft + 200.0, sc.initial_velocity_ftps + 50.0)
-        for k, x in enumerate(states):
+    timings: dict[str, list[float]] = {"python": [], "c_through_ctypes": []}
+    python_sum = 0.0
+    tables = tables_bytes(art, cfg)
+    for name, ctrl in (("python", SwitchedLPVController(art, cfg)), ("c_through_ctypes",
+                                                                    CController(tables, load_library()))):
+        ctrl.reset(0.0, x0, reference=ref0)
+        ctrl.set_reference(*ref)
+        for r in rows:
+            x = np.array(r[1:])
             t0 = time.perf_counter()
-            ctrl.step(k * 0.01, x)
+            o = ctrl.step(r[0], x)
             timings[name].append((time.perf_counter() - t0) * 1e6)
-    return {name: percentiles(v[100:]) for name, v in timings.items()}
+            if name == "python":
+                python_sum += o.phi + o.delta_e_rad
+    result: dict[str, Any] = {name: percentiles(v[100:]) for name, v in timings.items()}
+    (tmp / "tables.bin").write_bytes(tables)
+    (tmp / "states.bin").write_bytes(np.array(rows, dtype=float).tobytes())
+    proc = subprocess.run([str(step_bench_binary(tmp)), str(tmp / "tables.bin"), str(tmp / "states.bin"),
+                           *(repr(v) for v in (*ref0, *ref))], capture_output=True, text=True, check=True)
+    c = json.loads(proc.stdout)
+    c["command_sum_relative_difference"] = abs(c["command_sum"] - python_sum) / abs(python_sum)
+    result["c"] = c
+    return result
 
 
 def main() -> int:
@@ -90,11 +125,11 @@ def main() -> int:
     ensure_built()
     result: dict[str, Any] = {"cpus": os.cpu_count(), "load_average_at_start": list(os.getloadavg()),
                               "lockstep_s": args.lockstep_s, "repeats": args.repeats}
-    result["replayed_step_us"] = replayed_step_us(artifact)
     lockstep: dict[str, dict[str, Any]] = {}
     pings: list[dict[str, float | None]] = []
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
+        result["replayed_step_us"] = replayed_step_us(artifact, tmp)
         for _ in range(args.repeats):  # interleaved: a change of the machine's load hits both alike
             pings.append(mavlink_round_trip_us())
             for impl in ("python", "c"):
@@ -115,11 +150,14 @@ def main() -> int:
     ping = min(pings, key=lambda p: p["mean"] or 1e9)
     plant_us = in_process_baseline(artifact, 5.0)["plant_advance_us_per_control_step"]
     c_p50 = lockstep["c"]["compute_us"]["p50"] or 0.0
+    c_step_p50 = result["replayed_step_us"]["c"]["p50"]
     floor_steps_per_s = 1e6 / (plant_us + c_p50 + (ping["mean"] or 0.0))
     result["floor"] = {"mavlink_tcp_round_trip_us": ping, "plant_advance_us_per_control_step": plant_us,
                        "c_step_us": c_p50, "steps_per_s": floor_steps_per_s,
                        "c_lockstep_fraction_of_floor": lockstep["c"]["steps_per_s"] / floor_steps_per_s}
-    result["targets_met"] = {"c_step_p50_le_2_us": c_p50 <= 2.0, "c_lockstep_ge_1_5x_python": ratio >= 1.5}
+    result["targets_met"] = {"c_step_p50_le_2_us": c_step_p50 <= 2.0, "c_lockstep_ge_1_5x_python": ratio >= 1.5,
+                             "c_commands_equal_python": result["replayed_step_us"]["c"]
+                             ["command_sum_relative_difference"] <= 1e-9}
     result["load_average_at_end"] = list(os.getloadavg())
     print(json.dumps(result, indent=2, sort_keys=True))
     return 0

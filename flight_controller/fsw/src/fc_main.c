@@ -652,8 +652,10 @@ static void on_state(const mavlink_message_t *msg) {
         hold_step(&st, t0);
         return;
     }
-    snprintf(text, sizeof text, "plant state finite again at step %u", st.step);
-    fc_failsafe_clear(FC_FAILSAFE_STATE_REJECTED, "state_rejected", now, text);
+    if (FC->failsafe_bits & FC_FAILSAFE_STATE_REJECTED) { /* the text only when there is one to say */
+        snprintf(text, sizeof text, "plant state finite again at step %u", st.step);
+        fc_failsafe_clear(FC_FAILSAFE_STATE_REJECTED, "state_rejected", now, text);
+    }
     hsv_output out;
     int rc = hsv_ctrl_step(&FC->ctrl, st.t_s, x, &out);
     if (rc != 0 || !isfinite(out.phi) || !isfinite(out.delta_e_rad)) { /* never: the law gives none */
