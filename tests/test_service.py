@@ -157,7 +157,9 @@ def test_speed_factor_does_not_change_the_flight(lockstep_run: dict[str, Any], s
     assert paced["run_dir"] != lockstep_run["run_dir"]  # a new run directory, the first one kept
     first = (Path(lockstep_run["run_dir"]) / "flight_log.csv").read_text()
     assert (Path(paced["run_dir"]) / "flight_log.csv").read_text() == first
-    assert paced["realtime_factor"] == pytest.approx(5.0, rel=0.2)
+    # the pace holds between the holds (a hold, the references sent, does not count against it)
+    assert paced["duration_s"] / (paced["wall_s"] - paced["hold_wall_s"]) == pytest.approx(5.0, rel=0.2)
+    assert paced["realtime_factor"] == pytest.approx(paced["duration_s"] / paced["wall_s"])
 
 
 HOLDS_SCENARIO = """
