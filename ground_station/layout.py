@@ -204,6 +204,16 @@ _LIVE = ("altitude", "velocity", "errors/altitude", "errors/velocity", "angles",
          "inputs/delta_e", "mode", "dwell/time_left", "lyapunov", "timing")
 
 
+TRAJECTORY_TITLE: Final[str] = "Trajectory by mode: x downrange (kft), z H - H0 (ft)"
+"""The 3-D view's title."""
+
+
+def view_titles() -> list[str]:
+    """The titles of the default layout's views: the whole-flight tab's, the live tab's, then the side's."""
+    titles = dict(_WHOLE_FLIGHT)
+    return [*titles.values(), *(titles[e] for e in _LIVE), TRAJECTORY_TITLE, "Events", "Summary"]
+
+
 def blueprint(*, control_period_s: float | None = None) -> Any:
     """The default layout (module docstring); ``control_period_s`` bounds the timing plot's axis."""
     import rerun as rr
@@ -241,7 +251,7 @@ def blueprint(*, control_period_s: float | None = None) -> Any:
         active_tab=0,
     )
     side = rrb.Vertical(
-        rrb.Spatial3DView(name="Trajectory by mode: x downrange (kft), z H - H0 (ft)",
+        rrb.Spatial3DView(name=TRAJECTORY_TITLE,
                           origin=f"/{TRAJECTORY}", time_ranges=rrb.VisibleTimeRange("sim_time", range=whole)),
         rrb.TextLogView(name="Events", origin=f"/{EVENTS_ENTITY}",
                         rows=rrb.TextLogRows(filter_by_log_level=["CRITICAL", "ERROR", "WARN", "INFO"]),

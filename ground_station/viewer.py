@@ -29,13 +29,14 @@ import subprocess
 import tempfile
 import time
 import urllib.parse
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
 from interfaces.errors import UsageError
 
-__all__ = ["LOOPBACK", "RerunViewer", "check_port_free", "compact_recording", "exposure_warning",
-           "is_loopback", "recording_chunks", "rerun_env", "rerun_executable", "viewer_url"]
+__all__ = ["LOOPBACK", "RerunViewer", "check_port_free", "compact_recording", "die_with_this_process",
+           "exposure_warning", "is_loopback", "recording_chunks", "rerun_env", "rerun_executable", "viewer_url"]
 
 LOOPBACK = "127.0.0.1"
 """The default bind address of the viewer's servers."""
@@ -136,6 +137,13 @@ def _die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
+def die_with_this_process() -> Callable[[], None]:
+    """A ``preexec_fn`` that makes the child get SIGTERM when this process ends (``PR_SET_PDEATHSIG``; the
+    signal follows the thread that forks, so fork from the main thread, before other threads exist)."""
+    _libc()  # loaded before the fork: the child only calls it
+    return functools.partial(_die_with_parent, os.getpid())
+
+
 class RerunViewer:
     """A rerun viewer process of ours (web or native), ready once its ports accept connections.
 
@@ -155,7 +163,6 @@ class RerunViewer:
     """
 
     def __init__(self, argv: list[str], ports: tuple[int, ...], bind: str, log: Path | None) -> None:
-        _libc()  # loaded before the fork: the child only calls it
         self.bind = bind
         self.ports = ports
         if log is None:
@@ -164,10 +171,9 @@ class RerunViewer:
             log = Path(name)
         self.log_path = log
         self._log: IO[bytes] = log.open("wb")
-        parent = os.getpid()
         self.proc = subprocess.Popen([rerun_executable(), *argv], stdin=subprocess.DEVNULL, stdout=self._log,
                                      stderr=subprocess.STDOUT, env=rerun_env(), start_new_session=True,
-                                     preexec_fn=functools.partial(_die_with_parent, parent))
+                                     preexec_fn=die_with_this_process())
 
     @classmethod
     def web(cls, *, bind: str, grpc_port: int, web_port: int, log: Path | None,

@@ -1,4 +1,4 @@
-"""``hsv gs ...``: the ground station's commands (set-ref, inject, status, watch, schedule, bridge, relay).
+"""``hsv gs ...``: the ground station's commands (set-ref, inject, status, watch, schedule, bridge, relay, check-web).
 
 Thin handlers over :mod:`ground_station` (the MAVLink command client and the rerun bridge); the
 shared option helpers come from :mod:`hsv.service`.
@@ -263,6 +263,28 @@ def cmd_gs_bridge(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_gs_check_web(args: argparse.Namespace) -> int:
+    """``hsv gs check-web URL``: the web viewer in headless Chromium (exit 1 when a check fails)."""
+    try:
+        from ground_station.browser_check import BrowserError, check_web_viewer
+    except ImportError as exc:  # websockets: a test extra
+        raise UsageError(f"hsv gs check-web needs {exc.name} (pip install -e '.[test]')") from None
+    if not (args.timeout > 0):
+        raise UsageError(f"--timeout must be a positive number of seconds, got {args.timeout}")
+    try:
+        report = check_web_viewer(args.url, until_sim_time_s=args.until_sim_time, timeout_s=args.timeout,
+                                  screenshot=Path(args.screenshot) if args.screenshot else None)
+    except BrowserError as exc:
+        raise UsageError(str(exc)) from None
+    if args.json:
+        print(json.dumps(report, sort_keys=True), flush=True)
+    else:
+        verdict = "ok" if report["ok"] else "FAILED: " + "; ".join(report["problems"])
+        print(f"web viewer {verdict} (layout after {report['layout_s']} s, sim_time {report['sim_time_s']} s "
+              f"after {report['loaded_s']} s, {len(report['blocked'])} off-machine request(s) blocked)")
+    return 0 if report["ok"] else 1
+
+
 def cmd_gs_relay(args: argparse.Namespace) -> int:
     """``hsv gs relay``: a controller's MAVLink telemetry (HSV_TELEMETRY, STATUSTEXT) republished on zenoh."""
     from ground_station.relay import RelayConfig, TelemetryRelay
@@ -333,7 +355,7 @@ def _add_inject_options(q: argparse.ArgumentParser) -> None:
 def register(sub: Any) -> None:
     """Add ``hsv gs`` and its actions to the top-level subparsers."""
     scenario_default = _env("HSV_SCENARIO", "paper")
-    gs = sub.add_parser("gs", help="ground station: set-ref, inject, status, watch, schedule, bridge, relay")
+    gs = sub.add_parser("gs", help="ground station: set-ref, inject, status, watch, schedule, bridge, relay, check-web")
     gsub = gs.add_subparsers(dest="gs_command", metavar="ACTION")
     gsub.required = True
     for name, fn, help_text in (("set-ref", cmd_gs_set_ref, "change the reference (ft/s, ft)"),
@@ -382,6 +404,18 @@ def register(sub: Any) -> None:
                         "control and faster; shorter: livelier view, more memory)")
     _add_zenoh(q, mode="peer", listen="", connect="tcp/127.0.0.1:7447")
     q.set_defaults(handler=cmd_gs_bridge)
+    q = gsub.add_parser("check-web", help="open the web viewer in headless Chromium and check what it shows",
+                        description="Open URL (a loopback web viewer) in headless Chromium over the DevTools protocol: "
+                                    "the hsv_slpv recording and every view of the layout shown, sim_time up to "
+                                    "--until-sim-time, no console error of the app; requests off the machine are "
+                                    "refused. Exit 1 when a check fails.")
+    q.add_argument("url", metavar="URL", help="the viewer's page, e.g. http://127.0.0.1:9090/?url=...")
+    q.add_argument("--until-sim-time", type=float, default=None, metavar="S",
+                   help="wait until the page has loaded the flight up to S simulated seconds (its end)")
+    q.add_argument("--timeout", type=float, default=600.0, help="give up after this many seconds (default 600)")
+    q.add_argument("--screenshot", default=None, metavar="PNG", help="save the page at the end")
+    q.add_argument("--json", action="store_true", help="print the report as one JSON line")
+    q.set_defaults(handler=cmd_gs_check_web)
     q = gsub.add_parser("relay", help="a controller without zenoh (the C one) on the zenoh topics: its MAVLink "
                                       "telemetry republished",
                         description="Connect to the controller's ground-station port, ask for HSV_TELEMETRY every "

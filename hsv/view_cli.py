@@ -44,7 +44,9 @@ def cmd_view(args: argparse.Namespace) -> int:
     def stop(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
+    # SIGTERM too stops the viewer; SIGINT explicitly (a shell starts background jobs with it ignored)
     signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
     if args.web:
         viewer = RerunViewer.web(bind=args.web_bind, grpc_port=args.grpc_port, web_port=args.web_port, log=None,
                                  rrd=rrd)

@@ -95,12 +95,13 @@ def _get(url: str) -> tuple[int, bytes]:
 
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory: pytest.TempPathFactory, service_artifact: Path) -> Path:
-    """The run directory of a 6 s lockstep flight (no viewer; the recording compacted); ``hsv up``'s progress
-    lines in its ``up.stderr``."""
+    """The run directory of a 6 s lockstep flight paced at 2x (no viewer; the recording compacted: the bridge's
+    0.5 s flushes made several chunks of each entity); ``hsv up``'s progress lines in its ``up.stderr``."""
     tmp = tmp_path_factory.mktemp("viewer")
     scenario = write_scenario(tmp / "s.toml", 6.0)
-    done = subprocess.run([*HSV, "up", "--lockstep", "--scenario", str(scenario), "--artifact", str(service_artifact),
-                           "--viewer", "none", "--runs-dir", str(tmp / "runs"), "--plant-port", str(free_port()),
+    done = subprocess.run([*HSV, "up", "--lockstep", "--speed-factor", "2", "--scenario", str(scenario),
+                           "--artifact", str(service_artifact), "--viewer", "none", "--runs-dir", str(tmp / "runs"),
+                           "--plant-port", str(free_port()),
                            "--gs-port", str(free_port()), "--zenoh-port", str(free_port())],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
@@ -291,3 +292,27 @@ def test_exposure_warning_is_given_off_loopback_only() -> None:
     warning = exposure_warning("0.0.0.0", "--web-bind")
     assert warning is not None and "--web-bind 0.0.0.0" in warning and "network" in warning
     assert viewer_url("0.0.0.0", 9090, 9876).startswith("http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1")
+
+
+def test_the_browser_check_passes_live_and_on_a_finished_run(tmp_path: Path) -> None:
+    """``scripts/check-web-viewer`` in headless Chromium: the live viewer of a 10 s real-time flight followed to
+    its last step, then the finished run served by ``hsv view --web`` loaded to its end; screenshots of both."""
+    import json
+
+    from ground_station.browser_check import find_chromium
+
+    if find_chromium() is None:
+        pytest.skip("no Chromium on PATH (Debian: apt-get install chromium; scripts/test installs it as root)")
+    pytest.importorskip("websockets", reason="the DevTools client needs websockets (pip install -e '.[test]')")
+    script = Path(__file__).resolve().parent.parent / "scripts" / "check-web-viewer"
+    done = subprocess.run([str(script)], env=dict(os.environ, DURATION="10", OUT=str(tmp_path), TIMEOUT="400"),
+                          capture_output=True, text=True, timeout=1200)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    report = json.loads(done.stdout.strip().splitlines()[-1])
+    assert report["ok"]
+    for part in ("live", "finished"):
+        r = report[part]
+        assert r["app_id"] == "hsv_slpv" and not r["missing_views"] and not r["app_errors"], r
+        assert r["sim_time_s"] >= r["until_sim_time_s"] - 1e-6 and r["loaded_s"] is not None, r
+        assert (tmp_path / f"{part}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert report["live"]["progress"][0][1] < report["live"]["until_sim_time_s"]  # it followed the flight
