@@ -2,7 +2,7 @@
  * fc.h: the flight-controller process hsv-fc (the C counterpart of `hsv fc`, flight_controller/process.py).
  *
  * One thread, one poll loop over the plant link (TCP or a serial line), the ground-station port and
- * its stations. Everything is allocated at start-up (fixed arrays, one mmap for the compute times);
+ * its stations. Everything is allocated at start-up (fixed arrays, the compute times in a histogram);
  * the loop itself never allocates. The Python modules each part mirrors are named where it lives:
  * fc_wire.c (interfaces/frames.py, interfaces/signing.py, the sending side of interfaces/mavlink.py),
  * fc_gs.c (gs_server.py, gcs_commands.py, gcs_messages.py, parameters.py, navigation.py),
@@ -42,7 +42,9 @@
 #define FC_MAX_FORWARDED_INJECTIONS 256
 #define FC_MAX_FAILSAFE_EVENTS 4096
 #define FC_MAX_UNSUPPORTED_TOLD 256
-#define FC_COMPUTE_CAPACITY (16u << 20) /* compute times kept for the percentiles (a 4.6 h flight at 1 kHz) */
+#define FC_COMPUTE_LINEAR_BINS 20000u /* compute times below 200 us in bins of 0.01 us */
+#define FC_COMPUTE_BIN_US 0.01
+#define FC_COMPUTE_LOG_BINS 1100u /* from 200 us up (to about 11 s), bins 1 % wide; beyond: the last */
 #define FC_IDLE_FLUSH_S 0.002           /* IDLE_FLUSH_S */
 #define FC_N_PARAMS_MAX 10
 
@@ -208,6 +210,20 @@ typedef struct {
 } fc_failsafe_event;
 
 /* flight_controller.fc_config.FlightControllerSummary */
+/* The compute times of the summary's percentiles in fixed memory (no allocation, nothing grows in the loop):
+ * counts per bin, the exact maximum. A percentile is its bin's middle: within 0.005 us below 200 us, 0.5 %
+ * above (the Python controller sorts every value; both are wall-clock figures, never compared for equality). */
+typedef struct {
+    uint64_t linear[FC_COMPUTE_LINEAR_BINS];
+    uint64_t log[FC_COMPUTE_LOG_BINS];
+    uint64_t n;
+    double max_us;
+} fc_compute_hist;
+
+void fc_compute_add(fc_compute_hist *h, double us);
+/* the value of rank `rank` (0-based) of the sorted times, as its bin's middle (the maximum for the last) */
+double fc_compute_at(const fc_compute_hist *h, uint64_t rank);
+
 typedef struct {
     uint64_t states_received, commands_sent, steps, switches, commands_accepted, commands_refused, deadline_misses,
         gs_clients, telemetry_published, telemetry_puts, telemetry_dropped, telemetry_failed_puts,
@@ -222,15 +238,14 @@ typedef struct {
     int plant_link_set, plant_link_signing;
     fc_counters plant_frames;
     fc_sign_counters plant_signing;
-    double *compute_us;
-    size_t n_compute, compute_cap;
+    fc_compute_hist compute;
     int have_final_state;
     double final_state[HSV_N_STATES];
     char end_reason[160];
 } fc_summary;
 
 /* the summary as FlightControllerSummary.to_json() (keys sorted); extra: the --summary file's
- * "method" and "process" keys; sorting the compute times is the caller's (done at the end) */
+ * "method" and "process" keys */
 void fc_summary_json(fc_json *j, fc_summary *s, const char *method);
 int fc_write_summary_file(const char *path, fc_summary *s, const char *method);
 

@@ -31,7 +31,6 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/file.h>
-#include <sys/mman.h>
 #include <sys/prctl.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
@@ -444,9 +443,7 @@ static void record_answered(const mavlink_hsv_vehicle_state_t *st, const double 
     fc_summary *s = &FC->summary;
     s->commands_sent++;
     s->steps++;
-    if (s->n_compute < s->compute_cap) {
-        s->compute_us[s->n_compute++] = compute_us;
-    }
+    fc_compute_add(&s->compute, compute_us);
     s->switches = (uint64_t)out->switches;
     fc_sample *r = &FC->last;
     r->t_s = st->t_s;
@@ -1402,13 +1399,6 @@ int main(int argc, char **argv) {
     hsv_ctrl_init(&FC->ctrl, &FC->tables);
     FC->last_step = -1;
     fc_summary *s = &FC->summary;
-    s->compute_cap = FC_COMPUTE_CAPACITY;
-    s->compute_us = mmap(NULL, s->compute_cap * sizeof(double), PROT_READ | PROT_WRITE,
-                         MAP_PRIVATE | MAP_ANONYMOUS | MAP_NORESERVE, -1, 0);
-    if (s->compute_us == MAP_FAILED) {
-        s->compute_us = NULL;
-        s->compute_cap = 0;
-    }
     /* SIGINT and SIGTERM end the flight like Ctrl-C does `hsv fc`: delivered only inside ppoll (fc_poll) */
     sigset_t block;
     sigemptyset(&block);

@@ -360,9 +360,44 @@ static void key_u64(fc_json *j, const char *k, uint64_t v) {
     fc_json_u64(j, v);
 }
 
-static int cmp_double(const void *a, const void *b) {
-    double x = *(const double *)a, y = *(const double *)b;
-    return (x > y) - (x < y);
+#define FC_COMPUTE_LINEAR_TOP_US (FC_COMPUTE_BIN_US * FC_COMPUTE_LINEAR_BINS)
+#define FC_COMPUTE_LOG_RATIO 1.01
+
+void fc_compute_add(fc_compute_hist *h, double us) {
+    if (!(us >= 0.0)) { /* NaN or a clock that went back: counted as 0 */
+        us = 0.0;
+    }
+    if (us < FC_COMPUTE_LINEAR_TOP_US) {
+        h->linear[(size_t)(us / FC_COMPUTE_BIN_US)]++;
+    } else {
+        double k = floor(log(us / FC_COMPUTE_LINEAR_TOP_US) / log(FC_COMPUTE_LOG_RATIO));
+        h->log[k < (double)(FC_COMPUTE_LOG_BINS - 1) ? (size_t)k : FC_COMPUTE_LOG_BINS - 1]++;
+    }
+    if (h->n == 0 || us > h->max_us) {
+        h->max_us = us;
+    }
+    h->n++;
+}
+
+double fc_compute_at(const fc_compute_hist *h, uint64_t rank) {
+    if (rank + 1 >= h->n) {
+        return h->max_us;
+    }
+    uint64_t seen = 0;
+    for (size_t b = 0; b < FC_COMPUTE_LINEAR_BINS; b++) {
+        seen += h->linear[b];
+        if (seen > rank) {
+            return ((double)b + 0.5) * FC_COMPUTE_BIN_US;
+        }
+    }
+    for (size_t b = 0; b < FC_COMPUTE_LOG_BINS; b++) {
+        seen += h->log[b];
+        if (seen > rank) {
+            double mid = FC_COMPUTE_LINEAR_TOP_US * pow(FC_COMPUTE_LOG_RATIO, (double)b + 0.5);
+            return mid < h->max_us ? mid : h->max_us;
+        }
+    }
+    return h->max_us;
 }
 
 void fc_summary_json(fc_json *j, fc_summary *s, const char *method) {
@@ -374,17 +409,16 @@ void fc_summary_json(fc_json *j, fc_summary *s, const char *method) {
     key_u64(j, "commands_unsupported", s->commands_unsupported);
     fc_json_key(j, "compute_us");
     fc_json_obj(j);
-    size_t n = s->n_compute;
+    uint64_t n = s->compute.n;
     if (n > 0) {
-        qsort(s->compute_us, n, sizeof(double), cmp_double);
         double idx99 = nearbyint(0.99 * (double)(n - 1));
-        size_t i99 = (size_t)idx99 < n - 1 ? (size_t)idx99 : n - 1;
+        uint64_t i99 = (uint64_t)idx99 < n - 1 ? (uint64_t)idx99 : n - 1;
         fc_json_key(j, "max");
-        fc_json_num(j, s->compute_us[n - 1]);
+        fc_json_num(j, s->compute.max_us);
         fc_json_key(j, "p50");
-        fc_json_num(j, s->compute_us[n / 2]);
+        fc_json_num(j, fc_compute_at(&s->compute, n / 2));
         fc_json_key(j, "p99");
-        fc_json_num(j, s->compute_us[i99]);
+        fc_json_num(j, fc_compute_at(&s->compute, i99));
     } else {
         fc_json_key(j, "max");
         fc_json_null(j);
