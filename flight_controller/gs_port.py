@@ -20,7 +20,15 @@ from typing import Any, Protocol
 
 from flight_controller.fc_config import MAX_GS_BACKLOG_BYTES, TELEMETRY_BACKLOG_BYTES
 from interfaces.frames import FrameIntake, IntakeCounters
-from interfaces.mavlink import COMPONENT_ID_AUTOPILOT, SYSTEM_ID_VEHICLE, MavlinkStream, telemetry_message
+from interfaces.mavlink import (
+    COMPONENT_ID_AUTOPILOT,
+    COMPONENT_ID_HSV,
+    FIRST_HSV_MSG_ID,
+    SYSTEM_ID_VEHICLE,
+    MavlinkStream,
+    pack_frame,
+    telemetry_message,
+)
 from interfaces.topics import TELEMETRY_BATCH_MAX, TELEMETRY_BATCH_PERIOD_S, TelemetrySample
 
 
@@ -44,10 +52,16 @@ def telemetry_every(interval_us: float, control_period_s: float) -> int | None:
 
 
 class GroundStationConnection:
-    """One connected ground station: parser, non-blocking output backlog, link health."""
+    """One connected ground station: parser, non-blocking output backlog, link health.
+
+    Its frames are numbered for it alone (:meth:`frame`): the stream's sender for the autopilot's
+    messages, :attr:`hsv_mav` for the HSV_* ones (:data:`~interfaces.mavlink.COMPONENT_ID_HSV`), each
+    sequence consecutive on this link whatever the other stations are sent.
+    """
 
     def __init__(self, stream: MavlinkStream, now_s: float, intake: FrameIntake | None = None) -> None:
         self.stream = stream
+        self.hsv_mav: Any = type(stream.mav)(None, srcSystem=SYSTEM_ID_VEHICLE, srcComponent=COMPONENT_ID_HSV)
         self.intake = intake if intake is not None else FrameIntake(stream.mav)
         self.out = bytearray()
         self.last_heard_s = now_s
@@ -62,6 +76,13 @@ class GroundStationConnection:
         """``HSV_TELEMETRY`` frames at the end of :attr:`out` not yet offered to the socket (the open batch)."""
         self.held_since_s = 0.0
         stream.sock.setblocking(False)
+
+    def frame(self, msg: Any) -> bytes:
+        """``msg`` framed for this station: from the HSV component for an HSV_* message, else from the
+        autopilot, with that component's next sequence number on this link (a frame then dropped for a
+        full backlog shows the station a gap, as it should)."""
+        packer = self.hsv_mav if msg.get_msgId() >= FIRST_HSV_MSG_ID else self.stream.mav
+        return pack_frame(packer, msg)
 
     def queue(self, data: bytes) -> bool:
         """Queue bytes and send what the socket takes now (the open telemetry batch first, in order); False when
@@ -176,30 +197,30 @@ class StationPort:
         station.stream.close()
 
     def send_to(self, station: GroundStationConnection, msg: Any) -> None:
-        if not station.queue(msg.pack(self.mav)):
+        if not station.queue(station.frame(msg)):
             self.drop(station)
 
     def broadcast(self, msg: Any) -> None:
-        data = msg.pack(self.mav)
+        """``msg`` to every station, framed for each (:meth:`GroundStationConnection.frame`)."""
         for station in list(self.stations.values()):
-            if not station.queue(data):
+            if not station.queue(station.frame(msg)):
                 self.drop(station)
 
     def send_telemetry(self, sample: TelemetrySample, counts: TelemetryCounts,
                        say: Callable[[int, str], None]) -> None:
-        """Queue ``sample`` as ``HSV_TELEMETRY`` (packed once) for every station that asked for this step
-        (``step % every == 0``); a full batch is written at once. A frame a station's backlog has no room
+        """Queue ``sample`` as ``HSV_TELEMETRY`` (encoded once, framed for each) for every station that asked
+        for this step (``step % every == 0``); a full batch is written at once. A frame a station's backlog has no room
         for is counted (``counts``), and ``say(severity, text)`` tells the stations the first time."""
-        data: bytes | None = None
+        msg: Any = None
         now = 0.0
         for station in list(self.stations.values()):
             every = station.telemetry_every
             if not every or sample.step % every:
                 continue
-            if data is None:
-                data = telemetry_message(self.mav, sample).pack(self.mav)
+            if msg is None:
+                msg = telemetry_message(self.mav, sample)
                 now = time.monotonic()
-            if station.queue_telemetry(data, now):
+            if station.queue_telemetry(station.frame(msg), now):
                 counts.gs_telemetry_sent += 1
                 if station.held_frames >= TELEMETRY_BATCH_MAX and not station.flush():
                     self.drop(station)

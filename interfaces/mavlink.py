@@ -11,8 +11,9 @@ fields (ids 52000+; SERVICE.md: the standard HIL messages overflow at hypersonic
     controller -> plant, answering step k: ``phi``, ``delta_e_rad`` (doubles), the active mode,
     saturation flags and the controller's compute time.
 ``HSV_CONTROLLER_STATUS`` (52002)
-    controller -> ground stations: mode sigma, proposed mode, waiting flag, scheduling point,
-    dwell timers, the six polytope weights, the Lyapunov value, references, counters.
+    controller -> ground stations (from :data:`COMPONENT_ID_HSV`, as ``HSV_TELEMETRY``): mode sigma,
+    proposed mode, waiting flag, scheduling point, dwell timers, the six polytope weights, the Lyapunov
+    value, references, counters.
 ``HSV_INJECTION`` (52003)
     controller -> plant, a fault or disturbance injection (:mod:`interfaces.injection`), sent just
     before the command of the control step it starts at.
@@ -58,6 +59,14 @@ SYSTEM_ID_VEHICLE: Final[int] = 1
 """MAVLink system id of the vehicle (plant and flight controller)."""
 COMPONENT_ID_AUTOPILOT: Final[int] = 1
 """Component id of the flight controller (MAV_COMP_ID_AUTOPILOT1)."""
+COMPONENT_ID_HSV: Final[int] = 25
+"""Component id of the flight controller's HSV_* messages to ground stations (MAV_COMP_ID_USER1, a private id).
+
+A station that knows only the common dialect cannot parse them; sent by the autopilot component they
+would show as gaps in its sequence numbers (pymavlink, QGroundControl count them as lost). From a
+component of their own they leave the autopilot's sequence whole, and count consecutively themselves."""
+FIRST_HSV_MSG_ID: Final[int] = 52000
+"""The private messages' ids start here (:data:`MSG_ID_VEHICLE_STATE`)."""
 COMPONENT_ID_SIMULATOR: Final[int] = 200
 """Component id of the plant simulator (a private component id)."""
 SYSTEM_ID_GCS: Final[int] = 255
@@ -139,6 +148,20 @@ def load_dialect(xml_path: Path = DIALECT_XML) -> ModuleType:
     return module
 
 
+def pack_frame(mav: Any, msg: Any) -> bytes:
+    """``msg`` framed by the sender ``mav`` (its ids, its signing), whose sequence number then advances.
+
+    pymavlink advances ``seq`` only in ``MAVLink.send``; a frame packed with ``msg.pack(mav)`` and
+    written otherwise must advance it here, or every frame goes out with the same number and a station
+    counts the link as lossy. One sender object per link and component: each counts on its own.
+    """
+    data = bytes(msg.pack(mav))
+    mav.seq = (mav.seq + 1) % 256
+    mav.total_packets_sent += 1
+    mav.total_bytes_sent += len(data)
+    return data
+
+
 class MavlinkStream:
     """One MAVLink 2 byte stream on a connected TCP socket: encode, send, parse.
 
@@ -168,8 +191,8 @@ class MavlinkStream:
         return self.sock.fileno()
 
     def send(self, msg: Any) -> None:
-        """Pack ``msg`` with this stream's sequence counter and send it (blocking)."""
-        self.sock.sendall(msg.pack(self.mav))
+        """Pack ``msg`` with this stream's sequence number (:func:`pack_frame`) and send it (blocking)."""
+        self.sock.sendall(pack_frame(self.mav, msg))
         self.messages_sent += 1
 
     def send_or_close(self, msg: Any) -> bool:

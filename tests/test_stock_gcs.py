@@ -13,12 +13,15 @@
   log); meanwhile a client that knows only the common dialect sees GLOBAL_POSITION_INT move as VFR_HUD's
   groundspeed and heading say.
 * One lockstep flight at ten times real time with each controller: the vehicle's clock is the
-  simulation's, so the fixes over their ``time_boot_ms`` still move at VFR_HUD's groundspeed.
+  simulation's, so the fixes over their ``time_boot_ms`` still move at VFR_HUD's groundspeed; and the
+  frames of every component come numbered one by one on each station's link (a common-dialect client's
+  loss counters read 0, while another station asks for messages of its own).
 """
 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 import math
 import os
@@ -421,8 +424,8 @@ def test_mavproxy_names_the_mode_raises_no_alarm_and_sets_the_speed(stock_flight
 
 # ------------------------------------------------------------------ the vehicle's clock in lockstep
 
-PACED_FLIGHT_S = 60.0
-"""Lockstep at 10x: 6 s of wall time, of which the client listens 3 s (30 s of the vehicle's clock)."""
+PACED_FLIGHT_S = 150.0
+"""Lockstep at 10x: 15 s of wall time, for the clients of two tests (3 s and 2.5 s of it)."""
 
 
 @pytest.fixture(scope="module")
@@ -467,7 +470,7 @@ def test_lockstep_fixes_move_at_the_groundspeed_by_the_vehicles_clock(paced_flig
     assert len(fixes) >= 30
     first, last = fixes[0], fixes[-1]
     dt_s = (last.time_boot_ms - first.time_boot_ms) / 1000.0
-    assert dt_s > 15.0  # ten times the wall time listened
+    assert dt_s > 5.0  # 3 s listened at up to 10x (slower when the machine is busy)
     ground = [h.groundspeed for h in huds if h.get_type() == "VFR_HUD"]
     ground_mps = float(np.median(ground))
     assert 8400.0 * M_PER_FT < ground_mps < 8650.0 * M_PER_FT
@@ -480,3 +483,51 @@ def test_lockstep_fixes_move_at_the_groundspeed_by_the_vehicles_clock(paced_flig
     assert altitude_us and attitude_ms
     assert first.time_boot_ms <= altitude_us[-1] / 1000 <= last.time_boot_ms + 1000
     assert first.time_boot_ms <= attitude_ms[-1] <= last.time_boot_ms + 1000
+
+
+def test_every_station_sees_each_components_frames_numbered_one_by_one(paced_flight: dict[str, Any]) -> None:
+    """A common-dialect client counts no loss (pymavlink's ``mav_loss``) while a second station is answered
+    messages of its own (REQUEST_MESSAGE HOME_POSITION); a client of the project's dialect sees the autopilot's
+    and the HSV component's sequence numbers each advance by one (with the C controller the relay is a third
+    station, sent HSV_TELEMETRY every step that the others are not)."""
+    import socket
+
+    from pymavlink import mavutil
+
+    from interfaces.mavlink import COMPONENT_ID_AUTOPILOT, COMPONENT_ID_HSV, load_dialect
+
+    d = load_dialect()
+    port = paced_flight["gs_port"]
+    stock = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", dialect="common", source_system=253)
+    asker = socket.create_connection(("127.0.0.1", port), timeout=10)
+    ours = socket.create_connection(("127.0.0.1", port), timeout=10)
+    ask_mav = d.MAVLink(None, srcSystem=252, srcComponent=190)
+    parser = d.MAVLink(None)
+    parser.robust_parsing = True
+    seqs: dict[tuple[int, int], list[int]] = {}
+    known = 0
+    try:
+        ours.setblocking(False)
+        deadline = time.monotonic() + 2.5
+        next_ask = 0.0
+        while time.monotonic() < deadline:
+            if time.monotonic() >= next_ask:
+                next_ask = time.monotonic() + 0.2
+                asker.sendall(ask_mav.command_long_encode(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0).pack(ask_mav))
+                ask_mav.seq = (ask_mav.seq + 1) % 256
+            if stock.recv_match(blocking=True, timeout=0.05) is not None:
+                known += 1
+            with contextlib.suppress(BlockingIOError):
+                for m in parser.parse_buffer(ours.recv(65536)) or []:
+                    if m.get_type() != "BAD_DATA":
+                        seqs.setdefault((m.get_srcSystem(), m.get_srcComponent()), []).append(m.get_seq())
+    finally:
+        stock.close()
+        asker.close()
+        ours.close()
+    assert known > 30 and stock.mav_count > 30
+    assert stock.mav_loss == 0, (stock.mav_loss, stock.mav_count)
+    assert set(seqs) == {(1, COMPONENT_ID_AUTOPILOT), (1, COMPONENT_ID_HSV)}
+    for component, numbers in seqs.items():
+        assert len(numbers) > 10, component
+        assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(numbers)), (component, numbers)

@@ -108,7 +108,7 @@
       <field type="uint8_t" name="flags" enum="HSV_COMMAND_FLAGS">HSV_COMMAND_FLAGS bitmask.</field>
     </message>
     <message id="52002" name="HSV_CONTROLLER_STATUS">
-      <description>Controller to ground stations: switched-LPV law and dwell-time supervisor status (paper eqs. 14, 17).</description>
+      <description>Controller to ground stations: switched-LPV law and dwell-time supervisor status (paper eqs. 14, 17). Sent from component 25 (COMPONENT_ID_HSV, MAV_COMP_ID_USER1), as HSV_TELEMETRY: the autopilot's (1) sequence numbers stay whole for a station that cannot parse the HSV_* messages.</description>
       <field type="uint64_t" name="time_usec" units="us">Simulated time of the last state processed.</field>
       <field type="uint32_t" name="step">Control step index of the last state processed.</field>
       <field type="float" name="sched_velocity_ftps">Scheduling point: velocity V, ft/s.</field>

@@ -54,6 +54,8 @@
 
 #define FC_SYSTEM_ID 1    /* SYSTEM_ID_VEHICLE */
 #define FC_COMPONENT_ID 1 /* COMPONENT_ID_AUTOPILOT */
+#define FC_HSV_COMPONENT_ID 25 /* COMPONENT_ID_HSV: the HSV_* messages to ground stations */
+#define FC_FIRST_HSV_MSG_ID 52000u /* FIRST_HSV_MSG_ID */
 #define FC_PLANT_LINK_ID 2
 
 #define FC_STATE_FLAG_LOCKSTEP 1
@@ -272,6 +274,7 @@ typedef struct {
     int held_frames; /* HSV_TELEMETRY frames at the end of the backlog not yet offered to the socket */
     double held_since_s;
     uint64_t order; /* accept order (the Python dict's iteration order) */
+    mavlink_status_t tx[2]; /* this station's senders (sequence numbers): [0] the autopilot, [1] the HSV component */
 } fc_station;
 
 typedef struct {

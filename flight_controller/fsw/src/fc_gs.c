@@ -147,18 +147,32 @@ static void queue(fc_station *st, const uint8_t *data, size_t n) {
     }
 }
 
+/* GroundStationConnection.frame: msg framed for this station, from the HSV component for an HSV_* message (else
+ * from the autopilot), with that component's next sequence number on this link (the C library's finalize with the
+ * station's own status advances it); its length */
+static uint16_t station_frame(fc_station *st, mavlink_message_t *msg, uint8_t *buf) {
+    const mavlink_msg_entry_t *e = mavlink_get_msg_entry(msg->msgid);
+    if (e != NULL) {
+        int hsv = msg->msgid >= FC_FIRST_HSV_MSG_ID;
+        mavlink_finalize_message_buffer(msg, FC_SYSTEM_ID, hsv ? FC_HSV_COMPONENT_ID : FC_COMPONENT_ID, &st->tx[hsv],
+                                        e->min_msg_len, e->max_msg_len, e->crc_extra);
+    }
+    return fc_to_bytes(msg, buf);
+}
+
 static void send_to(fc_gs *gs, fc_station *st, mavlink_message_t *msg) {
     (void)gs;
+    if (!fc_gs_station_pollable(st)) {
+        return;
+    }
     uint8_t buf[MAVLINK_MAX_PACKET_LEN];
-    uint16_t n = fc_to_bytes(msg, buf);
+    uint16_t n = station_frame(st, msg, buf);
     queue(st, buf, n);
 }
 
 static void broadcast(fc_gs *gs, mavlink_message_t *msg) {
-    uint8_t buf[MAVLINK_MAX_PACKET_LEN];
-    uint16_t n = fc_to_bytes(msg, buf);
     for (int i = 0; i < FC_MAX_STATIONS; i++) {
-        queue(&gs->stations[i], buf, n);
+        send_to(gs, &gs->stations[i], msg);
     }
 }
 
@@ -837,14 +851,14 @@ void fc_gs_readable(fc_gs *gs, fc_station *st) {
     reap(gs);
 }
 
-/* gs_port.StationPort.send_telemetry: HSV_TELEMETRY (packed once) for every station that asked for this step
- * (step % every == 0), appended to its ordered backlog as the open batch (written when full, or by the next
- * write, or by fc_gs_periodic when TELEMETRY_BATCH_PERIOD_S old); a frame the backlog has no room for
+/* gs_port.StationPort.send_telemetry: HSV_TELEMETRY (packed once, framed for each) for every station that asked
+ * for this step (step % every == 0), appended to its ordered backlog as the open batch (written when full, or by
+ * the next write, or by fc_gs_periodic when TELEMETRY_BATCH_PERIOD_S old); a frame the backlog has no room for
  * (TELEMETRY_BACKLOG_BYTES) is counted, never the station's link, and told once per station */
 void fc_gs_telemetry(fc_gs *gs, const fc_sample *s) {
     int packed = 0;
+    mavlink_message_t msg;
     uint8_t buf[MAVLINK_MAX_PACKET_LEN];
-    uint16_t n = 0;
     double now = 0.0;
     for (int i = 0; i < FC_MAX_STATIONS; i++) {
         fc_station *st = &gs->stations[i];
@@ -856,7 +870,6 @@ void fc_gs_telemetry(fc_gs *gs, const fc_sample *s) {
             for (int k = 0; k < 6; k++) {
                 w[k] = f32(s->w[k]);
             }
-            mavlink_message_t msg;
             mavlink_msg_hsv_telemetry_pack_status(
                 FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, &msg, s->t_s, (uint32_t)s->step, s->x[0], s->x[1], s->x[2],
                 s->x[3], s->x[4], s->x[5], s->x[6], s->x[7], s->x[8], s->phi, s->delta_e_rad, s->reference_altitude_ft,
@@ -866,10 +879,10 @@ void fc_gs_telemetry(fc_gs *gs, const fc_sample *s) {
                 (uint32_t)s->deadline_misses, (uint8_t)s->injection, f32(s->cycle_us), f32(s->t_portion_elapsed_s),
                 (uint32_t)s->t_portion_switches, (uint8_t)s->switch_allowed, f32(s->truth[0]), f32(s->truth[1]),
                 f32(s->truth[2]), f32(s->truth[3]));
-            n = fc_to_bytes(&msg, buf);
             now = fc_mono();
             packed = 1;
         }
+        uint16_t n = station_frame(st, &msg, buf);
         if (st->out_len + n > FC_TELEMETRY_BACKLOG || !append(st, buf, n)) {
             st->telemetry_dropped++;
             FC->summary.gs_telemetry_dropped++;
