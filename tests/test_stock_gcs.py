@@ -375,6 +375,7 @@ def test_a_common_dialect_client_sees_the_position_move_as_speed_and_heading_say
     finally:
         stock.close()
     assert len(fixes) >= 40 and huds
+    assert stock.mav_loss == 0, (stock.mav_loss, stock.mav_count)  # every component's frames numbered one by one
     first, last = fixes[0], fixes[-1]
     dt_s = (last.time_boot_ms - first.time_boot_ms) / 1000.0
     assert dt_s > 3.0
