@@ -82,8 +82,6 @@ def _emit(event: dict[str, Any]) -> None:
     print(json.dumps(event, sort_keys=True), flush=True)
 
 
-PLANT_SIGNING_KEY_ENV = "HSV_PLANT_SIGNING_KEY"
-"""Environment variable of the plant-link key (separate from ``HSV_SIGNING_KEY``: both ends must agree)."""
 
 
 def _signing_key(args: argparse.Namespace, attr: str = "signing_key") -> bytes | None:
@@ -92,7 +90,7 @@ def _signing_key(args: argparse.Namespace, attr: str = "signing_key") -> bytes |
     ``signing_key``: ``--signing-key`` or ``$HSV_SIGNING_KEY`` (ground-station commands);
     ``plant_signing_key``: ``--plant-signing-key`` or ``$HSV_PLANT_SIGNING_KEY`` (the plant link).
     """
-    from interfaces.signing import SIGNING_KEY_ENV, KeyFileError, load_configured_key
+    from interfaces.signing import PLANT_SIGNING_KEY_ENV, SIGNING_KEY_ENV, KeyFileError, load_configured_key
 
     environ = None
     if attr == "plant_signing_key":

@@ -45,6 +45,10 @@ KEY_SIZE_BYTES = 32
 SIGNING_KEY_ENV = "HSV_SIGNING_KEY"
 """Environment variable holding the path of the signing key file (``--signing-key`` wins)."""
 
+PLANT_SIGNING_KEY_ENV = "HSV_PLANT_SIGNING_KEY"
+"""Environment variable of the plant-link key (separate from ``HSV_SIGNING_KEY``: both ends must agree;
+``--plant-signing-key`` wins)."""
+
 MAVLINK_EPOCH_UNIX_S = 1_420_070_400
 """2015-01-01 00:00:00 UTC, the origin of MAVLink 2 signing timestamps."""
 

@@ -173,6 +173,39 @@ def run_plant(
     return summary
 
 
+def _read_link(link: MavlinkStream, sel: selectors.BaseSelector, intake: FrameIntake, spin_s: float,
+               timeout_s: float) -> list[Any]:
+    """Messages that arrive on the plant link within ``timeout_s`` (empty on timeout), through the never-raising
+    intake; with ``spin_s`` (:attr:`PlantConfig.spin_s`, lockstep) the socket is polled that long before the
+    blocking wait. A closed socket marks ``link.closed`` and flushes the intake."""
+    if spin_s > 0 and not intake.pending_bytes:
+        start = time.perf_counter()
+        data = poll_recv(link.sock, min(timeout_s, spin_s))
+        if data is not None:
+            if not data:
+                link.closed = True
+                return intake.flush()
+            return intake.feed(data)
+        timeout_s -= time.perf_counter() - start
+    if intake.pending_bytes:
+        # a false start (a stray start marker) may hold a real frame back until more bytes come;
+        # a stream idle for IDLE_FLUSH_S releases it (in lockstep nothing else would come)
+        if not sel.select(max(0.0, min(timeout_s, IDLE_FLUSH_S))):
+            return intake.flush()
+    elif not sel.select(max(0.0, timeout_s)):
+        return []
+    try:
+        data = link.sock.recv(65536)
+    except (BlockingIOError, InterruptedError):
+        return []
+    except OSError:
+        data = b""
+    if not data:
+        link.closed = True
+        return intake.flush()
+    return intake.feed(data)
+
+
 class _Flight:
     """The state of one flight across controller (re)connections."""
 
@@ -243,37 +276,9 @@ class _Flight:
             self.link = None
 
     def _read(self, timeout_s: float) -> list[Any]:
-        """Messages that arrive within ``timeout_s`` (empty on timeout); through the never-raising intake.
-
-        With :attr:`PlantConfig.spin_s` (lockstep) the socket is polled that long before the blocking wait.
-        """
+        """Messages that arrive within ``timeout_s`` (:func:`_read_link`)."""
         assert self.sel is not None and self.link is not None and self.intake is not None
-        if self._spin_s > 0 and not self.intake.pending_bytes:
-            start = time.perf_counter()
-            data = poll_recv(self.link.sock, min(timeout_s, self._spin_s))
-            if data is not None:
-                if not data:
-                    self.link.closed = True
-                    return self.intake.flush()
-                return self.intake.feed(data)
-            timeout_s -= time.perf_counter() - start
-        if self.intake.pending_bytes:
-            # a false start (a stray start marker) may hold a real frame back until more bytes come;
-            # a stream idle for IDLE_FLUSH_S releases it (in lockstep nothing else would come)
-            if not self.sel.select(max(0.0, min(timeout_s, IDLE_FLUSH_S))):
-                return self.intake.flush()
-        elif not self.sel.select(max(0.0, timeout_s)):
-            return []
-        try:
-            data = self.link.sock.recv(65536)
-        except (BlockingIOError, InterruptedError):
-            return []
-        except OSError:
-            data = b""
-        if not data:
-            self.link.closed = True
-            return self.intake.flush()
-        return self.intake.feed(data)
+        return _read_link(self.link, self.sel, self.intake, self._spin_s, timeout_s)
 
     def _send_state(self, k: int, t_s: float, flags: int) -> None:
         assert self.link is not None

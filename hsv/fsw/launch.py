@@ -79,8 +79,7 @@ def ensure_built() -> Path:
 
 def c_argv(args: argparse.Namespace, executable: Path, tables: Path) -> list[str]:
     """The ``hsv-fc`` command line of the parsed ``hsv fc`` options (every option explicit)."""
-    from hsv.service import PLANT_SIGNING_KEY_ENV
-    from interfaces.signing import SIGNING_KEY_ENV
+    from interfaces.signing import PLANT_SIGNING_KEY_ENV, SIGNING_KEY_ENV
 
     argv = [str(executable), "--tables", str(tables), "--unlink-tables",
             "--plant-host", args.plant_host, "--plant-port", str(args.plant_port),
