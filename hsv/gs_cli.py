@@ -253,6 +253,8 @@ def cmd_gs_bridge(args: argparse.Namespace) -> int:
     bridge = RerunBridge(config, emit=_emit)
     try:
         result = bridge.run()
+        if (c := result["compaction"]) is not None:  # on stderr too: hsv up keeps it in bridge.stderr.log
+            print(f"hsv gs bridge: recording compacted: {json.dumps(c, sort_keys=True)}", file=sys.stderr, flush=True)
         _emit({"event": "done", "summary": result})
         bridge.serve_after_flight()
     except (TimeoutError, RuntimeError) as exc:

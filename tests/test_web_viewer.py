@@ -111,7 +111,9 @@ def finished_run(tmp_path_factory: pytest.TempPathFactory, service_artifact: Pat
 
 
 def test_hsv_up_compacts_the_finished_recording(finished_run: Path) -> None:
-    """The bridge compacts the recording it closed and ``hsv up`` says how many chunks it had and has."""
+    """The bridge compacts the recording it closed and ``hsv up`` says how many chunks it had and has (the
+    bridge's log too, with the bytes)."""
+    import json
     import re
 
     from ground_station.viewer import recording_chunks
@@ -121,6 +123,10 @@ def test_hsv_up_compacts_the_finished_recording(finished_run: Path) -> None:
     before, after = int(found[1]), int(found[2])
     assert after < before and recording_chunks(finished_run / "recording.rrd") == after
     assert not list(finished_run.glob("*.compacting"))
+    line = next(x for x in (finished_run / "bridge.stderr.log").read_text().splitlines() if "recording compacted" in x)
+    kept = json.loads(line.split("recording compacted: ", 1)[1])
+    assert (kept["chunks_before"], kept["chunks_after"]) == (before, after)
+    assert kept["bytes_after"] == (finished_run / "recording.rrd").stat().st_size
 
 
 def test_hsv_view_web_serves_a_finished_run_on_loopback_and_stops_with_sigterm(finished_run: Path,
