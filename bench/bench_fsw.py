@@ -12,9 +12,8 @@ Prints one JSON object:
   no logs), interleaved ``--repeats`` times, the best of each: steps per second timed by this process from
   the plant's release to its done line (the first step to the last, not the plant's own counter, which is
   printed beside as ``plant_wall_s``), and the ratio C / Python;
-* ``floor`` -- the machine's bound for the lockstep loop: a bare MAVLink TCP ping-pong between two
-  processes plus the plant's integration per control period plus the C step, and the C loop's rate
-  over it.
+* ``mavlink_tcp_round_trip_us`` -- a bare pymavlink ping-pong between two Python processes, interleaved
+  with the flights (the load they met; the C loop's exchange is cheaper than this, so it is not a floor).
 
 Targets (issue 20): C step compute p50 <= 2 us (the step alone); the lockstep loop with the C controller
 >= 1.5x the rate with the Python one. The real-time soak of both controllers is ``bench_soak.py --fc-impl python,c``.
@@ -34,7 +33,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench_service import fly, in_process_baseline, mavlink_round_trip_us, percentiles
+from bench_service import fly, mavlink_round_trip_us, percentiles
 
 
 def step_bench_binary(tmp: Path) -> Path:
@@ -147,14 +146,8 @@ def main() -> int:
     result["step_compute_us"] = {impl: fig["compute_us"] for impl, fig in lockstep.items()}
     ratio = lockstep["c"]["steps_per_s"] / lockstep["python"]["steps_per_s"]
     result["lockstep_c_over_python"] = ratio
-    ping = min(pings, key=lambda p: p["mean"] or 1e9)
-    plant_us = in_process_baseline(artifact, 5.0)["plant_advance_us_per_control_step"]
-    c_p50 = lockstep["c"]["compute_us"]["p50"] or 0.0
+    result["mavlink_tcp_round_trip_us"] = min(pings, key=lambda p: p["mean"] or 1e9)
     c_step_p50 = result["replayed_step_us"]["c"]["p50"]
-    floor_steps_per_s = 1e6 / (plant_us + c_p50 + (ping["mean"] or 0.0))
-    result["floor"] = {"mavlink_tcp_round_trip_us": ping, "plant_advance_us_per_control_step": plant_us,
-                       "c_step_us": c_p50, "steps_per_s": floor_steps_per_s,
-                       "c_lockstep_fraction_of_floor": lockstep["c"]["steps_per_s"] / floor_steps_per_s}
     result["targets_met"] = {"c_step_p50_le_2_us": c_step_p50 <= 2.0, "c_lockstep_ge_1_5x_python": ratio >= 1.5,
                              "c_commands_equal_python": result["replayed_step_us"]["c"]
                              ["command_sum_relative_difference"] <= 1e-9}
