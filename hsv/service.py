@@ -237,11 +237,11 @@ def cmd_fc(args: argparse.Namespace) -> int:
     impl = "python" if args.impl == "python-relay" else args.impl  # hsv up's relay flight runs the Python one
     if impl not in ("python", "c"):
         raise UsageError(f"--impl must be python or c, got {args.impl!r}")
-    if impl == "c":
-        from hsv.fsw.launch import run_c
+    from hsv.fsw.launch import check_options, run_c
 
+    if impl == "c":
         return run_c(args)  # execs build/fsw/hsv-fc: returns only on a refusal
-    _check_keep_cpu_awake(args)
+    check_options(args)  # the same checks, the same messages, for both controllers
     try:
         artifact = load_artifact(args.artifact)
     except (ArtifactError, OSError) as exc:
@@ -263,18 +263,6 @@ def cmd_fc(args: argparse.Namespace) -> int:
         gcs_timeout_s=args.gcs_timeout, plant_timeout_s=args.plant_timeout, zenoh_lease_ms=args.zenoh_lease_ms,
         rt_priority=args.rt_priority, cpu=args.cpu, keep_cpu_awake=args.keep_cpu_awake, spin_s=_spin_s(args),
     )
-    if args.state_timeout_periods < 1:
-        raise UsageError(f"--state-timeout-periods must be at least 1, got {args.state_timeout_periods}")
-    if args.baud <= 0:
-        raise UsageError(f"--baud must be positive, got {args.baud}")
-    for flag, value, low, high in (("--start-lat", args.start_lat, -90.0, 90.0),
-                                   ("--start-lon", args.start_lon, -180.0, 180.0),
-                                   ("--start-heading", args.start_heading, 0.0, 360.0)):
-        if not low <= value <= high:
-            raise UsageError(f"{flag} must be in [{low:g}, {high:g}] deg, got {value}")
-    for name in ("lockstep_state_timeout", "gcs_timeout", "plant_timeout"):
-        if not getattr(args, name) > 0:
-            raise UsageError(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
     process = FlightControllerProcess(config, controller, emit=_emit)
     _terminate_as_interrupt()
     try:

@@ -42,7 +42,7 @@ def _key_path(cli_value: str | None, env_name: str) -> Path | None:
 
 
 def check_options(args: argparse.Namespace) -> None:
-    """The option checks of :func:`hsv.service.cmd_fc` (same messages)."""
+    """The option checks of ``hsv fc`` for both implementations (:func:`hsv.service.cmd_fc` calls it too)."""
     if args.keep_cpu_awake and args.cpu is None:
         raise UsageError("--keep-cpu-awake needs --cpu (the CPU to keep awake)")
     if args.state_timeout_periods < 1:
