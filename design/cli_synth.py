@@ -158,7 +158,7 @@ def _cmd_synthesize(args: argparse.Namespace) -> int:
         return 1
     save_artifact(res.artifact, out)
     _progress(f"wrote {out}")
-    summary = res.summary() | {"artifact": str(out)}
+    summary: dict[str, Any] = {**res.summary(), "artifact": str(out)}
     if args.json:
         print(json.dumps(summary, indent=2, allow_nan=False))
     else:
