@@ -48,7 +48,7 @@ import sys
 import time
 from typing import Any
 
-from design.lmi import LMISolution, SolverOptions
+from design.lmi_problem import LMISolution, SolverOptions
 from design.lpv import fit_lpv
 from design.synthesis import DesignSettings, SynthesisError, SynthesisResult, default_settings, synthesize_methods
 from interfaces.partitions import PartitionSet, load_partitions

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from design.lmi import PoleRegion
+from design.lmi_problem import PoleRegion
 from design.schedule import HINF_LEVELS, SectorBudget
 from interfaces.artifact import REGION_BOX_AXES
 

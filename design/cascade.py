@@ -34,7 +34,7 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from design.certificate import region_blocks, vertex_block
-from design.lmi import LMIData, LMIInfeasible, PoleRegion
+from design.lmi_problem import LMIData, LMIInfeasible, PoleRegion
 
 
 @dataclass(frozen=True)
@@ -163,7 +163,7 @@ def lift_flexible(
 
     Raises
     ------
-    design.lmi.LMIInfeasible
+    design.lmi_problem.LMIInfeasible
         A rigid block does not reach ``-margin`` (no t can help).
     """
     x0, w0 = _assemble(full, plan, x_r, w_r, 0.0)

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from design.lmi import LMIData, PoleRegion
+from design.lmi_problem import LMIData, PoleRegion
 
 
 @dataclass(frozen=True)

@@ -68,7 +68,7 @@ def _settings(args: argparse.Namespace, n_modes: int) -> Any:
     import dataclasses
 
     from design.budget import BudgetFileError, has_sector_table, load_sector_budget
-    from design.lmi import PoleRegion
+    from design.lmi_problem import PoleRegion
     from design.synthesis import default_settings
 
     n = 1 if args.method == "lpv" else n_modes

@@ -3,7 +3,7 @@
 Clarabel solves ``min q^T x  s.t.  A x + s = b, s in K``. A linear matrix inequality
 G(x) = G0 + sum_j x_j G_j >= 0 is one PSD cone: its rows of b are svec(G0) and its rows of A are
 -svec(G_j), with svec Clarabel's packing (upper triangle, column by column, off-diagonals times
-sqrt 2). :class:`ConicData` assembles such cones (:mod:`design.lmi` writes the LMIs of Theorem 1 /
+sqrt 2). :class:`ConicData` assembles such cones (:mod:`design.lmi_clarabel` writes the LMIs of Theorem 1 /
 Corollary 1 with it); :class:`ConicProblem` adds named variable blocks (symmetric, full, diagonal,
 scalar matrices as coefficient tensors of their free entries) and one solve, for the smaller
 problems of :mod:`design.sector` and :mod:`design.performance`.

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from design.augment import AugmentedPolytope
-from design.lmi import LMIData
+from design.lmi_problem import LMIData
 from design.lpv import LPVModel
 from interfaces.artifact import TRIM_OUTPUTS, InputLimits, TrimTable
 from interfaces.partitions import Partition, PartitionSet

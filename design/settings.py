@@ -15,7 +15,7 @@ import numpy as np
 
 from design.budget import RegionBudget
 from design.certificate import CertificateReport
-from design.lmi import LMISolution, PoleRegion, SolverOptions
+from design.lmi_problem import LMISolution, PoleRegion, SolverOptions
 from design.problem import SOLVER_BALANCE, STATE_SCALE
 from design.schedule import SectorBudget
 from interfaces.artifact import METHODS, GainsArtifact

@@ -15,7 +15,7 @@ formulations (``"region"``, ``"paper"``), for every method:
    We take K = 0 on the flexible states and X_i = blockdiag(X_i,rigid, X_i,flex): the LMIs
    are solved on the 11 rigid states and X_i,flex = t P is lifted in closed form
    (:mod:`design.cascade`), or, where that lift does not apply, the 15-state problem is
-   solved with the block-diagonal X (:class:`design.lmi.FixedStates`). Either way the result
+   solved with the block-diagonal X (:class:`design.lmi_problem.FixedStates`). Either way the result
    is a certificate of eq. (15)/(17) as it stands, checked on the 15 states; the flexible
    modes stay exactly where they are in open loop (their sensors are not needed either).
    When the model couples the flexible states back into the rest, the full problem is
@@ -51,7 +51,8 @@ from design.budget import load_budget as load_budget
 from design.cascade import lift_flexible, plan_cascade, rigid_data
 from design.certificate import CertificateReport, check_certificate
 from design.dwell import default_dwell_times, dwell_time_bounds, gamma_bound, q_bar
-from design.lmi import FixedStates, GainBound, LMIData, LMIInfeasible, LMISolution, PoleRegion, solve_lmi
+from design.lmi import solve_lmi
+from design.lmi_problem import FixedStates, GainBound, LMIData, LMIInfeasible, LMISolution, PoleRegion
 from design.lpv import LPVModel, fit_lpv
 from design.performance import PerformanceCertificate
 from design.polytope import build_polytope, build_polytopes

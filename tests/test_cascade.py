@@ -9,7 +9,8 @@ import numpy as np
 
 from design.cascade import lift_flexible, plan_cascade, rigid_data
 from design.certificate import check_certificate
-from design.lmi import GainBound, LMIData, PoleRegion, SolverOptions, solve_lmi
+from design.lmi import solve_lmi
+from design.lmi_problem import GainBound, LMIData, PoleRegion, SolverOptions
 from design.lpv import LPVModel
 from design.synthesis import default_settings, synthesize
 from interfaces.artifact import load_artifact

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from design.certificate import check_certificate
-from design.lmi import LMIData, PoleRegion
+from design.lmi_problem import LMIData, PoleRegion
 from design.synthesis import FLEX
 from interfaces.artifact import GainsArtifact, load_artifact
 

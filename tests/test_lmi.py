@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from design.lmi import LMIData, LMIInfeasible, PoleRegion, SolverOptions, solve_lmi
+from design.lmi import solve_lmi
+from design.lmi_problem import LMIData, LMIInfeasible, PoleRegion, SolverOptions
 from design.lpv import LPVModel
 from design.synthesis import SynthesisError, default_settings, synthesize
 from interfaces.partitions import PartitionSet

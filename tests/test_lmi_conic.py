@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from design.certificate import check_certificate
-from design.lmi import FixedStates, GainBound, LMIData, PoleRegion, SolverOptions, solve_lmi
+from design.lmi import solve_lmi
+from design.lmi_problem import FixedStates, GainBound, LMIData, PoleRegion, SolverOptions
 
 
 def _data() -> LMIData:

@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from design.budget import BOX_AXES, BudgetFileError, RegionBudget, load_budget
-from design.lmi import LMIInfeasible, SolverOptions, solve_lmi
+from design.lmi import solve_lmi
+from design.lmi_problem import LMIInfeasible, SolverOptions
 from design.lpv import LPVModel
 from design.synthesis import RIGID, SynthesisResult, default_settings, synthesize
 from interfaces.artifact import IDX_XU, GainsArtifact, InputLimits, load_artifact, save_artifact
