@@ -50,7 +50,9 @@ from typing import Any
 
 from design.lmi_problem import LMISolution, SolverOptions
 from design.lpv import fit_lpv
-from design.synthesis import DesignSettings, SynthesisError, SynthesisResult, default_settings, synthesize_methods
+from design.problem import SynthesisError
+from design.settings import DesignSettings, SynthesisResult, default_settings
+from design.synthesis_pool import synthesize_methods
 from interfaces.partitions import PartitionSet, load_partitions
 from plant_sim.params import VehicleParams, default_vehicle
 

@@ -1,7 +1,7 @@
 """Cascade reduction: solve the LMIs on the rigid states, then lift the flexible block in closed form.
 
 In the default model the flexible states (eta1, eta1_dot, eta2, eta2_dot) are driven by the rigid
-body but feed nothing back and are not in z (:func:`design.synthesis.is_cascade`). With K = 0 on
+body but feed nothing back and are not in z (:func:`design.problem.is_cascade`). With K = 0 on
 them and X_i = blockdiag(X_i,r, X_i,f), every block of the certificate (eq. (15)/(17) of Zhang
 et al. 2019, the Chilali-Gahinet pole-region blocks, the coupling X_j - mu_j X_i of Theorem 1 /
 Corollary 1) is, with X_i,f = t P,

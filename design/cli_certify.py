@@ -144,7 +144,7 @@ def _loop_from_model(args: argparse.Namespace) -> Any:
     """The switched design's saturated loop from the vehicle and partitions (no artifact)."""
     from design.lpv import fit_lpv
     from design.sector_design import saturated_loop
-    from design.synthesis import _problem, default_settings
+    from design.synthesis import default_settings, design_problem
     from interfaces.partitions import PartitionFileError, load_partitions
 
     vehicle = _vehicle(args.vehicle)
@@ -155,7 +155,7 @@ def _loop_from_model(args: argparse.Namespace) -> Any:
     _say("fitting the LPV model")
     lpv = fit_lpv(vehicle, envelope=parts.envelope)
     s = default_settings("pdt", parts.n_modes)
-    augs, _, _, _, headroom = _problem(vehicle, parts, s, lpv, None)
+    augs, _, _, _, headroom = design_problem(vehicle, parts, s, lpv, None)
     assert s.sector is not None
     return saturated_loop(augs, headroom, s.sector.headroom_fraction)
 

@@ -11,7 +11,7 @@ generalized sector condition of :mod:`design.sector` in place of the saturation-
    the box) inside its set, poles in Re < -0.04;
 3. a **ladder** of faster levels, each the largest fraction c of the axes level's set that it
    certifies (c^2 E_axes inside E_l), poles in Re < -0.046 ... -0.2 (independent of one another:
-   :func:`synthesize_methods` designs them in parallel),
+   :func:`design.synthesis_pool.synthesize_methods` designs them in parallel),
 
 all with their poles in the disk |s| < 25 rad/s (the controller runs at 100 Hz behind a 12 rad/s
 filter). The law moves inward as soon as the state is in a faster level's set, so an offset in the

@@ -88,7 +88,8 @@ def gains_artifacts(
     """
     import fcntl
 
-    from design.synthesis import SynthesisResult, default_settings, synthesize_methods
+    from design.settings import SynthesisResult, default_settings
+    from design.synthesis_pool import synthesize_methods
     from interfaces.artifact import save_artifact
 
     base = tmp_path_factory.getbasetemp()

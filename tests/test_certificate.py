@@ -9,7 +9,7 @@ import pytest
 
 from design.certificate import check_certificate
 from design.lmi_problem import LMIData, PoleRegion
-from design.synthesis import FLEX
+from design.problem import FLEX
 from interfaces.artifact import GainsArtifact, load_artifact
 
 

@@ -21,7 +21,9 @@ from design.budget import BOX_AXES, BudgetFileError, RegionBudget, load_budget
 from design.lmi import solve_lmi
 from design.lmi_problem import LMIInfeasible, SolverOptions
 from design.lpv import LPVModel
-from design.synthesis import RIGID, SynthesisResult, default_settings, synthesize
+from design.problem import RIGID, SOLVER_BALANCE, STATE_SCALE, envelope_partition_set, fit_trim_table, input_headroom
+from design.synthesis import SynthesisResult, default_settings, synthesize
+from design.two_step import two_step_data
 from interfaces.artifact import IDX_XU, GainsArtifact, InputLimits, load_artifact, save_artifact
 from interfaces.partitions import PartitionSet
 from plant_sim.params import VehicleParams
@@ -94,7 +96,6 @@ def test_certificate_refuses_a_level_the_box_does_not_fit(region_design: Synthes
     from design.augment import augment_polytope
     from design.certificate import check_certificate
     from design.polytope import build_polytopes
-    from design.synthesis import SOLVER_BALANCE, STATE_SCALE, _lmi_data, fit_trim_table, input_headroom
 
     art = region_design.artifact
     reg = art.certified_region
@@ -103,7 +104,7 @@ def test_certificate_refuses_a_level_the_box_does_not_fit(region_design: Synthes
     scale = np.array(STATE_SCALE) * np.array(SOLVER_BALANCE)
     tt = fit_trim_table(lpv_model)
     head = np.array([input_headroom(tt, p.domain, art.input_limits) for p in partitions.partitions])
-    data = _lmi_data([augment_polytope(p) for p in build_polytopes(lpv_model, partitions)], scale, s, head)
+    data = two_step_data([augment_polytope(p) for p in build_polytopes(lpv_model, partitions)], scale, s, head)
     x, w, g = art.certificate.x, art.certificate.w, art.certificate.gamma0**2
     ok = check_certificate(data, x, w, g, region_sigma=1.0 / reg.level)
     assert ok.passed and ok.box_min_eig > 0 and ok.input_use < 1
@@ -164,14 +165,6 @@ def test_direct_and_cvxpy_modellers_agree_with_a_region(vehicle: VehicleParams, 
     from design.augment import augment_polytope
     from design.cascade import rigid_data
     from design.polytope import build_polytope
-    from design.synthesis import (
-        SOLVER_BALANCE,
-        STATE_SCALE,
-        _lmi_data,
-        envelope_partition_set,
-        fit_trim_table,
-        input_headroom,
-    )
 
     budget, pole = load_budget(EXAMPLE)
     s = default_settings("lpv", 1, formulation="region", region=budget, pole_region=pole)
@@ -179,7 +172,7 @@ def test_direct_and_cvxpy_modellers_agree_with_a_region(vehicle: VehicleParams, 
     scale = np.array(STATE_SCALE) * np.array(SOLVER_BALANCE)
     head = np.array([input_headroom(fit_trim_table(lpv_model), env.partitions[0].domain,
                                     load_artifact_limits(vehicle))])
-    full = _lmi_data([augment_polytope(build_polytope(lpv_model, env.partitions[0]))], scale, s, head)
+    full = two_step_data([augment_polytope(build_polytope(lpv_model, env.partitions[0]))], scale, s, head)
     data = rigid_data(full, RIGID)
     sols = [solve_lmi(data, objective="gamma", pole_region=pole,
                       options=SolverOptions(modeller=mod, tol_gap=1e-7, tol_feas=1e-7)) for mod in ("direct", "cvxpy")]
@@ -188,7 +181,7 @@ def test_direct_and_cvxpy_modellers_agree_with_a_region(vehicle: VehicleParams, 
     assert sols[0].sigma == pytest.approx(sols[1].sigma, rel=5e-2)
     # and a box no linear feedback can hold inside the headroom is reported infeasible
     huge = dataclasses.replace(budget, alpha_deg=5.0, theta_deg=5.0, velocity_ftps=300.0)
-    bad = rigid_data(_lmi_data([augment_polytope(build_polytope(lpv_model, env.partitions[0]))], scale,
+    bad = rigid_data(two_step_data([augment_polytope(build_polytope(lpv_model, env.partitions[0]))], scale,
                                dataclasses.replace(s, region=huge), head), RIGID)
     with pytest.raises(LMIInfeasible):
         solve_lmi(bad, objective="gamma", pole_region=pole)
