@@ -50,6 +50,7 @@ from interfaces.topics import (
     telemetry_key,
     zenoh_config_entries,
 )
+from interfaces.zenoh_auth import open_session
 
 __all__ = ["COUNT_ENTITY", "SERIES", "BridgeConfig", "RerunBridge"]
 
@@ -193,16 +194,13 @@ class RerunBridge:
     def run(self) -> dict[str, Any]:
         """Subscribe, log until the flight ends (or a signal), flush, and return counters."""
         import rerun as rr
-        import zenoh
 
         cfg = self.config
         cfg.rrd_path.parent.mkdir(parents=True, exist_ok=True)
+        # the HSV_ZENOH_* credentials checked before anything starts (a bad file: one line, exit 2)
+        entries = zenoh_config_entries(mode=cfg.zenoh_mode, listen=cfg.zenoh_listen, connect=cfg.zenoh_connect)
         self.viewer = self._start_viewer()  # before zenoh's threads (RerunViewer forks with a preexec_fn)
-        zconf = zenoh.Config()
-        for key, value in zenoh_config_entries(mode=cfg.zenoh_mode, listen=cfg.zenoh_listen,
-                                               connect=cfg.zenoh_connect).items():
-            zconf.insert_json5(key, value)
-        session: Any = zenoh.open(zconf)  # zenoh's Python objects are untyped
+        session: Any = open_session(entries)  # zenoh's Python objects are untyped
         started = False
         try:
             sub = session.declare_subscriber(telemetry_key(cfg.vehicle), self._on_telemetry)

@@ -1,8 +1,11 @@
-"""``hsv keygen --out PATH``: write a fresh 32-byte MAVLink 2 signing key, mode 0600.
+"""``hsv keygen --out PATH``: a fresh 32-byte MAVLink 2 signing key, mode 0600; ``--zenoh DIR``: zenoh credentials.
 
 The key itself is never printed or logged: only the path and a fingerprint
 (:func:`interfaces.signing.key_fingerprint`). Processes read it with
 :func:`interfaces.signing.load_key` from ``--signing-key PATH`` or ``$HSV_SIGNING_KEY``.
+``--zenoh DIR`` writes a CA, the listener's and the connectors' certificates and keys and a user/password
+(:mod:`hsv.keygen_zenoh`), read by every zenoh session from the ``HSV_ZENOH_*`` variables
+(:mod:`interfaces.zenoh_auth`).
 """
 
 from __future__ import annotations
@@ -20,12 +23,12 @@ from interfaces.signing import KEY_SIZE_BYTES, KeyFileError, key_fingerprint, lo
 _CREATE_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
 
 
-def _write_new(path: Path, key: bytes) -> None:
-    """Create ``path`` exclusively with mode 0600 and write ``key`` (fails if it exists, even as a symlink)."""
-    fd = os.open(path, _CREATE_FLAGS, 0o600)
+def write_new_file(path: Path, data: bytes, mode: int = 0o600) -> None:
+    """Create ``path`` exclusively with ``mode`` and write ``data`` (fails if it exists, even as a symlink)."""
+    fd = os.open(path, _CREATE_FLAGS, mode)
     try:
-        os.fchmod(fd, 0o600)  # the umask could only have removed bits; make the mode exact
-        view = memoryview(key)
+        os.fchmod(fd, mode)  # the umask could only have removed bits; make the mode exact
+        view = memoryview(data)
         while view:
             view = view[os.write(fd, view) :]
         os.fsync(fd)
@@ -61,10 +64,10 @@ def write_key_file(path: str | os.PathLike[str], *, force: bool = False) -> str:
         raise UsageError(f"{out}: directory {out.parent} does not exist")
     try:
         if not force:
-            _write_new(out, key)
+            write_new_file(out, key)
         else:
             tmp = out.with_name(f".{out.name}.{secrets.token_hex(4)}.tmp")
-            _write_new(tmp, key)
+            write_new_file(tmp, key)
             try:
                 os.replace(tmp, out)
             except OSError:
@@ -85,7 +88,47 @@ def _inside_git_work_tree(path: Path) -> bool:
     return any((parent / ".git").exists() for parent in path.resolve().parents)
 
 
+def _handle_zenoh(args: argparse.Namespace) -> int:
+    from hsv.keygen_zenoh import (
+        DEFAULT_HOSTS,
+        FILES,
+        check_zenoh_credentials,
+        connector_env,
+        listener_env,
+        write_zenoh_credentials,
+    )
+    from interfaces.zenoh_auth import ZenohCredentialError
+
+    out = Path(args.zenoh)
+    present = [name for name in FILES if (out / name).exists()]
+    if args.if_missing and present and not args.force:
+        if len(present) < len(FILES):
+            missing = ", ".join(name for name in FILES if name not in present)
+            raise UsageError(f"{out}: an incomplete set of zenoh credentials (no {missing}); remove it or use --force")
+        try:
+            check_zenoh_credentials(out, args.zenoh_user)
+        except ZenohCredentialError as exc:
+            raise UsageError(str(exc)) from None
+        print(f"kept the zenoh credentials in {out} (checked)")
+        return 0
+    keys = write_zenoh_credentials(out, hosts=tuple(args.zenoh_host or DEFAULT_HOSTS), user=args.zenoh_user,
+                                   days=args.zenoh_days, force=args.force)
+    print(f"wrote zenoh credentials in {out}: ca.crt, server.crt/.key (hosts {', '.join(keys.hosts)}), "
+          f"client.crt/.key, users, password (user {keys.user}); secrets mode 0600; valid to "
+          f"{keys.not_after:%Y-%m-%d}; CA sha256 {keys.ca_fingerprint[:16]}")
+    for role, env in (("listener (hsv router, a listening peer)", listener_env(out)),
+                      ("connecting sessions (hsv fc, hsv gs bridge, hsv gs relay)", connector_env(out, keys.user))):
+        print(f"  {role}: " + " ".join(f"{k}={v}" for k, v in env.items()))
+    if _inside_git_work_tree(out):
+        print(f"hsv: warning: {out} is inside a git work tree; keep it out of commits", file=sys.stderr)
+    return 0
+
+
 def _handle(args: argparse.Namespace) -> int:
+    if (args.out is None) == (args.zenoh is None):
+        raise UsageError("hsv keygen: one of --out PATH (a signing key) or --zenoh DIR (zenoh credentials)")
+    if args.zenoh is not None:
+        return _handle_zenoh(args)
     out = Path(args.out)
     fingerprint = write_key_file(out, force=args.force)
     print(f"wrote signing key {out} (mode 0600, fingerprint {fingerprint})")
@@ -98,9 +141,20 @@ def register(sub: Any) -> None:
     """Add ``hsv keygen`` to the ``hsv`` subcommands."""
     parser = sub.add_parser(
         "keygen",
-        help="write a new MAVLink 2 signing key (32 random bytes, mode 0600)",
-        description="Write a new MAVLink 2 signing key. Use it with --signing-key PATH or HSV_SIGNING_KEY=PATH.",
+        help="write a new MAVLink 2 signing key (32 random bytes, mode 0600) or a set of zenoh credentials",
+        description="Write a new MAVLink 2 signing key (--out; use it with --signing-key PATH or "
+                    "HSV_SIGNING_KEY=PATH), or zenoh credentials (--zenoh DIR: a CA, the listener's and the "
+                    "connectors' certificates and keys, a user and password; name them with the HSV_ZENOH_* "
+                    "variables, docs/deployment.md).",
     )
-    parser.add_argument("--out", required=True, metavar="PATH", help="key file to create (must not exist)")
-    parser.add_argument("--force", action="store_true", help="replace an existing key file")
+    parser.add_argument("--out", metavar="PATH", help="signing key file to create (must not exist)")
+    parser.add_argument("--zenoh", metavar="DIR", help="directory to write a set of zenoh credentials into")
+    parser.add_argument("--zenoh-host", action="append", metavar="HOST",
+                        help="a host name or IP address the listener (router) is dialled at, in its certificate "
+                             "(repeat; default localhost and 127.0.0.1)")
+    parser.add_argument("--zenoh-user", default="hsv", metavar="NAME", help="user name of the connecting sessions")
+    parser.add_argument("--zenoh-days", type=int, default=365, metavar="N", help="certificate validity in days")
+    parser.add_argument("--if-missing", action="store_true",
+                        help="with --zenoh: keep (and check) a complete set already in DIR instead of refusing")
+    parser.add_argument("--force", action="store_true", help="replace an existing key file or set")
     parser.set_defaults(handler=_handle)

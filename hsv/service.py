@@ -282,18 +282,23 @@ def cmd_fc(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    """``hsv router``: a zenoh router in pure Python (split deployments without the eclipse/zenoh image)."""
+    """``hsv router``: a zenoh router in pure Python (split deployments without the eclipse/zenoh image).
+
+    With the ``HSV_ZENOH_*`` credentials (:mod:`interfaces.zenoh_auth`) it listens on ``tls/`` endpoints only
+    and admits only sessions with a certificate of the CA (and a user of its dictionary).
+    """
     import signal
     import threading
 
-    import zenoh
-
     from interfaces.topics import split_endpoints, zenoh_config_entries
+    from interfaces.zenoh_auth import ZenohConnectError, open_session
 
-    conf = zenoh.Config()
-    for key, value in zenoh_config_entries(mode="router", listen=split_endpoints(args.listen)).items():
-        conf.insert_json5(key, value)
-    session: Any = zenoh.open(conf)  # zenoh's Python objects are untyped
+    entries = zenoh_config_entries(mode="router", listen=split_endpoints(args.listen))  # HSV_ZENOH_* credentials
+    try:
+        session: Any = open_session(entries)  # zenoh's Python objects are untyped
+    except ZenohConnectError as exc:
+        print(f"hsv router: {exc}", file=sys.stderr)
+        return 1
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -416,7 +421,8 @@ def register(sub: Any) -> None:
                    help="zenoh lease: a hung controller disappears for the others within it")
     p.set_defaults(handler=cmd_fc)
 
-    p = sub.add_parser("router", help="zenoh router in pure Python (explicit endpoints, no multicast)")
+    p = sub.add_parser("router", help="zenoh router in pure Python (explicit endpoints, no multicast; "
+                                      "HSV_ZENOH_* credentials: mutual TLS, user/password)")
     p.add_argument("--listen", default=_env("HSV_ZENOH_LISTEN", "tcp/127.0.0.1:7447"),
                    help="comma-separated listen endpoints")
     p.set_defaults(handler=cmd_router)

@@ -19,7 +19,7 @@ import queue
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 from interfaces.topics import (
     DEFAULT_VEHICLE,
@@ -33,6 +33,7 @@ from interfaces.topics import (
     telemetry_key,
     zenoh_config_entries,
 )
+from interfaces.zenoh_auth import ZenohCredentials, open_session
 
 
 class TelemetryCounters(Protocol):
@@ -56,18 +57,22 @@ class PublisherCounters:
 
 @dataclass(frozen=True)
 class ZenohEndpoints:
-    """A zenoh session of the service: explicit endpoints, multicast scouting off.
+    """A zenoh session of the service: explicit endpoints, multicast scouting off, credentials.
 
     Parameters
     ----------
     mode : str
         ``"peer"`` or ``"client"``; ``""`` opens nothing.
     listen, connect : tuple of str
-        Endpoints (``tcp/127.0.0.1:7447``).
+        Endpoints (``tcp/127.0.0.1:7447``; ``tls/HOST:7447`` with credentials).
     vehicle : str
         Vehicle name in the keys.
     lease_ms : int
         The lease: a hung process's liveliness token disappears for the others within it.
+    credentials : ZenohCredentials, "env" or None
+        ``"env"`` (the default) reads and checks the ``HSV_ZENOH_*`` files when the endpoints are built
+        (:mod:`interfaces.zenoh_auth`), so that a bad file stops the process before it starts anything;
+        None: no credentials.
     """
 
     mode: str = "peer"
@@ -75,18 +80,26 @@ class ZenohEndpoints:
     connect: tuple[str, ...] = ()
     vehicle: str = DEFAULT_VEHICLE
     lease_ms: int = 10000
+    credentials: ZenohCredentials | Literal["env"] | None = "env"
 
-    def open(self) -> Any:
-        """A new session (zenoh imported here)."""
-        import zenoh
+    def __post_init__(self) -> None:
+        if self.credentials == "env":
+            object.__setattr__(self, "credentials", ZenohCredentials.from_env() if self.mode else None)
+        if self.mode:
+            self.config_entries()  # the endpoints checked against the credentials now, not at open
 
-        zconf = zenoh.Config()
-        for key, value in zenoh_config_entries(mode=self.mode, listen=self.listen, connect=self.connect).items():
-            zconf.insert_json5(key, value)
+    def config_entries(self) -> dict[str, str]:
+        """The session's config entries (:func:`interfaces.topics.zenoh_config_entries`) and its lease."""
+        entries = zenoh_config_entries(mode=self.mode, listen=self.listen, connect=self.connect,
+                                       credentials=self.credentials)
         # the lease bounds how long the others take to see this process gone when it hangs
         # (a killed one closes its TCP links and is seen at once)
-        zconf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
-        return zenoh.open(zconf)
+        entries["transport/link/tx/lease"] = str(int(self.lease_ms))
+        return entries
+
+    def open(self) -> Any:
+        """A new session (zenoh imported here); :class:`~interfaces.zenoh_auth.ZenohConnectError` when it fails."""
+        return open_session(self.config_entries())
 
 
 class TelemetryPublisher:

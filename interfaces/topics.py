@@ -28,6 +28,8 @@ not relay for other peers; multicast does not cross docker networks). Two topolo
 router the flight controller's peer session listens and the bridge's peer session connects to it;
 with a router (compose) both are *clients* of the router (measured here: two peers attached to a
 router without listen endpoints of their own never see each other's publications or tokens).
+Across hosts every session takes mutual TLS and user/password credentials from ``HSV_ZENOH_*`` files
+(:mod:`interfaces.zenoh_auth`, :func:`zenoh_config_entries`).
 """
 
 from __future__ import annotations
@@ -35,9 +37,10 @@ from __future__ import annotations
 import json
 import math
 import struct
-from typing import Final, NamedTuple
+from typing import Final, Literal, NamedTuple
 
 from interfaces.state import N_STATES
+from interfaces.zenoh_auth import ZenohCredentials, check_endpoints
 
 DEFAULT_VEHICLE: Final[str] = "hsv1"
 DEFAULT_ZENOH_PORT: Final[int] = 7447
@@ -191,24 +194,39 @@ def encode_event(kind: str, **values: object) -> bytes:
 
 
 def zenoh_config_entries(
-    *, mode: str = "peer", listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()
+    *, mode: str = "peer", listen: tuple[str, ...] = (), connect: tuple[str, ...] = (),
+    credentials: ZenohCredentials | Literal["env"] | None = "env",
 ) -> dict[str, str]:
-    """JSON5 entries (path -> value) of a zenoh session config: explicit endpoints, no multicast.
+    """JSON5 entries (path -> value) of a zenoh session config: explicit endpoints, no multicast, credentials.
+
+    Every zenoh session of the service is configured here (the router, the controller, the relay, the
+    bridge), so that the ``HSV_ZENOH_*`` credentials (:mod:`interfaces.zenoh_auth`) apply to all of them.
 
     Parameters
     ----------
     mode : str
         ``"peer"``, ``"client"`` or ``"router"``.
     listen, connect : tuple of str
-        Endpoints such as ``"tcp/127.0.0.1:7447"``.
+        Endpoints such as ``"tcp/127.0.0.1:7447"`` (``"tls/HOST:7447"`` with credentials).
+    credentials : ZenohCredentials, "env" or None
+        Mutual TLS and user/password of the session; ``"env"`` (the default) reads and checks them from the
+        ``HSV_ZENOH_*`` variables (:meth:`ZenohCredentials.from_env`), None opens it without any.
+
+    Raises
+    ------
+    ZenohCredentialError
+        A credential file cannot be used, or an endpoint does not match (plain with credentials, ``tls/`` without).
     """
     if mode not in ("peer", "client", "router"):
         raise ValueError(f"zenoh mode must be peer, client or router, not {mode!r}")
+    creds = ZenohCredentials.from_env() if credentials == "env" else credentials
+    check_endpoints(creds, (*listen, *connect))
     return {
         "mode": json.dumps(mode),
         "listen/endpoints": json.dumps(list(listen)),
         "connect/endpoints": json.dumps(list(connect)),
         "scouting/multicast/enabled": "false",
+        **(creds.config_entries() if creds is not None else {}),
     }
 
 
