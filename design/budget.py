@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from design.lmi_problem import PoleRegion
 from design.schedule import HINF_LEVELS, SectorBudget
-from interfaces.artifact import REGION_BOX_AXES
+from interfaces.schedule import REGION_BOX_AXES
 
 BOX_AXES: tuple[tuple[str, int, float], ...] = tuple((k, idx, unit) for k, (idx, unit) in REGION_BOX_AXES.items())
 """The axes of the certified deviation box (interfaces.artifact.REGION_BOX_AXES): key, closed-loop

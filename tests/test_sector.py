@@ -120,9 +120,9 @@ def test_a_tampered_artifact_is_refused(gains_artifacts: dict[str, Path], tmp_pa
     del doc["content_sha256"]
     import hashlib
 
-    from interfaces.artifact import _canonical  # the loader's own canonical form, to forge a valid hash
+    from interfaces.artifact_write import canonical_json  # the loader's own canonical form, to forge a valid hash
 
-    doc["content_sha256"] = hashlib.sha256(_canonical(doc)).hexdigest()
+    doc["content_sha256"] = hashlib.sha256(canonical_json(doc)).hexdigest()
     with pytest.raises(ArtifactError, match="sector certificates do not hold"):
         artifact_from_dict(doc, "tampered.json")
     path = tmp_path / "tampered.json"

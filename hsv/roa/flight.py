@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING, Final
 import numpy as np
 from numpy.typing import NDArray
 
-from interfaces.artifact import REGION_BOX_AXES, REGION_BOX_KEYS
+from interfaces.schedule import REGION_BOX_AXES, REGION_BOX_KEYS
 from interfaces.state import IDX_ALPHA, IDX_H, IDX_V, N_STATES
 
 if TYPE_CHECKING:
