@@ -12,8 +12,9 @@ baselines in the same run:
 * ``scipy.integrate.solve_ivp`` (RK45 and DOP853) on the same trajectories and horizon
   (for the batch: one ODE of 9 x 1,000 states), counted as trajectory-steps of 1 ms per second.
 
-The batched RK4 of real batches is numba-compiled; the numpy kernel (used for complex
-batches) is reported beside it, and so is the first step's time (numba load, compile or cache).
+Both paths run the one model (:mod:`plant_sim.equations`): the scalar path interpreted, the
+batched RK4 numba-compiled, for real batches and for complex ones (complex-step derivatives
+through a step, reported beside it), with the first step's time (numba load, compile or cache).
 
 Setup: trim at (9000 ft/s, 87500 ft); input = trim + (0.01 in phi, 0.5 deg elevator), small
 disturbances; horizon 1 s at dt = 1 ms (the open-loop unstable vehicle stays near the trim);
@@ -200,17 +201,19 @@ def bench_batch(p: VehicleParams, x0: NDArray[np.float64], u: NDArray[np.float64
     first_step_s = time.perf_counter() - t0
     final = trajectory()
 
-    def numpy_kernel_trajectory() -> None:
-        # the numpy RK4 that complex batches use (BatchRK4's private path), for comparison
-        x = x0
+    x0_complex = x0 + 1e-30j * np.ones_like(x0)
+
+    def complex_trajectory() -> None:
+        # a complex batch (complex-step derivatives through the steps), the same compiled model in complex128
+        x = x0_complex
         for _ in range(n_steps):
-            x = stepper._step_numpy(x, u, DT_S, w, np.dtype(np.float64))
+            x = stepper.step(x, u, DT_S, w)
 
     out: dict[str, object] = {
         "n_trajectories": n,
         "trajectory_evals_per_s": rate(n_evals * n, best_time(evals)),
         "trajectory_steps_per_s": rate(n_steps * n, best_time(trajectory)),
-        "numpy_kernel_trajectory_steps_per_s": rate(n_steps * n, best_time(numpy_kernel_trajectory, 3)),
+        "complex_trajectory_steps_per_s": rate(n_steps * n, best_time(complex_trajectory, 3)),
         "first_step_s_including_numba_load": first_step_s,
         "final_state_finite": bool(np.all(np.isfinite(final))),
     }

@@ -7,7 +7,8 @@ w2 on V') evaluated at the start of each plant step and held over it.
 
 The steps of one :meth:`PlantStepper.advance` run as one compiled call
 (:class:`plant_sim.compiled.HeldRK4`, numba), equal to the bit to as many calls of the
-pure-Python :meth:`plant_sim.model.ScalarModel.rk4_step` (``compiled=False`` runs those):
+interpreted :meth:`plant_sim.model.ScalarModel.rk4_step` (``compiled=False`` runs those; both
+run the one model, :mod:`plant_sim.equations`):
 a control period of ten 1 ms steps costs a few microseconds instead of about 60 to 90.
 The paper's disturbances are evaluated inside the compiled loop (the same bits as
 :func:`paper_disturbance`); any other disturbance callable is called from Python, once per
@@ -16,7 +17,8 @@ plant step, before the compiled call.
 Turbulence (optional, :class:`plant_sim.turbulence.DrydenGust` of one vehicle): the gust is
 sampled every ``gust.dt_s`` (a whole number of plant steps, usually the control period) and
 held over the plant steps of that sample, as the airspeed perturbation u_g and the angle of
-attack perturbation alpha_g = w_g / V with V the airspeed at the sample's first step
+attack perturbation alpha_g = w_g / V (:func:`plant_sim.equations.gust_angle_of_attack_rad`) with V
+the airspeed at the sample's first step
 (docs/model.md section 7a). An :meth:`PlantStepper.advance` that crosses a sample boundary
 is split there, so the gust seen does not depend on how the steps are grouped.
 
@@ -32,7 +34,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from plant_sim.compiled import HeldRK4
-from plant_sim.model import ScalarModel, paper_disturbance
+from plant_sim.equations import gust_angle_of_attack_rad, paper_disturbance
+from plant_sim.model import ScalarModel
 from plant_sim.params import VehicleParams
 from plant_sim.turbulence import DrydenGust
 
@@ -152,7 +155,7 @@ class PlantStepper:
                 if self._k > 0:
                     self._gust_sample = self._gust_source.advance(1)[0, :, 0]
                 ug, wg = float(self._gust_sample[0]), float(self._gust_sample[1])
-                self.gust = (ug, wg, wg / self._x[1])
+                self.gust = (ug, wg, gust_angle_of_attack_rad(wg, self._x[1]))
             seg = min(n_steps, m - into)
             self._advance_held(ph, de, seg, (self.gust[0] + iu, self.gust[2] + ia))
             n_steps -= seg

@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 import scipy.linalg
@@ -189,7 +189,7 @@ class DrydenGust:
             filters if filters is not None else discretised_filters(params, velocity_ftps, dt_s))
         self.rng = np.random.Generator(np.random.PCG64(seed))
         self.state: FloatArray = _psd_factor(p_inf) @ self.rng.standard_normal((self.phi.shape[0], n))
-        self._filter = _compiled_filter()
+        self._filter: _FilterFn = compiled_filter()["_filter"]
 
     @property
     def value(self) -> FloatArray:
@@ -248,29 +248,27 @@ def _filter(phi: FloatArray, lf: FloatArray, c: FloatArray, x: FloatArray, norma
     """out[0] = C x, then ``len(normals)`` samples of the recursion into out[1:], x in place."""
     for j in range(x.shape[1]):
         x0, x1, x2 = x[0, j], x[1, j], x[2, j]
-        out[0, 0, j], out[0, 1, j] = gust_output_c(c, x0, x1, x2)
+        out[0, 0, j], out[0, 1, j] = gust_output(c, x0, x1, x2)
         for k in range(normals.shape[0]):
-            x0, x1, x2 = gust_next_c(phi, lf, x0, x1, x2, normals[k, 0, j], normals[k, 1, j], normals[k, 2, j])
-            out[k + 1, 0, j], out[k + 1, 1, j] = gust_output_c(c, x0, x1, x2)
+            x0, x1, x2 = gust_next(phi, lf, x0, x1, x2, normals[k, 0, j], normals[k, 1, j], normals[k, 2, j])
+            out[k + 1, 0, j], out[k + 1, 1, j] = gust_output(c, x0, x1, x2)
         x[0, j], x[1, j], x[2, j] = x0, x1, x2
 
 
 _FilterFn = Callable[[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray], None]
-_compiled: _FilterFn | None = None
-# compiled twins of gust_next and gust_output (set by _compiled_filter; the campaign kernel inlines them)
-gust_next_c: Callable[..., tuple[float, float, float]] = gust_next
-gust_output_c: Callable[..., tuple[float, float]] = gust_output
+_compiled: dict[str, Any] = {}
 
 
-def _compiled_filter() -> _FilterFn:
-    """Compile :func:`_filter` (and the two inline functions) with numba on first use."""
-    global _compiled, gust_next_c, gust_output_c
-    if _compiled is None:
-        import numba
+def compiled_filter() -> dict[str, Any]:
+    """:func:`gust_next`, :func:`gust_output` (inlined into their callers: the filter loop and the campaign
+    kernel) and :func:`_filter`, compiled by :func:`plant_sim.jit.compile_functions` on first use."""
+    if not _compiled:
+        import sys
 
-        gust_next_c = numba.njit(cache=True, inline="always")(gust_next)
-        gust_output_c = numba.njit(cache=True, inline="always")(gust_output)
-        _compiled = numba.njit(cache=True)(_filter)
+        from plant_sim.jit import compile_functions
+
+        _compiled.update(compile_functions(sys.modules[__name__], ("gust_next", "gust_output", "_filter"),
+                                           inline=("gust_next", "gust_output")))
     return _compiled
 
 

@@ -30,7 +30,7 @@ from hsv.metrics import TOLERANCE_ALTITUDE_FT, TOLERANCE_VELOCITY_FTPS
 from hsv.roa.flight import RecoveryRule
 from hsv.scenario import Scenario, initial_state
 from interfaces.artifact import GainsArtifact
-from plant_sim.compiled import _column_constants
+from plant_sim.equations import N_CONSTANTS, vehicle_constants
 from plant_sim.params import VehicleParams, default_vehicle
 from plant_sim.turbulence import DrydenGust, DrydenParams, discretised_filters, turbulence_params
 
@@ -293,7 +293,7 @@ def fly_runs(spec: CampaignSpec, runs: list[int] | NDArray[np.int64], *, record:
     n = runs_a.size
     disp: Dispersions = spec.dispersions
     run_draws = draws if draws is not None else [draw_run(disp, spec.seed, int(r)) for r in runs_a]
-    consts = np.empty((n, 39))
+    consts = np.empty((n, N_CONSTANTS))
     x = np.empty((n, 9))
     xf = np.zeros((n, kernel.N_F))
     xi = np.zeros((n, kernel.N_I), dtype=np.int64)
@@ -305,7 +305,7 @@ def fly_runs(spec: CampaignSpec, runs: list[int] | NDArray[np.int64], *, record:
     art = spec.artifact
     sup = Supervisor(art.partitions, sh.dwell)
     for j, (r, d) in enumerate(zip(runs_a.tolist(), run_draws, strict=True)):
-        consts[j] = _column_constants(d.vehicle(spec.vehicle, disp, r))
+        consts[j] = vehicle_constants(d.vehicle(spec.vehicle, disp, r))
         x[j] = sh.x_trim + d.initial_offset(disp)
         xi[j, kernel.I_MODE] = sup.reset(0.0, float(x[j, 1]), float(x[j, 0]))
         xi[j, kernel.I_FIRST] = 1

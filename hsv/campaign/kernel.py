@@ -24,30 +24,34 @@ decisions; ``tests/test_campaign.py`` checks it against :func:`hsv.sim.simulate`
    (eq. 14), the actuator filter's period average, saturation and
    conditional integration, the filter's exact discretisation;
 5. the vehicle (its own, dispersed constants) flies the clipped command over h / dt RK4 steps
-   (:func:`plant_sim.compiled._rk4_point`) under the scenario's disturbance (a table per plant step,
+   (:func:`plant_sim.equations.rk4_point`, the one model) under the scenario's disturbance (a table per plant step,
    the bits of :func:`plant_sim.model.paper_disturbance`) and the gust sample of
    step k (u_g, alpha_g = w_g / V, held; :mod:`plant_sim.turbulence`), then the gust advances.
 
 A run departs when its state is not finite or its angle of attack leaves the reference's trim
 by more than ``depart_alpha_rad``; it is then frozen (the rest of its record is NaN).
 
-Numba caches this kernel on disk; it inlines functions of :mod:`plant_sim.compiled`,
-:mod:`plant_sim.turbulence` and :mod:`interfaces.schedule`, and numba's cache does not see edits there:
-after changing them, delete ``hsv/campaign/__pycache__``.
+Numba caches this kernel on disk under a stamp that holds the sources of every module it inlines
+(:mod:`plant_sim.jit`): an edit to :mod:`plant_sim.equations`, :mod:`plant_sim.turbulence`,
+:mod:`interfaces.schedule` or the law's functions recompiles it.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from flight_controller.switching import TIME_TOL_S
+from interfaces import schedule
 from interfaces.schedule import select_level
-from plant_sim import compiled as _model
-from plant_sim import turbulence as _turb
+from plant_sim.compiled import compiled_equations
+from plant_sim.equations import gust_angle_of_attack_rad, held_terms, rk4_point
+from plant_sim.jit import compile_functions
+from plant_sim.turbulence import compiled_filter, gust_next, gust_output
 
 RULE_DWELL, RULE_ARBITRARY, RULE_NONE = 0, 1, 2
 """Switching classes of the kernel: PDT/MPDT gate (per-mode tau), any switch, no switch."""
@@ -184,7 +188,7 @@ P_l = R_l' R_l on the schedule's states and
             mode = xi[j, I_MODE]
             inside = (sup_dom[mode, 0] <= vm <= sup_dom[mode, 1]) and (sup_dom[mode, 2] <= hm <= sup_dom[mode, 3])
             if not inside:
-                proposed = _nearest_core_c(core, vm, hm)
+                proposed = _nearest_core(core, vm, hm)
                 if proposed != mode:
                     held = t - xf[j, F_ENTERED]
                     first_ok = xi[j, I_FIRST] != 0 and init_dwell
@@ -229,7 +233,7 @@ P_l = R_l' R_l on the schedule's states and
                     for q in range(6):
                         mm[r, q] = (l0 * ff[mode, 0, r, q] + l1 * ff[mode, 1, r, q] + l2 * ff[mode, 2, r, q]
                                     + l3 * ff[mode, 3, r, q] + l4 * ff[mode, 4, r, q] + l5 * ff[mode, 5, r, q])
-                da, dth, d1, d2, dp, dd = _solve6_c(mm, h_rate, v_rate)
+                da, dth, d1, d2, dp, dd = _solve6(mm, h_rate, v_rate)
                 ea, et, e1q, e2q = ea + da, et + dth, e1q + d1, e2q + d2
                 phi_eq, de_eq = phi_eq + dp, de_eq + dd
             # 4. law, filter, saturation, anti-windup
@@ -245,14 +249,14 @@ P_l = R_l' R_l on the schedule's states and
                     xr[5 + i] = xcl[9 + i]
                 # select_level reads the outer levels' values only when the state has left the active
                 # level's set: inside it, only the active and the inner levels' forms are evaluated
-                vals[lev] = _quadratic_c(lyap[lev], xr)
+                vals[lev] = _quadratic(lyap[lev], xr)
                 lo = 0 if vals[lev] > 1.0 else lev
                 for q_l in range(lo):
                     vals[q_l] = math.inf
                 for q_l in range(lo, n_lev):
                     if q_l != lev:
-                        vals[q_l] = _quadratic_c(lyap[q_l], xr)
-                lev = _select_level_c(vals, lev, entry_value)
+                        vals[q_l] = _quadratic(lyap[q_l], xr)
+                lev = select_level(vals, lev, entry_value)
                 xi[j, I_LEVEL] = lev
             g = gains[lev]
             for r in range(2):
@@ -293,8 +297,8 @@ P_l = R_l' R_l on the schedule's states and
             # 5. vehicle, gust held over the period
             ug, wg, ag = 0.0, 0.0, 0.0
             if gust_on:
-                ug, wg = _turb.gust_output_c(g_c, gx[j, 0], gx[j, 1], gx[j, 2])
-                ag = wg / x[j, 1]
+                ug, wg = gust_output(g_c, gx[j, 0], gx[j, 1], gx[j, 2])
+                ag = gust_angle_of_attack_rad(wg, x[j, 1])
             if recording and j == 0:
                 rec[k, 0] = t
                 for i in range(9):
@@ -302,24 +306,21 @@ P_l = R_l' R_l on the schedule's states and
                 rec[k, 10], rec[k, 11], rec[k, 12] = phi, de, mode
                 rec[k, 13], rec[k, 14], rec[k, 15], rec[k, 16] = h_r, v_r, ug, wg
                 rec[k, 17] = 1.0 if saturated else 0.0
-            t3, t2, t1, t0 = c[22] * phi + c[23], c[24] * phi + c[25], c[26] * phi + c[27], c[28] * phi + c[29]
-            cl_u, cd_u = c[30] * de + c[31], (c[32] * de + c[33]) * de + c[34]
-            cm_u, n2_u = c[35] + c[36] * de, c[37] * de + c[38]
+            t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u = held_terms(c, phi, de)
             s0, s1, s2, s3, s4 = x[j, 0], x[j, 1], x[j, 2], x[j, 3], x[j, 4]
             s5, s6, s7, s8 = x[j, 5], x[j, 6], x[j, 7], x[j, 8]
             for i in range(ratio):
                 w1, w2 = 0.0, 0.0
                 if has_dist:
                     w1, w2 = dist[k * ratio + i, 0], dist[k * ratio + i, 1]
-                s0, s1, s2, s3, s4, s5, s6, s7, s8 = _model._rk4_point_c(
+                s0, s1, s2, s3, s4, s5, s6, s7, s8 = rk4_point(
                     c, s0, s1, s2, s3, s4, s5, s6, s7, s8, t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u,
                     w1, w2, ug, ag, dt, False)
             x[j, 0], x[j, 1], x[j, 2], x[j, 3], x[j, 4] = s0, s1, s2, s3, s4
             x[j, 5], x[j, 6], x[j, 7], x[j, 8] = s5, s6, s7, s8
             if gust_on:
                 n = normals[j, k - k0]
-                gx[j, 0], gx[j, 1], gx[j, 2] = _turb.gust_next_c(g_phi, g_lf, gx[j, 0], gx[j, 1], gx[j, 2],
-                                                                 n[0], n[1], n[2])
+                gx[j, 0], gx[j, 1], gx[j, 2] = gust_next(g_phi, g_lf, gx[j, 0], gx[j, 1], gx[j, 2], n[0], n[1], n[2])
             finite = True
             for i in range(9):
                 if not math.isfinite(x[j, i]):
@@ -330,25 +331,16 @@ P_l = R_l' R_l on the schedule's states and
                 outf[j, O_DEPART_T] = (k + 1) * h
 
 
-_compiled: Callable[..., None] | None = None
-# compiled twins the kernel resolves at compile time (set by compiled_fly_block)
-_solve6_c: Callable[..., tuple[float, float, float, float, float, float]] = _solve6
-_nearest_core_c: Callable[..., int] = _nearest_core
-_select_level_c: Callable[..., int] = select_level
-_quadratic_c: Callable[..., float] = _quadratic
+_compiled: dict[str, Any] = {}
 
 
 def compiled_fly_block() -> Callable[..., None]:
-    """:func:`fly_block` compiled by numba (on first use; cached on disk)."""
-    global _compiled, _solve6_c, _nearest_core_c, _select_level_c, _quadratic_c
-    if _compiled is None:
-        import numba
-
-        _model._compiled_kernels()
-        _turb._compiled_filter()
-        _solve6_c = numba.njit(cache=True, inline="always")(_solve6)
-        _nearest_core_c = numba.njit(cache=True, inline="always")(_nearest_core)
-        _select_level_c = numba.njit(cache=True, inline="always")(select_level)
-        _quadratic_c = numba.njit(cache=True, inline="always")(_quadratic)
-        _compiled = numba.njit(cache=True)(fly_block)
-    return _compiled
+    """:func:`fly_block` compiled by numba on first use (:func:`plant_sim.jit.compile_functions`; cached on disk
+    under a stamp of every source it inlines), with the compiled vehicle, gust filter and level selection."""
+    if not _compiled:
+        uses = {**compiled_equations(), **compiled_filter(),
+                **compile_functions(schedule, ("select_level",), inline=("select_level",))}
+        inline = ("_solve6", "_quadratic", "_nearest_core")
+        _compiled.update(compile_functions(sys.modules[__name__], (*inline, "fly_block"), inline=inline, uses=uses))
+    fly: Callable[..., None] = _compiled["fly_block"]
+    return fly
