@@ -153,7 +153,7 @@ def soak(args: argparse.Namespace, artifact: Path, impl: str, keep: Path | None)
     HSV_TELEMETRY every step and publishes it where the Python controller would, for the bridge to record.
     """
     from ground_station.client import GroundStationLink
-    from interfaces.signing import load_key
+    from interfaces.signing_keys import load_key
 
     duration_s = args.minutes * 60.0
     rng = random.Random(6)

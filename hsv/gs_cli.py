@@ -16,7 +16,7 @@ from typing import Any
 
 from hsv.service import _add_zenoh, _emit, _env, _load_scenario, _signing_key
 from interfaces.errors import UsageError
-from interfaces.signing import add_signing_key_argument
+from interfaces.signing_keys import add_signing_key_argument
 
 
 def _connect(args: argparse.Namespace) -> Any:

@@ -1,8 +1,8 @@
 """``hsv keygen --out PATH``: a fresh 32-byte MAVLink 2 signing key, mode 0600; ``--zenoh DIR``: zenoh credentials.
 
 The key itself is never printed or logged: only the path and a fingerprint
-(:func:`interfaces.signing.key_fingerprint`). Processes read it with
-:func:`interfaces.signing.load_key` from ``--signing-key PATH`` or ``$HSV_SIGNING_KEY``.
+(:func:`interfaces.signing_keys.key_fingerprint`). Processes read it with
+:func:`interfaces.signing_keys.load_key` from ``--signing-key PATH`` or ``$HSV_SIGNING_KEY``.
 ``--zenoh DIR`` writes a CA, the listener's and the connectors' certificates and keys and a user/password
 (:mod:`hsv.keygen_zenoh`), read by every zenoh session from the ``HSV_ZENOH_*`` variables
 (:mod:`interfaces.zenoh_auth`).
@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from interfaces.errors import UsageError
-from interfaces.signing import KEY_SIZE_BYTES, KeyFileError, key_fingerprint, load_key
+from interfaces.signing_keys import KEY_SIZE_BYTES, KeyFileError, key_fingerprint, load_key
 
 _CREATE_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
 
@@ -49,7 +49,7 @@ def write_key_file(path: str | os.PathLike[str], *, force: bool = False) -> str:
     Returns
     -------
     str
-        :func:`interfaces.signing.key_fingerprint` of the new key.
+        :func:`interfaces.signing_keys.key_fingerprint` of the new key.
 
     Raises
     ------

@@ -136,7 +136,7 @@ def up(options: UpOptions) -> dict[str, Any]:
     if options.baud <= 0:
         raise UsageError(f"--baud must be positive, got {options.baud}")
     _check_viewer(options)
-    from interfaces.signing import KeyFileError, configured_key_path, load_key
+    from interfaces.signing_keys import KeyFileError, configured_key_path, load_key
 
     key_path = configured_key_path(options.signing_key_path)
     try:

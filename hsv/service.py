@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from interfaces.errors import UsageError
-from interfaces.signing import add_signing_key_argument
+from interfaces.signing_keys import add_signing_key_argument
 
 DEFAULT_ARTIFACT = Path("artifacts/gains-pdt.json")
 
@@ -90,7 +90,7 @@ def _signing_key(args: argparse.Namespace, attr: str = "signing_key") -> bytes |
     ``signing_key``: ``--signing-key`` or ``$HSV_SIGNING_KEY`` (ground-station commands);
     ``plant_signing_key``: ``--plant-signing-key`` or ``$HSV_PLANT_SIGNING_KEY`` (the plant link).
     """
-    from interfaces.signing import PLANT_SIGNING_KEY_ENV, SIGNING_KEY_ENV, KeyFileError, load_configured_key
+    from interfaces.signing_keys import PLANT_SIGNING_KEY_ENV, SIGNING_KEY_ENV, KeyFileError, load_configured_key
 
     environ = None
     if attr == "plant_signing_key":

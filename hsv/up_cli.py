@@ -21,7 +21,7 @@ from hsv.service import (
     _env,
 )
 from interfaces.errors import UsageError
-from interfaces.signing import add_signing_key_argument
+from interfaces.signing_keys import add_signing_key_argument
 
 
 def cmd_up(args: argparse.Namespace) -> int:

@@ -152,7 +152,7 @@ def test_plant_stopped_then_killed_is_seen_by_the_controller(tmp_path: Path, ser
 def test_ground_station_lost_holds_the_reference(tmp_path: Path, service_artifact: Path, sig: int,
                                                  fc_impl: str) -> None:
     from ground_station.client import GroundStationLink
-    from interfaces.signing import load_key
+    from interfaces.signing_keys import load_key
 
     gcs_tmo = 1.5
     key_path = write_key(tmp_path / "gs.key")

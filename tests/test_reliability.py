@@ -93,7 +93,7 @@ def start_realtime_pair(tmp: Path, artifact: Path, duration_s: float, *fc_extra:
 
 def test_signed_commands_only_and_no_lockout(tmp_path: Path, service_artifact: Path, fc_impl: str) -> None:
     from ground_station.client import GroundStationLink
-    from interfaces.signing import load_key
+    from interfaces.signing_keys import load_key
 
     key_path = write_key(tmp_path / "gs.key")
     key = load_key(key_path)
@@ -147,7 +147,7 @@ def test_signed_commands_only_and_no_lockout(tmp_path: Path, service_artifact: P
 def test_signing_counts_in_the_controller_summary(tmp_path: Path, service_artifact: Path, fc_impl: str) -> None:
     """The done summary (what ``hsv up`` puts in summary.json) counts every rejection by reason."""
     from ground_station.client import GroundStationLink
-    from interfaces.signing import load_key
+    from interfaces.signing_keys import load_key
 
     key_path = write_key(tmp_path / "gs.key")
     key = load_key(key_path)

@@ -5,6 +5,13 @@ plant (10.211.1.1) -- veth -- (10.211.1.2) fc (10.211.2.1) -- veth -- (10.211.2.
 Every address lives inside namespaces this test creates (and deletes). Skipped, with the reason,
 where ``ip netns`` is not permitted (not root, no iproute2, no CAP_SYS_ADMIN).
 
+Across the namespaces zenoh runs with credentials, as on a rig: ``hsv keygen --zenoh`` makes a set
+(the listener's certificate names 10.211.2.1), the controller's peer session listens on
+``tls/10.211.2.1:7447`` with the server certificate and the user dictionary, the bridge connects with
+the client certificate and the password (``HSV_ZENOH_*``; ``tests/test_three_hosts_credentials.py``
+shows a session without them refused). The single-host flights they are compared with stay open on
+loopback.
+
 The delay on the plant-controller link is ``tc netem`` where the kernel has it; where it has not
 (sch_netem missing: "Specified qdisc kind is unknown"), a TCP relay in the controller's namespace
 (``_delay_relay``) that holds every chunk the delay before passing it on, in both directions.
@@ -64,9 +71,23 @@ def _ip(*args: str) -> None:
     subprocess.run(["ip", *args], check=True, capture_output=True, text=True)
 
 
+ZENOH_LISTENER = "10.211.2.1"
+"""The controller's address on the ground-station link: its zenoh peer session listens there."""
+
+
+@pytest.fixture(scope="module")
+def zenoh_keys(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A set of zenoh credentials (``hsv keygen --zenoh``) whose listener certificate names the controller."""
+    keys = tmp_path_factory.mktemp("zenoh") / "keys"
+    subprocess.run([*HSV, "keygen", "--zenoh", str(keys), "--zenoh-host", ZENOH_LISTENER], check=True,
+                   capture_output=True, timeout=60)
+    return keys
+
+
 @pytest.fixture
-def hosts() -> Iterator[dict[str, str]]:
-    """Three namespaces, the plant and ground-station links to the controller's; deleted afterwards."""
+def hosts(zenoh_keys: Path) -> Iterator[dict[str, str]]:
+    """Three namespaces, the plant and ground-station links to the controller's; deleted afterwards
+    (``zenoh_keys``: the credentials directory)."""
     tag = uuid.uuid4().hex[:6]
     ns = {"plant": f"hsvp{tag}", "fc": f"hsvf{tag}", "gs": f"hsvg{tag}"}
     try:
@@ -81,7 +102,8 @@ def hosts() -> Iterator[dict[str, str]]:
             _ip("-n", ns[b], "addr", "add", addr_b, "dev", ib)
             _ip("-n", ns[a], "link", "set", ia, "up")
             _ip("-n", ns[b], "link", "set", ib, "up")
-        yield {**ns, "plant_if": f"p{tag}", "fc_plant_if": f"f{tag}", "gs_if": f"g{tag}"}
+        yield {**ns, "plant_if": f"p{tag}", "fc_plant_if": f"f{tag}", "gs_if": f"g{tag}",
+               "fc_gs_if": f"h{tag}", "zenoh_keys": str(zenoh_keys)}
     finally:
         for name in ns.values():
             subprocess.run(["ip", "netns", "delete", name], capture_output=True)
@@ -96,10 +118,17 @@ def fly(tmp: Path, artifact: Path, scenario: Path, hosts: dict[str, str] | None,
         fc_options: tuple[str, ...] = ()) -> dict[str, object]:
     """Plant, controller and rerun bridge, each on its host (or all on 127.0.0.1 when ``hosts`` is None).
     ``plant_via``: the (address, port) the controller connects to for the plant (a relay) instead of the plant;
-    ``fc_options``: more options of ``hsv fc``."""
-    plant_ip, fc_plant_side, fc_gs_ip = ("10.211.1.1", "10.211.1.2", "10.211.2.1") if hosts else ("127.0.0.1",) * 3
+    ``fc_options``: more options of ``hsv fc``. Across hosts zenoh runs on TLS with the credentials of
+    ``hosts["zenoh_keys"]`` (module docstring); on one host it is open, on loopback."""
+    from hsv.keygen_zenoh import connector_env, listener_env
+
+    plant_ip, fc_plant_side, fc_gs_ip = ("10.211.1.1", "10.211.1.2", ZENOH_LISTENER) if hosts else ("127.0.0.1",) * 3
     fc_plant_host, fc_plant_port = plant_via or (plant_ip, 4560)
     ns = hosts or {}
+    keys = Path(ns["zenoh_keys"]) if hosts else None
+    scheme = "tls" if keys else "tcp"
+    fc_env = dict(os.environ, **listener_env(keys)) if keys else None
+    bridge_env = dict(os.environ, **connector_env(keys)) if keys else None
     procs: list[Proc] = []
     try:
         plant = Proc(_in(ns.get("plant"), [*HSV, "plant", "--host", plant_ip, "--port", "4560", "--scenario",
@@ -109,15 +138,15 @@ def fly(tmp: Path, artifact: Path, scenario: Path, hosts: dict[str, str] | None,
         plant.wait_event("ready")
         fc = Proc(_in(ns.get("fc"), [*HSV, "fc", "--artifact", str(artifact), "--plant-host", fc_plant_host,
                                      "--plant-port", str(fc_plant_port), "--gs-host", fc_gs_ip, "--gs-port", "5760",
-                                     "--zenoh-mode", "peer", "--zenoh-listen", f"tcp/{fc_gs_ip}:7447",
+                                     "--zenoh-mode", "peer", "--zenoh-listen", f"{scheme}/{fc_gs_ip}:7447",
                                      "--zenoh-connect", "", "--log", str(tmp / "fc_log.csv"), *fc_options]),
-                  tmp / "fc.log")
+                  tmp / "fc.log", env=fc_env)
         procs.append(fc)
         fc.wait_event("ready", 60)  # its zenoh listener is up: the bridge (a client) can connect
         bridge = Proc(_in(ns.get("gs"), [*HSV, "gs", "bridge", "--viewer", "none", "--rrd", str(tmp / "rec.rrd"),
                                          "--zenoh-mode", "client", "--zenoh-listen", "",
-                                         "--zenoh-connect", f"tcp/{fc_gs_ip}:7447", "--fc-wait", "60"]),
-                      tmp / "bridge.log")
+                                         "--zenoh-connect", f"{scheme}/{fc_gs_ip}:7447", "--fc-wait", "60"]),
+                      tmp / "bridge.log", env=bridge_env)
         procs.append(bridge)
         bridge.wait_event("ready", 60)
         fc.wait_event("linked", 60)
@@ -127,12 +156,12 @@ def fly(tmp: Path, artifact: Path, scenario: Path, hosts: dict[str, str] | None,
             during(fc)  # type: ignore[operator]
         plant_done = plant.wait_event("done", 120)["summary"]
         fc_done = fc.wait_event("done", 60)["summary"]
-        bridge.wait_event("done", 60)
+        bridge_done = bridge.wait_event("done", 60)["summary"]
         assert fc_plant_side  # the controller's address on the plant link (documentation of the topology)
     finally:
         for p in reversed(procs):
             p.stop()
-    return {"plant": plant_done, "fc": fc_done, "fc_events": fc}
+    return {"plant": plant_done, "fc": fc_done, "fc_events": fc, "bridge": bridge_done}
 
 
 def _cut(hosts: dict[str, str], action: str) -> None:
@@ -169,7 +198,8 @@ def test_three_host_lockstep_log_equals_the_single_host_log(hosts: dict[str, str
 
     offline = simulate(scenario=load_scenario(scenario), artifact=load_artifact(service_artifact))
     np.testing.assert_array_equal(np.array([[float(r[n]) for n in STATE_NAMES] for r in b]), offline.x)
-    assert (tmp_path / "three" / "rec.rrd").stat().st_size > 0  # telemetry crossed to the third host
+    assert (tmp_path / "three" / "rec.rrd").stat().st_size > 0  # telemetry crossed to the third host (over TLS)
+    assert one["bridge"]["rows"] == three["bridge"]["rows"] == steps  # type: ignore[index]  # every step recorded
 
 
 def test_plant_link_down_fires_the_failsafe_in_time_and_the_flight_recovers(

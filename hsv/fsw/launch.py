@@ -28,8 +28,8 @@ IMPLS = ("python", "c")
 
 def _key_path(cli_value: str | None, env_name: str) -> Path | None:
     """The key file of ``--signing-key`` / ``--plant-signing-key`` or its environment variable, checked as
-    :func:`interfaces.signing.load_key` checks it (a bad file is a usage error naming it)."""
-    from interfaces.signing import KeyFileError, load_key
+    :func:`interfaces.signing_keys.load_key` checks it (a bad file is a usage error naming it)."""
+    from interfaces.signing_keys import KeyFileError, load_key
 
     path = Path(cli_value) if cli_value else (Path(os.environ[env_name]) if os.environ.get(env_name) else None)
     if path is None:
@@ -79,7 +79,7 @@ def ensure_built() -> Path:
 
 def c_argv(args: argparse.Namespace, executable: Path, tables: Path) -> list[str]:
     """The ``hsv-fc`` command line of the parsed ``hsv fc`` options (every option explicit)."""
-    from interfaces.signing import PLANT_SIGNING_KEY_ENV, SIGNING_KEY_ENV
+    from interfaces.signing_keys import PLANT_SIGNING_KEY_ENV, SIGNING_KEY_ENV
 
     argv = [str(executable), "--tables", str(tables), "--unlink-tables",
             "--plant-host", args.plant_host, "--plant-port", str(args.plant_port),
