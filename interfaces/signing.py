@@ -1,4 +1,4 @@
-"""MAVLink 2 message signing: key files, the acceptance policy, and a lock-out-free signature check.
+"""MAVLink 2 message signing: the acceptance policy and a lock-out-free signature check.
 
 MAVLink 2 signs a frame with a 13-byte block: link id (1 byte), a 48-bit timestamp in 10 µs units
 since 2015-01-01 00:00 UTC, and the first 6 bytes of ``sha256(secret_key + frame[:-6])``.
@@ -19,35 +19,21 @@ every message must be signed except a small read-only allow-list (``HEARTBEAT`` 
 *reads*), so a stock ground station can still watch the telemetry. Every rejection is counted by
 reason in :class:`SigningCounters`.
 
-Key files hold exactly 32 raw bytes, mode 0600 (``hsv keygen --out PATH``); :func:`load_key`
-refuses anything else. The key is located by ``--signing-key PATH`` or the ``HSV_SIGNING_KEY``
-environment variable (:func:`configured_key_path`).
+The keys (their files and where a process finds them) are :mod:`interfaces.signing_keys`.
 """
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import hmac
-import os
-import stat
 import struct
 import time
 import types
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any
 
-KEY_SIZE_BYTES = 32
-"""A MAVLink 2 secret key is 32 bytes."""
-
-SIGNING_KEY_ENV = "HSV_SIGNING_KEY"
-"""Environment variable holding the path of the signing key file (``--signing-key`` wins)."""
-
-PLANT_SIGNING_KEY_ENV = "HSV_PLANT_SIGNING_KEY"
-"""Environment variable of the plant-link key (separate from ``HSV_SIGNING_KEY``: both ends must agree;
-``--plant-signing-key`` wins)."""
+from interfaces.signing_keys import KEY_SIZE_BYTES
 
 MAVLINK_EPOCH_UNIX_S = 1_420_070_400
 """2015-01-01 00:00:00 UTC, the origin of MAVLink 2 signing timestamps."""
@@ -82,10 +68,6 @@ COMMAND_MESSAGE_IDS = frozenset({MSG_ID_SET_MODE, MSG_ID_PARAM_SET, MSG_ID_COMMA
 _TIMESTAMP = struct.Struct("<IH")
 
 
-class KeyFileError(ValueError):
-    """A signing key file that cannot be used (missing, wrong size, readable by others)."""
-
-
 def mavlink_timestamp_now(unix_time_s: float | None = None) -> int:
     """The MAVLink 2 signing timestamp of ``unix_time_s`` (default: now).
 
@@ -101,92 +83,6 @@ def mavlink_timestamp_now(unix_time_s: float | None = None) -> int:
     """
     now_s = time.time() if unix_time_s is None else unix_time_s
     return max(0, int((now_s - MAVLINK_EPOCH_UNIX_S) * TIMESTAMP_TICKS_PER_S))
-
-
-def key_fingerprint(key: bytes) -> str:
-    """A short public identifier of a key: 8 hex digits of a domain-separated SHA-256.
-
-    The fingerprint lets two operators check they hold the same key without showing it.
-    """
-    return hashlib.sha256(b"hsv-signing-key-fingerprint\x00" + key).hexdigest()[:8]
-
-
-def load_key(path: str | os.PathLike[str]) -> bytes:
-    """Read a signing key file, refusing one that is not a private 32-byte regular file.
-
-    Parameters
-    ----------
-    path : path-like
-        The key file written by ``hsv keygen``.
-
-    Returns
-    -------
-    bytes
-        The 32-byte secret.
-
-    Raises
-    ------
-    KeyFileError
-        The file is missing, not a regular file, accessible by group or others, or not 32 bytes.
-        The message names the file and what is wrong; it never contains key material.
-    """
-    key_path = Path(path)
-    try:
-        fd = os.open(key_path, os.O_RDONLY)
-    except OSError as exc:
-        raise KeyFileError(f"{key_path}: cannot open signing key: {exc.strerror}") from None
-    try:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            raise KeyFileError(f"{key_path}: signing key is not a regular file")
-        mode = stat.S_IMODE(info.st_mode)
-        if mode & 0o077:
-            raise KeyFileError(
-                f"{key_path}: signing key mode {mode:04o} lets group/others access it; run chmod 600 {key_path}"
-            )
-        if info.st_size != KEY_SIZE_BYTES:
-            raise KeyFileError(
-                f"{key_path}: signing key size is {info.st_size} bytes, expected {KEY_SIZE_BYTES} "
-                "(write one with hsv keygen --out PATH)"
-            )
-        key = os.read(fd, KEY_SIZE_BYTES + 1)
-    finally:
-        os.close(fd)
-    if len(key) != KEY_SIZE_BYTES:
-        raise KeyFileError(f"{key_path}: signing key changed while being read")
-    return key
-
-
-def configured_key_path(cli_value: str | None, environ: Mapping[str, str] | None = None) -> Path | None:
-    """The key file to use: ``--signing-key`` if given, else ``$HSV_SIGNING_KEY``, else none.
-
-    An empty value means "no key" (signing off).
-    """
-    if cli_value:
-        return Path(cli_value)
-    env = os.environ if environ is None else environ
-    value = env.get(SIGNING_KEY_ENV, "")
-    return Path(value) if value else None
-
-
-def add_signing_key_argument(parser: argparse.ArgumentParser) -> None:
-    """Add the common ``--signing-key PATH`` option (``hsv up``, ``hsv fc``, ``hsv gs``).
-
-    Read it back with ``load_configured_key(args.signing_key)``; turn a :class:`KeyFileError`
-    into a usage error (exit status 2).
-    """
-    parser.add_argument(
-        "--signing-key",
-        metavar="PATH",
-        default=None,
-        help=f"MAVLink 2 signing key file from 'hsv keygen' (default: ${SIGNING_KEY_ENV}; none: signing off)",
-    )
-
-
-def load_configured_key(cli_value: str | None, environ: Mapping[str, str] | None = None) -> bytes | None:
-    """:func:`load_key` of :func:`configured_key_path`, or ``None`` when no key is configured."""
-    key_path = configured_key_path(cli_value, environ)
-    return None if key_path is None else load_key(key_path)
 
 
 @dataclass(frozen=True)
@@ -434,7 +330,7 @@ def install_signing(
     mav : MAVLink
         E.g. ``mavutil.mavlink_connection(...).mav`` or ``dialect.MAVLink(None)``.
     key : bytes
-        32-byte secret (:func:`load_key`).
+        32-byte secret (:func:`interfaces.signing_keys.load_key`).
     policy : SigningPolicy
         Which unsigned messages are accepted.
     link_id : int

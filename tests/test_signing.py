@@ -27,22 +27,24 @@ from interfaces.signing import (
     COMMAND_MESSAGE_IDS,
     GROUND_STATION_LINK_ID,
     NEW_STREAM_WINDOW_TICKS,
-    SIGNING_KEY_ENV,
     STRICT_POLICY,
     TIMESTAMP_TICKS_PER_S,
-    KeyFileError,
     SigningCounters,
-    add_signing_key_argument,
-    configured_key_path,
     install_signing,
     is_authenticated,
-    key_fingerprint,
-    load_configured_key,
-    load_key,
     mavlink_timestamp_now,
     secure_mavlink_class,
     setup_controller_command_signing,
     setup_ground_station_signing,
+)
+from interfaces.signing_keys import (
+    SIGNING_KEY_ENV,
+    KeyFileError,
+    add_signing_key_argument,
+    configured_key_path,
+    key_fingerprint,
+    load_configured_key,
+    load_key,
 )
 
 KEY = hashlib.sha256(b"test key, never a real one").digest()
