@@ -125,8 +125,8 @@ def test_the_checker_sees_lazy_and_relative_imports(tmp_path: Path) -> None:
 
 MAX_FILE_LINES = 500
 MAX_CLASS_LINES = 300
-SIZED_PACKAGES = ("flight_controller", "plant_sim", "hsv")
-"""Packages a newcomer reads first: every file and class short enough to read whole."""
+SIZED_PACKAGES = PACKAGES
+"""Every package: every file and class short enough to read whole."""
 
 
 def test_files_and_classes_stay_readable() -> None:
