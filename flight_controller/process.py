@@ -99,6 +99,8 @@ class FlightControllerProcess:
         self._state_perf_s: float | None = None
         self.cycle_us = 0.0
         """Wall time between the last two plant states' arrivals (TelemetrySample.cycle_us)."""
+        self.stop_requested = False  # by SIGINT/SIGTERM (stop_handler): the loop ends the flight, "interrupted"
+        self.in_loop = False
 
     @property
     def last(self) -> TelemetrySample | None:
@@ -123,8 +125,13 @@ class FlightControllerProcess:
             self.plant.attach(stream)
             self.sel.register(stream.sock, selectors.EVENT_READ, "plant")
             spinner = _enter_loop_realtime(cfg)  # after zenoh's threads exist: they stay unpinned
+            self.in_loop = True
             self._loop()
+        except KeyboardInterrupt:
+            self.summary.end_reason = "interrupted"  # before _shutdown: the done line and flight_end say so
+            raise
         finally:
+            self.in_loop = False
             if spinner is not None:
                 spinner.terminate()
                 spinner.wait(5)
@@ -144,6 +151,9 @@ class FlightControllerProcess:
     def _loop(self) -> None:
         self.last_state_s = time.monotonic()
         while not self.done:
+            if self.stop_requested:
+                self.summary.end_reason = "interrupted"
+                return
             now = time.monotonic()
             wait_s = max(0.0, min(self._next_periodic_s - now, 0.1))
             if self.flying and not self.failsafe.bits & FAILSAFE_STATE_LOST:
@@ -346,6 +356,19 @@ class FlightControllerProcess:
         self.telemetry.close()
         self.emit({"event": "done", "summary": self.summary.to_json()})
 
+
+
+def stop_handler(process: FlightControllerProcess) -> Callable[[int, object], None]:
+    """The SIGINT/SIGTERM handler of ``hsv fc``: inside the loop the flight ends between two messages (every step
+    answered is logged); before it (connecting to the plant) :class:`KeyboardInterrupt` at once. Either way the
+    log is closed, the summary is final and ``done`` is emitted, its end reason ``interrupted``."""
+
+    def handler(signum: int, frame: object) -> None:
+        process.stop_requested = True
+        if not process.in_loop:
+            raise KeyboardInterrupt
+
+    return handler
 
 
 def state_timeout_s(cfg: FlightControllerConfig, lockstep: bool) -> float:

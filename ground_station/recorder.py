@@ -4,7 +4,7 @@
 :class:`ground_station.rerun_bridge.RerunBridge`) the static styles of every entity, then per
 flush one ``rr.send_columns`` per entity of :data:`ground_station.layout.SERIES`, the 3-D
 trajectory, the events as one ``TextLog`` batch and their marks on the plots, and at the end the
-summary document (docs/operator.md).
+summary document (docs/operator.md), also when the bridge is stopped before the flight's end.
 """
 
 from __future__ import annotations
@@ -203,13 +203,16 @@ class FlightRecorder:
         indexes = [rr.TimeColumn("sim_time", duration=t_s), rr.TimeColumn("step", sequence=steps)]
         rr.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
 
-    def finish(self, flight_end: dict[str, Any] | None) -> None:
-        """The marks still pending and, when the flight ended (``flight_end``), the summary document."""
+    def finish(self, flight_end: dict[str, Any] | None, stop_signal: str = "") -> None:
+        """The marks still pending and the summary document: of the controller's ``flight_end`` event when it
+        came, else (the bridge stopped first, by ``stop_signal``) of the steps logged so far, its reason saying
+        so; at the last step logged."""
         import rerun as rr
 
         self._resolve_marks((np.zeros(0, dtype=np.int64), {}), final=True)
-        if flight_end is not None:
-            rr.set_time("sim_time", duration=self.last_t_s)
-            rr.set_time("step", sequence=max(self.last_step, 0))
-            rr.log(SUMMARY_ENTITY, rr.TextDocument(summary_markdown(flight_end, self.stats, self.ctx, self.mark_counts),
-                                                   media_type="text/markdown"))
+        end = flight_end if flight_end is not None else {
+            "reason": f"recording stopped by {stop_signal or 'the bridge'} before the flight's end", "steps": self.rows}
+        rr.set_time("sim_time", duration=self.last_t_s)
+        rr.set_time("step", sequence=max(self.last_step, 0))
+        rr.log(SUMMARY_ENTITY, rr.TextDocument(summary_markdown(end, self.stats, self.ctx, self.mark_counts),
+                                               media_type="text/markdown"))

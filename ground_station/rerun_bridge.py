@@ -126,6 +126,8 @@ class RerunBridge:
         self.flight_end: dict[str, Any] | None = None
         self.recorder: FlightRecorder | None = None
         self.stop = threading.Event()
+        self.stop_signal = ""
+        """The signal that stopped the bridge (SIGINT, SIGTERM), empty when none did."""
         self.wake = threading.Event()
         self.viewer: RerunViewer | None = None
 
@@ -192,37 +194,61 @@ class RerunBridge:
         return self.recorder.log(raw, self.events)
 
     def run(self) -> dict[str, Any]:
-        """Subscribe, log until the flight ends (or a signal), flush, and return counters."""
-        import rerun as rr
+        """Subscribe, log until the flight ends (or a signal), flush, and return counters.
+
+        SIGINT and SIGTERM end the recording at once, as the end of the flight would: the last flush, the
+        summary document (:meth:`FlightRecorder.finish`, its reason the signal's when the flight's end had not
+        come) and the compaction; ``interrupted`` in the counters says the flight's end did not come.
+        """
 
         cfg = self.config
         cfg.rrd_path.parent.mkdir(parents=True, exist_ok=True)
+
+        def on_signal(signum: int, frame: object) -> None:
+            self.stop_signal = self.stop_signal or signal.Signals(signum).name
+            self.stop.set()
+            self.wake.set()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, on_signal)
         # the HSV_ZENOH_* credentials checked before anything starts (a bad file: one line, exit 2)
         entries = zenoh_config_entries(mode=cfg.zenoh_mode, listen=cfg.zenoh_listen, connect=cfg.zenoh_connect)
         self.viewer = self._start_viewer()  # before zenoh's threads (RerunViewer forks with a preexec_fn)
         session: Any = open_session(entries)  # zenoh's Python objects are untyped
-        started = False
         try:
             sub = session.declare_subscriber(telemetry_key(cfg.vehicle), self._on_telemetry)
             ev = session.declare_subscriber(event_key(cfg.vehicle), self._on_event)
             token = session.liveliness().declare_token(liveliness_key("bridge", cfg.vehicle))
-            if not self._wait_for_fc(session):
+            if not self._wait_for_fc(session) and not self.stop.is_set():
                 fc_key = liveliness_key("fc", cfg.vehicle)
                 raise TimeoutError(f"no flight controller ({fc_key}) within {cfg.fc_wait_s} s")
-            ctx = FlightContext.from_config(self._query_config(session))
-            self._init_rerun(ctx)
-            started = True
+            if not self.stop.is_set():
+                self._record(session)
+            sub.undeclare()
+            ev.undeclare()
+            token.undeclare()
+        finally:
+            session.close()
+        expected = int(self.flight_end["steps"]) if self.flight_end else None
+        rec = self.recorder
+        compaction = compact_recording(cfg.rrd_path) if cfg.compact and cfg.rrd_path.is_file() else None
+        return {"rows": self.rows, "expected_rows": expected, "last_step": rec.last_step if rec else -1,
+                "bad_payloads": rec.bad_payloads if rec else 0, "rrd": str(cfg.rrd_path), "compaction": compaction,
+                "interrupted": self.flight_end is None, "signal": self.stop_signal or None}
+
+    def _record(self, session: Any) -> None:
+        """Open the recording, log until the flight's end (every step it announces logged, or its grace over) or a
+        signal, then the last flush and the summary document; the recording is closed on any exit."""
+        import rerun as rr
+
+        cfg = self.config
+        ctx = FlightContext.from_config(self._query_config(session))
+        self._init_rerun(ctx)
+        try:
             self.recorder = FlightRecorder(ctx)
             self.recorder.log_static()
             self.emit({"event": "ready", "viewer_url": self.viewer.url if self.viewer is not None else None,
                        "rrd": str(cfg.rrd_path)})
-
-            def on_signal(*_: Any) -> None:
-                self.stop.set()
-                self.wake.set()
-
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, on_signal)
             end_deadline: float | None = None
             flush_period_s = cfg.flush_period_s or auto_flush_period_s(ctx.control_period_s)
             while not self.stop.is_set():
@@ -236,19 +262,9 @@ class RerunBridge:
                     if time.monotonic() > end_deadline:
                         break
             self.flush()
-            self.recorder.finish(self.flight_end)
-            sub.undeclare()
-            ev.undeclare()
-            token.undeclare()
+            self.recorder.finish(self.flight_end, self.stop_signal)
         finally:
-            session.close()
-            if started:
-                rr.disconnect()
-        expected = int(self.flight_end["steps"]) if self.flight_end else None
-        rec = self.recorder
-        compaction = compact_recording(cfg.rrd_path) if cfg.compact and cfg.rrd_path.is_file() else None
-        return {"rows": self.rows, "expected_rows": expected, "last_step": rec.last_step if rec else -1,
-                "bad_payloads": rec.bad_payloads if rec else 0, "rrd": str(cfg.rrd_path), "compaction": compaction}
+            rr.disconnect()
 
     def serve_after_flight(self) -> None:
         """Keep a viewer of ours serving for ``viewer_linger_s`` (``inf``: until SIGINT/SIGTERM), or until its

@@ -31,7 +31,9 @@ class Child:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "hsv", *argv], stdout=subprocess.PIPE, stderr=self._err,
             stdin=subprocess.PIPE if stdin else subprocess.DEVNULL, text=True, env=env,
-            start_new_session=True,  # Ctrl-C reaches hsv up only; it shuts the children down in order
+            # a terminal's Ctrl-C (SIGINT to its foreground process group) reaches hsv up only: it stops the
+            # children in order (the plant first, at a step's boundary; hsv.orchestrator, "Stopping")
+            start_new_session=True,
         )
         self.events: queue.Queue[dict[str, Any]] = queue.Queue()
         self._reader = threading.Thread(target=self._read, name=f"{name}-stdout", daemon=True)
@@ -68,6 +70,24 @@ class Child:
             if ev.get("event") in ("exit", "failed"):
                 raise ChildFailed(f"{self.name} {ev.get('event')} before '{name}': {ev} ({self.tail()})")
 
+    def wait_done(self, timeout_s: float) -> dict[str, Any] | None:
+        """The summary of the child's ``done`` (or ``failed``) line; None when it exits without one or none
+        comes within ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while (ev := self.next_event(max(0.0, deadline - time.monotonic()))) is not None:
+            if ev.get("event") in ("done", "failed") and isinstance(ev.get("summary"), dict):
+                return dict(ev["summary"])
+            if ev.get("event") == "exit":
+                self.events.put(ev)  # a later wait sees the exit too
+                return None
+        return None
+
+    def signal(self, sig: int = signal.SIGINT) -> None:
+        """Send ``sig`` to the child if it still runs (SIGINT: it ends its flight and writes what it has)."""
+        if self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.send_signal(sig)
+
     def send_line(self, text: str = "") -> None:
         """Write one line to the child's stdin (releases a plant hold)."""
         assert self.proc.stdin is not None
@@ -83,8 +103,11 @@ class Child:
             return ""
         return " | ".join(lines[-n:])
 
-    def stop(self, timeout_s: float = 10.0) -> int | None:
-        """SIGINT, then SIGTERM, then SIGKILL, each after ``timeout_s``; return the exit status."""
+    def stop(self, timeout_s: float = 10.0, grace_s: float = 0.0) -> int | None:
+        """Wait ``grace_s`` for the child to exit by itself, then SIGINT, SIGTERM and SIGKILL, each after
+        ``timeout_s``; return the exit status."""
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.proc.wait(grace_s)
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
             if self.proc.poll() is not None:
                 break

@@ -262,7 +262,7 @@ def cmd_gs_bridge(args: argparse.Namespace) -> int:
         return 1
     finally:
         bridge.close()
-    return 0
+    return 130 if result["interrupted"] else 0  # stopped by a signal before the flight's end (docs/service.md)
 
 
 def cmd_gs_check_web(args: argparse.Namespace) -> int:

@@ -19,11 +19,20 @@ The run directory ``runs/<id>/`` (never overwritten) receives ``recording.rrd`` 
 ``flight_log.csv`` (every control step, columns of :data:`hsv.sim.CSV_COLUMNS`), ``fc_log.csv``
 (the controller's telemetry, :data:`interfaces.topics.TELEMETRY_FIELDS`), ``plant_log.csv``
 (latency and deadline per control step), the processes' stderr and ``summary.json``.
+
+Stopping (SIGINT, SIGTERM; docs/service.md): the children run in sessions of their own, so a terminal's
+Ctrl-C reaches ``hsv up`` alone, which stops them in order: the plant first (its flight ends at the next
+step's boundary, every step it flew logged and answered), then it waits (:attr:`UpOptions.ready_timeout_s`
+each) for the controller, which ends on the plant's close and announces the steps, the relay, and the
+bridge, which logs them, writes the recording's summary document and compacts it. Then ``flight_log.csv``
+and ``summary.json`` (``"interrupted": true``) are written from what they reported and the run directory
+is named. A second Ctrl-C stops whatever still runs at once (SIGINT, SIGTERM, SIGKILL, 2 s apart) and still
+writes what is there. A child that fails is met the same way (``"error"`` in the summary). The run
+directory is named on every exit.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import selectors
 import signal
@@ -35,12 +44,17 @@ from pathlib import Path
 from typing import Any
 
 from hsv.children import Child, ChildFailed, free_port, new_run_dir
-from hsv.run_summary import failsafe_report, rejection_report
+from hsv.up_stop import wind_down
 from hsv.up_summary import up_summary
 from interfaces.errors import UsageError
 from interfaces.injection import INJECTION_LEAD_S
 
-__all__ = ["FC_IMPLS", "PLANT_LINKS", "Child", "ChildFailed", "UpOptions", "free_port", "new_run_dir", "up"]
+__all__ = ["FC_IMPLS", "PLANT_LINKS", "Child", "ChildFailed", "Interrupted", "UpOptions", "free_port", "new_run_dir",
+           "up"]
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM of ``hsv up`` (raised by its handlers; ``args[0]``: the signal's name)."""
 
 
 @dataclass(frozen=True)
@@ -148,13 +162,15 @@ def up(options: UpOptions) -> dict[str, Any]:
     flight = _Flight(options, scenario, run_dir, key_path, key)
     try:
         return flight.run()
-    except KeyboardInterrupt:
-        flight.interrupted = True
-        flight.stop_all()
-        flight.write_interrupted_summary()
+    except KeyboardInterrupt as exc:
+        return wind_down(flight, signal_name=str(exc.args[0]) if exc.args else "SIGINT")
+    except ChildFailed as exc:
+        wind_down(flight, error=str(exc))
         raise
     finally:
         flight.stop_all()
+        if not flight.run_dir_named:
+            print(f"hsv up: run directory {run_dir}", file=sys.stderr, flush=True)
 
 
 class _Flight:
@@ -174,6 +190,13 @@ class _Flight:
         self.refusals: list[str] = []
         self.interrupted = False
         self.viewer_url: str | None = None
+        self.done: dict[str, dict[str, Any]] = {}
+        """The children's ``done`` summaries as they come (plant, fc, relay, bridge)."""
+        self.flying = False
+        """The start gate is open (the controller follows the plant's end from then on)."""
+        self.run_dir_named = False
+        self.t_wall0 = time.monotonic()
+        self.serial_bytes: dict[str, Any] | None = None
 
     def _say(self, text: str) -> None:
         if self.o.progress:
@@ -305,7 +328,6 @@ class _Flight:
         from ground_station.client import GroundStationLink
 
         o, sc = self.o, self.scenario
-        t_wall0 = time.monotonic()
         plant, fc, bridge, relay = self._start()
         self.link = GroundStationLink("127.0.0.1", o.gs_port, connect_timeout_s=o.ready_timeout_s,
                                       signing_key=self.key)
@@ -314,27 +336,27 @@ class _Flight:
         self._send_due(refs, injections, 0.0)
         plant.wait_event("hold", o.ready_timeout_s)  # the start gate
         plant.send_line()
+        self.flying = True
         t_flight0 = time.monotonic()
         self._say(f"flying '{sc.name}' for {sc.duration_s:g} s ({'lockstep' if o.lockstep else 'real time'})")
-        plant_done = self._fly(plant, refs, injections, t_flight0)
-        fc_done = fc.wait_event("done", o.ready_timeout_s)
-        p, f = plant_done["summary"], fc_done["summary"]
+        self.done["plant"] = p = self._fly(plant, refs, injections, t_flight0)["summary"]
+        self.done["fc"] = f = fc.wait_event("done", o.ready_timeout_s)["summary"]
         # said when the flight is over, before the logs are merged (seconds for a long flight)
         rtf = p["realtime_factor"]
         self._say(f"done: {p['steps']} steps, real-time factor {'-' if rtf is None else f'{rtf:.1f}'}, "
                   f"deadline misses {p['deadline_misses']}, switches {f['switches']}; {self.run_dir}")
-        relay_done = relay.wait_event("done", o.ready_timeout_s)["summary"] if relay is not None else None
-        bridge_done = bridge.wait_event("done", o.ready_timeout_s)
-        if (c := bridge_done["summary"].get("compaction")) is not None:
+        if relay is not None:
+            self.done["relay"] = relay.wait_event("done", o.ready_timeout_s)["summary"]
+        self.done["bridge"] = b = bridge.wait_event("done", o.ready_timeout_s)["summary"]
+        if (c := b.get("compaction")) is not None:
             self._say(f"recording compacted: {c['chunks_before']} -> {c.get('chunks_after', c.get('error'))} chunks")
         self.link.close()
         self.link = None
-        serial_bytes = self._stop_serial_pair()
+        self.serial_bytes = serial_bytes = self._stop_serial_pair()
         for child in self.children:
             if child is not bridge or not self.viewer_linger_s:
                 child.proc.wait(timeout=o.ready_timeout_s)
-        summary = up_summary(self, plant_done["summary"], fc_done["summary"], bridge_done["summary"],
-                             time.monotonic() - t_wall0, relay_done, serial_bytes)
+        summary = up_summary(self, p, f, b, time.monotonic() - self.t_wall0, self.done.get("relay"), serial_bytes)
         self._linger(bridge)
         return summary
 
@@ -418,7 +440,8 @@ class _Flight:
                 break
         return out
 
-    def stop_all(self) -> None:
+    def stop_all(self, timeout_s: float = 10.0) -> None:
+        """Stop every child still running (SIGINT, SIGTERM, SIGKILL, ``timeout_s`` apart), the last started first."""
         if self.stopped:
             return
         self.stopped = True
@@ -426,27 +449,4 @@ class _Flight:
             self.link.close()
             self.link = None
         for child in reversed(self.children):
-            child.stop()
-
-    def write_interrupted_summary(self) -> None:
-        """``summary.json`` of an interrupted run: what the children reported when they were stopped."""
-        done: dict[str, dict[str, Any]] = {}
-        for child in self.children:
-            child._reader.join(timeout=10.0)  # the child has exited: its last lines are being read
-            while True:
-                ev = child.next_event(0.0)
-                if ev is None:
-                    break
-                if ev.get("event") in ("done", "failed") and "summary" in ev:
-                    done[child.name] = ev["summary"]
-        plant, fc = done.get("plant", {}), done.get("fc", {})
-        summary = {
-            "ok": False, "interrupted": True, "scenario": self.scenario.name,
-            "mode": "lockstep" if self.o.lockstep else "realtime",
-            "steps": plant.get("steps"), "duration_s": plant.get("duration_s"),
-            "deadline_misses": plant.get("deadline_misses"), "latency_ms": plant.get("latency_ms"),
-            "commands_accepted": fc.get("commands_accepted"), "commands_refused": fc.get("commands_refused"),
-            "rejected": rejection_report(plant, fc), "failsafe": failsafe_report(plant, fc),
-            "logs": sorted(p.name for p in self.run_dir.iterdir()), "run_dir": str(self.run_dir),
-        }
-        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+            child.stop(timeout_s)

@@ -41,11 +41,12 @@ def rms(err: Any) -> float:
 
 
 def flight_log_result(fc_log: Path, scenario: Any, method: str, final_state: list[float], *,
-                      plant_log: Path | None = None) -> Any:
+                      plant_log: Path | None = None, steps: int | None = None) -> Any:
     """Rebuild a :class:`hsv.metrics.SimResult` from the controller's telemetry log (one row per step).
 
     The gusts (u_g, w_g per step) come from the plant's log when given (the plant owns them), matched
-    by step (an injected link drop leaves steps out of the controller's log).
+    by step (an injected link drop leaves steps out of the controller's log). With ``steps`` (the plant's
+    count), a row of a step the plant did not fly (answered as a stop came) is left out.
     """
     import numpy as np
 
@@ -54,7 +55,7 @@ def flight_log_result(fc_log: Path, scenario: Any, method: str, final_state: lis
     from interfaces.topics import FLAG_INTEGRATOR_FROZEN, FLAG_SATURATED_DELTA_E, FLAG_SATURATED_PHI
 
     with fc_log.open() as fh:
-        rows = list(csv.DictReader(fh))
+        rows = [r for r in csv.DictReader(fh) if steps is None or int(r["step"]) < steps]
 
     def col(name: str) -> Any:
         return np.array([float(r[name]) for r in rows])

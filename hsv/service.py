@@ -101,16 +101,14 @@ def _signing_key(args: argparse.Namespace, attr: str = "signing_key") -> bytes |
         raise UsageError(str(exc)) from exc
 
 
-def _terminate_as_interrupt() -> None:
-    """SIGTERM (and SIGINT, even when started in the background) end the process like Ctrl-C:
-    ``finally`` blocks run, so logs are flushed and the ``done`` summary is emitted."""
+def _on_stop_signals(handler: Any) -> None:
+    """SIGINT and SIGTERM (also when started in the background, where a shell ignores SIGINT) both call
+    ``handler``: the process ends its flight where nothing is half done, writes its log and summary, prints its
+    ``done`` line and exits 130 (docs/service.md, "Stopping")."""
     import signal
 
-    def interrupted(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, interrupted)
-    signal.signal(signal.SIGINT, interrupted)
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
 
 
 # ---------------------------------------------------------------------------------------- plant
@@ -143,7 +141,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
     """``hsv plant``: serve one flight to one flight controller."""
     from hsv.scenario import initial_trim
     from plant_sim.params import default_vehicle
-    from plant_sim.plant_io import PlantConfig, PlantSummary
+    from plant_sim.plant_io import PlantConfig, PlantSummary, StopRequest
     from plant_sim.process import PlantLinkError, run_plant
     from plant_sim.stepper import PlantStepper
 
@@ -187,12 +185,12 @@ def cmd_plant(args: argparse.Namespace) -> int:
             raise PlantLinkError("stdin closed during a hold")
 
     summary = PlantSummary()
-    _terminate_as_interrupt()
+    stop = StopRequest()
+    _on_stop_signals(stop.handler)
     try:
         run_plant(config, stepper, on_ready=lambda port: _emit({"event": "ready", "port": port,
                                                                 **({"serial": args.serial} if args.serial else {})}),
-                  hold=hold,
-                  on_event=_emit, summary=summary)
+                  hold=hold, on_event=_emit, summary=summary, stop=stop)
     except PlantLinkError as exc:
         print(f"hsv plant: {exc}", file=sys.stderr)
         summary.end_reason = str(exc)
@@ -206,7 +204,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
     finally:
         _write_summary(args.summary, {"process": "plant", "scenario": scenario.name, **summary.to_json()})
     _emit({"event": "done", "summary": summary.to_json()})
-    return 0
+    return 130 if summary.interrupted else 0
 
 
 def _write_summary(path: str, doc: dict[str, Any]) -> None:
@@ -230,7 +228,7 @@ def cmd_fc(args: argparse.Namespace) -> int:
     """``hsv fc``: load and validate the artifact, fly one flight, serve ground stations."""
     from flight_controller.controller import ControllerConfig, SwitchedLPVController, controller_description
     from flight_controller.fc_config import FlightControllerConfig
-    from flight_controller.process import FlightControllerProcess
+    from flight_controller.process import FlightControllerProcess, stop_handler
     from interfaces.artifact import ArtifactError, load_artifact
     from interfaces.topics import split_endpoints
 
@@ -264,7 +262,7 @@ def cmd_fc(args: argparse.Namespace) -> int:
         rt_priority=args.rt_priority, cpu=args.cpu, keep_cpu_awake=args.keep_cpu_awake, spin_s=_spin_s(args),
     )
     process = FlightControllerProcess(config, controller, emit=_emit)
-    _terminate_as_interrupt()
+    _on_stop_signals(stop_handler(process))
     try:
         summary = process.run()
     except ConnectionError as exc:
@@ -275,6 +273,8 @@ def cmd_fc(args: argparse.Namespace) -> int:
         return 130
     finally:
         _write_summary(args.summary, {"process": "fc", "method": artifact.method, **process.summary.to_json()})
+    if summary.end_reason == "interrupted":
+        return 130
     return 0 if summary.end_reason in ("flight complete", "plant disconnected") else 1
 
 

@@ -29,17 +29,18 @@ def cmd_up(args: argparse.Namespace) -> int:
     import signal
     from pathlib import Path
 
-    from hsv.orchestrator import ChildFailed, UpOptions, up
+    from hsv.orchestrator import ChildFailed, Interrupted, UpOptions, up
 
     _check_keep_cpu_awake(args)
     if args.fc_cpu is not None and args.cpu is None:
         raise UsageError("--fc-cpu needs --cpu (the plant's CPU)")
 
     def interrupted(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
+        raise Interrupted(signal.Signals(signum).name)
 
-    # Ctrl-C and SIGTERM both end the flight and shut the children down in order (a shell starts
-    # background jobs with SIGINT ignored, so install the handlers explicitly)
+    # Ctrl-C and SIGTERM both end the flight and shut the children down in order, the plant first, keeping what
+    # was flown (hsv.orchestrator, "Stopping"; a shell starts background jobs with SIGINT ignored, so install the
+    # handlers explicitly)
     signal.signal(signal.SIGINT, interrupted)
     signal.signal(signal.SIGTERM, interrupted)
     options = UpOptions(
@@ -61,6 +62,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         return 1
     if args.json:
         print(json.dumps(summary, sort_keys=True, indent=2))
+    if summary.get("interrupted"):
+        return 130  # SIGINT or SIGTERM, what was flown written (docs/service.md, "Stopping")
     return 0 if summary.get("ok") else 1
 
 

@@ -9,6 +9,7 @@ import csv
 import math
 import time
 from array import array
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -155,6 +156,8 @@ class PlantSummary:
     end_reason: str = ""
     injections: dict[str, int] = field(default_factory=dict)
     """Injections applied, commands a link drop discarded, states it kept from the controller."""
+    final_state: list[float] = field(default_factory=list)
+    """The state at ``duration_s`` (after the last step flown; ``hsv up`` rebuilds an interrupted flight with it)."""
 
     def to_json(self) -> dict[str, Any]:
         """JSON form with latency percentiles in ms and the real-time factor."""
@@ -189,7 +192,44 @@ class PlantSummary:
             "interrupted": self.interrupted,
             "end_reason": self.end_reason,
             "injections": self.injections,
+            "final_state": self.final_state,
         }
+
+
+class StopRequest:
+    """SIGINT/SIGTERM of the plant process: the flight ends at the next control step's boundary.
+
+    :meth:`handler` (installed by ``hsv plant`` for both signals) records the request; the loop of
+    :func:`plant_sim.process.run_plant` reads :attr:`requested` before each step, so the flight stops
+    with every step it flew applied, logged and answered (never half a step). Where the plant waits
+    with no step under way (for the controller to connect or re-join, in a hold), :attr:`interruptible`
+    is set and the handler raises :class:`KeyboardInterrupt` at once.
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.signal_name = ""
+        self.interruptible = True
+        """True outside the stepping loop and inside its waits without a step under way."""
+
+    def handler(self, signum: int, frame: object) -> None:
+        """The signal handler (``signal.signal(SIGINT, stop.handler)``)."""
+        import signal
+
+        self.requested = True
+        self.signal_name = signal.Signals(signum).name
+        if self.interruptible:
+            raise KeyboardInterrupt
+
+    def wait(self, wait: Callable[..., None], *args: Any) -> None:
+        """``wait(*args)``, a wait with no step under way (a hold, a controller re-joining): interruptible."""
+        self.interruptible = True
+        try:
+            if self.requested:
+                raise KeyboardInterrupt
+            wait(*args)
+        finally:
+            self.interruptible = False
 
 
 class PlantLog:

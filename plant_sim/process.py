@@ -48,14 +48,13 @@ from interfaces.mavlink import (
     MavlinkStream,
     load_dialect,
 )
-from interfaces.realtime import enter_realtime, keep_cpu_awake, poll_recv
-from interfaces.serial_link import open_serial
+from interfaces.realtime import enter_realtime, keep_cpu_awake
 from interfaces.signing import PLANT_LINK_ID, STRICT_POLICY, install_signing
 from plant_sim.injection import PlantInjections
-from plant_sim.plant_io import PlantConfig, PlantLog, PlantSummary
+from plant_sim.link_io import IDLE_FLUSH_S, PlantLinkError, listen, open_link, read_link
+from plant_sim.plant_io import PlantConfig, PlantLog, PlantSummary, StopRequest
 
-IDLE_FLUSH_S = 0.002
-"""A link idle this long with a partial frame held back is flushed (:meth:`FrameIntake.flush`)."""
+__all__ = ["IDLE_FLUSH_S", "PlantLinkError", "Stepper", "run_plant"]
 
 
 class Stepper(Protocol):
@@ -88,34 +87,6 @@ class Stepper(Protocol):
     injected_gust: tuple[float, float]
 
 
-class PlantLinkError(RuntimeError):
-    """The flight controller did not connect, disconnected, or stopped answering."""
-
-
-def _listen(host: str, port: int) -> socket.socket:
-    srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    srv.bind((host, port))
-    srv.listen(1)
-    return srv
-
-
-def _open_link(cfg: PlantConfig, srv: socket.socket | None, why: str) -> socket.socket:
-    """The controller's byte stream: the next TCP connection on ``srv``, or the serial device opened."""
-    if cfg.serial_device:
-        try:
-            return open_serial(cfg.serial_device, cfg.baud, cfg.accept_timeout_s).as_socket()
-        except ConnectionError as exc:
-            raise PlantLinkError(f"{exc} ({why})") from exc
-    assert srv is not None
-    srv.settimeout(cfg.accept_timeout_s)
-    try:
-        conn, _ = srv.accept()
-    except TimeoutError as exc:
-        raise PlantLinkError(f"no flight controller connected within {cfg.accept_timeout_s} s ({why})") from exc
-    return conn
-
-
 def _wait_until(target_s: float) -> None:
     """Sleep, then spin, until ``time.perf_counter() >= target_s`` (sub-100-us wake-up)."""
     spin_s = 1e-4
@@ -134,6 +105,7 @@ def run_plant(
     hold: Callable[[int, float], None] = lambda step, t_s: None,
     on_event: Callable[[dict[str, Any]], None] = lambda event: None,
     summary: PlantSummary | None = None,
+    stop: StopRequest | None = None,
 ) -> PlantSummary:
     """Serve one flight to one flight controller (or, lockstep, to its restarts) and return what was measured.
 
@@ -153,6 +125,9 @@ def run_plant(
     summary : PlantSummary, optional
         Filled in place (so a caller interrupted by a signal still has the counts); the plant log
         is written however the flight ends.
+    stop : StopRequest, optional
+        A stop requested by a signal (``hsv plant`` installs its handler): the flight ends at the next
+        step's boundary, ``summary.interrupted`` set, every step flown logged and its answer read.
 
     Raises
     ------
@@ -160,8 +135,8 @@ def run_plant(
         When the controller does not connect, or is lost in real time.
     """
     summary = summary if summary is not None else PlantSummary()
-    flight = _Flight(config, stepper, hold, on_event, summary)
-    srv = _listen(config.host, config.port) if not config.serial_device else None
+    flight = _Flight(config, stepper, hold, on_event, summary, stop or StopRequest())
+    srv = listen(config.host, config.port) if not config.serial_device else None
     flight.srv = srv
     on_ready(srv.getsockname()[1] if srv is not None else 0)
     try:
@@ -173,45 +148,27 @@ def run_plant(
     return summary
 
 
-def _read_link(link: MavlinkStream, sel: selectors.BaseSelector, intake: FrameIntake, spin_s: float,
-               timeout_s: float) -> list[Any]:
-    """Messages that arrive on the plant link within ``timeout_s`` (empty on timeout), through the never-raising
-    intake; with ``spin_s`` (:attr:`PlantConfig.spin_s`, lockstep) the socket is polled that long before the
-    blocking wait. A closed socket marks ``link.closed`` and flushes the intake."""
-    if spin_s > 0 and not intake.pending_bytes:
-        start = time.perf_counter()
-        data = poll_recv(link.sock, min(timeout_s, spin_s))
-        if data is not None:
-            if not data:
-                link.closed = True
-                return intake.flush()
-            return intake.feed(data)
-        timeout_s -= time.perf_counter() - start
-    if intake.pending_bytes:
-        # a false start (a stray start marker) may hold a real frame back until more bytes come;
-        # a stream idle for IDLE_FLUSH_S releases it (in lockstep nothing else would come)
-        if not sel.select(max(0.0, min(timeout_s, IDLE_FLUSH_S))):
-            return intake.flush()
-    elif not sel.select(max(0.0, timeout_s)):
-        return []
-    try:
-        data = link.sock.recv(65536)
-    except (BlockingIOError, InterruptedError):
-        return []
-    except OSError:
-        data = b""
-    if not data:
-        link.closed = True
-        return intake.flush()
-    return intake.feed(data)
+def _await_late_answer(flight: _Flight, step: int, timeout_s: float = 1.0) -> None:
+    """Read the link up to ``timeout_s`` for the late command answering ``step`` (real time, a stop before the next
+    step): the controller logs a step once its answer went out, so that then every step flown is in its log."""
+    perf = time.perf_counter
+    deadline_s = perf() + timeout_s
+    while flight.link is not None and not flight.link.closed and perf() < deadline_s:
+        for msg in flight._read(deadline_s - perf()):
+            if msg.get_msgId() == MSG_ID_ACTUATOR_COMMAND:
+                flight.summary.commands_received += 1
+                flight.summary.late_commands += 1
+                if msg.step >= step:
+                    return
 
 
 class _Flight:
     """The state of one flight across controller (re)connections."""
 
     def __init__(self, config: PlantConfig, stepper: Stepper, hold: Callable[[int, float], None],
-                 on_event: Callable[[dict[str, Any]], None], summary: PlantSummary) -> None:
+                 on_event: Callable[[dict[str, Any]], None], summary: PlantSummary, stop: StopRequest) -> None:
         self.config = config
+        self.stop = stop
         self.stepper = stepper
         self.hold = hold
         self.on_event = on_event
@@ -243,7 +200,7 @@ class _Flight:
         """Wait for a controller; it says hello with a HEARTBEAT (on TCP after connecting; on a serial
         line the device is opened and the HEARTBEAT is the connection)."""
         cfg = self.config
-        link = MavlinkStream(_open_link(cfg, self.srv, why), self.dialect, source_system=SYSTEM_ID_VEHICLE,
+        link = MavlinkStream(open_link(cfg, self.srv, why), self.dialect, source_system=SYSTEM_ID_VEHICLE,
                              source_component=COMPONENT_ID_SIMULATOR)
         if cfg.signing_key is not None:
             install_signing(link.mav, cfg.signing_key, policy=STRICT_POLICY, link_id=PLANT_LINK_ID,
@@ -276,9 +233,9 @@ class _Flight:
             self.link = None
 
     def _read(self, timeout_s: float) -> list[Any]:
-        """Messages that arrive within ``timeout_s`` (:func:`_read_link`)."""
+        """Messages that arrive within ``timeout_s`` (:func:`plant_sim.link_io.read_link`)."""
         assert self.sel is not None and self.link is not None and self.intake is not None
-        return _read_link(self.link, self.sel, self.intake, self._spin_s, timeout_s)
+        return read_link(self.link, self.sel, self.intake, self._spin_s, timeout_s)
 
     def _send_state(self, k: int, t_s: float, flags: int) -> None:
         assert self.link is not None
@@ -322,12 +279,21 @@ class _Flight:
         perf = time.perf_counter
         self.t0 = perf()
         missed_in_row = 0
+        answered = True
+        self.stop.interruptible = False  # from here a signal ends the flight at a step's boundary
         for k in range(n_ctrl + 1):
             t_s = k * period_s  # t_k exactly as the offline loop computes it (hsv.sim.simulate)
+            if self.stop.requested:  # the flight ends here, every step flown applied and logged
+                self.last_step_s = perf()
+                if not answered:
+                    _await_late_answer(self, k - 1)
+                summary.interrupted = True
+                summary.end_reason = "interrupted"
+                return
             while holds and holds[0] <= t_s + 1e-9 * period_s:
                 holds.pop(0)
                 hold_start_s = perf()
-                self.hold(k, t_s)
+                self.stop.wait(self.hold, k, t_s)
                 summary.hold_wall_s += perf() - hold_start_s
                 self.t0 = perf() - (k * pace_s if pace_s else 0.0)  # a hold does not count against the pace
             if not cfg.lockstep:
@@ -365,6 +331,7 @@ class _Flight:
             else:
                 due_s = self.t0 + k * period_s + cfg.deadline_fraction * period_s
                 cmd, late = self._await_command(k, due_s)
+            answered = silent or cmd is not None
             if silent:
                 latency_us = math.nan
             elif cmd is None:
@@ -412,7 +379,7 @@ class _Flight:
         lost_s = time.monotonic()
         self.summary.controller_losses += 1
         self._close_link()
-        self._accept(f"re-join at step {k}")
+        self.stop.wait(self._accept, f"re-join at step {k}")
         assert self.link is not None
         # the plant's last applied command first, so the controller can start bumpless
         self._send(self.link.mav.hsv_actuator_command_encode(
@@ -483,6 +450,7 @@ class _Flight:
             summary.wall_s = (self.last_step_s or time.perf_counter()) - self.first_step_s
         summary.plant_steps = st.step_index
         summary.duration_s = st.t_s
+        summary.final_state = [float(v) for v in st.x]
         inj = self.injections
         summary.injections = {"applied": inj.applied, "dropped_commands": inj.dropped_commands,
                               "silent_steps": inj.silent_steps}

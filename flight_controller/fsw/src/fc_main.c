@@ -1446,6 +1446,9 @@ int main(int argc, char **argv) {
     }
     if (fc_stop_signal) {
         FC->interrupted = 1;
+        if (s->end_reason[0] == '\0') { /* before shutdown_flight: the done line says so too */
+            snprintf(s->end_reason, sizeof s->end_reason, "interrupted");
+        }
     }
     shutdown_flight();
     int status;
@@ -1453,9 +1456,6 @@ int main(int argc, char **argv) {
         fprintf(stderr, "hsv fc: %s\n", err);
         status = 1;
     } else if (FC->interrupted) {
-        if (s->end_reason[0] == '\0') {
-            snprintf(s->end_reason, sizeof s->end_reason, "interrupted");
-        }
         status = 130;
     } else {
         status = strcmp(s->end_reason, "flight complete") == 0 || strcmp(s->end_reason, "plant disconnected") == 0 ? 0
