@@ -226,29 +226,25 @@ def _region_checks(data: LMIData, x: NDArray[np.float64], sigma: float | None) -
     The box LMI is checked as [[rho level_i, v^T], [v, X_i]] >= 0 with rho = 1/sigma, the input
     bound as c_j X_i c_j^T <= sigma u_j^2. Every mode's X_i is checked against its own level and
     bounds; a common X (arbitrary switching) against the strictest of all modes (as
-    :func:`design.lmi.solve_lmi` imposes them).
+    :func:`design.lmi.solve_lmi` imposes them, :meth:`design.lmi_problem.LMIData.region_bounds`).
     """
     box_eig, use, excess = float("inf"), 0.0, -float("inf")
     if not data.has_region:
         return box_eig, use, excess
     if sigma is None or not sigma > 0:
         return -float("inf"), float("inf"), float("inf")
-    levels = list(data.box_level) if data.box_level else [1.0] * data.n_modes
-    bounds = None if data.input_bound is None else np.asarray(data.input_bound, dtype=float)
+    box, rows = np.asarray(data.box, dtype=float), np.asarray(data.input_rows, dtype=float)
     n = x.shape[-1]
     for i in range(data.n_modes):
-        level = min(levels) if data.common_x else levels[i]
-        if data.box is not None:
-            for v in data.box:
-                m = np.zeros((n + 1, n + 1))
-                m[0, 0] = level / sigma
-                m[0, 1:] = m[1:, 0] = v
-                m[1:, 1:] = x[i]
-                box_eig = min(box_eig, float(np.linalg.eigvalsh(0.5 * (m + m.T))[0]))
-        if data.input_rows is not None and bounds is not None:
-            u_max = bounds.min(axis=0) if data.common_x else bounds[i]
-            for j, cj in enumerate(data.input_rows):
-                reach = float(cj @ x[i] @ cj)
-                use = max(use, math.sqrt(max(reach, 0.0) / sigma) / float(u_max[j]))
-                excess = max(excess, reach - sigma * float(u_max[j]) ** 2)
+        level, u_max = data.region_bounds(i)
+        for v in box:
+            m = np.zeros((n + 1, n + 1))
+            m[0, 0] = level / sigma
+            m[0, 1:] = m[1:, 0] = v
+            m[1:, 1:] = x[i]
+            box_eig = min(box_eig, float(np.linalg.eigvalsh(0.5 * (m + m.T))[0]))
+        for j, cj in enumerate(rows):
+            reach = float(cj @ x[i] @ cj)
+            use = max(use, math.sqrt(max(reach, 0.0) / sigma) / float(u_max[j]))
+            excess = max(excess, reach - sigma * float(u_max[j]) ** 2)
     return box_eig, use, excess

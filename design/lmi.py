@@ -17,7 +17,16 @@ from __future__ import annotations
 
 from design.lmi_clarabel import solve_clarabel_direct
 from design.lmi_cvxpy import solve_cvxpy
-from design.lmi_problem import FixedStates, GainBound, LMIData, LMISolution, Objective, PoleRegion, SolverOptions
+from design.lmi_problem import (
+    FixedStates,
+    GainBound,
+    LMIData,
+    LMIRequest,
+    LMISolution,
+    Objective,
+    PoleRegion,
+    SolverOptions,
+)
 
 
 def solve_lmi(
@@ -68,8 +77,7 @@ def solve_lmi(
     bound = gain_bound if gain_bound is not None else GainBound()
     if opts.modeller not in ("direct", "cvxpy"):
         raise ValueError(f"modeller must be 'direct' or 'cvxpy', got {opts.modeller!r}")
+    req = LMIRequest(data, objective, g_fixed, region, bound, opts, fixed, structured)
     if structured and opts.name == "CLARABEL" and opts.modeller == "direct":
-        return solve_clarabel_direct(data, objective=objective, g_fixed=g_fixed, region=region, bound=bound,
-                                     opts=opts, fixed=fixed)
-    return solve_cvxpy(data, objective=objective, g_fixed=g_fixed, region=region, bound=bound,
-                       structured=structured, opts=opts, fixed=fixed)
+        return solve_clarabel_direct(req)
+    return solve_cvxpy(req)

@@ -19,29 +19,15 @@ import numpy as np
 import scipy.sparse as sp
 
 from design.conic import ACCEPTED, CLARABEL_STATUS, ConicData, sym_basis, with_border
-from design.lmi_problem import (
-    FixedStates,
-    GainBound,
-    LMIData,
-    LMIInfeasible,
-    LMISolution,
-    Objective,
-    PoleRegion,
-    SolverOptions,
-    folded_g,
-    region_levels,
-    region_normalised,
-    unit_points,
-)
+from design.lmi_problem import LMIInfeasible, LMIRequest, LMISolution
 
 
-def solve_clarabel_direct(
-    data: LMIData, *, objective: Objective, g_fixed: float | None, region: PoleRegion, bound: GainBound,
-    opts: SolverOptions, fixed: FixedStates | None,
-) -> LMISolution:
+def solve_clarabel_direct(req: LMIRequest) -> LMISolution:
     """The structured problem (Schur-folded blocks) written as conic data and solved by Clarabel."""
     import clarabel
 
+    data, objective, g_fixed, opts = req.data, req.objective, req.g_fixed, req.options
+    region, bound, fixed = req.region, req.bound, req.fixed
     t0 = time.perf_counter()
     n = data.a.shape[-1]
     m = data.b.shape[1]
@@ -93,7 +79,7 @@ def solve_clarabel_direct(
     vert_const[n:, n:] = np.eye(nz)                                            # -(-I)
     vert_const -= eps * np.eye(d_v)
     if g_fixed is not None:
-        vert_const[:n, :n] -= b1b1 / folded_g(float(g_fixed), eps)
+        vert_const[:n, :n] -= b1b1 / req.folded_g()
     vert_w = -with_border(he_w, d_v)
     if data.d is not None:
         wd = np.einsum("kaq,za->kqz", w_basis, data.d)                        # W^T D^T
@@ -154,9 +140,9 @@ def solve_clarabel_direct(
         # normalised: tau = sigma |v|^2 (|v| the box vertices' common norm), unit v and c_j,
         # so that the margin eps means the same as in the other blocks (X ~ 1 in these coordinates)
         sigma = np.array([sigma_col], dtype=np.intp)
-        box_hat, rows_hat, v_norm2, c_norm2 = region_normalised(data)
+        box_hat, rows_hat, v_norm2, c_norm2 = data.normalised_region()
         cxc = np.einsum("jp,kpq,jq->kj", rows_hat, x_basis, rows_hat)
-        for li, (level, u_max) in enumerate(region_levels(data)):
+        for li, (level, u_max) in enumerate(data.region_levels()):
             for v in box_hat:                                                 # X_i - (tau / level) v v^T >= eps I
                 cone.psd(-eps * np.eye(n), [(x_cols[li], x_basis), (sigma, -np.outer(v, v)[None] / level)])
             for j in range(m):                                                # tau u_j^2/(|c_j|^2 |v|^2) - c_j X c_j^T
@@ -170,7 +156,7 @@ def solve_clarabel_direct(
         t_coef[0, 0, 0] = 1.0
         bx = np.zeros((px, n + 1, n + 1))
         bx[:, 1:, 1:] = x_basis
-        pts = unit_points(data.cost_points)[0]
+        pts = data.unit_cost_points()[0]
         for li in range(n_x):
             for v in pts:
                 const = -eps * np.eye(n + 1)
@@ -216,6 +202,6 @@ def solve_clarabel_direct(
     return LMISolution(
         x=0.5 * (x_val + np.swapaxes(x_val, -1, -2)), w=w_val, g=g_val, kappa=k_val, status=status,
         solver=opts.name, solve_time_s=float(sol.solve_time), wall_time_s=wall, iterations=int(sol.iterations),
-        build_time_s=build, sigma=float(xs[sigma_col]) / region_normalised(data)[2] if has_region else None,
-        cost=float(xs[scalar_col]) * unit_points(data.cost_points)[1] if objective == "cost" else None,
+        build_time_s=build, sigma=float(xs[sigma_col]) / data.normalised_region()[2] if has_region else None,
+        cost=float(xs[scalar_col]) * data.unit_cost_points()[1] if objective == "cost" else None,
     )

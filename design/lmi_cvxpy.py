@@ -14,32 +14,18 @@ from typing import Any
 
 import numpy as np
 
-from design.lmi_problem import (
-    FixedStates,
-    GainBound,
-    LMIData,
-    LMIInfeasible,
-    LMISolution,
-    Objective,
-    PoleRegion,
-    SolverOptions,
-    folded_g,
-    region_levels,
-    region_normalised,
-    unit_points,
-)
+from design.lmi_problem import LMIInfeasible, LMIRequest, LMISolution
 
 
 def _sym(m: Any) -> Any:
     return 0.5 * (m + m.T)
 
 
-def solve_cvxpy(
-    data: LMIData, *, objective: Objective, g_fixed: float | None, region: PoleRegion, bound: GainBound,
-    structured: bool, opts: SolverOptions, fixed: FixedStates | None,
-) -> LMISolution:
+def solve_cvxpy(req: LMIRequest) -> LMISolution:
     """The problem modelled in cvxpy (the unstructured variants, and any solver but Clarabel)."""
     cp: Any = importlib.import_module("cvxpy")  # cvxpy's exports (bmat, reshape, ...) are not typed
+    data, objective, g_fixed, opts = req.data, req.objective, req.g_fixed, req.options
+    region, bound, fixed, structured = req.region, req.bound, req.fixed, req.structured
 
     n = data.a.shape[-1]
     m = data.b.shape[1]
@@ -93,7 +79,7 @@ def solve_cvxpy(
         h_inv = cp.Variable(name="h", nonneg=True)
         b1b1: Any = h_inv * (data.b1 @ data.b1.T)
     elif fold and g_fixed is not None:
-        b1b1 = data.b1 @ data.b1.T / folded_g(float(g_fixed), eps)
+        b1b1 = data.b1 @ data.b1.T / req.folded_g()
     for i in range(data.n_modes):
         x = xs[0 if data.common_x else i]
         alpha = data.alpha[i]
@@ -129,9 +115,9 @@ def solve_cvxpy(
                     cons.append(_sym(xs[j] - data.mu[j] * xs[i]) << -eps * eye_n)
     tau: Any = None
     if data.has_region:
-        box_hat, rows_hat, v_norm2, c_norm2 = region_normalised(data)
+        box_hat, rows_hat, v_norm2, c_norm2 = data.normalised_region()
         tau = cp.Variable(name="tau", nonneg=True)
-        for li, (level, u_max) in enumerate(region_levels(data)):
+        for li, (level, u_max) in enumerate(data.region_levels()):
             for v in box_hat:
                 cons.append(_sym(xs[li] - (tau / level) * np.outer(v, v)) >> eps * eye_n)
             for j, cj in enumerate(rows_hat):
@@ -142,7 +128,7 @@ def solve_cvxpy(
         assert data.cost_points is not None
         t_cost = cp.Variable(name="t")
         for x in xs[:n_x]:
-            for v in unit_points(data.cost_points)[0]:
+            for v in data.unit_cost_points()[0]:
                 col = v[:, None]
                 t11 = cp.reshape(t_cost, (1, 1), order="C")
                 cons.append(_sym(cp.bmat([[t11, col.T], [col, x]])) >> eps * np.eye(n + 1))
@@ -179,6 +165,6 @@ def solve_cvxpy(
         solver=opts.name, solve_time_s=float(stats.solve_time) if stats.solve_time is not None else wall,
         wall_time_s=wall, iterations=stats.num_iters,
         build_time_s=float(getattr(prob, "compilation_time", None) or 0.0),
-        sigma=None if tau is None else float(tau.value) / region_normalised(data)[2],
-        cost=None if t_cost is None else float(t_cost.value) * unit_points(data.cost_points)[1],
+        sigma=None if tau is None else float(tau.value) / data.normalised_region()[2],
+        cost=None if t_cost is None else float(t_cost.value) * data.unit_cost_points()[1],
     )

@@ -199,6 +199,40 @@ class LMIData:
             raise ValueError("the certified box and the input bound are imposed together")
         return self.box is not None
 
+    def region_bounds(self, mode: int) -> tuple[float, NDArray[np.float64]]:
+        """The box level and the input bounds mode ``mode``'s X_i must meet (with a region imposed).
+
+        With one common X (arbitrary switching) the strictest level and bounds over the modes.
+        """
+        levels = list(self.box_level) if self.box_level else [1.0] * self.n_modes
+        bounds = np.asarray(self.input_bound, dtype=float)
+        if self.common_x:
+            return min(levels), bounds.min(axis=0)
+        return levels[mode], bounds[mode]
+
+    def region_levels(self) -> list[tuple[float, NDArray[np.float64]]]:
+        """:meth:`region_bounds` per distinct Lyapunov matrix (one for a common X)."""
+        return [self.region_bounds(i) for i in range(1 if self.common_x else self.n_modes)]
+
+    def normalised_region(self) -> tuple[NDArray[np.float64], NDArray[np.float64], float, NDArray[np.float64]]:
+        """Unit box vertices, unit input rows, the vertices' squared norm and the rows' squared norms.
+
+        The region LMIs are imposed in these terms with tau = sigma |v|^2: X_i - (tau / level_i) v^ v^^T
+        >= eps I and tau u_j^2 / (|c_j|^2 |v|^2) - c^_j X_i c^_j^T >= eps, the same conditions as
+        above with margins on the scale of X.
+        """
+        box = np.asarray(self.box, dtype=float)
+        rows = np.asarray(self.input_rows, dtype=float)
+        v_norm2 = float(np.max(np.sum(box**2, axis=1)))
+        c_norm2 = np.sum(rows**2, axis=1)
+        return box / math.sqrt(v_norm2), rows / np.sqrt(c_norm2)[:, None], v_norm2, c_norm2
+
+    def unit_cost_points(self) -> tuple[NDArray[np.float64], float]:
+        """The cost points divided by their largest norm, and that norm squared (the bound is solved as t / |v|^2)."""
+        pts = np.asarray(self.cost_points, dtype=float)
+        norm2 = float(np.max(np.sum(pts**2, axis=1)))
+        return pts / math.sqrt(norm2), norm2
+
 
 @dataclass(frozen=True)
 class LMISolution:
@@ -272,46 +306,41 @@ class FixedStates:
     free: tuple[int, ...]
 
 
-def folded_g(g: float, eps: float) -> float:
-    """The g of the Schur fold that keeps the unfolded block's margin (g fixed).
+@dataclass(frozen=True)
+class LMIRequest:
+    """One solve as posed to a builder (:func:`design.lmi.solve_lmi` checks and completes it).
 
-    [[He, B1, X C^T], [B1^T, -g I, 0], [C X, 0, -I]] <= -eps I holds iff g > eps and the folded
-    [[He + B1 B1^T / (g - eps), X C^T], [C X, -I]] <= -eps I: folding with ``g - eps`` makes the
-    margin imposed on the 17 x 17 block the margin of eq. (15)/(17) as the certificate checks it.
+    Attributes
+    ----------
+    data : LMIData
+    objective : {"gamma", "kappa", "cost"}
+    g_fixed : float or None
+        gamma0^2 when fixed (objectives "kappa" and "cost").
+    region : PoleRegion
+    bound : GainBound
+    options : SolverOptions
+    fixed : FixedStates or None
+    structured : bool
+        Schur-fold the disturbance channel.
     """
-    if not g > eps:
-        raise LMIInfeasible(f"gamma0^2 = {g:g} is not above the margin {eps:g}")
-    return g - eps
 
+    data: LMIData
+    objective: Objective
+    g_fixed: float | None
+    region: PoleRegion
+    bound: GainBound
+    options: SolverOptions
+    fixed: FixedStates | None
+    structured: bool
 
-def region_levels(data: LMIData) -> list[tuple[float, NDArray[np.float64]]]:
-    """Per distinct Lyapunov matrix: the box level and the input bounds it must meet.
+    def folded_g(self) -> float:
+        """The g of the Schur fold that keeps the unfolded block's margin (g fixed).
 
-    With one common X (arbitrary switching) the strictest level and bounds over the modes.
-    """
-    levels = list(data.box_level) if data.box_level else [1.0] * data.n_modes
-    bounds = np.asarray(data.input_bound, dtype=float)
-    if data.common_x:
-        return [(min(levels), bounds.min(axis=0))]
-    return [(levels[i], bounds[i]) for i in range(data.n_modes)]
-
-
-def region_normalised(data: LMIData) -> tuple[NDArray[np.float64], NDArray[np.float64], float, NDArray[np.float64]]:
-    """Unit box vertices, unit input rows, the vertices' squared norm and the rows' squared norms.
-
-    The region LMIs are imposed in these terms with tau = sigma |v|^2: X_i - (tau / level_i) v^ v^^T
-    >= eps I and tau u_j^2 / (|c_j|^2 |v|^2) - c^_j X_i c^_j^T >= eps, the same conditions as in
-    :class:`LMIData` with margins on the scale of X.
-    """
-    box = np.asarray(data.box, dtype=float)
-    rows = np.asarray(data.input_rows, dtype=float)
-    v_norm2 = float(np.max(np.sum(box**2, axis=1)))
-    c_norm2 = np.sum(rows**2, axis=1)
-    return box / math.sqrt(v_norm2), rows / np.sqrt(c_norm2)[:, None], v_norm2, c_norm2
-
-
-def unit_points(points: NDArray[np.float64] | None) -> tuple[NDArray[np.float64], float]:
-    """Points divided by their largest norm, and that norm squared (the cost bound is solved as t / |v|^2)."""
-    pts = np.asarray(points, dtype=float)
-    norm2 = float(np.max(np.sum(pts**2, axis=1)))
-    return pts / math.sqrt(norm2), norm2
+        [[He, B1, X C^T], [B1^T, -g I, 0], [C X, 0, -I]] <= -eps I holds iff g > eps and the folded
+        [[He + B1 B1^T / (g - eps), X C^T], [C X, -I]] <= -eps I: folding with ``g - eps`` makes the
+        margin imposed on the 17 x 17 block the margin of eq. (15)/(17) as the certificate checks it.
+        """
+        g, eps = float(self.g_fixed if self.g_fixed is not None else 0.0), self.options.margin
+        if not g > eps:
+            raise LMIInfeasible(f"gamma0^2 = {g:g} is not above the margin {eps:g}")
+        return g - eps

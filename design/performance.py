@@ -156,7 +156,7 @@ def _certify(full: LMIData, plan: Cascade, k_solver: FloatArray, rigid: tuple[in
     h_val = float(h.value(sol.x)[0, 0]) / gamma_ref**2
     if not h_val > 0:
         raise PerformanceError("eq. (15)/(17) for the given gains: no positive 1/gamma0^2")
-    # the folded block at h is the unfolded one at g = 1/h + eps (design.lmi_problem.folded_g); a hair above
+    # the folded block at h is the unfolded one at g = 1/h + eps (design.lmi_problem.LMIRequest.folded_g); a hair above
     g = 1.0 / h_val + 2.0 * MARGIN
     x_r = np.array([xs[0 if data.common_x else i].value(sol.x) for i in range(data.n_modes)])
     x_r = 0.5 * (x_r + np.swapaxes(x_r, 1, 2))
