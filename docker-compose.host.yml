@@ -1,5 +1,6 @@
 # The service on the host's network (no bridge networks: Debian's docker.io started with
-# --bridge=none, or a real-time rig), everything on 127.0.0.1. A file of its own, usable alone:
+# --bridge=none, or a real-time rig), everything on 127.0.0.1, zenoh on TLS with credentials as in
+# docker-compose.yml (the same ./runs/compose-keys). A file of its own, usable alone:
 #
 #   docker compose -f docker-compose.host.yml up            # or: docker-compose -f docker-compose.host.yml up
 #   HSV_FC_IMPL=c docker compose -f docker-compose.host.yml up   # the C flight software (telemetry: the relay)
@@ -24,11 +25,50 @@ x-hsv: &hsv
     HSV_ARTIFACT: /app/artifacts/gains-pdt.json
     HSV_FC_IMPL: ${HSV_FC_IMPL:-python}
 
+# zenoh runs with credentials (mutual TLS, and a user/password inside it): the zenoh-keys service writes a
+# set once into ${HSV_ZENOH_KEYS:-./runs/compose-keys} (`hsv keygen --zenoh DIR --if-missing`: kept, and
+# checked, when it is there already; secrets mode 0600, owned by root); every zenoh session reads it
+# read-only from /run/hsv-zenoh, named by the HSV_ZENOH_* variables (docs/deployment.md). A session
+# without them is refused by the router. To use a set of your own, make it with
+# `hsv keygen --zenoh DIR --zenoh-host zenoh --zenoh-host localhost --zenoh-host 127.0.0.1` and set
+# HSV_ZENOH_KEYS=DIR.
+x-zenoh-keys: &zenoh-keys ${HSV_ZENOH_KEYS:-./runs/compose-keys}:/run/hsv-zenoh:ro
+x-zenoh-router: &zenoh-router
+  HSV_ZENOH_CA: /run/hsv-zenoh/ca.crt
+  HSV_ZENOH_CERT: /run/hsv-zenoh/server.crt
+  HSV_ZENOH_KEY: /run/hsv-zenoh/server.key
+  HSV_ZENOH_USERS: /run/hsv-zenoh/users
+x-zenoh-client: &zenoh-client
+  HSV_ZENOH_MODE: client
+  HSV_ZENOH_LISTEN: ""
+  HSV_ZENOH_CONNECT: tls/127.0.0.1:7447
+  HSV_ZENOH_CA: /run/hsv-zenoh/ca.crt
+  HSV_ZENOH_CERT: /run/hsv-zenoh/client.crt
+  HSV_ZENOH_KEY: /run/hsv-zenoh/client.key
+  HSV_ZENOH_USER: hsv
+  HSV_ZENOH_PASSWORD_FILE: /run/hsv-zenoh/password
+
 services:
+  zenoh-keys:
+    # the zenoh credentials, made once (kept when present): a CA, the router's certificate (it names zenoh,
+    # localhost and 127.0.0.1: both compose files dial one of them), the clients' one, a user and password
+    <<: *hsv
+    command: ["hsv", "keygen", "--zenoh", "/run/hsv-zenoh", "--zenoh-host", "zenoh", "--zenoh-host", "localhost",
+              "--zenoh-host", "127.0.0.1", "--if-missing"]
+    volumes:
+      - ${HSV_ZENOH_KEYS:-./runs/compose-keys}:/run/hsv-zenoh
+
   zenoh:
     <<: *hsv
     build: .
-    command: ["hsv", "router", "--listen", "tcp/127.0.0.1:7447"]
+    command: ["hsv", "router", "--listen", "tls/127.0.0.1:7447"]
+    environment:
+      <<: [*hsv-env, *zenoh-router]
+    volumes:
+      - *zenoh-keys
+    depends_on:
+      zenoh-keys:
+        condition: service_completed_successfully
     healthcheck:
       test: ["CMD", "python", "-m", "hsv.healthcheck", "7447"]
       interval: 2s
@@ -65,18 +105,16 @@ services:
     <<: *hsv
     command: ["hsv", "fc"]
     environment:
-      <<: *hsv-env
+      <<: [*hsv-env, *zenoh-client]
       HSV_PLANT_HOST: 127.0.0.1
       HSV_PLANT_PORT: "4560"
       HSV_GS_HOST: 127.0.0.1
       HSV_GS_PORT: "5760"
-      HSV_ZENOH_MODE: client
-      HSV_ZENOH_LISTEN: ""
-      HSV_ZENOH_CONNECT: tcp/127.0.0.1:7447
       HSV_FC_LOG: /runs/fc_log.csv
       HSV_FC_SUMMARY: /runs/fc_summary.json
     volumes:
       - ./runs/compose:/runs
+      - *zenoh-keys
     depends_on:
       plant:
         condition: service_healthy
@@ -92,17 +130,15 @@ services:
     <<: *hsv
     command: ["hsv", "gs", "bridge"]
     environment:
-      <<: *hsv-env
+      <<: [*hsv-env, *zenoh-client]
       HSV_GS_HOST: 127.0.0.1
       HSV_GS_PORT: "5760"
       HSV_VIEWER: connect
       HSV_RERUN_URL: rerun+http://127.0.0.1:9876/proxy
       HSV_RRD: /runs/recording.rrd
-      HSV_ZENOH_MODE: client
-      HSV_ZENOH_LISTEN: ""
-      HSV_ZENOH_CONNECT: tcp/127.0.0.1:7447
     volumes:
       - ./runs/compose:/runs
+      - *zenoh-keys
     depends_on:
       fc:
         condition: service_healthy
@@ -116,15 +152,13 @@ services:
     <<: *hsv
     command: ["hsv", "gs", "relay", "--if-fc-impl", "c"]
     environment:
-      <<: *hsv-env
+      <<: [*hsv-env, *zenoh-client]
       HSV_GS_HOST: 127.0.0.1
       HSV_GS_PORT: "5760"
-      HSV_ZENOH_MODE: client
-      HSV_ZENOH_LISTEN: ""
-      HSV_ZENOH_CONNECT: tcp/127.0.0.1:7447
       HSV_FC_SUMMARY: /runs/fc_summary.json
     volumes:
       - ./runs/compose:/runs
+      - *zenoh-keys
     depends_on:
       fc:
         condition: service_healthy

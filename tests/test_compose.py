@@ -1,7 +1,8 @@
 """docker-compose.yml: validated by ``docker-compose config`` (Debian's 1.29; no Docker engine here) and
 by ``docker compose config`` (v2: Debian trixie's plugin in a private DOCKER_CONFIG, set up by
 ``scripts/compose-v2``), and its entry points run as plain local processes with the compose environment
-(hosts mapped to 127.0.0.1, ports chosen free, ``hsv router`` standing in for the eclipse/zenoh image).
+(hosts mapped to 127.0.0.1, ports chosen free, the zenoh credentials written by the zenoh-keys service's
+own command into a temporary directory standing in for ./runs/compose-keys).
 """
 
 from __future__ import annotations
@@ -82,9 +83,9 @@ def test_compose_file_is_valid_and_an_invalid_one_is_rejected(tmp_path: Path, pa
 @needs_compose
 def test_compose_services_endpoints_and_health_checks() -> None:
     services = compose_as_json()["services"]
-    assert set(services) == {"zenoh", "rerun", "plant", "fc", "gs", "relay", "operator"}
+    assert set(services) == SERVICES
     assert {svc["image"] for svc in services.values()} == {"hsv-slpv:latest"}  # the project's image only
-    assert services["zenoh"]["command"][:2] == ["hsv", "router"]
+    assert services["zenoh"]["command"] == ["hsv", "router", "--listen", "tls/0.0.0.0:7447"]
     # the C controller's telemetry through the relay: it runs only when HSV_FC_IMPL=c, on the router like fc
     assert services["relay"]["command"] == ["hsv", "gs", "relay", "--if-fc-impl", "c"]
     assert services["relay"]["environment"]["HSV_GS_HOST"] == "fc"
@@ -92,12 +93,41 @@ def test_compose_services_endpoints_and_health_checks() -> None:
     assert all(svc["environment"]["HSV_FC_IMPL"] == "python" for svc in services.values())  # the default
     for name in ("fc", "gs", "relay"):
         env = services[name]["environment"]
-        assert env["HSV_ZENOH_CONNECT"] == "tcp/zenoh:7447" and env["HSV_ZENOH_MODE"] == "client"
+        assert env["HSV_ZENOH_CONNECT"] == "tls/zenoh:7447" and env["HSV_ZENOH_MODE"] == "client"
+    _check_zenoh_credentials(services, str(ROOT / "runs" / "compose-keys"))
     for name in ("rerun", "plant", "fc"):
         assert services[name]["healthcheck"]["test"][:4] == ["CMD", "python", "-m", "hsv.healthcheck"]
     assert services["fc"]["depends_on"]["plant"]["condition"] == "service_healthy"
     assert services["gs"]["environment"]["HSV_GS_HOST"] == "fc"  # `docker compose run gs hsv gs set-ref ...`
     assert services["plant"]["environment"]["HSV_PLANT_SUMMARY"] == "/runs/summary.json"
+
+
+SERVICES = {"zenoh-keys", "zenoh", "rerun", "plant", "fc", "gs", "relay", "operator"}
+ZENOH_SESSIONS = ("zenoh", "fc", "gs", "relay")
+
+
+def _check_zenoh_credentials(services: dict[str, Any], keys_dir: str) -> None:
+    """zenoh-keys writes the set into ``keys_dir`` (kept when present); the router and its clients read it read-only
+    from /run/hsv-zenoh, the router with the server certificate and the user dictionary, the clients with the
+    client certificate and the password; the router starts only after the keys service has succeeded."""
+    keys = services["zenoh-keys"]
+    assert keys["command"][:4] == ["hsv", "keygen", "--zenoh", "/run/hsv-zenoh"] and "--if-missing" in keys["command"]
+    assert {h for flag, h in zip(keys["command"], keys["command"][1:], strict=False) if flag == "--zenoh-host"} == {
+        "zenoh", "localhost", "127.0.0.1"}  # one set serves both files' addresses
+    assert f"{keys_dir}:/run/hsv-zenoh:rw" in keys["volumes"] or f"{keys_dir}:/run/hsv-zenoh" in keys["volumes"]
+    assert services["zenoh"]["depends_on"]["zenoh-keys"]["condition"] == "service_completed_successfully"
+    for name in ZENOH_SESSIONS:
+        env, role = services[name]["environment"], "server" if name == "zenoh" else "client"
+        assert f"{keys_dir}:/run/hsv-zenoh:ro" in services[name]["volumes"], name
+        assert env["HSV_ZENOH_CA"] == "/run/hsv-zenoh/ca.crt", name
+        assert (env["HSV_ZENOH_CERT"], env["HSV_ZENOH_KEY"]) == (f"/run/hsv-zenoh/{role}.crt",
+                                                                 f"/run/hsv-zenoh/{role}.key"), name
+        if role == "server":
+            assert env["HSV_ZENOH_USERS"] == "/run/hsv-zenoh/users" and "HSV_ZENOH_USER" not in env
+        else:
+            assert (env["HSV_ZENOH_USER"], env["HSV_ZENOH_PASSWORD_FILE"]) == ("hsv", "/run/hsv-zenoh/password"), name
+    for name in SERVICES - {"zenoh-keys", *ZENOH_SESSIONS}:
+        assert not any(k.startswith("HSV_ZENOH_") for k in services[name].get("environment", {})), name
 
 
 @needs_compose
@@ -111,10 +141,13 @@ def test_host_network_file_is_the_same_stack_on_loopback() -> None:
         assert svc["command"][:2] == bridge[name]["command"][:2], name
         assert svc.get("healthcheck", {}).get("test") == bridge[name].get("healthcheck", {}).get("test"), name
         text = json.dumps(svc)
-        assert "0.0.0.0" not in text and not any(f"{n}:" in text for n in ("tcp/zenoh", "//rerun", "//fc")), name
+        assert "0.0.0.0" not in text and not any(f"{n}:" in text for n in ("tls/zenoh", "//rerun", "//fc")), name
+        assert "tcp/" not in text, name  # zenoh on TLS
         for key, value in svc.get("environment", {}).items():
             if key.endswith("_HOST"):
                 assert value == "127.0.0.1", (name, key)
+    assert host["zenoh"]["command"] == ["hsv", "router", "--listen", "tls/127.0.0.1:7447"]
+    _check_zenoh_credentials(host, str(ROOT / "runs" / "compose-keys"))
 
 
 def compose_v2(*files: Path, args: tuple[str, ...] = ("--format", "json"), env: dict[str, str] | None = None,
@@ -151,17 +184,23 @@ def test_compose_v2_accepts_the_files_and_rejects_a_broken_one(tmp_path: Path, f
 @needs_compose_v2
 def test_compose_v2_bridge_file_reaches_services_by_name() -> None:
     services = compose_v2_services(COMPOSE)
-    assert set(services) == {"zenoh", "rerun", "plant", "fc", "gs", "relay", "operator"}
+    assert set(services) == SERVICES
     assert {svc["image"] for svc in services.values()} == {"hsv-slpv:latest"}
     assert all("network_mode" not in svc for svc in services.values())  # the project's default bridge network
-    published = {name: sorted((p["target"], int(p["published"])) for p in svc.get("ports", []))
+    published = {name: sorted((p.get("host_ip"), p["target"], int(p["published"])) for p in svc.get("ports", []))
                  for name, svc in services.items()}
-    assert published == {"zenoh": [(7447, 7447)], "rerun": [(9090, 9090), (9876, 9876)], "plant": [],
-                         "fc": [(5760, 5760)], "gs": [], "relay": [], "operator": []}
+    loop = "127.0.0.1"  # published on the host's loopback only: nothing reachable from the network
+    assert published == {"zenoh": [(loop, 7447, 7447)], "rerun": [(loop, 9090, 9090), (loop, 9876, 9876)],
+                         "plant": [], "fc": [(loop, 5760, 5760)], "gs": [], "relay": [], "operator": [],
+                         "zenoh-keys": []}
     assert services["fc"]["environment"]["HSV_PLANT_HOST"] == "plant"
     assert services["gs"]["environment"]["HSV_RERUN_URL"] == "rerun+http://rerun:9876/proxy"
     for name in ("fc", "gs", "relay"):
-        assert services[name]["environment"]["HSV_ZENOH_CONNECT"] == "tcp/zenoh:7447", name
+        assert services[name]["environment"]["HSV_ZENOH_CONNECT"] == "tls/zenoh:7447", name
+    assert services["zenoh"]["depends_on"]["zenoh-keys"]["condition"] == "service_completed_successfully"
+    keys = services["zenoh-keys"]["volumes"][0]
+    assert (keys["source"], keys["target"], keys.get("read_only", False)) == (str(ROOT / "runs" / "compose-keys"),
+                                                                              "/run/hsv-zenoh", False)
     assert services["gs"]["depends_on"]["fc"]["condition"] == "service_healthy"
     volume = services["plant"]["volumes"][0]
     assert (volume["type"], volume["source"], volume["target"]) == ("bind", str(ROOT / "runs" / "compose"), "/runs")
@@ -182,11 +221,11 @@ def test_compose_v2_host_file_puts_every_service_on_loopback(files: tuple[Path, 
         assert svc.get("healthcheck") == bridge[name].get("healthcheck"), name
         assert svc.get("depends_on") == bridge[name].get("depends_on"), name
         text = json.dumps({"command": svc["command"], "environment": svc.get("environment", {})})
-        assert "0.0.0.0" not in text and not any(f"{n}:" in text for n in ("tcp/zenoh", "//rerun", "//fc")), name
+        assert "0.0.0.0" not in text and not any(f"{n}:" in text for n in ("tls/zenoh", "//rerun", "//fc")), name
         for key, value in svc.get("environment", {}).items():
             if key.endswith("_HOST"):
                 assert value == "127.0.0.1", (name, key)
-    assert host["zenoh"]["command"] == ["hsv", "router", "--listen", "tcp/127.0.0.1:7447"]
+    assert host["zenoh"]["command"] == ["hsv", "router", "--listen", "tls/127.0.0.1:7447"]
     assert host["rerun"]["command"][:4] == ["rerun", "--serve-web", "--bind", "127.0.0.1"]
     assert host["gs"]["environment"]["HSV_RERUN_URL"] == "rerun+http://127.0.0.1:9876/proxy"
 
@@ -223,8 +262,9 @@ def _localise(value: str, ports: dict[str, int], tmp: Path, artifact: Path, scen
     if argument and value in ("plant", "fc"):
         return value  # the `hsv plant` / `hsv fc` subcommands
     table = {
-        "tcp/zenoh:7447": f"tcp/127.0.0.1:{ports['zenoh']}",
-        "tcp/127.0.0.1:7447": f"tcp/127.0.0.1:{ports['zenoh']}",
+        "tls/zenoh:7447": f"tls/127.0.0.1:{ports['zenoh']}",
+        "tls/127.0.0.1:7447": f"tls/127.0.0.1:{ports['zenoh']}",
+        "tls/0.0.0.0:7447": f"tls/127.0.0.1:{ports['zenoh']}",
         "rerun+http://rerun:9876/proxy": f"rerun+http://127.0.0.1:{ports['grpc']}/proxy",
         "rerun+http://127.0.0.1:9876/proxy": f"rerun+http://127.0.0.1:{ports['grpc']}/proxy",
         "plant": "127.0.0.1", "fc": "127.0.0.1", "0.0.0.0": "127.0.0.1",
@@ -235,6 +275,8 @@ def _localise(value: str, ports: dict[str, int], tmp: Path, artifact: Path, scen
         return table[value]
     if value.startswith("/runs/"):
         return str(tmp / value[len("/runs/"):])
+    if value == "/run/hsv-zenoh" or value.startswith("/run/hsv-zenoh/"):
+        return str(tmp / "compose-keys" / value[len("/run/hsv-zenoh/"):])
     return value
 
 
@@ -288,7 +330,9 @@ def test_compose_entry_points_run_as_plain_processes(tmp_path: Path, service_art
         return proc
 
     try:
-        router = start("zenoh", [*HSV, "router", "--listen", f"tcp/127.0.0.1:{ports['zenoh']}"], {})
+        keys = start("zenoh-keys", *argv("zenoh-keys"))
+        assert keys.p.wait(60) == 0, (tmp_path / "zenoh-keys.log").read_text()
+        router = start("zenoh", *argv("zenoh"))  # on TLS, with the server certificate and the user dictionary
         router.wait_event("ready")
         healthy("rerun", start("rerun", *argv("rerun")))
         plant = start("plant", *argv("plant"))
