@@ -153,6 +153,11 @@ static void queue(fc_station *st, const uint8_t *data, size_t n) {
 static uint16_t station_frame(fc_station *st, mavlink_message_t *msg, uint8_t *buf) {
     const mavlink_msg_entry_t *e = mavlink_get_msg_entry(msg->msgid);
     if (e != NULL) {
+        /* the packing finalize trimmed the payload's trailing zeros and wrote the checksum right after what is left:
+         * zero those bytes again, or this finalize would take the checksum for payload (garbage in the last field) */
+        if (msg->len < e->max_msg_len) {
+            memset(_MAV_PAYLOAD_NON_CONST(msg) + msg->len, 0, (size_t)(e->max_msg_len - msg->len));
+        }
         int hsv = msg->msgid >= FC_FIRST_HSV_MSG_ID;
         mavlink_finalize_message_buffer(msg, FC_SYSTEM_ID, hsv ? FC_HSV_COMPONENT_ID : FC_COMPONENT_ID, &st->tx[hsv],
                                         e->min_msg_len, e->max_msg_len, e->crc_extra);
