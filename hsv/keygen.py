@@ -17,23 +17,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from hsv.secret_files import write_file
 from interfaces.errors import UsageError
 from interfaces.signing_keys import KEY_SIZE_BYTES, KeyFileError, key_fingerprint, load_key
-
-_CREATE_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
-
-
-def write_new_file(path: Path, data: bytes, mode: int = 0o600) -> None:
-    """Create ``path`` exclusively with ``mode`` and write ``data`` (fails if it exists, even as a symlink)."""
-    fd = os.open(path, _CREATE_FLAGS, mode)
-    try:
-        os.fchmod(fd, mode)  # the umask could only have removed bits; make the mode exact
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view) :]
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def write_key_file(path: str | os.PathLike[str], *, force: bool = False) -> str:
@@ -63,16 +49,7 @@ def write_key_file(path: str | os.PathLike[str], *, force: bool = False) -> str:
     if not out.parent.is_dir():
         raise UsageError(f"{out}: directory {out.parent} does not exist")
     try:
-        if not force:
-            write_new_file(out, key)
-        else:
-            tmp = out.with_name(f".{out.name}.{secrets.token_hex(4)}.tmp")
-            write_new_file(tmp, key)
-            try:
-                os.replace(tmp, out)
-            except OSError:
-                tmp.unlink(missing_ok=True)
-                raise
+        write_file(out, key, 0o600, force=force)
     except FileExistsError:
         raise UsageError(f"{out}: already exists; refusing to overwrite a key (use --force)") from None
     except OSError as exc:

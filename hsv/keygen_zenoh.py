@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
+from hsv.secret_files import write_file
 from interfaces.errors import UsageError
 from interfaces.zenoh_auth import (
     ENV_CA,
@@ -126,22 +127,6 @@ def _certificate(subject: str, key: Any, issuer: Any, issuer_key: Any, days: int
     return builder.sign(issuer_key, hashes.SHA256())
 
 
-def _write(path: Path, data: bytes, mode: int, *, force: bool) -> None:
-    """Create ``path`` with ``mode`` (exclusively, or replacing it atomically with ``force``)."""
-    from hsv.keygen import write_new_file
-
-    if not force:
-        write_new_file(path, data, mode)
-        return
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-    write_new_file(tmp, data, mode)
-    try:
-        os.replace(tmp, path)
-    except OSError:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def check_zenoh_credentials(directory: Path, user: str = DEFAULT_USER) -> None:
     """Check a set in ``directory`` as the listener and a connector will (:class:`ZenohCredentialError`)."""
     ZenohCredentials.from_env(listener_env(directory))
@@ -217,7 +202,7 @@ def write_zenoh_credentials(directory: str | os.PathLike[str], *, hosts: tuple[s
     files["password"] = f"{password}\n".encode()
     try:
         for name, mode in FILES.items():
-            _write(out / name, files[name], mode, force=force)
+            write_file(out / name, files[name], mode, force=force)
     except FileExistsError as exc:
         raise UsageError(f"{exc.filename}: already exists; refusing to overwrite credentials (use --force)") from None
     except OSError as exc:
