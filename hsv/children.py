@@ -74,13 +74,17 @@ class Child:
         """The summary of the child's ``done`` (or ``failed``) line; None when it exits without one or none
         comes within ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
-        while (ev := self.next_event(max(0.0, deadline - time.monotonic()))) is not None:
+        while True:
+            ev = self.next_event(min(0.2, max(0.0, deadline - time.monotonic())))
+            if ev is None:  # nothing more can come once its output is read to the end
+                if (not self._reader.is_alive() and self.events.empty()) or time.monotonic() >= deadline:
+                    return None
+                continue
             if ev.get("event") in ("done", "failed") and isinstance(ev.get("summary"), dict):
                 return dict(ev["summary"])
             if ev.get("event") == "exit":
                 self.events.put(ev)  # a later wait sees the exit too
                 return None
-        return None
 
     def signal(self, sig: int = signal.SIGINT) -> None:
         """Send ``sig`` to the child if it still runs (SIGINT: it ends its flight and writes what it has)."""

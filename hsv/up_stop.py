@@ -21,13 +21,16 @@ def wind_down(flight: Any, *, signal_name: str = "", error: str = "") -> dict[st
     ``flight_log.csv`` and ``summary.json`` from what they reported, name the run directory (module
     docstring, "Stopping"); a second signal meanwhile stops them at once."""
     flight.interrupted = not error
-    print(f"hsv up: {'stopping on ' + signal_name if signal_name else 'failed'}: the flight ends, its logs and "
-          f"recording are written (again to stop at once)", file=sys.stderr, flush=True)
+    what = f"{signal_name}: ending the flight" if signal_name else "a process failed: stopping the others"
+    print(f"hsv up: {what}, writing what was flown (Ctrl-C again: at once)", file=sys.stderr, flush=True)
     try:
         _stop_in_order(flight)
     except KeyboardInterrupt:
         print("hsv up: stopping at once", file=sys.stderr, flush=True)
         flight.stop_all(timeout_s=2.0)
+        for child in flight.children:  # what those that ended in time said (their output is read to the end)
+            if child.name not in flight.done and (summary := child.wait_done(2.0)) is not None:
+                flight.done[child.name] = summary
     summary = partial_summary(flight, time.monotonic() - flight.t_wall0, signal_name=signal_name, error=error)
     kept = [n for n in ("flight_log.csv", "summary.json", "recording.rrd") if (flight.run_dir / n).exists()]
     print(f"hsv up: {'interrupted by ' + signal_name if signal_name else 'failed'} at t = "
