@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,6 +19,7 @@ from numpy.typing import NDArray
 
 from design.lmi_problem import PoleRegion
 from design.schedule import HINF_LEVELS, SectorBudget
+from interfaces.input_files import read_toml
 from interfaces.schedule import REGION_BOX_AXES
 
 BOX_AXES: tuple[tuple[str, int, float], ...] = tuple((k, idx, unit) for k, (idx, unit) in REGION_BOX_AXES.items())
@@ -201,12 +201,7 @@ def load_budget(path: str | Path) -> tuple[RegionBudget, PoleRegion | None]:
 def _read(path: str | Path) -> tuple[Path, dict[str, dict[str, Any]]]:
     """The budget file's tables (unknown tables and keys refused)."""
     p = Path(path)
-    try:
-        raw = tomllib.loads(p.read_text())
-    except FileNotFoundError as exc:
-        raise BudgetFileError(f"{p}: budget file not found") from exc
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise BudgetFileError(f"{p}: cannot read the budget file: {exc}") from exc
+    raw = read_toml(p, "budget", BudgetFileError)
     for table, body in raw.items():
         if table not in _BUDGET_TABLES or not isinstance(body, dict):
             raise BudgetFileError(f"{p}: unknown table [{table}] (expected {sorted(_BUDGET_TABLES)})")

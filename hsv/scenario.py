@@ -37,13 +37,13 @@ and a lockstep ``hsv up`` flight of the same scenario equals it to the bit.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
 from interfaces.envelope import DEFAULT_ENVELOPE, Envelope
 from interfaces.injection import Injection, InjectionError, injection_command, injection_from_command
+from interfaces.input_files import read_toml
 from plant_sim.stepper import Disturbance, paper_disturbance
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -317,13 +317,7 @@ def load_scenario(name_or_path: str | Path, envelope: Envelope = DEFAULT_ENVELOP
         p = SCENARIO_DIR / f"{name_or_path}.toml"
         if not p.exists():
             raise ScenarioError(f"unknown scenario {str(name_or_path)!r} (shipped: {', '.join(shipped_scenarios())})")
-    try:
-        raw = tomllib.loads(p.read_text())
-    except FileNotFoundError as exc:
-        raise ScenarioError(f"{p}: scenario file not found") from exc
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ScenarioError(f"{p}: not a readable TOML file: {exc}") from exc
-    return scenario_from_dict(raw, str(p), envelope)
+    return scenario_from_dict(read_toml(p, "scenario", ScenarioError), str(p), envelope)
 
 
 def shipped_scenarios() -> list[str]:

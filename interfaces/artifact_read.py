@@ -11,7 +11,6 @@ hold against the stored vertex systems (:func:`interfaces.schedule.verify_schedu
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -40,6 +39,7 @@ from interfaces.artifact_schema import (
     TrimTable,
 )
 from interfaces.artifact_write import canonical_json
+from interfaces.input_files import read_json
 from interfaces.partitions import PartitionFileError, partitions_from_dict
 from interfaces.schedule import REGION_BOX_KEYS, SectorRegion, region_from_json, schedule_from_json, verify_schedule
 from interfaces.state import N_INPUTS, N_OUTPUTS
@@ -307,14 +307,5 @@ def load_artifact(path: str | Path, *, expected_vehicle_sha256: str | None = Non
         Naming the file and the field (see :func:`artifact_from_dict`).
     """
     p = Path(path)
-    try:
-        text = p.read_text()
-    except FileNotFoundError as exc:
-        raise ArtifactError(f"{p}: gains artifact not found") from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ArtifactError(f"{p}: cannot read the gains artifact: {exc}") from exc
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ArtifactError(f"{p}: not valid JSON (truncated or corrupt file): {exc}") from exc
-    return artifact_from_dict(doc, str(p), expected_vehicle_sha256=expected_vehicle_sha256)
+    return artifact_from_dict(read_json(p, "gains artifact", ArtifactError), str(p),
+                              expected_vehicle_sha256=expected_vehicle_sha256)

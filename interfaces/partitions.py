@@ -7,12 +7,12 @@ gains artifact, so that the flight controller schedules exactly what was designe
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from interfaces.envelope import Envelope
+from interfaces.input_files import read_toml
 from interfaces.weights import PolytopeDomain
 
 DEFAULT_PARTITIONS_PATH = Path(__file__).resolve().parent.parent / "design" / "data" / "partitions.toml"
@@ -154,10 +154,4 @@ def partitions_from_dict(raw: dict[str, Any], source: str = "<partitions>") -> P
 def load_partitions(path: str | Path | None = None) -> PartitionSet:
     """Read a partition file (TOML); default: the shipped three velocity bands."""
     p = Path(path) if path is not None else DEFAULT_PARTITIONS_PATH
-    try:
-        raw = tomllib.loads(p.read_text())
-    except FileNotFoundError as exc:
-        raise PartitionFileError(f"{p}: partition file not found") from exc
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise PartitionFileError(f"{p}: not a readable TOML file: {exc}") from exc
-    return partitions_from_dict(raw, str(p))
+    return partitions_from_dict(read_toml(p, "partition", PartitionFileError), str(p))

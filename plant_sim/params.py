@@ -9,10 +9,11 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
+
+from interfaces.input_files import read_toml
 
 DEFAULT_VEHICLE_PATH = Path(__file__).with_name("data") / "vehicle_default.toml"
 
@@ -150,12 +151,7 @@ def load_vehicle(path: str | Path | None = None) -> VehicleParams:
         the field.
     """
     p = Path(path) if path is not None else DEFAULT_VEHICLE_PATH
-    try:
-        raw = tomllib.loads(p.read_text())
-    except FileNotFoundError as exc:
-        raise VehicleFileError(f"{p}: vehicle file not found") from exc
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise VehicleFileError(f"{p}: not a readable TOML file: {exc}") from exc
+    raw = read_toml(p, "vehicle", VehicleFileError)
     merged: dict[str, Any] = {}
     for table in ("constants", "limits"):
         section = raw.get(table, {})

@@ -198,7 +198,7 @@ def load_artifact_limits(vehicle: VehicleParams) -> InputLimits:
     ("[gains]\nx = 1\n", "unknown table [gains]"),
     ("[inputs]\nheadroom_fraction = 1.5\n", "headroom_fraction must be in (0, 1]"),
     ("[pole_region]\nmax_real_part = 0.1\n", "must be negative"),
-    ("[box\n", "cannot read"),
+    ("[box\n", "not a readable TOML"),
 ])
 def test_bad_budget_files_are_refused_by_name(tmp_path: Path, text: str, needle: str) -> None:
     f = tmp_path / "b.toml"

@@ -34,13 +34,13 @@ thus reproducible alone from (s, r).
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final, Literal
 
 import numpy as np
 
+from interfaces.input_files import read_toml
 from plant_sim.params import VehicleParams, physical_problem
 
 DISPERSION_DIR = Path(__file__).resolve().parent.parent / "dispersions"
@@ -331,10 +331,4 @@ def load_dispersions(name_or_path: str | Path) -> Dispersions:
         if not p.exists():
             shipped = ", ".join(sorted(q.stem for q in DISPERSION_DIR.glob("*.toml")))
             raise DispersionError(f"unknown dispersion file {str(name_or_path)!r} (shipped: {shipped})")
-    try:
-        raw = tomllib.loads(p.read_text())
-    except FileNotFoundError as exc:
-        raise DispersionError(f"{p}: dispersion file not found") from exc
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise DispersionError(f"{p}: not a readable TOML file: {exc}") from exc
-    return dispersions_from_dict(raw, str(p))
+    return dispersions_from_dict(read_toml(p, "dispersion", DispersionError), str(p))

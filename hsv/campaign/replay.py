@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from interfaces.errors import UsageError
+from interfaces.input_files import read_json
 
 
 def replay_case(args: Any) -> int:
@@ -23,12 +24,7 @@ def replay_case(args: Any) -> int:
     from plant_sim.params import default_vehicle
 
     path = Path(args.case)
-    try:
-        case = json.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise UsageError(f"{path}: case file not found") from exc
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UsageError(f"{path}: not a readable JSON case: {exc}") from exc
+    case = read_json(path, "case", UsageError)
     if not isinstance(case, dict) or case.get("kind") != CASE_KIND or case.get("version") != 1:
         raise UsageError(f"{path}: not a campaign case (kind {CASE_KIND!r}, version 1)")
     try:

@@ -1,0 +1,60 @@
+"""Reading the files a user names (TOML and JSON), with one-line errors that name the file.
+
+Every loader of such a file (vehicle, partitions, region budget, scenario, dispersions, the gains
+artifact, a campaign case) reads it here and raises its own error type: a missing file is
+``"<path>: <kind> file not found"``, an unreadable or malformed one ``"<path>: not a readable TOML
+file: <reason>"`` (JSON: ``"... JSON file (truncated or corrupt): <reason>"``). What the document
+must contain is each loader's own check.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+ErrorType = Callable[[str], Exception]
+"""The loader's exception class (called with the message)."""
+
+
+def read_toml(path: str | Path, kind: str, error: ErrorType) -> dict[str, Any]:
+    """The tables of a TOML file.
+
+    Parameters
+    ----------
+    path : str or Path
+    kind : str
+        What the file is, for the message ("vehicle", "budget", ...).
+    error : callable
+        The exception type to raise.
+
+    Raises
+    ------
+    Exception
+        ``error(message)`` when the file is missing, unreadable or not TOML.
+    """
+    p = Path(path)
+    try:
+        return tomllib.loads(_text(p, kind, error, "TOML"))
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{p}: not a readable TOML file: {exc}") from exc
+
+
+def read_json(path: str | Path, kind: str, error: ErrorType) -> Any:
+    """The parsed document of a JSON file (as :func:`read_toml`; a partial file is refused as truncated)."""
+    p = Path(path)
+    try:
+        return json.loads(_text(p, kind, error, "JSON"))
+    except json.JSONDecodeError as exc:
+        raise error(f"{p}: not a readable JSON file (truncated or corrupt): {exc}") from exc
+
+
+def _text(p: Path, kind: str, error: ErrorType, file_format: str) -> str:
+    try:
+        return p.read_text()
+    except FileNotFoundError as exc:
+        raise error(f"{p}: {kind} file not found") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{p}: not a readable {file_format} file: {exc}") from exc
