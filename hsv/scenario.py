@@ -36,14 +36,13 @@ and a lockstep ``hsv up`` flight of the same scenario equals it to the bit.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
 from interfaces.envelope import DEFAULT_ENVELOPE, Envelope
 from interfaces.injection import Injection, InjectionError, injection_command, injection_from_command
-from interfaces.input_files import read_toml
+from interfaces.input_files import finite_number, read_toml, table_array
 from plant_sim.stepper import Disturbance, paper_disturbance
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -139,14 +138,7 @@ class Scenario:
 
 
 def _num(raw: dict[str, Any], key: str, where: str, default: float | None = None) -> float:
-    if key not in raw:
-        if default is not None:
-            return default
-        raise ScenarioError(f"{where}: missing field '{key}'")
-    val = raw[key]
-    if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
-        raise ScenarioError(f"{where}: field '{key}' must be a finite number, got {val!r}")
-    return float(val)
+    return finite_number(raw, key, where, ScenarioError, default)
 
 
 def scenario_from_dict(raw: dict[str, Any], source: str = "<scenario>",
@@ -192,14 +184,8 @@ def scenario_from_dict(raw: dict[str, Any], source: str = "<scenario>",
     why = envelope.why_outside(v0, h0)
     if why is not None:
         raise ScenarioError(f"{source} [initial]: {why}")
-    refs_raw = raw.get("reference", [])
-    if not isinstance(refs_raw, list):
-        raise ScenarioError(f"{source}: [[reference]] must be an array of tables")
     refs: list[ReferenceStep] = []
-    for n, rr in enumerate(refs_raw):
-        where = f"{source} [[reference]] #{n + 1}"
-        if not isinstance(rr, dict):
-            raise ScenarioError(f"{where}: must be a table")
+    for where, rr in table_array(raw.get("reference", []), "reference", source, ScenarioError):
         t = _num(rr, "t_s", where)
         if not 0.0 <= t <= duration:
             raise ScenarioError(f"{where}: field 't_s' = {t} outside [0, duration_s = {duration}]")
@@ -218,13 +204,8 @@ def scenario_from_dict(raw: dict[str, Any], source: str = "<scenario>",
 
 def _injections(raw: Any, source: str, duration_s: float, control_period_s: float) -> tuple[InjectionStep, ...]:
     """The ``[[injection]]`` tables, each checked as the controller will check it."""
-    if not isinstance(raw, list):
-        raise ScenarioError(f"{source}: [[injection]] must be an array of tables")
     out: list[InjectionStep] = []
-    for n, item in enumerate(raw):
-        where = f"{source} [[injection]] #{n + 1}"
-        if not isinstance(item, dict):
-            raise ScenarioError(f"{where}: must be a table")
+    for where, item in table_array(raw, "injection", source, ScenarioError):
         kind = item.get("kind")
         if kind not in INJECTION_FIELDS:
             raise ScenarioError(f"{where}: field 'kind' must be one of {sorted(INJECTION_FIELDS)}, got {kind!r}")

@@ -10,6 +10,7 @@ must contain is each loader's own check.
 from __future__ import annotations
 
 import json
+import math
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -58,3 +59,37 @@ def _text(p: Path, kind: str, error: ErrorType, file_format: str) -> str:
         raise error(f"{p}: {kind} file not found") from exc
     except (OSError, UnicodeDecodeError) as exc:
         raise error(f"{p}: not a readable {file_format} file: {exc}") from exc
+
+
+def finite_number(raw: dict[str, Any], key: str, where: str, error: ErrorType, default: float | None = None) -> float:
+    """Field ``key`` of a table as a float: present (or ``default``), a number (not a bool), finite.
+
+    ``where`` names the table in the message (``"<file> [initial]"``).
+    """
+    if key not in raw:
+        if default is not None:
+            return default
+        raise error(f"{where}: missing field '{key}'")
+    val = raw[key]
+    if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
+        raise error(f"{where}: field '{key}' must be a finite number, got {val!r}")
+    return float(val)
+
+
+def table_array(raw: Any, name: str, source: str, error: ErrorType, *,
+                required: bool = False) -> list[tuple[str, dict[str, Any]]]:
+    """The tables of an array of tables ``[[name]]``, each with its place for messages (``"<file> [[name]] #n"``).
+
+    ``required``: at least one table.
+    """
+    if required and (not isinstance(raw, list) or not raw):
+        raise error(f"{source}: needs at least one [[{name}]]")
+    if not isinstance(raw, list):
+        raise error(f"{source}: [[{name}]] must be an array of tables")
+    out = []
+    for n, item in enumerate(raw):
+        where = f"{source} [[{name}]] #{n + 1}"
+        if not isinstance(item, dict):
+            raise error(f"{where}: must be a table")
+        out.append((where, item))
+    return out

@@ -6,13 +6,12 @@ gains artifact, so that the flight controller schedules exactly what was designe
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from interfaces.envelope import Envelope
-from interfaces.input_files import read_toml
+from interfaces.input_files import finite_number, read_toml, table_array
 from interfaces.weights import PolytopeDomain
 
 DEFAULT_PARTITIONS_PATH = Path(__file__).resolve().parent.parent / "design" / "data" / "partitions.toml"
@@ -84,12 +83,7 @@ class PartitionSet:
 
 
 def _num(raw: dict[str, Any], key: str, where: str) -> float:
-    if key not in raw:
-        raise PartitionFileError(f"{where}: missing field '{key}'")
-    val = raw[key]
-    if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
-        raise PartitionFileError(f"{where}: field '{key}' must be a finite number, got {val!r}")
-    return float(val)
+    return finite_number(raw, key, where, PartitionFileError)
 
 
 def partitions_from_dict(raw: dict[str, Any], source: str = "<partitions>") -> PartitionSet:
@@ -119,14 +113,9 @@ def partitions_from_dict(raw: dict[str, Any], source: str = "<partitions>") -> P
     ov_h = _num({"overlap_ft": 0.0, **hyst}, "overlap_ft", f"{source} [hysteresis]")
     if ov_v < 0 or ov_h < 0:
         raise PartitionFileError(f"{source} [hysteresis]: overlaps must be >= 0")
-    parts_raw = raw.get("partition")
-    if not isinstance(parts_raw, list) or not parts_raw:
-        raise PartitionFileError(f"{source}: needs at least one [[partition]]")
     parts: list[Partition] = []
-    for n, pr in enumerate(parts_raw):
-        where = f"{source} [[partition]] #{n + 1}"
-        if not isinstance(pr, dict):
-            raise PartitionFileError(f"{where}: must be a table")
+    tables = table_array(raw.get("partition"), "partition", source, PartitionFileError, required=True)
+    for n, (where, pr) in enumerate(tables):
         vlo, vhi = _num(pr, "velocity_min_ftps", where), _num(pr, "velocity_max_ftps", where)
         hlo, hhi = _num(pr, "altitude_min_ft", where), _num(pr, "altitude_max_ft", where)
         if not (vhi > vlo and hhi > hlo):

@@ -40,7 +40,7 @@ from typing import Any, Final, Literal
 
 import numpy as np
 
-from interfaces.input_files import read_toml
+from interfaces.input_files import finite_number, read_toml
 from plant_sim.params import VehicleParams, physical_problem
 
 DISPERSION_DIR = Path(__file__).resolve().parent.parent / "dispersions"
@@ -231,12 +231,7 @@ def draw_run(dispersions: Dispersions, seed: int, run: int) -> RunDraws:
 
 
 def _num(raw: dict[str, Any], key: str, where: str) -> float:
-    if key not in raw:
-        raise DispersionError(f"{where}: missing field '{key}'")
-    val = raw[key]
-    if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
-        raise DispersionError(f"{where}: field '{key}' must be a finite number, got {val!r}")
-    return float(val)
+    return finite_number(raw, key, where, DispersionError)
 
 
 def _distribution(raw: Any, where: str) -> Distribution:
