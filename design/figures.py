@@ -105,21 +105,14 @@ def plot_validation(result: ValidationResult, out_dir: Path) -> Path:
     t = result.time_s
     nl, lp, diff = result.nonlinear_delta, result.lpv_delta, result.difference
     fig, axes = plt.subplots(5, 4, figsize=(17, 13), sharex=True)
-    rigid, flexible = range(5), range(5, 9)
-    for row, idx in enumerate(rigid):
-        ax = axes[row, 0]
-        ax.plot(t, nl[:, idx], label="nonlinear")
-        ax.plot(t, lp[:, idx], "--", label="LPV")
-        ax.set_ylabel(f"Δ{STATE_SYMBOLS[idx]}")
-        axes[row, 1].plot(t, diff[:, idx], color="C3")
-        axes[row, 1].set_ylabel(f"LPV − NL, {STATE_SYMBOLS[idx]}")
-    for row, idx in enumerate(flexible):
-        ax = axes[row, 2]
-        ax.plot(t, nl[:, idx], label="nonlinear")
-        ax.plot(t, lp[:, idx], "--", label="LPV")
-        ax.set_ylabel(f"Δ{STATE_SYMBOLS[idx]}")
-        axes[row, 3].plot(t, diff[:, idx], color="C3")
-        axes[row, 3].set_ylabel(f"LPV − NL, {STATE_SYMBOLS[idx]}")
+    for col, states in ((0, range(5)), (2, range(5, 9))):          # rigid body, then flexible modes
+        for row, idx in enumerate(states):
+            ax = axes[row, col]
+            ax.plot(t, nl[:, idx], label="nonlinear")
+            ax.plot(t, lp[:, idx], "--", label="LPV")
+            ax.set_ylabel(f"Δ{STATE_SYMBOLS[idx]}")
+            axes[row, col + 1].plot(t, diff[:, idx], color="C3")
+            axes[row, col + 1].set_ylabel(f"LPV − NL, {STATE_SYMBOLS[idx]}")
     ax_u = axes[4, 2]
     for j, sym in enumerate(INPUT_SYMBOLS):
         ax_u.step(t, result.input_delta[:, j], where="post", label=f"Δ{sym}")
