@@ -36,7 +36,7 @@ from typing import Any, cast
 import numpy as np
 from numpy.typing import NDArray
 
-from flight_controller.law import SwitchedLPVLaw, discretise_filter
+from flight_controller.law import SwitchedLPVLaw, discretise_filter, integrator_frozen, saturate_command
 from flight_controller.prefilter import PrefilterConfig, ReferencePrefilter
 from flight_controller.supervisor import Supervisor, SwitchingClass, SwitchingRule
 from flight_controller.switching import DwellParameters
@@ -437,21 +437,17 @@ class SwitchedLPVController:
         u_phi = u_eq_phi + out[0]
         u_de = u_eq_de + out[1]
         lo, hi = self._lo, self._hi
-        sat_hi = (u_phi > hi[0], u_de > hi[1])
-        sat_lo = (u_phi < lo[0], u_de < lo[1])
-        phi = min(max(u_phi, lo[0]), hi[0])
-        de = min(max(u_de, lo[1]), hi[1])
+        phi, de, hi_phi, hi_de, lo_phi, lo_de = saturate_command(u_phi, u_de, lo[0], hi[0], lo[1], hi[1])
 
         h = self.config.control_period_s
         dxe_h = (altitude_ft - h_r) * h
         dxe_v = (velocity_ftps - v_r) * h
         frozen = False
-        if self.config.anti_windup and (sat_hi[0] or sat_hi[1] or sat_lo[0] or sat_lo[1]):
+        if self.config.anti_windup and (hi_phi or hi_de or lo_phi or lo_de):
             # dv_j = [K_i(rho)]_{j, x_e} dx_e with K_i(rho) = sum_k lambda_k K_ik
             k0h, k0v, k1h, k1v = (sum(map(operator.mul, lam, col)) for col in self._k_xe[level][mode])
-            for j, dv in enumerate((k0h * dxe_h + k0v * dxe_v, k1h * dxe_h + k1v * dxe_v)):
-                if (sat_hi[j] and dv > 0.0) or (sat_lo[j] and dv < 0.0):
-                    frozen = True
+            frozen = integrator_frozen(hi_phi, hi_de, lo_phi, lo_de, k0h * dxe_h + k0v * dxe_v,
+                                       k1h * dxe_h + k1v * dxe_v)
         if not frozen:
             tail[0] += dxe_h
             tail[1] += dxe_v
@@ -464,7 +460,7 @@ class SwitchedLPVController:
             weights=tuple(lam), switches=self.supervisor.switches, dwell_elapsed_s=dec.dwell_elapsed_s,
             lyapunov=lyap, reference_altitude_ft=h_r, reference_velocity_ftps=v_r,
             commanded_altitude_ft=c_h, commanded_velocity_ftps=c_v,
-            saturated_phi=sat_hi[0] or sat_lo[0], saturated_delta_e=sat_hi[1] or sat_lo[1],
+            saturated_phi=hi_phi or lo_phi, saturated_delta_e=hi_de or lo_de,
             integrator_frozen=frozen, filter_input=(v0, v1), t_portion_switches=dec.t_portion_switches,
             t_portion_elapsed_s=dec.t_portion_elapsed_s, switch_allowed=self.supervisor.may_switch(t_s),
             level=level, level_value=level_value,

@@ -23,10 +23,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from interfaces.schedule import select_level
 from interfaces.weights import N_VERTICES, PolytopeDomain
 
 FloatArray = NDArray[np.float64]
@@ -84,12 +86,36 @@ def discretise_filter(a_u: FloatArray, b_u: FloatArray, c_u: FloatArray, period_
     return a_d, b_d, c_avg, d_avg
 
 
-def bernstein_weights_into(t: float, s: float) -> list[float]:
-    """The six tensor-product Bernstein weights as a list (same order as ``interfaces.weights``)."""
+def bernstein_weights(t: float, s: float) -> tuple[float, float, float, float, float, float]:
+    """The six tensor-product Bernstein weights of eq. (4) at normalised (t, s) in [0, 1]^2."""
     u = 1.0 - t
     r = 1.0 - s
     b0, b1, b2 = u * u, 2.0 * t * u, t * t
-    return [b0 * r, b0 * s, b1 * r, b1 * s, b2 * r, b2 * s]
+    return b0 * r, b0 * s, b1 * r, b1 * s, b2 * r, b2 * s
+
+
+def clipped_weights(velocity_ftps: float, altitude_ft: float, v_lo: float, inv_v_width: float, h_lo: float,
+                    inv_h_width: float) -> tuple[float, float, float, float, float, float]:
+    """lambda_k(V, H) of eq. (4) on a mode's box (lower corner, inverse widths), (V, H) clipped to the box."""
+    t = (velocity_ftps - v_lo) * inv_v_width
+    s = (altitude_ft - h_lo) * inv_h_width
+    t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+    s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+    return bernstein_weights(t, s)
+
+
+def saturate_command(u_phi: float, u_de: float, phi_lo: float, phi_hi: float, de_lo: float, de_hi: float,
+                     ) -> tuple[float, float, bool, bool, bool, bool]:
+    """(phi, delta_e, above_phi, above_de, below_phi, below_de): the command clipped to the input limits."""
+    return (min(max(u_phi, phi_lo), phi_hi), min(max(u_de, de_lo), de_hi),
+            u_phi > phi_hi, u_de > de_hi, u_phi < phi_lo, u_de < de_lo)
+
+
+def integrator_frozen(above_phi: bool, above_de: bool, below_phi: bool, below_de: bool, dv_phi: float,
+                      dv_de: float) -> bool:
+    """Conditional integration: freeze x_e when its step dv = K_xe dx_e pushes a saturated input further out."""
+    return ((above_phi and dv_phi > 0.0) or (below_phi and dv_phi < 0.0)
+            or (above_de and dv_de > 0.0) or (below_de and dv_de < 0.0))
 
 
 class SwitchedLPVLaw:
@@ -114,17 +140,14 @@ class SwitchedLPVLaw:
         """K_ik, shape (n_modes, 6, n_inputs, n_states) (a copy of the argument)."""
         self._flat = self.gains.reshape(self.n_modes, N_VERTICES, self.n_inputs * self.n_states)
         self.domains = tuple(domains)
-        self._boxes = [(d.velocity_lo_ftps, 1.0 / (d.velocity_hi_ftps - d.velocity_lo_ftps),
-                        d.altitude_lo_ft, 1.0 / (d.altitude_hi_ft - d.altitude_lo_ft)) for d in self.domains]
+        self.boxes = tuple((d.velocity_lo_ftps, 1.0 / (d.velocity_hi_ftps - d.velocity_lo_ftps),
+                            d.altitude_lo_ft, 1.0 / (d.altitude_hi_ft - d.altitude_lo_ft)) for d in self.domains)
+        """Per mode (V_lo, 1 / V width, H_lo, 1 / H width): the arguments of :func:`clipped_weights`."""
 
     def weights(self, mode: int, velocity_ftps: float, altitude_ft: float) -> list[float]:
         """lambda_k(V, H) of ``mode`` with (V, H) clipped to the mode's domain."""
-        v0, iv, h0, ih = self._boxes[mode]
-        t = (velocity_ftps - v0) * iv
-        s = (altitude_ft - h0) * ih
-        t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
-        s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
-        return bernstein_weights_into(t, s)
+        v0, iv, h0, ih = self.boxes[mode]
+        return list(clipped_weights(velocity_ftps, altitude_ft, v0, iv, h0, ih))
 
     def gain(self, mode: int, weights: Sequence[float]) -> FloatArray:
         """K_i(rho) = sum_k lambda_k K_ik, shape (2, 15)."""
@@ -135,3 +158,134 @@ class SwitchedLPVLaw:
         """The filter input v = K_i(rho) x_cl, shape (2,)."""
         out: FloatArray = self.gain(mode, weights) @ x_cl
         return out
+
+
+# ---------------------------------------------------------------- the law's step on arrays (compiled form)
+#
+# The functions below take plain scalars and arrays and loop explicitly: the interpreter runs them
+# (tests), and the campaign kernel (hsv.campaign.kernel) compiles them with numba
+# (plant_sim.jit.compile_functions), so a campaign flies this code. The Python controller
+# (flight_controller.controller) runs the same steps with numpy products fused per mode; the tests
+# hold the two equal to round-off (tests/test_campaign.py).
+
+Weights = tuple[float, float, float, float, float, float]
+
+
+def solve_feedforward(m: Any, altitude_rate_ftps: float, velocity_rate_ftps2: float,
+                      ) -> tuple[float, float, float, float, float, float]:
+    """Solve m d = [H_r', V_r', 0, 0, 0, 0] (6 x 6, Gaussian elimination with partial pivoting); m is overwritten."""
+    b = np.zeros(6)
+    b[0], b[1] = altitude_rate_ftps, velocity_rate_ftps2
+    for col in range(6):
+        piv = col
+        best = abs(m[col, col])
+        for r in range(col + 1, 6):
+            if abs(m[r, col]) > best:
+                best, piv = abs(m[r, col]), r
+        if piv != col:
+            for c in range(6):
+                m[col, c], m[piv, c] = m[piv, c], m[col, c]
+            b[col], b[piv] = b[piv], b[col]
+        for r in range(col + 1, 6):
+            f = m[r, col] / m[col, col]
+            for c in range(col, 6):
+                m[r, c] -= f * m[col, c]
+            b[r] -= f * b[col]
+    d = np.zeros(6)
+    for r in range(5, -1, -1):
+        acc = b[r]
+        for c in range(r + 1, 6):
+            acc -= m[r, c] * d[c]
+        d[r] = acc / m[r, r]
+    return d[0], d[1], d[2], d[3], d[4], d[5]
+
+
+def feedforward_step(ff_mode: Any, lam: Weights, altitude_rate_ftps: float, velocity_rate_ftps2: float,
+                     work: Any) -> tuple[float, float, float, float, float, float]:
+    """[d_alpha, d_theta, d_eta1, d_eta2, d_phi, d_delta_e] of the feed-forward
+    (:func:`flight_controller.controller.feedforward_deviation`): the mode's six vertex matrices
+    ``ff_mode`` (6, 6, 6) weighted by ``lam``, solved; ``work`` is a (6, 6) scratch matrix."""
+    l0, l1, l2, l3, l4, l5 = lam
+    for r in range(6):
+        for q in range(6):
+            work[r, q] = (l0 * ff_mode[0, r, q] + l1 * ff_mode[1, r, q] + l2 * ff_mode[2, r, q]
+                          + l3 * ff_mode[3, r, q] + l4 * ff_mode[4, r, q] + l5 * ff_mode[5, r, q])
+    return solve_feedforward(work, altitude_rate_ftps, velocity_rate_ftps2)
+
+
+def quadratic_upper(r: Any, x: Any) -> float:
+    """x' P x = |R x|^2 with R the upper Cholesky factor of P (half the products of x' P x)."""
+    acc = 0.0
+    for a in range(x.shape[0]):
+        row = 0.0
+        for b in range(a, x.shape[0]):
+            row += r[a, b] * x[b]
+        acc += row * row
+    return acc
+
+
+def scheduled_level(lyap_upper: Any, entry_value: float, x_r: Any, level: int, values: Any) -> int:
+    """The gain level to fly (:func:`interfaces.schedule.select_level`) from the levels' x_r' P_l x_r.
+
+    ``lyap_upper`` (L, n, n): the upper Cholesky factors R_l of P_l = R_l' R_l; ``values`` (L,)
+    scratch. select_level reads the outer levels' values only when the state has left the active
+    level's set: inside it, only the active and the inner levels' forms are evaluated.
+    """
+    values[level] = quadratic_upper(lyap_upper[level], x_r)
+    lo = 0 if values[level] > 1.0 else level
+    for q in range(lo):
+        values[q] = math.inf
+    for q in range(lo, values.shape[0]):
+        if q != level:
+            values[q] = quadratic_upper(lyap_upper[q], x_r)
+    return select_level(values, level, entry_value)
+
+
+def law_command(gains_mode: Any, lam: Weights, x_cl: Any, k_work: Any, a_d: Any, b_d: Any, c_avg: Any, d_avg: Any,
+                lim: Any, u_eq_phi: float, u_eq_de: float, dxe_h: float, dxe_v: float, anti_windup: bool,
+                x_e: Any, x_u: Any) -> tuple[float, float, bool]:
+    """One step of the law after the supervisor (module docstring): eq. (14), the filter, saturation, windup.
+
+    v = K_i(rho) x_cl with K_i(rho) = sum_k lambda_k K_ik (``gains_mode`` (6, 2, 15) the active
+    mode's vertex gains at the active level, ``k_work`` a (2, 15) scratch); u = u_eq + f_avg with
+    f_avg = C_avg x_u + D_avg v; the clip to ``lim`` = [phi_lo, phi_hi, de_lo, de_hi]; x_e += dx_e
+    unless :func:`integrator_frozen`; x_u <- A_d x_u + B_d v. ``x_e`` (2,) and ``x_u`` (4,) are
+    updated in place.
+
+    Returns
+    -------
+    (phi, delta_e, saturated)
+    """
+    l0, l1, l2, l3, l4, l5 = lam
+    for r in range(2):
+        for q in range(15):
+            k_work[r, q] = (l0 * gains_mode[0, r, q] + l1 * gains_mode[1, r, q] + l2 * gains_mode[2, r, q]
+                            + l3 * gains_mode[3, r, q] + l4 * gains_mode[4, r, q] + l5 * gains_mode[5, r, q])
+    v0 = 0.0
+    v1 = 0.0
+    for q in range(15):
+        v0 += k_work[0, q] * x_cl[q]
+        v1 += k_work[1, q] * x_cl[q]
+    xu0, xu1, xu2, xu3 = x_u[0], x_u[1], x_u[2], x_u[3]
+    f0 = c_avg[0, 0] * xu0 + c_avg[0, 1] * xu1 + c_avg[0, 2] * xu2 + c_avg[0, 3] * xu3 \
+        + d_avg[0, 0] * v0 + d_avg[0, 1] * v1
+    f1 = c_avg[1, 0] * xu0 + c_avg[1, 1] * xu1 + c_avg[1, 2] * xu2 + c_avg[1, 3] * xu3 \
+        + d_avg[1, 0] * v0 + d_avg[1, 1] * v1
+    phi, de, hi0, hi1, lo0, lo1 = saturate_command(u_eq_phi + f0, u_eq_de + f1, lim[0], lim[1], lim[2], lim[3])
+    saturated = hi0 or hi1 or lo0 or lo1
+    frozen = False
+    if anti_windup and saturated:
+        frozen = integrator_frozen(hi0, hi1, lo0, lo1, k_work[0, 9] * dxe_h + k_work[0, 10] * dxe_v,
+                                   k_work[1, 9] * dxe_h + k_work[1, 10] * dxe_v)
+    if not frozen:
+        x_e[0] += dxe_h
+        x_e[1] += dxe_v
+    for i in range(4):
+        x_u[i] = (a_d[i, 0] * xu0 + a_d[i, 1] * xu1 + a_d[i, 2] * xu2 + a_d[i, 3] * xu3
+                  + b_d[i, 0] * v0 + b_d[i, 1] * v1)
+    return phi, de, saturated
+
+
+COMPILED = ("bernstein_weights", "clipped_weights", "saturate_command", "integrator_frozen", "solve_feedforward",
+            "feedforward_step", "quadratic_upper", "scheduled_level", "law_command")
+"""The functions the campaign kernel compiles (callees first; :func:`plant_sim.jit.compile_functions`)."""

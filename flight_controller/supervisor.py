@@ -25,8 +25,9 @@ domain in the meantime.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -58,6 +59,80 @@ class SwitchingRule:
         if self.kind == "pdt":
             return self.params.pdt_dwell_s
         return self.params.dwell_time_s[mode]
+
+
+RULE_DWELL, RULE_ARBITRARY, RULE_NONE = 0, 1, 2
+"""Switching classes as codes (:func:`supervise`): the PDT/MPDT gate (per-mode tau), any switch, no switch."""
+RULE_CODES: dict[str, int] = {"pdt": RULE_DWELL, "mpdt": RULE_DWELL, "arbitrary": RULE_ARBITRARY, "none": RULE_NONE}
+"""The code of each :data:`SwitchingClass`."""
+
+Boxes = Any
+"""Boxes [V_lo, V_hi, H_lo, H_hi] per mode: a tuple of tuples (interpreted) or an (M, 4) array (compiled)."""
+
+
+def nearest_core(core: Boxes, velocity_ftps: float, altitude_ft: float) -> int:
+    """The first partition whose core holds (V, H), else the one whose core is nearest (in core widths)."""
+    best, best_d = 0, math.inf
+    for i in range(len(core)):
+        box = core[i]
+        dv = max(box[0] - velocity_ftps, 0.0, velocity_ftps - box[1])
+        dh = max(box[2] - altitude_ft, 0.0, altitude_ft - box[3])
+        d = dv / (box[1] - box[0]) + dh / (box[3] - box[2])
+        if d < best_d:
+            best, best_d = i, d
+    return best
+
+
+def may_leave(rule: int, held_s: float, tau_s: float, first_exempt: bool, run_count: int, run_len_s: float,
+              q_max: int, period_s: float) -> tuple[bool, bool]:
+    """(allowed, tau_done): whether leaving a mode held ``held_s`` keeps the record admissible (Definition 2).
+
+    ``tau_done``: the interval is a tau-portion (held >= tau, or the first interval exempt by
+    convention); otherwise the switch may join the open T-portion while its switches plus one stay
+    within Q and its length plus ``held_s`` within T.
+    """
+    tau_done = first_exempt or held_s >= tau_s + TIME_TOL_S
+    if rule == RULE_ARBITRARY:
+        return True, tau_done
+    if rule == RULE_NONE:
+        return False, tau_done
+    return tau_done or (run_count + 1 <= q_max and run_len_s + held_s <= period_s - TIME_TOL_S), tau_done
+
+
+def supervise(domain: Boxes, core: Boxes, tau: Any, rule: int, q_max: int, period_s: float, initial_dwell: bool,
+              t_s: float, velocity_ftps: float, altitude_ft: float, mode: int, entered_s: float, first: bool,
+              run_count: int, run_len_s: float) -> tuple[int, int, bool, float, bool, int, float]:
+    """One supervisor step (module docstring): propose, gate and maybe switch.
+
+    The supervisor's state is (mode, entered_s, first, run_count, run_len_s); ``domain`` and
+    ``core`` are the modes' hysteresis domains and partition cores, ``tau`` the dwell per mode.
+
+    Returns
+    -------
+    (mode, proposed, switched, entered_s, first, run_count, run_len_s)
+        The state after the step, the proposal and whether it switched.
+    """
+    box = domain[mode]
+    if box[0] <= velocity_ftps <= box[1] and box[2] <= altitude_ft <= box[3]:
+        return mode, mode, False, entered_s, first, run_count, run_len_s
+    proposed = nearest_core(core, velocity_ftps, altitude_ft)
+    if proposed == mode:
+        return mode, mode, False, entered_s, first, run_count, run_len_s
+    held = t_s - entered_s
+    allowed, tau_done = may_leave(rule, held, tau[mode], first and initial_dwell, run_count, run_len_s, q_max,
+                                  period_s)
+    if not allowed:
+        return mode, proposed, False, entered_s, first, run_count, run_len_s
+    if rule == RULE_DWELL:
+        if tau_done:
+            run_count, run_len_s = 0, 0.0
+        else:
+            run_count, run_len_s = run_count + 1, run_len_s + held
+    return proposed, proposed, True, t_s, False, run_count, run_len_s
+
+
+COMPILED = ("nearest_core", "may_leave", "supervise")
+"""The functions the campaign kernel compiles (:func:`plant_sim.jit.compile_functions`)."""
 
 
 @dataclass(frozen=True)
@@ -105,6 +180,14 @@ class Supervisor:
     def __init__(self, partitions: PartitionSet, rule: SwitchingRule) -> None:
         self.partitions = partitions
         self.rule = rule
+        def box(d: Any) -> tuple[float, float, float, float]:
+            return (d.velocity_lo_ftps, d.velocity_hi_ftps, d.altitude_lo_ft, d.altitude_hi_ft)
+
+        self._domain = tuple(box(p.domain) for p in partitions.partitions)
+        self._core = tuple(box(p.core) for p in partitions.partitions)
+        self._tau = tuple(rule.dwell_for(i) if rule.kind in ("pdt", "mpdt") else 0.0
+                          for i in range(len(partitions.partitions)))
+        self._rule = RULE_CODES[rule.kind]
         self._mode = 0
         self._entered_s = 0.0
         self._first_interval = True
@@ -123,8 +206,8 @@ class Supervisor:
         return self._switches
 
     def reset(self, t_s: float, velocity_ftps: float, altitude_ft: float) -> int:
-        """Start a new record at ``t_s`` in the mode of the partition holding (V, H)."""
-        self._mode = self._nearest_mode(velocity_ftps, altitude_ft)
+        """Start a new record at ``t_s`` in the mode of the partition holding (V, H) (else the nearest core)."""
+        self._mode = nearest_core(self._core, velocity_ftps, altitude_ft)
         self._entered_s = t_s
         self._first_interval = True
         self._run_count = 0
@@ -132,71 +215,30 @@ class Supervisor:
         self._switches = 0
         return self._mode
 
-    def _nearest_mode(self, velocity_ftps: float, altitude_ft: float) -> int:
-        mode = self.partitions.mode_of(velocity_ftps, altitude_ft)
-        if mode is not None:
-            return mode
-        # outside the envelope: the partition whose core is nearest (clipped point)
-        best, best_d = 0, float("inf")
-        for i, part in enumerate(self.partitions.partitions):
-            c = part.core
-            dv = max(c.velocity_lo_ftps - velocity_ftps, 0.0, velocity_ftps - c.velocity_hi_ftps)
-            dh = max(c.altitude_lo_ft - altitude_ft, 0.0, altitude_ft - c.altitude_hi_ft)
-            d = dv / (c.velocity_hi_ftps - c.velocity_lo_ftps) + dh / (c.altitude_hi_ft - c.altitude_lo_ft)
-            if d < best_d:
-                best, best_d = i, d
-        return best
-
     def propose(self, velocity_ftps: float, altitude_ft: float) -> int:
         """Mode proposed at (V, H): stay while inside the active domain (hysteresis), else the partition's."""
         if self.partitions.partitions[self._mode].domain.contains(velocity_ftps, altitude_ft):
             return self._mode
-        return self._nearest_mode(velocity_ftps, altitude_ft)
+        return nearest_core(self._core, velocity_ftps, altitude_ft)
 
     def may_switch(self, t_s: float) -> bool:
-        """Whether leaving the active mode at ``t_s`` keeps the record admissible under the rule."""
-        kind = self.rule.kind
-        if kind == "arbitrary":
-            return True
-        if kind == "none":
-            return False
-        held = t_s - self._entered_s
-        if self._first_interval and self.rule.params.initial_dwell_satisfied:
-            return True
-        if held >= self.rule.dwell_for(self._mode) + TIME_TOL_S:
-            return True
+        """Whether leaving the active mode at ``t_s`` keeps the record admissible under the rule (:func:`may_leave`)."""
         p = self.rule.params
-        return self._run_count + 1 <= p.q_max and self._run_len_s + held <= p.period_s - TIME_TOL_S
+        return may_leave(self._rule, t_s - self._entered_s, self._tau[self._mode],
+                         self._first_interval and p.initial_dwell_satisfied, self._run_count, self._run_len_s,
+                         p.q_max, p.period_s)[0]
 
     def step(self, t_s: float, velocity_ftps: float, altitude_ft: float) -> SupervisorDecision:
-        """Propose, gate and (maybe) switch at time ``t_s``."""
-        proposed = self.propose(velocity_ftps, altitude_ft)
-        switched = False
-        waiting = False
-        if proposed != self._mode:
-            if self.may_switch(t_s):
-                self._commit_switch(t_s, proposed)
-                switched = True
-            else:
-                waiting = True
-        return SupervisorDecision(self._mode, proposed, waiting, switched, t_s - self._entered_s,
+        """Propose, gate and (maybe) switch at time ``t_s`` (:func:`supervise`)."""
+        p = self.rule.params
+        (self._mode, proposed, switched, self._entered_s, self._first_interval, self._run_count,
+         self._run_len_s) = supervise(self._domain, self._core, self._tau, self._rule, p.q_max, p.period_s,
+                                      p.initial_dwell_satisfied, t_s, velocity_ftps, altitude_ft, self._mode,
+                                      self._entered_s, self._first_interval, self._run_count, self._run_len_s)
+        if switched:
+            self._switches += 1
+        return SupervisorDecision(self._mode, proposed, proposed != self._mode, switched, t_s - self._entered_s,
                                   self._run_count, self._run_len_s)
-
-    def _commit_switch(self, t_s: float, new_mode: int) -> None:
-        held = t_s - self._entered_s
-        tau_done = (self._first_interval and self.rule.params.initial_dwell_satisfied) or (
-            held >= self.rule.dwell_for(self._mode) + TIME_TOL_S)
-        if self.rule.kind in ("pdt", "mpdt"):
-            if tau_done:
-                self._run_count, self._run_len_s = 0, 0.0
-            else:
-                self._run_count += 1
-                self._run_len_s += held
-        self._mode = new_mode
-        self._entered_s = t_s
-        self._first_interval = False
-        self._switches += 1
-
 
 
 class BatchSupervisor:

@@ -21,8 +21,8 @@ from flight_controller.controller import (
     feedforward_matrices,
     switching_rule,
 )
-from flight_controller.law import discretise_filter
-from flight_controller.supervisor import Supervisor
+from flight_controller.law import SwitchedLPVLaw, discretise_filter
+from flight_controller.supervisor import RULE_CODES, Supervisor
 from flight_controller.switching import SwitchingSequence, check_all
 from hsv.campaign import kernel
 from hsv.campaign.dispersions import Dispersions, RunDraws, draw_run, run_seeds
@@ -47,8 +47,6 @@ BLOCK_STEPS = 1000
 """Control steps per kernel call (noise is drawn per block)."""
 MAX_SWITCHES = 64
 """Switches recorded per run; a run with more is reported inadmissible under a dwell rule."""
-RULE_CODES = {"pdt": kernel.RULE_DWELL, "mpdt": kernel.RULE_DWELL, "arbitrary": kernel.RULE_ARBITRARY,
-              "none": kernel.RULE_NONE}
 
 
 @dataclass(frozen=True)
@@ -210,7 +208,7 @@ def shared_data(spec: CampaignSpec) -> _Shared:
     def box(d: Any) -> list[float]:
         return [d.velocity_lo_ftps, d.velocity_hi_ftps, d.altitude_lo_ft, d.altitude_hi_ft]
 
-    lam_dom = np.array([box(d) for d in art.domains])
+    lam_dom = np.array(SwitchedLPVLaw(art.gains_physical, art.domains).boxes)
     sup_dom = np.array([box(p.domain) for p in parts])
     core = np.array([box(p.core) for p in parts])
     tau = np.array([rule.dwell_for(i) if rule.kind in ("pdt", "mpdt") else 0.0 for i in range(len(parts))])

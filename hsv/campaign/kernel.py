@@ -6,34 +6,36 @@ result does not depend on the chunk it is flown in, its position there, or the m
 count: a campaign split over local processes or a Dask cluster, and ``hsv sim --case`` flying
 one run alone, give the same bits.
 
-Per control step k (t_k = k h), the compiled twin of
-:meth:`flight_controller.controller.SwitchedLPVController.step` (same law, same order of
-decisions; ``tests/test_campaign.py`` checks it against :func:`hsv.sim.simulate`):
+Per control step k (t_k = k h), the law of
+:meth:`flight_controller.controller.SwitchedLPVController.step`, flown through its compiled form
+in :mod:`flight_controller.law` and :mod:`flight_controller.supervisor` (the functions, not a
+copy; ``tests/test_campaign.py`` checks the loop against :func:`hsv.sim.simulate`):
 
 1. the measurement is the true state of step k - d (d whole periods of transport delay) plus
    the step's sensor noise;
-2. the shared prefiltered reference of step k (precomputed: it depends on no run) gives the
-   equilibrium and, with the feed-forward, its climb and acceleration deviation
-   (:func:`flight_controller.controller.feedforward_deviation`, solved here by Gaussian
-   elimination with partial pivoting);
-3. the supervisor proposes and gates the mode (hysteresis on the measured V, H; the PDT/MPDT
-   tau- and T-portion rule of :class:`flight_controller.supervisor.Supervisor`), and records
-   every switch;
-4. the gain level of the schedule (the innermost certified set holding x_cl, with the law's inward
-   threshold: :func:`interfaces.schedule.select_level`, the same function compiled), v = K^l_i(rho) x_cl
-   (eq. 14), the actuator filter's period average, saturation and
-   conditional integration, the filter's exact discretisation;
+2. the supervisor proposes and gates the mode (:func:`flight_controller.supervisor.supervise`:
+   hysteresis on the measured V, H; the PDT/MPDT tau- and T-portion rule), and the kernel
+   records every switch; the weights of eq. (4) (:func:`flight_controller.law.clipped_weights`);
+3. the shared prefiltered reference of step k (precomputed by the Python controller's prefilter:
+   it depends on no run) gives the equilibrium and, with the feed-forward, its climb and
+   acceleration deviation (:func:`flight_controller.law.feedforward_step`);
+4. the gain level of the schedule (:func:`flight_controller.law.scheduled_level`, with
+   :func:`interfaces.schedule.select_level`), then v = K^l_i(rho) x_cl (eq. 14), the actuator
+   filter's period average, saturation and conditional integration, the filter's exact
+   discretisation (:func:`flight_controller.law.law_command`);
 5. the vehicle (its own, dispersed constants) flies the clipped command over h / dt RK4 steps
-   (:func:`plant_sim.equations.rk4_point`, the one model) under the scenario's disturbance (a table per plant step,
-   the bits of :func:`plant_sim.model.paper_disturbance`) and the gust sample of
-   step k (u_g, alpha_g = w_g / V, held; :mod:`plant_sim.turbulence`), then the gust advances.
+   (:func:`plant_sim.equations.rk4_point`, the one model) under the scenario's disturbance (a
+   table per plant step, the bits of :func:`plant_sim.equations.paper_disturbance`) and the gust
+   sample of step k (u_g, alpha_g = w_g / V, :func:`plant_sim.equations.gust_angle_of_attack_rad`,
+   held; :mod:`plant_sim.turbulence`), then the gust advances.
 
 A run departs when its state is not finite or its angle of attack leaves the reference's trim
 by more than ``depart_alpha_rad``; it is then frozen (the rest of its record is NaN).
 
 Numba caches this kernel on disk under a stamp that holds the sources of every module it inlines
 (:mod:`plant_sim.jit`): an edit to :mod:`plant_sim.equations`, :mod:`plant_sim.turbulence`,
-:mod:`interfaces.schedule` or the law's functions recompiles it.
+:mod:`interfaces.schedule`, :mod:`flight_controller.law` or :mod:`flight_controller.supervisor`
+recompiles it.
 """
 
 from __future__ import annotations
@@ -45,16 +47,18 @@ from typing import Any
 
 import numpy as np
 
-from flight_controller.switching import TIME_TOL_S
+from flight_controller import law, supervisor
+from flight_controller.law import clipped_weights, feedforward_step, law_command, scheduled_level
+from flight_controller.supervisor import RULE_ARBITRARY, RULE_DWELL, RULE_NONE, supervise
 from interfaces import schedule
-from interfaces.schedule import select_level
 from plant_sim.compiled import compiled_equations
 from plant_sim.equations import gust_angle_of_attack_rad, held_terms, rk4_point
 from plant_sim.jit import compile_functions
 from plant_sim.turbulence import compiled_filter, gust_next, gust_output
 
-RULE_DWELL, RULE_ARBITRARY, RULE_NONE = 0, 1, 2
-"""Switching classes of the kernel: PDT/MPDT gate (per-mode tau), any switch, no switch."""
+__all__ = ["N_F", "N_I", "N_O", "N_REC", "N_REF", "RULE_ARBITRARY", "RULE_DWELL", "RULE_NONE", "compiled_fly_block",
+           "fly_block"]
+
 N_REF = 11
 """Columns of the reference table: H_r, V_r, H_r', V_r', alpha_eq, phi_eq, de_eq, eta1_eq, eta2_eq, H_c, V_c."""
 N_REC = 18
@@ -62,57 +66,6 @@ N_REC = 18
 F_XE, F_XU, F_ENTERED, F_RUN_LEN, N_F = 0, 2, 6, 7, 8
 I_MODE, I_FIRST, I_RUN_COUNT, I_SWITCHES, I_DEPARTED, I_CLIPPED, I_LEVEL, N_I = 0, 1, 2, 3, 4, 5, 6, 7
 O_DEPART_T, O_MAX_EH, O_MAX_EV, N_O = 0, 1, 2, 3
-
-
-def _solve6(m: Any, r0: float, r1: float) -> tuple[float, float, float, float, float, float]:
-    """Solve m d = [r0, r1, 0, 0, 0, 0] (6 x 6, partial pivoting); m is overwritten."""
-    b = np.zeros(6)
-    b[0], b[1] = r0, r1
-    for col in range(6):
-        piv = col
-        best = abs(m[col, col])
-        for r in range(col + 1, 6):
-            if abs(m[r, col]) > best:
-                best, piv = abs(m[r, col]), r
-        if piv != col:
-            for c in range(6):
-                m[col, c], m[piv, c] = m[piv, c], m[col, c]
-            b[col], b[piv] = b[piv], b[col]
-        for r in range(col + 1, 6):
-            f = m[r, col] / m[col, col]
-            for c in range(col, 6):
-                m[r, c] -= f * m[col, c]
-            b[r] -= f * b[col]
-    d = np.zeros(6)
-    for r in range(5, -1, -1):
-        acc = b[r]
-        for c in range(r + 1, 6):
-            acc -= m[r, c] * d[c]
-        d[r] = acc / m[r, r]
-    return d[0], d[1], d[2], d[3], d[4], d[5]
-
-
-def _quadratic(r: Any, x: Any) -> float:
-    """x' P x = |R x|^2 with R the upper Cholesky factor of P (half the products of x' P x)."""
-    acc = 0.0
-    for a in range(x.shape[0]):
-        row = 0.0
-        for b in range(a, x.shape[0]):
-            row += r[a, b] * x[b]
-        acc += row * row
-    return acc
-
-
-def _nearest_core(core: Any, v: float, h: float) -> int:
-    """First partition whose core holds (V, H), else the nearest core (as the supervisor)."""
-    best, best_d = 0, math.inf
-    for i in range(core.shape[0]):
-        dv = max(core[i, 0] - v, 0.0, v - core[i, 1])
-        dh = max(core[i, 2] - h, 0.0, h - core[i, 3])
-        d = dv / (core[i, 1] - core[i, 0]) + dh / (core[i, 3] - core[i, 2])
-        if d < best_d:
-            best, best_d = i, d
-    return best
 
 
 def fly_block(
@@ -184,59 +137,28 @@ P_l = R_l' R_l on the schedule's states and
             if k % env_every == 0:
                 env[j, k // env_every, 0] = e_v
                 env[j, k // env_every, 1] = e_h
-            # 3. supervisor
-            mode = xi[j, I_MODE]
-            inside = (sup_dom[mode, 0] <= vm <= sup_dom[mode, 1]) and (sup_dom[mode, 2] <= hm <= sup_dom[mode, 3])
-            if not inside:
-                proposed = _nearest_core(core, vm, hm)
-                if proposed != mode:
-                    held = t - xf[j, F_ENTERED]
-                    first_ok = xi[j, I_FIRST] != 0 and init_dwell
-                    tau_done = first_ok or held >= tau[mode] + TIME_TOL_S
-                    if rule == RULE_ARBITRARY:
-                        allowed = True
-                    elif rule == RULE_NONE:
-                        allowed = False
-                    else:
-                        allowed = tau_done or (xi[j, I_RUN_COUNT] + 1 <= q_max
-                                               and xf[j, F_RUN_LEN] + held <= period_t_s - TIME_TOL_S)
-                    if allowed:
-                        if rule == RULE_DWELL:
-                            if tau_done:
-                                xi[j, I_RUN_COUNT] = 0
-                                xf[j, F_RUN_LEN] = 0.0
-                            else:
-                                xi[j, I_RUN_COUNT] += 1
-                                xf[j, F_RUN_LEN] += held
-                        ns = xi[j, I_SWITCHES]
-                        if ns < n_sw:
-                            sw_t[j, ns] = t
-                            sw_m[j, ns] = proposed
-                        xi[j, I_SWITCHES] = ns + 1
-                        xi[j, I_MODE] = proposed
-                        xi[j, I_FIRST] = 0
-                        xf[j, F_ENTERED] = t
-                        mode = proposed
-            # weights, clipped to the active domain
-            tt = (vm - lam_dom[mode, 0]) / (lam_dom[mode, 1] - lam_dom[mode, 0])
-            ss = (hm - lam_dom[mode, 2]) / (lam_dom[mode, 3] - lam_dom[mode, 2])
-            tt = 0.0 if tt < 0.0 else (1.0 if tt > 1.0 else tt)
-            ss = 0.0 if ss < 0.0 else (1.0 if ss > 1.0 else ss)
-            uu, rr = 1.0 - tt, 1.0 - ss
-            b0, b1, b2 = uu * uu, 2.0 * tt * uu, tt * tt
-            l0, l1, l2, l3, l4, l5 = b0 * rr, b0 * ss, b1 * rr, b1 * ss, b2 * rr, b2 * ss
-            # 2. equilibrium and feed-forward
+            # 3. supervisor (flight_controller.supervisor.supervise)
+            mode, _, switched, entered, first, run_count, run_len = supervise(
+                sup_dom, core, tau, rule, q_max, period_t_s, init_dwell, t, vm, hm, xi[j, I_MODE],
+                xf[j, F_ENTERED], xi[j, I_FIRST] != 0, xi[j, I_RUN_COUNT], xf[j, F_RUN_LEN])
+            if switched:
+                ns = xi[j, I_SWITCHES]
+                if ns < n_sw:
+                    sw_t[j, ns] = t
+                    sw_m[j, ns] = mode
+                xi[j, I_SWITCHES] = ns + 1
+                xi[j, I_MODE], xi[j, I_FIRST], xi[j, I_RUN_COUNT] = mode, 1 if first else 0, run_count
+                xf[j, F_ENTERED], xf[j, F_RUN_LEN] = entered, run_len
+            # weights of eq. (4), clipped to the active domain (flight_controller.law.clipped_weights)
+            lam = clipped_weights(vm, hm, lam_dom[mode, 0], lam_dom[mode, 1], lam_dom[mode, 2], lam_dom[mode, 3])
+            # 2. equilibrium and feed-forward (flight_controller.law.feedforward_step)
             ea, phi_eq, de_eq, e1q, e2q = ref[k, 4], ref[k, 5], ref[k, 6], ref[k, 7], ref[k, 8]
             et = ea
             if ff_on and (h_rate != 0.0 or v_rate != 0.0):
-                for r in range(6):
-                    for q in range(6):
-                        mm[r, q] = (l0 * ff[mode, 0, r, q] + l1 * ff[mode, 1, r, q] + l2 * ff[mode, 2, r, q]
-                                    + l3 * ff[mode, 3, r, q] + l4 * ff[mode, 4, r, q] + l5 * ff[mode, 5, r, q])
-                da, dth, d1, d2, dp, dd = _solve6(mm, h_rate, v_rate)
+                da, dth, d1, d2, dp, dd = feedforward_step(ff[mode], lam, h_rate, v_rate, mm)
                 ea, et, e1q, e2q = ea + da, et + dth, e1q + d1, e2q + d2
                 phi_eq, de_eq = phi_eq + dp, de_eq + dd
-            # 4. law, filter, saturation, anti-windup
+            # 4. level, law, filter, saturation, anti-windup (flight_controller.law)
             xcl[0], xcl[1], xcl[2], xcl[3], xcl[4] = hm - h_r, vm - v_r, xm[2] - ea, xm[3] - et, xm[4]
             xcl[5], xcl[6], xcl[7], xcl[8] = xm[5] - e1q, xm[6], xm[7] - e2q, xm[8]
             for i in range(6):
@@ -247,53 +169,13 @@ P_l = R_l' R_l on the schedule's states and
                     xr[i] = xcl[i]
                 for i in range(6):
                     xr[5 + i] = xcl[9 + i]
-                # select_level reads the outer levels' values only when the state has left the active
-                # level's set: inside it, only the active and the inner levels' forms are evaluated
-                vals[lev] = _quadratic(lyap[lev], xr)
-                lo = 0 if vals[lev] > 1.0 else lev
-                for q_l in range(lo):
-                    vals[q_l] = math.inf
-                for q_l in range(lo, n_lev):
-                    if q_l != lev:
-                        vals[q_l] = _quadratic(lyap[q_l], xr)
-                lev = select_level(vals, lev, entry_value)
+                lev = scheduled_level(lyap, entry_value, xr, lev, vals)
                 xi[j, I_LEVEL] = lev
-            g = gains[lev]
-            for r in range(2):
-                for q in range(15):
-                    kv[r, q] = (l0 * g[mode, 0, r, q] + l1 * g[mode, 1, r, q] + l2 * g[mode, 2, r, q]
-                                + l3 * g[mode, 3, r, q] + l4 * g[mode, 4, r, q] + l5 * g[mode, 5, r, q])
-            v0 = 0.0
-            v1 = 0.0
-            for q in range(15):
-                v0 += kv[0, q] * xcl[q]
-                v1 += kv[1, q] * xcl[q]
-            xu0, xu1, xu2, xu3 = xf[j, F_XU], xf[j, F_XU + 1], xf[j, F_XU + 2], xf[j, F_XU + 3]
-            f0 = c_avg[0, 0] * xu0 + c_avg[0, 1] * xu1 + c_avg[0, 2] * xu2 + c_avg[0, 3] * xu3 \
-                + d_avg[0, 0] * v0 + d_avg[0, 1] * v1
-            f1 = c_avg[1, 0] * xu0 + c_avg[1, 1] * xu1 + c_avg[1, 2] * xu2 + c_avg[1, 3] * xu3 \
-                + d_avg[1, 0] * v0 + d_avg[1, 1] * v1
-            u_phi = phi_eq + f0
-            u_de = de_eq + f1
-            hi0, hi1, lo0, lo1 = u_phi > lim[1], u_de > lim[3], u_phi < lim[0], u_de < lim[2]
-            phi = min(max(u_phi, lim[0]), lim[1])
-            de = min(max(u_de, lim[2]), lim[3])
-            saturated = hi0 or hi1 or lo0 or lo1
+            phi, de, saturated = law_command(gains[lev, mode], lam, xcl, kv, a_d, b_d, c_avg, d_avg, lim, phi_eq,
+                                             de_eq, (hm - h_r) * h, (vm - v_r) * h, anti_windup,
+                                             xf[j, F_XE:F_XE + 2], xf[j, F_XU:F_XU + 4])
             if saturated:
                 xi[j, I_CLIPPED] += 1
-            dxe_h = (hm - h_r) * h
-            dxe_v = (vm - v_r) * h
-            frozen = False
-            if anti_windup and saturated:
-                dv0 = kv[0, 9] * dxe_h + kv[0, 10] * dxe_v
-                dv1 = kv[1, 9] * dxe_h + kv[1, 10] * dxe_v
-                frozen = (hi0 and dv0 > 0.0) or (lo0 and dv0 < 0.0) or (hi1 and dv1 > 0.0) or (lo1 and dv1 < 0.0)
-            if not frozen:
-                xf[j, F_XE] += dxe_h
-                xf[j, F_XE + 1] += dxe_v
-            for i in range(4):
-                xf[j, F_XU + i] = (a_d[i, 0] * xu0 + a_d[i, 1] * xu1 + a_d[i, 2] * xu2 + a_d[i, 3] * xu3
-                                   + b_d[i, 0] * v0 + b_d[i, 1] * v1)
             # 5. vehicle, gust held over the period
             ug, wg, ag = 0.0, 0.0, 0.0
             if gust_on:
@@ -338,9 +220,10 @@ def compiled_fly_block() -> Callable[..., None]:
     """:func:`fly_block` compiled by numba on first use (:func:`plant_sim.jit.compile_functions`; cached on disk
     under a stamp of every source it inlines), with the compiled vehicle, gust filter and level selection."""
     if not _compiled:
+        level = compile_functions(schedule, ("select_level",), inline=("select_level",))
         uses = {**compiled_equations(), **compiled_filter(),
-                **compile_functions(schedule, ("select_level",), inline=("select_level",))}
-        inline = ("_solve6", "_quadratic", "_nearest_core")
-        _compiled.update(compile_functions(sys.modules[__name__], (*inline, "fly_block"), inline=inline, uses=uses))
+                **compile_functions(law, law.COMPILED, inline=law.COMPILED, uses=level),
+                **compile_functions(supervisor, supervisor.COMPILED, inline=supervisor.COMPILED)}
+        _compiled.update(compile_functions(sys.modules[__name__], ("fly_block",), uses=uses))
     fly: Callable[..., None] = _compiled["fly_block"]
     return fly
