@@ -3,7 +3,8 @@
 :class:`StationPort` accepts stations and writes to them without blocking (a slow station never
 stalls the loop; one whose backlog passes :data:`~flight_controller.fc_config.MAX_GS_BACKLOG_BYTES`
 is dropped); :class:`GroundStationConnection` is one station: its parser, its backlog, its link
-health and its ``HSV_TELEMETRY`` stream (:meth:`StationPort.send_telemetry`: frames in the ordered
+health, its :class:`~flight_controller.gcs_streams.StreamSchedule` of the stock messages and its
+``HSV_TELEMETRY`` stream (:meth:`StationPort.send_telemetry`: frames in the ordered
 backlog, written in batches, dropped and counted past
 :data:`~flight_controller.fc_config.TELEMETRY_BACKLOG_BYTES`). The protocol on top:
 :class:`flight_controller.gs_server.GroundStationServer`.
@@ -19,6 +20,7 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from flight_controller.fc_config import MAX_GS_BACKLOG_BYTES, TELEMETRY_BACKLOG_BYTES
+from flight_controller.gcs_streams import StreamSchedule
 from interfaces.frames import FrameIntake, IntakeCounters
 from interfaces.mavlink import (
     COMPONENT_ID_AUTOPILOT,
@@ -68,6 +70,8 @@ class GroundStationConnection:
         self.last_bytes_s = now_s
         self.heard = False  # an (authenticated) message came from this station
         self.lost_reported = False
+        self.schedule = StreamSchedule()
+        """When each streamed stock message is due to this station (MAV_CMD_SET_MESSAGE_INTERVAL)."""
         self.telemetry_every = 0
         """Send ``HSV_TELEMETRY`` every this many control steps (0: not asked for)."""
         self.telemetry_sent = 0
@@ -199,6 +203,13 @@ class StationPort:
     def send_to(self, station: GroundStationConnection, msg: Any) -> None:
         if not station.queue(station.frame(msg)):
             self.drop(station)
+
+    def send_all(self, station: GroundStationConnection, msgs: list[Any]) -> None:
+        """``msgs`` to one station, in order (the rest not once it is dropped)."""
+        for msg in msgs:
+            if not station.queue(station.frame(msg)):
+                self.drop(station)
+                return
 
     def broadcast(self, msg: Any) -> None:
         """``msg`` to every station, framed for each (:meth:`GroundStationConnection.frame`)."""

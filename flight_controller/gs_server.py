@@ -2,14 +2,16 @@
 
 :class:`GroundStationServer` accepts stations on the ground-station port (127.0.0.1:5760),
 sends without blocking (a slow station never stalls the loop; one whose backlog passes 1 MiB is
-dropped), streams HEARTBEAT and SYS_STATUS (1 Hz), ATTITUDE, VFR_HUD, GLOBAL_POSITION_INT,
-ALTITUDE and HSV_CONTROLLER_STATUS (``gs_stream_hz``; what stock stations make of them:
-:mod:`flight_controller.gcs_messages`) and STATUSTEXT on events, answers the reference commands
-(COMMAND_LONG 178/186 and the rate-limited 43000/43001, by COMMAND_ACK; a reference outside the
-envelope is DENIED with its reason), the requests for messages (MAV_CMD_GET_HOME_POSITION,
-MAV_CMD_REQUEST_MESSAGE), the mission list (empty) and the PARAM protocol, and tracks whether an
-(authenticated, with signing) station is heard. Any other command is UNSUPPORTED, said once by
-STATUSTEXT per command id.
+dropped), streams HEARTBEAT (1 Hz, fixed), SYS_STATUS and EXTENDED_SYS_STATE (1 Hz), ATTITUDE,
+VFR_HUD, GLOBAL_POSITION_INT, ALTITUDE, LOCAL_POSITION_NED and HSV_CONTROLLER_STATUS
+(``HSV_GS_RATE``), each station at the intervals it set (:mod:`flight_controller.gcs_streams`;
+what stock stations make of the messages: :mod:`flight_controller.gcs_messages`), and STATUSTEXT
+on events; answers the commands of :data:`flight_controller.gcs_commands.COMMAND_PARAMS` (the
+reference commands COMMAND_LONG 178/186 and the rate-limited 43000/43001, a reference outside
+the envelope DENIED with its reason; the requests for messages; the message intervals) and the
+injections by COMMAND_ACK (:class:`flight_controller.gcs_commands.GcsCommands`), the mission list
+(empty) and the PARAM protocol, and tracks whether an (authenticated, with signing) station is
+heard. Any other command is UNSUPPORTED, said once by STATUSTEXT per command id.
 
 ``HSV_TELEMETRY`` (one control step's :class:`interfaces.topics.TelemetrySample`, what the
 zenoh telemetry carries) goes to each station that asked for it with
@@ -30,7 +32,6 @@ never touches the plant link.
 
 from __future__ import annotations
 
-import math
 import selectors
 import time
 from typing import Any, Protocol
@@ -38,22 +39,28 @@ from typing import Any, Protocol
 from flight_controller.fc_config import (
     FAILSAFE_GCS_LOST,
     GS_READ_BYTES,
-    MAV_CMD_SET_MESSAGE_INTERVAL,
-    REFERENCE_COMMANDS,
     Controller,
     FlightControllerConfig,
     FlightControllerSummary,
     Parameter,
 )
-from flight_controller.gcs_commands import REQUEST_COMMANDS, reference_command, requested_message_id
-from flight_controller.gcs_messages import heartbeat_message, home_position_message, stream_messages, sys_status_message
-from flight_controller.gs_port import GroundStationConnection, StationPort, telemetry_every
+from flight_controller.gcs_commands import MSG_ID_AUTOPILOT_VERSION, GcsCommands
+from flight_controller.gcs_messages import (
+    autopilot_version_message,
+    extended_sys_state_message,
+    heartbeat_message,
+    home_position_message,
+    project_version,
+    stream_messages,
+    sys_status_message,
+)
+from flight_controller.gcs_streams import MSG_EXTENDED_SYS_STATE, MSG_SYS_STATUS, STEP_STREAM, StreamTiming
+from flight_controller.gs_port import GroundStationConnection, StationPort
 from flight_controller.link import receive
 from flight_controller.navigation import DeadReckoning
 from flight_controller.parameters import START_PARAMETERS, ParameterProtocol, controller_parameters, start_point
 from flight_controller.telemetry import ZenohTelemetry
-from interfaces.injection import INJECTION_COMMANDS, Injection, InjectionError
-from interfaces.mavlink import MSG_ID_TELEMETRY, SYSTEM_ID_VEHICLE
+from interfaces.injection import Injection
 from interfaces.signing import is_authenticated, setup_controller_command_signing
 from interfaces.topics import TELEMETRY_BATCH_PERIOD_S, TelemetrySample
 
@@ -138,14 +145,13 @@ class GroundStationServer(StationPort):
         self.params: dict[str, Parameter] = controller_parameters(config, controller)
         self.param_protocol = ParameterProtocol(self.params, controller, self.mav, dialect.MAV_PARAM_TYPE_REAL32)
         self.nav = DeadReckoning(start_point(self.params))
-        self._unsupported_told: set[int] = set()  # command ids a STATUSTEXT said were unsupported
+        self.commands = GcsCommands(self)
+        self.version = project_version()
         self._next_hb_s = 0.0
-        self._next_stream_s = 0.0
         self.next_due_s = 0.0
         """When :meth:`periodic` has work next (monotonic s)."""
         self._gcs_ever_heard = False
         self._gcs_last_heard_s = 0.0
-        self._last_injection: tuple[Any, ...] | None = None
 
     def listen(self) -> int:
         """Bind and listen on the configured ground-station address; return the port."""
@@ -207,101 +213,36 @@ class GroundStationServer(StationPort):
             self.on_param_set(station, msg)
 
     def on_command(self, station: GroundStationConnection, msg: Any) -> None:
-        if msg.target_system not in (0, SYSTEM_ID_VEHICLE):
-            return
-        d = self.dialect
-        if msg.command in INJECTION_COMMANDS:
-            self.on_injection(station, msg)
-            return
-        if msg.command in REQUEST_COMMANDS:
-            self.on_request(station, msg)
-            return
-        if msg.command == MAV_CMD_SET_MESSAGE_INTERVAL and math.isfinite(msg.param1) \
-                and int(msg.param1) == MSG_ID_TELEMETRY:
-            self.on_telemetry_interval(station, msg)
-            return
-        if msg.command not in REFERENCE_COMMANDS:
-            result, reason = d.MAV_RESULT_UNSUPPORTED, ""
-            self.summary.commands_unsupported += 1
-            if msg.command not in self._unsupported_told:  # once per command id: stations resend requests
-                self._unsupported_told.add(msg.command)
-                reason = f"command {msg.command} unsupported"
-        else:
-            result, reason = reference_command(d, msg, self.controller, self.config.envelope, self.vehicle)
-        accepted = result == d.MAV_RESULT_ACCEPTED
-        if msg.command in REFERENCE_COMMANDS:
-            if accepted:
-                self.summary.commands_accepted += 1
-            else:
-                self.summary.commands_refused += 1
-        if reason:  # the reason first, so that a station holding the ACK has it already
-            self.statustext(4 if not accepted else 6, reason)
-        ack = self.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
-        self.send_to(station, ack)
-        self.telemetry.event("command", command=msg.command, confirmation=msg.confirmation, accepted=accepted,
-                             reason=reason)
-
-    def on_injection(self, station: GroundStationConnection, msg: Any) -> None:
-        """An injection command (:mod:`interfaces.injection`): queued for the plant and ACKed ACCEPTED, or
-        DENIED with its reason. A resend of the last accepted one (the ACK was lost) is ACKed again, not
-        queued twice."""
-        d = self.dialect
-        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-        key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.command, params)
-        reason = ""
-        if msg.confirmation > 0 and key == self._last_injection:
-            result = d.MAV_RESULT_ACCEPTED
-        elif not self.vehicle.linked:
-            result, reason = d.MAV_RESULT_TEMPORARILY_REJECTED, "injection refused: not linked to the plant yet"
-        else:
-            try:
-                inj = self.vehicle.inject(msg.command, params)
-            except InjectionError as exc:
-                result, reason = d.MAV_RESULT_DENIED, f"injection refused: {exc}"
-            else:
-                result = d.MAV_RESULT_ACCEPTED
-                reason = f"queued: {inj.describe(self.config.control_period_s)}"
-                self._last_injection = key
-        accepted = result == d.MAV_RESULT_ACCEPTED
-        if reason:
-            self.statustext(6 if accepted else 4, reason)
-            if accepted:
-                self.summary.injections_accepted += 1
-            else:
-                self.summary.injections_refused += 1
-        self.send_to(station, self.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(),
-                                                          msg.get_srcComponent()))
-        self.telemetry.event("command", command=msg.command, confirmation=msg.confirmation, accepted=accepted,
-                             reason=reason)
-
-    def on_telemetry_interval(self, station: GroundStationConnection, msg: Any) -> None:
-        """MAV_CMD_SET_MESSAGE_INTERVAL for ``HSV_TELEMETRY`` (:func:`~flight_controller.gs_port.telemetry_every`)."""
-        every = telemetry_every(msg.param2, self.config.control_period_s)
-        if every is not None:
-            station.telemetry_every = every
-        result = self.dialect.MAV_RESULT_ACCEPTED if every is not None else self.dialect.MAV_RESULT_DENIED
-        self.send_to(station, self.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(),
-                                                          msg.get_srcComponent()))
+        """A COMMAND_LONG (:meth:`flight_controller.gcs_commands.GcsCommands.on_command`)."""
+        self.commands.on_command(station, msg)
 
     def stream_telemetry(self, sample: TelemetrySample) -> None:
         """``sample`` as ``HSV_TELEMETRY`` to the stations that asked (:meth:`StationPort.send_telemetry`)."""
         self.send_telemetry(sample, self.summary, self.statustext)
 
-    def on_request(self, station: GroundStationConnection, msg: Any) -> None:
-        """MAV_CMD_GET_HOME_POSITION, MAV_CMD_REQUEST_MESSAGE (param1 the message id; the answer goes to
-        the requester): ACCEPTED then the message, or DENIED for one this vehicle does not send."""
+    def stream_timing(self) -> StreamTiming:
+        """The default intervals of the streams now and the shortest one (the control period)."""
+        return StreamTiming(self.config.heartbeat_period_s, 1.0 / self.params["HSV_GS_RATE"].value,
+                            self.config.control_period_s)
+
+    def message_now(self, msg_id: int) -> Any | None:
+        """The message ``msg_id`` as it would be sent now (None: one this vehicle does not send, or one of
+        the step's before the first step)."""
         d = self.dialect
-        msg_id = requested_message_id(d, msg)
-        available = {d.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat, d.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
-                     d.MAVLINK_MSG_ID_HOME_POSITION: self.home_position}
+        if msg_id == d.MAVLINK_MSG_ID_HEARTBEAT:
+            return self.heartbeat()
+        if msg_id == MSG_SYS_STATUS:
+            return self.sys_status()
+        if msg_id == MSG_EXTENDED_SYS_STATE:
+            return extended_sys_state_message(self.mav, flying=self.vehicle.flying)
+        if msg_id == d.MAVLINK_MSG_ID_HOME_POSITION:
+            return self.home_position()
+        if msg_id == MSG_ID_AUTOPILOT_VERSION:
+            return autopilot_version_message(self.mav, self.version)
         last = self.vehicle.last
-        streamed = {m.get_msgId(): m for m in self.stream_messages(last)} if last is not None else {}
-        reply = available[msg_id]() if msg_id in available else streamed.get(msg_id)
-        result = d.MAV_RESULT_ACCEPTED if reply is not None else d.MAV_RESULT_DENIED
-        self.send_to(station, self.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(),
-                                                          msg.get_srcComponent()))
-        if reply is not None:
-            self.send_to(station, reply)
+        if msg_id not in STEP_STREAM or last is None:
+            return None
+        return self.stream_messages(last)[STEP_STREAM.index(msg_id)]
 
     def on_param_set(self, station: GroundStationConnection, msg: Any) -> None:
         """PARAM_SET within the parameter's bounds; the value now in force is echoed to every station (and
@@ -343,7 +284,6 @@ class GroundStationServer(StationPort):
             self._next_hb_s = now + self.config.heartbeat_period_s
             hb = self.heartbeat()
             self.broadcast(hb)
-            self.broadcast(self.sys_status())
         gcs_tmo = self.params["HSV_GCS_TMO"].value
         for station in list(self.stations.values()):
             if not station.lost_reported and now - station.last_heard_s > gcs_tmo:
@@ -363,12 +303,8 @@ class GroundStationServer(StationPort):
                                 "holding the current reference")
         if self.vehicle.last is not None:
             self.track(self.vehicle.last)
-        if now >= self._next_stream_s:
-            self._next_stream_s = now + 1.0 / self.params["HSV_GS_RATE"].value
-            if self.vehicle.last is not None and self.stations:
-                for msg in self.stream_messages(self.vehicle.last):
-                    self.broadcast(msg)
-        due_s = min(self._next_hb_s, self._next_stream_s)
+        self.stream(now)
+        due_s = min([self._next_hb_s, *(st.schedule.wake_s for st in self.stations.values())])
         for station in list(self.stations.values()):
             if station.release_due(now) and not station.flush():
                 self.drop(station)
@@ -376,6 +312,30 @@ class GroundStationServer(StationPort):
                 due_s = min(due_s, station.held_since_s + TELEMETRY_BATCH_PERIOD_S)
         self.next_due_s = due_s
         return hb
+
+    def stream(self, now: float) -> None:
+        """Each station the streamed messages due to it (:meth:`~flight_controller.gcs_streams.StreamSchedule.due`),
+        each message built once for all; the step's before the first step are skipped (their time goes by)."""
+        timing = self.stream_timing()
+        step: list[Any] | None = None
+        status: dict[int, Any] = {}
+        for station in list(self.stations.values()):
+            due = station.schedule.due(now, timing)
+            if not due:
+                continue
+            msgs = []
+            for msg_id in due:
+                if msg_id in STEP_STREAM:
+                    if step is None:
+                        last = self.vehicle.last
+                        step = self.stream_messages(last) if last is not None else []
+                    if step:
+                        msgs.append(step[STEP_STREAM.index(msg_id)])
+                else:
+                    if msg_id not in status:
+                        status[msg_id] = self.message_now(msg_id)
+                    msgs.append(status[msg_id])
+            self.send_all(station, msgs)
 
     def sys_status(self) -> Any:
         """SYS_STATUS of the controller's links and failsafes (:func:`sys_status_message`)."""
@@ -396,6 +356,6 @@ class GroundStationServer(StationPort):
         self.nav.update(s.step, s.t_s, s.velocity_ftps, s.theta_rad - s.alpha_rad)
 
     def stream_messages(self, s: TelemetrySample) -> list[Any]:
-        """ATTITUDE, VFR_HUD, GLOBAL_POSITION_INT, ALTITUDE and HSV_CONTROLLER_STATUS of the step ``s``."""
+        """The messages of :data:`~flight_controller.gcs_streams.STEP_STREAM` of the step ``s``."""
         self.track(s)
-        return stream_messages(self.mav, s, self.nav.fix(), self.summary, self.vehicle.plant.up)
+        return stream_messages(self.mav, s, self.nav.fix(), self.nav.start, self.summary, self.vehicle.plant.up)

@@ -11,11 +11,16 @@
   (from PyPI, ``--non-interactive``) connected for 20 s: no wrong mode name, no ``fence breach``, no
   repeated ``unsupported`` line, and its ``setspeed`` becomes the controller's commanded velocity (flight
   log); meanwhile a client that knows only the common dialect sees GLOBAL_POSITION_INT move as VFR_HUD's
-  groundspeed and heading say.
+  groundspeed and heading say, learns the autopilot (AUTOPILOT_VERSION on 520 and on REQUEST_MESSAGE
+  148, only the capabilities the vehicle has), sees it in the air (EXTENDED_SYS_STATE) and its velocity
+  in LOCAL_POSITION_NED (GLOBAL_POSITION_INT's int16 clipped), and sets ATTITUDE's rate for itself
+  alone (MAV_CMD_SET_MESSAGE_INTERVAL, counted by the vehicle's clock).
 * One lockstep flight at ten times real time with each controller: the vehicle's clock is the
-  simulation's, so the fixes over their ``time_boot_ms`` still move at VFR_HUD's groundspeed; and the
+  simulation's, so the fixes over their ``time_boot_ms`` still move at VFR_HUD's groundspeed; the
   frames of every component come numbered one by one on each station's link (a common-dialect client's
-  loss counters read 0, while another station asks for messages of its own).
+  loss counters read 0, while another station asks for messages of its own); and NaN is refused only in
+  the parameters a command uses (DO_CHANGE_SPEED with NaN in param3 and param4 flown, in param2
+  DENIED; every command of the table both ways).
 """
 
 from __future__ import annotations
@@ -271,8 +276,9 @@ t_s = 0.0
 velocity_ftps = 8500.0
 altitude_ft = 86000.0
 """
-FLIGHT_S = 27.0
-"""Real-time flight: MAVProxy starts once it flies and stays 20 s after it has seen the vehicle."""
+FLIGHT_S = 32.0
+"""Real-time flight: MAVProxy starts once it flies and stays 20 s after it has seen the vehicle (the
+common-dialect clients' tests, about 15 s, run meanwhile)."""
 MAVPROXY_CONNECTED_S = 20.0
 SETSPEED_MPS = 2600.0
 """MAVProxy's ``setspeed`` (m/s): 8530.18 ft/s after the controller's 0.01 ft/s rounding."""
@@ -389,6 +395,168 @@ def test_a_common_dialect_client_sees_the_position_move_as_speed_and_heading_say
     assert haversine_m(34.0, -119.2, lat1, lon1) < 120_000.0 and lon2 < lon1
     assert 85_900.0 < last.alt / 1000.0 * FT_PER_M < 86_100.0 and last.relative_alt == last.alt
     assert abs(last.vz) < 1000 and last.vy == -32768  # climbing little; westward speed beyond int16 cm/s
+
+
+@contextlib.contextmanager
+def common_client(port: int, source_system: int) -> Iterator[Any]:
+    """A pymavlink client that knows only the common dialect, announced by a GCS heartbeat."""
+    from pymavlink import mavutil
+
+    client = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", dialect="common", source_system=source_system)
+    try:
+        client.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        yield client
+    finally:
+        client.close()
+
+
+def send_command(client: Any, command: int, *params: float) -> None:
+    """COMMAND_LONG to the vehicle; the parameters not given are NaN (unused, as MAVLink allows)."""
+    p = [*params, *([math.nan] * (7 - len(params)))]
+    client.mav.command_long_send(1, 1, command, 0, *p)
+
+
+def collect(client: Any, types: list[str], seconds: float) -> list[Any]:
+    """The messages of ``types`` that arrive within ``seconds``, in order."""
+    out = []
+    deadline = time.monotonic() + seconds
+    while (left := deadline - time.monotonic()) > 0:
+        m = client.recv_match(type=types, blocking=True, timeout=min(left, 1.0))
+        if m is not None:
+            out.append(m)
+    return out
+
+
+def until_ack(client: Any, command: int, types: list[str] | None = None,
+              timeout_s: float = 15.0) -> tuple[Any, list[Any]]:
+    """Read until the COMMAND_ACK of ``command``: (the ACK, the messages of ``types`` that came before it)."""
+    before: list[Any] = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        m = client.recv_match(type=["COMMAND_ACK", *(types or [])], blocking=True, timeout=1.0)
+        if m is None:
+            continue
+        if m.get_type() == "COMMAND_ACK" and m.command == command:
+            return m, before
+        before.append(m)
+    raise AssertionError(f"no COMMAND_ACK of {command} within {timeout_s} s")
+
+
+def rate_hz(msgs: list[Any]) -> float:
+    """Messages per simulated second, by their ``time_boot_ms`` (the vehicle's clock)."""
+    span_s = (msgs[-1].time_boot_ms - msgs[0].time_boot_ms) / 1000.0
+    return (len(msgs) - 1) / float(span_s)
+
+
+def test_a_common_dialect_client_learns_the_autopilot_and_sees_it_in_the_air(stock_flight: dict[str, Any]) -> None:
+    """AUTOPILOT_VERSION on MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES and on REQUEST_MESSAGE 148 (NaN in the
+    parameters they do not use), with only the capabilities the vehicle has; EXTENDED_SYS_STATE in the air;
+    LOCAL_POSITION_NED carrying the hypersonic velocity that GLOBAL_POSITION_INT's int16 clips."""
+    from importlib import metadata
+
+    from pymavlink.dialects.v20 import common as c
+
+    with common_client(stock_flight["gs_port"], 251) as stock:
+        versions = []
+        for cmd, params in ((520, (1.0,)), (512, (148.0,))):
+            send_command(stock, cmd, *params)
+            ack, _ = until_ack(stock, cmd)
+            assert ack.result == c.MAV_RESULT_ACCEPTED, (cmd, ack)
+            assert (ack.progress, ack.result_param2) == (0, 0)  # the C library's trimmed zeros stay zeros
+            version = stock.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=10)
+            assert version is not None, cmd
+            versions.append(version)
+        stock.mav.command_int_send(1, 1, 0, 178, 0, 0, 0.0, 2600.0, 0.0, 0.0, 0, 0, 0.0)
+        ack, _ = until_ack(stock, 178)
+        assert ack.result == c.MAV_RESULT_COMMAND_LONG_ONLY  # so the COMMAND_INT bit must be clear
+        msgs = collect(stock, ["EXTENDED_SYS_STATE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "VFR_HUD",
+                               "ATTITUDE"], 2.5)
+    for version in versions:
+        caps = version.capabilities
+        assert caps == c.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | c.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+        for absent in ("COMMAND_INT", "MISSION_INT", "MISSION_FENCE", "MISSION_RALLY", "FTP", "SET_ATTITUDE_TARGET",
+                       "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "TERRAIN",
+                       "FLIGHT_TERMINATION"):
+            assert not caps & getattr(c, f"MAV_PROTOCOL_CAPABILITY_{absent}"), absent
+        project = metadata.version("hsv-slpv")
+        major, minor, patch = (int(x) for x in project.split(".")[:3])
+        v = version.flight_sw_version
+        assert (v >> 24, (v >> 16) & 0xFF, (v >> 8) & 0xFF) == (major, minor, patch), (hex(v), project)
+        assert v & 0xFF == c.FIRMWARE_VERSION_TYPE_OFFICIAL  # a plain N.N.N version
+    attitudes = [m for m in msgs if m.get_type() == "ATTITUDE"]
+    assert attitudes and all((m.roll, m.rollspeed, m.yawspeed) == (0.0, 0.0, 0.0) for m in attitudes)  # no bank
+    states = [m for m in msgs if m.get_type() == "EXTENDED_SYS_STATE"]
+    assert states and all(s.landed_state == c.MAV_LANDED_STATE_IN_AIR for s in states)
+    assert all(s.vtol_state == c.MAV_VTOL_STATE_UNDEFINED for s in states)
+    local = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"]
+    fixes = {m.time_boot_ms: m for m in msgs if m.get_type() == "GLOBAL_POSITION_INT"}
+    ground_mps = float(np.median([m.groundspeed for m in msgs if m.get_type() == "VFR_HUD"]))
+    assert len(local) >= 10 and ground_mps > 2500.0
+    print(f"LOCAL_POSITION_NED |v_xy| {min(math.hypot(p.vx, p.vy) for p in local):.1f} - "
+          f"{max(math.hypot(p.vx, p.vy) for p in local):.1f} m/s, VFR_HUD groundspeed median {ground_mps:.1f} m/s")
+    for p in local:
+        assert math.hypot(p.vx, p.vy) == pytest.approx(ground_mps, rel=0.02)  # what GLOBAL_POSITION_INT clips
+        assert abs(p.vx) < 0.05 * ground_mps and p.vy < 0.0 and abs(p.vz) < 10.0  # west, level, from home
+        fix = fixes.get(p.time_boot_ms)  # the same step's fix: x, y is the ground distance from home
+        if fix is not None:
+            assert math.hypot(p.x, p.y) == pytest.approx(haversine_m(34.0, -119.2, fix.lat * 1e-7, fix.lon * 1e-7),
+                                                         rel=1e-3, abs=1.0)
+            assert -p.z == pytest.approx(fix.alt / 1000.0, abs=0.5) and fix.vy == -32768  # int16 cm/s clipped
+    assert sum(p.time_boot_ms in fixes for p in local) >= 10
+    flown_m = math.hypot(local[-1].x, local[-1].y) - math.hypot(local[0].x, local[0].y)
+    assert flown_m / ((local[-1].time_boot_ms - local[0].time_boot_ms) / 1000.0) == pytest.approx(ground_mps, rel=0.03)
+
+
+def test_set_message_interval_sets_attitudes_rate_for_that_station_only(stock_flight: dict[str, Any]) -> None:
+    """MAV_CMD_SET_MESSAGE_INTERVAL (NaN in param3-7): ATTITUDE at 4 Hz by the vehicle's clock, then stopped (none
+    after the ACK, while another station still gets it at the default 10 Hz), then back to the default;
+    MAV_CMD_GET_MESSAGE_INTERVAL answers each. HEARTBEAT's is fixed: DENIED."""
+    from pymavlink.dialects.v20 import common as c
+
+    port = stock_flight["gs_port"]
+    types = ["ATTITUDE", "VFR_HUD"]
+
+    def interval(client: Any) -> int:
+        send_command(client, 510, 30.0)
+        ack, _ = until_ack(client, 510)
+        assert ack.result == c.MAV_RESULT_ACCEPTED
+        answer = client.recv_match(type="MESSAGE_INTERVAL", blocking=True, timeout=10)
+        assert answer is not None and answer.message_id == 30
+        return int(answer.interval_us)
+
+    with common_client(port, 250) as stock, common_client(port, 249) as other:
+        assert interval(stock) == 100_000  # the default, HSV_GS_RATE = 10 Hz
+        send_command(stock, 511, 30.0, 250_000.0)
+        assert until_ack(stock, 511)[0].result == c.MAV_RESULT_ACCEPTED
+        got = collect(stock, types, 3.0)
+        attitudes = [m for m in got if m.get_type() == "ATTITUDE"]
+        huds = [m for m in got if m.get_type() == "VFR_HUD"]
+        assert len(attitudes) >= 6 and len(huds) >= 15
+        print(f"ATTITUDE at 250000 us: {rate_hz(attitudes):.2f} Hz by time_boot_ms, {len(attitudes)} against "
+              f"{len(huds)} VFR_HUD")
+        assert 3.0 <= rate_hz(attitudes) <= 4.4, [m.time_boot_ms for m in attitudes]
+        assert 0.3 <= len(attitudes) / len(huds) <= 0.5
+        assert interval(stock) == 250_000
+
+        send_command(stock, 511, 30.0, -1.0)  # stop
+        assert until_ack(stock, 511)[0].result == c.MAV_RESULT_ACCEPTED
+        other.recv_match(type="ATTITUDE", blocking=True, timeout=10)  # the other station reads from now on
+        got = collect(stock, types, 1.5)
+        assert [m for m in got if m.get_type() == "ATTITUDE"] == [] and len(got) >= 8
+        theirs = collect(other, ["ATTITUDE"], 1.0)
+        assert len(theirs) >= 5 and rate_hz(theirs) >= 7.0  # the other station's stream is its own
+        assert interval(stock) == -1
+
+        send_command(stock, 511, 30.0, 0.0)  # the default again
+        assert until_ack(stock, 511)[0].result == c.MAV_RESULT_ACCEPTED
+        got = collect(stock, types, 1.5)
+        attitudes = [m for m in got if m.get_type() == "ATTITUDE"]
+        assert len(attitudes) >= 8 and rate_hz(attitudes) >= 7.0
+        assert interval(stock) == 100_000
+
+        send_command(stock, 511, 0.0, 2_000_000.0)  # HEARTBEAT: the link's liveness, not ours to slow
+        ack, before = until_ack(stock, 511, ["STATUSTEXT"])
+        assert ack.result == c.MAV_RESULT_DENIED and any("HEARTBEAT" in m.text for m in before)
 
 
 def test_mavproxy_names_the_mode_raises_no_alarm_and_sets_the_speed(stock_flight: dict[str, Any]) -> None:
@@ -532,3 +700,63 @@ def test_every_station_sees_each_components_frames_numbered_one_by_one(paced_fli
     for component, numbers in seqs.items():
         assert len(numbers) > 10, component
         assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(numbers)), (component, numbers)
+
+
+NAN_SPEED_MPS = 2610.0
+"""DO_CHANGE_SPEED of the common-dialect client in the paced flight: 8562.99 ft/s after the 0.01 ft/s rounding."""
+
+
+def test_nan_is_refused_only_in_the_parameters_a_command_uses(paced_flight: dict[str, Any]) -> None:
+    """A common-dialect client's DO_CHANGE_SPEED with NaN in param3 and param4 (unused) is ACCEPTED and flown (the
+    commanded velocity becomes it and the vehicle speeds up); with NaN in param2 (the speed) DENIED, with the
+    reason first and nothing changed. Then every command of the table: NaN in each parameter it uses is DENIED
+    (naming it), NaN in all the others is not (each answered as with numbers there)."""
+    from pymavlink.dialects.v20 import common as c
+
+    from flight_controller.gcs_commands import COMMAND_PARAMS
+    from ground_station.client import GroundStationLink
+
+    port = paced_flight["gs_port"]
+    target_ftps = round(NAN_SPEED_MPS * FT_PER_M, 2)
+    ours = GroundStationLink(port=port, connect_timeout_s=30.0)  # the project's dialect: HSV_CONTROLLER_STATUS
+    try:
+        with common_client(port, 248) as stock:
+            stock.mav.command_long_send(1, 1, 178, 0, 0.0, NAN_SPEED_MPS, math.nan, math.nan, 0.0, 0.0, 0.0)
+            ack, _ = until_ack(stock, 178)
+            assert ack.result == c.MAV_RESULT_ACCEPTED
+            status = ours.wait_for("HSV_CONTROLLER_STATUS", timeout_s=20.0,
+                                   where=lambda m: abs(m.commanded_velocity_ftps - target_ftps) < 0.01)
+            assert status is not None, "the commanded velocity never became the speed asked for"
+            speeding = ours.wait_for("HSV_CONTROLLER_STATUS", timeout_s=20.0,
+                                     where=lambda m: m.sched_velocity_ftps > 8530.0)  # flown: 30 of its 63 ft/s
+            assert speeding is not None and speeding.reference_velocity_ftps > 8530.0
+
+            stock.mav.command_long_send(1, 1, 178, 0, 0.0, math.nan, -1.0, 0.0, 0.0, 0.0, 0.0)
+            ack, before = until_ack(stock, 178, ["STATUSTEXT"])
+            assert ack.result == c.MAV_RESULT_DENIED
+            assert [m.text for m in before] == ["reference refused: param2 is not finite"]
+            status = ours.wait_for("HSV_CONTROLLER_STATUS", timeout_s=20.0)
+            assert status is not None and abs(status.commanded_velocity_ftps - target_ftps) < 0.01
+
+            # every command of the table: the same numbers (no change to the flight) with NaN here or there
+            altitude_m = 86000.0 * M_PER_FT
+            numbers = {178: (0.0, NAN_SPEED_MPS), 186: (altitude_m,), 43000: (0.0, NAN_SPEED_MPS),
+                       43001: (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude_m), 410: (), 510: (30.0,), 511: (30.0, 0.0),
+                       512: (242.0,), 520: (1.0,)}
+            assert set(numbers) == set(COMMAND_PARAMS)
+            for cmd, used in COMMAND_PARAMS.items():
+                base = [*numbers[cmd], *([0.0] * (7 - len(numbers[cmd])))]
+                for i in used:
+                    p = list(base)
+                    p[i - 1] = math.nan
+                    stock.mav.command_long_send(1, 1, cmd, 0, *p)
+                    ack, before = until_ack(stock, cmd, ["STATUSTEXT"])
+                    assert ack.result == c.MAV_RESULT_DENIED, (cmd, i)
+                    assert any(f"param{i} is not finite" in m.text for m in before), (cmd, i, before)
+                p = [v if i + 1 in used else math.nan for i, v in enumerate(base)]
+                stock.mav.command_long_send(1, 1, cmd, 0, *p)
+                ack, before = until_ack(stock, cmd, ["STATUSTEXT"])
+                assert ack.result == c.MAV_RESULT_ACCEPTED, (cmd, ack, [m.text for m in before])
+                assert not any("not finite" in m.text for m in before), cmd
+    finally:
+        ours.close()

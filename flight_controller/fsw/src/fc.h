@@ -47,6 +47,7 @@
 #define FC_COMPUTE_LOG_BINS 1100u /* from 200 us up (to about 11 s), bins 1 % wide; beyond: the last */
 #define FC_IDLE_FLUSH_S 0.002           /* IDLE_FLUSH_S */
 #define FC_N_PARAMS_MAX 10
+#define FC_N_SCHEDULED 8 /* gcs_streams.SCHEDULED: the streamed messages whose interval a station sets */
 
 #define FC_FAILSAFE_STATE_LOST 1
 #define FC_FAILSAFE_GCS_LOST 2
@@ -275,6 +276,11 @@ typedef struct {
     double held_since_s;
     uint64_t order; /* accept order (the Python dict's iteration order) */
     mavlink_status_t tx[2]; /* this station's senders (sequence numbers): [0] the autopilot, [1] the HSV component */
+    /* gcs_streams.StreamSchedule: per streamed message (FC_SCHEDULED order, fc_gs.c) what the station asked
+     * (0 the default interval, -1 stopped, else us) and when it is next due (monotonic s); wake_s the earliest */
+    int32_t asked_us[FC_N_SCHEDULED];
+    double next_s[FC_N_SCHEDULED];
+    double wake_s;
 } fc_station;
 
 typedef struct {
@@ -308,7 +314,7 @@ typedef struct {
     fc_nav nav;
     uint16_t unsupported_told[FC_MAX_UNSUPPORTED_TOLD];
     int n_unsupported_told;
-    double next_hb_s, next_stream_s, next_due_s;
+    double next_hb_s, next_due_s;
     int gcs_ever_heard;
     double gcs_last_heard_s;
     int have_last_injection;

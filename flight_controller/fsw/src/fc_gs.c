@@ -1,15 +1,19 @@
 /*
  * fc_gs.c: the ground-station side of hsv-fc, message for message the Python server's
- * (flight_controller/gs_server.py with gcs_commands.py, gcs_messages.py, parameters.py, navigation.py).
+ * (flight_controller/gs_server.py with gcs_commands.py, gcs_messages.py, gcs_streams.py, parameters.py,
+ * navigation.py).
  *
  * Any number of stations (up to FC_MAX_STATIONS at once) on one TCP port; sends never block (a station
- * whose backlog passes 1 MiB is dropped); HEARTBEAT and SYS_STATUS at 1 Hz, ATTITUDE, VFR_HUD,
- * GLOBAL_POSITION_INT, ALTITUDE and HSV_CONTROLLER_STATUS at HSV_GS_RATE, STATUSTEXT on events; the
- * reference commands (178, 186, 43000, 43001) checked against the envelope by hsv_ctrl_set_reference
- * and ACKed; the injection commands; GET_HOME_POSITION and REQUEST_MESSAGE; the PARAM protocol; the
- * (empty) mission list; COMMAND_INT answered COMMAND_LONG_ONLY; any other command UNSUPPORTED (said
- * once per id). New here and in the Python server alike: MAV_CMD_SET_MESSAGE_INTERVAL for
- * HSV_TELEMETRY (52004) streams one control step per message to the station that asked.
+ * whose backlog passes 1 MiB is dropped); HEARTBEAT at 1 Hz (fixed), SYS_STATUS and EXTENDED_SYS_STATE at
+ * 1 Hz, ATTITUDE, VFR_HUD, GLOBAL_POSITION_INT, ALTITUDE, LOCAL_POSITION_NED and HSV_CONTROLLER_STATUS at
+ * HSV_GS_RATE, each station at the intervals it set with MAV_CMD_SET_MESSAGE_INTERVAL (GET answered by
+ * MESSAGE_INTERVAL); STATUSTEXT on events; the commands of the one table COMMAND_PARAMS (the parameters
+ * each uses must be finite, the others may hold NaN): the reference commands (178, 186, 43000, 43001)
+ * checked against the envelope by hsv_ctrl_set_reference and ACKed, GET_HOME_POSITION, REQUEST_MESSAGE and
+ * REQUEST_AUTOPILOT_CAPABILITIES (AUTOPILOT_VERSION), the message intervals; the injection commands; the
+ * PARAM protocol; the (empty) mission list; COMMAND_INT answered COMMAND_LONG_ONLY; any other command
+ * UNSUPPORTED (said once per id). MAV_CMD_SET_MESSAGE_INTERVAL for HSV_TELEMETRY (52004) streams one
+ * control step per message to the station that asked.
  */
 #define _GNU_SOURCE
 #include "fc.h"
@@ -40,9 +44,48 @@
 #define CMD_GUIDED_CHANGE_SPEED 43000
 #define CMD_GUIDED_CHANGE_ALTITUDE 43001
 #define CMD_GET_HOME_POSITION 410
+#define CMD_GET_MESSAGE_INTERVAL 510
 #define CMD_SET_MESSAGE_INTERVAL 511
 #define CMD_REQUEST_MESSAGE 512
+#define CMD_REQUEST_AUTOPILOT_CAPABILITIES 520
 #define MSG_ID_HSV_TELEMETRY 52004
+/* gcs_messages.CAPABILITIES: MAV_PROTOCOL_CAPABILITY_MAVLINK2 | _PARAM_ENCODE_C_CAST, and nothing the vehicle
+ * lacks (COMMAND_INT, missions, FTP, SET_ATTITUDE_TARGET, ...) */
+#define CAPABILITIES ((uint64_t)MAV_PROTOCOL_CAPABILITY_MAVLINK2 | (uint64_t)MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+/* the project's version (pyproject.toml; tests/test_stock_gcs.py checks that both controllers send the same) */
+#define FC_VERSION_MAJOR 0u
+#define FC_VERSION_MINOR 1u
+#define FC_VERSION_PATCH 0u
+#define FC_VERSION_TYPE FIRMWARE_VERSION_TYPE_OFFICIAL
+#define INTERVAL_STOPPED (-1)
+#define INTERVAL_DEFAULT 0
+#define N_STATUS_STREAM 2 /* the first FC_SCHEDULED entries: at the heartbeat period by default */
+
+/* gcs_streams.SCHEDULED: SYS_STATUS and EXTENDED_SYS_STATE (STATUS_STREAM), then the step's messages in the
+ * order stream_messages builds them (STEP_STREAM) */
+static const uint32_t FC_SCHEDULED[FC_N_SCHEDULED] = {
+    MAVLINK_MSG_ID_SYS_STATUS,          MAVLINK_MSG_ID_EXTENDED_SYS_STATE, MAVLINK_MSG_ID_ATTITUDE,
+    MAVLINK_MSG_ID_VFR_HUD,             MAVLINK_MSG_ID_GLOBAL_POSITION_INT, MAVLINK_MSG_ID_ALTITUDE,
+    MAVLINK_MSG_ID_LOCAL_POSITION_NED, MAVLINK_MSG_ID_HSV_CONTROLLER_STATUS};
+
+/* gcs_commands.COMMAND_PARAMS: the one table of the commands answered and the parameters each uses (bit i - 1
+ * for param i), which must be finite; the others may hold anything (NaN). Injections check all seven themselves */
+#define P(i) (1u << ((i) - 1))
+static const struct {
+    uint16_t command;
+    uint8_t used;
+} COMMAND_PARAMS[] = {
+    {CMD_DO_CHANGE_SPEED, P(2)},           /* 1 speed type, 3 throttle, 4: unused */
+    {CMD_DO_CHANGE_ALTITUDE, P(1)},        /* 2 frame: any (sea level = home = terrain) */
+    {CMD_GUIDED_CHANGE_SPEED, P(2)},       /* 1 speed type, 3 acceleration (the prefilter's) */
+    {CMD_GUIDED_CHANGE_ALTITUDE, P(7)},    /* 3 climb rate (the prefilter's) */
+    {CMD_GET_HOME_POSITION, 0},
+    {CMD_GET_MESSAGE_INTERVAL, P(1)},
+    {CMD_SET_MESSAGE_INTERVAL, P(1) | P(2)}, /* 7 response target: always the station that asked */
+    {CMD_REQUEST_MESSAGE, P(1)},           /* 2-6 none of the messages takes one, 7 response target */
+    {CMD_REQUEST_AUTOPILOT_CAPABILITIES, 0}, /* 1 (1: the version): answered whatever it holds */
+};
+#undef P
 
 static uint8_t out_buffers[FC_MAX_STATIONS][FC_OUT_CAP];
 
@@ -179,15 +222,6 @@ static void broadcast(fc_gs *gs, mavlink_message_t *msg) {
     for (int i = 0; i < FC_MAX_STATIONS; i++) {
         send_to(gs, &gs->stations[i], msg);
     }
-}
-
-static int any_station(const fc_gs *gs) {
-    for (int i = 0; i < FC_MAX_STATIONS; i++) {
-        if (fc_gs_station_pollable(&gs->stations[i])) {
-            return 1;
-        }
-    }
-    return 0;
 }
 
 /* ------------------------------------------------------------------------------------------ parameters */
@@ -374,11 +408,34 @@ static void home_position(fc_gs *gs, mavlink_message_t *msg) {
                                           0.0f, 0.0f, 0.0f, usec);
 }
 
+/* gcs_messages.extended_sys_state_message: in the air while flying, else undefined; no VTOL */
+static void extended_sys_state(fc_gs *gs, mavlink_message_t *msg) {
+    mavlink_msg_extended_sys_state_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, msg, MAV_VTOL_STATE_UNDEFINED,
+                                               FC->flying ? MAV_LANDED_STATE_IN_AIR : MAV_LANDED_STATE_UNDEFINED);
+}
+
+/* gcs_messages.autopilot_version_message: the capabilities, the project's version; nothing else known (0) */
+static void autopilot_version(fc_gs *gs, mavlink_message_t *msg) {
+    static const uint8_t zeros[18] = {0};
+    uint32_t version = (FC_VERSION_MAJOR << 24) | (FC_VERSION_MINOR << 16) | (FC_VERSION_PATCH << 8) | FC_VERSION_TYPE;
+    mavlink_msg_autopilot_version_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, msg, CAPABILITIES, version, 0, 0,
+                                              0, zeros, zeros, zeros, 0, 0, 0, zeros);
+}
+
 static int16_t cm_s(double v_mps) { return (int16_t)pyround(v_mps * 100.0, -32768, 32767); }
 
-enum { STREAM_ATTITUDE, STREAM_VFR_HUD, STREAM_GLOBAL_POSITION, STREAM_ALTITUDE, STREAM_STATUS, N_STREAM };
+enum {
+    STREAM_ATTITUDE,
+    STREAM_VFR_HUD,
+    STREAM_GLOBAL_POSITION,
+    STREAM_ALTITUDE,
+    STREAM_LOCAL_POSITION,
+    STREAM_STATUS,
+    N_STREAM
+};
 
-/* gcs_messages.stream_messages of the step s */
+/* gcs_messages.stream_messages of the step s (in FC_SCHEDULED's order of the step's messages; LOCAL_POSITION_NED
+ * from home in the azimuthal equidistant frame: the ground distance along the start heading) */
 static void stream_messages(fc_gs *gs, const fc_sample *s, mavlink_message_t msgs[N_STREAM]) {
     track(gs, s);
     double lat, lon, heading_deg;
@@ -405,6 +462,10 @@ static void stream_messages(fc_gs *gs, const fc_sample *s, mavlink_message_t msg
         (uint16_t)pymod(pyround(heading_deg * 100.0, -100000000, 100000000), 36000));
     mavlink_msg_altitude_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, &msgs[STREAM_ALTITUDE], boot_us,
                                      f32(alt_m), f32(alt_m), f32(alt_m), f32(alt_m), f32(alt_m), -1.0f);
+    double home_rad = radians(gs->nav.start.heading), d_m = gs->nav.distance_m;
+    mavlink_msg_local_position_ned_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, &msgs[STREAM_LOCAL_POSITION],
+                                               boot_ms, f32(d_m * cos(home_rad)), f32(d_m * sin(home_rad)), f32(-alt_m),
+                                               f32(ground * cos(home_rad)), f32(ground * sin(home_rad)), f32(-climb));
     float w[6];
     for (int i = 0; i < 6; i++) {
         w[i] = f32(s->w[i]);
@@ -452,7 +513,7 @@ static void ack(fc_gs *gs, fc_station *st, const mavlink_message_t *req, uint16_
 
 /* ------------------------------------------------------------------------------------------ commands */
 
-/* gcs_commands.reference_command: the MAV_RESULT and the reason (or acceptance note) */
+/* gcs_commands.reference_command (its used parameter finite): the MAV_RESULT and the reason (or acceptance note) */
 static uint8_t reference_command(const mavlink_command_long_t *cmd, char *reason, size_t reason_len) {
     reason[0] = '\0';
     if (!FC->linked) {
@@ -460,10 +521,6 @@ static uint8_t reference_command(const mavlink_command_long_t *cmd, char *reason
         return MAV_RESULT_TEMPORARILY_REJECTED;
     }
     double h_new = FC->ctrl.altitude.target, v_new = FC->ctrl.velocity.target;
-    if (!(isfinite(cmd->param1) && isfinite(cmd->param2) && isfinite(cmd->param7))) {
-        snprintf(reason, reason_len, "reference refused: a parameter is not finite");
-        return MAV_RESULT_DENIED;
-    }
     uint16_t c = cmd->command;
     if (c == CMD_DO_CHANGE_SPEED || c == CMD_GUIDED_CHANGE_SPEED) {
         double speed_mps = cmd->param2;
@@ -526,56 +583,178 @@ static void on_injection(fc_gs *gs, fc_station *st, const mavlink_message_t *req
     ack(gs, st, req, cmd->command, result);
 }
 
+/* the COMMAND_PARAMS entry of a command: its used-parameter bits, or -1 when the command is not in the table */
+static int command_params(uint16_t command) {
+    for (size_t i = 0; i < sizeof COMMAND_PARAMS / sizeof COMMAND_PARAMS[0]; i++) {
+        if (COMMAND_PARAMS[i].command == command) {
+            return COMMAND_PARAMS[i].used;
+        }
+    }
+    return -1;
+}
+
+/* gcs_commands.nonfinite_param: the first used parameter (1-7) that is not finite, 0 when all are */
+static int nonfinite_param(int used, const mavlink_command_long_t *cmd) {
+    const float p[7] = {cmd->param1, cmd->param2, cmd->param3, cmd->param4, cmd->param5, cmd->param6, cmd->param7};
+    for (int i = 0; i < 7; i++) {
+        if (used > 0 && (used & (1 << i)) && !isfinite(p[i])) {
+            return i + 1;
+        }
+    }
+    return 0;
+}
+
+/* a message id in a (finite) float parameter: int() truncates; -1 for one no message id can be */
+static int64_t param_msg_id(float p) { return fabs((double)p) < 1e15 ? (int64_t)p : -1; }
+
+/* GroundStationServer.message_now: the message msg_id as it would be sent now; 0 for one this vehicle does not
+ * send (or one of the step's before the first step) */
+static int message_now(fc_gs *gs, int64_t msg_id, mavlink_message_t *reply) {
+    switch (msg_id) {
+    case MAVLINK_MSG_ID_HEARTBEAT:
+        fc_gs_heartbeat(gs, reply);
+        return 1;
+    case MAVLINK_MSG_ID_SYS_STATUS:
+        sys_status(gs, reply);
+        return 1;
+    case MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+        extended_sys_state(gs, reply);
+        return 1;
+    case MAVLINK_MSG_ID_HOME_POSITION:
+        home_position(gs, reply);
+        return 1;
+    case MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+        autopilot_version(gs, reply);
+        return 1;
+    default:
+        break;
+    }
+    for (int k = N_STATUS_STREAM; k < FC_N_SCHEDULED && FC->have_last; k++) {
+        if ((int64_t)FC_SCHEDULED[k] == msg_id) {
+            mavlink_message_t msgs[N_STREAM];
+            stream_messages(gs, &FC->last, msgs);
+            *reply = msgs[k - N_STATUS_STREAM];
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* GcsCommands.on_request: GET_HOME_POSITION, REQUEST_MESSAGE (param1 the id, finite by the table),
+ * REQUEST_AUTOPILOT_CAPABILITIES: ACCEPTED then the message to the station that asked, or DENIED */
 static void on_request(fc_gs *gs, fc_station *st, const mavlink_message_t *req, const mavlink_command_long_t *cmd) {
     int64_t msg_id;
     if (cmd->command == CMD_GET_HOME_POSITION) {
         msg_id = MAVLINK_MSG_ID_HOME_POSITION;
+    } else if (cmd->command == CMD_REQUEST_AUTOPILOT_CAPABILITIES) {
+        msg_id = MAVLINK_MSG_ID_AUTOPILOT_VERSION;
     } else {
-        msg_id = isfinite(cmd->param1) ? (int64_t)cmd->param1 : -1; /* int() truncates */
+        msg_id = param_msg_id(cmd->param1);
     }
     mavlink_message_t reply;
-    int have = 1;
-    if (msg_id == MAVLINK_MSG_ID_HEARTBEAT) {
-        fc_gs_heartbeat(gs, &reply);
-    } else if (msg_id == MAVLINK_MSG_ID_SYS_STATUS) {
-        sys_status(gs, &reply);
-    } else if (msg_id == MAVLINK_MSG_ID_HOME_POSITION) {
-        home_position(gs, &reply);
-    } else if (FC->have_last) {
-        mavlink_message_t msgs[N_STREAM];
-        stream_messages(gs, &FC->last, msgs);
-        have = 0;
-        for (int i = 0; i < N_STREAM; i++) {
-            if ((int64_t)msgs[i].msgid == msg_id) {
-                reply = msgs[i];
-                have = 1;
-            }
-        }
-    } else {
-        have = 0;
-    }
+    int have = message_now(gs, msg_id, &reply);
     ack(gs, st, req, cmd->command, have ? MAV_RESULT_ACCEPTED : MAV_RESULT_DENIED);
     if (have) {
         send_to(gs, st, &reply);
     }
 }
 
-/* MAV_CMD_SET_MESSAGE_INTERVAL for HSV_TELEMETRY (gs_port.telemetry_every): param2 = 0 or at most the control
- * period (us) streams every control step, a longer interval every round(param2 / period)-th, -1 stops it;
- * another negative or a non-finite value is DENIED */
-static void on_telemetry_interval(fc_gs *gs, fc_station *st, const mavlink_message_t *req,
-                                  const mavlink_command_long_t *cmd) {
-    double interval_us = cmd->param2;
-    double period_us = FC->cfg.control_period_s * 1e6;
-    uint8_t result = MAV_RESULT_ACCEPTED;
-    if (interval_us == -1.0) {
-        st->telemetry_every = 0;
-    } else if (isfinite(interval_us) && interval_us >= 0.0) {
-        st->telemetry_every = interval_us <= period_us ? 1 : pyround(interval_us / period_us, 1, INT32_MAX);
-    } else {
-        result = MAV_RESULT_DENIED;
+/* the index of msg_id in FC_SCHEDULED, -1 when it is not streamed with a settable interval */
+static int scheduled_index(int64_t msg_id) {
+    for (int k = 0; k < FC_N_SCHEDULED; k++) {
+        if ((int64_t)FC_SCHEDULED[k] == msg_id) {
+            return k;
+        }
     }
-    ack(gs, st, req, cmd->command, result);
+    return -1;
+}
+
+/* StreamSchedule.interval_s with GroundStationServer.stream_timing: the interval in force for the station's k-th
+ * streamed message (s; -1 when stopped): the default or what it asked, at least the control period */
+static double interval_s(const fc_gs *gs, const fc_station *st, int k) {
+    int32_t asked = st->asked_us[k];
+    if (asked == INTERVAL_STOPPED) {
+        return -1.0;
+    }
+    double def = k < N_STATUS_STREAM ? FC->cfg.heartbeat_period_s : 1.0 / fc_param_value(gs, "HSV_GS_RATE");
+    double iv = asked == INTERVAL_DEFAULT ? def : (double)asked * 1e-6;
+    return iv > FC->cfg.control_period_s ? iv : FC->cfg.control_period_s;
+}
+
+/* GcsCommands.on_set_interval: for the station that asked, HSV_TELEMETRY every N control steps
+ * (gs_port.telemetry_every: param2 = 0 or at most the control period in us every step, a longer interval every
+ * round(param2 / period)-th, -1 none) or a streamed message's interval (gcs_streams.interval_request: 0 the
+ * default, -1 stop, 1 to INT32_MAX us; due at once); DENIED with the reason for another value, HEARTBEAT, or a
+ * message not streamed */
+static void on_set_interval(fc_gs *gs, fc_station *st, const mavlink_message_t *req,
+                            const mavlink_command_long_t *cmd) {
+    double interval_us = cmd->param2;
+    int64_t msg_id = param_msg_id(cmd->param1);
+    int ok = 0, k = scheduled_index(msg_id);
+    char reason[200] = "";
+    if (msg_id == MSG_ID_HSV_TELEMETRY) {
+        double period_us = FC->cfg.control_period_s * 1e6;
+        ok = 1;
+        if (interval_us == -1.0) {
+            st->telemetry_every = 0;
+        } else if (interval_us >= 0.0) {
+            st->telemetry_every = interval_us <= period_us ? 1 : pyround(interval_us / period_us, 1, INT32_MAX);
+        } else {
+            ok = 0;
+        }
+    } else if (k >= 0) {
+        ok = 1;
+        if (interval_us == -1.0) {
+            st->asked_us[k] = INTERVAL_STOPPED;
+        } else if (interval_us >= 0.0 && interval_us <= (double)INT32_MAX) {
+            st->asked_us[k] = interval_us > 0.0 ? (int32_t)pyround(interval_us, 1, INT32_MAX) : INTERVAL_DEFAULT;
+        } else {
+            ok = 0;
+        }
+        if (ok) {
+            st->next_s[k] = 0.0;
+            st->wake_s = 0.0;
+        }
+    } else if (msg_id == MAVLINK_MSG_ID_HEARTBEAT) {
+        snprintf(reason, sizeof reason, "HEARTBEAT's interval is fixed (the link's liveness)");
+    } else {
+        snprintf(reason, sizeof reason, "message %lld is not streamed", (long long)msg_id);
+    }
+    if (!ok && !reason[0]) {
+        snprintf(reason, sizeof reason, "interval %g us refused: 0 (default), -1 (stop) or 1 to 2147483647 us",
+                 interval_us);
+    }
+    if (reason[0]) {
+        fc_gs_statustext(4, "%s", reason);
+    }
+    ack(gs, st, req, cmd->command, ok ? MAV_RESULT_ACCEPTED : MAV_RESULT_DENIED);
+}
+
+/* GcsCommands.on_get_interval: ACCEPTED, then MESSAGE_INTERVAL with the interval in force for this station (us;
+ * -1 stopped, 0 a message not streamed); DENIED for an id beyond MESSAGE_INTERVAL's uint16 */
+static void on_get_interval(fc_gs *gs, fc_station *st, const mavlink_message_t *req,
+                            const mavlink_command_long_t *cmd) {
+    int64_t msg_id = param_msg_id(cmd->param1);
+    if (msg_id < 0 || msg_id > 65535) {
+        ack(gs, st, req, cmd->command, MAV_RESULT_DENIED);
+        return;
+    }
+    int k = scheduled_index(msg_id);
+    int64_t us = 0;
+    if (msg_id == MSG_ID_HSV_TELEMETRY) {
+        double period_us = FC->cfg.control_period_s * 1e6;
+        us = st->telemetry_every > 0 ? pyround((double)st->telemetry_every * period_us, 0, INT32_MAX) : -1;
+    } else if (k >= 0) {
+        double iv = interval_s(gs, st, k);
+        us = iv < 0.0 ? -1 : pyround(iv * 1e6, 0, INT32_MAX);
+    } else if (msg_id == MAVLINK_MSG_ID_HEARTBEAT) {
+        us = pyround(FC->cfg.heartbeat_period_s * 1e6, 0, INT32_MAX);
+    }
+    ack(gs, st, req, cmd->command, MAV_RESULT_ACCEPTED);
+    mavlink_message_t msg;
+    mavlink_msg_message_interval_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, &msg, (uint16_t)msg_id,
+                                             (int32_t)us);
+    send_to(gs, st, &msg);
 }
 
 static int told_unsupported(fc_gs *gs, uint16_t command) {
@@ -591,6 +770,7 @@ static int told_unsupported(fc_gs *gs, uint16_t command) {
     return 1; /* the table is full: stay quiet rather than repeat */
 }
 
+/* GcsCommands.on_command: a COMMAND_LONG for this vehicle (or every vehicle), checked against COMMAND_PARAMS */
 static void on_command(fc_gs *gs, fc_station *st, const mavlink_message_t *req) {
     mavlink_command_long_t cmd;
     mavlink_msg_command_long_decode(req, &cmd);
@@ -602,24 +782,35 @@ static void on_command(fc_gs *gs, fc_station *st, const mavlink_message_t *req) 
         on_injection(gs, st, req, &cmd);
         return;
     }
-    if (c == CMD_GET_HOME_POSITION || c == CMD_REQUEST_MESSAGE) {
-        on_request(gs, st, req, &cmd);
-        return;
-    }
-    if (c == CMD_SET_MESSAGE_INTERVAL && isfinite(cmd.param1) && fabs(cmd.param1) < 1e9 &&
-        (int64_t)cmd.param1 == MSG_ID_HSV_TELEMETRY) {
-        on_telemetry_interval(gs, st, req, &cmd);
-        return;
-    }
+    int used = command_params(c);
+    int bad = nonfinite_param(used, &cmd);
     int reference = c == CMD_DO_CHANGE_SPEED || c == CMD_DO_CHANGE_ALTITUDE || c == CMD_GUIDED_CHANGE_SPEED ||
                     c == CMD_GUIDED_CHANGE_ALTITUDE;
+    if (!reference && !bad && used >= 0) {
+        if (c == CMD_SET_MESSAGE_INTERVAL) {
+            on_set_interval(gs, st, req, &cmd);
+        } else if (c == CMD_GET_MESSAGE_INTERVAL) {
+            on_get_interval(gs, st, req, &cmd);
+        } else {
+            on_request(gs, st, req, &cmd);
+        }
+        return;
+    }
+    /* GcsCommands.on_reference_or_refused: ACKed, the reason (or acceptance note) first, counted */
     char reason[400] = "";
     uint8_t result;
-    if (!reference) {
+    if (used < 0) {
         result = MAV_RESULT_UNSUPPORTED;
         FC->summary.commands_unsupported++;
         if (!told_unsupported(gs, c)) {
             snprintf(reason, sizeof reason, "command %u unsupported", (unsigned)c);
+        }
+    } else if (bad) {
+        result = MAV_RESULT_DENIED;
+        if (reference) {
+            snprintf(reason, sizeof reason, "reference refused: param%d is not finite", bad);
+        } else {
+            snprintf(reason, sizeof reason, "command %u refused: param%d is not finite", (unsigned)c, bad);
         }
     } else {
         result = reference_command(&cmd, reason, sizeof reason);
@@ -917,14 +1108,70 @@ static int release_due(const fc_station *st, double now) {
     return st->held_frames >= FC_TELEMETRY_BATCH_MAX || now - st->held_since_s >= FC_TELEMETRY_BATCH_PERIOD_S;
 }
 
+/* StreamSchedule.due: the station's messages due at now (bit k for FC_SCHEDULED[k]), each then scheduled one
+ * interval on (a stopped one never) */
+static unsigned due_messages(const fc_gs *gs, fc_station *st, double now) {
+    if (now < st->wake_s) {
+        return 0;
+    }
+    unsigned due = 0;
+    double wake = INFINITY;
+    for (int k = 0; k < FC_N_SCHEDULED; k++) {
+        if (now >= st->next_s[k]) {
+            double iv = interval_s(gs, st, k);
+            if (iv < 0.0) {
+                st->next_s[k] = INFINITY;
+            } else {
+                due |= 1u << k;
+                st->next_s[k] = now + iv;
+            }
+        }
+        if (st->next_s[k] < wake) {
+            wake = st->next_s[k];
+        }
+    }
+    st->wake_s = wake;
+    return due;
+}
+
+/* GroundStationServer.stream: each station the streamed messages due to it, in FC_SCHEDULED order, each message
+ * built once for all; the step's before the first step are skipped (their time goes by) */
+static void stream(fc_gs *gs, double now) {
+    mavlink_message_t status[N_STATUS_STREAM], step[N_STREAM];
+    unsigned built = 0; /* bit k: FC_SCHEDULED[k] built (the step's all at once) */
+    for (int i = 0; i < FC_MAX_STATIONS; i++) {
+        fc_station *st = &gs->stations[i];
+        if (!fc_gs_station_pollable(st)) {
+            continue;
+        }
+        unsigned due = due_messages(gs, st, now);
+        for (int k = 0; k < FC_N_SCHEDULED && due; k++) {
+            if (!(due & (1u << k))) {
+                continue;
+            }
+            if (k < N_STATUS_STREAM) {
+                if (!(built & (1u << k))) {
+                    message_now(gs, FC_SCHEDULED[k], &status[k]);
+                    built |= 1u << k;
+                }
+                send_to(gs, st, &status[k]);
+            } else if (FC->have_last) {
+                if (!(built & (1u << N_STATUS_STREAM))) {
+                    stream_messages(gs, &FC->last, step);
+                    built |= 1u << N_STATUS_STREAM;
+                }
+                send_to(gs, st, &step[k - N_STATUS_STREAM]);
+            }
+        }
+    }
+}
+
 int fc_gs_periodic(fc_gs *gs, double now, mavlink_message_t *hb_out) {
     int hb = 0;
     mavlink_message_t msg;
     if (now >= gs->next_hb_s) {
         gs->next_hb_s = now + FC->cfg.heartbeat_period_s;
         fc_gs_heartbeat(gs, &msg);
-        broadcast(gs, &msg);
-        sys_status(gs, &msg);
         broadcast(gs, &msg);
         hb = 1;
     }
@@ -961,21 +1208,15 @@ int fc_gs_periodic(fc_gs *gs, double now, mavlink_message_t *hb_out) {
     if (FC->have_last) {
         track(gs, &FC->last);
     }
-    if (now >= gs->next_stream_s) {
-        gs->next_stream_s = now + 1.0 / fc_param_value(gs, "HSV_GS_RATE");
-        if (FC->have_last && any_station(gs)) {
-            mavlink_message_t msgs[N_STREAM];
-            stream_messages(gs, &FC->last, msgs);
-            for (int i = 0; i < N_STREAM; i++) {
-                broadcast(gs, &msgs[i]);
-            }
-        }
-    }
-    double due_s = gs->next_hb_s < gs->next_stream_s ? gs->next_hb_s : gs->next_stream_s;
+    stream(gs, now);
+    double due_s = gs->next_hb_s;
     for (int i = 0; i < FC_MAX_STATIONS; i++) {
         fc_station *st = &gs->stations[i];
         if (!fc_gs_station_pollable(st)) {
             continue;
+        }
+        if (st->wake_s < due_s) {
+            due_s = st->wake_s;
         }
         if (release_due(st, now)) {
             if (!flush_station(st)) {
