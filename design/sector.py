@@ -293,14 +293,16 @@ class Analysis:
     structure: str
 
 
-def _with_margins(margins: tuple[float, ...], attempt: Callable[[float], _T]) -> _T:
-    """The first of the margins whose solution passes the numpy check."""
+def _first_passing(zooms: list[FloatArray], margins: tuple[float, ...],
+                   attempt: Callable[[FloatArray, float], _T]) -> _T:
+    """The first solution that passes the numpy check: every margin at the first scale, then at the next."""
     last: SectorError | None = None
-    for eps in margins:
-        try:
-            return attempt(eps)
-        except SectorError as exc:
-            last = exc
+    for zoom in zooms:
+        for eps in margins:
+            try:
+                return attempt(zoom, eps)
+            except SectorError as exc:
+                last = exc
     assert last is not None
     raise last
 
@@ -327,19 +329,9 @@ def analyse(loop: SaturatedLoop, gains: FloatArray, points: FloatArray, scale: F
     SectorError
         Infeasible, or no margin gives a solution that passes the numpy check.
     """
-    last: SectorError | None = None
     zooms = [np.asarray(scale, dtype=float) * z for z in ANALYSIS_ZOOMS]
     zooms.insert(1, balanced_scale(loop, gains, scale))
-    for zoom in zooms:
-        def attempt(eps: float, z: FloatArray = zoom) -> Analysis:
-            return _analyse(loop, gains, points, z, modewise, eps)
-
-        try:
-            return _with_margins(ANALYSIS_MARGINS, attempt)
-        except SectorError as exc:
-            last = exc
-    assert last is not None
-    raise last
+    return _first_passing(zooms, ANALYSIS_MARGINS, lambda z, eps: _analyse(loop, gains, points, z, modewise, eps))
 
 
 def _analyse(loop: SaturatedLoop, gains: FloatArray, points: FloatArray, scale: FloatArray,
@@ -400,17 +392,9 @@ def design_level(loop: SaturatedLoop, scale: FloatArray, *, pole_max_real: float
     """
     if (points is None) == (nested is None):
         raise ValueError("design_level needs points or a nested set, not both")
-    last: SectorError | None = None
-    for zoomed in [np.asarray(scale, dtype=float) * z for z in ANALYSIS_ZOOMS]:
-        def attempt(eps: float, z: FloatArray = zoomed) -> Level:
-            return _design(loop, z, pole_max_real, disk_radius, points, nested, eps)
-
-        try:
-            return _with_margins(DESIGN_MARGINS, attempt)
-        except SectorError as exc:
-            last = exc
-    assert last is not None
-    raise last
+    zooms = [np.asarray(scale, dtype=float) * z for z in ANALYSIS_ZOOMS]
+    return _first_passing(zooms, DESIGN_MARGINS,
+                          lambda z, eps: _design(loop, z, pole_max_real, disk_radius, points, nested, eps))
 
 
 def _design(loop: SaturatedLoop, scale: FloatArray, pole_max_real: float, disk_radius: float,
