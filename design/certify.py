@@ -16,15 +16,14 @@ the half-plane, their slowest linear pole against their box scale, and where a s
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from design.problem import input_headroom
+from design.problem import FloatArray, Progress, input_headroom
 from design.schedule import RegionReport, SectorBudget, TrimPoint, certify_region, certify_trims
 from design.sector import SaturatedLoop, design_level, loop_from_augmented
 from design.sector_design import trim_headroom
@@ -32,9 +31,6 @@ from interfaces.artifact import GainsArtifact
 from interfaces.partitions import PartitionSet, load_partitions
 from interfaces.schedule import SCHEDULE_STATES, box_vertices
 from plant_sim.params import VehicleParams
-
-FloatArray = NDArray[np.float64]
-Progress = Callable[[str], None]
 
 
 def artifact_loop(art: GainsArtifact, headroom_fraction: float = 1.0) -> SaturatedLoop:

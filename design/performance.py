@@ -26,16 +26,13 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-from numpy.typing import NDArray
 
 from design.augment import AugmentedPolytope
 from design.cascade import Cascade, lift_flexible, plan_cascade, rigid_data
 from design.certificate import CertificateReport, check_certificate
 from design.conic import ConicError, ConicProblem, ConicSettings, block
 from design.lmi_problem import LMIData, PoleRegion
-from design.problem import paper_vertex_data
-
-FloatArray = NDArray[np.float64]
+from design.problem import FloatArray, paper_vertex_data
 
 MARGIN = 1e-5
 """The certificate's margin eps (as :class:`design.lmi_problem.SolverOptions`); the rigid problem keeps more."""

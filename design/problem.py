@@ -8,6 +8,8 @@ SOLVER_BALANCE) (docs/synthesis.md section 2, "Scaling and structure").
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -18,6 +20,10 @@ from interfaces.artifact import TRIM_OUTPUTS, InputLimits, TrimTable
 from interfaces.partitions import Partition, PartitionSet
 from interfaces.schedule import SCHEDULE_STATES
 from interfaces.weights import PolytopeDomain
+
+FloatArray = NDArray[np.float64]
+Progress = Callable[[str], None]
+"""Receives one line per stage of a design (``progress=`` of the design functions)."""
 
 STATE_SCALE: tuple[float, ...] = (
     1.0, 1.0,                      # H ft, V ft/s: z is measured in these units

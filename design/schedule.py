@@ -32,8 +32,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from design.problem import FloatArray, Progress
 from design.sector import Analysis, Level, SaturatedLoop, SectorError, analyse, design_level, sector_scale
 from interfaces.partitions import PartitionSet
 from interfaces.schedule import (
@@ -46,9 +46,6 @@ from interfaces.schedule import (
     box_vertices,
 )
 from interfaces.weights import polytope_weights
-
-FloatArray = NDArray[np.float64]
-Progress = Callable[[str], None]
 
 REQUIRED_BOX: dict[str, float] = {
     "alpha_deg": 1.0, "theta_deg": 1.0, "q_degps": 2.0, "altitude_ft": 200.0, "velocity_ftps": 50.0}

@@ -41,12 +41,11 @@ from typing import TypeVar
 
 import numpy as np
 import scipy.linalg
-from numpy.typing import NDArray
 
 from design.conic import ConicError, ConicProblem, ConicSettings, Variable, block
+from design.problem import FloatArray
 from interfaces.schedule import SectorSet, box_scale_of, check_sector, loop_matrices
 
-FloatArray = NDArray[np.float64]
 _T = TypeVar("_T")
 
 DESIGN_MARGINS: tuple[float, ...] = (1e-5, 1e-4, 1e-3)

@@ -31,11 +31,10 @@ from collections.abc import Callable
 from datetime import UTC, datetime
 
 import numpy as np
-from numpy.typing import NDArray
 
 from design.augment import AugmentedPolytope, FilterMatrices
 from design.performance import PerformanceCertificate, certify_gains
-from design.problem import FLEX, RIGID, SynthesisError
+from design.problem import FLEX, RIGID, FloatArray, Progress, SynthesisError
 from design.schedule import RegionReport, SectorBudget, SectorSchedule, certify_trims, design_sector_schedule
 from design.sector import Level, SaturatedLoop, SectorError, loop_from_augmented
 from design.settings import DesignSettings, SynthesisResult
@@ -53,9 +52,6 @@ from interfaces.partitions import PartitionSet
 from interfaces.schedule import GainLevel, GainSchedule, SectorRegion, verify_schedule
 from interfaces.state import N_OUTPUTS
 from plant_sim.params import VehicleParams
-
-FloatArray = NDArray[np.float64]
-Progress = Callable[[str], None]
 
 
 def saturated_loop(augs: list[AugmentedPolytope], headroom: FloatArray, fraction: float) -> SaturatedLoop:

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from datetime import UTC, datetime
 from typing import Any
 
@@ -51,6 +50,7 @@ from design.polytope import build_polytope, build_polytopes
 from design.problem import (
     SOLVER_BALANCE,
     STATE_SCALE,
+    Progress,
     envelope_partition_set,
     fit_trim_table,
     input_headroom,
@@ -77,7 +77,6 @@ from interfaces.partitions import PartitionSet
 from interfaces.state import N_OUTPUTS
 from plant_sim.params import VehicleParams
 
-Progress = Callable[[str], None]
 
 def design_problem(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, lpv: LPVModel,
              filt: FilterMatrices | None) -> tuple[list[AugmentedPolytope], FilterMatrices, Any, InputLimits,

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from design.lpv import LPVModel, fit_lpv
 from design.performance import PerformanceCertificate
-from design.problem import SOLVER_BALANCE, STATE_SCALE, SynthesisError, envelope_partition_set
+from design.problem import SOLVER_BALANCE, STATE_SCALE, Progress, SynthesisError, envelope_partition_set
 from design.schedule import (
     LevelTask,
     SectorSchedule,
@@ -31,7 +31,7 @@ from design.schedule import (
 from design.sector import Analysis, Level, SaturatedLoop, analyse
 from design.sector_design import certify_level, hinf_levels
 from design.settings import DesignSettings, SynthesisResult
-from design.synthesis import Progress, design_levels, design_problem, sector_loop, synthesize
+from design.synthesis import design_levels, design_problem, sector_loop, synthesize
 from interfaces.partitions import PartitionSet
 from interfaces.schedule import SectorSet, box_vertices
 from plant_sim.params import VehicleParams

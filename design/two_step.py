@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -24,11 +23,9 @@ from design.certificate import CertificateReport, check_certificate
 from design.dwell import q_bar
 from design.lmi import solve_lmi
 from design.lmi_problem import FixedStates, GainBound, LMIData, LMIInfeasible, LMISolution
-from design.problem import FLEX, RIGID, SOLVER_BALANCE, STATE_SCALE, is_cascade, paper_vertex_data
+from design.problem import FLEX, RIGID, SOLVER_BALANCE, STATE_SCALE, Progress, is_cascade, paper_vertex_data
 from design.settings import DesignSettings
 from interfaces.artifact import IDX_XU
-
-Progress = Callable[[str], None]
 
 
 def growth_level(s: DesignSettings) -> float:
