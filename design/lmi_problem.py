@@ -131,8 +131,24 @@ class SolverOptions:
         return kw
 
 
+class VertexSystems:
+    """Vertex systems of the polytopes, one A per mode and vertex: ``a`` of shape (n_modes, n_vertices, n, n)."""
+
+    a: NDArray[np.float64]
+
+    @property
+    def n_modes(self) -> int:
+        """Number of modes."""
+        return int(self.a.shape[0])
+
+    @property
+    def n_vertices(self) -> int:
+        """Vertices per mode."""
+        return int(self.a.shape[1])
+
+
 @dataclass(frozen=True)
-class LMIData:
+class LMIData(VertexSystems):
     """Vertex systems in solver coordinates.
 
     Attributes
@@ -181,16 +197,6 @@ class LMIData:
     input_rows: NDArray[np.float64] | None = None
     input_bound: NDArray[np.float64] | None = None
     cost_points: NDArray[np.float64] | None = None
-
-    @property
-    def n_modes(self) -> int:
-        """Number of modes."""
-        return int(self.a.shape[0])
-
-    @property
-    def n_vertices(self) -> int:
-        """Vertices per mode."""
-        return int(self.a.shape[1])
 
     @property
     def has_region(self) -> bool:

@@ -43,6 +43,7 @@ import numpy as np
 import scipy.linalg
 
 from design.conic import ConicError, ConicProblem, ConicSettings, Variable, block
+from design.lmi_problem import VertexSystems
 from design.problem import FloatArray
 from interfaces.schedule import SectorSet, box_scale_of, check_sector, loop_matrices
 
@@ -70,7 +71,7 @@ class SectorError(RuntimeError):
 
 
 @dataclass(frozen=True)
-class SaturatedLoop:
+class SaturatedLoop(VertexSystems):
     """The vertex systems of the saturated loop on the schedule's states (physical units).
 
     Attributes
@@ -92,16 +93,6 @@ class SaturatedLoop:
     bp: FloatArray
     cs: FloatArray
     u0: FloatArray
-
-    @property
-    def n_modes(self) -> int:
-        """Modes."""
-        return int(self.a.shape[0])
-
-    @property
-    def n_vertices(self) -> int:
-        """Vertices per mode."""
-        return int(self.a.shape[1])
 
     def closed(self, gains: FloatArray) -> FloatArray:
         """A + B K per vertex for gains (n_modes, n_vertices, m, n)."""
