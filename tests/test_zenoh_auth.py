@@ -15,12 +15,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from test_service import HSV, Proc, free_port
+from test_service import HSV, Proc, free_port, service_artifact
 
 from hsv.cli import main as hsv_main
 from hsv.keygen_zenoh import FILES, connector_env, listener_env
 from interfaces.fc_zenoh import ZenohEndpoints
 from interfaces.zenoh_auth import CREDENTIAL_VARIABLES, ZenohConnectError, ZenohCredentials
+
+__all__ = ["service_artifact"]  # the session fixture, shared with test_service
 
 
 @pytest.fixture(scope="module")
@@ -145,6 +147,20 @@ def test_the_bridge_refuses_bad_credentials_before_it_starts_anything(keys: Path
                           capture_output=True, text=True, timeout=60, env=env)
     assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0, proc.stderr
     assert "HSV_ZENOH_PASSWORD_FILE" in proc.stderr and "cannot open" in proc.stderr
+
+
+@pytest.mark.parametrize("command", [["fc", "--plant-port", "1", "--zenoh-listen"], ["gs", "relay", "--zenoh-listen"]],
+                         ids=["fc", "relay"])
+def test_the_controller_and_the_relay_refuse_bad_credentials_before_they_connect(
+        keys: Path, tmp_path: Path, service_artifact: Path, command: list[str]) -> None:
+    bad = tmp_path / "client.key"
+    bad.write_bytes((keys / "client.key").read_bytes())
+    bad.chmod(0o640)
+    env = {**os.environ, **connector_env(keys), "HSV_ZENOH_KEY": str(bad)}
+    proc = subprocess.run([*HSV, *command, f"tls/127.0.0.1:{free_port()}", "--artifact", str(service_artifact)],
+                          capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0, proc.stderr
+    assert f"HSV_ZENOH_KEY={bad}" in proc.stderr and "mode 0640" in proc.stderr
 
 
 def test_the_router_admits_only_the_deployments_sessions(keys: Path, foreign: Path, tmp_path: Path) -> None:
