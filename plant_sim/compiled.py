@@ -7,9 +7,8 @@ sources, so importing this module does not import numba:
 * :class:`HeldRK4` -- the RK4 steps of one control period at a held input as one compiled call
   (:func:`rk4_held`), with cos itself: equal to the bit to as many interpreted
   :meth:`plant_sim.model.ScalarModel.rk4_step` calls (the same functions run by the interpreter).
-* :class:`BatchRK4` -- fixed-step RK4 over (9, N) batches (:func:`rk4_columns`): real batches take
-  cos from the sine already taken (round-off), complex ones (complex-step derivatives through a
-  step) cos itself.
+* :class:`BatchRK4` -- fixed-step RK4 over (9, N) batches (:func:`rk4_columns`), float64 or
+  complex128 (complex-step derivatives through a step), cos from the sine already taken.
 """
 
 from __future__ import annotations
@@ -29,24 +28,31 @@ from plant_sim.params import VehicleParams
 __all__ = ["BatchRK4", "HeldRK4", "compiled_equations", "compiled_runners", "vehicle_constants"]
 
 
+_F64: np.dtype[Any] = np.dtype(np.float64)
+_C128: np.dtype[Any] = np.dtype(np.complex128)
+
+
 def _columns(a: Any) -> NDArray[Any]:
     """An input or disturbance array as rows over the batch: (2,) becomes (2, 1)."""
     arr: NDArray[Any] = np.asarray(a)
     return arr[:, None] if arr.ndim == 1 else arr
 
 
-def rk4_columns(c: Any, x: Any, u: Any, w: Any, gust: Any, dt: float, exact_cos: bool, out: Any) -> None:
+def rk4_columns(c: Any, x: Any, u: Any, w: Any, gust: Any, dt: float, out: Any) -> None:
     """One RK4 step (:func:`plant_sim.equations.rk4_point`) of every column of ``x`` (9, N) into ``out``.
 
     ``u`` (2, N) inputs, ``w`` (2, N) disturbances, ``gust`` (2, N) the held airspeed (ft/s) and
-    angle-of-attack (rad) perturbations per column.
+    angle-of-attack (rad) perturbations per column. cos comes from the sine already taken
+    (:func:`plant_sim.equations.cos_from_sin`): round-off for real columns; for complex ones
+    sqrt(1 - sin^2 z) is cos z near the real axis (|Re z| < pi/2), analytic, so a complex step
+    through it still gives the derivative to round-off.
     """
     for j in range(x.shape[1]):
         t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u = held_terms(c, u[0, j], u[1, j])
         out[0, j], out[1, j], out[2, j], out[3, j], out[4, j], out[5, j], out[6, j], out[7, j], out[8, j] = (
             rk4_point(c, x[0, j], x[1, j], x[2, j], x[3, j], x[4, j], x[5, j], x[6, j], x[7, j], x[8, j],
                       t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w[0, j], w[1, j], gust[0, j], gust[1, j], dt,
-                      exact_cos))
+                      False))
 
 
 def derivatives_columns(c: Any, x: Any, u: Any, w: Any, out: Any) -> None:
@@ -149,8 +155,8 @@ class HeldRK4:
 class BatchRK4:
     """Fixed-step RK4 over a batch of trajectories (state-major arrays, shape (9, N)).
 
-    One compiled loop over the columns (:func:`rk4_columns`) for float64 batches (cos from the
-    sine: round-off) and complex128 ones (cos itself: complex-step derivatives through a step).
+    One compiled loop over the columns (:func:`rk4_columns`) for float64 batches and complex128
+    ones (complex-step derivatives through a step).
 
     Parameters
     ----------
@@ -185,15 +191,16 @@ class BatchRK4:
         if not dt_s > 0.0:
             raise ValueError(f"step must be positive, got {dt_s}")
         x = np.asarray(x)
-        parts = [np.asarray(a) for a in (x, u, w, gust) if a is not None]
-        dtype = np.result_type(*parts, float)
-        if dtype != np.float64:
-            dtype = np.dtype(np.complex128)
+        u = np.asarray(u)
+        dtype = _F64
+        for a in (x, u, w, gust):
+            if a is not None and np.iscomplexobj(a):
+                dtype = _C128
         n = x.shape[1]
         out = np.empty((9, n), dtype=dtype)
         compiled_runners()["rk4_columns"](
             self._constants, np.ascontiguousarray(x, dtype=dtype), self._held(u, n, dtype), self._held(w, n, dtype),
-            self._held(gust, n, dtype), float(dt_s), dtype != np.float64, out)
+            self._held(gust, n, dtype), float(dt_s), out)
         return out
 
     def integrate(
