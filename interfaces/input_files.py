@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import stat
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -93,3 +95,34 @@ def table_array(raw: Any, name: str, source: str, error: ErrorType, *,
             raise error(f"{where}: must be a table")
         out.append((where, item))
     return out
+
+
+def read_private_file(path: str | Path, label: str, what: str, error: ErrorType, *, secret: bool,
+                      max_bytes: int) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes``; with ``secret``, one only its owner may access.
+
+    For key and credential files. ``label`` starts every message (the path, or ``VAR=path``), ``what``
+    names the file ("signing key"); no message holds the file's content.
+    """
+    p = Path(path)
+    try:
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+    except OSError as exc:
+        raise error(f"{label}: cannot open {what}: {exc.strerror}") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise error(f"{label}: {what} is not a regular file")
+        if secret and info.st_mode & 0o077:
+            raise error(f"{label}: {what} is accessible by group or others (mode {stat.S_IMODE(info.st_mode):04o}); "
+                        f"run chmod 600 {p}")
+        if info.st_size > max_bytes:
+            raise error(f"{label}: {what} is {info.st_size} bytes, more than the {max_bytes} such a file holds")
+        chunks: list[bytes] = []
+        while chunk := os.read(fd, 65536):
+            chunks.append(chunk)
+        return b"".join(chunks)
+    except OSError as exc:
+        raise error(f"{label}: cannot read {what}: {exc.strerror}") from None
+    finally:
+        os.close(fd)

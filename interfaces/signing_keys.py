@@ -11,9 +11,10 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
-import stat
 from collections.abc import Mapping
 from pathlib import Path
+
+from interfaces.input_files import read_private_file
 
 KEY_SIZE_BYTES = 32
 """A MAVLink 2 secret key is 32 bytes."""
@@ -58,29 +59,11 @@ def load_key(path: str | os.PathLike[str]) -> bytes:
         The message names the file and what is wrong; it never contains key material.
     """
     key_path = Path(path)
-    try:
-        fd = os.open(key_path, os.O_RDONLY)
-    except OSError as exc:
-        raise KeyFileError(f"{key_path}: cannot open signing key: {exc.strerror}") from None
-    try:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            raise KeyFileError(f"{key_path}: signing key is not a regular file")
-        mode = stat.S_IMODE(info.st_mode)
-        if mode & 0o077:
-            raise KeyFileError(
-                f"{key_path}: signing key mode {mode:04o} lets group/others access it; run chmod 600 {key_path}"
-            )
-        if info.st_size != KEY_SIZE_BYTES:
-            raise KeyFileError(
-                f"{key_path}: signing key size is {info.st_size} bytes, expected {KEY_SIZE_BYTES} "
-                "(write one with hsv keygen --out PATH)"
-            )
-        key = os.read(fd, KEY_SIZE_BYTES + 1)
-    finally:
-        os.close(fd)
+    key = read_private_file(key_path, str(key_path), "signing key", KeyFileError, secret=True,
+                            max_bytes=KEY_SIZE_BYTES)
     if len(key) != KEY_SIZE_BYTES:
-        raise KeyFileError(f"{key_path}: signing key changed while being read")
+        raise KeyFileError(f"{key_path}: signing key size is {len(key)} bytes, expected {KEY_SIZE_BYTES} "
+                           "(write one with hsv keygen --out PATH)")
     return key
 
 

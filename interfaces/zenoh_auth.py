@@ -32,13 +32,13 @@ from __future__ import annotations
 import datetime
 import json
 import os
-import stat
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
 from interfaces.errors import UsageError
+from interfaces.input_files import read_private_file
 
 ENV_CA: Final[str] = "HSV_ZENOH_CA"
 ENV_CERT: Final[str] = "HSV_ZENOH_CERT"
@@ -64,27 +64,7 @@ class ZenohConnectError(ConnectionError, RuntimeError):
 
 def _read(var: str, path: Path, what: str, *, secret: bool) -> bytes:
     """The bytes of a regular file (secrets: accessible by the owner only), or a :class:`ZenohCredentialError`."""
-    try:
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
-    except OSError as exc:
-        raise ZenohCredentialError(f"{var}={path}: cannot open {what}: {exc.strerror}") from None
-    try:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            raise ZenohCredentialError(f"{var}={path}: {what} is not a regular file")
-        if secret and info.st_mode & 0o077:
-            raise ZenohCredentialError(f"{var}={path}: {what} is accessible by group or others "
-                                       f"(mode {stat.S_IMODE(info.st_mode):04o}); chmod 600 it")
-        if info.st_size > MAX_FILE_BYTES:
-            raise ZenohCredentialError(f"{var}={path}: {what} is {info.st_size} bytes, not a credential file")
-        chunks: list[bytes] = []
-        while chunk := os.read(fd, 65536):
-            chunks.append(chunk)
-        return b"".join(chunks)
-    except OSError as exc:
-        raise ZenohCredentialError(f"{var}={path}: cannot read {what}: {exc.strerror}") from None
-    finally:
-        os.close(fd)
+    return read_private_file(path, f"{var}={path}", what, ZenohCredentialError, secret=secret, max_bytes=MAX_FILE_BYTES)
 
 
 def _check_validity(var: str, path: Path, cert: Any, now: datetime.datetime) -> None:
