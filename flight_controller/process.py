@@ -15,7 +15,8 @@ Links (SERVICE.md, ARCHITECTURE.md):
   the configuration queryable; liveliness).
 
 Failsafes (:class:`flight_controller.failsafe.Failsafe`): a silent state stream or a non-finite
-state holds the last safe command; silent ground stations hold the reference.
+state holds the last safe command; silent ground stations hold the reference. SIGINT and SIGTERM
+(:func:`stop_handler`) end the flight between two messages: every step answered is in the log.
 """
 
 from __future__ import annotations

@@ -412,6 +412,8 @@ class _Flight:
                 elif kind == "done":
                     return ev
                 elif kind in ("exit", "failed"):
+                    if isinstance(ev.get("summary"), dict):
+                        self.done["plant"] = ev["summary"]  # what it flew, for the summary of the failed run
                     raise ChildFailed(f"plant {kind}: {ev} ({plant.tail()})")
             now = time.monotonic()
             if not o.lockstep:

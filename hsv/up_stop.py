@@ -42,14 +42,15 @@ def wind_down(flight: Any, *, signal_name: str = "", error: str = "") -> dict[st
 
 def _stop_in_order(flight: Any) -> None:
     """The plant first (SIGINT: its flight ends at a step's boundary); then each other child's ``done``, by
-    itself once the flight flew (the controller ends on the plant's close), else asked with SIGINT."""
+    itself once the flight flew (the controller ends on the plant's close, the relay and the bridge on the
+    controller's end), else asked with SIGINT."""
     by_name = {c.name: c for c in flight.children}
     for name in ("plant", "fc", "relay", "bridge"):
         child = by_name.get(name)
         if child is None:
             continue
-        if name == "plant" or not flight.flying:
-            child.signal()
+        if name == "plant" or not flight.flying or (name != "fc" and "fc" not in flight.done):
+            child.signal()  # no flight's end will reach it
         if name not in flight.done:
             summary = child.wait_done(flight.o.ready_timeout_s)
             if summary is None and child.proc.poll() is None:

@@ -19,7 +19,8 @@ The plant log has one row per control step, not per plant step (a documented dec
 row stands for ``period / dt`` RK4 steps under the same zero-order-hold command, and
 ``plant_steps == steps * period / dt`` is checked by the tests): state-to-command latency,
 whether the deadline was missed, the command held, and the wall-clock gap when a restarted
-controller re-joined at that step. The processes are thin: the
+controller re-joined at that step. SIGINT and SIGTERM (:class:`plant_sim.plant_io.StopRequest`) end the
+flight at the next step's boundary, every step flown applied, logged and answered. The processes are thin: the
 physics is :class:`plant_sim.stepper.PlantStepper`, the same object the offline simulation uses.
 """
 
