@@ -149,7 +149,7 @@ def run_plant(
     return summary
 
 
-def _await_late_answer(flight: _Flight, step: int, timeout_s: float = 1.0) -> None:
+def _await_late_answer(flight: _Flight, step: int, timeout_s: float = 2.0) -> None:
     """Read the link up to ``timeout_s`` for the late command answering ``step`` (real time, a stop before the next
     step): the controller logs a step once its answer went out, so that then every step flown is in its log."""
     perf = time.perf_counter
