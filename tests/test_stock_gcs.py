@@ -289,6 +289,8 @@ class LineReader:
 
     def __init__(self, pipe: Any) -> None:
         self.lines: list[str] = []
+        self.times_s: list[float] = []
+        """When each line arrived (monotonic s)."""
         self.cond = threading.Condition()
         self.thread = threading.Thread(target=self._read, args=(pipe,), daemon=True)
         self.thread.start()
@@ -297,10 +299,11 @@ class LineReader:
         for line in pipe:
             with self.cond:
                 self.lines.append(line.rstrip("\n"))
+                self.times_s.append(time.monotonic())
                 self.cond.notify_all()
 
     def wait_for(self, text: str, timeout_s: float) -> float:
-        """Block until a line contains ``text``; the monotonic time it was seen."""
+        """Block until a line contains ``text``; the monotonic time the first such line arrived."""
         deadline = time.monotonic() + timeout_s
         with self.cond:
             while not any(text in line for line in self.lines):
@@ -308,7 +311,7 @@ class LineReader:
                 if left <= 0 or not self.thread.is_alive():
                     raise AssertionError(f"no line with {text!r} within {timeout_s} s: {self.lines[-20:]}")
                 self.cond.wait(min(left, 0.5))
-        return time.monotonic()
+            return next(t for line, t in zip(self.lines, self.times_s, strict=True) if text in line)
 
     def text(self) -> str:
         with self.cond:

@@ -742,8 +742,8 @@ static void on_get_interval(fc_gs *gs, fc_station *st, const mavlink_message_t *
     int k = scheduled_index(msg_id);
     int64_t us = 0;
     if (msg_id == MSG_ID_HSV_TELEMETRY) {
-        double period_us = FC->cfg.control_period_s * 1e6;
-        us = st->telemetry_every > 0 ? pyround((double)st->telemetry_every * period_us, 0, INT32_MAX) : -1;
+        double every = (double)st->telemetry_every; /* round(every * period_s * 1e6), in Python's order */
+        us = st->telemetry_every > 0 ? pyround(every * FC->cfg.control_period_s * 1e6, 0, INT32_MAX) : -1;
     } else if (k >= 0) {
         double iv = interval_s(gs, st, k);
         us = iv < 0.0 ? -1 : pyround(iv * 1e6, 0, INT32_MAX);
