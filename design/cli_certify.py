@@ -1,6 +1,7 @@
 """``hsv design certify | tradeoff``: the certified saturation region of gains, and speed against size.
 
-Imported whenever ``hsv`` builds its parser: only the standard library at module level.
+Imported whenever ``hsv`` builds its parser: only the standard library (and the stdlib-only
+:mod:`design.cli_inputs`) at module level.
 """
 
 from __future__ import annotations
@@ -12,18 +13,15 @@ import time
 from pathlib import Path
 from typing import Any
 
+from design.cli_inputs import artifact_arg, comma_floats, partitions_arg, vehicle_arg
+from interfaces.errors import UsageError
+
 DEFAULT_ARTIFACT = Path("artifacts") / "gains-pdt.json"
 """The scheduled law ``hsv design tradeoff`` marks when no --artifact is given (if it exists)."""
 
 
 def _say(message: str) -> None:
     print(f"[certify] {message}", file=sys.stderr, flush=True)
-
-
-def _usage_error(message: str) -> Exception:
-    from interfaces.errors import UsageError
-
-    return UsageError(message)
 
 
 def _budget(path: str | None) -> Any:
@@ -35,29 +33,15 @@ def _budget(path: str | None) -> Any:
     try:
         return load_sector_budget(path)
     except BudgetFileError as exc:
-        raise _usage_error(str(exc)) from exc
-
-
-def _vehicle(path: str | None) -> Any:
-    from plant_sim.params import VehicleFileError, load_vehicle
-
-    try:
-        return load_vehicle(path)
-    except VehicleFileError as exc:
-        raise _usage_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
 
 
 def _cmd_certify(args: argparse.Namespace) -> int:
     from design.certify import certify_artifact
     from design.sector import SectorError
-    from interfaces.artifact import ArtifactError, load_artifact
 
-    vehicle = _vehicle(args.vehicle)
-    try:
-        art = load_artifact(args.artifact)
-    except ArtifactError as exc:
-        # a missing, corrupt or tampered artifact (its stored certificates are re-checked on load)
-        raise _usage_error(str(exc)) from exc
+    vehicle = vehicle_arg(args.vehicle)
+    art = artifact_arg(args.artifact)  # its stored certificates are re-checked on load
     if art.vehicle_sha256 != vehicle.sha256():
         _say(f"warning: {args.artifact} was designed for vehicle {art.vehicle_sha256[:12]}..., the trims "
              f"(headroom) are this vehicle's {vehicle.sha256()[:12]}...")
@@ -87,7 +71,6 @@ def _cmd_certify(args: argparse.Namespace) -> int:
 def _cmd_tradeoff(args: argparse.Namespace) -> int:
     from design.certify import DEFAULT_TRADEOFF_POLES, artifact_loop, plot_tradeoff, slowest_pole, tradeoff
     from design.sector import SectorError
-    from interfaces.artifact import ArtifactError, load_artifact
 
     budget = _budget(args.budget)
     t0 = time.perf_counter()
@@ -95,10 +78,7 @@ def _cmd_tradeoff(args: argparse.Namespace) -> int:
     if args.artifact is None and DEFAULT_ARTIFACT.exists():
         args.artifact = str(DEFAULT_ARTIFACT)
     if args.artifact is not None:
-        try:
-            art = load_artifact(args.artifact)
-        except ArtifactError as exc:
-            raise _usage_error(str(exc)) from exc
+        art = artifact_arg(args.artifact)
         loop = artifact_loop(art, budget.headroom_fraction)
         if art.schedule is not None:
             import numpy as np
@@ -145,13 +125,8 @@ def _loop_from_model(args: argparse.Namespace) -> Any:
     from design.lpv import fit_lpv
     from design.sector_design import saturated_loop
     from design.synthesis import default_settings, design_problem
-    from interfaces.partitions import PartitionFileError, load_partitions
 
-    vehicle = _vehicle(args.vehicle)
-    try:
-        parts = load_partitions(args.partitions)
-    except PartitionFileError as exc:
-        raise _usage_error(str(exc)) from exc
+    vehicle, parts = vehicle_arg(args.vehicle), partitions_arg(args.partitions)
     _say("fitting the LPV model")
     lpv = fit_lpv(vehicle, envelope=parts.envelope)
     s = default_settings("pdt", parts.n_modes)
@@ -160,12 +135,9 @@ def _loop_from_model(args: argparse.Namespace) -> Any:
     return saturated_loop(augs, headroom, s.sector.headroom_fraction)
 
 
-def _floats(text: str) -> tuple[float, ...]:
-    try:
-        vals = tuple(float(t) for t in text.split(",") if t.strip())
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from exc
-    if not vals or not all(v < 0 for v in vals):
+def _poles(text: str) -> tuple[float, ...]:
+    vals = comma_floats(text)
+    if not all(v < 0 for v in vals):
         raise argparse.ArgumentTypeError("expected negative pole half-planes (rad/s)")
     return vals
 
@@ -196,7 +168,7 @@ def register(dsub: Any) -> None:
     t.add_argument("--artifact", metavar="PATH", default=None,
                    help="a scheduled artifact: its loop and where its law lands (default: artifacts/gains-pdt.json "
                         "when present, else the shipped model's switched polytopes and no marker)")
-    t.add_argument("--poles", type=_floats, default=None, metavar="LIST",
+    t.add_argument("--poles", type=_poles, default=None, metavar="LIST",
                    help="comma-separated pole half-planes, rad/s, written --poles=-0.02,-0.08 (default -0.01 ... -0.2)")
     t.add_argument("--vehicle", metavar="TOML", default=None, help="vehicle parameter file (default: shipped)")
     t.add_argument("--partitions", metavar="TOML", default=None, help="partition file (default: shipped)")

@@ -5,8 +5,8 @@ polynomial LPV fit of eq. (2) / Appendix A, the partitions and tensor-product po
 of eq. (4), the open-loop poles (Fig. 6a) and the model check of Remark 1 (Fig. 3).
 
 This module is imported whenever ``hsv`` builds its parser, so it imports only the
-standard library at module level; numpy, the design chain and matplotlib are imported
-inside the handlers.
+standard library (and the stdlib-only :mod:`design.cli_inputs`) at module level; numpy, the
+design chain and matplotlib are imported inside the handlers.
 """
 
 from __future__ import annotations
@@ -18,38 +18,16 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from design.cli_inputs import partitions_arg, vehicle_arg
+from interfaces.errors import UsageError
+
 if TYPE_CHECKING:
     from design.lpv import LPVModel
-    from interfaces.partitions import PartitionSet
     from plant_sim.params import VehicleParams
-
-
-def _usage_error(message: str) -> Exception:
-    from interfaces.errors import UsageError
-
-    return UsageError(message)
 
 
 def _print_json(obj: Any) -> None:
     print(json.dumps(obj, indent=2, allow_nan=False))
-
-
-def _vehicle(args: argparse.Namespace) -> VehicleParams:
-    from plant_sim.params import VehicleFileError, load_vehicle
-
-    try:
-        return load_vehicle(args.vehicle)
-    except VehicleFileError as exc:
-        raise _usage_error(str(exc)) from exc
-
-
-def _partitions(args: argparse.Namespace) -> PartitionSet:
-    from interfaces.partitions import PartitionFileError, load_partitions
-
-    try:
-        return load_partitions(args.partitions)
-    except PartitionFileError as exc:
-        raise _usage_error(str(exc)) from exc
 
 
 def _fit(args: argparse.Namespace, p: VehicleParams) -> LPVModel:
@@ -57,16 +35,16 @@ def _fit(args: argparse.Namespace, p: VehicleParams) -> LPVModel:
     from design.trim import TrimError
 
     if args.n_velocity < 3 or args.n_altitude < 2:
-        raise _usage_error("--n-velocity must be >= 3 and --n-altitude >= 2 (the fit has 5 terms)")
+        raise UsageError("--n-velocity must be >= 3 and --n-altitude >= 2 (the fit has 5 terms)")
     try:
         return fit_lpv(p, n_velocity=args.n_velocity, n_altitude=args.n_altitude)
     except TrimError as exc:
-        raise _usage_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
 
 
 def _point(args: argparse.Namespace) -> tuple[float, float]:
     if args.velocity is None or args.altitude is None:
-        raise _usage_error("--velocity FTPS and --altitude FT are required")
+        raise UsageError("--velocity FTPS and --altitude FT are required")
     return float(args.velocity), float(args.altitude)
 
 
@@ -92,13 +70,13 @@ def _cmd_trim(args: argparse.Namespace) -> int:
     from design.trim import TrimError, trim, trim_grid
     from interfaces.envelope import DEFAULT_ENVELOPE
 
-    p = _vehicle(args)
+    p = vehicle_arg(args.vehicle)
     if not args.grid:
         v, h = _point(args)
         try:
             tp = trim(p, v, h)
         except TrimError as exc:
-            raise _usage_error(str(exc)) from exc
+            raise UsageError(str(exc)) from exc
         rec = tp.to_json()
         if args.json:
             _print_json(rec)
@@ -111,16 +89,16 @@ def _cmd_trim(args: argparse.Namespace) -> int:
             print(f"  max |x'| = {rec['residual']:.3g} after {rec['iterations']} Newton iterations")
         return 0
     if args.velocity is not None or args.altitude is not None:
-        raise _usage_error("--grid trims the whole envelope; do not give --velocity/--altitude with it")
+        raise UsageError("--grid trims the whole envelope; do not give --velocity/--altitude with it")
     if args.n_velocity < 1 or args.n_altitude < 1:
-        raise _usage_error("--n-velocity and --n-altitude must be >= 1")
+        raise UsageError("--n-velocity and --n-altitude must be >= 1")
     e = DEFAULT_ENVELOPE
     vs = np.linspace(e.velocity_min_ftps, e.velocity_max_ftps, args.n_velocity)
     hs = np.linspace(e.altitude_min_ft, e.altitude_max_ft, args.n_altitude)
     try:
         grid = trim_grid(p, vs, hs, progress=_progress("trim grid"))
     except TrimError as exc:
-        raise _usage_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
     points = list(grid.flat())
     worst = max(points, key=lambda tp: tp.residual)
     summary = {
@@ -152,12 +130,12 @@ def _cmd_linearize(args: argparse.Namespace) -> int:
     from design.trim import TrimError, trim
     from interfaces.state import INPUT_NAMES, STATE_NAMES
 
-    p = _vehicle(args)
+    p = vehicle_arg(args.vehicle)
     v, h = _point(args)
     try:
         tp = trim(p, v, h)
     except TrimError as exc:
-        raise _usage_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
     lm = linearize(p, tp.state, tp.input, method=args.method)
     poles = np.linalg.eigvals(lm.a)
     poles = poles[np.lexsort((poles.imag, poles.real))]
@@ -236,7 +214,7 @@ def lpv_report(lpv: LPVModel) -> dict[str, Any]:
 
 
 def _cmd_lpv(args: argparse.Namespace) -> int:
-    p = _vehicle(args)
+    p = vehicle_arg(args.vehicle)
     rep = lpv_report(_fit(args, p))
     if args.json:
         _print_json(rep)
@@ -270,8 +248,8 @@ def _cmd_polytopes(args: argparse.Namespace) -> int:
     from design.polytope import approximation_errors, build_polytopes, hosvd_singular_values
     from interfaces.weights import N_VERTICES
 
-    p = _vehicle(args)
-    parts = _partitions(args)
+    p = vehicle_arg(args.vehicle)
+    parts = partitions_arg(args.partitions)
     lpv = _fit(args, p)
     out: list[dict[str, Any]] = []
     for poly in build_polytopes(lpv, parts):
@@ -339,7 +317,7 @@ def poles_summary(lpv: LPVModel) -> dict[str, Any]:
 def _cmd_poles(args: argparse.Namespace) -> int:
     from design.figures import plot_poles
 
-    p = _vehicle(args)
+    p = vehicle_arg(args.vehicle)
     lpv = _fit(args, p)
     path = plot_poles(lpv, Path(args.out))
     rep = {"written": [str(path)], **poles_summary(lpv)}
@@ -359,20 +337,20 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from design.trim import TrimError
     from design.validate import StepSequence, validate_lpv
 
-    p = _vehicle(args)
-    parts = _partitions(args)
+    p = vehicle_arg(args.vehicle)
+    parts = partitions_arg(args.partitions)
     if not (args.duration > 0 and args.dt > 0 and args.dt <= args.duration):
-        raise _usage_error("need 0 < --dt <= --duration")
+        raise UsageError("need 0 < --dt <= --duration")
     if parts.mode_of(args.velocity, args.altitude) is None:
         source = args.partitions or "the default partition file"
-        raise _usage_error(f"({args.velocity:g} ft/s, {args.altitude:g} ft) is in no partition of {source}")
+        raise UsageError(f"({args.velocity:g} ft/s, {args.altitude:g} ft) is in no partition of {source}")
     lpv = _fit(args, p)
     seq = StepSequence(phi_step=args.phi_step, elevator_step_rad=math.radians(args.elevator_step_deg))
     try:
         res = validate_lpv(p, build_polytopes(lpv, parts), velocity_ftps=args.velocity, altitude_ft=args.altitude,
                            duration_s=args.duration, dt_s=args.dt, sequence=seq)
     except TrimError as exc:
-        raise _usage_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
     path = plot_validation(res, Path(args.out))
     rep = {"written": [str(path)], "sequence": {
         "phi_step": seq.phi_step, "elevator_step_deg": args.elevator_step_deg,

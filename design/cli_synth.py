@@ -4,7 +4,8 @@ Paper Section 3 (Zhang et al. 2019): the LMIs of Theorem 1 (MPDT, eq. 15) and
 Corollary 1 (PDT, eq. 17), the baselines (arbitrary switching, a single LPV controller),
 the certificate check, the dwell-time bounds (Lemmas 1-2) and Table 2.
 
-Imported whenever ``hsv`` builds its parser: only the standard library at module level;
+Imported whenever ``hsv`` builds its parser: only the standard library (and the stdlib-only
+:mod:`design.cli_inputs`) at module level;
 numpy, cvxpy and the design chain are imported inside the handlers.
 """
 
@@ -16,42 +17,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from design.cli_inputs import comma_floats, partitions_arg, vehicle_arg
+from interfaces.errors import UsageError
+
 METHOD_CHOICES = ("pdt", "mpdt", "arbitrary", "lpv")
-
-
-def _usage_error(message: str) -> Exception:
-    from interfaces.errors import UsageError
-
-    return UsageError(message)
-
-
-def _floats(text: str) -> tuple[float, ...]:
-    try:
-        vals = tuple(float(t) for t in text.split(",") if t.strip())
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from exc
-    if not vals:
-        raise argparse.ArgumentTypeError("expected at least one number")
-    return vals
 
 
 def _progress(message: str) -> None:
     print(f"[synthesize] {message}", file=sys.stderr, flush=True)
-
-
-def _load_inputs(args: argparse.Namespace) -> tuple[Any, Any]:
-    from interfaces.partitions import PartitionFileError, load_partitions
-    from plant_sim.params import VehicleFileError, load_vehicle
-
-    try:
-        vehicle = load_vehicle(args.vehicle)
-    except VehicleFileError as exc:
-        raise _usage_error(str(exc)) from exc
-    try:
-        parts = load_partitions(args.partitions)
-    except PartitionFileError as exc:
-        raise _usage_error(str(exc)) from exc
-    return vehicle, parts
 
 
 def _per_mode(vals: tuple[float, ...] | None, n: int, name: str) -> tuple[float, ...] | None:
@@ -60,7 +33,7 @@ def _per_mode(vals: tuple[float, ...] | None, n: int, name: str) -> tuple[float,
     if len(vals) == 1:
         return vals * n
     if len(vals) != n:
-        raise _usage_error(f"--{name} needs 1 or {n} values (one per mode), got {len(vals)}")
+        raise UsageError(f"--{name} needs 1 or {n} values (one per mode), got {len(vals)}")
     return vals
 
 
@@ -77,7 +50,7 @@ def _settings(args: argparse.Namespace, n_modes: int) -> Any:
         try:
             sector_file = has_sector_table(args.budget)
         except BudgetFileError as exc:
-            raise _usage_error(str(exc)) from exc
+            raise UsageError(str(exc)) from exc
         if formulation is None:
             # a budget file with a [sector] table is the default formulation's; without it, the region's
             formulation = "sector" if sector_file else "region"
@@ -90,7 +63,7 @@ def _settings(args: argparse.Namespace, n_modes: int) -> Any:
         two_step += ["--no-pole-region"] if args.no_pole_region else []
         two_step += ["--straightforward"] if args.straightforward else []
         if two_step or args.solver != "CLARABEL" or args.modeller != "direct":
-            raise _usage_error(f"{', '.join(two_step) or '--solver/--modeller'} apply to the two-step formulations "
+            raise UsageError(f"{', '.join(two_step) or '--solver/--modeller'} apply to the two-step formulations "
                                "(--formulation region or paper); the sector formulation's levels are set in the "
                                "[sector] table of a budget file (design/data/budget_example.toml)")
     over: dict[str, Any] = {}
@@ -99,7 +72,7 @@ def _settings(args: argparse.Namespace, n_modes: int) -> Any:
         if vals is not None:
             over[key] = vals
     if args.method == "pdt" and "alpha" in over and len(set(over["alpha"])) > 1:
-        raise _usage_error("--alpha: PDT (Corollary 1) has one alpha for all modes; use --method mpdt")
+        raise UsageError("--alpha: PDT (Corollary 1) has one alpha for all modes; use --method mpdt")
     for key in ("q_max", "gamma0_factor", "kappa_cap", "x_min", "interior_samples"):
         val = getattr(args, key)
         if val is not None:
@@ -114,14 +87,14 @@ def _settings(args: argparse.Namespace, n_modes: int) -> Any:
         try:
             over["sector"] = load_sector_budget(args.budget)
         except BudgetFileError as exc:
-            raise _usage_error(str(exc)) from exc
+            raise UsageError(str(exc)) from exc
     elif args.budget is not None:
         from design.budget import load_budget
 
         try:
             budget, pole = load_budget(args.budget)
         except BudgetFileError as exc:
-            raise _usage_error(str(exc)) from exc
+            raise UsageError(str(exc)) from exc
         over["region"] = budget
         if pole is not None and "pole_region" not in over:
             over["pole_region"] = pole
@@ -133,7 +106,7 @@ def _settings(args: argparse.Namespace, n_modes: int) -> Any:
     try:
         return dataclasses.replace(s, **over)
     except (TypeError, ValueError) as exc:
-        raise _usage_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
 
 
 def _cmd_synthesize(args: argparse.Namespace) -> int:
@@ -142,7 +115,7 @@ def _cmd_synthesize(args: argparse.Namespace) -> int:
     from design.synthesis import SynthesisError, synthesize
     from interfaces.artifact import save_artifact
 
-    vehicle, parts = _load_inputs(args)
+    vehicle, parts = vehicle_arg(args.vehicle), partitions_arg(args.partitions)
     settings = _settings(args, parts.n_modes)
     out = Path(args.out) if args.out is not None else Path("artifacts") / f"gains-{args.method}.json"
     _progress("fitting the LPV model")
@@ -150,9 +123,9 @@ def _cmd_synthesize(args: argparse.Namespace) -> int:
     try:
         res = synthesize(vehicle=vehicle, partitions=parts, settings=settings, lpv=lpv, progress=_progress)
     except DwellTimeError as exc:
-        raise _usage_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
     except ValueError as exc:
-        raise _usage_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
     except SynthesisError as exc:
         print(f"hsv: synthesis refused, nothing written: {exc}", file=sys.stderr)
         return 1
@@ -176,7 +149,7 @@ def _cmd_table2(args: argparse.Namespace) -> int:
     from design.synthesis import SynthesisError
     from design.table2 import table2
 
-    vehicle, parts = _load_inputs(args)
+    vehicle, parts = vehicle_arg(args.vehicle), partitions_arg(args.partitions)
     _progress("fitting the LPV model")
     lpv = fit_lpv(vehicle, envelope=parts.envelope)
     try:
@@ -218,10 +191,10 @@ def register(dsub: Any) -> None:
     p.add_argument("--method", choices=METHOD_CHOICES, default="pdt", help="switching framework (default pdt)")
     p.add_argument("--out", metavar="PATH", default=None, help="artifact path (default artifacts/gains-METHOD.json)")
     _common(p)
-    p.add_argument("--alpha", type=_floats, default=None, help="decay rate(s), 1/s (default: the paper's)")
-    p.add_argument("--mu", type=_floats, default=None, help="Lyapunov jump bound(s) (default 1.65)")
+    p.add_argument("--alpha", type=comma_floats, default=None, help="decay rate(s), 1/s (default: the paper's)")
+    p.add_argument("--mu", type=comma_floats, default=None, help="Lyapunov jump bound(s) (default 1.65)")
     p.add_argument("--q-max", dest="q_max", type=int, default=None, help="Q_max (default 3)")
-    p.add_argument("--dwell-time", dest="dwell_time_s", type=_floats, default=None,
+    p.add_argument("--dwell-time", dest="dwell_time_s", type=comma_floats, default=None,
                    help="dwell time(s) in s at which gamma is evaluated (default: twice the bound); "
                         "a value below the (M)PDT bound is refused")
     p.add_argument("--gamma0-factor", type=float, default=None,

@@ -1,7 +1,8 @@
 """``hsv design roa``: the measured region of attraction of a gains design (nonlinear, saturated plant).
 
 See :mod:`hsv.roa.flight` for the rule and :mod:`hsv.roa.region` for the measurement. Imported whenever ``hsv`` builds
-its parser: only the standard library at module level; numpy, the plant and the
+its parser: only the standard library (and the stdlib-only
+:mod:`design.cli_inputs`) at module level; numpy, the plant and the
 controller are imported inside the handler.
 """
 
@@ -15,16 +16,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+from design.cli_inputs import artifact_arg, vehicle_arg
+from interfaces.errors import UsageError
+
 AXIS_LABELS: tuple[tuple[str, str], ...] = (
     ("alpha_deg", "alpha (deg)"), ("theta_deg", "theta (deg)"), ("q_degps", "Q (deg/s)"),
     ("altitude_ft", "H (ft)"), ("velocity_ftps", "V (ft/s)"),
 )
-
-
-def _usage_error(message: str) -> Exception:
-    from interfaces.errors import UsageError
-
-    return UsageError(message)
 
 
 def _progress(message: str) -> None:
@@ -46,27 +44,19 @@ def _cmd_roa(args: argparse.Namespace) -> int:
     from hsv.roa.certified import certified_box, certified_section
     from hsv.roa.flight import REQUIRED_BOX, RecoveryRule, default_cases
     from hsv.roa.region import certified_inside_measured, map_half_widths, measure_roa, plot_roa_map, roa_map
-    from interfaces.artifact import ArtifactError, load_artifact
-    from plant_sim.params import VehicleFileError, load_vehicle
 
     t_start = time.perf_counter()
     if args.map_points != 0 and args.map_points < 2:
-        raise _usage_error(f"--map-points must be 0 (no map) or >= 2, got {args.map_points}")
+        raise UsageError(f"--map-points must be 0 (no map) or >= 2, got {args.map_points}")
     if args.iterations < 0:
-        raise _usage_error(f"--iterations must be >= 0, got {args.iterations}")
-    try:
-        vehicle = load_vehicle(args.vehicle)
-    except VehicleFileError as exc:
-        raise _usage_error(str(exc)) from exc
-    try:
-        art = load_artifact(args.artifact, expected_vehicle_sha256=vehicle.sha256())
-    except ArtifactError as exc:
-        raise _usage_error(str(exc)) from exc
+        raise UsageError(f"--iterations must be >= 0, got {args.iterations}")
+    vehicle = vehicle_arg(args.vehicle)
+    art = artifact_arg(args.artifact, expected_vehicle_sha256=vehicle.sha256())
     rule = RecoveryRule(horizon_s=args.horizon)
     try:
         cases = default_cases(art, vehicle)
     except TrimError as exc:
-        raise _usage_error(f"cannot trim the measurement points: {exc}") from exc
+        raise UsageError(f"cannot trim the measurement points: {exc}") from exc
     region = getattr(art, "certified_region", None)
     box = certified_box(region)
     _progress(f"{art.method}: {len(cases)} trims x 5 axes x 2 signs, {rule.horizon_s:g} s flights, "
@@ -92,7 +82,7 @@ def _cmd_roa(args: argparse.Namespace) -> int:
                          title=f"{art.method}: region of attraction at V = {measured.case.velocity_ftps:g} ft/s, "
                                f"H = {measured.case.altitude_ft:g} ft ({rule.horizon_s:g} s)")
         except OSError as exc:
-            raise _usage_error(f"cannot write {out}: {exc}") from exc
+            raise UsageError(f"cannot write {out}: {exc}") from exc
         map_png = str(out)
         _progress(f"map: {rmap.counts()} -> {out}")
     inside = None if box is None else certified_inside_measured(result, box)
