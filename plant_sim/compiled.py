@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plant_sim import equations
-from plant_sim.equations import derivatives, held_terms, paper_disturbance, rk4_point, vehicle_constants
+from plant_sim.equations import VehicleRunner, derivatives, held_terms, paper_disturbance, rk4_point, vehicle_constants
 from plant_sim.jit import compile_functions
 from plant_sim.params import VehicleParams
 
@@ -63,6 +63,14 @@ def derivatives_columns(c: Any, x: Any, u: Any, w: Any, out: Any) -> None:
                         u[0, j], u[1, j], w[0, j], w[1, j], 0.0, 0.0))
 
 
+def rk4_state(c: Any, h: Any, v: Any, a: Any, th: Any, q: Any, e1: Any, e1d: Any, e2: Any, e2d: Any, phi: Any,
+              de: Any, w1: Any, w2: Any, dt: float, ug: Any, ag: Any) -> tuple[Any, ...]:
+    """One RK4 step of one state (:func:`plant_sim.equations.rk4_point`, cos itself) at held inputs and gust."""
+    t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u = held_terms(c, phi, de)
+    return rk4_point(c, h, v, a, th, q, e1, e1d, e2, e2d, t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, ug, ag, dt,
+                     True)
+
+
 def rk4_held(c: Any, x: Any, phi: float, de: float, w: Any, dt: float, ug: float, ag: float) -> None:
     """``w.shape[0]`` RK4 steps of one state ``x`` (9,), in place, at held inputs and gust (ug, ag);
     step i with the disturbances ``w[i]``, cos itself (the bits of the interpreted path)."""
@@ -86,9 +94,9 @@ def rk4_held_paper(c: Any, x: Any, phi: float, de: float, first_step: int, n_ste
     x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8] = h, v, a, th, q, e1, e1d, e2, e2d
 
 
-_RUNNERS = ("rk4_columns", "derivatives_columns", "rk4_held", "rk4_held_paper")
+_RUNNERS = ("rk4_columns", "derivatives_columns", "rk4_state", "rk4_held", "rk4_held_paper")
 _equations: dict[str, Any] = {}
-_runners: dict[str, Callable[..., None]] = {}
+_runners: dict[str, Callable[..., Any]] = {}
 
 
 def compiled_equations() -> dict[str, Any]:
@@ -98,36 +106,31 @@ def compiled_equations() -> dict[str, Any]:
     return _equations
 
 
-def compiled_runners() -> dict[str, Callable[..., None]]:
-    """:func:`rk4_columns`, :func:`derivatives_columns`, :func:`rk4_held` and :func:`rk4_held_paper` compiled."""
+def compiled_runners() -> dict[str, Callable[..., Any]]:
+    """:func:`rk4_columns`, :func:`derivatives_columns`, :func:`rk4_state`, :func:`rk4_held` and
+    :func:`rk4_held_paper` compiled."""
     if not _runners:
         _runners.update(compile_functions(sys.modules[__name__], _RUNNERS, uses=compiled_equations()))
     return _runners
 
 
-class HeldRK4:
+class HeldRK4(VehicleRunner):
     """Several RK4 steps of one state at a held input, in one compiled call (the plant's integrator).
 
     The compiled :func:`rk4_held` runs the functions of :mod:`plant_sim.equations` with cos
     itself, so ``n`` steps equal ``n`` interpreted :meth:`plant_sim.model.ScalarModel.rk4_step`
     calls to the bit, at a fraction of the cost: one call replaces a control period's worth of
-    Python-level steps.
-
-    Parameters
-    ----------
-    params : VehicleParams
-        The vehicle.
+    Python-level steps. Constructed from the vehicle's parameters (:class:`plant_sim.equations.VehicleRunner`).
     """
 
     def __init__(self, params: VehicleParams) -> None:
-        self.params = params
-        self._constants = vehicle_constants(params)
+        super().__init__(params)
         runners = compiled_runners()
         self._kernel, self._kernel_paper = runners["rk4_held"], runners["rk4_held_paper"]
         # the first call compiles or loads the machine code (0.1 s to seconds): do it now, not in a real-time step
         x = np.array([87500.0, 9000.0, 0.02, 0.02, 0.0, 0.0, 0.0, 0.0, 0.0])
-        self._kernel(self._constants, x, 0.3, 0.2, np.zeros((1, 2)), 1e-3, 0.0, 0.0)
-        self._kernel_paper(self._constants, x, 0.3, 0.2, 0, 1, 1e-3, 0.0, 0.0)
+        self._kernel(self.constants, x, 0.3, 0.2, np.zeros((1, 2)), 1e-3, 0.0, 0.0)
+        self._kernel_paper(self.constants, x, 0.3, 0.2, 0, 1, 1e-3, 0.0, 0.0)
 
     def advance(self, x: NDArray[np.float64], phi: float, delta_e_rad: float, w: NDArray[np.float64],
                 dt_s: float, gust: tuple[float, float] = (0.0, 0.0)) -> None:
@@ -138,7 +141,7 @@ class HeldRK4:
         """
         if not dt_s > 0.0:
             raise ValueError(f"step must be positive, got {dt_s}")
-        self._kernel(self._constants, x, float(phi), float(delta_e_rad), w, dt_s, float(gust[0]), float(gust[1]))
+        self._kernel(self.constants, x, float(phi), float(delta_e_rad), w, dt_s, float(gust[0]), float(gust[1]))
 
     def advance_paper_disturbance(self, x: NDArray[np.float64], phi: float, delta_e_rad: float, first_step: int,
                                   n_steps: int, dt_s: float, gust: tuple[float, float] = (0.0, 0.0)) -> None:
@@ -148,25 +151,20 @@ class HeldRK4:
         """
         if not dt_s > 0.0:
             raise ValueError(f"step must be positive, got {dt_s}")
-        self._kernel_paper(self._constants, x, float(phi), float(delta_e_rad), int(first_step), int(n_steps), dt_s,
+        self._kernel_paper(self.constants, x, float(phi), float(delta_e_rad), int(first_step), int(n_steps), dt_s,
                            float(gust[0]), float(gust[1]))
 
 
-class BatchRK4:
+class BatchRK4(VehicleRunner):
     """Fixed-step RK4 over a batch of trajectories (state-major arrays, shape (9, N)).
 
     One compiled loop over the columns (:func:`rk4_columns`) for float64 batches and complex128
-    ones (complex-step derivatives through a step).
-
-    Parameters
-    ----------
-    params : VehicleParams
-        The vehicle.
+    ones (complex-step derivatives through a step). Constructed from the vehicle's parameters
+    (:class:`plant_sim.equations.VehicleRunner`).
     """
 
     def __init__(self, params: VehicleParams) -> None:
-        self.params = params
-        self._constants = vehicle_constants(params)
+        super().__init__(params)
         self._zeros: dict[tuple[int, np.dtype[Any]], NDArray[Any]] = {}
 
     def _held(self, a: NDArray[Any] | None, n: int, dtype: np.dtype[Any]) -> NDArray[Any]:
@@ -199,7 +197,7 @@ class BatchRK4:
         n = x.shape[1]
         out = np.empty((9, n), dtype=dtype)
         compiled_runners()["rk4_columns"](
-            self._constants, np.ascontiguousarray(x, dtype=dtype), self._held(u, n, dtype), self._held(w, n, dtype),
+            self.constants, np.ascontiguousarray(x, dtype=dtype), self._held(u, n, dtype), self._held(w, n, dtype),
             self._held(gust, n, dtype), float(dt_s), out)
         return out
 

@@ -2,9 +2,9 @@
 
 The equations are written once, in :mod:`plant_sim.equations`; this module holds
 
-* :class:`ScalarModel` -- one state at a time, the equations run by the interpreter on Python
-  floats: the readable reference of the plant's integrator (:meth:`ScalarModel.rk4_step`), equal
-  to the bit to the compiled :class:`plant_sim.compiled.HeldRK4` (the same functions compiled);
+* :class:`ScalarModel` -- one state at a time on Python floats, a compiled call per step, or with
+  ``compiled=False`` the same functions run by the interpreter: the readable reference of the
+  plant's integrator, equal to the bit to the compiled :class:`plant_sim.compiled.HeldRK4`;
 * :func:`derivatives_batch` -- the derivatives of state-major arrays (9, N), float64 or
   complex128 (grids, trim, complex-step linearisation), one compiled loop over the columns
   (:func:`plant_sim.compiled.derivatives_columns`).
@@ -15,13 +15,14 @@ of :mod:`interfaces.state`; disturbances and gusts enter as :mod:`plant_sim.equa
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from plant_sim.compiled import _columns, compiled_runners
-from plant_sim.equations import derivatives, held_terms, paper_disturbance, rk4_point, vehicle_constants
+from plant_sim.compiled import _columns, compiled_equations, compiled_runners, rk4_state
+from plant_sim.equations import VehicleRunner, derivatives, paper_disturbance, vehicle_constants
 from plant_sim.params import VehicleParams
 
 __all__ = ["ScalarModel", "ScalarState", "derivatives_batch", "paper_disturbance"]
@@ -29,37 +30,47 @@ __all__ = ["ScalarModel", "ScalarState", "derivatives_batch", "paper_disturbance
 ScalarState = list[float]
 
 
-class ScalarModel:
-    """Eq. (1) on one state as 9 Python floats, interpreted (:mod:`plant_sim.equations`).
+class ScalarModel(VehicleRunner):
+    """Eq. (1) on one state as 9 Python floats (:mod:`plant_sim.equations`), compiled or interpreted.
 
     Parameters
     ----------
     params : VehicleParams
         The vehicle.
+    compiled : bool
+        Call the numba-compiled functions (default; a call per step), or run the same functions in
+        the interpreter (the readable reference: equal to the compiled ones to the bit).
     """
 
-    def __init__(self, params: VehicleParams) -> None:
-        self.params = params
-        # a tuple of Python floats: the interpreter indexes it faster than an array, same values
-        self._c = tuple(vehicle_constants(params).tolist())
+    def __init__(self, params: VehicleParams, *, compiled: bool = True) -> None:
+        super().__init__(params)
+        self.compiled = compiled
+        self._c: Any
+        self._rhs: Callable[..., tuple[float, ...]]
+        self._step: Callable[..., tuple[float, ...]]
+        if compiled:
+            self._c = self.constants
+            self._rhs, self._step = compiled_equations()["derivatives"], compiled_runners()["rk4_state"]
+        else:
+            # a tuple of Python floats: the interpreter indexes it faster than an array, same values
+            self._c = tuple(self.constants.tolist())
+            self._rhs, self._step = derivatives, rk4_state
 
     def rhs(self, x: Sequence[float], phi: float, delta_e_rad: float, w1_ftps: float, w2_ftps2: float,
             ug_ftps: float = 0.0, ag_rad: float = 0.0) -> ScalarState:
         """The 9 derivatives of eq. (1) (:func:`plant_sim.equations.derivatives`)."""
         h, v, a, th, q, e1, e1d, e2, e2d = x
-        return list(derivatives(self._c, h, v, a, th, q, e1, e1d, e2, e2d, phi, delta_e_rad, w1_ftps, w2_ftps2,
-                                ug_ftps, ag_rad))
+        return list(self._rhs(self._c, h, v, a, th, q, e1, e1d, e2, e2d, phi, delta_e_rad, w1_ftps, w2_ftps2,
+                              ug_ftps, ag_rad))
 
     def rk4_step(self, x: Sequence[float], phi: float, delta_e_rad: float, w1_ftps: float, w2_ftps2: float,
                  dt_s: float, ug_ftps: float = 0.0, ag_rad: float = 0.0) -> ScalarState:
-        """One RK4 step (:func:`plant_sim.equations.rk4_point`, cos itself), inputs and gust held over it."""
+        """One RK4 step (:func:`plant_sim.compiled.rk4_state`, cos itself), inputs and gust held over it."""
         if not dt_s > 0.0:
             raise ValueError(f"step must be positive, got {dt_s}")
-        c = self._c
-        t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u = held_terms(c, phi, delta_e_rad)
         h, v, a, th, q, e1, e1d, e2, e2d = x
-        return list(rk4_point(c, h, v, a, th, q, e1, e1d, e2, e2d, t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u,
-                              w1_ftps, w2_ftps2, ug_ftps, ag_rad, dt_s, True))
+        return list(self._step(self._c, h, v, a, th, q, e1, e1d, e2, e2d, phi, delta_e_rad, w1_ftps, w2_ftps2, dt_s,
+                               ug_ftps, ag_rad))
 
     def integrate(
         self, x0: Sequence[float], phi: float, delta_e_rad: float, dt_s: float, n_steps: int,

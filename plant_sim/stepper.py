@@ -59,7 +59,7 @@ class PlantStepper:
         Exogenous disturbances; None for none.
     compiled : bool
         Integrate with the compiled :class:`plant_sim.compiled.HeldRK4` (default), or step the
-        pure-Python :meth:`plant_sim.model.ScalarModel.rk4_step` (the reference; same bits).
+        interpreted :meth:`plant_sim.model.ScalarModel.rk4_step` (``compiled=False``: the reference; same bits).
     gust : DrydenGust, optional
         Turbulence of one vehicle (module docstring); its step must be a whole number of ``dt_s``.
     """
@@ -87,7 +87,7 @@ class PlantStepper:
             self._gust_sample = gust.value[:, 0]
         self.params = params
         self.dt_s = dt_s
-        self._model = ScalarModel(params)
+        self._model = ScalarModel(params, compiled=False)
         self._step = self._model.rk4_step
         self._held = HeldRK4(params) if compiled else None
         self._x = [float(v) for v in x0]

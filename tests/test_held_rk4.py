@@ -1,8 +1,9 @@
-"""The compiled held-input RK4 (the plant stepper's integrator) against the pure-Python scalar path.
+"""The compiled held-input RK4 (the plant stepper's integrator) against the interpreted scalar path.
 
 The plant process and the offline simulation both advance the vehicle with
 :class:`plant_sim.compiled.HeldRK4` through :class:`plant_sim.stepper.PlantStepper`; it must give
-the bits of :meth:`plant_sim.model.ScalarModel.rk4_step` called step by step, with the paper's
+the bits of :meth:`plant_sim.model.ScalarModel.rk4_step` called step by step, interpreted (the
+functions of plant_sim.equations run by the interpreter) and compiled, with the paper's
 disturbances (evaluated inside the compiled loop), with any other disturbance callable, and with none.
 """
 
@@ -24,24 +25,26 @@ X0 = [87500.0, 9000.0, 0.0207, 0.0207, 0.0, 0.0, 0.0, 0.0, 0.0]
 def test_held_steps_equal_scalar_steps_to_the_bit(vehicle: VehicleParams) -> None:
     rng = np.random.default_rng(11)
     held = HeldRK4(vehicle)
-    model = ScalarModel(vehicle)
+    model, compiled = ScalarModel(vehicle, compiled=False), ScalarModel(vehicle)
     for _ in range(200):
         x0 = [87500 + 2000 * rng.normal(), 9000 + 500 * rng.normal(), 0.02 + 0.05 * rng.normal(),
               0.02 + 0.05 * rng.normal(), 0.01 * rng.normal(), 0.5 * rng.normal(), rng.normal(),
               0.5 * rng.normal(), rng.normal()]
         phi, de = float(rng.uniform(0.05, 1.2)), float(rng.uniform(-0.3, 0.3))
         ws = [(float(a), float(b)) for a, b in rng.normal(scale=0.2, size=(int(rng.integers(1, 15)), 2))]
-        x = list(x0)
+        x, xc = list(x0), list(x0)
         for w1, w2 in ws:
             x = model.rk4_step(x, phi, de, w1, w2, 1e-3)
+            xc = compiled.rk4_step(xc, phi, de, w1, w2, 1e-3)
         xa = np.array(x0)
         held.advance(xa, phi, de, np.array(ws), 1e-3)
-        assert xa.tolist() == x
+        assert xa.tolist() == x == xc
+        assert compiled.rhs(x0, phi, de, *ws[0]) == model.rhs(x0, phi, de, *ws[0])
 
 
 def test_paper_disturbance_in_the_compiled_loop_equals_python(vehicle: VehicleParams) -> None:
     held = HeldRK4(vehicle)
-    model = ScalarModel(vehicle)
+    model = ScalarModel(vehicle, compiled=False)
     first = 123_456  # t = 123.456 s: exp and sin away from their trivial arguments
     x = list(X0)
     for i in range(10):
