@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from design.cli_inputs import artifact_arg, comma_floats, partitions_arg, vehicle_arg
+from design.cli_inputs import artifact_arg, comma_floats, fitted_model_args, vehicle_arg
 from interfaces.errors import UsageError
 
 DEFAULT_ARTIFACT = Path("artifacts") / "gains-pdt.json"
@@ -122,13 +122,10 @@ def _cmd_tradeoff(args: argparse.Namespace) -> int:
 
 def _loop_from_model(args: argparse.Namespace) -> Any:
     """The switched design's saturated loop from the vehicle and partitions (no artifact)."""
-    from design.lpv import fit_lpv
     from design.sector_design import saturated_loop
     from design.synthesis import default_settings, design_problem
 
-    vehicle, parts = vehicle_arg(args.vehicle), partitions_arg(args.partitions)
-    _say("fitting the LPV model")
-    lpv = fit_lpv(vehicle, envelope=parts.envelope)
+    vehicle, parts, lpv = fitted_model_args(args, _say)
     s = default_settings("pdt", parts.n_modes)
     augs, _, _, _, headroom = design_problem(vehicle, parts, s, lpv, None)
     assert s.sector is not None

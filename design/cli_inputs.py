@@ -8,6 +8,7 @@ library (and the stdlib-only :mod:`interfaces.errors`) at module level.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from typing import Any
 
 from interfaces.errors import UsageError
@@ -52,3 +53,12 @@ def comma_floats(text: str) -> tuple[float, ...]:
     if not vals:
         raise argparse.ArgumentTypeError("expected at least one number")
     return vals
+
+
+def fitted_model_args(args: argparse.Namespace, say: Callable[[str], None]) -> tuple[Any, Any, Any]:
+    """The vehicle and partitions of ``--vehicle`` / ``--partitions``, and the LPV model fitted over their envelope."""
+    from design.lpv import fit_lpv
+
+    vehicle, parts = vehicle_arg(args.vehicle), partitions_arg(args.partitions)
+    say("fitting the LPV model")
+    return vehicle, parts, fit_lpv(vehicle, envelope=parts.envelope)

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from design.cli_inputs import comma_floats, partitions_arg, vehicle_arg
+from design.cli_inputs import comma_floats, fitted_model_args, partitions_arg, vehicle_arg
 from interfaces.errors import UsageError
 
 METHOD_CHOICES = ("pdt", "mpdt", "arbitrary", "lpv")
@@ -145,13 +145,10 @@ def _cmd_synthesize(args: argparse.Namespace) -> int:
 
 
 def _cmd_table2(args: argparse.Namespace) -> int:
-    from design.lpv import fit_lpv
     from design.synthesis import SynthesisError
     from design.table2 import table2
 
-    vehicle, parts = vehicle_arg(args.vehicle), partitions_arg(args.partitions)
-    _progress("fitting the LPV model")
-    lpv = fit_lpv(vehicle, envelope=parts.envelope)
+    vehicle, parts, lpv = fitted_model_args(args, _progress)
     try:
         rows = table2(vehicle=vehicle, partitions=parts, lpv=lpv, alpha=args.alpha, progress=_progress,
                       formulation=args.formulation)
