@@ -49,8 +49,10 @@ def _stop_in_order(flight: Any) -> None:
         child = by_name.get(name)
         if child is None:
             continue
-        if name == "plant" or not flight.flying or (name != "fc" and "fc" not in flight.done):
-            child.signal()  # no flight's end will reach it
+        # no flight's end will reach it (a serial line carries no close: the controller would wait for its timeout)
+        if (name == "plant" or not flight.flying or (name != "fc" and "fc" not in flight.done)
+                or (name == "fc" and flight.o.plant_link == "serial")):
+            child.signal()
         if name not in flight.done:
             summary = child.wait_done(flight.o.ready_timeout_s)
             if summary is None and child.proc.poll() is None:
