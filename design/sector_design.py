@@ -28,10 +28,10 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from datetime import UTC, datetime
 
 import numpy as np
 
+from design.assemble import certificate_record, design_artifact
 from design.augment import AugmentedPolytope, FilterMatrices
 from design.performance import PerformanceCertificate, certify_gains
 from design.problem import FLEX, RIGID, FloatArray, Progress, SynthesisError
@@ -40,17 +40,13 @@ from design.sector import Level, SaturatedLoop, SectorError, loop_from_augmented
 from design.settings import DesignSettings, SynthesisResult
 from interfaces.artifact import (
     N_CL_STATES,
-    ActuatorFilter,
-    Certificate,
     Diagnostics,
-    GainsArtifact,
     InputLimits,
     SolverInfo,
     TrimTable,
 )
 from interfaces.partitions import PartitionSet
 from interfaces.schedule import GainLevel, GainSchedule, SectorRegion, verify_schedule
-from interfaces.state import N_OUTPUTS
 from plant_sim.params import VehicleParams
 
 
@@ -161,7 +157,6 @@ def _artifact(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, au
     inner = perfs[max(perfs)]
     full = inner.data
     gamma0 = inner.gamma0
-    n, nv = full.n_modes, full.n_vertices
     schedule = GainSchedule(tuple(
         GainLevel(gains=full_gains(lv.gains), sector=lv.certificate, pole_max_real=lv.pole_max_real,
                   fraction=lv.fraction, gamma0=None if q not in perfs else perfs[q].gamma0,
@@ -174,21 +169,12 @@ def _artifact(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, au
     failures = verify_schedule(schedule, sector_region, gains, np.array([ap.a for ap in augs]), augs[0].b)
     if failures:
         raise SynthesisError(f"{s.method}: the schedule's re-check fails: " + "; ".join(failures))
-    cert = Certificate(
-        x=inner.x, w=inner.w, a=full.a, b=np.broadcast_to(full.b, (n, nv, *full.b.shape)).copy(),
-        c=np.broadcast_to(full.c[:N_OUTPUTS], (n, nv, N_OUTPUTS, full.c.shape[1])).copy(), b1=full.b1,
-        alpha=tuple(s.alpha), mu=tuple(s.mu), gamma0=inner.gamma0, scaling=np.diag(inner.scale),
-        common_x=full.common_x, min_margin=inner.report.min_margin,
-    )
+    cert = certificate_record(full, inner.x, inner.w, inner.gamma0, inner.scale, s, inner.report.min_margin)
     moduli = [max_pole_modulus(augs, lv.gains) for lv in schedule.levels]
     total = time.perf_counter() - started[0]
-    art = GainsArtifact(
-        method=s.method, created_utc=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
-        vehicle_name=vehicle.name, vehicle_sha256=vehicle.sha256(), alpha=tuple(s.alpha), mu=tuple(s.mu),
-        q_max=s.q_max, dwell_time_s=bounds, gamma0=gamma0, beta=beta, gamma=beta * gamma0, partitions=parts,
-        domains=tuple(p.domain for p in parts.partitions), gains_physical=gains, input_limits=limits,
-        actuator_filter=ActuatorFilter(filt.omega_n_rad_per_s, filt.zeta, filt.a_u, filt.b_u, filt.c_u),
-        trim_table=trim_table, certificate=cert, solver=SolverInfo("CLARABEL", "certified", solve_time),
+    art = design_artifact(
+        vehicle=vehicle, parts=parts, s=s, filt=filt, trim_table=trim_table, limits=limits, dwell_bounds=bounds,
+        gamma0=gamma0, beta=beta, gains=gains, certificate=cert, solver=SolverInfo("CLARABEL", "certified", solve_time),
         diagnostics=Diagnostics(
             max_gain=float(max(np.abs(lv.gains).max() for lv in schedule.levels)),
             max_pole_modulus_rad_per_s=float(max(moduli)), interior_max_eig=inner.report.interior_max_eig,

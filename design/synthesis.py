@@ -35,12 +35,12 @@ from __future__ import annotations
 
 import math
 import time
-from datetime import UTC, datetime
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from design.assemble import certificate_record, design_artifact
 from design.augment import AugmentedPolytope, FilterMatrices, actuator_filter, augment_polytope
 from design.dwell import default_dwell_times, dwell_time_bounds, gamma_bound
 from design.lmi_problem import LMIInfeasible, PoleRegion
@@ -65,16 +65,12 @@ from design.two_step import growth_level, solve_two_step, two_step_data
 from interfaces.artifact import (
     METHODS,
     N_CL_STATES,
-    ActuatorFilter,
-    Certificate,
     CertifiedRegion,
     Diagnostics,
-    GainsArtifact,
     InputLimits,
     SolverInfo,
 )
 from interfaces.partitions import PartitionSet
-from interfaces.state import N_OUTPUTS
 from plant_sim.params import VehicleParams
 
 
@@ -195,14 +191,8 @@ def synthesize(
     k_phys = k_solver / scale[None, None, None, :]
     g2 = step2.g
     gamma0 = math.sqrt(g2)
-    gamma = beta_val * gamma0
     n = full.n_modes
-    cert = Certificate(
-        x=x, w=w, a=full.a, b=np.broadcast_to(full.b, (n, full.n_vertices, *full.b.shape)).copy(),
-        c=np.broadcast_to(full.c[:N_OUTPUTS], (n, full.n_vertices, N_OUTPUTS, full.c.shape[1])).copy(), b1=full.b1,
-        alpha=tuple(s.alpha), mu=tuple(s.mu), gamma0=gamma0, scaling=np.diag(scale),
-        common_x=full.common_x, min_margin=report.min_margin,
-    )
+    cert = certificate_record(full, x, w, gamma0, scale, s, report.min_margin)
     total = time.perf_counter() - t0
     diag_settings = s.to_json() | {
         "dwell_time_used_s": list(tau_used), "kappa": step2.kappa, "gamma0_opt": step1.gamma0,
@@ -215,15 +205,9 @@ def synthesize(
         level = growth_level(s)
         region = CertifiedRegion(box=s.region.box(), level=1.0 / step2.sigma, box_level=(level,) * n,
                                  growth=1.0 / level, input_bound=np.array(full.input_bound))
-    art = GainsArtifact(
-        method=s.method, created_utc=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
-        vehicle_name=vehicle.name, vehicle_sha256=vehicle.sha256(),
-        alpha=tuple(s.alpha), mu=tuple(s.mu), q_max=s.q_max, dwell_time_s=dwell_bounds,
-        gamma0=gamma0, beta=beta_val, gamma=gamma, partitions=parts,
-        domains=tuple(p.domain for p in parts.partitions), gains_physical=k_phys,
-        input_limits=limits,
-        actuator_filter=ActuatorFilter(f.omega_n_rad_per_s, f.zeta, f.a_u, f.b_u, f.c_u),
-        trim_table=trim_tab, certificate=cert,
+    art = design_artifact(
+        vehicle=vehicle, parts=parts, s=s, filt=f, trim_table=trim_tab, limits=limits, dwell_bounds=dwell_bounds,
+        gamma0=gamma0, beta=beta_val, gains=k_phys, certificate=cert,
         solver=SolverInfo(step2.solver, step2.status, step1.solve_time_s + step2.solve_time_s),
         diagnostics=Diagnostics(
             max_gain=float(np.abs(k_phys).max()), max_pole_modulus_rad_per_s=report.max_pole_modulus,
