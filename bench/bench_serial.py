@@ -152,9 +152,10 @@ def main() -> int:
         for rate_hz in (100, 1000):
             for turbulence in ("none", "moderate"):
                 name = f"{rate_hz}hz_{'calm' if turbulence == 'none' else 'turbulent'}"
-                kw = {"period_s": 1.0 / rate_hz, "duration_s": args.duration_s, "turbulence": turbulence}
-                result["measured"][name] = fly(Path(tmp), artifact, serial=True, **kw)  # type: ignore[arg-type]
-                result["baseline"][name] = fly(Path(tmp), artifact, serial=False, **kw)  # type: ignore[arg-type]
+                kw: dict[str, Any] = {"period_s": 1.0 / rate_hz, "duration_s": args.duration_s,
+                                      "turbulence": turbulence}
+                result["measured"][name] = fly(Path(tmp), artifact, serial=True, **kw)
+                result["baseline"][name] = fly(Path(tmp), artifact, serial=False, **kw)
     worst_down = max(m["plant_to_fc_bytes_per_step"] for m in result["measured"].values())
     worst_up = max(m["fc_to_plant_bytes_per_step"] for m in result["measured"].values())
     result["baud"] = {f"{r}hz": baud_needed(worst_down, worst_up, r) for r in (100, 1000)}
