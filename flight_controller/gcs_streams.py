@@ -35,6 +35,10 @@ STEP_STREAM: Final[tuple[int, ...]] = (MSG_ATTITUDE, MSG_VFR_HUD, MSG_GLOBAL_POS
                                        MSG_LOCAL_POSITION_NED, MSG_ID_CONTROLLER_STATUS)
 """Streamed at ``HSV_GS_RATE`` by default: built from the last control step, in this order."""
 SCHEDULED: Final[tuple[int, ...]] = STATUS_STREAM + STEP_STREAM
+DUE_SLACK_S: Final[float] = 5e-4
+"""A message is due this much before its time: a loop turn a hair early (the clock's rounding, a state that
+came 10 ms after the last one in 9.99 ms) still sends it, so a 10 ms interval is every 10 ms step, not every
+other one."""
 INT32_MAX: Final[int] = 2**31 - 1
 INTERVAL_STOPPED: Final[int] = -1
 INTERVAL_DEFAULT: Final[int] = 0
@@ -90,18 +94,21 @@ class StreamSchedule:
         self.wake_s = 0.0
 
     def due(self, now_s: float, timing: StreamTiming) -> list[int]:
-        """The messages due at ``now_s`` (in :data:`SCHEDULED` order), each then scheduled one interval on."""
-        if now_s < self.wake_s:
+        """The messages due at ``now_s`` (in :data:`SCHEDULED` order, :data:`DUE_SLACK_S` early), each then
+        scheduled one interval after its last time, or after now when that has passed already (so the mean
+        interval is the one asked for, and a stream that waited does not burst)."""
+        if now_s + DUE_SLACK_S < self.wake_s:
             return []
         out = []
         for msg_id in SCHEDULED:
-            if now_s < self.next_s[msg_id]:
+            due_s = self.next_s[msg_id]
+            if now_s + DUE_SLACK_S < due_s:
                 continue
             interval = self.interval_s(msg_id, timing)
             if interval is None:
                 self.next_s[msg_id] = math.inf
                 continue
             out.append(msg_id)
-            self.next_s[msg_id] = now_s + interval
+            self.next_s[msg_id] = due_s + interval if due_s + interval > now_s else now_s + interval
         self.wake_s = min(self.next_s.values())
         return out

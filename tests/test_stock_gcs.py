@@ -244,6 +244,51 @@ def test_unsupported_commands_are_acked_each_time_and_said_once(fc_and_station: 
         assert (count.get_type(), count.count, count.mission_type) == ("MISSION_COUNT", 0, mission_type)
 
 
+def test_message_intervals_are_each_stations_own(fc_and_station: Any) -> None:
+    """MAV_CMD_SET_MESSAGE_INTERVAL's refusals (each with its reason), MAV_CMD_GET_MESSAGE_INTERVAL's answers, and
+    the stream a station gets over 10 s of loop turns with ATTITUDE at 0.5 s and LOCAL_POSITION_NED stopped."""
+    proc, _, station, reader = fc_and_station
+    d = proc.dialect
+
+    def ask(*params: float) -> tuple[Any, str]:
+        proc.gs.on_command(station, command(*params))
+        got = drain(reader)
+        (ack,) = [m for m in got if m.get_type() == "COMMAND_ACK"]
+        return ack, "".join(m.text for m in got if m.get_type() == "STATUSTEXT")  # chunks of 50
+
+    for params, why in (((511, 30, -2), "interval -2 us refused"), ((511, 30, 3e9), "interval 3e+09 us refused"),
+                        ((511, 0, 1e6), "HEARTBEAT's interval is fixed"), ((511, 242, 1e6), "message 242 is not")):
+        ack, text = ask(*params)
+        assert ack.result == d.MAV_RESULT_DENIED and text.startswith(why), (params, text)
+
+    def interval(msg_id: float) -> int:
+        proc.gs.on_command(station, command(510, msg_id))
+        ack, answer = drain(reader)
+        assert ack.result == d.MAV_RESULT_ACCEPTED and answer.message_id == int(msg_id)
+        return int(answer.interval_us)
+
+    assert [interval(i) for i in (0, 1, 245, 30, 32, 52004, 242)] == [1_000_000, 1_000_000, 1_000_000, 100_000,
+                                                                     100_000, -1, 0]
+    assert ask(510, 70000)[0].result == d.MAV_RESULT_DENIED  # beyond MESSAGE_INTERVAL's uint16 message_id
+    assert ask(511, 30, 500_000)[0].result == d.MAV_RESULT_ACCEPTED
+    assert ask(511, 32, -1)[0].result == d.MAV_RESULT_ACCEPTED
+    assert ask(511, 74, 1)[0].result == d.MAV_RESULT_ACCEPTED  # 1 us: once per control step at most
+    assert (interval(30), interval(32), interval(74)) == (500_000, -1, 10_000)
+    proc.record.last = sample(step=3, t_s=0.03, velocity_ftps=8500.0, altitude_ft=86000.0)
+    t0 = time.monotonic() + 1000.0
+    kinds: Counter[str] = Counter()
+    for k in range(1000):  # 10 s of loop turns, 10 ms apart
+        proc.gs.periodic(t0 + k * 0.01)
+        kinds.update(m.get_type() for m in drain(reader, timeout_s=0.0))
+    while station.out:  # what the socket pair had no room for yet
+        station.flush()
+        kinds.update(m.get_type() for m in drain(reader))
+    # each at its mean interval over the 10 s (a turn a hair early still sends: gcs_streams.DUE_SLACK_S)
+    assert kinds["ATTITUDE"] == 20 and kinds["LOCAL_POSITION_NED"] == 0 and kinds["VFR_HUD"] == 1000
+    assert kinds["GLOBAL_POSITION_INT"] == kinds["ALTITUDE"] == kinds["HSV_CONTROLLER_STATUS"] == 100
+    assert kinds["HEARTBEAT"] == kinds["SYS_STATUS"] == kinds["EXTENDED_SYS_STATE"] == 10
+
+
 def test_start_point_parameters_move_the_track_and_home(fc_and_station: Any) -> None:
     proc, _, station, reader = fc_and_station
     proc.gs.on_param_set(station, SimpleNamespace(param_id=b"HSV_START_HDG", param_value=90.0))

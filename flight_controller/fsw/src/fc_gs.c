@@ -57,6 +57,7 @@
 #define FC_VERSION_MINOR 1u
 #define FC_VERSION_PATCH 0u
 #define FC_VERSION_TYPE FIRMWARE_VERSION_TYPE_OFFICIAL
+#define DUE_SLACK_S 5e-4 /* gcs_streams.DUE_SLACK_S: a message is due this much before its time */
 #define INTERVAL_STOPPED (-1)
 #define INTERVAL_DEFAULT 0
 #define N_STATUS_STREAM 2 /* the first FC_SCHEDULED entries: at the heartbeat period by default */
@@ -1108,22 +1109,23 @@ static int release_due(const fc_station *st, double now) {
     return st->held_frames >= FC_TELEMETRY_BATCH_MAX || now - st->held_since_s >= FC_TELEMETRY_BATCH_PERIOD_S;
 }
 
-/* StreamSchedule.due: the station's messages due at now (bit k for FC_SCHEDULED[k]), each then scheduled one
- * interval on (a stopped one never) */
+/* StreamSchedule.due: the station's messages due at now, DUE_SLACK_S early (bit k for FC_SCHEDULED[k]), each
+ * then scheduled one interval after its last time, or after now when that has passed (a stopped one never) */
 static unsigned due_messages(const fc_gs *gs, fc_station *st, double now) {
-    if (now < st->wake_s) {
+    if (now + DUE_SLACK_S < st->wake_s) {
         return 0;
     }
     unsigned due = 0;
     double wake = INFINITY;
     for (int k = 0; k < FC_N_SCHEDULED; k++) {
-        if (now >= st->next_s[k]) {
+        double due_s = st->next_s[k];
+        if (!(now + DUE_SLACK_S < due_s)) {
             double iv = interval_s(gs, st, k);
             if (iv < 0.0) {
                 st->next_s[k] = INFINITY;
             } else {
                 due |= 1u << k;
-                st->next_s[k] = now + iv;
+                st->next_s[k] = due_s + iv > now ? due_s + iv : now + iv;
             }
         }
         if (st->next_s[k] < wake) {
