@@ -85,7 +85,8 @@ class BridgeConfig:
     fc_wait_s : float
         How long to wait for the controller's liveliness token before giving up.
     end_grace_s : float
-        After ``flight_end``, how long to wait for announced steps still in flight.
+        After ``flight_end``, how long to wait for announced steps still in flight, counted from the
+        latest row that arrived (a loaded machine delivers the last batches late, but it delivers them).
     viewer_linger_s : float
         After the flight, how long a viewer of ours keeps serving (``inf``: until SIGINT/SIGTERM).
     compact : bool
@@ -250,6 +251,7 @@ class RerunBridge:
             self.emit({"event": "ready", "viewer_url": self.viewer.url if self.viewer is not None else None,
                        "rrd": str(cfg.rrd_path)})
             end_deadline: float | None = None
+            rows_at_deadline = -1
             flush_period_s = cfg.flush_period_s or auto_flush_period_s(ctx.control_period_s)
             while not self.stop.is_set():
                 self.wake.wait(flush_period_s)
@@ -258,8 +260,9 @@ class RerunBridge:
                 if self.flight_end is not None:
                     if self.rows >= int(self.flight_end.get("steps", 0)):
                         break
-                    end_deadline = end_deadline or time.monotonic() + cfg.end_grace_s
-                    if time.monotonic() > end_deadline:
+                    if self.rows > rows_at_deadline:  # still arriving: the grace counts from the latest row
+                        rows_at_deadline, end_deadline = self.rows, time.monotonic() + cfg.end_grace_s
+                    if end_deadline is not None and time.monotonic() > end_deadline:
                         break
             self.flush()
             self.recorder.finish(self.flight_end, self.stop_signal)
