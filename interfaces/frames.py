@@ -15,8 +15,8 @@ A candidate whose CRC passed but whose signature or payload is refused is droppe
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD
@@ -29,8 +29,25 @@ MAX_FRAME_LEN = HEADER_LEN_V2 + 255 + CRC_LEN + SIGNATURE_BLOCK_LEN
 """Longest possible MAVLink 2 frame (280 bytes): the most a partial frame ever holds back."""
 
 
+class RejectionCounts:
+    """Counters of received frames whose ``rejected`` is the sum of the fields named in ``REJECTIONS``."""
+
+    REJECTIONS: ClassVar[tuple[str, ...]] = ()
+
+    @property
+    def rejected(self) -> int:
+        """All rejections."""
+        return sum(int(getattr(self, name)) for name in self.REJECTIONS)
+
+    def as_dict(self) -> dict[str, int]:
+        """Plain counts for ``summary.json`` and status displays (includes ``rejected``)."""
+        counts = {name: int(value) for name, value in vars(self).items()}
+        counts["rejected"] = self.rejected
+        return counts
+
+
 @dataclass
-class IntakeCounters:
+class IntakeCounters(RejectionCounts):
     """Bytes and frames seen by one :class:`FrameIntake`.
 
     Byte accounting (always true): ``bytes_in == bytes_accepted + bytes_discarded + pending``,
@@ -71,24 +88,8 @@ class IntakeCounters:
     bad_payload: int = 0
     truncated: int = 0
 
-    @property
-    def rejected(self) -> int:
-        """All rejected candidates and garbage runs."""
-        return (
-            self.garbage
-            + self.bad_header
-            + self.bad_crc
-            + self.unknown_id
-            + self.bad_signature
-            + self.bad_payload
-            + self.truncated
-        )
-
-    def as_dict(self) -> dict[str, int]:
-        """Plain counts for ``summary.json`` and status displays (includes ``rejected``)."""
-        counts = asdict(self)
-        counts["rejected"] = self.rejected
-        return counts
+    REJECTIONS: ClassVar[tuple[str, ...]] = (
+        "garbage", "bad_header", "bad_crc", "unknown_id", "bad_signature", "bad_payload", "truncated")
 
 
 class FrameIntake:

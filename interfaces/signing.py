@@ -30,9 +30,10 @@ import struct
 import time
 import types
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
+from interfaces.frames import RejectionCounts
 from interfaces.signing_keys import KEY_SIZE_BYTES
 
 MAVLINK_EPOCH_UNIX_S = 1_420_070_400
@@ -126,7 +127,7 @@ TELEMETRY_POLICY = SigningPolicy(name="telemetry-unsigned-ok", allow_all_unsigne
 
 
 @dataclass
-class SigningCounters:
+class SigningCounters(RejectionCounts):
     """Received frames by signing outcome (one increment per frame that reached the check).
 
     Attributes
@@ -152,16 +153,7 @@ class SigningCounters:
     replay: int = 0
     stale: int = 0
 
-    @property
-    def rejected(self) -> int:
-        """All rejections."""
-        return self.unsigned + self.bad_signature + self.replay + self.stale
-
-    def as_dict(self) -> dict[str, int]:
-        """Plain counts for ``summary.json`` and status displays (includes ``rejected``)."""
-        counts = asdict(self)
-        counts["rejected"] = self.rejected
-        return counts
+    REJECTIONS: ClassVar[tuple[str, ...]] = ("unsigned", "bad_signature", "replay", "stale")
 
 
 @dataclass
