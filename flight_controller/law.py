@@ -241,32 +241,34 @@ def scheduled_level(lyap_upper: Any, entry_value: float, x_r: Any, level: int, v
     return select_level(values, level, entry_value)
 
 
-def law_command(gains_mode: Any, lam: Weights, x_cl: Any, k_work: Any, a_d: Any, b_d: Any, c_avg: Any, d_avg: Any,
-                lim: Any, u_eq_phi: float, u_eq_de: float, dxe_h: float, dxe_v: float, anti_windup: bool,
-                x_e: Any, x_u: Any) -> tuple[float, float, bool]:
+def law_command(gains: Any, level: int, mode: int, lam: Weights, x_cl: Any, k_work: Any, a_d: Any, b_d: Any,
+                c_avg: Any, d_avg: Any, lim: Any, u_eq_phi: float, u_eq_de: float, dxe_h: float, dxe_v: float,
+                anti_windup: bool) -> tuple[float, float, bool, float, float, float, float, float, float]:
     """One step of the law after the supervisor (module docstring): eq. (14), the filter, saturation, windup.
 
-    v = K_i(rho) x_cl with K_i(rho) = sum_k lambda_k K_ik (``gains_mode`` (6, 2, 15) the active
-    mode's vertex gains at the active level, ``k_work`` a (2, 15) scratch); u = u_eq + f_avg with
-    f_avg = C_avg x_u + D_avg v; the clip to ``lim`` = [phi_lo, phi_hi, de_lo, de_hi]; x_e += dx_e
-    unless :func:`integrator_frozen`; x_u <- A_d x_u + B_d v. ``x_e`` (2,) and ``x_u`` (4,) are
-    updated in place.
+    v = K_i(rho) x_cl with K_i(rho) = sum_k lambda_k K_ik (``gains`` (L, M, 6, 2, 15) the vertex
+    gains per level and mode, ``k_work`` a (2, 15) scratch); u = u_eq + f_avg with f_avg = C_avg
+    x_u + D_avg v; the clip to ``lim`` = [phi_lo, phi_hi, de_lo, de_hi]; x_e + dx_e unless
+    :func:`integrator_frozen`; A_d x_u + B_d v. x_e and x_u are read from ``x_cl`` (its entries
+    9-10 and 11-14).
 
     Returns
     -------
-    (phi, delta_e, saturated)
+    (phi, delta_e, saturated, x_e (2 entries), x_u (4 entries))
+        The command and the integrator and filter states of the next step.
     """
     l0, l1, l2, l3, l4, l5 = lam
     for r in range(2):
         for q in range(15):
-            k_work[r, q] = (l0 * gains_mode[0, r, q] + l1 * gains_mode[1, r, q] + l2 * gains_mode[2, r, q]
-                            + l3 * gains_mode[3, r, q] + l4 * gains_mode[4, r, q] + l5 * gains_mode[5, r, q])
+            k_work[r, q] = (l0 * gains[level, mode, 0, r, q] + l1 * gains[level, mode, 1, r, q]
+                            + l2 * gains[level, mode, 2, r, q] + l3 * gains[level, mode, 3, r, q]
+                            + l4 * gains[level, mode, 4, r, q] + l5 * gains[level, mode, 5, r, q])
     v0 = 0.0
     v1 = 0.0
     for q in range(15):
         v0 += k_work[0, q] * x_cl[q]
         v1 += k_work[1, q] * x_cl[q]
-    xu0, xu1, xu2, xu3 = x_u[0], x_u[1], x_u[2], x_u[3]
+    xu0, xu1, xu2, xu3 = x_cl[11], x_cl[12], x_cl[13], x_cl[14]
     f0 = c_avg[0, 0] * xu0 + c_avg[0, 1] * xu1 + c_avg[0, 2] * xu2 + c_avg[0, 3] * xu3 \
         + d_avg[0, 0] * v0 + d_avg[0, 1] * v1
     f1 = c_avg[1, 0] * xu0 + c_avg[1, 1] * xu1 + c_avg[1, 2] * xu2 + c_avg[1, 3] * xu3 \
@@ -277,13 +279,12 @@ def law_command(gains_mode: Any, lam: Weights, x_cl: Any, k_work: Any, a_d: Any,
     if anti_windup and saturated:
         frozen = integrator_frozen(hi0, hi1, lo0, lo1, k_work[0, 9] * dxe_h + k_work[0, 10] * dxe_v,
                                    k_work[1, 9] * dxe_h + k_work[1, 10] * dxe_v)
-    if not frozen:
-        x_e[0] += dxe_h
-        x_e[1] += dxe_v
-    for i in range(4):
-        x_u[i] = (a_d[i, 0] * xu0 + a_d[i, 1] * xu1 + a_d[i, 2] * xu2 + a_d[i, 3] * xu3
-                  + b_d[i, 0] * v0 + b_d[i, 1] * v1)
-    return phi, de, saturated
+    xe0, xe1 = (x_cl[9], x_cl[10]) if frozen else (x_cl[9] + dxe_h, x_cl[10] + dxe_v)
+    return (phi, de, saturated, xe0, xe1,
+            a_d[0, 0] * xu0 + a_d[0, 1] * xu1 + a_d[0, 2] * xu2 + a_d[0, 3] * xu3 + b_d[0, 0] * v0 + b_d[0, 1] * v1,
+            a_d[1, 0] * xu0 + a_d[1, 1] * xu1 + a_d[1, 2] * xu2 + a_d[1, 3] * xu3 + b_d[1, 0] * v0 + b_d[1, 1] * v1,
+            a_d[2, 0] * xu0 + a_d[2, 1] * xu1 + a_d[2, 2] * xu2 + a_d[2, 3] * xu3 + b_d[2, 0] * v0 + b_d[2, 1] * v1,
+            a_d[3, 0] * xu0 + a_d[3, 1] * xu1 + a_d[3, 2] * xu2 + a_d[3, 3] * xu3 + b_d[3, 0] * v0 + b_d[3, 1] * v1)
 
 
 COMPILED = ("bernstein_weights", "clipped_weights", "saturate_command", "integrator_frozen", "solve_feedforward",

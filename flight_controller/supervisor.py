@@ -99,21 +99,22 @@ def may_leave(rule: int, held_s: float, tau_s: float, first_exempt: bool, run_co
     return tau_done or (run_count + 1 <= q_max and run_len_s + held_s <= period_s - TIME_TOL_S), tau_done
 
 
-def supervise(domain: Boxes, core: Boxes, tau: Any, rule: int, q_max: int, period_s: float, initial_dwell: bool,
-              t_s: float, velocity_ftps: float, altitude_ft: float, mode: int, entered_s: float, first: bool,
-              run_count: int, run_len_s: float) -> tuple[int, int, bool, float, bool, int, float]:
+def supervise(v_lo: float, v_hi: float, h_lo: float, h_hi: float, core: Boxes, tau: Any, rule: int, q_max: int,
+              period_s: float, initial_dwell: bool, t_s: float, velocity_ftps: float, altitude_ft: float, mode: int,
+              entered_s: float, first: bool, run_count: int, run_len_s: float,
+              ) -> tuple[int, int, bool, float, bool, int, float]:
     """One supervisor step (module docstring): propose, gate and maybe switch.
 
-    The supervisor's state is (mode, entered_s, first, run_count, run_len_s); ``domain`` and
-    ``core`` are the modes' hysteresis domains and partition cores, ``tau`` the dwell per mode.
+    The supervisor's state is (mode, entered_s, first, run_count, run_len_s); (v_lo, v_hi, h_lo,
+    h_hi) is the active mode's hysteresis domain, ``core`` the partition cores, ``tau`` the dwell
+    per mode.
 
     Returns
     -------
     (mode, proposed, switched, entered_s, first, run_count, run_len_s)
         The state after the step, the proposal and whether it switched.
     """
-    box = domain[mode]
-    if box[0] <= velocity_ftps <= box[1] and box[2] <= altitude_ft <= box[3]:
+    if v_lo <= velocity_ftps <= v_hi and h_lo <= altitude_ft <= h_hi:
         return mode, mode, False, entered_s, first, run_count, run_len_s
     proposed = nearest_core(core, velocity_ftps, altitude_ft)
     if proposed == mode:
@@ -231,8 +232,9 @@ class Supervisor:
     def step(self, t_s: float, velocity_ftps: float, altitude_ft: float) -> SupervisorDecision:
         """Propose, gate and (maybe) switch at time ``t_s`` (:func:`supervise`)."""
         p = self.rule.params
+        v_lo, v_hi, h_lo, h_hi = self._domain[self._mode]
         (self._mode, proposed, switched, self._entered_s, self._first_interval, self._run_count,
-         self._run_len_s) = supervise(self._domain, self._core, self._tau, self._rule, p.q_max, p.period_s,
+         self._run_len_s) = supervise(v_lo, v_hi, h_lo, h_hi, self._core, self._tau, self._rule, p.q_max, p.period_s,
                                       p.initial_dwell_satisfied, t_s, velocity_ftps, altitude_ft, self._mode,
                                       self._entered_s, self._first_interval, self._run_count, self._run_len_s)
         if switched:

@@ -138,9 +138,11 @@ P_l = R_l' R_l on the schedule's states and
                 env[j, k // env_every, 0] = e_v
                 env[j, k // env_every, 1] = e_h
             # 3. supervisor (flight_controller.supervisor.supervise)
+            mode = xi[j, I_MODE]
             mode, _, switched, entered, first, run_count, run_len = supervise(
-                sup_dom, core, tau, rule, q_max, period_t_s, init_dwell, t, vm, hm, xi[j, I_MODE],
-                xf[j, F_ENTERED], xi[j, I_FIRST] != 0, xi[j, I_RUN_COUNT], xf[j, F_RUN_LEN])
+                sup_dom[mode, 0], sup_dom[mode, 1], sup_dom[mode, 2], sup_dom[mode, 3], core, tau, rule, q_max,
+                period_t_s, init_dwell, t, vm, hm, mode, xf[j, F_ENTERED], xi[j, I_FIRST] != 0, xi[j, I_RUN_COUNT],
+                xf[j, F_RUN_LEN])
             if switched:
                 ns = xi[j, I_SWITCHES]
                 if ns < n_sw:
@@ -171,9 +173,11 @@ P_l = R_l' R_l on the schedule's states and
                     xr[5 + i] = xcl[9 + i]
                 lev = scheduled_level(lyap, entry_value, xr, lev, vals)
                 xi[j, I_LEVEL] = lev
-            phi, de, saturated = law_command(gains[lev, mode], lam, xcl, kv, a_d, b_d, c_avg, d_avg, lim, phi_eq,
-                                             de_eq, (hm - h_r) * h, (vm - v_r) * h, anti_windup,
-                                             xf[j, F_XE:F_XE + 2], xf[j, F_XU:F_XU + 4])
+            phi, de, saturated, xe0, xe1, xu0, xu1, xu2, xu3 = law_command(
+                gains, lev, mode, lam, xcl, kv, a_d, b_d, c_avg, d_avg, lim, phi_eq, de_eq, (hm - h_r) * h,
+                (vm - v_r) * h, anti_windup)
+            xf[j, F_XE], xf[j, F_XE + 1] = xe0, xe1
+            xf[j, F_XU], xf[j, F_XU + 1], xf[j, F_XU + 2], xf[j, F_XU + 3] = xu0, xu1, xu2, xu3
             if saturated:
                 xi[j, I_CLIPPED] += 1
             # 5. vehicle, gust held over the period
