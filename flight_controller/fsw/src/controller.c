@@ -416,15 +416,8 @@ int hsv_ctrl_step(hsv_ctrl *c, double t_s, const double x[HSV_N_STATES], hsv_out
         }
     }
     int mode = c->mode;
-    /* weights, (V, H) clipped to the mode's box */
-    const double *d = t->domain[mode];
-    double tt = (velocity_ftps - d[0]) * (1.0 / (d[1] - d[0]));
-    double ss = (altitude_ft - d[2]) * (1.0 / (d[3] - d[2]));
-    tt = tt < 0.0 ? 0.0 : (tt > 1.0 ? 1.0 : tt);
-    ss = ss < 0.0 ? 0.0 : (ss > 1.0 ? 1.0 : ss);
-    double u = 1.0 - tt, r = 1.0 - ss;
-    double b0 = u * u, b1 = 2.0 * tt * u, b2 = tt * tt;
-    double lam[HSV_N_VERTICES] = {b0 * r, b0 * ss, b1 * r, b1 * ss, b2 * r, b2 * ss};
+    double lam[HSV_N_VERTICES];
+    weights_at(t, mode, velocity_ftps, altitude_ft, lam);
     /* equilibrium, moved by the feed-forward while the reference climbs or accelerates */
     double eh = c->eq[0], ev = c->eq[1], ea = c->eq[2], et = c->eq[3], e1 = c->eq[4], e2 = c->eq[5];
     double u_eq_phi = c->u_eq[0], u_eq_de = c->u_eq[1];
