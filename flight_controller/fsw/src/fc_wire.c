@@ -195,6 +195,17 @@ static size_t next_marker(const uint8_t *p, size_t n) {
     return n;
 }
 
+/* the length of the frame whose first 3 bytes are at p; 0 when a v2 header has flags it does not know */
+static size_t frame_length(const uint8_t *p) {
+    if (p[0] == MAGIC_V1) {
+        return 6u + p[1] + 2u;
+    }
+    if (p[2] & ~MAVLINK_IFLAG_SIGNED) {
+        return 0;
+    }
+    return 10u + p[1] + 2u + ((p[2] & MAVLINK_IFLAG_SIGNED) ? MAVLINK_SIGNATURE_BLOCK_LEN : 0u);
+}
+
 static void drain(fc_intake *in, int final, fc_msg_fn fn, void *ctx) {
     fc_counters *c = in->counters;
     size_t pos = 0;
@@ -213,26 +224,13 @@ static void drain(fc_intake *in, int final, fc_msg_fn fn, void *ctx) {
             continue;
         }
         in->in_garbage = 0;
-        if (left < 3) {
-            if (!final) {
-                break;
-            }
-            c->truncated++;
+        /* fewer than the 3 bytes that tell a frame's length count as a frame too short */
+        size_t frame_len = left < 3 ? 3 : frame_length(p);
+        if (frame_len == 0) {
+            c->bad_header++;
             c->bytes_discarded++;
             pos++;
             continue;
-        }
-        size_t frame_len;
-        if (p[0] == MAGIC_V1) {
-            frame_len = 6u + p[1] + 2u;
-        } else {
-            if (p[2] & ~MAVLINK_IFLAG_SIGNED) {
-                c->bad_header++;
-                c->bytes_discarded++;
-                pos++;
-                continue;
-            }
-            frame_len = 10u + p[1] + 2u + ((p[2] & MAVLINK_IFLAG_SIGNED) ? MAVLINK_SIGNATURE_BLOCK_LEN : 0u);
         }
         if (left < frame_len) {
             if (!final) {
