@@ -70,6 +70,22 @@ static void neighbour(const char *digits, int decpt, int p, int dir, char out[24
     }
 }
 
+/* the n-digit decimal one unit above, or else one unit below, digits (decimal point *decpt): 1 when it reads back
+ * to v, and digits and *decpt then hold it */
+static int neighbour_reads_back(char digits[24], int n, int *decpt, double v) {
+    for (int dir = 1; dir >= -1; dir -= 2) {
+        char other[24];
+        int other_decpt;
+        neighbour(digits, *decpt, n, dir, other, &other_decpt);
+        if (reads_back(other, other_decpt, v)) {
+            memcpy(digits, other, (size_t)n + 1);
+            *decpt = other_decpt;
+            return 1;
+        }
+    }
+    return 0;
+}
+
 /* the shortest digits of v > 0 with p significant digits (p in 1..17): the nearest p-digit decimal,
  * or when it does not read back (the wide side of a power of two) a neighbour that does; 1 when found */
 static int try_digits(double v, int p, char digits[24], int *decpt) {
@@ -88,17 +104,7 @@ static int try_digits(double v, int p, char digits[24], int *decpt) {
     if (strtod(buf, NULL) == v) {
         return 1;
     }
-    for (int dir = 1; dir >= -1; dir -= 2) {
-        char other[24];
-        int other_decpt;
-        neighbour(digits, *decpt, n, dir, other, &other_decpt);
-        if (reads_back(other, other_decpt, v)) {
-            memcpy(digits, other, (size_t)n + 1);
-            *decpt = other_decpt;
-            return 1;
-        }
-    }
-    return 0;
+    return neighbour_reads_back(digits, n, decpt, v);
 }
 
 /* p-digit candidate from the 17 correctly rounded digits d17 (decimal point d17_decpt): 1 when the
@@ -131,17 +137,7 @@ static int candidate(double a, const char d17[18], int d17_decpt, int p, char di
     if (reads_back(digits, *decpt, a)) {
         return 1;
     }
-    for (int dir = 1; dir >= -1; dir -= 2) {
-        char other[24];
-        int other_decpt;
-        neighbour(digits, *decpt, p, dir, other, &other_decpt);
-        if (reads_back(other, other_decpt, a)) {
-            memcpy(digits, other, (size_t)p + 1);
-            *decpt = other_decpt;
-            return 1;
-        }
-    }
-    return 0;
+    return neighbour_reads_back(digits, p, decpt, a);
 }
 
 /* the shortest digits of a > 0 that read back (whether p digits can is monotone in p: search) */
