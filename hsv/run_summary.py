@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import math
 from pathlib import Path
 from typing import Any
@@ -40,6 +39,17 @@ def rms(err: Any) -> float:
     return float(np.sqrt(np.mean(np.square(err)))) if len(err) else math.nan
 
 
+def _read_columns(path: Path) -> dict[str, Any]:
+    """Every column of a log CSV as a numpy array, parsed by pyarrow's CSV reader (its float parser is
+    correctly rounded, so a ``repr``-written float reads back to the bit, as ``float()`` would)."""
+    import pyarrow.csv as pacsv
+
+    if path.stat().st_size == 0:  # not even a header: a process that ended before its first line
+        return {}
+    table = pacsv.read_csv(path)
+    return {name: table.column(name).to_numpy() for name in table.column_names}
+
+
 def flight_log_result(fc_log: Path, scenario: Any, method: str, final_state: list[float], *,
                       plant_log: Path | None = None, steps: int | None = None) -> Any:
     """Rebuild a :class:`hsv.metrics.SimResult` from the controller's telemetry log (one row per step).
@@ -54,14 +64,15 @@ def flight_log_result(fc_log: Path, scenario: Any, method: str, final_state: lis
     from interfaces.state import STATE_NAMES
     from interfaces.topics import FLAG_INTEGRATOR_FROZEN, FLAG_SATURATED_DELTA_E, FLAG_SATURATED_PHI
 
-    with fc_log.open() as fh:
-        rows = [r for r in csv.DictReader(fh) if steps is None or int(r["step"]) < steps]
+    log = _read_columns(fc_log)
+    keep = log["step"] < steps if steps is not None and "step" in log else slice(None)
+    rows = {name: values[keep] for name, values in log.items()}
 
-    def col(name: str) -> Any:
-        return np.array([float(r[name]) for r in rows])
+    def col(name: str) -> Any:  # an empty log (a flight that failed at its start) has every column, empty
+        return rows[name].astype(np.float64) if rows else np.zeros(0)
 
     def icol(name: str) -> Any:
-        return np.array([int(float(r[name])) for r in rows], dtype=np.int64)
+        return col(name).astype(np.int64)
 
     flags = icol("flags")
     t = col("t_s")
@@ -69,12 +80,14 @@ def flight_log_result(fc_log: Path, scenario: Any, method: str, final_state: lis
     w = np.array([dist(tk) for tk in t]) if dist is not None else np.zeros((t.size, 2))
     gust = np.zeros((t.size, 2))
     if plant_log is not None and plant_log.exists():
-        with plant_log.open() as fh:
-            by_step = {int(r["step"]): r for r in csv.DictReader(fh) if "u_gust_ftps" in r}
-        steps = icol("step")
-        if all(int(k) in by_step for k in steps):
-            gust = np.array([[float(by_step[int(k)]["u_gust_ftps"]), float(by_step[int(k)]["w_gust_ftps"])]
-                             for k in steps]).reshape(t.size, 2)
+        plant = _read_columns(plant_log)
+        if "u_gust_ftps" in plant:
+            by_step = {int(k): i for i, k in enumerate(plant["step"].astype(np.int64))}
+            steps_flown = icol("step")
+            if all(int(k) in by_step for k in steps_flown):
+                at = np.array([by_step[int(k)] for k in steps_flown], dtype=np.int64)
+                gust = np.column_stack([plant["u_gust_ftps"].astype(np.float64)[at],
+                                        plant["w_gust_ftps"].astype(np.float64)[at]]).reshape(t.size, 2)
     return SimResult(
         method=method, scenario=scenario, t_s=t, x=np.column_stack([col(n) for n in STATE_NAMES]),
         phi=col("phi"), delta_e_rad=col("delta_e_rad"), mode=icol("mode") - 1, mode_proposed=icol("mode_proposed") - 1,
@@ -84,8 +97,8 @@ def flight_log_result(fc_log: Path, scenario: Any, method: str, final_state: lis
         lyapunov=col("lyapunov"), reference_altitude_ft=col("reference_altitude_ft"),
         reference_velocity_ftps=col("reference_velocity_ftps"), commanded_altitude_ft=col("commanded_altitude_ft"),
         commanded_velocity_ftps=col("commanded_velocity_ftps"), w=w.reshape(t.size, 2),
-        weights=np.column_stack([col(f"w{k}") for k in range(6)]) if rows else np.zeros((0, 6)),
+        weights=np.column_stack([col(f"w{k}") for k in range(6)]) if t.size else np.zeros((0, 6)),
         final_state=np.array(final_state, dtype=float), wall_time_s=0.0, plant_dt_s=scenario.plant_dt_s,
         control_period_s=scenario.control_period_s, gust=gust,
-        injection=icol("injection") if rows and "injection" in rows[0] else np.zeros(t.size, dtype=np.int64),
+        injection=icol("injection") if "injection" in rows else np.zeros(t.size, dtype=np.int64),
     )

@@ -215,18 +215,19 @@ def write_timeseries_csv(result: SimResult | Sequence[SimResult], path: str | Pa
             injection = r.injection if r.injection.shape[0] == r.n_steps else np.zeros(r.n_steps, dtype=np.int64)
             # the step from the time: a link drop leaves steps out of a service flight's log
             steps = np.rint(r.t_s / r.control_period_s).astype(np.int64)
-            for k in range(r.n_steps):
-                wr.writerow([
-                    r.method, int(steps[k]), repr(float(r.t_s[k])), *(repr(float(v)) for v in r.x[k]),
-                    repr(float(r.phi[k])), repr(float(r.delta_e_rad[k])), int(r.mode[k]), int(r.mode_proposed[k]),
-                    int(r.waiting[k]), int(r.switches[k]), repr(float(r.dwell_elapsed_s[k])),
-                    repr(float(r.lyapunov[k])), repr(float(r.reference_altitude_ft[k])),
-                    repr(float(r.reference_velocity_ftps[k])), repr(float(r.commanded_altitude_ft[k])),
-                    repr(float(r.commanded_velocity_ftps[k])), int(r.saturated_phi[k]), int(r.saturated_delta_e[k]),
-                    int(r.integrator_frozen[k]), repr(float(r.w[k, 0])), repr(float(r.w[k, 1])),
-                    *(repr(float(v)) for v in r.weights[k]), repr(float(gust[k, 0])), repr(float(gust[k, 1])),
-                    int(injection[k]),
-                ])
+            # columns as Python lists: csv writes a float as repr() would, an int as itself
+            cols: list[list[Any]] = [
+                [r.method] * r.n_steps, steps.tolist(), r.t_s.tolist(), *(r.x[:, i].tolist() for i in range(9)),
+                r.phi.tolist(), r.delta_e_rad.tolist(), r.mode.tolist(), r.mode_proposed.tolist(),
+                r.waiting.astype(np.int64).tolist(), r.switches.tolist(), r.dwell_elapsed_s.tolist(),
+                r.lyapunov.tolist(), r.reference_altitude_ft.tolist(), r.reference_velocity_ftps.tolist(),
+                r.commanded_altitude_ft.tolist(), r.commanded_velocity_ftps.tolist(),
+                r.saturated_phi.astype(np.int64).tolist(), r.saturated_delta_e.astype(np.int64).tolist(),
+                r.integrator_frozen.astype(np.int64).tolist(), r.w[:, 0].tolist(), r.w[:, 1].tolist(),
+                *(r.weights[:, i].tolist() for i in range(6)), gust[:, 0].tolist(), gust[:, 1].tolist(),
+                injection.astype(np.int64).tolist(),
+            ]
+            wr.writerows(zip(*cols, strict=True))
     return p
 
 # --------------------------------------------------------------------------- CLI
