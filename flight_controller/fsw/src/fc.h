@@ -172,6 +172,11 @@ void fc_json_str(fc_json *j, const char *s);
 void fc_json_bool(fc_json *j, int v);
 void fc_json_null(fc_json *j);
 void fc_json_raw(fc_json *j, const char *text);
+/* a key and its value: fc_json_key, then the value's writer */
+void fc_json_key_u64(fc_json *j, const char *key, uint64_t v);
+void fc_json_key_int(fc_json *j, const char *key, int64_t v);
+void fc_json_key_num(fc_json *j, const char *key, double v);
+void fc_json_key_str(fc_json *j, const char *key, const char *v);
 /* print a one-line JSON event on stdout, flushed */
 void fc_emit(const fc_json *j);
 
@@ -211,6 +216,9 @@ typedef struct {
     double monotonic_s, after_s;
     int64_t step;
 } fc_failsafe_event;
+
+/* a failsafe event as the controller prints it and the summary lists it (FailsafeMonitor's events) */
+void fc_failsafe_event_json(fc_json *j, const fc_failsafe_event *e);
 
 /* flight_controller.fc_config.FlightControllerSummary */
 /* The compute times of the summary's percentiles in fixed memory (no allocation, nothing grows in the loop):
@@ -377,6 +385,9 @@ void fc_gs_statustext(int severity, const char *fmt, ...) __attribute__((format(
  * (hb then holds it for the plant) */
 int fc_gs_periodic(fc_gs *gs, double now, mavlink_message_t *hb);
 void fc_gs_heartbeat(fc_gs *gs, mavlink_message_t *msg);
+/* this vehicle's HEARTBEAT (armed while flying, critical in a failsafe) on the sender tx: the station's and the
+ * plant's */
+void fc_heartbeat(mavlink_status_t *tx, mavlink_message_t *msg);
 void fc_gs_telemetry(fc_gs *gs, const fc_sample *s);
 void fc_gs_flush_pending(fc_gs *gs); /* partial frames held back at the end are counted */
 void fc_gs_link_report(fc_gs *gs);

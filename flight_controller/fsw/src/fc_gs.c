@@ -282,21 +282,11 @@ static void param_value_msg(fc_gs *gs, int i, mavlink_message_t *msg) {
 static void apply_param(fc_gs *gs, int i, double value) {
     fc_param *p = &gs->params[i];
     hsv_tables *t = &FC->tables;
-    switch (p->prefilter) {
-    case 1:
-        t->velocity.rate_up = value;
-        break;
-    case 2:
-        t->velocity.rate_down = value;
-        break;
-    case 3:
-        t->altitude.rate_up = value;
-        break;
-    case 4:
-        t->altitude.rate_down = value;
-        break;
-    default:
-        break;
+    /* p->prefilter 1..4: the rate it sets */
+    double *const rates[] = {NULL, &t->velocity.rate_up, &t->velocity.rate_down, &t->altitude.rate_up,
+                             &t->altitude.rate_down};
+    if (p->prefilter >= 1 && p->prefilter <= 4) {
+        *rates[p->prefilter] = value;
     }
     p->value = value;
 }
@@ -372,14 +362,16 @@ static void track(fc_gs *gs, const fc_sample *s) {
 
 /* ------------------------------------------------------------------------------------------ messages */
 
-void fc_gs_heartbeat(fc_gs *gs, mavlink_message_t *msg) {
+void fc_gs_heartbeat(fc_gs *gs, mavlink_message_t *msg) { fc_heartbeat(&gs->tx, msg); }
+
+void fc_heartbeat(mavlink_status_t *tx, mavlink_message_t *msg) {
     uint8_t base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED | MAV_MODE_FLAG_GUIDED_ENABLED;
     uint8_t status = MAV_STATE_STANDBY;
     if (FC->flying) {
         base |= MAV_MODE_FLAG_SAFETY_ARMED;
         status = FC->failsafe_bits ? MAV_STATE_CRITICAL : MAV_STATE_ACTIVE;
     }
-    mavlink_msg_heartbeat_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &gs->tx, msg, MAV_TYPE_FIXED_WING,
+    mavlink_msg_heartbeat_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, tx, msg, MAV_TYPE_FIXED_WING,
                                       MAV_AUTOPILOT_GENERIC, base, GUIDED_CUSTOM_MODE, status);
 }
 
@@ -611,24 +603,19 @@ static int64_t param_msg_id(float p) { return fabs((double)p) < 1e15 ? (int64_t)
 /* GroundStationServer.message_now: the message msg_id as it would be sent now; 0 for one this vehicle does not
  * send (or one of the step's before the first step) */
 static int message_now(fc_gs *gs, int64_t msg_id, mavlink_message_t *reply) {
-    switch (msg_id) {
-    case MAVLINK_MSG_ID_HEARTBEAT:
-        fc_gs_heartbeat(gs, reply);
-        return 1;
-    case MAVLINK_MSG_ID_SYS_STATUS:
-        sys_status(gs, reply);
-        return 1;
-    case MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-        extended_sys_state(gs, reply);
-        return 1;
-    case MAVLINK_MSG_ID_HOME_POSITION:
-        home_position(gs, reply);
-        return 1;
-    case MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-        autopilot_version(gs, reply);
-        return 1;
-    default:
-        break;
+    static const struct {
+        uint32_t msg_id;
+        void (*build)(fc_gs *gs, mavlink_message_t *msg);
+    } ON_REQUEST[] = {
+        {MAVLINK_MSG_ID_HEARTBEAT, fc_gs_heartbeat},     {MAVLINK_MSG_ID_SYS_STATUS, sys_status},
+        {MAVLINK_MSG_ID_EXTENDED_SYS_STATE, extended_sys_state}, {MAVLINK_MSG_ID_HOME_POSITION, home_position},
+        {MAVLINK_MSG_ID_AUTOPILOT_VERSION, autopilot_version},
+    };
+    for (size_t k = 0; k < sizeof ON_REQUEST / sizeof ON_REQUEST[0]; k++) {
+        if ((int64_t)ON_REQUEST[k].msg_id == msg_id) {
+            ON_REQUEST[k].build(gs, reply);
+            return 1;
+        }
     }
     for (int k = N_STATUS_STREAM; k < FC_N_SCHEDULED && FC->have_last; k++) {
         if ((int64_t)FC_SCHEDULED[k] == msg_id) {

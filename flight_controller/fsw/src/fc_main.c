@@ -60,20 +60,7 @@ static void failsafe_event(const char *kind, int cleared, double now, double aft
     char buf[512];
     fc_json j;
     fc_json_init(&j, buf, sizeof buf, 0);
-    fc_json_obj(&j);
-    if (!cleared) {
-        fc_json_key(&j, "after_s");
-        fc_json_num(&j, after_s);
-    }
-    fc_json_key(&j, "event");
-    fc_json_str(&j, cleared ? "failsafe_cleared" : "failsafe");
-    fc_json_key(&j, "kind");
-    fc_json_str(&j, kind);
-    fc_json_key(&j, "monotonic_s");
-    fc_json_num(&j, now);
-    fc_json_key(&j, "step");
-    fc_json_int(&j, FC->last_step);
-    fc_json_end_obj(&j);
+    fc_failsafe_event_json(&j, &e);
     fc_emit(&j);
 }
 
@@ -113,12 +100,17 @@ static int bounded(const char *name, double value, double limit, const char *uni
     return 0;
 }
 
+/* _duration_steps and the check after it: a positive duration of no whole step is refused */
 static int duration_steps(double duration_s, double period_s, int64_t *steps, char *why, size_t n) {
     if (duration_s < 0) {
         snprintf(why, n, "duration %g s is negative", duration_s);
         return -1;
     }
     *steps = (int64_t)nearbyint(duration_s / period_s);
+    if (duration_s > 0 && *steps == 0) {
+        snprintf(why, n, "duration %g s is shorter than half a control period", duration_s);
+        return -1;
+    }
     return 0;
 }
 
@@ -162,10 +154,6 @@ static int injection_from_command(uint16_t command, const double p[7], int64_t n
         if (duration_steps(p[2], period_s, &steps, why, n)) {
             return -1;
         }
-        if (p[2] > 0 && steps == 0) {
-            snprintf(why, n, "duration %g s is shorter than half a control period", p[2]);
-            return -1;
-        }
         inj->kind = INJECT_GUST;
         inj->n_steps = steps;
         inj->values[0] = p[1];
@@ -203,10 +191,6 @@ static int injection_from_command(uint16_t command, const double p[7], int64_t n
             return -1;
         }
         if (duration_steps(p[3], period_s, &steps, why, n)) {
-            return -1;
-        }
-        if (p[3] > 0 && steps == 0) {
-            snprintf(why, n, "duration %g s is shorter than half a control period", p[3]);
             return -1;
         }
         inj->kind = INJECT_ACTUATOR;
@@ -387,15 +371,8 @@ static void plant_tick(void) {
 }
 
 static void plant_heartbeat(mavlink_message_t *msg) {
-    uint8_t base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED | MAV_MODE_FLAG_GUIDED_ENABLED;
-    uint8_t status = MAV_STATE_STANDBY;
-    if (FC->flying) {
-        base |= MAV_MODE_FLAG_SAFETY_ARMED;
-        status = FC->failsafe_bits ? MAV_STATE_CRITICAL : MAV_STATE_ACTIVE;
-    }
     plant_tick();
-    mavlink_msg_heartbeat_pack_status(FC_SYSTEM_ID, FC_COMPONENT_ID, &FC->plant.tx, msg, MAV_TYPE_FIXED_WING,
-                                      MAV_AUTOPILOT_GENERIC, base, 15, status);
+    fc_heartbeat(&FC->plant.tx, msg);
 }
 
 /* PlantLink.answer: the injections starting at this step, then the command */
@@ -522,16 +499,13 @@ static void emit_linked(double t_s, int64_t resumed_at) {
     fc_json j;
     fc_json_init(&j, buf, sizeof buf, 0);
     fc_json_obj(&j);
-    fc_json_key(&j, "event");
-    fc_json_str(&j, "linked");
+    fc_json_key_str(&j, "event", "linked");
     fc_json_key(&j, "lockstep");
     fc_json_bool(&j, FC->lockstep);
     if (resumed_at >= 0) {
-        fc_json_key(&j, "resumed_at_step");
-        fc_json_int(&j, resumed_at);
+        fc_json_key_int(&j, "resumed_at_step", resumed_at);
     }
-    fc_json_key(&j, "t_s");
-    fc_json_num(&j, t_s);
+    fc_json_key_num(&j, "t_s", t_s);
     fc_json_end_obj(&j);
     fc_emit(&j);
 }
@@ -1323,8 +1297,7 @@ static void emit_done(void) {
     fc_json j;
     fc_json_init(&j, buf, sizeof buf, 0);
     fc_json_obj(&j);
-    fc_json_key(&j, "event");
-    fc_json_str(&j, "done");
+    fc_json_key_str(&j, "event", "done");
     fc_json_key(&j, "summary");
     fc_summary_json(&j, &FC->summary, NULL);
     fc_json_end_obj(&j);
@@ -1430,10 +1403,8 @@ int main(int argc, char **argv) {
         fc_json j;
         fc_json_init(&j, buf, sizeof buf, 0);
         fc_json_obj(&j);
-        fc_json_key(&j, "event");
-        fc_json_str(&j, "ready");
-        fc_json_key(&j, "gs_port");
-        fc_json_int(&j, FC->gs.port);
+        fc_json_key_str(&j, "event", "ready");
+        fc_json_key_int(&j, "gs_port", FC->gs.port);
         fc_json_key(&j, "zenoh");
         fc_json_bool(&j, 0);
         fc_json_end_obj(&j);

@@ -142,37 +142,19 @@ void fc_json_str(fc_json *j, const char *s) {
  * ASCII (a non-ASCII byte is written as \u00XX of that byte) */
 static void put_string(fc_json *j, const char *s) {
     jputs(j, "\"");
+    static const char SHORT_FROM[] = "\"\\\n\r\t\b\f", SHORT_TO[] = "\"\\nrtbf";
     for (const unsigned char *p = (const unsigned char *)s; *p; p++) {
+        const char *at = strchr(SHORT_FROM, *p);
         char b[8];
-        switch (*p) {
-        case '"':
-            jputs(j, "\\\"");
-            break;
-        case '\\':
-            jputs(j, "\\\\");
-            break;
-        case '\n':
-            jputs(j, "\\n");
-            break;
-        case '\r':
-            jputs(j, "\\r");
-            break;
-        case '\t':
-            jputs(j, "\\t");
-            break;
-        case '\b':
-            jputs(j, "\\b");
-            break;
-        case '\f':
-            jputs(j, "\\f");
-            break;
-        default:
-            if (*p < 0x20 || *p >= 0x7f) {
-                snprintf(b, sizeof b, "\\u%04x", *p);
-                jputs(j, b);
-            } else {
-                jput(j, (const char *)p, 1);
-            }
+        if (at != NULL) {
+            b[0] = '\\';
+            b[1] = SHORT_TO[at - SHORT_FROM];
+            jput(j, b, 2);
+        } else if (*p < 0x20 || *p >= 0x7f) {
+            snprintf(b, sizeof b, "\\u%04x", *p);
+            jputs(j, b);
+        } else {
+            jput(j, (const char *)p, 1);
         }
     }
     jputs(j, "\"");
@@ -294,51 +276,61 @@ void fc_log_close(fc_log *log) {
 
 /* ------------------------------------------------------------------------------------------ summary */
 
+void fc_json_key_u64(fc_json *j, const char *key, uint64_t v) {
+    fc_json_key(j, key);
+    fc_json_u64(j, v);
+}
+
+void fc_json_key_int(fc_json *j, const char *key, int64_t v) {
+    fc_json_key(j, key);
+    fc_json_int(j, v);
+}
+
+void fc_json_key_num(fc_json *j, const char *key, double v) {
+    fc_json_key(j, key);
+    fc_json_num(j, v);
+}
+
+void fc_json_key_str(fc_json *j, const char *key, const char *v) {
+    fc_json_key(j, key);
+    fc_json_str(j, v);
+}
+
+/* keys[i]: values[i] for each i, in the order given (the caller's sorted order) */
+static void key_u64s(fc_json *j, const char *const *keys, const uint64_t *values, size_t n) {
+    for (size_t i = 0; i < n; i++) {
+        fc_json_key_u64(j, keys[i], values[i]);
+    }
+}
+
+/* key_u64s of two arrays declared alongside, checked to be of one length */
+#define KEY_U64S(j, keys, values)                                                                                      \
+    do {                                                                                                               \
+        _Static_assert(sizeof(keys) / sizeof(keys)[0] == sizeof(values) / sizeof(values)[0], "a key for each value"); \
+        key_u64s((j), (keys), (values), sizeof(values) / sizeof(values)[0]);                                           \
+    } while (0)
+
+/* interfaces.frames.IntakeCounters.as_dict() */
 static void counters_json(fc_json *j, const fc_counters *c) {
+    static const char *const KEYS[] = {"accepted", "bad_crc", "bad_header", "bad_payload", "bad_signature",
+                                       "bytes_accepted", "bytes_discarded", "bytes_in", "garbage", "rejected",
+                                       "truncated", "unknown_id"};
+    const uint64_t values[] = {c->accepted, c->bad_crc, c->bad_header, c->bad_payload, c->bad_signature,
+                               c->bytes_accepted, c->bytes_discarded, c->bytes_in, c->garbage,
+                               fc_intake_rejected(c), c->truncated, c->unknown_id};
     fc_json_obj(j);
-    fc_json_key(j, "accepted");
-    fc_json_u64(j, c->accepted);
-    fc_json_key(j, "bad_crc");
-    fc_json_u64(j, c->bad_crc);
-    fc_json_key(j, "bad_header");
-    fc_json_u64(j, c->bad_header);
-    fc_json_key(j, "bad_payload");
-    fc_json_u64(j, c->bad_payload);
-    fc_json_key(j, "bad_signature");
-    fc_json_u64(j, c->bad_signature);
-    fc_json_key(j, "bytes_accepted");
-    fc_json_u64(j, c->bytes_accepted);
-    fc_json_key(j, "bytes_discarded");
-    fc_json_u64(j, c->bytes_discarded);
-    fc_json_key(j, "bytes_in");
-    fc_json_u64(j, c->bytes_in);
-    fc_json_key(j, "garbage");
-    fc_json_u64(j, c->garbage);
-    fc_json_key(j, "rejected");
-    fc_json_u64(j, fc_intake_rejected(c));
-    fc_json_key(j, "truncated");
-    fc_json_u64(j, c->truncated);
-    fc_json_key(j, "unknown_id");
-    fc_json_u64(j, c->unknown_id);
+    KEY_U64S(j, KEYS, values);
     fc_json_end_obj(j);
 }
 
+/* interfaces.signing.SigningCounters.as_dict() */
 static void signing_json(fc_json *j, const fc_sign_counters *c) {
+    static const char *const KEYS[] = {"accepted_signed", "accepted_unsigned", "bad_signature", "rejected", "replay",
+                                       "stale", "unsigned"};
+    const uint64_t values[] = {c->accepted_signed, c->accepted_unsigned, c->bad_signature, fc_sign_rejected(c),
+                               c->replay, c->stale, c->unsigned_refused};
     fc_json_obj(j);
-    fc_json_key(j, "accepted_signed");
-    fc_json_u64(j, c->accepted_signed);
-    fc_json_key(j, "accepted_unsigned");
-    fc_json_u64(j, c->accepted_unsigned);
-    fc_json_key(j, "bad_signature");
-    fc_json_u64(j, c->bad_signature);
-    fc_json_key(j, "rejected");
-    fc_json_u64(j, fc_sign_rejected(c));
-    fc_json_key(j, "replay");
-    fc_json_u64(j, c->replay);
-    fc_json_key(j, "stale");
-    fc_json_u64(j, c->stale);
-    fc_json_key(j, "unsigned");
-    fc_json_u64(j, c->unsigned_refused);
+    KEY_U64S(j, KEYS, values);
     fc_json_end_obj(j);
 }
 
@@ -355,9 +347,16 @@ static void link_json(fc_json *j, int set, int signing, const fc_counters *frame
     fc_json_end_obj(j);
 }
 
-static void key_u64(fc_json *j, const char *k, uint64_t v) {
-    fc_json_key(j, k);
-    fc_json_u64(j, v);
+void fc_failsafe_event_json(fc_json *j, const fc_failsafe_event *e) {
+    fc_json_obj(j);
+    if (!e->cleared) {
+        fc_json_key_num(j, "after_s", e->after_s);
+    }
+    fc_json_key_str(j, "event", e->cleared ? "failsafe_cleared" : "failsafe");
+    fc_json_key_str(j, "kind", e->kind);
+    fc_json_key_num(j, "monotonic_s", e->monotonic_s);
+    fc_json_key_int(j, "step", e->step);
+    fc_json_end_obj(j);
 }
 
 #define FC_COMPUTE_LINEAR_TOP_US (FC_COMPUTE_BIN_US * FC_COMPUTE_LINEAR_BINS)
@@ -402,53 +401,34 @@ double fc_compute_at(const fc_compute_hist *h, uint64_t rank) {
 
 void fc_summary_json(fc_json *j, fc_summary *s, const char *method) {
     fc_json_obj(j);
-    key_u64(j, "commands_accepted", s->commands_accepted);
-    key_u64(j, "commands_refused", s->commands_refused);
-    key_u64(j, "commands_sent", s->commands_sent);
-    key_u64(j, "commands_unauthenticated", s->commands_unauthenticated);
-    key_u64(j, "commands_unsupported", s->commands_unsupported);
+    static const char *const COMMANDS[] = {"commands_accepted", "commands_refused", "commands_sent",
+                                           "commands_unauthenticated", "commands_unsupported"};
+    const uint64_t commands[] = {s->commands_accepted, s->commands_refused, s->commands_sent,
+                                 s->commands_unauthenticated, s->commands_unsupported};
+    KEY_U64S(j, COMMANDS, commands);
     fc_json_key(j, "compute_us");
     fc_json_obj(j);
-    uint64_t n = s->compute.n;
-    if (n > 0) {
-        double idx99 = nearbyint(0.99 * (double)(n - 1));
-        uint64_t i99 = (uint64_t)idx99 < n - 1 ? (uint64_t)idx99 : n - 1;
-        fc_json_key(j, "max");
-        fc_json_num(j, s->compute.max_us);
-        fc_json_key(j, "p50");
-        fc_json_num(j, fc_compute_at(&s->compute, n / 2));
-        fc_json_key(j, "p99");
-        fc_json_num(j, fc_compute_at(&s->compute, i99));
-    } else {
-        fc_json_key(j, "max");
-        fc_json_null(j);
-        fc_json_key(j, "p50");
-        fc_json_null(j);
-        fc_json_key(j, "p99");
-        fc_json_null(j);
+    static const char *const PERCENTILES[] = {"max", "p50", "p99"};
+    uint64_t n = s->compute.n, last = n > 0 ? n - 1 : 0;
+    uint64_t i99 = (uint64_t)nearbyint(0.99 * (double)last);
+    i99 = i99 < last ? i99 : last;
+    const double percentiles[] = {s->compute.max_us, fc_compute_at(&s->compute, n / 2),
+                                  fc_compute_at(&s->compute, i99)};
+    for (size_t i = 0; i < 3; i++) {
+        fc_json_key(j, PERCENTILES[i]);
+        if (n > 0) {
+            fc_json_num(j, percentiles[i]);
+        } else {
+            fc_json_null(j);
+        }
     }
     fc_json_end_obj(j);
-    key_u64(j, "deadline_misses", s->deadline_misses);
-    fc_json_key(j, "end_reason");
-    fc_json_str(j, s->end_reason);
+    fc_json_key_u64(j, "deadline_misses", s->deadline_misses);
+    fc_json_key_str(j, "end_reason", s->end_reason);
     fc_json_key(j, "failsafe_events");
     fc_json_arr(j);
     for (size_t i = 0; i < s->n_events; i++) {
-        const fc_failsafe_event *e = &s->events[i];
-        fc_json_obj(j);
-        if (!e->cleared) {
-            fc_json_key(j, "after_s");
-            fc_json_num(j, e->after_s);
-        }
-        fc_json_key(j, "event");
-        fc_json_str(j, e->cleared ? "failsafe_cleared" : "failsafe");
-        fc_json_key(j, "kind");
-        fc_json_str(j, e->kind);
-        fc_json_key(j, "monotonic_s");
-        fc_json_num(j, e->monotonic_s);
-        fc_json_key(j, "step");
-        fc_json_int(j, e->step);
-        fc_json_end_obj(j);
+        fc_failsafe_event_json(j, &s->events[i]);
     }
     fc_json_end_arr(j);
     fc_json_key(j, "final_state");
@@ -459,37 +439,31 @@ void fc_summary_json(fc_json *j, fc_summary *s, const char *method) {
         }
     }
     fc_json_end_arr(j);
-    key_u64(j, "gcs_losses", s->gcs_losses);
-    key_u64(j, "gs_clients", s->gs_clients);
+    fc_json_key_u64(j, "gcs_losses", s->gcs_losses);
+    fc_json_key_u64(j, "gs_clients", s->gs_clients);
     fc_json_key(j, "gs_link");
     link_json(j, s->gs_link_set, s->gs_link_signing, &s->gs_frames, &s->gs_signing);
-    key_u64(j, "gs_telemetry_dropped", s->gs_telemetry_dropped);
-    key_u64(j, "gs_telemetry_sent", s->gs_telemetry_sent);
-    key_u64(j, "held_steps", s->held_steps);
-    key_u64(j, "injections_accepted", s->injections_accepted);
-    key_u64(j, "injections_applied", s->injections_applied);
-    key_u64(j, "injections_refused", s->injections_refused);
-    key_u64(j, "log_rows", s->steps);
+    static const char *const GS_TO_LOG[] = {"gs_telemetry_dropped", "gs_telemetry_sent", "held_steps",
+                                            "injections_accepted", "injections_applied", "injections_refused",
+                                            "log_rows"};
+    const uint64_t gs_to_log[] = {s->gs_telemetry_dropped, s->gs_telemetry_sent, s->held_steps,
+                                  s->injections_accepted, s->injections_applied, s->injections_refused, s->steps};
+    KEY_U64S(j, GS_TO_LOG, gs_to_log);
     if (method != NULL) {
-        fc_json_key(j, "method");
-        fc_json_str(j, method);
+        fc_json_key_str(j, "method", method);
     }
     fc_json_key(j, "plant_link");
     link_json(j, s->plant_link_set, s->plant_link_signing, &s->plant_frames, &s->plant_signing);
     if (method != NULL) {
-        fc_json_key(j, "process");
-        fc_json_str(j, "fc");
+        fc_json_key_str(j, "process", "fc");
     }
-    key_u64(j, "resumes", s->resumes);
-    key_u64(j, "state_losses", s->state_losses);
-    key_u64(j, "states_received", s->states_received);
-    key_u64(j, "states_rejected", s->states_rejected);
-    key_u64(j, "steps", s->steps);
-    key_u64(j, "switches", s->switches);
-    key_u64(j, "telemetry_dropped", s->telemetry_dropped);
-    key_u64(j, "telemetry_failed_puts", s->telemetry_failed_puts);
-    key_u64(j, "telemetry_published", s->telemetry_published);
-    key_u64(j, "telemetry_puts", s->telemetry_puts);
+    static const char *const TAIL[] = {"resumes", "state_losses", "states_received", "states_rejected",
+                                       "steps", "switches", "telemetry_dropped", "telemetry_failed_puts",
+                                       "telemetry_published", "telemetry_puts"};
+    const uint64_t tail[] = {s->resumes, s->state_losses, s->states_received, s->states_rejected,
+                             s->steps, s->switches, s->telemetry_dropped, s->telemetry_failed_puts,
+                             s->telemetry_published, s->telemetry_puts};
+    KEY_U64S(j, TAIL, tail);
     fc_json_end_obj(j);
 }
 
