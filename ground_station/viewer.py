@@ -225,15 +225,36 @@ class RerunViewer:
 
     def stop(self, timeout_s: float = 5.0) -> int | None:
         """SIGTERM, then SIGKILL after ``timeout_s``; return its exit status."""
-        for sig in (signal.SIGTERM, signal.SIGKILL):
-            if self.proc.poll() is not None:
-                break
-            with contextlib.suppress(ProcessLookupError):
-                self.proc.send_signal(sig)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.proc.wait(timeout_s)
+        signal_until_exit(self.proc, (signal.SIGTERM, signal.SIGKILL), timeout_s)
         self._log.close()
         return self.proc.poll()
+
+
+def signal_until_exit(proc: subprocess.Popen[Any], signals: tuple[int, ...], timeout_s: float) -> int | None:
+    """Send ``signals`` to ``proc`` one after the other, each after ``timeout_s`` more without its exit.
+
+    Parameters
+    ----------
+    proc : subprocess.Popen
+        The child (one that has exited already gets no signal).
+    signals : tuple of int
+        The signals in the order sent, the strongest last (e.g. SIGTERM, SIGKILL).
+    timeout_s : float
+        How long to wait for the exit after each signal.
+
+    Returns
+    -------
+    int or None
+        The exit status, None when it still runs after the last signal's wait.
+    """
+    for sig in signals:
+        if proc.poll() is not None:
+            break
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(sig)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout_s)
+    return proc.poll()
 
 
 def recording_chunks(path: Path) -> int:

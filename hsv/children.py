@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
+from ground_station.viewer import signal_until_exit
+
 
 class ChildFailed(RuntimeError):
     """A child process exited or said it failed before it was done."""
@@ -112,13 +114,7 @@ class Child:
         ``timeout_s``; return the exit status."""
         with contextlib.suppress(subprocess.TimeoutExpired):
             self.proc.wait(grace_s)
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            if self.proc.poll() is not None:
-                break
-            with contextlib.suppress(ProcessLookupError):
-                self.proc.send_signal(sig)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.proc.wait(timeout_s)
+        signal_until_exit(self.proc, (signal.SIGINT, signal.SIGTERM, signal.SIGKILL), timeout_s)
         if self.proc.stdin is not None:
             with contextlib.suppress(OSError):
                 self.proc.stdin.close()
