@@ -70,15 +70,18 @@ class GroundStationLink:
         Sign everything sent (commands, heartbeats) with this 32-byte key.
     link_id : int
         Signing link id (stations sharing a key use different ones).
+    receive_buffer_bytes : int or None
+        SO_RCVBUF set before connecting (None: the system's): a small one makes a station that stops reading
+        fill its window early, as the tests of the controller's per-station backlog want.
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 5760, *, connect_timeout_s: float = 10.0,
-                 signing_key: bytes | None = None, link_id: int = 1) -> None:
+                 signing_key: bytes | None = None, link_id: int = 1, receive_buffer_bytes: int | None = None) -> None:
         self.dialect = load_dialect()
         deadline = time.monotonic() + connect_timeout_s
         while True:
             try:
-                sock = socket.create_connection((host, port), timeout=1.0)
+                sock = _connect(host, port, receive_buffer_bytes)
                 break
             except OSError as exc:
                 if time.monotonic() > deadline:
@@ -225,6 +228,23 @@ class GroundStationLink:
     def close(self) -> None:
         """Close the connection."""
         self.stream.close()
+
+
+def _connect(host: str, port: int, receive_buffer_bytes: int | None) -> socket.socket:
+    """A TCP connection to ``host:port`` within 1 s, with SO_RCVBUF ``receive_buffer_bytes`` set before it when given
+    (the window scale is agreed on at the connection's start)."""
+    if receive_buffer_bytes is None:
+        return socket.create_connection((host, port), timeout=1.0)
+    family, kind, proto, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
+    sock = socket.socket(family, kind, proto)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer_bytes)
+        sock.settimeout(1.0)
+        sock.connect(address)
+    except OSError:
+        sock.close()
+        raise
+    return sock
 
 
 def _text(raw: Any) -> str:

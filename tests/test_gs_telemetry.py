@@ -8,7 +8,6 @@ message counted.
 
 from __future__ import annotations
 
-import socket
 import threading
 from pathlib import Path
 from typing import Any
@@ -70,25 +69,12 @@ class Station:
 
 def stalled_station(port: int) -> Any:
     """A station with a 4 KiB receive window (set before connecting) that asks for every step and never reads."""
-    from interfaces.mavlink import (
-        COMPONENT_ID_AUTOPILOT,
-        COMPONENT_ID_GCS,
-        SYSTEM_ID_GCS,
-        SYSTEM_ID_VEHICLE,
-        MavlinkStream,
-        load_dialect,
-    )
+    from ground_station.client import GroundStationLink
 
-    sock = socket.socket()
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-    sock.connect(("127.0.0.1", port))
-    stream = MavlinkStream(sock, load_dialect(), source_system=SYSTEM_ID_GCS, source_component=COMPONENT_ID_GCS)
-    stream.send(stream.mav.heartbeat_encode(6, 8, 0, 0, 0))
-    stream.send(stream.mav.command_long_encode(SYSTEM_ID_VEHICLE, COMPONENT_ID_AUTOPILOT, MAV_CMD_SET_MESSAGE_INTERVAL,
-                                               0, float(MSG_ID_TELEMETRY), 10_000.0, 0, 0, 0, 0, 0))
-    ack = stream.recv_match("COMMAND_ACK", timeout_s=10.0)
-    assert ack is not None and ack.result == 0
-    return stream
+    link = GroundStationLink("127.0.0.1", port, connect_timeout_s=30.0, receive_buffer_bytes=4096)
+    ack = link.command(MAV_CMD_SET_MESSAGE_INTERVAL, (float(MSG_ID_TELEMETRY), 10_000.0), ack_timeout_s=10.0)
+    assert ack.result_name == "MAV_RESULT_ACCEPTED"
+    return link
 
 
 @pytest.fixture(scope="module")
