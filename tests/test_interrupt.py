@@ -59,6 +59,14 @@ def _wait_for(condition: Any, timeout_s: float, what: str) -> None:
         time.sleep(0.05)
 
 
+def _sigterm_once_logged(proc: Proc, log: Path, rows: int, done_timeout_s: float = 30.0) -> tuple[dict[str, Any], int]:
+    """SIGTERM ``proc`` once ``log`` has more than ``rows`` rows; its done event's summary and its exit status."""
+    _wait_for(lambda: _rows_of(log) > rows, 60.0, f"{log.name} did not grow")
+    proc.p.send_signal(signal.SIGTERM)
+    done = proc.wait_event("done", timeout_s=done_timeout_s)["summary"]
+    return done, proc.p.wait(30)
+
+
 def _realtime_pair(tmp: Path, artifact: Path, fc_extra: tuple[str, ...] = (), plant_extra: tuple[str, ...] = (),
                    *, zenoh: tuple[str, ...] = ("--zenoh-mode", "off")) -> tuple[Proc, Proc]:
     """``hsv plant`` (real time, a 300 s flight, its start gate) and ``hsv fc``, linked (the gate still shut)."""
@@ -120,10 +128,8 @@ def test_sigterm_of_the_plant_alone_ends_the_flight_at_a_step_boundary(tmp_path:
                                ("--summary", str(tmp_path / "plant.json")))
     try:
         plant.send_line()  # the start gate
-        _wait_for(lambda: _rows_of(tmp_path / "plant_log.csv") > 200, 60.0, "the plant log did not grow")
-        plant.p.send_signal(signal.SIGTERM)
-        done = plant.wait_event("done", timeout_s=30)["summary"]
-        assert plant.p.wait(30) == 130
+        done, rc = _sigterm_once_logged(plant, tmp_path / "plant_log.csv", 200)
+        assert rc == 130
         fc_done = fc.wait_event("done", timeout_s=60)["summary"]  # the controller ends on the plant's close
         assert fc.p.wait(30) == 0
     finally:
@@ -145,10 +151,7 @@ def test_sigterm_of_the_flight_controller_alone_keeps_its_log(tmp_path: Path, se
     plant, fc = _realtime_pair(tmp_path, service_artifact, ("--impl", fc_impl, "--summary", str(tmp_path / "fc.json")))
     try:
         plant.send_line()
-        _wait_for(lambda: _rows_of(tmp_path / "fc_log.csv") > 150, 60.0, "the flight log did not grow")
-        fc.p.send_signal(signal.SIGTERM)
-        done = fc.wait_event("done", timeout_s=30)["summary"]
-        rc = fc.p.wait(30)
+        done, rc = _sigterm_once_logged(fc, tmp_path / "fc_log.csv", 150)
     finally:
         plant.stop()
         fc.stop()
@@ -170,10 +173,7 @@ def test_sigterm_of_the_bridge_alone_writes_the_summary_document_and_compacts(tm
                       tmp_path / "bridge.log")
         bridge.wait_event("ready")
         plant.send_line()
-        _wait_for(lambda: _rows_of(tmp_path / "fc_log.csv") > 300, 60.0, "the flight log did not grow")
-        bridge.p.send_signal(signal.SIGTERM)
-        done = bridge.wait_event("done", timeout_s=60)["summary"]
-        rc = bridge.p.wait(30)
+        done, rc = _sigterm_once_logged(bridge, tmp_path / "fc_log.csv", 300, done_timeout_s=60.0)
     finally:
         for proc in (bridge, fc, plant):
             if proc is not None:
