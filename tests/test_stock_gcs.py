@@ -413,21 +413,29 @@ def stock_flight(tmp_path_factory: pytest.TempPathFactory, service_artifact: Pat
         stop_group(up, signal.SIGINT)
 
 
-def test_a_common_dialect_client_sees_the_position_move_as_speed_and_heading_say(stock_flight: dict[str, Any]) -> None:
+def listen_for_fixes(port: int, n_fixes: int, others: tuple[str, ...]) -> tuple[list[Any], list[Any], Any]:
+    """A common-dialect client (system 253) on the ground-station port: its first ``n_fixes`` GLOBAL_POSITION_INTs
+    (as many as 15 s bring), the ``others`` messages that came meanwhile, and the connection (closed; its
+    ``mav_loss`` counts the frames it missed)."""
     from pymavlink import mavutil
 
-    stock = mavutil.mavlink_connection(f"tcp:127.0.0.1:{stock_flight['gs_port']}", dialect="common", source_system=253)
+    stock = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", dialect="common", source_system=253)
     fixes: list[Any] = []
-    huds: list[Any] = []
+    rest: list[Any] = []
     try:
         stock.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         deadline = time.monotonic() + 15.0
-        while len(fixes) < 40 and time.monotonic() < deadline:  # 4 s of the 10 Hz stream
-            m = stock.recv_match(type=["GLOBAL_POSITION_INT", "VFR_HUD"], blocking=True, timeout=2)
+        while len(fixes) < n_fixes and time.monotonic() < deadline:
+            m = stock.recv_match(type=["GLOBAL_POSITION_INT", *others], blocking=True, timeout=2)
             if m is not None:
-                (fixes if m.get_type() == "GLOBAL_POSITION_INT" else huds).append(m)
+                (fixes if m.get_type() == "GLOBAL_POSITION_INT" else rest).append(m)
     finally:
         stock.close()
+    return fixes, rest, stock
+
+
+def test_a_common_dialect_client_sees_the_position_move_as_speed_and_heading_say(stock_flight: dict[str, Any]) -> None:
+    fixes, huds, stock = listen_for_fixes(stock_flight["gs_port"], 40, ("VFR_HUD",))  # 4 s of the 10 Hz stream
     assert len(fixes) >= 40 and huds
     assert stock.mav_loss == 0, (stock.mav_loss, stock.mav_count)  # every component's frames numbered one by one
     first, last = fixes[0], fixes[-1]
@@ -669,21 +677,8 @@ def paced_flight(tmp_path_factory: pytest.TempPathFactory, service_artifact: Pat
 def test_lockstep_fixes_move_at_the_groundspeed_by_the_vehicles_clock(paced_flight: dict[str, Any]) -> None:
     """At 10x the fixes cover ten times the ground per wall second; by ``time_boot_ms`` they move at VFR_HUD's
     groundspeed (by the wall clock they would seem ten times faster)."""
-    from pymavlink import mavutil
-
-    stock = mavutil.mavlink_connection(f"tcp:127.0.0.1:{paced_flight['gs_port']}", dialect="common", source_system=253)
-    fixes: list[Any] = []
-    huds: list[Any] = []
-    try:
-        stock.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        deadline = time.monotonic() + 15.0
-        while len(fixes) < 30 and time.monotonic() < deadline:  # 3 s of the 10 Hz stream, 30 s of flight
-            m = stock.recv_match(type=["GLOBAL_POSITION_INT", "VFR_HUD", "ALTITUDE", "ATTITUDE"], blocking=True,
-                                 timeout=2)
-            if m is not None:
-                (fixes if m.get_type() == "GLOBAL_POSITION_INT" else huds).append(m)
-    finally:
-        stock.close()
+    # 3 s of the 10 Hz stream, 30 s of flight
+    fixes, huds, _ = listen_for_fixes(paced_flight["gs_port"], 30, ("VFR_HUD", "ALTITUDE", "ATTITUDE"))
     assert len(fixes) >= 30
     first, last = fixes[0], fixes[-1]
     dt_s = (last.time_boot_ms - first.time_boot_ms) / 1000.0
