@@ -57,15 +57,11 @@ def _hsv_processes_of(root: str) -> list[tuple[int, str]]:
 
 def test_hsv_up_leaves_nothing_behind_when_it_fails_at_start(tmp_path: Path, service_artifact: Path) -> None:
     """The plant's port is taken: ``hsv up`` fails at start (exit 1) and stops the children it started."""
-    import socket
-
+    from held_port import taken_port
     from test_service import HSV, write_scenario
 
     scenario = write_scenario(tmp_path / "s.toml", 5.0)
-    with socket.socket() as taken:
-        taken.bind(("127.0.0.1", 0))
-        taken.listen(1)
-        plant_port = taken.getsockname()[1]
+    with taken_port() as plant_port:
         done = subprocess.run([*HSV, "up", "--lockstep", "--scenario", str(scenario), "--artifact",
                                str(service_artifact), "--viewer", "none", "--runs-dir", str(tmp_path / "runs"),
                                "--plant-port", str(plant_port), "--gs-port", str(free_port()),

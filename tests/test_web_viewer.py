@@ -165,13 +165,10 @@ def test_the_viewer_dies_with_hsv_view_even_when_it_is_killed(finished_run: Path
 
 def test_a_taken_web_port_is_a_one_line_usage_error_and_nothing_starts(tmp_path: Path,
                                                                        service_artifact: Path) -> None:
-    import socket
+    from held_port import taken_port
 
     scenario = write_scenario(tmp_path / "s.toml", 5.0)
-    with socket.socket() as taken:
-        taken.bind(("127.0.0.1", 0))
-        taken.listen(1)
-        port = taken.getsockname()[1]
+    with taken_port() as port:
         up = subprocess.run([*HSV, "up", "--lockstep", "--scenario", str(scenario), "--artifact",
                              str(service_artifact), "--runs-dir", str(tmp_path / "runs"), "--web-port", str(port),
                              "--grpc-port", str(free_port()), "--plant-port", str(free_port()),
