@@ -164,6 +164,14 @@ def fly(tmp: Path, artifact: Path, scenario: Path, hosts: dict[str, str] | None,
     return {"plant": plant_done, "fc": fc_done, "fc_events": fc, "bridge": bridge_done}
 
 
+def wait_flying(log: Path, lines: int, timeout_s: float = 30.0) -> None:
+    """Wait until the controller's flight log ``log`` has ``lines`` lines (flying: it has rows)."""
+    deadline = time.monotonic() + timeout_s
+    while not log.exists() or len(log.read_text().splitlines()) < lines:
+        assert time.monotonic() < deadline, "the flight did not start"
+        time.sleep(0.05)
+
+
 def _cut(hosts: dict[str, str], action: str) -> None:
     """Drop (``-A``) or pass again (``-D``) every packet arriving on the plant link, at both ends: the
     link is down for TCP (it retransmits), the sockets see no error."""
@@ -212,10 +220,7 @@ def test_plant_link_down_fires_the_failsafe_in_time_and_the_flight_recovers(
     events: list[dict[str, object]] = []
 
     def cut_link(fc: Proc) -> None:
-        deadline = time.monotonic() + 30.0  # flying: the controller's log has rows
-        while not (tmp_path / "fc_log.csv").exists() or len((tmp_path / "fc_log.csv").read_text().splitlines()) < 150:
-            assert time.monotonic() < deadline, "the flight did not start"
-            time.sleep(0.05)
+        wait_flying(tmp_path / "fc_log.csv", 150)
         _cut(hosts, "-A")
         down_s = time.monotonic()
         failsafe = fc.wait_event("failsafe", 5.0)

@@ -25,13 +25,23 @@ import json
 import os
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 from test_service import HSV, Proc
-from test_three_hosts import HOLD_SCENARIO, REASON, ZENOH_LISTENER, _in, _ip, fly, hosts, service_artifact, zenoh_keys
+from test_three_hosts import (
+    HOLD_SCENARIO,
+    REASON,
+    ZENOH_LISTENER,
+    _in,
+    _ip,
+    fly,
+    hosts,
+    service_artifact,
+    wait_flying,
+    zenoh_keys,
+)
 
 from interfaces.topics import DEFAULT_VEHICLE
 
@@ -155,10 +165,7 @@ def test_a_session_without_the_credentials_cannot_read_or_write_the_topics(
     results: list[dict[str, object]] = []
 
     def intrude(fc: Proc) -> None:
-        deadline = time.monotonic() + 30.0  # flying: the controller's log has rows
-        while not (tmp_path / "fc_log.csv").exists() or len((tmp_path / "fc_log.csv").read_text().splitlines()) < 100:
-            assert time.monotonic() < deadline, "the flight did not start"
-            time.sleep(0.05)
+        wait_flying(tmp_path / "fc_log.csv", 100)
         source = (f"{inspect.getsource(_intruder)}\n_intruder({f'{ZENOH_LISTENER}:7447'!r}, {DEFAULT_VEHICLE!r}, "
                   f"{WINDOW_S!r}, {cases!r})\n")
         env = {k: v for k, v in os.environ.items() if not k.startswith("HSV_ZENOH_")}
