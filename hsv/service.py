@@ -54,11 +54,29 @@ def _add_keep_cpu_awake(p: argparse.ArgumentParser) -> None:
                         "other tasks)")
 
 
-def _add_spin(p: argparse.ArgumentParser) -> None:
-    """``--spin-us`` of ``hsv plant`` and ``hsv fc``."""
+def _add_loop_scheduling(p: argparse.ArgumentParser) -> None:
+    """The loop's scheduling in ``hsv plant`` and ``hsv fc``.
+
+    ``--rt-priority``, ``--cpu``, ``--keep-cpu-awake`` and ``--spin-us`` (how long the loop polls before it blocks).
+    """
+    p.add_argument("--rt-priority", type=int, default=int(_env("HSV_RT_PRIORITY", "0")),
+                   help="run at SCHED_FIFO priority N (needs CAP_SYS_NICE; 0 = normal scheduling)")
+    p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),
+                   help="pin the loop thread to this CPU (plant and controller on the same one: no cross-CPU "
+                        "wake-up per step; default: $HSV_LOOP_CPU, unpinned)")
+    _add_keep_cpu_awake(p)
     p.add_argument("--spin-us", type=float, default=float(_env("HSV_SPIN_US", "1000")),
                    help="lockstep: poll the link this long before blocking while the other process answers (real "
                         "time never spins); 0: always block (default: $HSV_SPIN_US or 1000)")
+
+
+def _add_plant_endpoint(p: argparse.ArgumentParser, prefix: str, serial_help: str) -> None:
+    """The plant link's ends, ``hsv plant`` (``prefix`` "") and ``hsv fc`` ("plant-"): ``--{prefix}host``,
+    ``--{prefix}port``, ``--{prefix}serial`` (help ``serial_help``) and ``--baud``, from the same $HSV_PLANT_*."""
+    p.add_argument(f"--{prefix}host", default=_env("HSV_PLANT_HOST", "127.0.0.1"))
+    p.add_argument(f"--{prefix}port", type=int, default=int(_env("HSV_PLANT_PORT", "4560")))
+    p.add_argument(f"--{prefix}serial", metavar="DEVICE", default=_env("HSV_PLANT_SERIAL", ""), help=serial_help)
+    _add_baud(p)
 
 
 def _add_baud(p: argparse.ArgumentParser) -> None:
@@ -343,12 +361,8 @@ def register(sub: Any) -> None:
     scenario_default = _env("HSV_SCENARIO", "paper")
 
     p = sub.add_parser("plant", help="run the plant simulator process (clock owner, TCP 4560)")
-    p.add_argument("--host", default=_env("HSV_PLANT_HOST", "127.0.0.1"))
-    p.add_argument("--port", type=int, default=int(_env("HSV_PLANT_PORT", "4560")))
-    p.add_argument("--serial", metavar="DEVICE", default=_env("HSV_PLANT_SERIAL", ""),
-                   help="the controller's link on this serial device instead of the TCP listener (the same MAVLink "
-                        "stream; the controller's HEARTBEAT opens it; default: $HSV_PLANT_SERIAL, TCP)")
-    _add_baud(p)
+    _add_plant_endpoint(p, "", "the controller's link on this serial device instead of the TCP listener (the same "
+                              "MAVLink stream; the controller's HEARTBEAT opens it; default: $HSV_PLANT_SERIAL, TCP)")
     p.add_argument("--scenario", default=scenario_default)
     p.add_argument("--duration", type=float, default=float(_env("HSV_DURATION", "0")) or None,
                    help="cut the flight to S simulated seconds (default: $HSV_DURATION, else the scenario's)")
@@ -360,13 +374,7 @@ def register(sub: Any) -> None:
     p.add_argument("--start-gate", action="store_true", help="hold before step 0 until a line arrives on stdin")
     p.add_argument("--accept-timeout", type=float, default=600.0, help="wait this long for the controller")
     p.add_argument("--log", default=_env("HSV_PLANT_LOG", ""), help="plant log CSV (one row per control step)")
-    p.add_argument("--rt-priority", type=int, default=int(_env("HSV_RT_PRIORITY", "0")),
-                   help="run at SCHED_FIFO priority N (needs CAP_SYS_NICE; 0 = normal scheduling)")
-    p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),
-                   help="pin the loop thread to this CPU (plant and controller on the same one: no cross-CPU "
-                        "wake-up per step; default: $HSV_LOOP_CPU, unpinned)")
-    _add_keep_cpu_awake(p)
-    _add_spin(p)
+    _add_loop_scheduling(p)
     p.add_argument("--plant-signing-key", metavar="PATH", default=None,
                    help="sign the plant link with this key (default: $HSV_PLANT_SIGNING_KEY; none: unsigned)")
     _add_turbulence(p)
@@ -381,12 +389,8 @@ def register(sub: Any) -> None:
                    help="python (flight_controller/) or c (the C flight software, build/fsw/hsv-fc, built when "
                         "missing; the same flags, ports and keys, no zenoh: its telemetry reaches zenoh through hsv gs "
                         "relay); default: $HSV_FC_IMPL or python")
-    p.add_argument("--plant-host", default=_env("HSV_PLANT_HOST", "127.0.0.1"))
-    p.add_argument("--plant-port", type=int, default=int(_env("HSV_PLANT_PORT", "4560")))
-    p.add_argument("--plant-serial", metavar="DEVICE", default=_env("HSV_PLANT_SERIAL", ""),
-                   help="reach the plant on this serial device instead of TCP (hsv plant --serial on the other end; "
-                        "default: $HSV_PLANT_SERIAL, TCP)")
-    _add_baud(p)
+    _add_plant_endpoint(p, "plant-", "reach the plant on this serial device instead of TCP (hsv plant --serial on "
+                                     "the other end; default: $HSV_PLANT_SERIAL, TCP)")
     p.add_argument("--gs-host", default=_env("HSV_GS_HOST", "127.0.0.1"))
     p.add_argument("--gs-port", type=int, default=int(_env("HSV_GS_PORT", "5760")))
     p.add_argument("--control-period", type=float, default=float(_env("HSV_CONTROL_PERIOD_S", "0.01")))
@@ -401,13 +405,7 @@ def register(sub: Any) -> None:
                    help="its longitude, deg (HSV_START_LON; default: $HSV_START_LON or -119.2)")
     p.add_argument("--start-heading", type=float, default=float(_env("HSV_START_HDG", "270.0")),
                    help="its true heading, deg (HSV_START_HDG; default: $HSV_START_HDG or 270, west)")
-    p.add_argument("--rt-priority", type=int, default=int(_env("HSV_RT_PRIORITY", "0")),
-                   help="run at SCHED_FIFO priority N (needs CAP_SYS_NICE; 0 = normal scheduling)")
-    p.add_argument("--cpu", type=_cpu, default=_env("HSV_LOOP_CPU", ""),
-                   help="pin the loop thread to this CPU (plant and controller on the same one: no cross-CPU "
-                        "wake-up per step; default: $HSV_LOOP_CPU, unpinned)")
-    _add_keep_cpu_awake(p)
-    _add_spin(p)
+    _add_loop_scheduling(p)
     _add_zenoh(p, mode="peer", listen="tcp/127.0.0.1:7447", connect="")
     add_signing_key_argument(p)
     p.add_argument("--plant-signing-key", metavar="PATH", default=None,
