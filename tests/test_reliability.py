@@ -28,6 +28,7 @@ import socket
 import subprocess
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -91,15 +92,42 @@ def start_realtime_pair(tmp: Path, artifact: Path, duration_s: float, *fc_extra:
 # ------------------------------------------------------------------------------------------ signing
 
 
-def test_signed_commands_only_and_no_lockout(tmp_path: Path, service_artifact: Path, fc_impl: str) -> None:
-    from ground_station.client import GroundStationLink
+def station_mav(key: bytes | None = None, component: int = GCS_COMP) -> Any:
+    """A sender with the ground station's ids, signing with ``key`` when one is given."""
+    mav = D.MAVLink(None, srcSystem=GCS_SYS, srcComponent=component)
+    if key is not None:
+        setup_ground_station_signing(mav, key)
+    return mav
+
+
+@contextlib.contextmanager
+def realtime_pair(tmp: Path, artifact: Path, duration_s: float, *fc_extra: str) -> Iterator[tuple[Proc, int]]:
+    """:func:`start_realtime_pair` for a with-block (the controller and its ground-station port): both processes
+    stopped at its end."""
+    plant, fc, port = start_realtime_pair(tmp, artifact, duration_s, *fc_extra)
+    try:
+        yield fc, port
+    finally:
+        plant.stop()
+        fc.stop()
+
+
+@contextlib.contextmanager
+def signed_pair(tmp: Path, artifact: Path, duration_s: float,
+                fc_impl: str) -> Iterator[tuple[Proc, int, Path, bytes]]:
+    """:func:`realtime_pair` with ``hsv fc --signing-key`` a new key; the key's file and bytes too."""
     from interfaces.signing_keys import load_key
 
-    key_path = write_key(tmp_path / "gs.key")
-    key = load_key(key_path)
-    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 30.0, "--signing-key", str(key_path),
-                                          "--impl", fc_impl)
-    try:
+    key_path = write_key(tmp / "gs.key")
+    fc_extra = ("--signing-key", str(key_path), "--impl", fc_impl)
+    with realtime_pair(tmp, artifact, duration_s, *fc_extra) as (fc, port):
+        yield fc, port, key_path, load_key(key_path)
+
+
+def test_signed_commands_only_and_no_lockout(tmp_path: Path, service_artifact: Path, fc_impl: str) -> None:
+    from ground_station.client import GroundStationLink
+
+    with signed_pair(tmp_path, service_artifact, 30.0, fc_impl) as (_, port, key_path, key):
         station = GroundStationLink("127.0.0.1", port, connect_timeout_s=30, signing_key=key)
 
         def commanded_v() -> float:
@@ -110,17 +138,11 @@ def test_signed_commands_only_and_no_lockout(tmp_path: Path, service_artifact: P
         assert v0 == pytest.approx(8500.0, abs=1e-6)  # the initial state (no reference sent yet)
         # 1. unsigned, 2. signed with another key, 3. a forged frame with the station's ids and a far-future
         # timestamp (locks stock pymavlink 2.4.50 out), all for 8600 ft/s
-        plain = D.MAVLink(None, srcSystem=GCS_SYS, srcComponent=GCS_COMP)
-        forger = D.MAVLink(None, srcSystem=GCS_SYS, srcComponent=GCS_COMP)
-        setup_ground_station_signing(forger, os.urandom(32))
-        future = D.MAVLink(None, srcSystem=GCS_SYS, srcComponent=GCS_COMP)
-        setup_ground_station_signing(future, os.urandom(32))
+        plain, forger, future = station_mav(), station_mav(os.urandom(32)), station_mav(os.urandom(32))
         future.signing.timestamp = future.signing.timestamp + 10**12
         send_raw(port, speed_command(plain, 8600.0), speed_command(forger, 8600.0), speed_command(future, 8600.0))
         # 4. a genuine signed command captured on the wire, delivered once, then replayed later
-        capture_mav = D.MAVLink(None, srcSystem=GCS_SYS, srcComponent=GCS_COMP + 1)
-        setup_ground_station_signing(capture_mav, key)
-        captured = speed_command(capture_mav, 8560.0)
+        captured = speed_command(station_mav(key, GCS_COMP + 1), 8560.0)
         send_raw(port, captured)
         # the legitimate station is still accepted after the forged future timestamp
         res = station.set_reference(velocity_ftps=8540.0)
@@ -136,9 +158,6 @@ def test_signed_commands_only_and_no_lockout(tmp_path: Path, service_artifact: P
         assert out.returncode == 0, out.stderr
         assert json.loads(out.stdout)["rejected"]["signing"] >= 4
         station.close()
-    finally:
-        plant.stop()
-        fc.stop()
     log = read_csv(tmp_path / "fc_log.csv")
     commanded = {float(r["commanded_velocity_ftps"]) for r in log}
     assert 8600.0 not in commanded  # no forged reference ever reached the prefilter
@@ -147,27 +166,15 @@ def test_signed_commands_only_and_no_lockout(tmp_path: Path, service_artifact: P
 def test_signing_counts_in_the_controller_summary(tmp_path: Path, service_artifact: Path, fc_impl: str) -> None:
     """The done summary (what ``hsv up`` puts in summary.json) counts every rejection by reason."""
     from ground_station.client import GroundStationLink
-    from interfaces.signing_keys import load_key
 
-    key_path = write_key(tmp_path / "gs.key")
-    key = load_key(key_path)
-    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 6.0, "--signing-key", str(key_path),
-                                          "--impl", fc_impl)
-    try:
-        plain = D.MAVLink(None, srcSystem=GCS_SYS, srcComponent=GCS_COMP)
-        other = D.MAVLink(None, srcSystem=GCS_SYS, srcComponent=GCS_COMP)
-        setup_ground_station_signing(other, os.urandom(32))
-        genuine = D.MAVLink(None, srcSystem=GCS_SYS, srcComponent=GCS_COMP + 2)
-        setup_ground_station_signing(genuine, key)
-        g = speed_command(genuine, 8530.0)
+    with signed_pair(tmp_path, service_artifact, 6.0, fc_impl) as (fc, port, _, key):
+        plain, other = station_mav(), station_mav(os.urandom(32))
+        g = speed_command(station_mav(key, GCS_COMP + 2), 8530.0)
         send_raw(port, speed_command(plain, 8600.0), speed_command(plain, 8600.0), speed_command(other, 8600.0), g, g)
         station = GroundStationLink("127.0.0.1", port, connect_timeout_s=30, signing_key=key)
         assert station.set_reference(velocity_ftps=8540.0)[0].accepted
         station.close()
         summary = fc.wait_event("done", timeout_s=60)["summary"]
-    finally:
-        plant.stop()
-        fc.stop()
     sig = summary["gs_link"]["signing"]
     assert sig["unsigned"] == 2 and sig["bad_signature"] == 1 and sig["replay"] == 1
     assert summary["commands_accepted"] == 2  # the genuine capture once, the station once
@@ -192,7 +199,7 @@ def _fuzz_frames(rng: random.Random, n: int, skip: str = "") -> list[bytes]:
 
     ``skip`` names the message the receiving side acts on (whole valid copies of it would not be bad input).
     """
-    mav = D.MAVLink(None, srcSystem=GCS_SYS, srcComponent=GCS_COMP)
+    mav = station_mav()
     corpus = [
         bytes(mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav)),
         bytes(mav.param_request_list_encode(1, 1).pack(mav)),
@@ -229,10 +236,9 @@ def test_fuzz_ground_station_port_of_a_running_controller(tmp_path: Path, servic
                                                           fc_impl: str) -> None:
     from ground_station.client import GroundStationLink
 
-    plant, fc, port = start_realtime_pair(tmp_path, service_artifact, 15.0, "--impl", fc_impl)
     rng = random.Random(5760)
     frames = _fuzz_frames(rng, 10_000)  # the issue's 10,000 inputs per port
-    try:
+    with realtime_pair(tmp_path, service_artifact, 15.0, "--impl", fc_impl) as (fc, port):
         with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
             # the controller answers some fuzz frames (PARAM_REQUEST_LIST); a socket closed with those
             # answers unread would reset the connection and discard the input not read yet, so the
@@ -268,9 +274,6 @@ def test_fuzz_ground_station_port_of_a_running_controller(tmp_path: Path, servic
         assert status["rejected"]["ground_station_frames"] > 1000
         station.close()
         summary = fc.wait_event("done", timeout_s=60)["summary"]
-    finally:
-        plant.stop()
-        fc.stop()
     frames_count = summary["gs_link"]["frames"]
     assert frames_count["bad_crc"] > 300 and frames_count["truncated"] + frames_count["garbage"] > 100
     assert frames_count["bytes_in"] == frames_count["bytes_accepted"] + frames_count["bytes_discarded"]
