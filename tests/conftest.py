@@ -130,3 +130,17 @@ def fc_impl(request: pytest.FixtureRequest) -> str:
 
         ensure_built()
     return str(request.param)
+
+
+LONGEST_FILES = ("test_stock_gcs.py", "test_web_viewer.py", "test_three_hosts.py", "test_reliability.py",
+                 "test_service.py", "test_interrupt.py", "test_compose.py", "test_one_model.py",
+                 "test_three_hosts_credentials.py", "test_serial_link.py", "test_fsw_process.py", "test_relay.py")
+"""The files with the most test time (``--durations``, 2026-12-21: 100-220 s each), started first so that the two
+pytest-xdist workers (``--dist loadfile --no-loadscope-reorder``, scripts/test) end together instead of one
+starting a long file as the other finishes."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The longest files first (:data:`LONGEST_FILES`), each file's tests and the other files in their order."""
+    rank = {name: i for i, name in enumerate(LONGEST_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONGEST_FILES)))

@@ -289,13 +289,13 @@ def _needs_c(impl: str) -> None:
 
 
 @needs_compose
-@pytest.mark.parametrize("impl", ["python", "c"])
-@pytest.mark.parametrize("path", [COMPOSE, COMPOSE_HOST], ids=["bridge", "host"])
+@pytest.mark.parametrize(("path", "impl"), [(COMPOSE, "c"), (COMPOSE_HOST, "python")], ids=["bridge-c", "host-python"])
 def test_compose_entry_points_run_as_plain_processes(tmp_path: Path, service_artifact: Path, path: Path,
                                                      impl: str) -> None:
     """Each service's command and environment as ``HSV_FC_IMPL=python|c docker compose up`` gives them, started as
     plain processes: with ``c`` the C flight software flies and the relay carries its telemetry to the bridge; with
-    ``python`` the relay steps aside."""
+    ``python`` the relay steps aside. Each file once and each controller once (``scripts/compose-check`` flies the
+    host file in Docker with both controllers)."""
     _needs_c(impl)
     services = compose_as_json(path, {"HSV_FC_IMPL": impl})["services"]
     ports = {name: free_port() for name in ("zenoh", "plant", "gs", "grpc", "web")}

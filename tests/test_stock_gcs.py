@@ -770,9 +770,11 @@ def test_nan_is_refused_only_in_the_parameters_a_command_uses(paced_flight: dict
             status = ours.wait_for("HSV_CONTROLLER_STATUS", timeout_s=20.0,
                                    where=lambda m: abs(m.commanded_velocity_ftps - target_ftps) < 0.01)
             assert status is not None, "the commanded velocity never became the speed asked for"
+            # flown: the prefilter's reference and the vehicle (its scheduling velocity) both 30 of the 63 ft/s up
+            # (one status where both hold: the vehicle may pass 8530 ft/s a step before the reference shown does)
             speeding = ours.wait_for("HSV_CONTROLLER_STATUS", timeout_s=20.0,
-                                     where=lambda m: m.sched_velocity_ftps > 8530.0)  # flown: 30 of its 63 ft/s
-            assert speeding is not None and speeding.reference_velocity_ftps > 8530.0
+                                     where=lambda m: min(m.sched_velocity_ftps, m.reference_velocity_ftps) > 8530.0)
+            assert speeding is not None, "the vehicle never flew the speed asked for"
 
             stock.mav.command_long_send(1, 1, 178, 0, 0.0, math.nan, -1.0, 0.0, 0.0, 0.0, 0.0)
             ack, before = until_ack(stock, 178, ["STATUSTEXT"])
