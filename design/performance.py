@@ -31,15 +31,11 @@ from design.augment import AugmentedPolytope
 from design.cascade import Cascade, lift_flexible, plan_cascade, rigid_data
 from design.certificate import CertificateReport, check_certificate
 from design.conic import ConicError, ConicProblem, ConicSettings, block
-from design.lmi_problem import LMIData, PoleRegion
+from design.lmi_problem import LMIData, LMIInfeasible, PoleRegion
 from design.problem import FloatArray, paper_vertex_data
 
 MARGIN = 1e-5
 """The certificate's margin eps (as :class:`design.lmi_problem.SolverOptions`); the rigid problem keeps more."""
-
-
-class PerformanceError(RuntimeError):
-    """The gains carry no certificate of eq. (15)/(17) in this class (or the check failed)."""
 
 
 @dataclass(frozen=True)
@@ -83,8 +79,9 @@ def certify_gains(augs: list[AugmentedPolytope], scale: FloatArray, alpha: tuple
 
     Raises
     ------
-    PerformanceError
-        Infeasible, the lift does not apply, or the numpy check fails.
+    design.lmi_problem.LMIInfeasible
+        The gains carry no certificate of eq. (15)/(17) in this class: infeasible, the lift does not
+        apply, or the numpy check fails.
     """
     base = paper_vertex_data(augs, scale, alpha, mu, common_x)
     balanced = balanced_scale(base, scale, gains * scale[None, None, None, :], rigid)
@@ -92,12 +89,12 @@ def certify_gains(augs: list[AugmentedPolytope], scale: FloatArray, alpha: tuple
     k_solver = gains * balanced[None, None, None, :]
     plan = plan_cascade(full, PoleRegion(), rigid, flex)
     if plan is None:
-        raise PerformanceError("the flexible block cannot be lifted in closed form for this model")
-    last: PerformanceError | None = None
+        raise LMIInfeasible("the flexible block cannot be lifted in closed form for this model")
+    last: LMIInfeasible | None = None
     for factor in RIGID_MARGIN_FACTORS:
         try:
             return _certify(full, plan, k_solver, rigid, flex, balanced, factor)
-        except PerformanceError as exc:
+        except LMIInfeasible as exc:
             last = exc
     assert last is not None
     raise last
@@ -149,10 +146,10 @@ def _certify(full: LMIData, plan: Cascade, k_solver: FloatArray, rigid: tuple[in
         except ConicError as exc:
             last = exc
     if sol is None:
-        raise PerformanceError(f"eq. (15)/(17) for the given gains: {last}")
+        raise LMIInfeasible(f"eq. (15)/(17) for the given gains: {last}")
     h_val = float(h.value(sol.x)[0, 0]) / gamma_ref**2
     if not h_val > 0:
-        raise PerformanceError("eq. (15)/(17) for the given gains: no positive 1/gamma0^2")
+        raise LMIInfeasible("eq. (15)/(17) for the given gains: no positive 1/gamma0^2")
     # the folded block at h is the unfolded one at g = 1/h + eps (design.lmi_problem.LMIRequest.folded_g); a hair above
     g = 1.0 / h_val + 2.0 * MARGIN
     x_r = np.array([xs[0 if data.common_x else i].value(sol.x) for i in range(data.n_modes)])
@@ -162,10 +159,10 @@ def _certify(full: LMIData, plan: Cascade, k_solver: FloatArray, rigid: tuple[in
         x_full, w_full, lift_t = lift_flexible(full, plan, x_r, w_r, g, region=PoleRegion(), margin=MARGIN,
                                                x_floor_flex=np.zeros((len(flex), len(flex))))
     except RuntimeError as exc:
-        raise PerformanceError(f"flexible lift: {exc}") from exc
+        raise LMIInfeasible(f"flexible lift: {exc}") from exc
     report = check_certificate(full, x_full, w_full, g, interior_samples=50)
     if not report.passed:
-        raise PerformanceError("certificate of eq. (15)/(17) fails: " + "; ".join(report.failures))
+        raise LMIInfeasible("certificate of eq. (15)/(17) fails: " + "; ".join(report.failures))
     return PerformanceCertificate(math.sqrt(g), x_full, w_full, report, balanced, full, lift_t)
 
 
