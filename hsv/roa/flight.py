@@ -74,6 +74,12 @@ STATUS_DEPARTS: Final[int] = 2
 STATUS_NAMES: Final[tuple[str, ...]] = ("recovers", "does not settle", "departs")
 
 
+def require_finite_positive(name: str, value: float) -> None:
+    """Raise ValueError naming ``name`` unless ``value`` is finite and > 0 (a bound, a tolerance, a width)."""
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be finite and positive, got {value!r}")
+
+
 @dataclass(frozen=True)
 class RecoveryRule:
     """When a flight from an offset initial state recovers.
@@ -95,9 +101,7 @@ class RecoveryRule:
 
     def __post_init__(self) -> None:
         for name in ("horizon_s", "departure_alpha_deg", "altitude_tol_ft", "velocity_tol_ftps"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be finite and positive, got {value!r}")
+            require_finite_positive(name, getattr(self, name))
 
     def describe(self) -> str:
         """The rule in one sentence (the ``rule`` of ``hsv design roa --json``)."""
@@ -234,9 +238,9 @@ def fly(
     Parameters
     ----------
     artifact : GainsArtifact
-        The design.
+        The design: the batched law flies its gains; a command at its input limits counts as ``clipped``.
     params : VehicleParams
-        The vehicle.
+        The vehicle the plant integrates.
     cases : sequence of TrimCase
         The trims.
     offsets : sequence of ndarray (5, N_i)
@@ -249,7 +253,7 @@ def fly(
     list of FlightOutcome
         One per trim, in the order of ``cases``.
     """
-    from flight_controller.batch import BatchSwitchedLPVController
+    from hsv.batch_controller import BatchSwitchedLPVController
     from plant_sim.compiled import BatchRK4
 
     rule = rule if rule is not None else RecoveryRule()
@@ -318,6 +322,3 @@ def _outcome(departed: BoolArray, clipped: BoolArray, x_final: FloatArray, case:
     with np.errstate(invalid="ignore"):
         settled = ~departed & (np.abs(dh) <= rule.altitude_tol_ft) & (np.abs(dv) <= rule.velocity_tol_ftps)
     return FlightOutcome(departed.copy(), settled, clipped.copy(), dh, dv)
-
-
-# ---------------------------------------------------------------- bisection along the axes

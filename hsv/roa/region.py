@@ -33,6 +33,7 @@ from hsv.roa.flight import (
     TrimCase,
     default_cases,
     fly,
+    require_finite_positive,
 )
 
 
@@ -162,8 +163,7 @@ def measure_roa(
             raise ValueError(f"{name}: unknown axes {sorted(unknown)}; expected some of {list(AXES)}")
     bounds.update({k: float(v) for k, v in (max_offsets or {}).items()})
     for key, value in bounds.items():
-        if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"search maximum of {key} must be finite and positive, got {value!r}")
+        require_finite_positive(f"search maximum of {key}", value)
     seed_rows = [np.array([float(sd.get(k, 0.0)) for k in AXES]) for sd in seed_list]
     for sd, row in zip(seed_list, seed_rows, strict=True):
         if not (np.isfinite(row).all() and (row >= 0).all()):
@@ -365,9 +365,8 @@ def roa_map(
     """
     if n_points < 2:
         raise ValueError(f"the map needs at least 2 points per axis, got {n_points}")
-    for name, v in (("alpha_half_width_deg", alpha_half_width_deg), ("altitude_half_width_ft", altitude_half_width_ft)):
-        if not (math.isfinite(v) and v > 0):
-            raise ValueError(f"{name} must be finite and positive, got {v!r}")
+    require_finite_positive("alpha_half_width_deg", alpha_half_width_deg)
+    require_finite_positive("altitude_half_width_ft", altitude_half_width_ft)
     rule = rule if rule is not None else RecoveryRule()
     da = np.linspace(-alpha_half_width_deg, alpha_half_width_deg, n_points)
     dh = np.linspace(-altitude_half_width_ft, altitude_half_width_ft, n_points)
