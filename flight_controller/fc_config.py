@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from interfaces.envelope import Envelope
+from interfaces.fc_zenoh import PublisherCounters
 from interfaces.topics import DEFAULT_VEHICLE
 
 FAILSAFE_STATE_LOST = 1
@@ -181,8 +182,8 @@ class Parameter:
 
 
 @dataclass
-class FlightControllerSummary:
-    """Counters of one flight as the controller saw it."""
+class FlightControllerSummary(PublisherCounters):
+    """Counters of one flight as the controller saw it (the telemetry publisher's from :class:`PublisherCounters`)."""
 
     states_received: int = 0
     commands_sent: int = 0
@@ -192,10 +193,6 @@ class FlightControllerSummary:
     commands_refused: int = 0
     deadline_misses: int = 0
     gs_clients: int = 0
-    telemetry_published: int = 0
-    telemetry_puts: int = 0
-    telemetry_dropped: int = 0
-    telemetry_failed_puts: int = 0
     commands_unsupported: int = 0
     commands_unauthenticated: int = 0
     states_rejected: int = 0

@@ -19,7 +19,7 @@ import queue
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any, Literal, Protocol
+from typing import Any, Literal
 
 from interfaces.topics import (
     DEFAULT_VEHICLE,
@@ -36,18 +36,9 @@ from interfaces.topics import (
 from interfaces.zenoh_auth import ZenohCredentials, open_session
 
 
-class TelemetryCounters(Protocol):
-    """Where the publisher counts (:class:`flight_controller.fc_config.FlightControllerSummary` is one)."""
-
-    telemetry_published: int
-    telemetry_puts: int
-    telemetry_dropped: int
-    telemetry_failed_puts: int
-
-
 @dataclass
 class PublisherCounters:
-    """The counters of :class:`TelemetryCounters` on their own (the relay's)."""
+    """Where :class:`FlightControllerZenoh` counts (the relay's and the controller's summary extend it)."""
 
     telemetry_published: int = 0
     telemetry_puts: int = 0
@@ -167,13 +158,13 @@ class FlightControllerZenoh:
     endpoints : ZenohEndpoints
     description : dict
         JSON served on ``hsv/<vehicle>/fc/config``.
-    counters : TelemetryCounters
+    counters : PublisherCounters
         Receives the telemetry counters.
     max_pending : int
         Batches the publishing thread may have queued (:class:`TelemetryPublisher`).
     """
 
-    def __init__(self, endpoints: ZenohEndpoints, description: dict[str, Any], counters: TelemetryCounters,
+    def __init__(self, endpoints: ZenohEndpoints, description: dict[str, Any], counters: PublisherCounters,
                  max_pending: int) -> None:
         self.endpoints = endpoints
         self.description = description
