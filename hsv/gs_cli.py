@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from hsv.service import _add_zenoh, _emit, _env, _load_scenario, _signing_key
+from hsv.service import DEFAULT_ARTIFACT, _add_zenoh, _emit, _env, _load_scenario, _signing_key
 from interfaces.errors import UsageError
 from interfaces.signing_keys import add_signing_key_argument
 
@@ -426,7 +426,7 @@ def register(sub: Any) -> None:
     q.add_argument("--host", default=_env("HSV_GS_HOST", "127.0.0.1"), help="the controller's ground-station host")
     q.add_argument("--port", type=int, default=int(_env("HSV_GS_PORT", "5760")))
     q.add_argument("--timeout", type=float, default=600.0, help="wait this long for the controller, s")
-    q.add_argument("--artifact", default=_env("HSV_ARTIFACT", "artifacts/gains-pdt.json"),
+    q.add_argument("--artifact", default=_env("HSV_ARTIFACT", str(DEFAULT_ARTIFACT)),
                    help="the gains artifact the controller flies (fc/config is built from it)")
     q.add_argument("--control-period", type=float, default=float(_env("HSV_CONTROL_PERIOD_S", "0.01")))
     q.add_argument("--interval-us", type=float, default=0.0,
