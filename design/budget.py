@@ -7,7 +7,6 @@ budget is :class:`design.schedule.SectorBudget`, read from the same file's ``[se
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 from dataclasses import dataclass
@@ -19,6 +18,7 @@ from numpy.typing import NDArray
 
 from design.lmi_problem import PoleRegion
 from design.schedule import HINF_LEVELS, SectorBudget
+from interfaces.config_checks import CheckedFields, check_choice, fraction, nonnegative, one_of
 from interfaces.input_files import read_toml
 from interfaces.schedule import REGION_BOX_AXES
 
@@ -26,9 +26,12 @@ BOX_AXES: tuple[tuple[str, int, float], ...] = tuple((k, idx, unit) for k, (idx,
 """The axes of the certified deviation box (interfaces.artifact.REGION_BOX_AXES): key, closed-loop
 state index, factor to the state's unit."""
 
+COST_POINTS: tuple[str, ...] = ("vertices", "axes")
+"""The point sets of the guaranteed-cost objective (:attr:`RegionBudget.cost_points`, ``[cost_box] points``)."""
+
 
 @dataclass(frozen=True)
-class RegionBudget:
+class RegionBudget(CheckedFields, label="region budget"):
     """The saturation budget: one for all four designs (the same set, bounds and effort weights).
 
     The closed loop must keep every input inside its headroom from any initial deviation in
@@ -64,36 +67,24 @@ class RegionBudget:
         Half-widths of the cost box (all 0: the certified box).
     """
 
-    alpha_deg: float = 0.01
-    theta_deg: float = 0.01
-    q_degps: float = 0.03
-    altitude_ft: float = 1.5
-    velocity_ftps: float = 0.6
-    headroom_fraction: float = 0.8
-    elevator_share: float = 1.0
-    effort_phi: float = 10.0
-    effort_delta_e_per_rad: float = 100.0
-    weight_altitude_per_ft: float = 0.01
-    weight_velocity_per_ftps: float = 0.1
-    elevator_gain_weight: float = 1.0
-    cost_points: str = "vertices"
-    cost_alpha_deg: float = 1.0
-    cost_theta_deg: float = 1.0
-    cost_q_degps: float = 2.0
-    cost_altitude_ft: float = 200.0
-    cost_velocity_ftps: float = 50.0
-
-    def __post_init__(self) -> None:
-        if self.cost_points not in ("vertices", "axes"):
-            raise ValueError(f"cost_points must be 'vertices' or 'axes', got {self.cost_points!r}")
-        for name, value in dataclasses.asdict(self).items():
-            if name == "cost_points":
-                continue
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"region budget {name} must be finite and >= 0, got {value!r}")
-        for name in ("headroom_fraction", "elevator_share"):
-            if not 0 < getattr(self, name) <= 1:
-                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)!r}")
+    alpha_deg: float = nonnegative(0.01)
+    theta_deg: float = nonnegative(0.01)
+    q_degps: float = nonnegative(0.03)
+    altitude_ft: float = nonnegative(1.5)
+    velocity_ftps: float = nonnegative(0.6)
+    headroom_fraction: float = fraction(0.8)
+    elevator_share: float = fraction(1.0)
+    effort_phi: float = nonnegative(10.0)
+    effort_delta_e_per_rad: float = nonnegative(100.0)
+    weight_altitude_per_ft: float = nonnegative(0.01)
+    weight_velocity_per_ftps: float = nonnegative(0.1)
+    elevator_gain_weight: float = nonnegative(1.0)
+    cost_points: str = one_of(COST_POINTS, "vertices")
+    cost_alpha_deg: float = nonnegative(1.0)
+    cost_theta_deg: float = nonnegative(1.0)
+    cost_q_degps: float = nonnegative(2.0)
+    cost_altitude_ft: float = nonnegative(200.0)
+    cost_velocity_ftps: float = nonnegative(50.0)
 
     def box(self) -> dict[str, float]:
         """The box half-widths by axis name (as in ``certified_region``)."""
@@ -180,11 +171,10 @@ def load_budget(path: str | Path) -> tuple[RegionBudget, PoleRegion | None]:
             continue
         for key, val in body.items():
             if table == "cost_box" and key == "points":
-                if val not in ("vertices", "axes"):
-                    raise BudgetFileError(f"{p}: [cost_box] points must be 'vertices' or 'axes', got {val!r}")
+                check_choice(f"{p}: [cost_box] points", val, COST_POINTS, BudgetFileError)
                 values["cost_points"] = val
                 continue
-            if isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):
+            if not _number(val):
                 raise BudgetFileError(f"{p}: [{table}] {key} must be a finite number, got {val!r}")
             if table == "pole_region":
                 if not val < 0:
@@ -229,8 +219,7 @@ def load_sector_budget(path: str | Path) -> SectorBudget:
     values: dict[str, Any] = {}
     for key, val in body.items():
         if key == "hinf_levels":
-            if val not in HINF_LEVELS:
-                raise BudgetFileError(f"{p}: [sector] hinf_levels must be one of {list(HINF_LEVELS)}, got {val!r}")
+            check_choice(f"{p}: [sector] hinf_levels", val, HINF_LEVELS, BudgetFileError)
             values[key] = val
         elif key == "ladder_pole_max_real":
             if not isinstance(val, list) or not val or not all(_number(v) for v in val):

@@ -28,13 +28,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
+
+from interfaces.config_checks import CheckedFields, one_of, positive
 
 PrefilterType = Literal["rate", "second_order"]
+PREFILTER_KINDS: tuple[PrefilterType, ...] = get_args(PrefilterType)
+"""The shapes of :data:`PrefilterType`."""
 
 
 @dataclass(frozen=True)
-class PrefilterConfig:
+class PrefilterConfig(CheckedFields, label="prefilter"):
     """Settings of the reference prefilter.
 
     Attributes
@@ -57,23 +61,14 @@ class PrefilterConfig:
         Damping of the second-order shape.
     """
 
-    kind: PrefilterType = "second_order"
-    velocity_rate_ftps2: float = 10.0
-    velocity_decel_rate_ftps2: float = 3.0
-    altitude_rate_ftps: float = 40.0
-    velocity_accel_ftps3: float = 2.0
-    altitude_accel_ftps2: float = 2.0
-    omega_rad_s: float = 0.2
-    zeta: float = 1.0
-
-    def __post_init__(self) -> None:
-        if self.kind not in ("rate", "second_order"):
-            raise ValueError(f"prefilter kind must be 'rate' or 'second_order', got {self.kind!r}")
-        for name in ("velocity_rate_ftps2", "velocity_decel_rate_ftps2", "altitude_rate_ftps",
-                     "velocity_accel_ftps3", "altitude_accel_ftps2", "omega_rad_s", "zeta"):
-            val = getattr(self, name)
-            if not (math.isfinite(val) and val > 0):
-                raise ValueError(f"prefilter {name} must be a positive finite number, got {val!r}")
+    kind: PrefilterType = one_of(PREFILTER_KINDS, "second_order")  # noqa: RUF009 (one_of returns a dataclasses.field)
+    velocity_rate_ftps2: float = positive(10.0)
+    velocity_decel_rate_ftps2: float = positive(3.0)
+    altitude_rate_ftps: float = positive(40.0)
+    velocity_accel_ftps3: float = positive(2.0)
+    altitude_accel_ftps2: float = positive(2.0)
+    omega_rad_s: float = positive(0.2)
+    zeta: float = positive(1.0)
 
 
 def _second_order_zoh(omega: float, zeta: float, dt: float) -> tuple[tuple[float, float, float, float],

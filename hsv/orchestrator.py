@@ -46,8 +46,16 @@ from typing import Any
 from hsv.children import Child, ChildFailed, free_port, new_run_dir
 from hsv.up_stop import wind_down
 from hsv.up_summary import up_summary
+from interfaces.config_checks import check_choice
 from interfaces.errors import UsageError
 from interfaces.injection import INJECTION_LEAD_S
+from interfaces.topics import (
+    DEFAULT_GS_PORT,
+    DEFAULT_PLANT_PORT,
+    DEFAULT_VIEWER_GRPC_PORT,
+    DEFAULT_VIEWER_WEB_PORT,
+    DEFAULT_ZENOH_PORT,
+)
 
 __all__ = ["FC_IMPLS", "PLANT_LINKS", "Child", "ChildFailed", "Interrupted", "UpOptions", "free_port", "new_run_dir",
            "up"]
@@ -68,11 +76,11 @@ class UpOptions:
     artifact: Path = Path("artifacts/gains-pdt.json")
     runs_dir: Path = Path("runs")
     viewer: str = "web"
-    plant_port: int = 4560
-    gs_port: int = 5760
-    zenoh_port: int = 7447
-    grpc_port: int = 9876
-    web_port: int = 9090
+    plant_port: int = DEFAULT_PLANT_PORT
+    gs_port: int = DEFAULT_GS_PORT
+    zenoh_port: int = DEFAULT_ZENOH_PORT
+    grpc_port: int = DEFAULT_VIEWER_GRPC_PORT
+    web_port: int = DEFAULT_VIEWER_WEB_PORT
     progress: bool = True
     rt_priority: int = 0
     cpu: int | None = None
@@ -143,10 +151,8 @@ def up(options: UpOptions) -> dict[str, Any]:
         scenario = scenario.with_duration(options.duration_s)
     if options.speed_factor is not None and not (options.lockstep and options.speed_factor > 0):
         raise UsageError("--speed-factor needs --lockstep and a positive value")
-    if options.fc_impl not in FC_IMPLS:
-        raise UsageError(f"--fc-impl must be one of {', '.join(FC_IMPLS)}, not {options.fc_impl!r}")
-    if options.plant_link not in PLANT_LINKS:
-        raise UsageError(f"--plant-link must be one of {', '.join(PLANT_LINKS)}, not {options.plant_link!r}")
+    check_choice("--fc-impl", options.fc_impl, FC_IMPLS, UsageError)
+    check_choice("--plant-link", options.plant_link, PLANT_LINKS, UsageError)
     if options.baud <= 0:
         raise UsageError(f"--baud must be positive, got {options.baud}")
     _check_viewer(options)

@@ -39,12 +39,23 @@ import math
 import struct
 from typing import Final, Literal, NamedTuple
 
+from interfaces.config_checks import check_choice
 from interfaces.state import N_STATES
 from interfaces.zenoh_auth import ZenohCredentials, check_endpoints
 
 DEFAULT_VEHICLE: Final[str] = "hsv1"
 DEFAULT_ZENOH_PORT: Final[int] = 7447
 """zenoh's conventional port: the router in compose, the flight controller's listener otherwise."""
+DEFAULT_PLANT_PORT: Final[int] = 4560
+"""The plant's TCP listener for the flight controller (PX4's simulator port)."""
+DEFAULT_GS_PORT: Final[int] = 5760
+"""The flight controller's ground-station listener (ArduPilot SITL's MAVLink port)."""
+DEFAULT_VIEWER_GRPC_PORT: Final[int] = 9876
+"""The rerun viewer's gRPC port (the recording stream the web page loads)."""
+DEFAULT_VIEWER_WEB_PORT: Final[int] = 9090
+"""The rerun web viewer's HTTP port."""
+ZENOH_MODES: Final[tuple[str, ...]] = ("peer", "client", "router")
+"""The modes of a zenoh session (:func:`zenoh_config_entries`)."""
 
 
 def telemetry_key(vehicle: str = DEFAULT_VEHICLE) -> str:
@@ -217,8 +228,7 @@ def zenoh_config_entries(
     ZenohCredentialError
         A credential file cannot be used, or an endpoint does not match (plain with credentials, ``tls/`` without).
     """
-    if mode not in ("peer", "client", "router"):
-        raise ValueError(f"zenoh mode must be peer, client or router, not {mode!r}")
+    check_choice("zenoh mode", mode, ZENOH_MODES)
     creds = ZenohCredentials.from_env() if credentials == "env" else credentials
     check_endpoints(creds, (*listen, *connect))
     return {
