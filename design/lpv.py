@@ -20,31 +20,31 @@ from numpy.typing import NDArray
 from design.linearize import linearize, output_matrix
 from design.trim import TrimGrid, trim_grid
 from interfaces.envelope import DEFAULT_ENVELOPE, Envelope
+from interfaces.paper_form import N_TERMS, TERM_NAMES, NormalisedBasis, paper_basis
 from interfaces.state import N_INPUTS, N_STATES
 from plant_sim.params import VehicleParams
 
-N_TERMS = 5
-TERM_NAMES = ("1", "V", "V^2", "H", "VH")
+__all__ = ["TERM_NAMES", "LPVModel", "fit_lpv", "jacobians_on_grid", "relative_error"]
 
 
-def _basis(v: NDArray[np.float64], h: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Regressors [1, v, v^2, h, v h] stacked on the last axis."""
-    v = np.asarray(v, float)
-    h = np.asarray(h, float)
-    return np.stack([np.ones_like(v), v, v * v, h, v * h], axis=-1)
+def relative_error(err: NDArray[np.float64], size: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``err / size`` entry by entry, 0 where ``size`` is 0 (an entry that is identically zero)."""
+    out: NDArray[np.float64] = np.where(size > 0, err / np.where(size > 0, size, 1.0), 0.0)
+    return out
 
 
 @dataclass(frozen=True)
-class LPVModel:
+class LPVModel(NormalisedBasis):
     """A(V, H), B(V, H) as polynomials of the paper's form, with fit diagnostics.
 
     Attributes
     ----------
+    v_center_ftps, v_scale_ftps, h_center_ft, h_scale_ft : float
+        The normalisation v = (V - v_center)/v_scale, h = (H - h_center)/h_scale
+        (:class:`interfaces.paper_form.NormalisedBasis`, whose ``basis`` gives the regressors).
     coef_a : ndarray, shape (9, 9, 5)
         Coefficients in normalised coordinates, basis [1, v, v^2, h, v h].
     coef_b : ndarray, shape (9, 2, 5)
-    v_center_ftps, v_scale_ftps, h_center_ft, h_scale_ft : float
-        The normalisation v = (V - v_center)/v_scale, h = (H - h_center)/h_scale.
     grid : TrimGrid
         The trims the fit was made on.
     jac_a, jac_b : ndarray, shapes (nV, nH, 9, 9) and (nV, nH, 9, 2)
@@ -53,21 +53,9 @@ class LPVModel:
 
     coef_a: NDArray[np.float64]
     coef_b: NDArray[np.float64]
-    v_center_ftps: float
-    v_scale_ftps: float
-    h_center_ft: float
-    h_scale_ft: float
     grid: TrimGrid
     jac_a: NDArray[np.float64]
     jac_b: NDArray[np.float64]
-
-    def basis(
-        self, velocity_ftps: float | NDArray[np.float64], altitude_ft: float | NDArray[np.float64],
-    ) -> NDArray[np.float64]:
-        """Regressor vector(s) at (V, H)."""
-        v = (np.asarray(velocity_ftps, float) - self.v_center_ftps) / self.v_scale_ftps
-        h = (np.asarray(altitude_ft, float) - self.h_center_ft) / self.h_scale_ft
-        return _basis(v, h)
 
     def evaluate(self, velocity_ftps: float, altitude_ft: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Return (A, B) of the fitted LPV model at (V, H) (paper eq. 2)."""
@@ -118,7 +106,7 @@ class LPVModel:
             err = np.max(np.abs(fit - jac), axis=(0, 1))
             scale = np.max(np.abs(jac), axis=(0, 1))
             out[f"abs_{key}"] = err
-            out[f"rel_{key}"] = np.where(scale > 0, err / np.where(scale > 0, scale, 1.0), 0.0)
+            out[f"rel_{key}"] = relative_error(err, scale)
         return out
 
     def worst_relative_fit_error(self) -> float:
@@ -167,9 +155,10 @@ def fit_lpv(
     hc = 0.5 * (envelope.altitude_min_ft + envelope.altitude_max_ft)
     hsc = 0.5 * (envelope.altitude_max_ft - envelope.altitude_min_ft)
     vv, hh = np.meshgrid((vs - vc) / vsc, (hs - hc) / hsc, indexing="ij")
-    phi = _basis(vv, hh).reshape(-1, N_TERMS)
+    phi = paper_basis(vv, hh).reshape(-1, N_TERMS)
     sol_a, *_ = np.linalg.lstsq(phi, ja.reshape(-1, N_STATES * N_STATES), rcond=None)
     sol_b, *_ = np.linalg.lstsq(phi, jb.reshape(-1, N_STATES * N_INPUTS), rcond=None)
     coef_a = np.asarray(sol_a.T.reshape(N_STATES, N_STATES, N_TERMS), dtype=np.float64)
     coef_b = np.asarray(sol_b.T.reshape(N_STATES, N_INPUTS, N_TERMS), dtype=np.float64)
-    return LPVModel(coef_a, coef_b, vc, vsc, hc, hsc, grid, ja, jb)
+    return LPVModel(v_center_ftps=vc, v_scale_ftps=vsc, h_center_ft=hc, h_scale_ft=hsc, coef_a=coef_a,
+                    coef_b=coef_b, grid=grid, jac_a=ja, jac_b=jb)

@@ -40,6 +40,7 @@ from interfaces.artifact_schema import (
 )
 from interfaces.artifact_write import canonical_json
 from interfaces.input_files import read_json
+from interfaces.paper_form import N_TERMS
 from interfaces.partitions import PartitionFileError, partitions_from_dict
 from interfaces.schedule import REGION_BOX_KEYS, SectorRegion, region_from_json, schedule_from_json, verify_schedule
 from interfaces.state import N_INPUTS, N_OUTPUTS
@@ -200,7 +201,7 @@ def artifact_from_dict(
     trim_tab = TrimTable(
         r.num(tt, "v_center_ftps", "trim_table"), r.num(tt, "v_scale_ftps", "trim_table"),
         r.num(tt, "h_center_ft", "trim_table"), r.num(tt, "h_scale_ft", "trim_table"),
-        r.array(tt, "coefficients", "trim_table", (len(TRIM_OUTPUTS), 5)),
+        r.array(tt, "coefficients", "trim_table", (len(TRIM_OUTPUTS), N_TERMS)),
         r.array(tt, "max_abs_fit_error", "trim_table", (len(TRIM_OUTPUTS),)),
     )
     if trim_tab.v_scale_ftps == 0 or trim_tab.h_scale_ft == 0:

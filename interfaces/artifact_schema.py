@@ -119,10 +119,18 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
+from interfaces.paper_form import NormalisedBasis
 from interfaces.partitions import PartitionSet
 from interfaces.schedule import REGION_BOX_KEYS, GainSchedule, SectorRegion
 from interfaces.state import N_INPUTS, N_OUTPUTS, N_STATES, STATE_NAMES
 from interfaces.weights import PolytopeDomain, polytope_weights
+
+__all__ = [
+    "CLOSED_LOOP_STATE_NAMES", "IDX_XE", "IDX_XU", "METHODS", "N_CL_STATES", "N_EXOGENOUS", "SCHEMA_VERSION",
+    "TRIM_OUTPUTS", "ActuatorFilter", "ArtifactError", "Certificate", "CertifiedRegion", "Diagnostics",
+    "GainsArtifact", "InputLimits", "SolverInfo", "TrimTable",
+]
+"""What callers use, through :mod:`interfaces.artifact` (the rest serves the reader and the writer)."""
 
 SCHEMA_NAME: Final[str] = "hsv-slpv-gains"
 SCHEMA_VERSION: Final[int] = 2
@@ -199,32 +207,25 @@ class ActuatorFilter:
 
 
 @dataclass(frozen=True)
-class TrimTable:
-    """Paper-form polynomial fit of the trim over the envelope.
+class TrimTable(NormalisedBasis):
+    """Paper-form polynomial fit of the trim over the envelope (:mod:`interfaces.paper_form`).
 
     Attributes
     ----------
     v_center_ftps, v_scale_ftps, h_center_ft, h_scale_ft : float
-        Normalisation v = (V - v_center)/v_scale, h = (H - h_center)/h_scale.
+        Normalisation v = (V - v_center)/v_scale, h = (H - h_center)/h_scale (:class:`NormalisedBasis`).
     coefficients : ndarray (5, 5)
         Row r: output :data:`TRIM_OUTPUTS` [r]; columns the terms [1, v, v^2, h, v h].
     max_abs_fit_error : ndarray (5,)
         Largest |fit - trim| on the fit grid per output.
     """
 
-    v_center_ftps: float
-    v_scale_ftps: float
-    h_center_ft: float
-    h_scale_ft: float
     coefficients: NDArray[np.float64]
     max_abs_fit_error: NDArray[np.float64]
 
     def evaluate(self, velocity_ftps: float, altitude_ft: float) -> NDArray[np.float64]:
         """[alpha_rad, phi, delta_e_rad, eta1, eta2] at (V, H) (no clipping)."""
-        v = (velocity_ftps - self.v_center_ftps) / self.v_scale_ftps
-        h = (altitude_ft - self.h_center_ft) / self.h_scale_ft
-        basis = np.array([1.0, v, v * v, h, v * h])
-        out: NDArray[np.float64] = self.coefficients @ basis
+        out: NDArray[np.float64] = self.coefficients @ self.basis(velocity_ftps, altitude_ft)
         return out
 
 
