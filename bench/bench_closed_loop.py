@@ -50,8 +50,8 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from flight_controller.batch import BatchSwitchedLPVController  # noqa: E402
 from flight_controller.controller import SwitchedLPVController  # noqa: E402
+from hsv.batch_controller import BatchSwitchedLPVController  # noqa: E402
 from hsv.scenario import initial_state, load_scenario  # noqa: E402
 from interfaces.artifact import GainsArtifact, load_artifact  # noqa: E402
 from plant_sim.compiled import BatchRK4  # noqa: E402

@@ -132,8 +132,45 @@ def supervise(v_lo: float, v_hi: float, h_lo: float, h_hi: float, core: Boxes, t
     return proposed, proposed, True, t_s, False, run_count, run_len_s
 
 
-COMPILED = ("nearest_core", "may_leave", "supervise")
-"""The functions the campaign kernel compiles (:func:`plant_sim.jit.compile_functions`)."""
+def supervise_columns(domain: Any, core: Any, tau: Any, rule: int, q_max: int, period_s: float,
+                      initial_dwell: bool, t_s: float, velocity_ftps: Any, altitude_ft: Any, mode: Any,
+                      entered_s: Any, first: Any, run_count: Any, run_len_s: Any, switches: Any, waiting: Any,
+                      ) -> None:
+    """:func:`supervise` for N supervisors at once (one per column), their state arrays updated in place.
+
+    ``domain`` (M, 4) holds the hysteresis domains of the modes (the active one is passed to
+    :func:`supervise`); ``velocity_ftps``, ``altitude_ft`` (N,) the measured (V, H); ``mode``,
+    ``entered_s``, ``first``, ``run_count``, ``run_len_s`` (N,) the supervisors' state; ``switches``
+    (N,) counts each column's switches and ``waiting`` (N,) is set where the rule held the mode.
+    """
+    for j in range(mode.shape[0]):
+        m = mode[j]
+        (mode[j], proposed, switched, entered_s[j], first[j], run_count[j], run_len_s[j]) = supervise(
+            domain[m, 0], domain[m, 1], domain[m, 2], domain[m, 3], core, tau, rule, q_max, period_s, initial_dwell,
+            t_s, velocity_ftps[j], altitude_ft[j], m, entered_s[j], first[j], run_count[j], run_len_s[j])
+        if switched:
+            switches[j] += 1
+        waiting[j] = proposed != mode[j]
+
+
+COMPILED = ("nearest_core", "may_leave", "supervise", "supervise_columns")
+"""The functions the compiled runners compile, callees first (:func:`plant_sim.jit.compile_functions`)."""
+
+
+Box = tuple[float, float, float, float]
+"""[V_lo, V_hi, H_lo, H_hi] of a partition's domain or core."""
+
+
+def rule_tables(partitions: PartitionSet, rule: SwitchingRule,
+                ) -> tuple[tuple[Box, ...], tuple[Box, ...], tuple[float, ...], int]:
+    """The arguments of :func:`supervise` a design fixes: per mode the hysteresis domain, the core and tau,
+    and the rule's code (tau is 0 for the rules without a dwell gate)."""
+    def box(d: Any) -> Box:
+        return (d.velocity_lo_ftps, d.velocity_hi_ftps, d.altitude_lo_ft, d.altitude_hi_ft)
+
+    parts = partitions.partitions
+    tau = tuple(rule.dwell_for(i) if rule.kind in ("pdt", "mpdt") else 0.0 for i in range(len(parts)))
+    return tuple(box(p.domain) for p in parts), tuple(box(p.core) for p in parts), tau, RULE_CODES[rule.kind]
 
 
 @dataclass(frozen=True)
@@ -181,14 +218,7 @@ class Supervisor:
     def __init__(self, partitions: PartitionSet, rule: SwitchingRule) -> None:
         self.partitions = partitions
         self.rule = rule
-        def box(d: Any) -> tuple[float, float, float, float]:
-            return (d.velocity_lo_ftps, d.velocity_hi_ftps, d.altitude_lo_ft, d.altitude_hi_ft)
-
-        self._domain = tuple(box(p.domain) for p in partitions.partitions)
-        self._core = tuple(box(p.core) for p in partitions.partitions)
-        self._tau = tuple(rule.dwell_for(i) if rule.kind in ("pdt", "mpdt") else 0.0
-                          for i in range(len(partitions.partitions)))
-        self._rule = RULE_CODES[rule.kind]
+        self._domain, self._core, self._tau, self._rule = rule_tables(partitions, rule)
         self._mode = 0
         self._entered_s = 0.0
         self._first_interval = True
@@ -244,7 +274,11 @@ class Supervisor:
 
 
 class BatchSupervisor:
-    """:class:`Supervisor` vectorised over N trajectories (Monte Carlo runs): same rule, same decisions.
+    """The state of N :class:`Supervisor` (one per trajectory of a batch) as arrays, stepped by
+    :func:`supervise_columns`: the same rule, the same code.
+
+    The compiled batch controller (:class:`hsv.batch_controller.BatchSwitchedLPVController`) passes
+    these arrays to the compiled :func:`supervise_columns`; :meth:`step` runs it interpreted.
 
     Parameters
     ----------
@@ -260,64 +294,45 @@ class BatchSupervisor:
         self.partitions = partitions
         self.rule = rule
         self.n = n
-        parts = partitions.partitions
-        self._dom = np.array([[p.domain.velocity_lo_ftps, p.domain.velocity_hi_ftps,
-                               p.domain.altitude_lo_ft, p.domain.altitude_hi_ft] for p in parts])
-        self._core = np.array([[p.core.velocity_lo_ftps, p.core.velocity_hi_ftps,
-                                p.core.altitude_lo_ft, p.core.altitude_hi_ft] for p in parts])
-        kinds_with_dwell = ("pdt", "mpdt")
-        self._tau = np.array([rule.dwell_for(i) if rule.kind in kinds_with_dwell else 0.0 for i in range(len(parts))])
+        domain, core, tau, self.code = rule_tables(partitions, rule)
+        self.domain: NDArray[np.float64] = np.array(domain)
+        """Hysteresis domain per mode, (M, 4)."""
+        self.core: NDArray[np.float64] = np.array(core)
+        """Partition core per mode, (M, 4)."""
+        self.tau: NDArray[np.float64] = np.array(tau)
+        """tau per mode, (M,)."""
         self.mode: NDArray[np.int64] = np.zeros(n, dtype=np.int64)
         self.entered_s: NDArray[np.float64] = np.zeros(n)
         self.first: NDArray[np.bool_] = np.ones(n, dtype=bool)
         self.run_count: NDArray[np.int64] = np.zeros(n, dtype=np.int64)
         self.run_len_s: NDArray[np.float64] = np.zeros(n)
         self.switches: NDArray[np.int64] = np.zeros(n, dtype=np.int64)
-
-    def _core_mode(self, v: NDArray[np.float64], h: NDArray[np.float64]) -> NDArray[np.int64]:
-        """First partition whose core holds (V, H), else the nearest core (as :class:`Supervisor`)."""
-        c = self._core
-        dv = np.maximum(np.maximum(c[None, :, 0] - v[:, None], 0.0), v[:, None] - c[None, :, 1])
-        dh = np.maximum(np.maximum(c[None, :, 2] - h[:, None], 0.0), h[:, None] - c[None, :, 3])
-        dist = dv / (c[None, :, 1] - c[None, :, 0]) + dh / (c[None, :, 3] - c[None, :, 2])
-        out: NDArray[np.int64] = np.argmin(dist, axis=1).astype(np.int64)
-        return out
+        self.waiting: NDArray[np.bool_] = np.zeros(n, dtype=bool)
 
     def reset(self, t_s: float, velocity_ftps: NDArray[np.float64], altitude_ft: NDArray[np.float64]) -> None:
-        """Start every trajectory at ``t_s`` in the mode of its partition."""
-        self.mode = self._core_mode(velocity_ftps, altitude_ft)
+        """Start every trajectory at ``t_s`` in the mode of its partition (:meth:`Supervisor.reset`)."""
+        for j in range(self.n):
+            self.mode[j] = nearest_core(self.core, velocity_ftps[j], altitude_ft[j])
         self.entered_s[:] = t_s
         self.first[:] = True
         self.run_count[:] = 0
         self.run_len_s[:] = 0.0
         self.switches[:] = 0
+        self.waiting[:] = False
+
+    def arguments(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int, int, float, bool]:
+        """The design's part of the arguments of :func:`supervise_columns` (before ``t_s``)."""
+        p = self.rule.params
+        return (self.domain, self.core, self.tau, self.code, int(p.q_max), float(p.period_s),
+                bool(p.initial_dwell_satisfied))
+
+    def state(self) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.int64],
+                             NDArray[np.float64], NDArray[np.int64], NDArray[np.bool_]]:
+        """The state arrays, in the order of :func:`supervise_columns` (after the measured V, H)."""
+        return self.mode, self.entered_s, self.first, self.run_count, self.run_len_s, self.switches, self.waiting
 
     def step(self, t_s: float, velocity_ftps: NDArray[np.float64], altitude_ft: NDArray[np.float64],
              ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
         """Propose, gate and switch every trajectory; return (mode (N,), waiting (N,))."""
-        v, h = velocity_ftps, altitude_ft
-        d = self._dom[self.mode]
-        inside = (d[:, 0] <= v) & (v <= d[:, 1]) & (d[:, 2] <= h) & (h <= d[:, 3])
-        if bool(np.all(inside)):
-            return self.mode, np.zeros(self.n, dtype=bool)
-        proposed = np.where(inside, self.mode, self._core_mode(v, h))
-        want = proposed != self.mode
-        kind = self.rule.kind
-        if kind == "arbitrary":
-            allowed = want
-        elif kind == "none":
-            allowed = np.zeros(self.n, dtype=bool)
-        else:
-            held = t_s - self.entered_s
-            p = self.rule.params
-            tau_done = (self.first & p.initial_dwell_satisfied) | (held >= self._tau[self.mode] + TIME_TOL_S)
-            budget = (self.run_count + 1 <= p.q_max) & (self.run_len_s + held <= p.period_s - TIME_TOL_S)
-            allowed = want & (tau_done | budget)
-            joins = allowed & ~tau_done
-            self.run_count = np.where(allowed, np.where(joins, self.run_count + 1, 0), self.run_count)
-            self.run_len_s = np.where(allowed, np.where(joins, self.run_len_s + held, 0.0), self.run_len_s)
-        self.mode = np.where(allowed, proposed, self.mode)
-        self.entered_s = np.where(allowed, t_s, self.entered_s)
-        self.first = self.first & ~allowed
-        self.switches = self.switches + allowed
-        return self.mode, want & ~allowed
+        supervise_columns(*self.arguments(), t_s, velocity_ftps, altitude_ft, *self.state())
+        return self.mode, self.waiting

@@ -244,7 +244,7 @@ def test_prefilter_rate_and_second_order() -> None:
 
 
 def test_batch_controller_equals_scalar_controllers(partitions: PartitionSet) -> None:
-    from flight_controller.batch import BatchSwitchedLPVController
+    from hsv.batch_controller import BatchSwitchedLPVController
 
     art = synthetic_artifact(partitions, seed=5, gain_scale=3e-3)
     rng = np.random.default_rng(11)
@@ -304,7 +304,7 @@ def test_reference_feedforward_is_the_steady_climb_of_the_linear_model(gains_art
 
 
 def test_batch_equals_scalar_with_the_feedforward_active(gains_artifacts: dict[str, Path]) -> None:
-    from flight_controller.batch import BatchSwitchedLPVController
+    from hsv.batch_controller import BatchSwitchedLPVController
 
     art = art_mod.load_artifact(gains_artifacts["pdt"])
     n = 3

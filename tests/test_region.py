@@ -134,7 +134,7 @@ def test_region_round_trips_through_the_artifact(region_design: SynthesisResult,
 def test_certified_box_flies_the_nonlinear_plant_without_clipping(region_design: SynthesisResult,
                                                                  vehicle: VehicleParams) -> None:
     from design.trim import trim
-    from flight_controller.batch import BatchSwitchedLPVController
+    from hsv.batch_controller import BatchSwitchedLPVController
     from plant_sim.compiled import BatchRK4
 
     art = region_design.artifact

@@ -171,8 +171,8 @@ def test_scalar_and_batch_controllers_fly_the_same_levels(gains_artifacts: dict[
                                                           vehicle: VehicleParams) -> None:
     """From an alpha offset the law climbs the ladder, in the same steps in both runners."""
     from design.trim import trim
-    from flight_controller.batch import BatchSwitchedLPVController
     from flight_controller.controller import SwitchedLPVController
+    from hsv.batch_controller import BatchSwitchedLPVController
     from plant_sim.compiled import BatchRK4
 
     art = load_artifact(gains_artifacts["pdt"])
