@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from design.lpv import relative_error
 from design.polytope import PartitionPolytope
 from design.trim import TrimPoint, trim
 from interfaces.state import IDX_H, IDX_V, N_INPUTS, N_STATES, STATE_NAMES
@@ -97,7 +98,7 @@ class ValidationResult:
         """max_t |difference| / max_t |nonlinear deviation| per state (0 for a state that does not move)."""
         diff = np.max(np.abs(self.difference), axis=0)
         size = np.max(np.abs(self.nonlinear_delta), axis=0)
-        rel = np.where(size > 0, diff / np.where(size > 0, size, 1.0), 0.0)
+        rel = relative_error(diff, size)
         return {name: float(v) for name, v in zip(STATE_NAMES, rel, strict=True)}
 
     def to_json(self) -> dict[str, Any]:

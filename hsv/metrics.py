@@ -27,6 +27,21 @@ TOLERANCE_VELOCITY_FTPS = 1.0
 TOLERANCE_ALTITUDE_FT = 10.0
 """Tracking tolerance on the final altitude error."""
 
+
+def within_tolerance(final_error_velocity_ftps: float | FloatArray,
+                     final_error_altitude_ft: float | FloatArray) -> NDArray[np.bool_]:
+    """The acceptance rule 'tracks': final |V - V_c| and |H - H_c| within the tolerances above.
+
+    Parameters
+    ----------
+    final_error_velocity_ftps, final_error_altitude_ft : float or ndarray
+        The final errors against the operator's last reference (one run, or one per run).
+    """
+    out: NDArray[np.bool_] = ((np.abs(final_error_velocity_ftps) < TOLERANCE_VELOCITY_FTPS)
+                              & (np.abs(final_error_altitude_ft) < TOLERANCE_ALTITUDE_FT))
+    return out
+
+
 @dataclass
 class SimResult:
     """Per-control-step record of one closed-loop run.
@@ -286,7 +301,8 @@ def method_metrics(result: SimResult, artifact: GainsArtifact, *, with_l2: bool 
                             & (result.delta_e_rad >= lim.delta_e_min_rad)
                             & (result.delta_e_rad <= lim.delta_e_max_rad)))
     saturated = int(np.sum(result.saturated_phi | result.saturated_delta_e))
-    final = result.final_state
+    final_error_velocity_ftps = float(result.final_state[1] - result.commanded_velocity_ftps[-1])
+    final_error_altitude_ft = float(result.final_state[0] - result.commanded_altitude_ft[-1])
     region = artifact.certified_region
     per_trim = getattr(region, "per_trim", None)
     out: dict[str, Any] = {
@@ -306,8 +322,8 @@ def method_metrics(result: SimResult, artifact: GainsArtifact, *, with_l2: bool 
         "inputs_within_limits": in_limits and saturated == 0,
         "saturated_steps": saturated,
         "integrator_frozen_steps": int(np.sum(result.integrator_frozen)),
-        "final_error_velocity_ftps": float(final[1] - result.commanded_velocity_ftps[-1]),
-        "final_error_altitude_ft": float(final[0] - result.commanded_altitude_ft[-1]),
+        "final_error_velocity_ftps": final_error_velocity_ftps,
+        "final_error_altitude_ft": final_error_altitude_ft,
         "rise_time_s": {"altitude_ft": mh.rise_time_s, "velocity_ftps": mv.rise_time_s},
         "settling_time_s": {"altitude_ft": mh.settling_time_s, "velocity_ftps": mv.settling_time_s},
         "overshoot_pct": {"altitude_ft": mh.overshoot_pct, "velocity_ftps": mv.overshoot_pct},
@@ -317,8 +333,7 @@ def method_metrics(result: SimResult, artifact: GainsArtifact, *, with_l2: bool 
                                    "velocity_ftps": float(np.max(np.abs(v_err)))},
         "phi_range": [float(np.min(result.phi)), float(np.max(result.phi))],
         "delta_e_range_rad": [float(np.min(result.delta_e_rad)), float(np.max(result.delta_e_rad))],
-        "tracks": bool(abs(final[1] - result.commanded_velocity_ftps[-1]) < TOLERANCE_VELOCITY_FTPS
-                       and abs(final[0] - result.commanded_altitude_ft[-1]) < TOLERANCE_ALTITUDE_FT),
+        "tracks": bool(within_tolerance(final_error_velocity_ftps, final_error_altitude_ft)),
         "wall_time_s": result.wall_time_s,
         "steps": result.n_steps,
     }

@@ -26,7 +26,7 @@ from flight_controller.supervisor import RULE_CODES, Supervisor
 from flight_controller.switching import SwitchingSequence, check_all
 from hsv.campaign import kernel
 from hsv.campaign.dispersions import Dispersions, RunDraws, draw_run, run_seeds
-from hsv.metrics import TOLERANCE_ALTITUDE_FT, TOLERANCE_VELOCITY_FTPS
+from hsv.metrics import TOLERANCE_ALTITUDE_FT, TOLERANCE_VELOCITY_FTPS, within_tolerance
 from hsv.roa.flight import RecoveryRule
 from hsv.scenario import Scenario, initial_state
 from interfaces.artifact import GainsArtifact
@@ -119,8 +119,8 @@ class ChunkResult:
     @property
     def tracks(self) -> NDArray[np.bool_]:
         """Not departed and both final errors within :data:`TOLERANCE_VELOCITY_FTPS`, :data:`TOLERANCE_ALTITUDE_FT`."""
-        out: NDArray[np.bool_] = (~self.departed & (np.abs(self.final_error_velocity_ftps) < TOLERANCE_VELOCITY_FTPS)
-                                  & (np.abs(self.final_error_altitude_ft) < TOLERANCE_ALTITUDE_FT))
+        out: NDArray[np.bool_] = ~self.departed & within_tolerance(self.final_error_velocity_ftps,
+                                                                   self.final_error_altitude_ft)
         return out
 
     @property
