@@ -266,7 +266,7 @@ def test_batch_controller_equals_scalar_controllers(partitions: PartitionSet) ->
         u = batch.step(t, x_k)
         for j, c in enumerate(scalars):
             o = c.step(t, x_k[:, j])
-            np.testing.assert_allclose(u[:, j], [o.phi, o.delta_e_rad], rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(u[:, j], [o.phi, o.delta_e_rad], rtol=1e-13, atol=1e-14)
         xs = xs + np.array([0.0, 1.0, 0, 0, 0, 0, 0, 0, 0])[:, None]  # drift across the low/mid boundary
 
 
@@ -326,7 +326,7 @@ def test_batch_equals_scalar_with_the_feedforward_active(gains_artifacts: dict[s
         u = batch.step(k * 0.01, xs)
         for j, c in enumerate(scalars):
             o = c.step(k * 0.01, xs[:, j])
-            np.testing.assert_allclose(u[:, j], [o.phi, o.delta_e_rad], rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(u[:, j], [o.phi, o.delta_e_rad], rtol=1e-13, atol=1e-14)
         o_off = off.step(k * 0.01, xs[:, 0])
         differs = differs or abs(o_off.phi - u[0, 0]) > 1e-6
     assert differs  # the reference moved: the feed-forward changed the command

@@ -190,7 +190,7 @@ def test_scalar_and_batch_controllers_fly_the_same_levels(gains_artifacts: dict[
         out = scalar.step(k * 0.01, xb[:, 0])
         u = batch.step(k * 0.01, xb)
         assert int(batch.level[0]) == out.level
-        assert u[0, 0] == pytest.approx(out.phi, abs=1e-9) and u[1, 0] == pytest.approx(out.delta_e_rad, abs=1e-12)
+        assert u[0, 0] == pytest.approx(out.phi, abs=1e-14) and u[1, 0] == pytest.approx(out.delta_e_rad, abs=1e-14)
         levels.append(out.level)
         for _ in range(10):
             xb = rk.step(xb, u, 1e-3)
