@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from design.cli_inputs import artifact_arg, comma_floats, fitted_model_args, vehicle_arg
+from interfaces.cli_text import add_command
 from interfaces.errors import UsageError
 
 DEFAULT_ARTIFACT = Path("artifacts") / "gains-pdt.json"
@@ -37,6 +38,13 @@ def _budget(path: str | None) -> Any:
 
 
 def _cmd_certify(args: argparse.Namespace) -> int:
+    """``hsv design certify``: the artifact's certified box; exit 1 when the gains have no sector certificate.
+
+    The largest box s x (the required offsets) inside a set the generalized sector condition certifies
+    for the artifact's gains, with the actuator saturation: envelope-wide (one common P, and for
+    PDT/MPDT mode-wise P_i with the (M)PDT growth; the better is reported) and frozen at the four trims.
+    A missing, corrupt or tampered artifact is refused (exit 2).
+    """
     from design.certify import certify_artifact
     from design.sector import SectorError
 
@@ -69,6 +77,11 @@ def _cmd_certify(args: argparse.Namespace) -> int:
 
 
 def _cmd_tradeoff(args: argparse.Namespace) -> int:
+    """``hsv design tradeoff``: the sweep's figure and table, and where a scheduled law lands.
+
+    One-function designs (the largest certified box for a pole half-plane) over a sweep of half-planes;
+    writes DIR/tradeoff.json and DIR/tradeoff.png and marks a scheduled law (--artifact) where it lands.
+    """
     from design.certify import DEFAULT_TRADEOFF_POLES, artifact_loop, plot_tradeoff, slowest_pole, tradeoff
     from design.sector import SectorError
 
@@ -141,26 +154,16 @@ def _poles(text: str) -> tuple[float, ...]:
 
 def register(dsub: Any) -> None:
     """Add ``certify`` and ``tradeoff`` to the ``hsv design`` subparsers."""
-    c = dsub.add_parser(
-        "certify", help="the certified saturation region of a gains artifact (generalized sector condition)",
-        description="The largest box s x (the required offsets) inside a set the generalized sector condition "
-                    "certifies for the artifact's gains, with the actuator saturation: envelope-wide (one common "
-                    "P, and for PDT/MPDT mode-wise P_i with the (M)PDT growth; the better is reported) and frozen "
-                    "at the four trims. A missing, corrupt or tampered artifact is refused (exit 2).",
-    )
+    c = add_command(dsub, "certify", _cmd_certify,
+                    help="the certified saturation region of a gains artifact (generalized sector condition)")
     c.add_argument("--artifact", metavar="PATH", required=True, help="gains artifact (any formulation)")
     c.add_argument("--vehicle", metavar="TOML", default=None, help="vehicle parameter file (default: shipped)")
     c.add_argument("--budget", metavar="TOML", default=None,
                    help="budget file whose [sector] table sets the required box and headroom (default: shipped)")
     c.add_argument("--json", action="store_true", help="print JSON")
-    c.set_defaults(handler=_cmd_certify)
 
-    t = dsub.add_parser(
-        "tradeoff", help="slowest pole against certified box scale: one quadratic function, and a scheduled law",
-        description="One-function designs (the largest certified box for a pole half-plane) over a sweep of "
-                    "half-planes; writes DIR/tradeoff.json and DIR/tradeoff.png and marks a scheduled law "
-                    "(--artifact) where it lands.",
-    )
+    t = add_command(dsub, "tradeoff", _cmd_tradeoff,
+                    help="slowest pole against certified box scale: one quadratic function, and a scheduled law")
     t.add_argument("--out", metavar="DIR", required=True, help="output directory")
     t.add_argument("--artifact", metavar="PATH", default=None,
                    help="a scheduled artifact: its loop and where its law lands (default: artifacts/gains-pdt.json "
@@ -171,4 +174,3 @@ def register(dsub: Any) -> None:
     t.add_argument("--partitions", metavar="TOML", default=None, help="partition file (default: shipped)")
     t.add_argument("--budget", metavar="TOML", default=None, help="budget file ([sector] table)")
     t.add_argument("--json", action="store_true", help="print JSON")
-    t.set_defaults(handler=_cmd_tradeoff)

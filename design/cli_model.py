@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from design.cli_inputs import partitions_arg, vehicle_arg
+from interfaces.cli_text import add_command
 from interfaces.errors import UsageError
 
 if TYPE_CHECKING:
@@ -65,6 +66,11 @@ def _progress(label: str) -> Any:
 
 
 def _cmd_trim(args: argparse.Namespace) -> int:
+    """``hsv design trim``: the trim at ``--velocity``/``--altitude``, or over the envelope grid (``--grid``).
+
+    Level-flight trim of eq. (1) (MODEL.md section 2, step 1). Exit 2 outside the envelope or when the
+    trim does not converge.
+    """
     import numpy as np
 
     from design.trim import TrimError, trim, trim_grid
@@ -124,6 +130,10 @@ def _cmd_trim(args: argparse.Namespace) -> int:
 
 
 def _cmd_linearize(args: argparse.Namespace) -> int:
+    """``hsv design linearize``: A, B, C and the open-loop poles at one trim.
+
+    Jacobian linearization of eq. (1) at a level-flight trim (paper eq. 2).
+    """
     import numpy as np
 
     from design.linearize import linearize
@@ -214,6 +224,10 @@ def lpv_report(lpv: LPVModel) -> dict[str, Any]:
 
 
 def _cmd_lpv(args: argparse.Namespace) -> int:
+    """``hsv design lpv``: the fit's errors and its comparison with the paper's Appendix A.
+
+    Fit every entry of A, B as c0 + c1 V + c2 V^2 + c3 H + c4 V H (App. A).
+    """
     p = vehicle_arg(args.vehicle)
     rep = lpv_report(_fit(args, p))
     if args.json:
@@ -245,6 +259,10 @@ def _domain_json(d: Any) -> dict[str, float]:
 
 
 def _cmd_polytopes(args: argparse.Namespace) -> int:
+    """``hsv design polytopes``: each partition's polytope and its approximation errors.
+
+    Vertex systems and convex weights of each partition (paper eq. 4).
+    """
     from design.polytope import approximation_errors, build_polytopes, hosvd_singular_values
     from interfaces.weights import N_VERTICES
 
@@ -315,6 +333,7 @@ def poles_summary(lpv: LPVModel) -> dict[str, Any]:
 
 
 def _cmd_poles(args: argparse.Namespace) -> int:
+    """``hsv design poles``: DIR/poles.png and the pole summary (paper Fig. 6a)."""
     from design.figures import plot_poles
 
     p = vehicle_arg(args.vehicle)
@@ -332,6 +351,10 @@ def _cmd_poles(args: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
+    """``hsv design validate``: DIR/validate.png and the largest LPV-vs-nonlinear difference.
+
+    The model check of the paper's Remark 1 / Fig. 3.
+    """
     from design.figures import plot_validation
     from design.polytope import build_polytopes
     from design.trim import TrimError
@@ -382,40 +405,30 @@ def _common(parser: argparse.ArgumentParser, *, partitions: bool = False, grid: 
 
 def register(dsub: Any) -> None:
     """Add the model subcommands to the ``hsv design`` subparsers."""
-    p = dsub.add_parser("trim", help="level-flight trim at one point or over the envelope grid",
-                        description="Level-flight trim of eq. (1) (MODEL.md section 2, step 1). Exit 2 outside "
-                                    "the envelope or when the trim does not converge.")
+    p = add_command(dsub, "trim", _cmd_trim, help="level-flight trim at one point or over the envelope grid")
     p.add_argument("--velocity", type=float, metavar="FTPS")
     p.add_argument("--altitude", type=float, metavar="FT")
     p.add_argument("--grid", action="store_true", help="trim the whole envelope grid (progress on stderr)")
     _common(p, grid=True)
-    p.set_defaults(handler=_cmd_trim)
 
-    p = dsub.add_parser("linearize", help="Jacobian A, B, C at a trim",
-                        description="Jacobian linearization of eq. (1) at a level-flight trim (paper eq. 2).")
+    p = add_command(dsub, "linearize", _cmd_linearize, help="Jacobian A, B, C at a trim")
     p.add_argument("--velocity", type=float, metavar="FTPS", required=True)
     p.add_argument("--altitude", type=float, metavar="FT", required=True)
     p.add_argument("--method", choices=("complex-step", "central"), default="complex-step")
     _common(p)
-    p.set_defaults(handler=_cmd_linearize)
 
-    p = dsub.add_parser("lpv", help="polynomial LPV fit and comparison with the paper's Appendix A",
-                        description="Fit every entry of A, B as c0 + c1 V + c2 V^2 + c3 H + c4 V H (App. A).")
+    p = add_command(dsub, "lpv", _cmd_lpv, help="polynomial LPV fit and comparison with the paper's Appendix A")
     _common(p, grid=True)
-    p.set_defaults(handler=_cmd_lpv)
 
-    p = dsub.add_parser("polytopes", help="tensor-product polytopes of each partition",
-                        description="Vertex systems and convex weights of each partition (paper eq. 4).")
+    p = add_command(dsub, "polytopes", _cmd_polytopes, help="tensor-product polytopes of each partition")
     _common(p, partitions=True, grid=True)
-    p.set_defaults(handler=_cmd_polytopes)
 
-    p = dsub.add_parser("poles", help="open-loop poles over the envelope (PNG, paper Fig. 6a)")
+    p = add_command(dsub, "poles", _cmd_poles, help="open-loop poles over the envelope (PNG, paper Fig. 6a)")
     p.add_argument("--out", metavar="DIR", required=True, help="directory for poles.png")
     _common(p, grid=True)
-    p.set_defaults(handler=_cmd_poles)
 
-    p = dsub.add_parser("validate", help="nonlinear vs polytopic LPV model under the same input (PNG, Fig. 3)",
-                        description="The model check of the paper's Remark 1 / Fig. 3.")
+    p = add_command(dsub, "validate", _cmd_validate,
+                    help="nonlinear vs polytopic LPV model under the same input (PNG, Fig. 3)")
     p.add_argument("--out", metavar="DIR", required=True, help="directory for validate.png")
     p.add_argument("--velocity", type=float, default=9000.0, metavar="FTPS", help="trim velocity (9000)")
     p.add_argument("--altitude", type=float, default=87500.0, metavar="FT", help="trim altitude (87500)")
@@ -425,4 +438,3 @@ def register(dsub: Any) -> None:
     p.add_argument("--phi-step", type=float, default=0.01, help="fuel-ratio step amplitude (0.01)")
     p.add_argument("--elevator-step-deg", type=float, default=0.1, help="elevator step amplitude, deg (0.1)")
     _common(p, partitions=True, grid=True)
-    p.set_defaults(handler=_cmd_validate)

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from design.cli_inputs import comma_floats, fitted_model_args, partitions_arg, vehicle_arg
+from interfaces.cli_text import add_command
 from interfaces.errors import UsageError
 
 METHOD_CHOICES = ("pdt", "mpdt", "arbitrary", "lpv")
@@ -110,6 +111,11 @@ def _settings(args: argparse.Namespace, n_modes: int) -> Any:
 
 
 def _cmd_synthesize(args: argparse.Namespace) -> int:
+    """``hsv design synthesize``: one design's gains artifact; exit 1 when the synthesis is refused.
+
+    Solve the LMIs of Theorem 1 (MPDT) / Corollary 1 (PDT) or a baseline, check the certificate with
+    numpy, write the gains artifact. Progress goes to stderr.
+    """
     from design.dwell import DwellTimeError
     from design.lpv import fit_lpv
     from design.synthesis import SynthesisError, synthesize
@@ -145,6 +151,10 @@ def _cmd_synthesize(args: argparse.Namespace) -> int:
 
 
 def _cmd_table2(args: argparse.Namespace) -> int:
+    """``hsv design table2``: the rows of the paper's Table 2 with our model.
+
+    gamma = beta gamma0 for the rows of Table 2 of Zhang et al. 2019, with the paper's gamma beside.
+    """
     from design.synthesis import SynthesisError
     from design.table2 import table2
 
@@ -180,11 +190,8 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def register(dsub: Any) -> None:
     """Add ``synthesize`` and ``table2`` to the ``hsv design`` subparsers."""
-    p = dsub.add_parser(
-        "synthesize", help="certified switched-LPV gains (Theorem 1 / Corollary 1) -> gains artifact",
-        description="Solve the LMIs of Theorem 1 (MPDT) / Corollary 1 (PDT) or a baseline, check the "
-                    "certificate with numpy, write the gains artifact. Progress goes to stderr.",
-    )
+    p = add_command(dsub, "synthesize", _cmd_synthesize,
+                    help="certified switched-LPV gains (Theorem 1 / Corollary 1) -> gains artifact")
     p.add_argument("--method", choices=METHOD_CHOICES, default="pdt", help="switching framework (default pdt)")
     p.add_argument("--out", metavar="PATH", default=None, help="artifact path (default artifacts/gains-METHOD.json)")
     _common(p)
@@ -218,16 +225,11 @@ def register(dsub: Any) -> None:
     p.add_argument("--modeller", choices=("direct", "cvxpy"), default="direct",
                    help="direct: Clarabel's conic data built with numpy (fast, default); "
                         "cvxpy: the same LMIs modelled in cvxpy")
-    p.set_defaults(handler=_cmd_synthesize)
 
-    t = dsub.add_parser(
-        "table2", help="the paper's Table 2 (gamma for mu, Q_max, tau) with our model",
-        description="gamma = beta gamma0 for the rows of Table 2 of Zhang et al. 2019, with the paper's gamma beside.",
-    )
+    t = add_command(dsub, "table2", _cmd_table2, help="the paper's Table 2 (gamma for mu, Q_max, tau) with our model")
     _common(t)
     t.add_argument("--formulation", choices=("paper", "region"), default="paper",
                    help="paper (default): the paper's LMIs alone, what its Table 2 measures; region: the "
                         "saturation-aware designs (a refused mu is reported as such)")
     t.add_argument("--alpha", type=float, default=0.2,
                    help="decay rate used (the paper gives none; 0.2 fits its numbers, MODEL.md section 4)")
-    t.set_defaults(handler=_cmd_table2)

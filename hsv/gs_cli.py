@@ -15,8 +15,10 @@ from pathlib import Path
 from typing import Any
 
 from hsv.service import DEFAULT_ARTIFACT, _add_zenoh, _emit, _env, _load_scenario, _signing_key
+from interfaces.cli_text import add_command
 from interfaces.errors import UsageError
 from interfaces.signing_keys import add_signing_key_argument
+from interfaces.topics import DEFAULT_GS_PORT, DEFAULT_VIEWER_GRPC_PORT, DEFAULT_VIEWER_WEB_PORT, DEFAULT_ZENOH_PORT
 
 
 def _connect(args: argparse.Namespace) -> Any:
@@ -266,7 +268,12 @@ def cmd_gs_bridge(args: argparse.Namespace) -> int:
 
 
 def cmd_gs_check_web(args: argparse.Namespace) -> int:
-    """``hsv gs check-web URL``: the web viewer in headless Chromium (exit 1 when a check fails)."""
+    """``hsv gs check-web URL``: the web viewer in headless Chromium (exit 1 when a check fails).
+
+    Open URL (a loopback web viewer) in headless Chromium over the DevTools protocol: the hsv_slpv
+    recording and every view of the layout shown, sim_time up to --until-sim-time, no console error of
+    the app; requests off the machine are refused. Exit 1 when a check fails.
+    """
     try:
         from ground_station.browser_check import BrowserError, check_web_viewer
     except ImportError as exc:  # websockets: a test extra
@@ -288,7 +295,12 @@ def cmd_gs_check_web(args: argparse.Namespace) -> int:
 
 
 def cmd_gs_relay(args: argparse.Namespace) -> int:
-    """``hsv gs relay``: a controller's MAVLink telemetry (HSV_TELEMETRY, STATUSTEXT) republished on zenoh."""
+    """``hsv gs relay``: a controller's MAVLink telemetry (HSV_TELEMETRY, STATUSTEXT) republished on zenoh.
+
+    Connect to the controller's ground-station port, ask for HSV_TELEMETRY every step and publish what
+    the Python controller publishes on zenoh: telemetry batches, events, fc/config (from the artifact),
+    the alive/fc token.
+    """
     from ground_station.relay import RelayConfig, TelemetryRelay
     from interfaces.fc_zenoh import ZenohEndpoints
     from interfaces.topics import split_endpoints
@@ -365,9 +377,9 @@ def register(sub: Any) -> None:
                                 ("status", cmd_gs_status, "print state, mode, references and link health"),
                                 ("watch", cmd_gs_watch, "live telemetry in the terminal"),
                                 ("schedule", cmd_gs_schedule, "send a scenario's references at their times")):
-        q = gsub.add_parser(name, help=help_text)
+        q = add_command(gsub, name, fn, help=help_text)
         q.add_argument("--host", default=_env("HSV_GS_HOST", "127.0.0.1"))
-        q.add_argument("--port", type=int, default=int(_env("HSV_GS_PORT", "5760")))
+        q.add_argument("--port", type=int, default=int(_env("HSV_GS_PORT", str(DEFAULT_GS_PORT))))
         q.add_argument("--timeout", type=float, default=10.0, help="connect / telemetry timeout, s")
         if name == "set-ref":
             q.add_argument("--velocity", type=float, default=None, help="velocity reference, ft/s")
@@ -385,13 +397,13 @@ def register(sub: Any) -> None:
             q.add_argument("--count", type=int, default=None, help="stop after N status lines")
         if name == "schedule":
             q.add_argument("--scenario", default=scenario_default, help="scenario whose references to send")
-        q.set_defaults(handler=fn)
-    q = gsub.add_parser("bridge", help="zenoh telemetry -> rerun viewer and .rrd")
+    q = add_command(gsub, "bridge", cmd_gs_bridge, help="zenoh telemetry -> rerun viewer and .rrd")
     q.add_argument("--rrd", default=_env("HSV_RRD", "recording.rrd"))
     q.add_argument("--viewer", default=_env("HSV_VIEWER", "web"), choices=["web", "spawn", "connect", "none"])
-    q.add_argument("--connect-url", default=_env("HSV_RERUN_URL", "rerun+http://127.0.0.1:9876/proxy"))
-    q.add_argument("--grpc-port", type=int, default=9876)
-    q.add_argument("--web-port", type=int, default=9090)
+    q.add_argument("--connect-url",
+                   default=_env("HSV_RERUN_URL", f"rerun+http://127.0.0.1:{DEFAULT_VIEWER_GRPC_PORT}/proxy"))
+    q.add_argument("--grpc-port", type=int, default=DEFAULT_VIEWER_GRPC_PORT)
+    q.add_argument("--web-port", type=int, default=DEFAULT_VIEWER_WEB_PORT)
     q.add_argument("--bind", default=_env("HSV_BIND", "127.0.0.1"),
                    help="address of the viewer's web and gRPC servers (default $HSV_BIND, else 127.0.0.1; another "
                         "opens the flight's telemetry to that network, with a warning)")
@@ -404,27 +416,21 @@ def register(sub: Any) -> None:
     q.add_argument("--flush-period", type=float, default=float(_env("HSV_BRIDGE_FLUSH_S", "0")) or None,
                    help="seconds between send_columns batches (default $HSV_BRIDGE_FLUSH_S, else 0.5, 2 at 200 Hz "
                         "control and faster; shorter: livelier view, more memory)")
-    _add_zenoh(q, mode="peer", listen="", connect="tcp/127.0.0.1:7447")
-    q.set_defaults(handler=cmd_gs_bridge)
-    q = gsub.add_parser("check-web", help="open the web viewer in headless Chromium and check what it shows",
-                        description="Open URL (a loopback web viewer) in headless Chromium over the DevTools protocol: "
-                                    "the hsv_slpv recording and every view of the layout shown, sim_time up to "
-                                    "--until-sim-time, no console error of the app; requests off the machine are "
-                                    "refused. Exit 1 when a check fails.")
-    q.add_argument("url", metavar="URL", help="the viewer's page, e.g. http://127.0.0.1:9090/?url=...")
+    _add_zenoh(q, mode="peer", listen="", connect=f"tcp/127.0.0.1:{DEFAULT_ZENOH_PORT}")
+    q = add_command(gsub, "check-web", cmd_gs_check_web,
+                    help="open the web viewer in headless Chromium and check what it shows")
+    q.add_argument("url", metavar="URL",
+                   help=f"the viewer's page, e.g. http://127.0.0.1:{DEFAULT_VIEWER_WEB_PORT}/?url=...")
     q.add_argument("--until-sim-time", type=float, default=None, metavar="S",
                    help="wait until the page has loaded the flight up to S simulated seconds (its end)")
     q.add_argument("--timeout", type=float, default=600.0, help="give up after this many seconds (default 600)")
     q.add_argument("--screenshot", default=None, metavar="PNG", help="save the page at the end")
     q.add_argument("--json", action="store_true", help="print the report as one JSON line")
-    q.set_defaults(handler=cmd_gs_check_web)
-    q = gsub.add_parser("relay", help="a controller without zenoh (the C one) on the zenoh topics: its MAVLink "
-                                      "telemetry republished",
-                        description="Connect to the controller's ground-station port, ask for HSV_TELEMETRY every "
-                                    "step and publish what the Python controller publishes on zenoh: telemetry "
-                                    "batches, events, fc/config (from the artifact), the alive/fc token.")
+    q = add_command(gsub, "relay", cmd_gs_relay,
+                    help="a controller without zenoh (the C one) on the zenoh topics: its MAVLink "
+                         "telemetry republished")
     q.add_argument("--host", default=_env("HSV_GS_HOST", "127.0.0.1"), help="the controller's ground-station host")
-    q.add_argument("--port", type=int, default=int(_env("HSV_GS_PORT", "5760")))
+    q.add_argument("--port", type=int, default=int(_env("HSV_GS_PORT", str(DEFAULT_GS_PORT))))
     q.add_argument("--timeout", type=float, default=600.0, help="wait this long for the controller, s")
     q.add_argument("--artifact", default=_env("HSV_ARTIFACT", str(DEFAULT_ARTIFACT)),
                    help="the gains artifact the controller flies (fc/config is built from it)")
@@ -439,5 +445,4 @@ def register(sub: Any) -> None:
                    help="run only when $HSV_FC_IMPL is IMPL (compose: the relay of the C controller), else exit 0")
     q.add_argument("--zenoh-lease-ms", type=int, default=int(_env("HSV_ZENOH_LEASE_MS", "10000")))
     add_signing_key_argument(q)
-    _add_zenoh(q, mode="peer", listen="tcp/127.0.0.1:7447", connect="")
-    q.set_defaults(handler=cmd_gs_relay)
+    _add_zenoh(q, mode="peer", listen=f"tcp/127.0.0.1:{DEFAULT_ZENOH_PORT}", connect="")

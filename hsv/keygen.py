@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from hsv.secret_files import write_file
+from interfaces.cli_text import add_command
 from interfaces.errors import UsageError
 from interfaces.signing_keys import KEY_SIZE_BYTES, KeyFileError, key_fingerprint, load_key
 
@@ -102,6 +103,12 @@ def _handle_zenoh(args: argparse.Namespace) -> int:
 
 
 def _handle(args: argparse.Namespace) -> int:
+    """Handler of ``hsv keygen``.
+
+    Write a new MAVLink 2 signing key (--out; use it with --signing-key PATH or HSV_SIGNING_KEY=PATH),
+    or zenoh credentials (--zenoh DIR: a CA, the listener's and the connectors' certificates and keys,
+    a user and password; name them with the HSV_ZENOH_* variables, docs/deployment.md).
+    """
     if (args.out is None) == (args.zenoh is None):
         raise UsageError("hsv keygen: one of --out PATH (a signing key) or --zenoh DIR (zenoh credentials)")
     if args.zenoh is not None:
@@ -116,13 +123,9 @@ def _handle(args: argparse.Namespace) -> int:
 
 def register(sub: Any) -> None:
     """Add ``hsv keygen`` to the ``hsv`` subcommands."""
-    parser = sub.add_parser(
-        "keygen",
+    parser = add_command(
+        sub, "keygen", _handle,
         help="write a new MAVLink 2 signing key (32 random bytes, mode 0600) or a set of zenoh credentials",
-        description="Write a new MAVLink 2 signing key (--out; use it with --signing-key PATH or "
-                    "HSV_SIGNING_KEY=PATH), or zenoh credentials (--zenoh DIR: a CA, the listener's and the "
-                    "connectors' certificates and keys, a user and password; name them with the HSV_ZENOH_* "
-                    "variables, docs/deployment.md).",
     )
     parser.add_argument("--out", metavar="PATH", help="signing key file to create (must not exist)")
     parser.add_argument("--zenoh", metavar="DIR", help="directory to write a set of zenoh credentials into")
@@ -134,4 +137,3 @@ def register(sub: Any) -> None:
     parser.add_argument("--if-missing", action="store_true",
                         help="with --zenoh: keep (and check) a complete set already in DIR instead of refusing")
     parser.add_argument("--force", action="store_true", help="replace an existing key file or set")
-    parser.set_defaults(handler=_handle)

@@ -13,10 +13,15 @@ import signal
 from typing import Any
 
 from hsv.service import _emit
+from interfaces.cli_text import add_command
 
 
 def cmd_pty_pair(args: argparse.Namespace) -> int:
-    """``hsv pty-pair``: run the pair until a signal."""
+    """``hsv pty-pair``: run the pair until a signal.
+
+    A serial line without hardware: prints the two device paths (ready), copies bytes both ways until
+    SIGTERM/SIGINT, then prints the byte counts (done).
+    """
     from interfaces.serial_link import PtyPair
 
     links = (args.link_a, args.link_b) if args.link_a and args.link_b else None
@@ -38,9 +43,7 @@ def cmd_pty_pair(args: argparse.Namespace) -> int:
 
 def register(sub: Any) -> None:
     """Add ``hsv pty-pair``."""
-    p = sub.add_parser("pty-pair", help="two pseudo-terminals joined back to back (a serial plant link for tests)",
-                       description="A serial line without hardware: prints the two device paths (ready), copies "
-                                   "bytes both ways until SIGTERM/SIGINT, then prints the byte counts (done).")
+    p = add_command(sub, "pty-pair", cmd_pty_pair,
+                    help="two pseudo-terminals joined back to back (a serial plant link for tests)")
     p.add_argument("--link-a", default="", help="symbolic link to create to the first device")
     p.add_argument("--link-b", default="", help="symbolic link to create to the second device")
-    p.set_defaults(handler=cmd_pty_pair)

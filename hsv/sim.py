@@ -37,6 +37,7 @@ from flight_controller.prefilter import PrefilterConfig
 from hsv.metrics import SimResult, json_default, method_metrics
 from hsv.scenario import Scenario, initial_trim
 from interfaces.artifact import GainsArtifact
+from interfaces.cli_text import add_command
 from interfaces.state import STATE_NAMES
 from plant_sim.injection import PlantInjections
 from plant_sim.params import VehicleParams, default_vehicle
@@ -278,7 +279,11 @@ def _synthesise(method: str, path: Path) -> None:
 
 
 def run_command(args: Any) -> int:
-    """Handler of ``hsv sim``."""
+    """Handler of ``hsv sim``.
+
+    Fly a scenario on the nonlinear vehicle with the switched-LPV controller (Zhang et al. 2019,
+    Section 4, Figs. 6-8) and write figures, report.md and timeseries.csv.
+    """
     import json
 
     from hsv.scenario import ScenarioError, load_scenario
@@ -338,10 +343,8 @@ def run_command(args: Any) -> int:
 
 def register(sub: Any) -> None:
     """Add ``hsv sim`` to the top-level subparsers."""
-    p = sub.add_parser("sim", help="offline closed-loop simulation: nonlinear vehicle + switched-LPV law",
-                       description="Fly a scenario on the nonlinear vehicle with the switched-LPV controller "
-                                   "(Zhang et al. 2019, Section 4, Figs. 6-8) and write figures, report.md and "
-                                   "timeseries.csv.")
+    p = add_command(sub, "sim", run_command,
+                    help="offline closed-loop simulation: nonlinear vehicle + switched-LPV law")
     p.add_argument("--scenario", default="paper", help="shipped scenario name (paper, rapid) or a TOML file")
     p.add_argument("--method", default="all", choices=[*METHODS, "all"], help="gains to fly (default: all)")
     p.add_argument("--out", default="runs/sim", help="output directory")
@@ -360,4 +363,3 @@ def register(sub: Any) -> None:
                         "writes timeseries.csv and case_result.json into --out")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    p.set_defaults(handler=run_command)

@@ -20,12 +20,23 @@ from hsv.service import (
     _cpu,
     _env,
 )
+from interfaces.cli_text import add_command
 from interfaces.errors import UsageError
 from interfaces.signing_keys import add_signing_key_argument
+from interfaces.topics import (
+    DEFAULT_GS_PORT,
+    DEFAULT_PLANT_PORT,
+    DEFAULT_VIEWER_GRPC_PORT,
+    DEFAULT_VIEWER_WEB_PORT,
+    DEFAULT_ZENOH_PORT,
+)
 
 
 def cmd_up(args: argparse.Namespace) -> int:
-    """``hsv up``: bring up plant, controller and bridge; fly; write runs/<id>/."""
+    """``hsv up``: bring up plant, controller and bridge; fly; write runs/<id>/.
+
+    Start the three processes on loopback, fly a scenario, write runs/<id>/.
+    """
     import signal
     from pathlib import Path
 
@@ -67,14 +78,11 @@ def cmd_up(args: argparse.Namespace) -> int:
     return 0 if summary.get("ok") else 1
 
 
-
-
 def register(sub: Any) -> None:
     """Add ``up`` to the top-level subparsers."""
     scenario_default = _env("HSV_SCENARIO", "paper")
 
-    p = sub.add_parser("up", help="bring up plant, flight controller and ground station; fly a scenario",
-                       description="Start the three processes on loopback, fly a scenario, write runs/<id>/.")
+    p = add_command(sub, "up", cmd_up, help="bring up plant, flight controller and ground station; fly a scenario")
     p.add_argument("--scenario", default=scenario_default, help="scenario name or TOML path (default paper)")
     p.add_argument("--duration", type=float, default=None, help="cut the flight to S simulated seconds")
     p.add_argument("--lockstep", action="store_true", help="deterministic lockstep, faster than real time")
@@ -84,11 +92,11 @@ def register(sub: Any) -> None:
     p.add_argument("--runs-dir", default="runs", help="parent of the run directory")
     p.add_argument("--viewer", default="web", choices=["web", "spawn", "connect", "none"],
                    help="rerun viewer: web (default), spawn, connect or none (the .rrd is always written)")
-    p.add_argument("--plant-port", type=int, default=4560)
-    p.add_argument("--gs-port", type=int, default=5760)
-    p.add_argument("--zenoh-port", type=int, default=7447)
-    p.add_argument("--grpc-port", type=int, default=9876)
-    p.add_argument("--web-port", type=int, default=9090)
+    p.add_argument("--plant-port", type=int, default=DEFAULT_PLANT_PORT)
+    p.add_argument("--gs-port", type=int, default=DEFAULT_GS_PORT)
+    p.add_argument("--zenoh-port", type=int, default=DEFAULT_ZENOH_PORT)
+    p.add_argument("--grpc-port", type=int, default=DEFAULT_VIEWER_GRPC_PORT)
+    p.add_argument("--web-port", type=int, default=DEFAULT_VIEWER_WEB_PORT)
     p.add_argument("--web-bind", default="127.0.0.1", metavar="ADDR",
                    help="address of the viewer's web and gRPC servers (default 127.0.0.1; another address opens the "
                         "flight's telemetry to that network, with a warning)")
@@ -117,4 +125,3 @@ def register(sub: Any) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     add_signing_key_argument(p)
     _add_failsafe_timeouts(p, fc=True, plant=True)
-    p.set_defaults(handler=cmd_up)

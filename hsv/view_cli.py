@@ -15,7 +15,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from interfaces.cli_text import add_command
 from interfaces.errors import UsageError
+from interfaces.topics import DEFAULT_VIEWER_GRPC_PORT, DEFAULT_VIEWER_WEB_PORT
 
 
 def recording_of(run: str) -> Path:
@@ -29,7 +31,11 @@ def recording_of(run: str) -> Path:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
-    """``hsv view``: open the recording; serve until Ctrl-C/SIGTERM (web) or until the window is closed."""
+    """``hsv view``: open the recording; serve until Ctrl-C/SIGTERM (web) or until the window is closed.
+
+    Open runs/<id>/recording.rrd (or an .rrd file) in the native rerun viewer, or serve it to a browser
+    with --web until Ctrl-C.
+    """
     from ground_station.viewer import RerunViewer, check_port_free, exposure_warning
 
     rrd = recording_of(args.run)
@@ -75,14 +81,13 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 def register(sub: Any) -> None:
     """Add ``view`` to the top-level subparsers."""
-    p = sub.add_parser("view", help="open a finished run's recording in the rerun viewer (native or --web)",
-                       description="Open runs/<id>/recording.rrd (or an .rrd file) in the native rerun viewer, or "
-                                   "serve it to a browser with --web until Ctrl-C.")
+    p = add_command(sub, "view", cmd_view, help="open a finished run's recording in the rerun viewer (native or --web)")
     p.add_argument("run", metavar="RUN", help="a run directory (runs/<id>) or an .rrd file")
     p.add_argument("--web", action="store_true", help="serve the web viewer instead of opening a window")
     p.add_argument("--web-bind", default="127.0.0.1", metavar="ADDR",
                    help="address of the viewer's servers (default 127.0.0.1; another one is warned about)")
-    p.add_argument("--web-port", type=int, default=9090, help="the web viewer's HTTP port (default 9090)")
-    p.add_argument("--grpc-port", type=int, default=9876, help="the gRPC port the page loads from (default 9876)")
+    p.add_argument("--web-port", type=int, default=DEFAULT_VIEWER_WEB_PORT,
+                   help=f"the web viewer's HTTP port (default {DEFAULT_VIEWER_WEB_PORT})")
+    p.add_argument("--grpc-port", type=int, default=DEFAULT_VIEWER_GRPC_PORT,
+                   help=f"the gRPC port the page loads from (default {DEFAULT_VIEWER_GRPC_PORT})")
     p.add_argument("--json", action="store_true", help="print a ready line (JSON: viewer_url, rrd) when serving")
-    p.set_defaults(handler=cmd_view)

@@ -10,6 +10,7 @@ from typing import Any
 
 from hsv.metrics import json_default
 from hsv.sim import METHODS
+from interfaces.cli_text import add_command
 from interfaces.errors import UsageError
 
 
@@ -22,7 +23,13 @@ def default_workers() -> int:
 
 
 def run_campaign_command(args: Any) -> int:
-    """Handler of ``hsv campaign``."""
+    """Handler of ``hsv campaign``.
+
+    Fly a scenario many times per design through Dryden turbulence, with the vehicle's coefficients,
+    mass and inertia dispersed and the start and sensors perturbed, on worker processes here or on a
+    Dask cluster; write summary.json, runs.parquet, report.md, figures and the failed runs' cases
+    (docs/campaigns.md).
+    """
     from hsv.campaign.dispersions import DispersionError, draw_run, load_dispersions
     from hsv.campaign.engine import CampaignSpec
     from hsv.campaign.execute import run_chunks
@@ -136,12 +143,8 @@ def _progress(args: Any, total: int) -> tuple[Any, Any]:
 
 def register(sub: Any) -> None:
     """Add ``hsv campaign`` to the top-level subparsers."""
-    p = sub.add_parser(
-        "campaign", help="Monte Carlo campaign: turbulence, model uncertainty and dispersions, many runs",
-        description="Fly a scenario many times per design through Dryden turbulence, with the vehicle's "
-                    "coefficients, mass and inertia dispersed and the start and sensors perturbed, on worker "
-                    "processes here or on a Dask cluster; write summary.json, runs.parquet, report.md, figures "
-                    "and the failed runs' cases (docs/campaigns.md).")
+    p = add_command(sub, "campaign", run_campaign_command,
+                    help="Monte Carlo campaign: turbulence, model uncertainty and dispersions, many runs")
     p.add_argument("--scenario", default="paper", help="shipped scenario name or a TOML file (default: paper)")
     p.add_argument("--method", default="all", choices=[*METHODS, "all"], help="designs to fly (default: all)")
     p.add_argument("--runs", type=int, default=100, help="runs per design (default: 100)")
@@ -162,4 +165,3 @@ def register(sub: Any) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--report-from", metavar="DIR", default=None,
                    help="draw the figures and write report.md of the finished campaign in DIR again, fly nothing")
-    p.set_defaults(handler=run_campaign_command)

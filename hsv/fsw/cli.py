@@ -11,6 +11,8 @@ import json
 import sys
 from typing import Any
 
+from interfaces.cli_text import add_command
+
 
 def _usage_error(message: str) -> Exception:
     from interfaces.errors import UsageError
@@ -19,6 +21,11 @@ def _usage_error(message: str) -> Exception:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
+    """``hsv fsw export``: write the table file of ``--artifact`` to ``--out``.
+
+    Every matrix the controller computes at start-up, computed by the Python controller's code, with the
+    artifact's content hash and a checksum (hsv/fsw/export.py documents the layout).
+    """
     from hsv.fsw.export import artifact_sha, export_tables
     from interfaces.artifact import ArtifactError, load_artifact
 
@@ -39,6 +46,11 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
+    """``hsv fsw build``: build the library and the executable; exit 1 when the build fails.
+
+    make in flight_controller/fsw/ with gcc (or $CC): -std=c11 -O2 -Wall -Wextra -Wpedantic -Werror; the
+    MAVLink C headers of the project's dialect are generated first (pymavlink's mavgen, build/fsw/mavlink).
+    """
     from hsv.fsw.build import BuildError, build, build_lock
 
     try:
@@ -55,6 +67,13 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
+    """``hsv fsw compare``: fly each scenario with both controllers and compare the two flights.
+
+    Each scenario flown by hsv up --lockstep twice, --fc-impl python then c; the flight_log.csv files
+    compared in every numeric column to --tolerance of the column's scale, the modes step by step, and
+    the command and injection counts. Exit 0 when every scenario is equal, 1 when one differs or a
+    flight fails.
+    """
     from pathlib import Path
 
     from hsv.fsw.compare import CompareError, compare_scenario
@@ -98,25 +117,15 @@ def register(sub: Any) -> Any:
                                         "and its build (gcc and make; build/fsw/, git-ignored).")
     fsub = parser.add_subparsers(dest="fsw_command", metavar="STEP")
     fsub.required = True
-    e = fsub.add_parser("export", help="write the C code's start-up tables from a gains artifact",
-                        description="Every matrix the controller computes at start-up, computed by the Python "
-                                    "controller's code, with the artifact's content hash and a checksum "
-                                    "(hsv/fsw/export.py documents the layout).")
+    e = add_command(fsub, "export", _cmd_export, help="write the C code's start-up tables from a gains artifact")
     e.add_argument("--artifact", metavar="PATH", required=True, help="gains artifact")
     e.add_argument("--out", metavar="FILE", required=True, help="table file to write")
     e.add_argument("--json", action="store_true", help="print JSON")
-    e.set_defaults(handler=_cmd_export)
-    b = fsub.add_parser("build", help="compile the C flight software (build/fsw/libhsvfsw.so, build/fsw/hsv-fc)",
-                        description="make in flight_controller/fsw/ with gcc (or $CC): "
-                                    "-std=c11 -O2 -Wall -Wextra -Wpedantic -Werror; the MAVLink C headers of the "
-                                    "project's dialect are generated first (pymavlink's mavgen, build/fsw/mavlink).")
+    b = add_command(fsub, "build", _cmd_build,
+                    help="compile the C flight software (build/fsw/libhsvfsw.so, build/fsw/hsv-fc)")
     b.add_argument("--json", action="store_true", help="print JSON")
-    b.set_defaults(handler=_cmd_build)
-    c = fsub.add_parser("compare", help="fly scenarios with the Python and the C controller, compare the logs",
-                        description="Each scenario flown by hsv up --lockstep twice, --fc-impl python then c; the "
-                                    "flight_log.csv files compared in every numeric column to --tolerance of the "
-                                    "column's scale, the modes step by step, and the command and injection counts. "
-                                    "Exit 0 when every scenario is equal, 1 when one differs or a flight fails.")
+    c = add_command(fsub, "compare", _cmd_compare,
+                    help="fly scenarios with the Python and the C controller, compare the logs")
     c.add_argument("--scenario", action="append", metavar="NAME|TOML",
                    help="scenario to fly (repeatable; default paper)")
     c.add_argument("--duration", type=float, default=None, help="cut each flight to S simulated seconds")
@@ -124,5 +133,4 @@ def register(sub: Any) -> Any:
     c.add_argument("--runs-dir", default="runs", help="parent of the two run directories of each scenario")
     c.add_argument("--tolerance", type=float, default=1e-9, help="relative to each column's scale (1e-9)")
     c.add_argument("--json", action="store_true", help="print JSON")
-    c.set_defaults(handler=_cmd_compare)
     return fsub

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from design.cli_inputs import artifact_arg, vehicle_arg
+from interfaces.cli_text import add_command
 from interfaces.errors import UsageError
 
 AXIS_LABELS: tuple[tuple[str, str], ...] = (
@@ -40,6 +41,14 @@ def _positive(text: str) -> float:
 
 
 def _cmd_roa(args: argparse.Namespace) -> int:
+    """``hsv design roa``: the measured region of attraction, its map and the certified boundary's flights.
+
+    Largest initial offset from trim (alpha, theta, Q, H, V; both signs) that recovers, by bisection, at
+    each partition centre and the paper's initial point, all flights of one bisection iteration batched;
+    a 2-D map (alpha x H) at the paper's point with the certified box and the certified set's section;
+    the certified box's boundary flown at the four trims and the envelope's corners. Progress goes to
+    stderr.
+    """
     from design.trim import TrimError
     from hsv.roa.certified import certified_box, certified_section
     from hsv.roa.flight import REQUIRED_BOX, RecoveryRule, default_cases
@@ -181,14 +190,8 @@ def _fmt(value: float, bound: float) -> str:
 
 def register(dsub: Any) -> None:
     """Add ``roa`` to the ``hsv design`` subparsers."""
-    p = dsub.add_parser(
-        "roa", help="measured region of attraction of a gains design on the nonlinear saturated plant",
-        description="Largest initial offset from trim (alpha, theta, Q, H, V; both signs) that recovers, by "
-                    "bisection, at each partition centre and the paper's initial point, all flights of one "
-                    "bisection iteration batched; a 2-D map (alpha x H) at the paper's point with the certified "
-                    "box and the certified set's section; the certified box's boundary flown at the four trims and "
-                    "the envelope's corners. Progress goes to stderr.",
-    )
+    p = add_command(dsub, "roa", _cmd_roa,
+                    help="measured region of attraction of a gains design on the nonlinear saturated plant")
     p.add_argument("--artifact", metavar="PATH", required=True, help="gains artifact (hsv design synthesize)")
     p.add_argument("--vehicle", metavar="TOML", default=None, help="vehicle parameter file (default: shipped)")
     p.add_argument("--horizon", metavar="S", type=_positive, default=150.0,
@@ -202,4 +205,3 @@ def register(dsub: Any) -> None:
                    help="skip flying the certified box's 32 vertices and 10 face centres at the trims and the "
                         "envelope's corners (certified_boundary_recovered)")
     p.add_argument("--json", action="store_true", help="print JSON")
-    p.set_defaults(handler=_cmd_roa)
