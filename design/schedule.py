@@ -35,6 +35,7 @@ import numpy as np
 
 from design.problem import FloatArray, Progress
 from design.sector import Analysis, Level, SaturatedLoop, SectorError, analyse, design_level, sector_scale
+from interfaces.config_checks import CheckedFields, fraction, one_of, positive
 from interfaces.partitions import PartitionSet
 from interfaces.schedule import (
     DEFAULT_ENTRY_VALUE,
@@ -60,7 +61,7 @@ HINF_LEVELS: tuple[str, ...] = ("inner", "ends", "all")
 
 
 @dataclass(frozen=True)
-class SectorBudget:
+class SectorBudget(CheckedFields, label="sector budget"):
     """The required box, the headroom the certificate may use and the levels of the schedule.
 
     Attributes
@@ -85,29 +86,22 @@ class SectorBudget:
         corners), or every level (about 1.3 s more per level and method).
     """
 
-    alpha_deg: float = 1.0
-    theta_deg: float = 1.0
-    q_degps: float = 2.0
-    altitude_ft: float = 200.0
-    velocity_ftps: float = 50.0
-    headroom_fraction: float = 1.0
+    alpha_deg: float = positive(1.0)
+    theta_deg: float = positive(1.0)
+    q_degps: float = positive(2.0)
+    altitude_ft: float = positive(200.0)
+    velocity_ftps: float = positive(50.0)
+    headroom_fraction: float = fraction(1.0)
     outer_pole_max_real: float = -0.02
     axes_pole_max_real: float = -0.04
     ladder_pole_max_real: tuple[float, ...] = (-0.046, -0.052, -0.06, -0.07, -0.08, -0.094, -0.11, -0.13, -0.16,
                                                -0.2)
     disk_radius_rad_per_s: float = 25.0
-    entry_value: float = DEFAULT_ENTRY_VALUE
-    hinf_levels: str = "inner"
+    entry_value: float = fraction(DEFAULT_ENTRY_VALUE)
+    hinf_levels: str = one_of(HINF_LEVELS, "inner")
 
     def __post_init__(self) -> None:
-        if self.hinf_levels not in HINF_LEVELS:
-            raise ValueError(f"hinf_levels must be one of {HINF_LEVELS}, got {self.hinf_levels!r}")
-        for key in REGION_BOX_KEYS:
-            v = getattr(self, key)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"box half-width {key} must be finite and > 0, got {v!r}")
-        if not 0 < self.headroom_fraction <= 1:
-            raise ValueError(f"headroom_fraction must be in (0, 1], got {self.headroom_fraction!r}")
+        super().__post_init__()
         poles = (self.outer_pole_max_real, self.axes_pole_max_real, *self.ladder_pole_max_real)
         if not all(math.isfinite(p) and p < 0 for p in poles):
             raise ValueError(f"pole half-planes must be negative, got {poles}")
@@ -115,8 +109,6 @@ class SectorBudget:
             raise ValueError("each ladder level's half-plane must lie left of the one before (more negative)")
         if not (math.isfinite(self.disk_radius_rad_per_s) and self.disk_radius_rad_per_s > -min(poles)):
             raise ValueError(f"disk radius {self.disk_radius_rad_per_s!r} must exceed every half-plane's distance")
-        if not 0 < self.entry_value <= 1:
-            raise ValueError(f"entry_value must be in (0, 1], got {self.entry_value!r}")
 
     def box(self) -> dict[str, float]:
         """The required box by :data:`REGION_BOX_KEYS`."""

@@ -19,6 +19,7 @@ from design.lmi_problem import LMISolution, PoleRegion, SolverOptions
 from design.problem import SOLVER_BALANCE, STATE_SCALE
 from design.schedule import SectorBudget
 from interfaces.artifact import METHODS, GainsArtifact
+from interfaces.config_checks import check_choice
 
 
 @dataclass(frozen=True)
@@ -109,10 +110,8 @@ def default_settings(method: str, n_modes: int = 3, formulation: str = "sector",
     ``formulation`` (:data:`FORMULATIONS`) sets the budget, step 2's objective, the pole region
     and the gamma0 factor; ``overrides`` replace any field after that.
     """
-    if formulation not in FORMULATIONS:
-        raise ValueError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    check_choice("formulation", formulation, FORMULATIONS)
+    check_choice("method", method, METHODS)
     if method == "pdt":
         alpha, mu = (0.005,) * n_modes, (1.65,) * n_modes
     elif method == "mpdt":

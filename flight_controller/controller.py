@@ -41,6 +41,7 @@ from flight_controller.prefilter import PrefilterConfig, ReferencePrefilter
 from flight_controller.supervisor import Supervisor, SwitchingClass, SwitchingRule
 from flight_controller.switching import DwellParameters
 from interfaces.artifact import IDX_XE, IDX_XU, GainsArtifact
+from interfaces.config_checks import CheckedFields, positive
 from interfaces.schedule import SCHEDULE_STATES, select_level
 from interfaces.state import IDX_ALPHA, IDX_ETA1, IDX_ETA2, IDX_THETA, N_STATES
 from interfaces.weights import N_VERTICES
@@ -56,7 +57,7 @@ class NonFiniteStateError(ValueError):
 
 
 @dataclass(frozen=True)
-class ControllerConfig:
+class ControllerConfig(CheckedFields, label="controller"):
     """Tunable settings of the controller.
 
     Attributes
@@ -78,18 +79,12 @@ class ControllerConfig:
         docstring); False: the paper's law (level-flight trim only).
     """
 
-    control_period_s: float = 0.01
+    control_period_s: float = positive(0.01)
     prefilter: PrefilterConfig = field(default_factory=PrefilterConfig)
     anti_windup: bool = True
-    persistence_period_s: float = 300.0
+    persistence_period_s: float = positive(300.0)
     initial_dwell_satisfied: bool = True
     reference_feedforward: bool = True
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.control_period_s) and self.control_period_s > 0):
-            raise ValueError(f"control period must be positive, got {self.control_period_s!r}")
-        if not (math.isfinite(self.persistence_period_s) and self.persistence_period_s > 0):
-            raise ValueError(f"persistence period must be positive, got {self.persistence_period_s!r}")
 
 
 @dataclass(frozen=True)

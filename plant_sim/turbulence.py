@@ -36,6 +36,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
+from interfaces.config_checks import check_choice, check_nonnegative, check_positive
+
 FloatArray = NDArray[np.float64]
 
 HIGH_ALTITUDE_LENGTH_U_FT: Final[float] = 1750.0
@@ -73,8 +75,7 @@ def high_altitude_intensity_ftps(probability: float, altitude_ft: float) -> floa
     ValueError
         Another probability, or a non-finite altitude.
     """
-    if probability not in POE_PROBABILITIES:
-        raise ValueError(f"probability of exceedance must be one of {POE_PROBABILITIES}, got {probability!r}")
+    check_choice("probability of exceedance", probability, POE_PROBABILITIES)
     if not math.isfinite(altitude_ft):
         raise ValueError(f"altitude must be finite, got {altitude_ft!r}")
     row = POE_INTENSITY_FTPS[POE_PROBABILITIES.index(probability)]
@@ -99,14 +100,10 @@ class DrydenParams:
     length_w_ft: float = HIGH_ALTITUDE_LENGTH_U_FT / 2.0
 
     def __post_init__(self) -> None:
-        for name in ("sigma_u_ftps", "sigma_w_ftps"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
-        for name in ("length_u_ft", "length_w_ft"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be finite and positive, got {v!r}")
+        check_nonnegative("sigma_u_ftps", self.sigma_u_ftps)
+        check_nonnegative("sigma_w_ftps", self.sigma_w_ftps)
+        check_positive("length_u_ft", self.length_u_ft)
+        check_positive("length_w_ft", self.length_w_ft)
 
     def psd_u(self, frequency_hz: FloatArray, velocity_ftps: float) -> FloatArray:
         """One-sided PSD of u_g per Hz (integral over f >= 0 is sigma_u^2)."""
@@ -176,10 +173,8 @@ class DrydenGust:
     def __init__(self, params: DrydenParams, velocity_ftps: float, dt_s: float,
                  seed: int | np.random.SeedSequence, n: int = 1,
                  filters: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None = None) -> None:
-        if not (math.isfinite(velocity_ftps) and velocity_ftps > 0):
-            raise ValueError(f"velocity must be positive, got {velocity_ftps!r}")
-        if not (math.isfinite(dt_s) and dt_s > 0):
-            raise ValueError(f"step must be positive, got {dt_s!r}")
+        check_positive("velocity", velocity_ftps)
+        check_positive("step", dt_s)
         if n < 1:
             raise ValueError(f"need at least one vehicle, got {n}")
         self.params = params
@@ -316,6 +311,5 @@ def turbulence_params(level: str, altitude_ft: float) -> DrydenParams | None:
         except ValueError:
             raise ValueError(f"turbulence must be none, {', '.join(TURBULENCE_LEVELS)} or an intensity in ft/s, "
                              f"got {level!r}") from None
-        if not (math.isfinite(sigma) and sigma >= 0.0):
-            raise ValueError(f"turbulence intensity must be a finite number >= 0 ft/s, got {level!r}")
+        check_nonnegative("turbulence intensity (ft/s)", sigma)
     return DrydenParams(sigma_u_ftps=sigma, sigma_w_ftps=sigma)

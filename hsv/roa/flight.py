@@ -3,7 +3,7 @@
 The certificate of a design (:mod:`design.certificate`, the ``certified_region`` of the
 artifact) is a statement about the *linear* closed loop. This module measures what the
 design does on the nonlinear plant of :mod:`plant_sim.model` with the input limits of the
-artifact, flown by the batched controller of :mod:`flight_controller.controller`:
+artifact, flown by the batched controller of :mod:`hsv.batch_controller`:
 
 * :func:`measure_roa`: at each trim (by default the centre of every partition and the
   paper's initial point), along each axis of the certified box (alpha, theta, Q, H, V, both
@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, Final
 import numpy as np
 from numpy.typing import NDArray
 
+from interfaces.config_checks import CheckedFields, positive
 from interfaces.schedule import REGION_BOX_AXES, REGION_BOX_KEYS
 from interfaces.state import IDX_ALPHA, IDX_H, IDX_V, N_STATES
 
@@ -74,14 +75,8 @@ STATUS_DEPARTS: Final[int] = 2
 STATUS_NAMES: Final[tuple[str, ...]] = ("recovers", "does not settle", "departs")
 
 
-def require_finite_positive(name: str, value: float) -> None:
-    """Raise ValueError naming ``name`` unless ``value`` is finite and > 0 (a bound, a tolerance, a width)."""
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be finite and positive, got {value!r}")
-
-
 @dataclass(frozen=True)
-class RecoveryRule:
+class RecoveryRule(CheckedFields, label="recovery rule"):
     """When a flight from an offset initial state recovers.
 
     Attributes
@@ -94,14 +89,10 @@ class RecoveryRule:
         Settled: |H - H_ref| and |V - V_ref| within these at the end of the horizon.
     """
 
-    horizon_s: float = 150.0
-    departure_alpha_deg: float = 5.0
-    altitude_tol_ft: float = 1.0
-    velocity_tol_ftps: float = 0.1
-
-    def __post_init__(self) -> None:
-        for name in ("horizon_s", "departure_alpha_deg", "altitude_tol_ft", "velocity_tol_ftps"):
-            require_finite_positive(name, getattr(self, name))
+    horizon_s: float = positive(150.0)
+    departure_alpha_deg: float = positive(5.0)
+    altitude_tol_ft: float = positive(1.0)
+    velocity_tol_ftps: float = positive(0.1)
 
     def describe(self) -> str:
         """The rule in one sentence (the ``rule`` of ``hsv design roa --json``)."""
@@ -230,7 +221,7 @@ def fly(
 ) -> list[FlightOutcome]:
     """Fly every offset of every trim on the nonlinear saturated loop, all in one batched run.
 
-    One :class:`~flight_controller.controller.BatchSwitchedLPVController` per trim (its
+    One :class:`~hsv.batch_controller.BatchSwitchedLPVController` per trim (its
     reference is held at that trim) and one :class:`~plant_sim.compiled.BatchRK4` over all the
     columns. A departed column is frozen: its state is replaced by its trim and its input by
     the trim input, so that the batch goes on without NaN.

@@ -33,8 +33,8 @@ from hsv.roa.flight import (
     TrimCase,
     default_cases,
     fly,
-    require_finite_positive,
 )
+from interfaces.config_checks import check_positive
 
 
 @dataclass(frozen=True)
@@ -163,7 +163,7 @@ def measure_roa(
             raise ValueError(f"{name}: unknown axes {sorted(unknown)}; expected some of {list(AXES)}")
     bounds.update({k: float(v) for k, v in (max_offsets or {}).items()})
     for key, value in bounds.items():
-        require_finite_positive(f"search maximum of {key}", value)
+        check_positive(f"search maximum of {key}", value)
     seed_rows = [np.array([float(sd.get(k, 0.0)) for k in AXES]) for sd in seed_list]
     for sd, row in zip(seed_list, seed_rows, strict=True):
         if not (np.isfinite(row).all() and (row >= 0).all()):
@@ -365,8 +365,8 @@ def roa_map(
     """
     if n_points < 2:
         raise ValueError(f"the map needs at least 2 points per axis, got {n_points}")
-    require_finite_positive("alpha_half_width_deg", alpha_half_width_deg)
-    require_finite_positive("altitude_half_width_ft", altitude_half_width_ft)
+    check_positive("alpha_half_width_deg", alpha_half_width_deg)
+    check_positive("altitude_half_width_ft", altitude_half_width_ft)
     rule = rule if rule is not None else RecoveryRule()
     da = np.linspace(-alpha_half_width_deg, alpha_half_width_deg, n_points)
     dh = np.linspace(-altitude_half_width_ft, altitude_half_width_ft, n_points)
