@@ -1,7 +1,9 @@
 """What the flight-controller process is told and what it counts: configuration, parameters, summary.
 
 Also the constants of its links: the failsafe bits it reports in SYS_STATUS, the reference
-commands it accepts and the limits that keep its loop responsive.
+commands it accepts and the limits that keep its loop responsive. Those it shares with
+:mod:`ground_station.relay` (the telemetry queue's bound and close timeout, MAV_CMD_SET_MESSAGE_INTERVAL)
+are defined in :mod:`interfaces.fc_zenoh` and :mod:`interfaces.mavlink` and re-exported here.
 """
 
 from __future__ import annotations
@@ -14,8 +16,11 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from interfaces.envelope import Envelope
-from interfaces.fc_zenoh import PublisherCounters
-from interfaces.topics import DEFAULT_VEHICLE
+from interfaces.fc_zenoh import TELEMETRY_CLOSE_S as TELEMETRY_CLOSE_S
+from interfaces.fc_zenoh import TELEMETRY_QUEUE_BATCHES as TELEMETRY_QUEUE_BATCHES
+from interfaces.fc_zenoh import PublisherCounters, compute_time_percentiles
+from interfaces.mavlink import MAV_CMD_SET_MESSAGE_INTERVAL as MAV_CMD_SET_MESSAGE_INTERVAL
+from interfaces.topics import DEFAULT_GS_PORT, DEFAULT_PLANT_PORT, DEFAULT_VEHICLE
 
 FAILSAFE_STATE_LOST = 1
 """SYS_STATUS ``errors_count3`` bit: no plant state for the state timeout; the last safe command holds."""
@@ -34,10 +39,6 @@ REFERENCE_COMMANDS = (
 REFERENCE_RESOLUTION = 0.01
 """Converted references are rounded to this many ft (ft/s)."""
 
-TELEMETRY_QUEUE_BATCHES = 2500
-"""Telemetry batches the publishing thread may have queued (50 s of 1 kHz telemetry at 20 per batch)."""
-TELEMETRY_CLOSE_S = 10.0
-"""At the end of a flight, how long the queued telemetry may take to go out."""
 GS_READ_BYTES = 1024
 """Most bytes read from a ground station per loop turn: parsing hostile input costs about 0.25 ms per
 kilobyte (random bytes through :class:`interfaces.frames.FrameIntake`), and the loop must be back in
@@ -48,7 +49,6 @@ TELEMETRY_BACKLOG_BYTES = 1 << 18
 about 1,100 frames of 229 bytes, 1.1 s of 1 kHz telemetry beyond what the kernel's socket buffer holds,
 well below :data:`MAX_GS_BACKLOG_BYTES` (a station is dropped there), so a slow recorder loses
 telemetry it is told about (the step numbers have a gap, the summary counts it) rather than its link."""
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
 IDLE_FLUSH_S = 0.002
 """A link idle this long with a partial frame held back is flushed (:meth:`FrameIntake.flush`)."""
@@ -136,11 +136,11 @@ class FlightControllerConfig:
     """
 
     plant_host: str = "127.0.0.1"
-    plant_port: int = 4560
+    plant_port: int = DEFAULT_PLANT_PORT
     plant_serial: str = ""
     plant_baud: int = 921600
     gs_host: str = "127.0.0.1"
-    gs_port: int = 5760
+    gs_port: int = DEFAULT_GS_PORT
     vehicle: str = DEFAULT_VEHICLE
     zenoh_mode: str = "peer"
     zenoh_listen: tuple[str, ...] = ()
@@ -217,11 +217,7 @@ class FlightControllerSummary(PublisherCounters):
     def to_json(self) -> dict[str, Any]:
         """JSON form (compute time percentiles in microseconds)."""
         d = dataclasses.asdict(self)
-        lat = sorted(d.pop("compute_us"))
+        compute_us = d.pop("compute_us")
         d["log_rows"] = self.steps
-        d["compute_us"] = {
-            "p50": lat[len(lat) // 2] if lat else None,
-            "p99": lat[min(len(lat) - 1, round(0.99 * (len(lat) - 1)))] if lat else None,
-            "max": lat[-1] if lat else None,
-        }
+        d["compute_us"] = compute_time_percentiles(compute_us)
         return d

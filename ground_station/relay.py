@@ -34,18 +34,22 @@ from pathlib import Path
 from typing import Any
 
 from ground_station.relay_events import EventDeriver, StatusTextAssembler
-from interfaces.fc_zenoh import FlightControllerZenoh, PublisherCounters, ZenohEndpoints
+from interfaces.fc_zenoh import (
+    TELEMETRY_CLOSE_S,
+    TELEMETRY_QUEUE_BATCHES,
+    FlightControllerZenoh,
+    PublisherCounters,
+    ZenohEndpoints,
+    compute_time_percentiles,
+)
 from interfaces.mavlink import (
     COMPONENT_ID_AUTOPILOT,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
     MSG_ID_TELEMETRY,
     SYSTEM_ID_VEHICLE,
     telemetry_sample_of,
 )
-from interfaces.topics import TelemetrySample
-
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-RELAY_QUEUE_BATCHES = 2500
-"""Telemetry batches the publishing thread may have queued (the controller's own bound)."""
+from interfaces.topics import DEFAULT_GS_PORT, TelemetrySample
 
 
 @dataclass(frozen=True)
@@ -80,7 +84,7 @@ class RelayConfig:
     """
 
     gs_host: str = "127.0.0.1"
-    gs_port: int = 5760
+    gs_port: int = DEFAULT_GS_PORT
     endpoints: ZenohEndpoints = field(default_factory=ZenohEndpoints)
     description: dict[str, Any] = field(default_factory=dict)
     control_period_s: float = 0.01
@@ -107,13 +111,6 @@ class RelayCounters(PublisherCounters):
     compute_us: list[float] = field(default_factory=list)
 
 
-def _percentiles(values: list[float]) -> dict[str, float | None]:
-    lat = sorted(values)
-    if not lat:
-        return {"p50": None, "p99": None, "max": None}
-    return {"p50": lat[len(lat) // 2], "p99": lat[min(len(lat) - 1, round(0.99 * (len(lat) - 1)))], "max": lat[-1]}
-
-
 class TelemetryRelay:
     """One controller link relayed to zenoh (module docstring).
 
@@ -128,7 +125,7 @@ class TelemetryRelay:
         self.config = config
         self.emit = emit
         self.counters = RelayCounters()
-        self.zenoh = FlightControllerZenoh(config.endpoints, config.description, self.counters, RELAY_QUEUE_BATCHES)
+        self.zenoh = FlightControllerZenoh(config.endpoints, config.description, self.counters, TELEMETRY_QUEUE_BATCHES)
         self.deriver = EventDeriver()
         self.texts = StatusTextAssembler()
         self.every = self._every(config.interval_us)
@@ -255,12 +252,12 @@ class TelemetryRelay:
 
     def _finish(self, linked_s: float) -> None:
         """Publish what is queued, then ``flight_end`` (module docstring)."""
-        self.zenoh.drain(10.0)
+        self.zenoh.drain(TELEMETRY_CLOSE_S)
         c = self.counters
         last: TelemetrySample | None = self.zenoh.last
         summary: dict[str, Any] = {
             "steps": c.telemetry_received, "switches": last.switches if last is not None else 0,
-            "compute_us": _percentiles(c.compute_us), "telemetry_published": c.telemetry_published,
+            "compute_us": compute_time_percentiles(c.compute_us), "telemetry_published": c.telemetry_published,
             "telemetry_dropped": c.telemetry_dropped + c.missing_steps, "source": "relay",
             "relay": self.report(),
         }

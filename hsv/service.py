@@ -22,8 +22,11 @@ from typing import Any
 
 from interfaces.errors import UsageError
 from interfaces.signing_keys import add_signing_key_argument
+from interfaces.topics import DEFAULT_GS_PORT, DEFAULT_PLANT_PORT, DEFAULT_VEHICLE, DEFAULT_ZENOH_PORT
 
 DEFAULT_ARTIFACT = Path("artifacts/gains-pdt.json")
+LOCAL_ZENOH_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_ZENOH_PORT}"
+"""The zenoh endpoint on this machine a controller listens on and a router serves by default."""
 
 
 def _cpu(text: str) -> int | None:
@@ -74,7 +77,7 @@ def _add_plant_endpoint(p: argparse.ArgumentParser, prefix: str, serial_help: st
     """The plant link's ends, ``hsv plant`` (``prefix`` "") and ``hsv fc`` ("plant-"): ``--{prefix}host``,
     ``--{prefix}port``, ``--{prefix}serial`` (help ``serial_help``) and ``--baud``, from the same $HSV_PLANT_*."""
     p.add_argument(f"--{prefix}host", default=_env("HSV_PLANT_HOST", "127.0.0.1"))
-    p.add_argument(f"--{prefix}port", type=int, default=int(_env("HSV_PLANT_PORT", "4560")))
+    p.add_argument(f"--{prefix}port", type=int, default=int(_env("HSV_PLANT_PORT", str(DEFAULT_PLANT_PORT))))
     p.add_argument(f"--{prefix}serial", metavar="DEVICE", default=_env("HSV_PLANT_SERIAL", ""), help=serial_help)
     _add_baud(p)
 
@@ -347,7 +350,7 @@ def _add_failsafe_timeouts(p: argparse.ArgumentParser, *, fc: bool, plant: bool)
 
 
 def _add_zenoh(p: argparse.ArgumentParser, *, mode: str, listen: str, connect: str) -> None:
-    p.add_argument("--vehicle", default=_env("HSV_VEHICLE", "hsv1"), help="vehicle name in zenoh keys")
+    p.add_argument("--vehicle", default=_env("HSV_VEHICLE", DEFAULT_VEHICLE), help="vehicle name in zenoh keys")
     p.add_argument("--zenoh-mode", default=_env("HSV_ZENOH_MODE", mode), choices=["peer", "client", "off"],
                    help="zenoh session mode ('off' disables zenoh)")
     p.add_argument("--zenoh-listen", default=_env("HSV_ZENOH_LISTEN", listen),
@@ -360,7 +363,7 @@ def register(sub: Any) -> None:
     """Add ``plant``, ``fc`` and ``router`` to the top-level subparsers (``up``: :mod:`hsv.up_cli`)."""
     scenario_default = _env("HSV_SCENARIO", "paper")
 
-    p = sub.add_parser("plant", help="run the plant simulator process (clock owner, TCP 4560)")
+    p = sub.add_parser("plant", help=f"run the plant simulator process (clock owner, TCP {DEFAULT_PLANT_PORT})")
     _add_plant_endpoint(p, "", "the controller's link on this serial device instead of the TCP listener (the same "
                               "MAVLink stream; the controller's HEARTBEAT opens it; default: $HSV_PLANT_SERIAL, TCP)")
     p.add_argument("--scenario", default=scenario_default)
@@ -383,7 +386,7 @@ def register(sub: Any) -> None:
     _add_failsafe_timeouts(p, fc=False, plant=True)
     p.set_defaults(handler=cmd_plant)
 
-    p = sub.add_parser("fc", help="run the flight controller process (GS on TCP 5760)")
+    p = sub.add_parser("fc", help=f"run the flight controller process (GS on TCP {DEFAULT_GS_PORT})")
     p.add_argument("--artifact", default=_env("HSV_ARTIFACT", str(DEFAULT_ARTIFACT)))
     p.add_argument("--impl", default=_env("HSV_FC_IMPL", "python"),
                    help="python (flight_controller/) or c (the C flight software, build/fsw/hsv-fc, built when "
@@ -392,7 +395,7 @@ def register(sub: Any) -> None:
     _add_plant_endpoint(p, "plant-", "reach the plant on this serial device instead of TCP (hsv plant --serial on "
                                      "the other end; default: $HSV_PLANT_SERIAL, TCP)")
     p.add_argument("--gs-host", default=_env("HSV_GS_HOST", "127.0.0.1"))
-    p.add_argument("--gs-port", type=int, default=int(_env("HSV_GS_PORT", "5760")))
+    p.add_argument("--gs-port", type=int, default=int(_env("HSV_GS_PORT", str(DEFAULT_GS_PORT))))
     p.add_argument("--control-period", type=float, default=float(_env("HSV_CONTROL_PERIOD_S", "0.01")))
     p.add_argument("--connect-timeout", type=float, default=600.0)
     p.add_argument("--log", default=_env("HSV_FC_LOG", ""), help="flight log CSV (one row per control step)")
@@ -406,7 +409,7 @@ def register(sub: Any) -> None:
     p.add_argument("--start-heading", type=float, default=float(_env("HSV_START_HDG", "270.0")),
                    help="its true heading, deg (HSV_START_HDG; default: $HSV_START_HDG or 270, west)")
     _add_loop_scheduling(p)
-    _add_zenoh(p, mode="peer", listen="tcp/127.0.0.1:7447", connect="")
+    _add_zenoh(p, mode="peer", listen=LOCAL_ZENOH_ENDPOINT, connect="")
     add_signing_key_argument(p)
     p.add_argument("--plant-signing-key", metavar="PATH", default=None,
                    help="sign the plant link (default: $HSV_PLANT_SIGNING_KEY; the plant needs the same key)")
@@ -421,6 +424,6 @@ def register(sub: Any) -> None:
 
     p = sub.add_parser("router", help="zenoh router in pure Python (explicit endpoints, no multicast; "
                                       "HSV_ZENOH_* credentials: mutual TLS, user/password)")
-    p.add_argument("--listen", default=_env("HSV_ZENOH_LISTEN", "tcp/127.0.0.1:7447"),
+    p.add_argument("--listen", default=_env("HSV_ZENOH_LISTEN", LOCAL_ZENOH_ENDPOINT),
                    help="comma-separated listen endpoints")
     p.set_defaults(handler=cmd_router)

@@ -18,8 +18,9 @@ import json
 import queue
 import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 from interfaces.topics import (
     DEFAULT_VEHICLE,
@@ -35,6 +36,12 @@ from interfaces.topics import (
 )
 from interfaces.zenoh_auth import ZenohCredentials, open_session
 
+TELEMETRY_QUEUE_BATCHES: Final[int] = 2500
+"""Telemetry batches the publishing thread may have queued (50 s of 1 kHz telemetry at 20 per batch):
+the ``max_pending`` of the controller's and the relay's :class:`FlightControllerZenoh`."""
+TELEMETRY_CLOSE_S: Final[float] = 10.0
+"""At the end of a flight, how long the queued telemetry may take to go out (:meth:`FlightControllerZenoh.drain`)."""
+
 
 @dataclass
 class PublisherCounters:
@@ -44,6 +51,18 @@ class PublisherCounters:
     telemetry_puts: int = 0
     telemetry_dropped: int = 0
     telemetry_failed_puts: int = 0
+
+
+def compute_time_percentiles(values_us: Iterable[float]) -> dict[str, float | None]:
+    """The ``compute_us`` of a ``flight_end`` summary (the controller's and the relay's): p50, p99 and max.
+
+    Over the sorted times t_0 <= ... <= t_{n-1}: p50 = t_{n // 2}, p99 = t_{min(n - 1, round(0.99 (n - 1)))},
+    max = t_{n-1}; all None for no times.
+    """
+    lat = sorted(values_us)
+    if not lat:
+        return {"p50": None, "p99": None, "max": None}
+    return {"p50": lat[len(lat) // 2], "p99": lat[min(len(lat) - 1, round(0.99 * (len(lat) - 1)))], "max": lat[-1]}
 
 
 @dataclass(frozen=True)

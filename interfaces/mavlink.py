@@ -73,6 +73,8 @@ SYSTEM_ID_GCS: Final[int] = 255
 """System id ground stations use by convention."""
 COMPONENT_ID_GCS: Final[int] = 190
 """MAV_COMP_ID_MISSIONPLANNER, the usual ground-station component id."""
+MAV_CMD_SET_MESSAGE_INTERVAL: Final[int] = 511
+"""common.xml's command a ground station streams a message with (param1 its id, param2 the interval in us)."""
 
 STATE_FLAG_LOCKSTEP: Final[int] = 1
 """HSV_STATE_FLAGS: the plant waits for the command answering this step."""

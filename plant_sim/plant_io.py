@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from interfaces.topics import DEFAULT_PLANT_PORT
+
 
 @dataclass(frozen=True)
 class PlantConfig:
@@ -86,7 +88,7 @@ class PlantConfig:
     """
 
     host: str = "127.0.0.1"
-    port: int = 4560
+    port: int = DEFAULT_PLANT_PORT
     serial_device: str = ""
     baud: int = 921600
     dt_s: float = 1e-3
