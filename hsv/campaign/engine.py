@@ -22,7 +22,7 @@ from flight_controller.controller import (
     switching_rule,
 )
 from flight_controller.law import SwitchedLPVLaw, discretise_filter
-from flight_controller.supervisor import RULE_CODES, Supervisor
+from flight_controller.supervisor import Supervisor, rule_tables
 from flight_controller.switching import SwitchingSequence, check_all
 from hsv.campaign import kernel
 from hsv.campaign.dispersions import Dispersions, RunDraws, draw_run, run_seeds
@@ -204,14 +204,9 @@ def shared_data(spec: CampaignSpec) -> _Shared:
     ref = reference_table(sc, art, x_trim.tolist())
     ratio = round(sc.control_period_s / sc.plant_dt_s)
     rule = switching_rule(art, cfg)
-    parts = art.partitions.partitions
-    def box(d: Any) -> list[float]:
-        return [d.velocity_lo_ftps, d.velocity_hi_ftps, d.altitude_lo_ft, d.altitude_hi_ft]
-
     lam_dom = np.array(SwitchedLPVLaw(art.gains_physical, art.domains).boxes)
-    sup_dom = np.array([box(p.domain) for p in parts])
-    core = np.array([box(p.core) for p in parts])
-    tau = np.array([rule.dwell_for(i) if rule.kind in ("pdt", "mpdt") else 0.0 for i in range(len(parts))])
+    domains, cores, taus, rule_code = rule_tables(art.partitions, rule)
+    sup_dom, core, tau = np.array(domains), np.array(cores), np.array(taus)
     ff = feedforward_matrices(art) if cfg.reference_feedforward else None
     filt = art.actuator_filter
     a_d, b_d, c_avg, d_avg = discretise_filter(filt.a_u, filt.b_u, filt.c_u, sc.control_period_s)
@@ -229,8 +224,8 @@ def shared_data(spec: CampaignSpec) -> _Shared:
     args = (
         np.ascontiguousarray(ref), np.ascontiguousarray(gains), np.ascontiguousarray(lyap), float(entry),
         lam_dom, sup_dom, core, tau,
-        RULE_CODES[rule.kind], int(art.q_max), float(cfg.persistence_period_s), bool(cfg.initial_dwell_satisfied),
-        np.ascontiguousarray(ff) if ff is not None else np.zeros((len(parts), 6, 6, 6)), ff is not None,
+        rule_code, int(art.q_max), float(cfg.persistence_period_s), bool(cfg.initial_dwell_satisfied),
+        np.ascontiguousarray(ff) if ff is not None else np.zeros((len(domains), 6, 6, 6)), ff is not None,
         np.ascontiguousarray(a_d), np.ascontiguousarray(b_d), np.ascontiguousarray(c_avg),
         np.ascontiguousarray(d_avg),
         np.array([lim.phi_min, lim.phi_max, lim.delta_e_min_rad, lim.delta_e_max_rad]), bool(cfg.anti_windup),
