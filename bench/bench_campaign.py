@@ -21,7 +21,6 @@ local timings: a campaign pays it once.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -32,6 +31,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _common import argument_parser
 
 from hsv.campaign.cluster import loopback_cluster
 from hsv.campaign.dispersions import load_dispersions
@@ -49,8 +49,7 @@ def _rate(spec: CampaignSpec, runs: int, workers: int, scheduler: str | None = N
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--artifact", default="artifacts/gains-pdt.json")
+    ap = argument_parser(__doc__)
     ap.add_argument("--duration", type=float, default=60.0, help="flight length, s (default 60)")
     ap.add_argument("--runs", type=int, default=1200, help="runs per executor measurement (default 1200)")
     ap.add_argument("--scalar-runs", type=int, default=8, help="runs of the scalar baseline (default 8)")

@@ -14,7 +14,7 @@ JSON object.
   dispersion was sized for the earlier paper-formulation gains, which departed from 20 ft or
   0.05 deg, and is kept so that the throughput stays comparable between runs), flown together with
   :class:`plant_sim.compiled.BatchRK4` and
-  :class:`flight_controller.controller.BatchSwitchedLPVController`, regulating about the nominal
+  :class:`hsv.batch_controller.BatchSwitchedLPVController`, regulating about the nominal
   trim (no reference steps), in trajectory-steps per second.
   Baseline: the one-trajectory loop above run for each trajectory in turn.
 
@@ -31,48 +31,37 @@ One CPU, one BLAS thread; best of several repeats (the machine is shared).
 
 from __future__ import annotations
 
+import json
+import math
 import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+from _common import ONE_BLAS_THREAD, argument_parser, pin_one_cpu
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import math  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import Any  # noqa: E402
-
-import numpy as np  # noqa: E402
-
+os.environ.update(ONE_BLAS_THREAD)  # before numpy is imported
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from flight_controller.controller import SwitchedLPVController  # noqa: E402
-from hsv.batch_controller import BatchSwitchedLPVController  # noqa: E402
-from hsv.scenario import initial_state, load_scenario  # noqa: E402
-from interfaces.artifact import GainsArtifact, load_artifact  # noqa: E402
-from plant_sim.compiled import BatchRK4  # noqa: E402
-from plant_sim.model import derivatives_batch  # noqa: E402
-from plant_sim.params import VehicleParams, default_vehicle  # noqa: E402
-from plant_sim.stepper import PlantStepper, paper_disturbance  # noqa: E402
+import numpy as np
+
+from flight_controller.controller import SwitchedLPVController
+from hsv.batch_controller import BatchSwitchedLPVController
+from hsv.scenario import initial_state, load_scenario
+from interfaces.artifact import GainsArtifact, load_artifact
+from plant_sim.compiled import BatchRK4
+from plant_sim.model import derivatives_batch
+from plant_sim.params import VehicleParams, default_vehicle
+from plant_sim.stepper import PlantStepper, paper_disturbance
 
 TARGET_SINGLE_PLANT_STEPS_PER_S = 50_000.0
 TARGET_BATCH_TRAJ_STEPS_PER_S = 2_000_000.0
 DT_S = 1e-3
 PERIOD_S = 1e-2
 RATIO = 10
-
-
-def pin_one_cpu() -> int | None:
-    """Pin to one CPU (the last allowed); return it or None."""
-    if not hasattr(os, "sched_setaffinity"):
-        return None
-    cpu = max(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {cpu})
-    return cpu
 
 
 def fast_single(params: VehicleParams, art: GainsArtifact, x0: list[float],
@@ -237,8 +226,7 @@ def best(fn: Callable[[], tuple[float, Any]], repeats: int) -> float:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--artifact", default="artifacts/gains-pdt.json", help="gains artifact to fly")
+    ap = argument_parser(__doc__)
     ap.add_argument("--n-batch", type=int, default=1000, help="Monte Carlo trajectories (>= 100)")
     ap.add_argument("--horizon", type=float, default=10.0, help="simulated seconds per measurement")
     ap.add_argument("--repeats", type=int, default=3)

@@ -23,7 +23,6 @@ Usage: ``python bench/bench_fsw.py [--artifact artifacts/gains-pdt.json] [--lock
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -33,6 +32,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from _common import argument_parser
 from bench_service import fly, mavlink_round_trip_us, percentiles
 
 
@@ -110,8 +110,7 @@ def replayed_step_us(artifact: Path, tmp: Path, n: int = 20000) -> dict[str, Any
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--artifact", default="artifacts/gains-pdt.json")
+    ap = argument_parser(__doc__)
     ap.add_argument("--lockstep-s", type=float, default=60.0, help="simulated seconds of each lockstep flight")
     ap.add_argument("--repeats", type=int, default=3, help="lockstep flights per controller (the best counts)")
     args = ap.parse_args()

@@ -24,30 +24,27 @@ Best of several repeats (the machine is shared; the best run is the one least di
 
 from __future__ import annotations
 
+import json
+import math
 import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
 
-# one BLAS/OpenMP thread: set before numpy is imported. OPENBLAS_CORETYPE, if set, is left as is.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+from _common import ONE_BLAS_THREAD, machine, pin_one_cpu
 
-import json  # noqa: E402
-import math  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-from numpy.typing import NDArray  # noqa: E402
-from scipy.integrate import solve_ivp  # noqa: E402
-
+os.environ.update(ONE_BLAS_THREAD)  # before numpy is imported
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from design.trim import trim  # noqa: E402
-from plant_sim.compiled import BatchRK4  # noqa: E402
-from plant_sim.model import ScalarModel, derivatives_batch  # noqa: E402
-from plant_sim.params import VehicleParams, default_vehicle  # noqa: E402
+import numpy as np
+from numpy.typing import NDArray
+from scipy.integrate import solve_ivp
+
+from design.trim import trim
+from plant_sim.compiled import BatchRK4
+from plant_sim.model import ScalarModel, derivatives_batch
+from plant_sim.params import VehicleParams, default_vehicle
 
 TARGET_SCALAR_STEPS_PER_S = 100_000.0
 TARGET_BATCH_TRAJ_STEPS_PER_S = 5_000_000.0
@@ -55,15 +52,6 @@ DT_S = 1e-3
 HORIZON_S = 1.0
 N_BATCH = 1000
 REPEATS = 7
-
-
-def pin_one_cpu() -> int | None:
-    """Pin this process to one CPU (the last allowed one); return it, or None if unsupported."""
-    if not hasattr(os, "sched_setaffinity"):
-        return None
-    cpu = max(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {cpu})
-    return cpu
 
 
 def best_time(fn: Callable[[], object], repeats: int = REPEATS) -> float:
@@ -273,10 +261,8 @@ def main() -> int:
     result = {
         "benchmark": "plant_sim.model: eq. (1) evaluations and fixed-step RK4",
         "machine": {
-            "cpu_model": _cpu_model(), "pinned_cpu": cpu, "blas_threads": 1,
-            "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
-            "python": platform.python_version(), "numpy": np.__version__,
-            "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+            **machine(), "pinned_cpu": cpu, "blas_threads": 1,
+            "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"), "numpy": np.__version__,
         },
         "setup": {
             "trim": {"velocity_ftps": 9000.0, "altitude_ft": 87500.0},
@@ -294,16 +280,6 @@ def main() -> int:
     }
     print(json.dumps(result, indent=2))
     return 0
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 if __name__ == "__main__":

@@ -22,7 +22,6 @@ Usage: ``python bench/bench_serial.py [--artifact artifacts/gains-pdt.json] [--d
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import tempfile
@@ -30,6 +29,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from _common import argument_parser
 from _service_common import free_port, hold_scenario_toml
 
 from hsv.orchestrator import Child
@@ -137,8 +137,7 @@ def baud_needed(state_bytes: float, command_bytes: float, rate_hz: float) -> dic
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--artifact", default="artifacts/gains-pdt.json")
+    parser = argument_parser(__doc__)
     parser.add_argument("--duration-s", type=float, default=20.0, help="simulated seconds per flight")
     args = parser.parse_args()
     artifact = Path(args.artifact).resolve()

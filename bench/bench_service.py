@@ -25,7 +25,6 @@ Usage: ``python bench/bench_service.py [--artifact artifacts/gains-pdt.json] [--
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import socket
@@ -37,6 +36,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from _common import argument_parser
 from _service_common import free_port, hold_scenario_toml
 
 from hsv.orchestrator import Child
@@ -264,8 +264,7 @@ def realtime_figures(out: dict[str, Any]) -> dict[str, Any]:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--artifact", default="artifacts/gains-pdt.json")
+    ap = argument_parser(__doc__)
     ap.add_argument("--lockstep-s", type=float, default=60.0, help="simulated seconds of each lockstep flight")
     ap.add_argument("--repeats", type=int, default=3, help="lockstep flights per variant (the best one counts)")
     ap.add_argument("--realtime-s", type=float, default=120.0, help="wall seconds of each real-time flight")

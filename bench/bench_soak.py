@@ -45,6 +45,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from _common import argument_parser
 from _service_common import free_port, hold_scenario_toml
 
 from hsv.orchestrator import Child
@@ -288,8 +289,7 @@ def soak(args: argparse.Namespace, artifact: Path, impl: str, keep: Path | None)
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--artifact", default="artifacts/gains-pdt.json")
+    ap = argument_parser(__doc__)
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--warmup-s", type=float, default=20.0, help="RSS at start is sampled this long into the flight")
     ap.add_argument("--rt-priority", type=int, default=0)
