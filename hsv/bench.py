@@ -23,6 +23,7 @@ BENCHMARKS: dict[str, str] = {
     "soak": "bench_soak.py",
     "serial": "bench_serial.py",
     "fsw": "bench_fsw.py",
+    "one-model": "bench_one_model.py",
 }
 
 
