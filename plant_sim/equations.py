@@ -151,6 +151,27 @@ def derivatives(
     return dh, dv, da + q, q, dq, e1d, de1d, e2d, de2d
 
 
+def rk4_stage(
+    c: Any, h: Any, v: Any, a: Any, th: Any, q: Any, e1: Any, e1d: Any, e2: Any, e2d: Any, step: float,
+    dh: Any, dv: Any, da: Any, dq: Any, dr: Any, ds: Any, qk: Any, rk: Any, sk: Any, held: Held,
+    w1: Any, w2: Any, ug: Any, ag: Any, exact_cos: bool,
+) -> tuple[Any, ...]:
+    """An RK4 stage after the first, at the state x + step k of :func:`rk4_point`.
+
+    k is the previous stage: its (H', V', alpha', Q', eta1'', eta2'') ``dh`` ... ``ds`` and its
+    kinematic rows ``qk``, ``rk``, ``sk`` (theta', eta1', eta2'); ``held`` the eight terms of
+    :func:`held_terms` (one argument: a call of more than 30 arguments is compiled as ``f(*args)``,
+    which numba cannot inline). Returns this stage's six and its own kinematic rows (Q, eta1_dot,
+    eta2_dot of the stage state, read off it, not evaluated).
+    """
+    qn, rn, sn = q + step * dq, e1d + step * dr, e2d + step * ds
+    t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u = held
+    dh_n, dv_n, da_n, dq_n, dr_n, ds_n = stage(c, h + step * dh, v + step * dv, a + step * da, th + step * qk,
+                                               e1 + step * rk, rn, e2 + step * sk, sn,
+                                               t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, ug, ag, exact_cos)
+    return dh_n, dv_n, da_n + qn, dq_n, dr_n, ds_n, qn, rn, sn
+
+
 def rk4_point(
     c: Any, h: Any, v: Any, a: Any, th: Any, q: Any, e1: Any, e1d: Any, e2: Any, e2d: Any,
     t3: Any, t2: Any, t1: Any, t0: Any, cl_u: Any, cd_u: Any, cm_u: Any, n2_u: Any,
@@ -158,29 +179,24 @@ def rk4_point(
 ) -> State:
     """One classical RK4 step of one state at held input (t*, *_u), disturbances and gust.
 
-    The kinematic rows (theta' = Q, eta_i' = eta_i_dot) are read off the stage states, not
-    evaluated.
+    Stages 2-4 are :func:`rk4_stage` at half, half and one step; the kinematic rows (theta' = Q,
+    eta_i' = eta_i_dot) are read off the stage states, not evaluated.
     """
     hd = 0.5 * dt
     sixth = dt / 6.0
     dh1, dv1, da1, dq1, dr1, ds1 = stage(c, h, v, a, th, e1, e1d, e2, e2d,
                                          t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, ug, ag, exact_cos)
     da1 += q
-    q2, r2, s2 = q + hd * dq1, e1d + hd * dr1, e2d + hd * ds1
-    dh2, dv2, da2, dq2, dr2, ds2 = stage(c, h + hd * dh1, v + hd * dv1, a + hd * da1, th + hd * q,
-                                         e1 + hd * e1d, r2, e2 + hd * e2d, s2,
-                                         t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, ug, ag, exact_cos)
-    da2 += q2
-    q3, r3, s3 = q + hd * dq2, e1d + hd * dr2, e2d + hd * ds2
-    dh3, dv3, da3, dq3, dr3, ds3 = stage(c, h + hd * dh2, v + hd * dv2, a + hd * da2, th + hd * q2,
-                                         e1 + hd * r2, r3, e2 + hd * s2, s3,
-                                         t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, ug, ag, exact_cos)
-    da3 += q3
-    q4, r4, s4 = q + dt * dq3, e1d + dt * dr3, e2d + dt * ds3
-    dh4, dv4, da4, dq4, dr4, ds4 = stage(c, h + dt * dh3, v + dt * dv3, a + dt * da3, th + dt * q3,
-                                         e1 + dt * r3, r4, e2 + dt * s3, s4,
-                                         t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u, w1, w2, ug, ag, exact_cos)
-    da4 += q4
+    held = (t3, t2, t1, t0, cl_u, cd_u, cm_u, n2_u)
+    dh2, dv2, da2, dq2, dr2, ds2, q2, r2, s2 = rk4_stage(c, h, v, a, th, q, e1, e1d, e2, e2d, hd,
+                                                         dh1, dv1, da1, dq1, dr1, ds1, q, e1d, e2d, held,
+                                                         w1, w2, ug, ag, exact_cos)
+    dh3, dv3, da3, dq3, dr3, ds3, q3, r3, s3 = rk4_stage(c, h, v, a, th, q, e1, e1d, e2, e2d, hd,
+                                                         dh2, dv2, da2, dq2, dr2, ds2, q2, r2, s2, held,
+                                                         w1, w2, ug, ag, exact_cos)
+    dh4, dv4, da4, dq4, dr4, ds4, q4, r4, s4 = rk4_stage(c, h, v, a, th, q, e1, e1d, e2, e2d, dt,
+                                                         dh3, dv3, da3, dq3, dr3, ds3, q3, r3, s3, held,
+                                                         w1, w2, ug, ag, exact_cos)
     return (
         h + sixth * (dh1 + 2.0 * dh2 + 2.0 * dh3 + dh4),
         v + sixth * (dv1 + 2.0 * dv2 + 2.0 * dv3 + dv4),
@@ -205,6 +221,6 @@ def paper_disturbance(t_s: float) -> tuple[float, float]:
     return 0.1 * s, 0.2 * s
 
 
-COMPILED = ("held_terms", "gust_angle_of_attack_rad", "cos_from_sin", "stage", "derivatives", "rk4_point",
-            "paper_disturbance")
+COMPILED = ("held_terms", "gust_angle_of_attack_rad", "cos_from_sin", "stage", "derivatives", "rk4_stage",
+            "rk4_point", "paper_disturbance")
 """The functions built by :func:`plant_sim.jit.compile_functions` (all inlined into their callers)."""
