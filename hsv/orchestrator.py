@@ -39,7 +39,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -179,30 +179,31 @@ def up(options: UpOptions) -> dict[str, Any]:
             print(f"hsv up: run directory {run_dir}", file=sys.stderr, flush=True)
 
 
+@dataclass(eq=False)
 class _Flight:
-    def __init__(self, options: UpOptions, scenario: Any, run_dir: Path, key_path: Path | None,
-                 key: bytes | None) -> None:
-        self.o = options
-        self.key_path = key_path
-        self.key = key
-        self.stopped = False
-        self.scenario = scenario
-        self.run_dir = run_dir
-        self.children: list[Child] = []
-        self.link: Any = None
-        self.accepted = 0
-        self.refused = 0
-        self.injections_accepted = 0
-        self.refusals: list[str] = []
-        self.interrupted = False
-        self.viewer_url: str | None = None
-        self.done: dict[str, dict[str, Any]] = {}
-        """The children's ``done`` summaries as they come (plant, fc, relay, bridge)."""
-        self.flying = False
-        """The start gate is open (the controller follows the plant's end from then on)."""
-        self.run_dir_named = False
-        self.t_wall0 = time.monotonic()
-        self.serial_bytes: dict[str, Any] | None = None
+    """One ``hsv up`` flight: its options and run directory, its children and what they reported."""
+
+    o: UpOptions
+    scenario: Any
+    run_dir: Path
+    key_path: Path | None
+    key: bytes | None
+    stopped: bool = False
+    children: list[Child] = field(default_factory=list)
+    link: Any = None
+    accepted: int = 0
+    refused: int = 0
+    injections_accepted: int = 0
+    refusals: list[str] = field(default_factory=list)
+    interrupted: bool = False
+    viewer_url: str | None = None
+    done: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """The children's ``done`` summaries as they come (plant, fc, relay, bridge)."""
+    flying: bool = False
+    """The start gate is open (the controller follows the plant's end from then on)."""
+    run_dir_named: bool = False
+    t_wall0: float = field(default_factory=time.monotonic)
+    serial_bytes: dict[str, Any] | None = None
 
     def _say(self, text: str) -> None:
         if self.o.progress:
