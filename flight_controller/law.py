@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from interfaces.schedule import select_level
+from interfaces.schedule import SCHEDULE_STATES, select_level
 from interfaces.weights import N_VERTICES, PolytopeDomain
 
 FloatArray = NDArray[np.float64]
@@ -163,8 +163,9 @@ class SwitchedLPVLaw:
 # ---------------------------------------------------------------- the law's step on arrays (compiled form)
 #
 # The functions below take plain scalars and arrays and loop explicitly: the interpreter runs them
-# (tests), and the campaign kernel (hsv.campaign.kernel) compiles them with numba
-# (plant_sim.jit.compile_functions), so a campaign flies this code. The Python controller
+# (tests), and the campaign kernel (hsv.campaign.kernel) and the batch controller
+# (hsv.batch_controller) compile them with numba (plant_sim.jit.compile_functions), so a campaign
+# flies this code (control_step, the law's whole step after the supervisor). The Python controller
 # (flight_controller.controller) runs the same steps with numpy products fused per mode; the tests
 # hold the two equal to round-off (tests/test_campaign.py).
 
@@ -200,63 +201,151 @@ def solve_feedforward(m: Any, altitude_rate_ftps: float, velocity_rate_ftps2: fl
     return d[0], d[1], d[2], d[3], d[4], d[5]
 
 
-def feedforward_step(ff_mode: Any, lam: Weights, altitude_rate_ftps: float, velocity_rate_ftps2: float,
+def feedforward_step(ff: Any, mode: int, lam: Weights, altitude_rate_ftps: float, velocity_rate_ftps2: float,
                      work: Any) -> tuple[float, float, float, float, float, float]:
     """[d_alpha, d_theta, d_eta1, d_eta2, d_phi, d_delta_e] of the feed-forward
-    (:func:`flight_controller.controller.feedforward_deviation`): the mode's six vertex matrices
-    ``ff_mode`` (6, 6, 6) weighted by ``lam``, solved; ``work`` is a (6, 6) scratch matrix."""
+    (:func:`flight_controller.controller.feedforward_deviation`): the six vertex matrices ``ff[mode]``
+    (``ff`` (M, 6, 6, 6)) weighted by ``lam``, solved; ``work`` is a (6, 6) scratch matrix."""
     l0, l1, l2, l3, l4, l5 = lam
     for r in range(6):
         for q in range(6):
-            work[r, q] = (l0 * ff_mode[0, r, q] + l1 * ff_mode[1, r, q] + l2 * ff_mode[2, r, q]
-                          + l3 * ff_mode[3, r, q] + l4 * ff_mode[4, r, q] + l5 * ff_mode[5, r, q])
+            work[r, q] = (l0 * ff[mode, 0, r, q] + l1 * ff[mode, 1, r, q] + l2 * ff[mode, 2, r, q]
+                          + l3 * ff[mode, 3, r, q] + l4 * ff[mode, 4, r, q] + l5 * ff[mode, 5, r, q])
     return solve_feedforward(work, altitude_rate_ftps, velocity_rate_ftps2)
 
 
-def quadratic_upper(r: Any, x: Any) -> float:
-    """x' P x = |R x|^2 with R the upper Cholesky factor of P (half the products of x' P x)."""
+def quadratic_upper(r: Any, level: int, x_cl: Any) -> float:
+    """x_r' P_l x_r = |R_l x_r|^2 with R_l = ``r[level]`` the upper Cholesky factor of P_l and x_r the
+    schedule's states :data:`interfaces.schedule.SCHEDULE_STATES` of ``x_cl`` (half the products of x' P x)."""
+    n = len(SCHEDULE_STATES)
     acc = 0.0
-    for a in range(x.shape[0]):
+    for a in range(n):
         row = 0.0
-        for b in range(a, x.shape[0]):
-            row += r[a, b] * x[b]
+        for b in range(a, n):
+            row += r[level, a, b] * x_cl[SCHEDULE_STATES[b]]
         acc += row * row
     return acc
 
 
-def scheduled_level(lyap_upper: Any, entry_value: float, x_r: Any, level: int, values: Any) -> int:
+def scheduled_level(lyap_upper: Any, entry_value: float, x_cl: Any, level: int, values: Any) -> int:
     """The gain level to fly (:func:`interfaces.schedule.select_level`) from the levels' x_r' P_l x_r.
 
-    ``lyap_upper`` (L, n, n): the upper Cholesky factors R_l of P_l = R_l' R_l; ``values`` (L,)
+    ``lyap_upper`` (L, n, n): the upper Cholesky factors R_l of P_l = R_l' R_l; ``x_cl`` the
+    closed-loop state (x_r its schedule's states, :func:`quadratic_upper`); ``values`` (L,)
     scratch. select_level reads the outer levels' values only when the state has left the active
     level's set: inside it, only the active and the inner levels' forms are evaluated.
     """
-    values[level] = quadratic_upper(lyap_upper[level], x_r)
+    values[level] = quadratic_upper(lyap_upper, level, x_cl)
     lo = 0 if values[level] > 1.0 else level
     for q in range(lo):
         values[q] = math.inf
     for q in range(lo, values.shape[0]):
         if q != level:
-            values[q] = quadratic_upper(lyap_upper[q], x_r)
+            values[q] = quadratic_upper(lyap_upper, q, x_cl)
     return select_level(values, level, entry_value)
 
 
-def law_command(gains: Any, level: int, mode: int, lam: Weights, x_cl: Any, k_work: Any, a_d: Any, b_d: Any,
-                c_avg: Any, d_avg: Any, lim: Any, u_eq_phi: float, u_eq_de: float, dxe_h: float, dxe_v: float,
-                anti_windup: bool) -> tuple[float, float, bool, float, float, float, float, float, float]:
-    """One step of the law after the supervisor (module docstring): eq. (14), the filter, saturation, windup.
+def stacked_filter(a_d: Any, b_d: Any, c_avg: Any, d_avg: Any) -> Any:
+    """The filter's discretisation (:func:`discretise_filter`) as one (6, 6) map [f_avg; x_u(k+1)] =
+    [C_avg D_avg; A_d B_d] [x_u; v], the form :func:`control_step` reads."""
+    fm = np.empty((6, 6))
+    for r in range(2):
+        for q in range(4):
+            fm[r, q] = c_avg[r, q]
+        for q in range(2):
+            fm[r, 4 + q] = d_avg[r, q]
+    for r in range(4):
+        for q in range(4):
+            fm[2 + r, q] = a_d[r, q]
+        for q in range(2):
+            fm[2 + r, 4 + q] = b_d[r, q]
+    return fm
 
-    v = K_i(rho) x_cl with K_i(rho) = sum_k lambda_k K_ik (``gains`` (L, M, 6, 2, 15) the vertex
-    gains per level and mode, ``k_work`` a (2, 15) scratch); u = u_eq + f_avg with f_avg = C_avg
-    x_u + D_avg v; the clip to ``lim`` = [phi_lo, phi_hi, de_lo, de_hi]; x_e + dx_e unless
-    :func:`integrator_frozen`; A_d x_u + B_d v. x_e and x_u are read from ``x_cl`` (its entries
-    9-10 and 11-14).
+
+def step_scratch(n_levels: int) -> tuple[Any, Any, Any]:
+    """The scratch arrays of :func:`control_step`: the levels' values, K(rho) (2, 15) and the
+    feed-forward's (6, 6), allocated once by a caller that steps many times."""
+    return np.empty(n_levels), np.empty((2, 15)), np.empty((6, 6))
+
+
+def control_step(x_cl: Any, ref: Any, k: int, mode: int, lam_dom: Any, ff: Any, ff_on: bool, gains: Any, lyap: Any,
+                 entry_value: float, level: int, fm: Any, lim: Any, anti_windup: bool, h: float, values: Any,
+                 k_work: Any, m_work: Any) -> tuple[float, float, bool, int]:
+    """One control period of the law after the supervisor, in the active ``mode``: the compiled form of
+    :meth:`flight_controller.controller.SwitchedLPVController.step` (module docstring).
+
+    The weights lambda_k(V, H) of eq. (4) at the measured (V, H), clipped to the mode's box
+    (:func:`clipped_weights`); the equilibrium x_eq = (H_r, V_r, alpha, theta = alpha, 0, eta1, 0,
+    eta2, 0), u_eq and, with the feed-forward on and the reference moving, its climb and
+    acceleration deviation (:func:`feedforward_step`); x_cl = [x - x_eq, x_e, x_u]; the gain level
+    l (:func:`scheduled_level` on the schedule's states, when there are levels to choose from);
+    v = K^l_i(rho) x_cl with K^l_i(rho) = sum_k lambda_k K^l_ik (eq. 14); u = u_eq + f_avg with
+    f_avg = C_avg x_u + D_avg v, clipped to the input limits (:func:`saturate_command`); x_e + dx_e
+    with dx_e = (H - H_r, V - V_r) h unless :func:`integrator_frozen`; A_d x_u + B_d v.
+
+    The campaign kernel inlines it in its hot loop, where every array view and every array handed
+    down one more call costs reference counting: the tables are passed whole with their indices
+    (``ref`` and ``k``, ``ff`` and ``mode``), the filter as one map and x_cl carries the state in
+    and out.
+
+    Parameters
+    ----------
+    x_cl : ndarray, shape (15,)
+        In: [x; x_e; x_u], the measured state and the integrator and filter states. Out: [x - x_eq;
+        x_e; x_u] with x_e and x_u those of the next period.
+    ref : ndarray, shape (K, >= 9)
+        The reference table; row ``k`` is H_r, V_r, H_r', V_r', alpha_eq, phi_eq, de_eq, eta1_eq,
+        eta2_eq (:data:`hsv.campaign.kernel.N_REF`).
+    k : int
+        The row of ``ref`` to fly.
+    mode : int
+        The active mode (the supervisor's decision).
+    lam_dom : ndarray, shape (M, 4)
+        Per mode the box of :func:`clipped_weights` (V_lo, 1 / V width, H_lo, 1 / H width).
+    ff : ndarray, shape (M, 6, 6, 6)
+        The feed-forward's vertex matrices, used when ``ff_on`` and H_r' or V_r' is not zero.
+    ff_on : bool
+    gains : ndarray, shape (L, M, 6, 2, 15)
+        The vertex gains K^l_ik per level and mode.
+    lyap : ndarray, shape (L, 11, 11)
+        The upper Cholesky factors R_l of the levels' P_l = R_l' R_l (:func:`scheduled_level`).
+    entry_value : float
+        The schedule's inward threshold (:func:`interfaces.schedule.select_level`).
+    level : int
+        The level flown in the last period.
+    fm : ndarray, shape (6, 6)
+        The filter's discretisation, :func:`stacked_filter`.
+    lim : ndarray, shape (4,)
+        [phi_lo, phi_hi, de_lo, de_hi].
+    anti_windup : bool
+        Conditional integration on.
+    h : float
+        The control period (s).
+    values, k_work, m_work : ndarray
+        Scratch, :func:`step_scratch` of the number of levels L.
 
     Returns
     -------
-    (phi, delta_e, saturated, x_e (2 entries), x_u (4 entries))
-        The command and the integrator and filter states of the next step.
+    (phi, delta_e, saturated, level)
+        The clipped command, whether it was clipped, and the level flown.
     """
+    h_r, v_r, h_rate, v_rate = ref[k, 0], ref[k, 1], ref[k, 2], ref[k, 3]
+    lam = clipped_weights(x_cl[1], x_cl[0], lam_dom[mode, 0], lam_dom[mode, 1], lam_dom[mode, 2], lam_dom[mode, 3])
+    ea, u_eq_phi, u_eq_de, e1q, e2q = ref[k, 4], ref[k, 5], ref[k, 6], ref[k, 7], ref[k, 8]
+    et = ea
+    if ff_on and (h_rate != 0.0 or v_rate != 0.0):
+        da, dth, d1, d2, dp, dd = feedforward_step(ff, mode, lam, h_rate, v_rate, m_work)
+        ea, et, e1q, e2q = ea + da, et + dth, e1q + d1, e2q + d2
+        u_eq_phi, u_eq_de = u_eq_phi + dp, u_eq_de + dd
+    x_cl[0] -= h_r
+    x_cl[1] -= v_r
+    x_cl[2] -= ea
+    x_cl[3] -= et
+    x_cl[5] -= e1q
+    x_cl[7] -= e2q
+    if gains.shape[0] > 1:
+        level = scheduled_level(lyap, entry_value, x_cl, level, values)
+    # eq. (14): K^l_i(rho) and v
     l0, l1, l2, l3, l4, l5 = lam
     for r in range(2):
         for q in range(15):
@@ -268,25 +357,25 @@ def law_command(gains: Any, level: int, mode: int, lam: Weights, x_cl: Any, k_wo
     for q in range(15):
         v0 += k_work[0, q] * x_cl[q]
         v1 += k_work[1, q] * x_cl[q]
+    # the filter's period average, saturation, conditional integration, the filter's next state
     xu0, xu1, xu2, xu3 = x_cl[11], x_cl[12], x_cl[13], x_cl[14]
-    f0 = c_avg[0, 0] * xu0 + c_avg[0, 1] * xu1 + c_avg[0, 2] * xu2 + c_avg[0, 3] * xu3 \
-        + d_avg[0, 0] * v0 + d_avg[0, 1] * v1
-    f1 = c_avg[1, 0] * xu0 + c_avg[1, 1] * xu1 + c_avg[1, 2] * xu2 + c_avg[1, 3] * xu3 \
-        + d_avg[1, 0] * v0 + d_avg[1, 1] * v1
+    f0 = fm[0, 0] * xu0 + fm[0, 1] * xu1 + fm[0, 2] * xu2 + fm[0, 3] * xu3 + fm[0, 4] * v0 + fm[0, 5] * v1
+    f1 = fm[1, 0] * xu0 + fm[1, 1] * xu1 + fm[1, 2] * xu2 + fm[1, 3] * xu3 + fm[1, 4] * v0 + fm[1, 5] * v1
     phi, de, hi0, hi1, lo0, lo1 = saturate_command(u_eq_phi + f0, u_eq_de + f1, lim[0], lim[1], lim[2], lim[3])
     saturated = hi0 or hi1 or lo0 or lo1
-    frozen = False
-    if anti_windup and saturated:
-        frozen = integrator_frozen(hi0, hi1, lo0, lo1, k_work[0, 9] * dxe_h + k_work[0, 10] * dxe_v,
-                                   k_work[1, 9] * dxe_h + k_work[1, 10] * dxe_v)
-    xe0, xe1 = (x_cl[9], x_cl[10]) if frozen else (x_cl[9] + dxe_h, x_cl[10] + dxe_v)
-    return (phi, de, saturated, xe0, xe1,
-            a_d[0, 0] * xu0 + a_d[0, 1] * xu1 + a_d[0, 2] * xu2 + a_d[0, 3] * xu3 + b_d[0, 0] * v0 + b_d[0, 1] * v1,
-            a_d[1, 0] * xu0 + a_d[1, 1] * xu1 + a_d[1, 2] * xu2 + a_d[1, 3] * xu3 + b_d[1, 0] * v0 + b_d[1, 1] * v1,
-            a_d[2, 0] * xu0 + a_d[2, 1] * xu1 + a_d[2, 2] * xu2 + a_d[2, 3] * xu3 + b_d[2, 0] * v0 + b_d[2, 1] * v1,
-            a_d[3, 0] * xu0 + a_d[3, 1] * xu1 + a_d[3, 2] * xu2 + a_d[3, 3] * xu3 + b_d[3, 0] * v0 + b_d[3, 1] * v1)
+    dxe_h, dxe_v = x_cl[0] * h, x_cl[1] * h
+    frozen = anti_windup and saturated and integrator_frozen(
+        hi0, hi1, lo0, lo1, k_work[0, 9] * dxe_h + k_work[0, 10] * dxe_v, k_work[1, 9] * dxe_h + k_work[1, 10] * dxe_v)
+    if not frozen:
+        x_cl[9], x_cl[10] = x_cl[9] + dxe_h, x_cl[10] + dxe_v
+    for r in range(4):
+        x_cl[11 + r] = (fm[2 + r, 0] * xu0 + fm[2 + r, 1] * xu1 + fm[2 + r, 2] * xu2 + fm[2 + r, 3] * xu3
+                        + fm[2 + r, 4] * v0 + fm[2 + r, 5] * v1)
+    return phi, de, saturated, level
 
 
 COMPILED = ("bernstein_weights", "clipped_weights", "saturate_command", "integrator_frozen", "solve_feedforward",
-            "feedforward_step", "quadratic_upper", "scheduled_level", "law_command")
-"""The functions the campaign kernel compiles (callees first; :func:`plant_sim.jit.compile_functions`)."""
+            "feedforward_step", "quadratic_upper", "scheduled_level", "stacked_filter", "step_scratch",
+            "control_step")
+"""The functions the campaign kernel and the batch controller compile (callees first;
+:func:`plant_sim.jit.compile_functions`)."""

@@ -3,9 +3,8 @@
 :class:`BatchSwitchedLPVController` flies every column of a state-major (9, N) batch through the
 law's compiled form, the functions the campaign kernel flies (:mod:`hsv.campaign.kernel`): one
 numba loop over the columns (:func:`step_columns`) calling the compiled
-:func:`flight_controller.supervisor.supervise_columns` and, per column,
-:func:`flight_controller.law.clipped_weights`, :func:`~flight_controller.law.feedforward_step`,
-:func:`~flight_controller.law.scheduled_level` and :func:`~flight_controller.law.law_command`.
+:func:`flight_controller.supervisor.supervise_columns` and, per column, the law's step
+:func:`flight_controller.law.control_step` (as the kernel does per run).
 The reference is shared by all trajectories: the prefilter, the equilibrium and its rates are
 computed once per step in Python by :class:`flight_controller.controller.SwitchedLPVController`.
 
@@ -30,17 +29,10 @@ from flight_controller.controller import (
     SwitchedLPVController,
     feedforward_matrices,
 )
-from flight_controller.law import (
-    clipped_weights,
-    discretise_filter,
-    feedforward_step,
-    law_command,
-    scheduled_level,
-)
+from flight_controller.law import control_step, discretise_filter, stacked_filter, step_scratch
 from flight_controller.supervisor import BatchSupervisor, supervise_columns
 from interfaces import schedule
-from interfaces.artifact import IDX_XE, GainsArtifact
-from interfaces.schedule import SCHEDULE_STATES
+from interfaces.artifact import GainsArtifact
 from plant_sim.jit import compile_functions
 
 __all__ = ["BatchSwitchedLPVController", "compiled_step_columns", "step_columns"]
@@ -48,8 +40,9 @@ __all__ = ["BatchSwitchedLPVController", "compiled_step_columns", "step_columns"
 FloatArray = NDArray[np.float64]
 
 N_REF = 9
-"""Entries of the shared reference of a step: H_r, V_r, H_r', V_r', alpha_eq, phi_eq, de_eq, eta1_eq, eta2_eq
-(the first columns of the campaign's reference table, :data:`hsv.campaign.kernel.N_REF`)."""
+"""Columns of the shared reference of a step: H_r, V_r, H_r', V_r', alpha_eq, phi_eq, de_eq, eta1_eq, eta2_eq
+(the first columns of the campaign's reference table, :data:`hsv.campaign.kernel.N_REF`; row 0 of
+:func:`flight_controller.law.control_step`'s ``ref``)."""
 
 
 def step_columns(
@@ -57,58 +50,36 @@ def step_columns(
     domain: Any, core: Any, tau: Any, rule: int, q_max: int, period_s: float, initial_dwell: bool,
     mode: Any, entered_s: Any, first: Any, run_count: Any, run_len_s: Any, switches: Any, waiting: Any,
     lam_dom: Any, ff: Any, ff_on: bool, gains: Any, lyap: Any, entry_value: float, level: Any, tail: Any,
-    a_d: Any, b_d: Any, c_avg: Any, d_avg: Any, lim: Any, anti_windup: bool, h: float,
+    fm: Any, lim: Any, anti_windup: bool, h: float,
 ) -> None:
     """One control period for every column of ``x`` (9, N); the commands go to ``u`` (2, N).
 
-    ``ref`` (:data:`N_REF`,) is the shared reference and equilibrium of the step. The supervisor's
+    ``ref`` (1, :data:`N_REF`) is the shared reference and equilibrium of the step. The supervisor's
     design arrays and state (``domain`` .. ``waiting``) are those of :func:`supervise_columns`
     (:meth:`BatchSupervisor.arguments`, :meth:`BatchSupervisor.state`); ``lam_dom`` (M, 4) the
-    boxes of :func:`clipped_weights`; ``ff`` (M, 6, 6, 6) the feed-forward matrices, used when
-    ``ff_on`` and the reference moves; ``gains`` (L, M, 6, 2, 15), ``lyap`` (L, 11, 11) the upper
-    Cholesky factors of the levels' P_l and ``entry_value`` (:func:`scheduled_level`); ``level``
-    (N,) the levels flown and ``tail`` (6, N) the integrator and filter states [x_e; x_u], both
-    updated in place; the filter's ``a_d`` .. ``d_avg``, ``lim`` = [phi_lo, phi_hi, de_lo, de_hi],
-    ``anti_windup`` and the period ``h`` as in :func:`law_command` (the campaign kernel's
-    conventions, :func:`hsv.campaign.kernel.fly_block`).
+    boxes of the weights; ``ff`` (M, 6, 6, 6) the feed-forward matrices, used when ``ff_on`` and
+    the reference moves; ``gains`` (L, M, 6, 2, 15), ``lyap`` (L, 11, 11) the upper Cholesky
+    factors of the levels' P_l and ``entry_value``; ``level`` (N,) the levels flown and ``tail``
+    (6, N) the integrator and filter states [x_e; x_u], both updated in place; the filter ``fm``
+    (:func:`flight_controller.law.stacked_filter`), ``lim`` = [phi_lo, phi_hi, de_lo, de_hi],
+    ``anti_windup`` and the period ``h``: each column is one call of
+    :func:`flight_controller.law.control_step` (the function the campaign kernel flies,
+    :func:`hsv.campaign.kernel.fly_block`).
     """
     supervise_columns(domain, core, tau, rule, q_max, period_s, initial_dwell, t_s, x[1], x[0], mode, entered_s,
                       first, run_count, run_len_s, switches, waiting)
-    h_r, v_r, h_rate, v_rate = ref[0], ref[1], ref[2], ref[3]
-    moving = ff_on and (h_rate != 0.0 or v_rate != 0.0)
-    n_lev = gains.shape[0]
-    kv = np.empty((2, 15))
     xcl = np.empty(15)
-    mm = np.empty((6, 6))
-    vals = np.empty(n_lev)
-    xr = np.empty(len(SCHEDULE_STATES))
+    vals, kv, mm = step_scratch(gains.shape[0])
     for j in range(x.shape[1]):
-        m = mode[j]
-        lam = clipped_weights(x[1, j], x[0, j], lam_dom[m, 0], lam_dom[m, 1], lam_dom[m, 2], lam_dom[m, 3])
-        # the equilibrium x_eq = (H_r, V_r, alpha, theta = alpha, 0, eta1, 0, eta2, 0), u_eq, and its feed-forward
-        alpha_eq, theta_eq, eta1_eq, eta2_eq, phi_eq, de_eq = ref[4], ref[4], ref[7], ref[8], ref[5], ref[6]
-        if moving:
-            da, dth, d1, d2, dp, dd = feedforward_step(ff[m], lam, h_rate, v_rate, mm)
-            alpha_eq, theta_eq, eta1_eq, eta2_eq = alpha_eq + da, theta_eq + dth, eta1_eq + d1, eta2_eq + d2
-            phi_eq, de_eq = phi_eq + dp, de_eq + dd
         for i in range(9):
             xcl[i] = x[i, j]
-        xcl[0] -= h_r
-        xcl[1] -= v_r
-        xcl[2] -= alpha_eq
-        xcl[3] -= theta_eq
-        xcl[5] -= eta1_eq
-        xcl[7] -= eta2_eq
         for i in range(6):
-            xcl[IDX_XE + i] = tail[i, j]
-        if n_lev > 1:
-            for i in range(len(SCHEDULE_STATES)):
-                xr[i] = xcl[SCHEDULE_STATES[i]]
-            level[j] = scheduled_level(lyap, entry_value, xr, level[j], vals)
-        (u[0, j], u[1, j], _, tail[0, j], tail[1, j], tail[2, j], tail[3, j], tail[4, j], tail[5, j]) = law_command(
-            gains, level[j], m, lam, xcl, kv, a_d, b_d, c_avg, d_avg, lim, phi_eq, de_eq, xcl[0] * h, xcl[1] * h,
-            anti_windup)
-
+            xcl[9 + i] = tail[i, j]
+        u[0, j], u[1, j], _, level[j] = control_step(
+            xcl, ref, 0, mode[j], lam_dom, ff, ff_on, gains, lyap, entry_value, level[j], fm, lim, anti_windup, h,
+            vals, kv, mm)
+        for i in range(6):
+            tail[i, j] = xcl[9 + i]
 
 _compiled: dict[str, Any] = {}
 
@@ -163,8 +134,7 @@ class BatchSwitchedLPVController:
                                  else np.array([lv.gains for lv in sched.levels])),
             np.ascontiguousarray(lyap), 1.0 if sched is None else float(sched.entry_value),
         )
-        self._filter = tuple(np.ascontiguousarray(a) for a in discretise_filter(
-            filt.a_u, filt.b_u, filt.c_u, self.config.control_period_s))
+        self._filter = stacked_filter(*discretise_filter(filt.a_u, filt.b_u, filt.c_u, self.config.control_period_s))
         self._lim = np.array([lim.phi_min, lim.phi_max, lim.delta_e_min_rad, lim.delta_e_max_rad])
         self._step = compiled_step_columns()
 
@@ -194,9 +164,9 @@ class BatchSwitchedLPVController:
         pf = self._scalar.prefilter
         h_r, v_r = pf.value
         x_eq, (phi_eq, de_eq) = self._scalar.equilibrium(v_r, h_r)
-        ref = np.array([h_r, v_r, pf.altitude.rate, pf.velocity.rate, x_eq[2], phi_eq, de_eq, x_eq[5], x_eq[7]])
+        ref = np.array([[h_r, v_r, pf.altitude.rate, pf.velocity.rate, x_eq[2], phi_eq, de_eq, x_eq[5], x_eq[7]]])
         u = np.empty((2, self.n))
         self._step(x, u, t_s, ref, *self.supervisor.arguments(), *self.supervisor.state(), *self._law, self.level,
-                   self._tail, *self._filter, self._lim, self.config.anti_windup, self.config.control_period_s)
+                   self._tail, self._filter, self._lim, self.config.anti_windup, self.config.control_period_s)
         pf.advance()
         return u

@@ -15,15 +15,16 @@ copy; ``tests/test_campaign.py`` checks the loop against :func:`hsv.sim.simulate
    the step's sensor noise;
 2. the supervisor proposes and gates the mode (:func:`flight_controller.supervisor.supervise`:
    hysteresis on the measured V, H; the PDT/MPDT tau- and T-portion rule), and the kernel
-   records every switch; the weights of eq. (4) (:func:`flight_controller.law.clipped_weights`);
-3. the shared prefiltered reference of step k (precomputed by the Python controller's prefilter:
-   it depends on no run) gives the equilibrium and, with the feed-forward, its climb and
-   acceleration deviation (:func:`flight_controller.law.feedforward_step`);
-4. the gain level of the schedule (:func:`flight_controller.law.scheduled_level`, with
-   :func:`interfaces.schedule.select_level`), then v = K^l_i(rho) x_cl (eq. 14), the actuator
+   records every switch;
+3. the law in the active mode, one call of :func:`flight_controller.law.control_step` (the
+   same function the batch controller flies, :func:`hsv.batch_controller.step_columns`): the
+   weights of eq. (4); the shared prefiltered reference of step k (precomputed by the Python
+   controller's prefilter: it depends on no run) gives the equilibrium and, with the
+   feed-forward, its climb and acceleration deviation; the gain level of the schedule
+   (:func:`interfaces.schedule.select_level`); then v = K^l_i(rho) x_cl (eq. 14), the actuator
    filter's period average, saturation and conditional integration, the filter's exact
-   discretisation (:func:`flight_controller.law.law_command`);
-5. the vehicle (its own, dispersed constants) flies the clipped command over h / dt RK4 steps
+   discretisation; the kernel records the level and counts the clipped steps;
+4. the vehicle (its own, dispersed constants) flies the clipped command over h / dt RK4 steps
    (:func:`plant_sim.equations.rk4_point`, the one model) under the scenario's disturbance (a
    table per plant step, the bits of :func:`plant_sim.equations.paper_disturbance`) and the gust
    sample of step k (u_g, alpha_g = w_g / V, :func:`plant_sim.equations.gust_angle_of_attack_rad`,
@@ -48,7 +49,7 @@ from typing import Any
 import numpy as np
 
 from flight_controller import law, supervisor
-from flight_controller.law import clipped_weights, feedforward_step, law_command, scheduled_level
+from flight_controller.law import control_step, stacked_filter, step_scratch
 from flight_controller.supervisor import RULE_ARBITRARY, RULE_DWELL, RULE_NONE, supervise
 from interfaces import schedule
 from plant_sim.compiled import compiled_equations
@@ -82,14 +83,13 @@ def fly_block(
 
     Shared: ``ref`` (K, :data:`N_REF`); ``gains`` (L, M, 6, 2, 15) per gain level (L = 1 without a
     schedule); ``lyap`` (L, 11, 11) the upper Cholesky factors R_l of the levels' certified sets
-P_l = R_l' R_l on the schedule's states and
-    ``entry_value`` the inward threshold (:func:`interfaces.schedule.select_level`, compiled here);
-    ``lam_dom``, ``sup_dom``,
-    ``core`` (M, 4) boxes [V_lo, V_hi, H_lo, H_hi] of the weights, the hysteresis and the
-    partition cores; ``tau`` (M,); ``ff`` (M, 6, 6, 6); the filter's ``a_d`` (4, 4), ``b_d``
-    (4, 2), ``c_avg`` (2, 4), ``d_avg`` (2, 2); ``lim`` = [phi_lo, phi_hi, de_lo, de_hi]; the
-    gust's ``g_phi``, ``g_lf`` (3, 3), ``g_c`` (2, 3); ``dist`` (K h / dt, 2) the disturbances (w1,
-    w2) per plant step, or (0, 2) for none.
+    P_l = R_l' R_l on the schedule's states and ``entry_value`` the inward threshold
+    (:func:`interfaces.schedule.select_level`, compiled here); ``lam_dom`` (M, 4) the boxes of the
+    weights (:func:`flight_controller.law.clipped_weights`); ``sup_dom``, ``core`` (M, 4) boxes
+    [V_lo, V_hi, H_lo, H_hi] of the hysteresis and the partition cores; ``tau`` (M,); ``ff`` (M, 6,
+    6, 6); the filter's ``a_d`` (4, 4), ``b_d`` (4, 2), ``c_avg`` (2, 4), ``d_avg`` (2, 2); ``lim``
+    = [phi_lo, phi_hi, de_lo, de_hi]; the gust's ``g_phi``, ``g_lf`` (3, 3), ``g_c`` (2, 3);
+    ``dist`` (K h / dt, 2) the disturbances (w1, w2) per plant step, or (0, 2) for none.
     Per run (row j): ``consts`` (N, 39) vehicle constants; ``x`` (N, 9) state; ``xf`` (N,
     :data:`N_F`) and ``xi`` (N, :data:`N_I`) controller and outcome state; ``gx`` (N, 3) gust
     filter state; ``delay_buf`` (N, d + 1, 9); ``outf`` (N, :data:`N_O`); ``sw_t``, ``sw_m``
@@ -103,13 +103,9 @@ P_l = R_l' R_l on the schedule's states and
     n_sw = sw_t.shape[1]
     has_noise = noise.shape[1] > 0
     recording = rec.shape[0] > 0
-    xm = np.empty(9)
-    kv = np.empty((2, 15))
     xcl = np.empty(15)
-    mm = np.empty((6, 6))
-    n_lev = gains.shape[0]
-    vals = np.empty(n_lev)
-    xr = np.empty(11)
+    vals, kv, mm = step_scratch(gains.shape[0])
+    fm = stacked_filter(a_d, b_d, c_avg, d_avg)
     has_dist = dist.shape[0] > 0
     for j in range(n_run):
         c = consts[j]
@@ -126,9 +122,9 @@ P_l = R_l' R_l on the schedule's states and
                 delay_buf[j, slot, i] = x[j, i]
             src = (k - delay) % n_buf if k >= delay else 0  # before d steps: the initial state
             for i in range(9):
-                xm[i] = delay_buf[j, src, i] + (noise[j, k - k0, i] if has_noise else 0.0)
-            hm, vm = xm[0], xm[1]
-            h_r, v_r, h_rate, v_rate = ref[k, 0], ref[k, 1], ref[k, 2], ref[k, 3]
+                xcl[i] = delay_buf[j, src, i] + (noise[j, k - k0, i] if has_noise else 0.0)
+            hm, vm = xcl[0], xcl[1]
+            h_r, v_r = ref[k, 0], ref[k, 1]
             e_h, e_v = x[j, 0] - h_r, x[j, 1] - v_r
             if abs(e_h) > outf[j, O_MAX_EH]:
                 outf[j, O_MAX_EH] = abs(e_h)
@@ -137,7 +133,7 @@ P_l = R_l' R_l on the schedule's states and
             if k % env_every == 0:
                 env[j, k // env_every, 0] = e_v
                 env[j, k // env_every, 1] = e_h
-            # 3. supervisor (flight_controller.supervisor.supervise)
+            # 2. supervisor (flight_controller.supervisor.supervise)
             mode = xi[j, I_MODE]
             mode, _, switched, entered, first, run_count, run_len = supervise(
                 sup_dom[mode, 0], sup_dom[mode, 1], sup_dom[mode, 2], sup_dom[mode, 3], core, tau, rule, q_max,
@@ -151,36 +147,17 @@ P_l = R_l' R_l on the schedule's states and
                 xi[j, I_SWITCHES] = ns + 1
                 xi[j, I_MODE], xi[j, I_FIRST], xi[j, I_RUN_COUNT] = mode, 1 if first else 0, run_count
                 xf[j, F_ENTERED], xf[j, F_RUN_LEN] = entered, run_len
-            # weights of eq. (4), clipped to the active domain (flight_controller.law.clipped_weights)
-            lam = clipped_weights(vm, hm, lam_dom[mode, 0], lam_dom[mode, 1], lam_dom[mode, 2], lam_dom[mode, 3])
-            # 2. equilibrium and feed-forward (flight_controller.law.feedforward_step)
-            ea, phi_eq, de_eq, e1q, e2q = ref[k, 4], ref[k, 5], ref[k, 6], ref[k, 7], ref[k, 8]
-            et = ea
-            if ff_on and (h_rate != 0.0 or v_rate != 0.0):
-                da, dth, d1, d2, dp, dd = feedforward_step(ff[mode], lam, h_rate, v_rate, mm)
-                ea, et, e1q, e2q = ea + da, et + dth, e1q + d1, e2q + d2
-                phi_eq, de_eq = phi_eq + dp, de_eq + dd
-            # 4. level, law, filter, saturation, anti-windup (flight_controller.law)
-            xcl[0], xcl[1], xcl[2], xcl[3], xcl[4] = hm - h_r, vm - v_r, xm[2] - ea, xm[3] - et, xm[4]
-            xcl[5], xcl[6], xcl[7], xcl[8] = xm[5] - e1q, xm[6], xm[7] - e2q, xm[8]
+            # 3. the law (flight_controller.law.control_step) on the run's integrator and filter states
             for i in range(6):
                 xcl[9 + i] = xf[j, F_XE + i]
-            lev = xi[j, I_LEVEL]
-            if n_lev > 1:
-                for i in range(5):
-                    xr[i] = xcl[i]
-                for i in range(6):
-                    xr[5 + i] = xcl[9 + i]
-                lev = scheduled_level(lyap, entry_value, xr, lev, vals)
-                xi[j, I_LEVEL] = lev
-            phi, de, saturated, xe0, xe1, xu0, xu1, xu2, xu3 = law_command(
-                gains, lev, mode, lam, xcl, kv, a_d, b_d, c_avg, d_avg, lim, phi_eq, de_eq, (hm - h_r) * h,
-                (vm - v_r) * h, anti_windup)
-            xf[j, F_XE], xf[j, F_XE + 1] = xe0, xe1
-            xf[j, F_XU], xf[j, F_XU + 1], xf[j, F_XU + 2], xf[j, F_XU + 3] = xu0, xu1, xu2, xu3
+            phi, de, saturated, xi[j, I_LEVEL] = control_step(
+                xcl, ref, k, mode, lam_dom, ff, ff_on, gains, lyap, entry_value, xi[j, I_LEVEL], fm, lim, anti_windup,
+                h, vals, kv, mm)
+            for i in range(6):
+                xf[j, F_XE + i] = xcl[9 + i]
             if saturated:
                 xi[j, I_CLIPPED] += 1
-            # 5. vehicle, gust held over the period
+            # 4. vehicle, gust held over the period
             ug, wg, ag = 0.0, 0.0, 0.0
             if gust_on:
                 ug, wg = gust_output(g_c, gx[j, 0], gx[j, 1], gx[j, 2])
