@@ -29,6 +29,7 @@ from interfaces.mavlink import (
 )
 from interfaces.signing import setup_ground_station_signing
 from interfaces.state import M_PER_FT
+from interfaces.topics import DEFAULT_GS_PORT
 
 MAV_CMD_DO_CHANGE_SPEED = 178
 MAV_CMD_DO_CHANGE_ALTITUDE = 186
@@ -75,7 +76,7 @@ class GroundStationLink:
         fill its window early, as the tests of the controller's per-station backlog want.
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 5760, *, connect_timeout_s: float = 10.0,
+    def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_GS_PORT, *, connect_timeout_s: float = 10.0,
                  signing_key: bytes | None = None, link_id: int = 1, receive_buffer_bytes: int | None = None) -> None:
         self.dialect = load_dialect()
         deadline = time.monotonic() + connect_timeout_s

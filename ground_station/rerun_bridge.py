@@ -44,6 +44,9 @@ from ground_station.recorder import FlightRecorder
 from ground_station.viewer import RerunViewer, check_port_free, compact_recording, grpc_url
 from interfaces.topics import (
     DEFAULT_VEHICLE,
+    DEFAULT_VIEWER_GRPC_PORT,
+    DEFAULT_VIEWER_WEB_PORT,
+    LOCAL_ZENOH_ENDPOINT,
     config_key,
     event_key,
     liveliness_key,
@@ -95,14 +98,14 @@ class BridgeConfig:
 
     rrd_path: Path
     viewer: str = "web"
-    connect_url: str = "rerun+http://127.0.0.1:9876/proxy"
-    grpc_port: int = 9876
-    web_port: int = 9090
+    connect_url: str = f"rerun+http://127.0.0.1:{DEFAULT_VIEWER_GRPC_PORT}/proxy"
+    grpc_port: int = DEFAULT_VIEWER_GRPC_PORT
+    web_port: int = DEFAULT_VIEWER_WEB_PORT
     bind_ip: str = "127.0.0.1"
     vehicle: str = DEFAULT_VEHICLE
     zenoh_mode: str = "peer"
     zenoh_listen: tuple[str, ...] = ()
-    zenoh_connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    zenoh_connect: tuple[str, ...] = (LOCAL_ZENOH_ENDPOINT,)
     flush_period_s: float | None = None
     fc_wait_s: float = 60.0
     end_grace_s: float = 5.0

@@ -18,7 +18,7 @@ from hsv.service import DEFAULT_ARTIFACT, _add_zenoh, _emit, _env, _load_scenari
 from interfaces.cli_text import add_command
 from interfaces.errors import UsageError
 from interfaces.signing_keys import add_signing_key_argument
-from interfaces.topics import DEFAULT_GS_PORT, DEFAULT_VIEWER_GRPC_PORT, DEFAULT_VIEWER_WEB_PORT, DEFAULT_ZENOH_PORT
+from interfaces.topics import DEFAULT_GS_PORT, DEFAULT_VIEWER_GRPC_PORT, DEFAULT_VIEWER_WEB_PORT, LOCAL_ZENOH_ENDPOINT
 
 
 def _connect(args: argparse.Namespace) -> Any:
@@ -416,7 +416,7 @@ def register(sub: Any) -> None:
     q.add_argument("--flush-period", type=float, default=float(_env("HSV_BRIDGE_FLUSH_S", "0")) or None,
                    help="seconds between send_columns batches (default $HSV_BRIDGE_FLUSH_S, else 0.5, 2 at 200 Hz "
                         "control and faster; shorter: livelier view, more memory)")
-    _add_zenoh(q, mode="peer", listen="", connect=f"tcp/127.0.0.1:{DEFAULT_ZENOH_PORT}")
+    _add_zenoh(q, mode="peer", listen="", connect=LOCAL_ZENOH_ENDPOINT)
     q = add_command(gsub, "check-web", cmd_gs_check_web,
                     help="open the web viewer in headless Chromium and check what it shows")
     q.add_argument("url", metavar="URL",
@@ -445,4 +445,4 @@ def register(sub: Any) -> None:
                    help="run only when $HSV_FC_IMPL is IMPL (compose: the relay of the C controller), else exit 0")
     q.add_argument("--zenoh-lease-ms", type=int, default=int(_env("HSV_ZENOH_LEASE_MS", "10000")))
     add_signing_key_argument(q)
-    _add_zenoh(q, mode="peer", listen=f"tcp/127.0.0.1:{DEFAULT_ZENOH_PORT}", connect="")
+    _add_zenoh(q, mode="peer", listen=LOCAL_ZENOH_ENDPOINT, connect="")

@@ -22,11 +22,9 @@ from typing import Any
 
 from interfaces.errors import UsageError
 from interfaces.signing_keys import add_signing_key_argument
-from interfaces.topics import DEFAULT_GS_PORT, DEFAULT_PLANT_PORT, DEFAULT_VEHICLE, DEFAULT_ZENOH_PORT
+from interfaces.topics import DEFAULT_GS_PORT, DEFAULT_PLANT_PORT, DEFAULT_VEHICLE, LOCAL_ZENOH_ENDPOINT
 
 DEFAULT_ARTIFACT = Path("artifacts/gains-pdt.json")
-LOCAL_ZENOH_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_ZENOH_PORT}"
-"""The zenoh endpoint on this machine a controller listens on and a router serves by default."""
 
 
 def _cpu(text: str) -> int | None:

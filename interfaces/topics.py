@@ -54,6 +54,8 @@ DEFAULT_VIEWER_GRPC_PORT: Final[int] = 9876
 """The rerun viewer's gRPC port (the recording stream the web page loads)."""
 DEFAULT_VIEWER_WEB_PORT: Final[int] = 9090
 """The rerun web viewer's HTTP port."""
+LOCAL_ZENOH_ENDPOINT: Final[str] = f"tcp/127.0.0.1:{DEFAULT_ZENOH_PORT}"
+"""The zenoh endpoint on this machine a controller listens on, a router serves and a bridge connects to by default."""
 ZENOH_MODES: Final[tuple[str, ...]] = ("peer", "client", "router")
 """The modes of a zenoh session (:func:`zenoh_config_entries`)."""
 
