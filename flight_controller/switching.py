@@ -123,33 +123,49 @@ class SwitchingSequence:
 
 
 @dataclass(frozen=True)
-class DwellVerdict:
+class Verdict:
+    """What a check of one switching class found: why the record breaks the rule, or nothing.
+
+    Admissibility is the absence of a violation (Definition 2: the record can be continued into an
+    admissible signal), so the two cannot disagree.
+
+    Attributes
+    ----------
+    violation : str or None
+        The rule broken, its name first (``"dwell_too_short"``, ``"adt_bound_exceeded"``,
+        ``"t_portion_too_long"``, ``"too_many_switches"``), with the numbers; None when admissible.
+    """
+
+    violation: str | None
+
+    @property
+    def admissible(self) -> bool:
+        """The record obeys the class's rule."""
+        return self.violation is None
+
+
+@dataclass(frozen=True)
+class DwellVerdict(Verdict):
     """DT verdict: every closed interval at least ``dwell_time_s`` long.
 
     Attributes
     ----------
-    admissible : bool
     shortest_dwell_s : float
         Shortest closed interval that is subject to the rule (inf when none).
     dwell_time_s : float
         The dwell time checked against.
-    violation : str or None
-        Why not admissible.
     """
 
-    admissible: bool
     shortest_dwell_s: float
     dwell_time_s: float
-    violation: str | None
 
 
 @dataclass(frozen=True)
-class AverageDwellVerdict:
+class AverageDwellVerdict(Verdict):
     """ADT verdict: N(t0, t) <= N0 + (t - t0)/tau_a on every window.
 
     Attributes
     ----------
-    admissible : bool
     n0 : float
         The chatter bound checked against.
     tau_a_s : float
@@ -158,15 +174,12 @@ class AverageDwellVerdict:
         Smallest N0 that admits the record at ``tau_a_s`` (0 without switches).
     max_tau_a_s : float
         Largest tau_a that admits the record with ``n0`` (inf when the record has at most n0 switches).
-    violation : str or None
     """
 
-    admissible: bool
     n0: float
     tau_a_s: float
     required_n0: float
     max_tau_a_s: float
-    violation: str | None
 
 
 @dataclass(frozen=True)
@@ -194,12 +207,11 @@ class TPortion:
 
 
 @dataclass(frozen=True)
-class PersistentDwellVerdict:
+class PersistentDwellVerdict(Verdict):
     """PDT / MPDT verdict with the stage decomposition that decides it.
 
     Attributes
     ----------
-    admissible : bool
     dwell_time_s : tuple of float
         tau_i per mode checked against (equal entries for PDT).
     period_s : float
@@ -211,12 +223,8 @@ class PersistentDwellVerdict:
     longest_t_portion_s : float
         Longest T-portion (0 when none).
     max_switches_per_t_portion : int
-    violation : str or None
-        ``"t_portion_too_long"``, ``"too_many_switches"`` or ``"first_interval_too_short"``
-        with the numbers; None when admissible.
     """
 
-    admissible: bool
     dwell_time_s: tuple[float, ...]
     period_s: float
     q_max: int
@@ -224,7 +232,6 @@ class PersistentDwellVerdict:
     t_portions: tuple[TPortion, ...]
     longest_t_portion_s: float
     max_switches_per_t_portion: int
-    violation: str | None
 
 
 @dataclass(frozen=True)
@@ -286,7 +293,7 @@ def check_dwell_time(seq: SwitchingSequence, dwell_time_s: float, *,
         k = first + checked.index(shortest)
         why = (f"dwell_too_short: mode {seq.modes[k]} held {shortest:.6g} s from {seq.times_s[k]:.6g} s, "
                f"below tau_d = {dwell_time_s:.6g} s")
-    return DwellVerdict(ok, shortest, dwell_time_s, why)
+    return DwellVerdict(violation=why, shortest_dwell_s=shortest, dwell_time_s=dwell_time_s)
 
 
 def check_average_dwell_time(seq: SwitchingSequence, tau_a_s: float, n0: float) -> AverageDwellVerdict:
@@ -311,7 +318,7 @@ def check_average_dwell_time(seq: SwitchingSequence, tau_a_s: float, n0: float) 
     if not ok:
         why = (f"adt_bound_exceeded: the record needs N0 >= {required:.6g} at tau_a = {tau_a_s:.6g} s "
                f"(allowed N0 = {n0:g}; largest admissible tau_a with that N0: {max_tau:.6g} s)")
-    return AverageDwellVerdict(ok, n0, tau_a_s, required, max_tau, why)
+    return AverageDwellVerdict(violation=why, n0=n0, tau_a_s=tau_a_s, required_n0=required, max_tau_a_s=max_tau)
 
 
 def check_persistent_dwell_time(seq: SwitchingSequence, dwell_time_s: Sequence[float], period_s: float,
@@ -358,8 +365,8 @@ def check_persistent_dwell_time(seq: SwitchingSequence, dwell_time_s: Sequence[f
     close_run(seq.end_s)
     longest = max((p.length_s for p in t_portions), default=0.0)
     most = max((p.switches for p in t_portions), default=0)
-    return PersistentDwellVerdict(violation is None, taus, period_s, q_max, tuple(tau_portions),
-                                  tuple(t_portions), longest, most, violation)
+    return PersistentDwellVerdict(violation, taus, period_s, q_max, tuple(tau_portions), tuple(t_portions),
+                                  longest, most)
 
 
 def check_all(seq: SwitchingSequence, params: DwellParameters) -> SwitchingVerdicts:
