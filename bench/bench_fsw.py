@@ -33,7 +33,9 @@ from pathlib import Path
 from typing import Any
 
 from _common import argument_parser
-from bench_service import fly, mavlink_round_trip_us, percentiles
+from bench_service import fly, mavlink_round_trip_us
+
+from interfaces.percentiles import percentiles
 
 
 def step_bench_binary(tmp: Path) -> Path:
@@ -98,7 +100,7 @@ def replayed_step_us(artifact: Path, tmp: Path, n: int = 20000) -> dict[str, Any
             timings[name].append((time.perf_counter() - t0) * 1e6)
             if name == "python":
                 python_sum += o.phi + o.delta_e_rad
-    result: dict[str, Any] = {name: percentiles(v[100:]) for name, v in timings.items()}
+    result: dict[str, Any] = {name: percentiles(v[100:], mean=True) for name, v in timings.items()}
     (tmp / "tables.bin").write_bytes(tables)
     (tmp / "states.bin").write_bytes(np.array(rows, dtype=float).tobytes())
     proc = subprocess.run([str(step_bench_binary(tmp)), str(tmp / "tables.bin"), str(tmp / "states.bin"),

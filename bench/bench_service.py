@@ -40,18 +40,11 @@ from _common import argument_parser
 from _service_common import free_port, hold_scenario_toml
 
 from hsv.orchestrator import Child
+from interfaces.percentiles import percentiles
 
 DESCRIPTION = "service benchmark: hold the initial trim under the paper's disturbances"
 
 
-
-
-def percentiles(values: list[float]) -> dict[str, float | None]:
-    if not values:
-        return {"p50": None, "p99": None, "max": None, "mean": None}
-    v = sorted(values)
-    return {"p50": v[len(v) // 2], "p99": v[min(len(v) - 1, round(0.99 * (len(v) - 1)))], "max": v[-1],
-            "mean": sum(v) / len(v)}
 
 
 def fly(tmp: Path, artifact: Path, *, period_s: float, duration_s: float, lockstep: bool,
@@ -161,7 +154,7 @@ def mavlink_round_trip_us(n: int = 3000) -> dict[str, float | None]:
                 break
             rtt.append((time.perf_counter() - t0) * 1e6)
         link.close()
-        return percentiles(rtt[100:])
+        return percentiles(rtt[100:], mean=True)
     finally:
         echo.wait(10)
 

@@ -49,6 +49,7 @@ from _common import argument_parser
 from _service_common import free_port, hold_scenario_toml
 
 from hsv.orchestrator import Child
+from interfaces.percentiles import percentiles
 from interfaces.realtime import keep_cpu_awake
 
 DESCRIPTION = "soak: hold the trim at 1 kHz control under the paper's disturbances"
@@ -123,10 +124,9 @@ def platform_floor(seconds: float, cpu: str, priority: int, deadline_s: float = 
         os.waitpid(pid, 0)
         os.sched_setscheduler(0, parent_sched[0], parent_sched[1])
         os.sched_setaffinity(0, parent_sched[2])
-    lat.sort()
     return {"steps": n, "seconds": seconds, "work_us": work_s * 1e6,
             "deadline_misses": sum(1 for v in lat if v > deadline_s),
-            "latency_ms": {"p50": 1e3 * lat[n // 2], "p99": 1e3 * lat[int(0.99 * n)], "max": 1e3 * lat[-1]}}
+            "latency_ms": percentiles(lat, divide_by=1e-3)}
 
 
 def hostile_burst(port: int, other_key: bytes, captured: bytes | None, rng: random.Random) -> None:

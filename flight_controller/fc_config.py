@@ -18,8 +18,9 @@ from typing import Any, Protocol
 from interfaces.envelope import Envelope
 from interfaces.fc_zenoh import TELEMETRY_CLOSE_S as TELEMETRY_CLOSE_S
 from interfaces.fc_zenoh import TELEMETRY_QUEUE_BATCHES as TELEMETRY_QUEUE_BATCHES
-from interfaces.fc_zenoh import PublisherCounters, compute_time_percentiles
+from interfaces.fc_zenoh import PublisherCounters
 from interfaces.mavlink import MAV_CMD_SET_MESSAGE_INTERVAL as MAV_CMD_SET_MESSAGE_INTERVAL
+from interfaces.percentiles import percentiles
 from interfaces.topics import DEFAULT_GS_PORT, DEFAULT_PLANT_PORT, DEFAULT_VEHICLE
 
 FAILSAFE_STATE_LOST = 1
@@ -219,5 +220,5 @@ class FlightControllerSummary(PublisherCounters):
         d = dataclasses.asdict(self)
         compute_us = d.pop("compute_us")
         d["log_rows"] = self.steps
-        d["compute_us"] = compute_time_percentiles(compute_us)
+        d["compute_us"] = percentiles(compute_us)
         return d

@@ -40,7 +40,6 @@ from interfaces.fc_zenoh import (
     FlightControllerZenoh,
     PublisherCounters,
     ZenohEndpoints,
-    compute_time_percentiles,
 )
 from interfaces.mavlink import (
     COMPONENT_ID_AUTOPILOT,
@@ -49,6 +48,7 @@ from interfaces.mavlink import (
     SYSTEM_ID_VEHICLE,
     telemetry_sample_of,
 )
+from interfaces.percentiles import percentiles
 from interfaces.topics import DEFAULT_GS_PORT, TelemetrySample
 
 
@@ -257,7 +257,7 @@ class TelemetryRelay:
         last: TelemetrySample | None = self.zenoh.last
         summary: dict[str, Any] = {
             "steps": c.telemetry_received, "switches": last.switches if last is not None else 0,
-            "compute_us": compute_time_percentiles(c.compute_us), "telemetry_published": c.telemetry_published,
+            "compute_us": percentiles(c.compute_us), "telemetry_published": c.telemetry_published,
             "telemetry_dropped": c.telemetry_dropped + c.missing_steps, "source": "relay",
             "relay": self.report(),
         }

@@ -18,7 +18,6 @@ import json
 import queue
 import threading
 import time
-from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, Final, Literal
 
@@ -51,18 +50,6 @@ class PublisherCounters:
     telemetry_puts: int = 0
     telemetry_dropped: int = 0
     telemetry_failed_puts: int = 0
-
-
-def compute_time_percentiles(values_us: Iterable[float]) -> dict[str, float | None]:
-    """The ``compute_us`` of a ``flight_end`` summary (the controller's and the relay's): p50, p99 and max.
-
-    Over the sorted times t_0 <= ... <= t_{n-1}: p50 = t_{n // 2}, p99 = t_{min(n - 1, round(0.99 (n - 1)))},
-    max = t_{n-1}; all None for no times.
-    """
-    lat = sorted(values_us)
-    if not lat:
-        return {"p50": None, "p99": None, "max": None}
-    return {"p50": lat[len(lat) // 2], "p99": lat[min(len(lat) - 1, round(0.99 * (len(lat) - 1)))], "max": lat[-1]}
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ Kept apart from the process loop (:mod:`plant_sim.process`) so that the loop rea
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import time
 from array import array
@@ -14,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from interfaces.percentiles import percentiles
 from interfaces.topics import DEFAULT_PLANT_PORT
 
 
@@ -162,40 +164,11 @@ class PlantSummary:
     """The state at ``duration_s`` (after the last step flown; ``hsv up`` rebuilds an interrupted flight with it)."""
 
     def to_json(self) -> dict[str, Any]:
-        """JSON form with latency percentiles in ms and the real-time factor."""
-        lat = sorted(self.latency_us)
-
-        def pct(q: float) -> float | None:
-            if not lat:
-                return None
-            return lat[min(len(lat) - 1, round(q * (len(lat) - 1)))] / 1000.0
-
-        return {
-            "steps": self.steps,
-            "plant_steps": self.plant_steps,
-            "duration_s": self.duration_s,
-            "wall_s": self.wall_s,
-            "hold_wall_s": self.hold_wall_s,
-            "realtime_factor": self.duration_s / self.wall_s if self.wall_s > 0 else None,
-            "deadline_misses": self.deadline_misses,
-            "late_commands": self.late_commands,
-            "states_sent": self.states_sent,
-            "commands_received": self.commands_received,
-            "latency_ms": {"p50": pct(0.5), "p99": pct(0.99), "max": lat[-1] / 1000.0 if lat else None,
-                           "mean": sum(lat) / len(lat) / 1000.0 if lat else None},
-            "lockstep": self.lockstep,
-            "held_steps": self.held_steps,
-            "trim_steps": self.trim_steps,
-            "controller_losses": self.controller_losses,
-            "rejoins": self.rejoins,
-            "clock_slips": self.clock_slips,
-            "gaps": self.gaps,
-            "link": self.link,
-            "interrupted": self.interrupted,
-            "end_reason": self.end_reason,
-            "injections": self.injections,
-            "final_state": self.final_state,
-        }
+        """JSON form: every field, with the latencies as percentiles in ms and the real-time factor."""
+        d = dataclasses.asdict(self)
+        d["latency_ms"] = percentiles(d.pop("latency_us"), divide_by=1000.0, mean=True)
+        d["realtime_factor"] = self.duration_s / self.wall_s if self.wall_s > 0 else None
+        return d
 
 
 class StopRequest:

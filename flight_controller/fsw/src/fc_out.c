@@ -409,10 +409,12 @@ void fc_summary_json(fc_json *j, fc_summary *s, const char *method) {
     fc_json_key(j, "compute_us");
     fc_json_obj(j);
     static const char *const PERCENTILES[] = {"max", "p50", "p99"};
+    /* the rank of interfaces/percentiles.py: k = round(q (n - 1)), ties to even */
     uint64_t n = s->compute.n, last = n > 0 ? n - 1 : 0;
+    uint64_t i50 = (uint64_t)nearbyint(0.5 * (double)last);
     uint64_t i99 = (uint64_t)nearbyint(0.99 * (double)last);
     i99 = i99 < last ? i99 : last;
-    const double percentiles[] = {s->compute.max_us, fc_compute_at(&s->compute, n / 2),
+    const double percentiles[] = {s->compute.max_us, fc_compute_at(&s->compute, i50),
                                   fc_compute_at(&s->compute, i99)};
     for (size_t i = 0; i < 3; i++) {
         fc_json_key(j, PERCENTILES[i]);
