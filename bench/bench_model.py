@@ -38,10 +38,10 @@ os.environ.update(ONE_BLAS_THREAD)  # before numpy is imported
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 
 from design.trim import trim
+from interfaces.arrays import FloatArray
 from plant_sim.compiled import BatchRK4
 from plant_sim.model import ScalarModel, derivatives_batch
 from plant_sim.params import VehicleParams, default_vehicle
@@ -64,8 +64,8 @@ def best_time(fn: Callable[[], object], repeats: int = REPEATS) -> float:
     return best
 
 
-def naive_rhs(p: VehicleParams, x: NDArray[np.float64], u: NDArray[np.float64],
-              w: NDArray[np.float64]) -> NDArray[np.float64]:
+def naive_rhs(p: VehicleParams, x: FloatArray, u: FloatArray,
+              w: FloatArray) -> FloatArray:
     """Eq. (1) written straight from MODEL.md with numpy on one (9,) state: the baseline."""
     h, v, a, th, q, e1, e1d, e2, e2d = x
     phi, de = u
@@ -93,14 +93,14 @@ def naive_rhs(p: VehicleParams, x: NDArray[np.float64], u: NDArray[np.float64],
     ])
 
 
-def naive_rk4_step(p: VehicleParams, x: NDArray[np.float64], u: NDArray[np.float64],
-                   w: NDArray[np.float64], dt: float) -> NDArray[np.float64]:
+def naive_rk4_step(p: VehicleParams, x: FloatArray, u: FloatArray,
+                   w: FloatArray, dt: float) -> FloatArray:
     """Textbook RK4 on :func:`naive_rhs`: the per-step baseline."""
     k1 = naive_rhs(p, x, u, w)
     k2 = naive_rhs(p, x + 0.5 * dt * k1, u, w)
     k3 = naive_rhs(p, x + 0.5 * dt * k2, u, w)
     k4 = naive_rhs(p, x + dt * k3, u, w)
-    result: NDArray[np.float64] = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    result: FloatArray = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     return result
 
 
@@ -167,8 +167,8 @@ def bench_scalar(p: VehicleParams, x0: list[float], phi: float, de: float, w1: f
     return out
 
 
-def bench_batch(p: VehicleParams, x0: NDArray[np.float64], u: NDArray[np.float64],
-                w: NDArray[np.float64]) -> dict[str, object]:
+def bench_batch(p: VehicleParams, x0: FloatArray, u: FloatArray,
+                w: FloatArray) -> dict[str, object]:
     n = x0.shape[1]
     stepper = BatchRK4(p)
     n_steps = round(HORIZON_S / DT_S)
@@ -178,7 +178,7 @@ def bench_batch(p: VehicleParams, x0: NDArray[np.float64], u: NDArray[np.float64
         for _ in range(n_evals):
             derivatives_batch(p, x0, u, w)
 
-    def trajectory() -> NDArray[np.float64]:
+    def trajectory() -> FloatArray:
         x = x0
         for _ in range(n_steps):
             x = stepper.step(x, u, DT_S, w)
@@ -218,7 +218,7 @@ def bench_batch(p: VehicleParams, x0: NDArray[np.float64], u: NDArray[np.float64
     baselines: dict[str, object] = {"naive_numpy_rk4_looped": {"trajectory_steps_per_s": naive_rate}}
     flat_shape = x0.shape
 
-    def batch_rhs(_t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
+    def batch_rhs(_t: float, y: FloatArray) -> FloatArray:
         return np.asarray(derivatives_batch(p, y.reshape(flat_shape), u, w), dtype=np.float64).ravel()
 
     for method in ("RK45", "DOP853"):

@@ -28,9 +28,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from design.lpv import TERM_NAMES, LPVModel
+from interfaces.arrays import FloatArray
 from interfaces.envelope import DEFAULT_ENVELOPE, Envelope
 
 Coefficients = tuple[float, float, float, float, float]
@@ -129,9 +129,9 @@ class EntryComparison:
     """
 
     name: str
-    ours: NDArray[np.float64]
-    paper: NDArray[np.float64]
-    relative_difference: NDArray[np.float64]
+    ours: FloatArray
+    paper: FloatArray
+    relative_difference: FloatArray
 
     @property
     def worst_relative_difference(self) -> float:

@@ -16,8 +16,8 @@ import numpy as np
 
 from design.augment import FilterMatrices
 from design.lmi_problem import LMIData
-from design.problem import FloatArray
 from design.settings import DesignSettings
+from interfaces.arrays import FloatArray
 from interfaces.artifact import ActuatorFilter, Certificate, GainsArtifact, InputLimits, TrimTable
 from interfaces.partitions import PartitionSet
 from interfaces.state import N_OUTPUTS

@@ -21,10 +21,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from design.linearize import output_matrix
 from design.polytope import PartitionPolytope
+from interfaces.arrays import FloatArray
 from interfaces.artifact import IDX_XE, IDX_XU, N_CL_STATES, N_EXOGENOUS
 from interfaces.state import IDX_H, IDX_V, N_INPUTS, N_OUTPUTS, N_STATES
 
@@ -40,9 +40,9 @@ class FilterMatrices:
 
     omega_n_rad_per_s: float
     zeta: float
-    a_u: NDArray[np.float64]
-    b_u: NDArray[np.float64]
-    c_u: NDArray[np.float64]
+    a_u: FloatArray
+    b_u: FloatArray
+    c_u: FloatArray
 
 
 def actuator_filter(
@@ -79,13 +79,13 @@ class AugmentedVertex:
     c : ndarray (2, 15)
     """
 
-    a: NDArray[np.float64]
-    b: NDArray[np.float64]
-    b1: NDArray[np.float64]
-    c: NDArray[np.float64]
+    a: FloatArray
+    b: FloatArray
+    b1: FloatArray
+    c: FloatArray
 
 
-def exogenous_matrix() -> NDArray[np.float64]:
+def exogenous_matrix() -> FloatArray:
     """B1: w1 -> H', w2 -> V', H_r -> x_e[0] with -1, V_r -> x_e[1] with -1."""
     b1 = np.zeros((N_CL_STATES, N_EXOGENOUS))
     b1[IDX_H, 0] = 1.0
@@ -95,7 +95,7 @@ def exogenous_matrix() -> NDArray[np.float64]:
     return b1
 
 
-def performance_matrix() -> NDArray[np.float64]:
+def performance_matrix() -> FloatArray:
     """C_bar: z = [x_delta_H, x_delta_V]."""
     c = np.zeros((N_OUTPUTS, N_CL_STATES))
     c[0, IDX_H] = 1.0
@@ -103,7 +103,7 @@ def performance_matrix() -> NDArray[np.float64]:
     return c
 
 
-def augment(a: NDArray[np.float64], b: NDArray[np.float64], filt: FilterMatrices) -> AugmentedVertex:
+def augment(a: FloatArray, b: FloatArray, filt: FilterMatrices) -> AugmentedVertex:
     """Augmented plant (eq. 14) of one linear model x' = A x + B u.
 
     Parameters
@@ -137,10 +137,10 @@ class AugmentedPolytope:
         The plant polytope it came from.
     """
 
-    a: NDArray[np.float64]
-    b: NDArray[np.float64]
-    b1: NDArray[np.float64]
-    c: NDArray[np.float64]
+    a: FloatArray
+    b: FloatArray
+    b1: FloatArray
+    c: FloatArray
     polytope: PartitionPolytope
 
 

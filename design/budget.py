@@ -14,10 +14,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from design.lmi_problem import PoleRegion
 from design.schedule import HINF_LEVELS, SectorBudget
+from interfaces.arrays import FloatArray
 from interfaces.config_checks import CheckedFields, check_choice, fraction, nonnegative, one_of
 from interfaces.input_files import read_toml
 from interfaces.schedule import REGION_BOX_AXES
@@ -95,17 +95,17 @@ class RegionBudget(CheckedFields, label="region budget"):
         cost = {key: float(getattr(self, f"cost_{key}")) for key, _, _ in BOX_AXES}
         return cost if any(v > 0 for v in cost.values()) else self.box()
 
-    def cost_point_set(self, n_states: int) -> NDArray[np.float64]:
+    def cost_point_set(self, n_states: int) -> FloatArray:
         """The points of the guaranteed-cost objective (``cost_points``: box vertices or face centres)."""
         box = self.cost_box()
         return axis_points(box, n_states) if self.cost_points == "axes" else box_vertices(box, n_states)
 
-    def box_vertices(self, n_states: int) -> NDArray[np.float64]:
+    def box_vertices(self, n_states: int) -> FloatArray:
         """One vertex of each +- pair of the certified box, physical closed-loop coordinates (n_box, n_states)."""
         return box_vertices(self.box(), n_states)
 
 
-def axis_points(box: dict[str, float], n_states: int) -> NDArray[np.float64]:
+def axis_points(box: dict[str, float], n_states: int) -> FloatArray:
     """A box's face centres (one axis at a time, both signs), physical closed-loop coordinates."""
     out = []
     for key, idx, unit in BOX_AXES:
@@ -117,7 +117,7 @@ def axis_points(box: dict[str, float], n_states: int) -> NDArray[np.float64]:
     return np.array(out) if out else np.zeros((0, n_states))
 
 
-def box_vertices(box: dict[str, float], n_states: int) -> NDArray[np.float64]:
+def box_vertices(box: dict[str, float], n_states: int) -> FloatArray:
     """One vertex of each +- pair of a box (half-widths by :data:`BOX_AXES` key), physical coordinates."""
     half = [(idx, box[key] * unit) for key, idx, unit in BOX_AXES if box[key] > 0]
     if not half:

@@ -31,10 +31,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-from numpy.typing import NDArray
 
 from design.certificate import region_blocks, vertex_block
 from design.lmi_problem import LMIData, LMIInfeasible, PoleRegion
+from interfaces.arrays import FloatArray
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,7 @@ class Cascade:
 
     rigid: tuple[int, ...]
     flex: tuple[int, ...]
-    p: NDArray[np.float64]
+    p: FloatArray
 
 
 def rigid_data(full: LMIData, rigid: tuple[int, ...]) -> LMIData:
@@ -100,8 +100,8 @@ def plan_cascade(full: LMIData, region: PoleRegion, rigid: tuple[int, ...], flex
     return Cascade(tuple(rigid), tuple(flex), p)
 
 
-def _assemble(full: LMIData, plan: Cascade, x_r: NDArray[np.float64], w_r: NDArray[np.float64],
-              t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _assemble(full: LMIData, plan: Cascade, x_r: FloatArray, w_r: FloatArray,
+              t: float) -> tuple[FloatArray, FloatArray]:
     nm, nv, n = full.n_modes, full.n_vertices, full.a.shape[-1]
     r, f = np.array(plan.rigid), np.array(plan.flex)
     x = np.zeros((nm, n, n))
@@ -113,7 +113,7 @@ def _assemble(full: LMIData, plan: Cascade, x_r: NDArray[np.float64], w_r: NDArr
     return x, w
 
 
-def _smallest_t(m0: NDArray[np.float64], m1: NDArray[np.float64], eps: float, where: str) -> float:
+def _smallest_t(m0: FloatArray, m1: FloatArray, eps: float, where: str) -> float:
     """Smallest t >= 0 with M0 + t M1 <= -eps I (M1 negative definite on its support)."""
     support = np.flatnonzero(np.any(m1 != 0.0, axis=1))
     rest = np.setdiff1d(np.arange(m0.shape[0]), support)
@@ -131,9 +131,9 @@ def _smallest_t(m0: NDArray[np.float64], m1: NDArray[np.float64], eps: float, wh
 
 
 def lift_flexible(
-    full: LMIData, plan: Cascade, x_r: NDArray[np.float64], w_r: NDArray[np.float64], g: float, *,
-    region: PoleRegion, margin: float, x_floor_flex: NDArray[np.float64], safety: float = 2.0,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    full: LMIData, plan: Cascade, x_r: FloatArray, w_r: FloatArray, g: float, *,
+    region: PoleRegion, margin: float, x_floor_flex: FloatArray, safety: float = 2.0,
+) -> tuple[FloatArray, FloatArray, float]:
     """The 15-state X_i and W_ik from a rigid-only solution: X_i,f = t P with the smallest safe t.
 
     Parameters

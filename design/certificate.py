@@ -22,9 +22,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
 from design.lmi_problem import LMIData, PoleRegion
+from interfaces.arrays import FloatArray
 
 
 @dataclass(frozen=True)
@@ -61,11 +61,11 @@ class CertificateReport:
         ellipsoid {x^T X_i^-1 x <= 1} can use (0 when no bound was imposed; must be below 1).
     """
 
-    lmi_max_eig: NDArray[np.float64]
-    region_max_eig: NDArray[np.float64]
+    lmi_max_eig: FloatArray
+    region_max_eig: FloatArray
     coupling_max_eig: float
-    x_min_eig: NDArray[np.float64]
-    closed_loop_max_real: NDArray[np.float64]
+    x_min_eig: FloatArray
+    closed_loop_max_real: FloatArray
     max_pole_modulus: float
     interior_max_eig: float | None
     interior_max_real: float | None
@@ -81,10 +81,10 @@ class CertificateReport:
 
 
 def vertex_block(
-    a: NDArray[np.float64], b: NDArray[np.float64], b1: NDArray[np.float64], c: NDArray[np.float64],
-    x: NDArray[np.float64], w: NDArray[np.float64], alpha: float, g: float,
-    d: NDArray[np.float64] | None = None,
-) -> NDArray[np.float64]:
+    a: FloatArray, b: FloatArray, b1: FloatArray, c: FloatArray,
+    x: FloatArray, w: FloatArray, alpha: float, g: float,
+    d: FloatArray | None = None,
+) -> FloatArray:
     """The matrix of eq. (15)/(17) at one vertex (must be negative definite).
 
     With ``d`` (z = C x + D v, control effort in z) the last column is X C^T + W^T D^T.
@@ -96,14 +96,14 @@ def vertex_block(
     mid = np.hstack([b1.T, -g * np.eye(nd), np.zeros((nd, nz))])
     bot = np.hstack([cx, np.zeros((nz, nd)), -np.eye(nz)])
     m = np.vstack([top, mid, bot])
-    out: NDArray[np.float64] = 0.5 * (m + m.T)
+    out: FloatArray = 0.5 * (m + m.T)
     return out
 
 
 def region_blocks(
-    a: NDArray[np.float64], b: NDArray[np.float64], x: NDArray[np.float64], w: NDArray[np.float64],
+    a: FloatArray, b: FloatArray, x: FloatArray, w: FloatArray,
     region: PoleRegion,
-) -> list[NDArray[np.float64]]:
+) -> list[FloatArray]:
     """The Chilali-Gahinet blocks of the imposed region (each must be negative definite)."""
     n_cl = a @ x + b @ w
     out = []
@@ -117,12 +117,12 @@ def region_blocks(
     return out
 
 
-def _lam_max(m: NDArray[np.float64]) -> float:
+def _lam_max(m: FloatArray) -> float:
     return float(np.linalg.eigvalsh(0.5 * (m + m.T))[-1])
 
 
 def check_certificate(
-    data: LMIData, x: NDArray[np.float64], w: NDArray[np.float64], g: float, *,
+    data: LMIData, x: FloatArray, w: FloatArray, g: float, *,
     pole_region: PoleRegion | None = None, interior_samples: int = 0, seed: int = 0,
     region_sigma: float | None = None,
 ) -> CertificateReport:
@@ -220,7 +220,7 @@ def check_certificate(
     )
 
 
-def _region_checks(data: LMIData, x: NDArray[np.float64], sigma: float | None) -> tuple[float, float, float]:
+def _region_checks(data: LMIData, x: FloatArray, sigma: float | None) -> tuple[float, float, float]:
     """(smallest box-LMI eigenvalue, largest input-headroom share, largest c X c^T - sigma u^2) over the modes.
 
     The box LMI is checked as [[rho level_i, v^T], [v, X_i]] >= 0 with rho = 1/sigma, the input

@@ -23,10 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from design.problem import FloatArray, Progress, input_headroom
+from design.problem import Progress, input_headroom
 from design.schedule import RegionReport, SectorBudget, TrimPoint, certify_region, certify_trims
 from design.sector import SaturatedLoop, design_level, loop_from_augmented
 from design.sector_design import trim_headroom
+from interfaces.arrays import FloatArray
 from interfaces.artifact import GainsArtifact
 from interfaces.partitions import PartitionSet, load_partitions
 from interfaces.schedule import SCHEDULE_STATES, box_vertices

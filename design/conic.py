@@ -20,6 +20,8 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from interfaces.arrays import FloatArray
+
 CLARABEL_STATUS = {
     "Solved": "optimal", "AlmostSolved": "optimal_inaccurate", "PrimalInfeasible": "infeasible",
     "AlmostPrimalInfeasible": "infeasible_inaccurate", "DualInfeasible": "unbounded",
@@ -29,21 +31,21 @@ CLARABEL_STATUS = {
 ACCEPTED = ("optimal", "optimal_inaccurate")
 
 
-def svec_pattern(d: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+def svec_pattern(d: int) -> tuple[NDArray[np.intp], NDArray[np.intp], FloatArray]:
     """Rows, columns and weights of Clarabel's packed PSD triangle (upper, column by column, sqrt 2)."""
     rows = np.array([i for j in range(d) for i in range(j + 1)], dtype=np.intp)
     cols = np.array([j for j in range(d) for _ in range(j + 1)], dtype=np.intp)
     return rows, cols, np.where(rows == cols, 1.0, math.sqrt(2.0))
 
 
-def svec(m: NDArray[np.float64]) -> NDArray[np.float64]:
+def svec(m: FloatArray) -> FloatArray:
     """Pack the last two (symmetric) axes, shape (..., d, d) -> (..., d (d + 1) / 2)."""
     rows, cols, weight = svec_pattern(m.shape[-1])
-    out: NDArray[np.float64] = m[..., rows, cols] * weight
+    out: FloatArray = m[..., rows, cols] * weight
     return out
 
 
-def sym_basis(n: int, idx: tuple[int, ...]) -> NDArray[np.float64]:
+def sym_basis(n: int, idx: tuple[int, ...]) -> FloatArray:
     """Coefficient matrices of the free entries (p <= q) of a symmetric block on the states ``idx``.
 
     Entry order: column by column of the block's upper triangle. Shape (len(idx) (len(idx) + 1) / 2, n, n).
@@ -56,7 +58,7 @@ def sym_basis(n: int, idx: tuple[int, ...]) -> NDArray[np.float64]:
     out[pos, c, r] = 1.0
     return out
 
-def with_border(top: NDArray[np.float64], d: int) -> NDArray[np.float64]:
+def with_border(top: FloatArray, d: int) -> FloatArray:
     """Embed (..., n, n) coefficient matrices in the top-left corner of (..., d, d) zeros."""
     out = np.zeros((*top.shape[:-2], d, d))
     n = top.shape[-1]
@@ -75,8 +77,8 @@ class ConicData:
         self.n_var = n_var
         self.rows: list[NDArray[np.intp]] = []
         self.cols: list[NDArray[np.intp]] = []
-        self.vals: list[NDArray[np.float64]] = []
-        self.b: list[NDArray[np.float64]] = []
+        self.vals: list[FloatArray] = []
+        self.b: list[FloatArray] = []
         self.psd_dims: list[int] = []
         self.n_rows = 0
         self.nonneg = nonneg_col is not None
@@ -87,7 +89,7 @@ class ConicData:
             self.b.append(np.zeros(1))
             self.n_rows = 1
 
-    def psd(self, const: NDArray[np.float64], terms: list[tuple[NDArray[np.intp], NDArray[np.float64]]]) -> None:
+    def psd(self, const: FloatArray, terms: list[tuple[NDArray[np.intp], FloatArray]]) -> None:
         """Append G0 + sum x_j G_j >= 0; ``terms``: (columns (k,), coefficient matrices (k, d, d))."""
         d = const.shape[0]
         self.b.append(svec(const))
@@ -100,7 +102,7 @@ class ConicData:
         self.n_rows += d * (d + 1) // 2
         self.psd_dims.append(d)
 
-    def matrices(self) -> tuple[Any, NDArray[np.float64]]:
+    def matrices(self) -> tuple[Any, FloatArray]:
         """(A as CSC, b)."""
         a = sp.csc_matrix((np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
                           shape=(self.n_rows, self.n_var))
@@ -120,11 +122,11 @@ class Variable:
     """
 
     cols: NDArray[np.intp]
-    basis: NDArray[np.float64]
+    basis: FloatArray
 
-    def value(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+    def value(self, x: FloatArray) -> FloatArray:
         """The block's value at the solution vector x."""
-        out: NDArray[np.float64] = np.tensordot(x[self.cols], self.basis, axes=1)
+        out: FloatArray = np.tensordot(x[self.cols], self.basis, axes=1)
         return out
 
 
@@ -144,7 +146,7 @@ class ConicSettings:
 class ConicSolution:
     """The solution vector, Clarabel's status (cvxpy names) and the times."""
 
-    x: NDArray[np.float64]
+    x: FloatArray
     status: str
     solve_time_s: float
     build_time_s: float
@@ -161,10 +163,10 @@ class ConicProblem:
 
     def __init__(self) -> None:
         self.n_var = 0
-        self._cones: list[tuple[NDArray[np.float64], list[tuple[Variable, NDArray[np.float64]]]]] = []
+        self._cones: list[tuple[FloatArray, list[tuple[Variable, FloatArray]]]] = []
         self._t0 = time.perf_counter()
 
-    def _add(self, basis: NDArray[np.float64]) -> Variable:
+    def _add(self, basis: FloatArray) -> Variable:
         cols = np.arange(self.n_var, self.n_var + basis.shape[0], dtype=np.intp)
         self.n_var += basis.shape[0]
         return Variable(cols, basis)
@@ -189,7 +191,7 @@ class ConicProblem:
         """A scalar (as a 1 x 1 matrix)."""
         return self._add(np.ones((1, 1, 1)))
 
-    def psd(self, const: NDArray[np.float64], terms: list[tuple[Variable, NDArray[np.float64]]]) -> None:
+    def psd(self, const: FloatArray, terms: list[tuple[Variable, FloatArray]]) -> None:
         """Add const + sum_v sum_p x_(v, p) coef_v[p] >= 0 (every matrix symmetric, d x d)."""
         d = const.shape[0]
         for var, coef in terms:
@@ -198,7 +200,7 @@ class ConicProblem:
                                  f"block {d} x {d}")
         self._cones.append((const, terms))
 
-    def solve(self, objective: list[tuple[Variable, NDArray[np.float64]]],
+    def solve(self, objective: list[tuple[Variable, FloatArray]],
               settings: ConicSettings | None = None) -> ConicSolution:
         """Minimise sum_v c_v^T x_v subject to the cones; raises :class:`ConicError` unless accepted."""
         import clarabel
@@ -236,7 +238,7 @@ class ConicProblem:
                              int(sol.iterations))
 
 
-def block(d: int, parts: list[tuple[int, int, NDArray[np.float64]]]) -> NDArray[np.float64]:
+def block(d: int, parts: list[tuple[int, int, FloatArray]]) -> FloatArray:
     """Coefficient tensors (p, d, d) assembled from sub-blocks.
 
     Each part (row, col, c) with c of shape (p, r, k) goes to [row:row + r, col:col + k]; a part off

@@ -14,10 +14,11 @@ from numpy.typing import NDArray
 
 from design.lpv import LPVModel
 from design.validate import ValidationResult
+from interfaces.arrays import FloatArray
 from interfaces.state import INPUT_SYMBOLS, STATE_SYMBOLS
 
 
-def open_loop_poles(lpv: LPVModel) -> tuple[NDArray[np.complex128], NDArray[np.float64]]:
+def open_loop_poles(lpv: LPVModel) -> tuple[NDArray[np.complex128], FloatArray]:
     """Eigenvalues of the trim Jacobian A at every grid point of the fit.
 
     Returns

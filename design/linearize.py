@@ -10,8 +10,8 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
 
+from interfaces.arrays import FloatArray
 from interfaces.state import N_INPUTS, N_OUTPUTS, N_STATES, OUTPUT_INDICES
 from plant_sim.model import derivatives_batch
 from plant_sim.params import VehicleParams
@@ -23,12 +23,12 @@ Method = Literal["complex-step", "central"]
 class LinearModel:
     """x_delta' = A x_delta + B u_delta, y_delta = C x_delta (paper eq. 2)."""
 
-    a: NDArray[np.float64]
-    b: NDArray[np.float64]
-    c: NDArray[np.float64]
+    a: FloatArray
+    b: FloatArray
+    c: FloatArray
 
 
-def output_matrix() -> NDArray[np.float64]:
+def output_matrix() -> FloatArray:
     """C of eq. (2): picks y = [H, V] from x."""
     c = np.zeros((N_OUTPUTS, N_STATES))
     for row, idx in enumerate(OUTPUT_INDICES):
@@ -37,7 +37,7 @@ def output_matrix() -> NDArray[np.float64]:
 
 
 def linearize(
-    p: VehicleParams, x_eq: NDArray[np.float64], u_eq: NDArray[np.float64], *,
+    p: VehicleParams, x_eq: FloatArray, u_eq: FloatArray, *,
     method: Method = "complex-step",
 ) -> LinearModel:
     """Linearize eq. (1) at (x_eq, u_eq).

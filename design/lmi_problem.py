@@ -32,7 +32,8 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
+
+from interfaces.arrays import FloatArray
 
 Objective = Literal["gamma", "kappa", "cost"]
 
@@ -87,7 +88,7 @@ class GainBound:
     x_floor_diag: tuple[float, ...] | None = None
     channel_weights: tuple[float, ...] | None = None
 
-    def floor(self, n: int, margin: float) -> NDArray[np.float64]:
+    def floor(self, n: int, margin: float) -> FloatArray:
         """The matrix X_i must dominate."""
         if self.x_floor_diag is not None:
             return np.diag(np.maximum(np.array(self.x_floor_diag), margin))
@@ -134,7 +135,7 @@ class SolverOptions:
 class VertexSystems:
     """Vertex systems of the polytopes, one A per mode and vertex: ``a`` of shape (n_modes, n_vertices, n, n)."""
 
-    a: NDArray[np.float64]
+    a: FloatArray
 
     @property
     def n_modes(self) -> int:
@@ -184,19 +185,19 @@ class LMIData(VertexSystems):
         guaranteed-cost control) ``objective="cost"`` minimises.
     """
 
-    a: NDArray[np.float64]
-    b: NDArray[np.float64]
-    b1: NDArray[np.float64]
-    c: NDArray[np.float64]
+    a: FloatArray
+    b: FloatArray
+    b1: FloatArray
+    c: FloatArray
     alpha: tuple[float, ...]
     mu: tuple[float, ...]
     common_x: bool = False
-    d: NDArray[np.float64] | None = None
-    box: NDArray[np.float64] | None = None
+    d: FloatArray | None = None
+    box: FloatArray | None = None
     box_level: tuple[float, ...] = ()
-    input_rows: NDArray[np.float64] | None = None
-    input_bound: NDArray[np.float64] | None = None
-    cost_points: NDArray[np.float64] | None = None
+    input_rows: FloatArray | None = None
+    input_bound: FloatArray | None = None
+    cost_points: FloatArray | None = None
 
     @property
     def has_region(self) -> bool:
@@ -205,7 +206,7 @@ class LMIData(VertexSystems):
             raise ValueError("the certified box and the input bound are imposed together")
         return self.box is not None
 
-    def region_bounds(self, mode: int) -> tuple[float, NDArray[np.float64]]:
+    def region_bounds(self, mode: int) -> tuple[float, FloatArray]:
         """The box level and the input bounds mode ``mode``'s X_i must meet (with a region imposed).
 
         With one common X (arbitrary switching) the strictest level and bounds over the modes.
@@ -216,11 +217,11 @@ class LMIData(VertexSystems):
             return min(levels), bounds.min(axis=0)
         return levels[mode], bounds[mode]
 
-    def region_levels(self) -> list[tuple[float, NDArray[np.float64]]]:
+    def region_levels(self) -> list[tuple[float, FloatArray]]:
         """:meth:`region_bounds` per distinct Lyapunov matrix (one for a common X)."""
         return [self.region_bounds(i) for i in range(1 if self.common_x else self.n_modes)]
 
-    def normalised_region(self) -> tuple[NDArray[np.float64], NDArray[np.float64], float, NDArray[np.float64]]:
+    def normalised_region(self) -> tuple[FloatArray, FloatArray, float, FloatArray]:
         """Unit box vertices, unit input rows, the vertices' squared norm and the rows' squared norms.
 
         The region LMIs are imposed in these terms with tau = sigma |v|^2: X_i - (tau / level_i) v^ v^^T
@@ -233,7 +234,7 @@ class LMIData(VertexSystems):
         c_norm2 = np.sum(rows**2, axis=1)
         return box / math.sqrt(v_norm2), rows / np.sqrt(c_norm2)[:, None], v_norm2, c_norm2
 
-    def unit_cost_points(self) -> tuple[NDArray[np.float64], float]:
+    def unit_cost_points(self) -> tuple[FloatArray, float]:
         """The cost points divided by their largest norm, and that norm squared (the bound is solved as t / |v|^2)."""
         pts = np.asarray(self.cost_points, dtype=float)
         norm2 = float(np.max(np.sum(pts**2, axis=1)))
@@ -267,8 +268,8 @@ class LMISolution:
         With ``objective="cost"``: the bound t on v^T X_i^-1 v over the cost points.
     """
 
-    x: NDArray[np.float64]
-    w: NDArray[np.float64]
+    x: FloatArray
+    w: FloatArray
     g: float
     kappa: float | None
     status: str
@@ -285,7 +286,7 @@ class LMISolution:
         """sqrt(g)."""
         return math.sqrt(self.g)
 
-    def gains(self) -> NDArray[np.float64]:
+    def gains(self) -> FloatArray:
         """K_ik = W_ik X_i^-1 in solver coordinates, shape (n_modes, n_vertices, m, n)."""
         out = np.empty_like(self.w)
         for i in range(self.w.shape[0]):

@@ -15,10 +15,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from design.linearize import linearize, output_matrix
 from design.trim import TrimGrid, trim_grid
+from interfaces.arrays import FloatArray
 from interfaces.envelope import DEFAULT_ENVELOPE, Envelope
 from interfaces.paper_form import N_TERMS, TERM_NAMES, NormalisedBasis, paper_basis
 from interfaces.state import N_INPUTS, N_STATES
@@ -27,9 +27,9 @@ from plant_sim.params import VehicleParams
 __all__ = ["TERM_NAMES", "LPVModel", "fit_lpv", "jacobians_on_grid", "relative_error"]
 
 
-def relative_error(err: NDArray[np.float64], size: NDArray[np.float64]) -> NDArray[np.float64]:
+def relative_error(err: FloatArray, size: FloatArray) -> FloatArray:
     """``err / size`` entry by entry, 0 where ``size`` is 0 (an entry that is identically zero)."""
-    out: NDArray[np.float64] = np.where(size > 0, err / np.where(size > 0, size, 1.0), 0.0)
+    out: FloatArray = np.where(size > 0, err / np.where(size > 0, size, 1.0), 0.0)
     return out
 
 
@@ -51,23 +51,23 @@ class LPVModel(NormalisedBasis):
         The trim Jacobians on that grid.
     """
 
-    coef_a: NDArray[np.float64]
-    coef_b: NDArray[np.float64]
+    coef_a: FloatArray
+    coef_b: FloatArray
     grid: TrimGrid
-    jac_a: NDArray[np.float64]
-    jac_b: NDArray[np.float64]
+    jac_a: FloatArray
+    jac_b: FloatArray
 
-    def evaluate(self, velocity_ftps: float, altitude_ft: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def evaluate(self, velocity_ftps: float, altitude_ft: float) -> tuple[FloatArray, FloatArray]:
         """Return (A, B) of the fitted LPV model at (V, H) (paper eq. 2)."""
         phi = self.basis(velocity_ftps, altitude_ft)
         return self.coef_a @ phi, self.coef_b @ phi
 
     @property
-    def c(self) -> NDArray[np.float64]:
+    def c(self) -> FloatArray:
         """C of eq. (2) (constant)."""
         return output_matrix()
 
-    def raw_coefficients(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def raw_coefficients(self) -> tuple[FloatArray, FloatArray]:
         """Coefficients in the paper's raw form c0 + c1 V + c2 V^2 + c3 H + c4 V H.
 
         Returns
@@ -85,7 +85,7 @@ class LPVModel(NormalisedBasis):
         m[4, 0], m[4, 1], m[4, 3], m[4, 4] = vc * hc / (vs * hs), -hc / (vs * hs), -vc / (vs * hs), 1.0 / (vs * hs)
         return self.coef_a @ m, self.coef_b @ m
 
-    def fit_errors(self) -> dict[str, NDArray[np.float64]]:
+    def fit_errors(self) -> dict[str, FloatArray]:
         """Per-entry fit errors over the grid.
 
         Returns
@@ -101,7 +101,7 @@ class LPVModel(NormalisedBasis):
         phi = self.basis(vv, hh)  # (nV, nH, 5)
         fa = np.einsum("ijt,vht->vhij", self.coef_a, phi)
         fb = np.einsum("ijt,vht->vhij", self.coef_b, phi)
-        out: dict[str, NDArray[np.float64]] = {}
+        out: dict[str, FloatArray] = {}
         for key, fit, jac in (("a", fa, self.jac_a), ("b", fb, self.jac_b)):
             err = np.max(np.abs(fit - jac), axis=(0, 1))
             scale = np.max(np.abs(jac), axis=(0, 1))
@@ -115,7 +115,7 @@ class LPVModel(NormalisedBasis):
         return float(max(e["rel_a"].max(), e["rel_b"].max()))
 
 
-def jacobians_on_grid(p: VehicleParams, grid: TrimGrid) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def jacobians_on_grid(p: VehicleParams, grid: TrimGrid) -> tuple[FloatArray, FloatArray]:
     """Complex-step Jacobians (A, B) at every trim of the grid."""
     nv, nh = len(grid.velocities_ftps), len(grid.altitudes_ft)
     ja = np.empty((nv, nh, N_STATES, N_STATES))

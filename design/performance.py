@@ -32,7 +32,8 @@ from design.cascade import Cascade, lift_flexible, plan_cascade, rigid_data
 from design.certificate import CertificateReport, check_certificate
 from design.conic import ConicError, ConicProblem, ConicSettings, block
 from design.lmi_problem import LMIData, LMIInfeasible, PoleRegion
-from design.problem import FloatArray, paper_vertex_data
+from design.problem import paper_vertex_data
+from interfaces.arrays import FloatArray
 
 MARGIN = 1e-5
 """The certificate's margin eps (as :class:`design.lmi_problem.SolverOptions`); the rigid problem keeps more."""

@@ -13,9 +13,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from design.lpv import LPVModel
+from interfaces.arrays import FloatArray
 from interfaces.partitions import Partition, PartitionSet
 from interfaces.weights import N_VERTICES, bernstein_weights, polytope_weights
 
@@ -34,10 +34,10 @@ class PartitionPolytope:
     """
 
     partition: Partition
-    a: NDArray[np.float64]
-    b: NDArray[np.float64]
+    a: FloatArray
+    b: FloatArray
 
-    def evaluate(self, velocity_ftps: float, altitude_ft: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def evaluate(self, velocity_ftps: float, altitude_ft: float) -> tuple[FloatArray, FloatArray]:
         """(A, B) = sum_k lambda_k (A_k, B_k) at (V, H) (clipped to the domain)."""
         lam = polytope_weights(self.partition.domain, velocity_ftps, altitude_ft)
         return np.tensordot(lam, self.a, axes=1), np.tensordot(lam, self.b, axes=1)
@@ -113,7 +113,7 @@ def approximation_errors(
     scale = np.where(scale > 0, scale, 1.0)
 
     def rel(
-        a1: NDArray[np.float64], b1: NDArray[np.float64], a2: NDArray[np.float64], b2: NDArray[np.float64],
+        a1: FloatArray, b1: FloatArray, a2: FloatArray, b2: FloatArray,
     ) -> float:
         diff = np.concatenate([(a1 - a2).ravel(), (b1 - b2).ravel()])
         return float(np.max(np.abs(diff) / scale))

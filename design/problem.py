@@ -11,17 +11,16 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from numpy.typing import NDArray
 
 from design.augment import AugmentedPolytope
 from design.lmi_problem import LMIData
 from design.lpv import LPVModel
+from interfaces.arrays import FloatArray
 from interfaces.artifact import TRIM_OUTPUTS, InputLimits, TrimTable
 from interfaces.partitions import Partition, PartitionSet
 from interfaces.schedule import SCHEDULE_STATES
 from interfaces.weights import PolytopeDomain
 
-FloatArray = NDArray[np.float64]
 Progress = Callable[[str], None]
 """Receives one line per stage of a design (``progress=`` of the design functions)."""
 
@@ -79,7 +78,7 @@ def fit_trim_table(lpv: LPVModel) -> TrimTable:
 
 
 def input_headroom(trim_table: TrimTable, domain: PolytopeDomain, limits: InputLimits,
-                   n_grid: int = 9) -> NDArray[np.float64]:
+                   n_grid: int = 9) -> FloatArray:
     """Distance from the trim input to the nearer limit, per channel, at the worst trim of a domain.
 
     The trim table (its polynomial fit of the level-flight trims) is evaluated on an
@@ -108,7 +107,7 @@ def is_cascade(data: LMIData) -> bool:
     )
 
 
-def paper_vertex_data(augs: list[AugmentedPolytope], scale: NDArray[np.float64], alpha: tuple[float, ...],
+def paper_vertex_data(augs: list[AugmentedPolytope], scale: FloatArray, alpha: tuple[float, ...],
                       mu: tuple[float, ...], common_x: bool) -> LMIData:
     """The vertex systems of eq. (15)/(17) in solver coordinates x_phys = diag(scale) x_solver, z = [H, V].
 

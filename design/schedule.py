@@ -33,8 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from design.problem import FloatArray, Progress
+from design.problem import Progress
 from design.sector import Analysis, Level, SaturatedLoop, SectorError, analyse, design_level, sector_scale
+from interfaces.arrays import FloatArray
 from interfaces.config_checks import CheckedFields, fraction, one_of, positive
 from interfaces.partitions import PartitionSet
 from interfaces.schedule import (

@@ -44,7 +44,7 @@ import scipy.linalg
 
 from design.conic import ConicError, ConicProblem, ConicSettings, Variable, block
 from design.lmi_problem import VertexSystems
-from design.problem import FloatArray
+from interfaces.arrays import FloatArray
 from interfaces.schedule import SectorSet, box_scale_of, check_sector, loop_matrices
 
 _T = TypeVar("_T")

@@ -34,10 +34,11 @@ import numpy as np
 from design.assemble import certificate_record, design_artifact
 from design.augment import AugmentedPolytope, FilterMatrices
 from design.performance import PerformanceCertificate, certify_gains
-from design.problem import FLEX, RIGID, FloatArray, Progress, SynthesisError
+from design.problem import FLEX, RIGID, Progress, SynthesisError
 from design.schedule import RegionReport, SectorBudget, SectorSchedule, certify_trims, design_sector_schedule
 from design.sector import Level, SaturatedLoop, SectorError, loop_from_augmented
 from design.settings import DesignSettings, SynthesisResult
+from interfaces.arrays import FloatArray
 from interfaces.artifact import (
     N_CL_STATES,
     Diagnostics,

@@ -38,7 +38,6 @@ import time
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from design.assemble import certificate_record, design_artifact
 from design.augment import AugmentedPolytope, FilterMatrices, actuator_filter, augment_polytope
@@ -62,6 +61,7 @@ from design.sector_design import saturated_loop, synthesize_sector, trim_headroo
 from design.settings import DesignSettings, SynthesisResult
 from design.settings import default_settings as default_settings  # re-exported for the callers of synthesize
 from design.two_step import growth_level, solve_two_step, two_step_data
+from interfaces.arrays import FloatArray
 from interfaces.artifact import (
     METHODS,
     N_CL_STATES,
@@ -76,7 +76,7 @@ from plant_sim.params import VehicleParams
 
 def design_problem(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, lpv: LPVModel,
              filt: FilterMatrices | None) -> tuple[list[AugmentedPolytope], FilterMatrices, Any, InputLimits,
-                                                   NDArray[np.float64]]:
+                                                   FloatArray]:
     """The augmented polytopes, the filter, the trim table, the input limits and each mode's headroom."""
     f = filt if filt is not None else actuator_filter()
     polys = [build_polytope(lpv, parts.partitions[0])] if s.method == "lpv" else build_polytopes(lpv, parts)

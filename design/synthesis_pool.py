@@ -13,7 +13,6 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from design.lpv import LPVModel, fit_lpv
 from design.performance import PerformanceCertificate
@@ -32,6 +31,7 @@ from design.sector import Analysis, Level, SaturatedLoop, analyse
 from design.sector_design import certify_level, hinf_levels
 from design.settings import DesignSettings, SynthesisResult
 from design.synthesis import design_levels, design_problem, sector_loop, synthesize
+from interfaces.arrays import FloatArray
 from interfaces.partitions import PartitionSet
 from interfaces.schedule import SectorSet, box_vertices
 from plant_sim.params import VehicleParams
@@ -86,7 +86,7 @@ def _worker_level(settings: DesignSettings, task: LevelTask, axes: SectorSet | N
         return SynthesisError(f"sector schedule, {task[0]} level (Re < {task[1]:g}): {exc}")
 
 
-def _worker_envelope(settings: DesignSettings, gains: NDArray[np.float64]) -> Analysis | SynthesisError:
+def _worker_envelope(settings: DesignSettings, gains: FloatArray) -> Analysis | SynthesisError:
     assert settings.sector is not None
     loop, _ = _worker_loop(settings)
     try:
@@ -95,7 +95,7 @@ def _worker_envelope(settings: DesignSettings, gains: NDArray[np.float64]) -> An
         return SynthesisError(f"certified region: {exc}")
 
 
-def _worker_trim(settings: DesignSettings, gains: NDArray[np.float64], index: int) -> dict[str, Any] | SynthesisError:
+def _worker_trim(settings: DesignSettings, gains: FloatArray, index: int) -> dict[str, Any] | SynthesisError:
     assert settings.sector is not None
     loop, trims = _worker_loop(settings)
     try:
@@ -104,7 +104,7 @@ def _worker_trim(settings: DesignSettings, gains: NDArray[np.float64], index: in
         return SynthesisError(f"certified region at {trims[index].label}: {exc}")
 
 
-def _worker_hinf(settings: DesignSettings, gains: NDArray[np.float64]) -> PerformanceCertificate | SynthesisError:
+def _worker_hinf(settings: DesignSettings, gains: FloatArray) -> PerformanceCertificate | SynthesisError:
     w = _WORKER_INPUTS
     parts = envelope_partition_set(w["partitions"]) if settings.method == "lpv" else w["partitions"]
     augs = design_problem(w["vehicle"], parts, settings, w["lpv"], None)[0]

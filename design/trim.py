@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from interfaces.arrays import FloatArray
 from interfaces.envelope import DEFAULT_ENVELOPE, Envelope
 from interfaces.state import IDX_ALPHA, IDX_ETA1, IDX_ETA2, IDX_Q, IDX_THETA, IDX_V, N_STATES
 from plant_sim.model import derivatives_batch
@@ -54,7 +55,7 @@ class TrimPoint:
     iterations: int
 
     @property
-    def state(self) -> NDArray[np.float64]:
+    def state(self) -> FloatArray:
         """The trim state x_eq in the order of :mod:`interfaces.state`."""
         x = np.zeros(N_STATES)
         x[0], x[IDX_V] = self.altitude_ft, self.velocity_ftps
@@ -63,7 +64,7 @@ class TrimPoint:
         return x
 
     @property
-    def input(self) -> NDArray[np.float64]:
+    def input(self) -> FloatArray:
         """The trim input u_eq = [phi, delta_e]."""
         return np.array([self.phi, self.delta_e_rad])
 
@@ -169,8 +170,8 @@ def trim(
 class TrimGrid:
     """Trims on a rectangular grid: ``points[i][j]`` at (velocities[i], altitudes[j])."""
 
-    velocities_ftps: NDArray[np.float64]
-    altitudes_ft: NDArray[np.float64]
+    velocities_ftps: FloatArray
+    altitudes_ft: FloatArray
     points: list[list[TrimPoint]]
 
     def flat(self) -> Iterable[TrimPoint]:
@@ -180,7 +181,7 @@ class TrimGrid:
 
 
 def trim_grid(
-    p: VehicleParams, velocities_ftps: NDArray[np.float64], altitudes_ft: NDArray[np.float64], *,
+    p: VehicleParams, velocities_ftps: FloatArray, altitudes_ft: FloatArray, *,
     envelope: Envelope | None = DEFAULT_ENVELOPE,
     progress: Callable[[int, int], None] | None = None,
 ) -> TrimGrid:

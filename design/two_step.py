@@ -15,7 +15,6 @@ import math
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from design.augment import AugmentedPolytope
 from design.cascade import lift_flexible, plan_cascade, rigid_data
@@ -25,6 +24,7 @@ from design.lmi import solve_lmi
 from design.lmi_problem import FixedStates, GainBound, LMIData, LMIInfeasible, LMISolution
 from design.problem import FLEX, RIGID, SOLVER_BALANCE, STATE_SCALE, Progress, is_cascade, paper_vertex_data
 from design.settings import DesignSettings
+from interfaces.arrays import FloatArray
 from interfaces.artifact import IDX_XU
 
 
@@ -39,8 +39,8 @@ def growth_level(s: DesignSettings) -> float:
     return math.exp(-q_bar(s.q_max) * math.log(max(s.mu)))
 
 
-def two_step_data(augs: list[AugmentedPolytope], scale: NDArray[np.float64], s: DesignSettings,
-                   headroom: NDArray[np.float64] | None = None) -> LMIData:
+def two_step_data(augs: list[AugmentedPolytope], scale: FloatArray, s: DesignSettings,
+                   headroom: FloatArray | None = None) -> LMIData:
     """The vertex LMI data of eq. (15)/(17) in solver coordinates, with the region budget's terms when it has one.
 
     The budget weights z's altitude and velocity rows and adds the control effort (z = C x + D v),
@@ -81,7 +81,7 @@ certificate's, so that the lifted 15-state blocks keep ``eps`` (:func:`design.ca
 
 def solve_two_step(
     full: LMIData, s: DesignSettings, say: Progress,
-) -> tuple[LMISolution, LMISolution, NDArray[np.float64], NDArray[np.float64], CertificateReport, dict[str, Any]]:
+) -> tuple[LMISolution, LMISolution, FloatArray, FloatArray, CertificateReport, dict[str, Any]]:
     """Steps 1 and 2 and the certificate check; also what the cascade reduction did (for the diagnostics)."""
     region = s.pole_region
     cascade = s.structured and is_cascade(full)

@@ -20,11 +20,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from design.lpv import relative_error
 from design.polytope import PartitionPolytope
 from design.trim import TrimPoint, trim
+from interfaces.arrays import FloatArray
 from interfaces.state import IDX_H, IDX_V, N_INPUTS, N_STATES, STATE_NAMES
 from plant_sim.model import ScalarModel
 from plant_sim.params import VehicleParams
@@ -50,7 +50,7 @@ class StepSequence:
     t2_s: float = 0.75
     t3_s: float = 1.25
 
-    def at(self, time_s: float) -> NDArray[np.float64]:
+    def at(self, time_s: float) -> FloatArray:
         """u_delta(t) = [phi deviation, elevator deviation (rad)]."""
         if self.t1_s <= time_s < self.t2_s:
             sign = 1.0
@@ -80,13 +80,13 @@ class ValidationResult:
 
     trim: TrimPoint
     mode_name: str
-    time_s: NDArray[np.float64]
-    input_delta: NDArray[np.float64]
-    nonlinear_delta: NDArray[np.float64]
-    lpv_delta: NDArray[np.float64]
+    time_s: FloatArray
+    input_delta: FloatArray
+    nonlinear_delta: FloatArray
+    lpv_delta: FloatArray
 
     @property
-    def difference(self) -> NDArray[np.float64]:
+    def difference(self) -> FloatArray:
         """LPV minus nonlinear deviation, shape (n, 9)."""
         return self.lpv_delta - self.nonlinear_delta
 
@@ -118,12 +118,12 @@ class ValidationResult:
 
 
 def _rk4_lpv(
-    polytope: PartitionPolytope, x_eq: NDArray[np.float64], xd: NDArray[np.float64], ud: NDArray[np.float64],
+    polytope: PartitionPolytope, x_eq: FloatArray, xd: FloatArray, ud: FloatArray,
     dt_s: float,
-) -> NDArray[np.float64]:
+) -> FloatArray:
     """One RK4 step of x_delta' = A(rho) x_delta + B(rho) u_delta, rho = (V, H) of x_eq + x_delta."""
 
-    def f(z: NDArray[np.float64]) -> NDArray[np.float64]:
+    def f(z: FloatArray) -> FloatArray:
         a, b = polytope.evaluate(float(x_eq[IDX_V] + z[IDX_V]), float(x_eq[IDX_H] + z[IDX_H]))
         return np.asarray(a @ z + b @ ud, dtype=np.float64)
 

@@ -34,19 +34,17 @@ from dataclasses import dataclass, field
 from typing import Any, cast
 
 import numpy as np
-from numpy.typing import NDArray
 
 from flight_controller.law import SwitchedLPVLaw, discretise_filter, integrator_frozen, saturate_command
 from flight_controller.prefilter import PrefilterConfig, ReferencePrefilter
 from flight_controller.supervisor import Supervisor, SwitchingClass, SwitchingRule
 from flight_controller.switching import DwellParameters
+from interfaces.arrays import FloatArray
 from interfaces.artifact import IDX_XE, IDX_XU, GainsArtifact
 from interfaces.config_checks import CheckedFields, positive
 from interfaces.schedule import SCHEDULE_STATES, select_level
 from interfaces.state import IDX_ALPHA, IDX_ETA1, IDX_ETA2, IDX_THETA, N_STATES
 from interfaces.weights import N_VERTICES
-
-FloatArray = NDArray[np.float64]
 
 METHOD_RULES: dict[str, SwitchingClass] = {"pdt": "pdt", "mpdt": "mpdt", "arbitrary": "arbitrary", "lpv": "none"}
 """The switching class each synthesis method certifies."""

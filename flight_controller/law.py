@@ -26,12 +26,10 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from interfaces.arrays import FloatArray
 from interfaces.schedule import SCHEDULE_STATES, select_level
 from interfaces.weights import N_VERTICES, PolytopeDomain
-
-FloatArray = NDArray[np.float64]
 
 
 def expm(a: FloatArray) -> FloatArray:

@@ -30,9 +30,9 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
 
 from flight_controller.switching import TIME_TOL_S, DwellParameters
+from interfaces.arrays import BoolArray, FloatArray, IntArray
 from interfaces.partitions import PartitionSet
 
 SwitchingClass = Literal["pdt", "mpdt", "arbitrary", "none"]
@@ -295,21 +295,21 @@ class BatchSupervisor:
         self.rule = rule
         self.n = n
         domain, core, tau, self.code = rule_tables(partitions, rule)
-        self.domain: NDArray[np.float64] = np.array(domain)
+        self.domain: FloatArray = np.array(domain)
         """Hysteresis domain per mode, (M, 4)."""
-        self.core: NDArray[np.float64] = np.array(core)
+        self.core: FloatArray = np.array(core)
         """Partition core per mode, (M, 4)."""
-        self.tau: NDArray[np.float64] = np.array(tau)
+        self.tau: FloatArray = np.array(tau)
         """tau per mode, (M,)."""
-        self.mode: NDArray[np.int64] = np.zeros(n, dtype=np.int64)
-        self.entered_s: NDArray[np.float64] = np.zeros(n)
-        self.first: NDArray[np.bool_] = np.ones(n, dtype=bool)
-        self.run_count: NDArray[np.int64] = np.zeros(n, dtype=np.int64)
-        self.run_len_s: NDArray[np.float64] = np.zeros(n)
-        self.switches: NDArray[np.int64] = np.zeros(n, dtype=np.int64)
-        self.waiting: NDArray[np.bool_] = np.zeros(n, dtype=bool)
+        self.mode: IntArray = np.zeros(n, dtype=np.int64)
+        self.entered_s: FloatArray = np.zeros(n)
+        self.first: BoolArray = np.ones(n, dtype=bool)
+        self.run_count: IntArray = np.zeros(n, dtype=np.int64)
+        self.run_len_s: FloatArray = np.zeros(n)
+        self.switches: IntArray = np.zeros(n, dtype=np.int64)
+        self.waiting: BoolArray = np.zeros(n, dtype=bool)
 
-    def reset(self, t_s: float, velocity_ftps: NDArray[np.float64], altitude_ft: NDArray[np.float64]) -> None:
+    def reset(self, t_s: float, velocity_ftps: FloatArray, altitude_ft: FloatArray) -> None:
         """Start every trajectory at ``t_s`` in the mode of its partition (:meth:`Supervisor.reset`)."""
         for j in range(self.n):
             self.mode[j] = nearest_core(self.core, velocity_ftps[j], altitude_ft[j])
@@ -320,19 +320,19 @@ class BatchSupervisor:
         self.switches[:] = 0
         self.waiting[:] = False
 
-    def arguments(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int, int, float, bool]:
+    def arguments(self) -> tuple[FloatArray, FloatArray, FloatArray, int, int, float, bool]:
         """The design's part of the arguments of :func:`supervise_columns` (before ``t_s``)."""
         p = self.rule.params
         return (self.domain, self.core, self.tau, self.code, int(p.q_max), float(p.period_s),
                 bool(p.initial_dwell_satisfied))
 
-    def state(self) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.int64],
-                             NDArray[np.float64], NDArray[np.int64], NDArray[np.bool_]]:
+    def state(self) -> tuple[IntArray, FloatArray, BoolArray, IntArray,
+                             FloatArray, IntArray, BoolArray]:
         """The state arrays, in the order of :func:`supervise_columns` (after the measured V, H)."""
         return self.mode, self.entered_s, self.first, self.run_count, self.run_len_s, self.switches, self.waiting
 
-    def step(self, t_s: float, velocity_ftps: NDArray[np.float64], altitude_ft: NDArray[np.float64],
-             ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    def step(self, t_s: float, velocity_ftps: FloatArray, altitude_ft: FloatArray,
+             ) -> tuple[IntArray, BoolArray]:
         """Propose, gate and switch every trajectory; return (mode (N,), waiting (N,))."""
         supervise_columns(*self.arguments(), t_s, velocity_ftps, altitude_ft, *self.state())
         return self.mode, self.waiting

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ground_station.layout import DOWNRANGE_UNIT_FT, FLAG_LANES, TRAJECTORY_PERIOD_S
+from interfaces.arrays import FloatArray, IntArray
 from interfaces.topics import (
     FLAG_INTEGRATOR_FROZEN,
     FLAG_SATURATED_DELTA_E,
@@ -29,7 +30,6 @@ from interfaces.topics import (
     TELEMETRY_FIELDS,
 )
 
-FloatArray = NDArray[np.float64]
 INDEX: dict[str, int] = {name: i for i, name in enumerate(TELEMETRY_FIELDS)}
 """Column of each :data:`interfaces.topics.TELEMETRY_FIELDS` field in a telemetry table."""
 LYAPUNOV_FLOOR = 1e-300
@@ -157,7 +157,7 @@ class Trajectory:
         self.start_altitude_ft: float | None = None
         self.last_point: tuple[float, float, float] | None = None
 
-    def advance(self, t_s: FloatArray, steps: NDArray[np.int64], velocity_ftps: FloatArray, gamma_rad: FloatArray,
+    def advance(self, t_s: FloatArray, steps: IntArray, velocity_ftps: FloatArray, gamma_rad: FloatArray,
                 altitude_ft: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
         """Integrate over a block of consecutive steps; return the kept rows and their view positions
         (x downrange in :data:`~ground_station.layout.DOWNRANGE_UNIT_FT`, y 0, z altitude above the start, ft)."""

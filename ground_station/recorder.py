@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ground_station.derive import INDEX, FlightContext, FlightStats, FloatArray, Trajectory, derive_columns
+from ground_station.derive import INDEX, FlightContext, FlightStats, Trajectory, derive_columns
 from ground_station.events import describe, summary_markdown
 from ground_station.layout import (
     EVENTS_ENTITY,
@@ -28,6 +28,7 @@ from ground_station.layout import (
     Series,
     marked,
 )
+from interfaces.arrays import FloatArray
 from interfaces.topics import TELEMETRY_STRUCT
 
 

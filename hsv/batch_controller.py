@@ -20,7 +20,6 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from flight_controller import law, supervisor
 from flight_controller.controller import (
@@ -32,12 +31,12 @@ from flight_controller.controller import (
 from flight_controller.law import control_step, discretise_filter, stacked_filter, step_scratch
 from flight_controller.supervisor import BatchSupervisor, supervise_columns
 from interfaces import schedule
+from interfaces.arrays import FloatArray, IntArray
 from interfaces.artifact import GainsArtifact
 from plant_sim.jit import compile_functions
 
 __all__ = ["BatchSwitchedLPVController", "compiled_step_columns", "step_columns"]
 
-FloatArray = NDArray[np.float64]
 
 N_REF = 9
 """Columns of the shared reference of a step: H_r, V_r, H_r', V_r', alpha_eq, phi_eq, de_eq, eta1_eq, eta2_eq
@@ -117,7 +116,7 @@ class BatchSwitchedLPVController:
         self._scalar = SwitchedLPVController(artifact, self.config)  # the shared reference and trim
         self.supervisor = BatchSupervisor(artifact.partitions, self._scalar.rule, n)
         """The N supervisors' state (mode, switches, ...), stepped by :func:`step_columns`."""
-        self.level: NDArray[np.int64] = np.zeros(n, dtype=np.int64)
+        self.level: IntArray = np.zeros(n, dtype=np.int64)
         """The gain level each trajectory flies (0 without a schedule)."""
         self._tail = np.zeros((6, n))
         sched = artifact.schedule

@@ -14,13 +14,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from flight_controller.switching import SwitchingSequence, SwitchingVerdicts, check_all
 from hsv.scenario import Scenario
+from interfaces.arrays import BoolArray, FloatArray, IntArray
 from interfaces.artifact import GainsArtifact
-
-FloatArray = NDArray[np.float64]
 
 TOLERANCE_VELOCITY_FTPS = 1.0
 """Tracking tolerance on the final velocity error (acceptance: 'every method tracks')."""
@@ -29,7 +27,7 @@ TOLERANCE_ALTITUDE_FT = 10.0
 
 
 def within_tolerance(final_error_velocity_ftps: float | FloatArray,
-                     final_error_altitude_ft: float | FloatArray) -> NDArray[np.bool_]:
+                     final_error_altitude_ft: float | FloatArray) -> BoolArray:
     """The acceptance rule 'tracks': final |V - V_c| and |H - H_c| within the tolerances above.
 
     Parameters
@@ -37,7 +35,7 @@ def within_tolerance(final_error_velocity_ftps: float | FloatArray,
     final_error_velocity_ftps, final_error_altitude_ft : float or ndarray
         The final errors against the operator's last reference (one run, or one per run).
     """
-    out: NDArray[np.bool_] = ((np.abs(final_error_velocity_ftps) < TOLERANCE_VELOCITY_FTPS)
+    out: BoolArray = ((np.abs(final_error_velocity_ftps) < TOLERANCE_VELOCITY_FTPS)
                               & (np.abs(final_error_altitude_ft) < TOLERANCE_ALTITUDE_FT))
     return out
 
@@ -79,13 +77,13 @@ class SimResult:
     x: FloatArray
     phi: FloatArray
     delta_e_rad: FloatArray
-    mode: NDArray[np.int64]
-    mode_proposed: NDArray[np.int64]
-    switches: NDArray[np.int64]
-    waiting: NDArray[np.bool_]
-    saturated_phi: NDArray[np.bool_]
-    saturated_delta_e: NDArray[np.bool_]
-    integrator_frozen: NDArray[np.bool_]
+    mode: IntArray
+    mode_proposed: IntArray
+    switches: IntArray
+    waiting: BoolArray
+    saturated_phi: BoolArray
+    saturated_delta_e: BoolArray
+    integrator_frozen: BoolArray
     dwell_elapsed_s: FloatArray
     lyapunov: FloatArray
     reference_altitude_ft: FloatArray
@@ -100,7 +98,7 @@ class SimResult:
     control_period_s: float
     refused_references: list[str] = field(default_factory=list)
     gust: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
-    injection: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    injection: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     """Kinds of :mod:`interfaces.injection` acting per step (the scenario's ``[[injection]]``)."""
 
     @property

@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from flight_controller.controller import ControllerConfig, SwitchedLPVController
 from flight_controller.prefilter import PrefilterConfig
@@ -44,7 +43,6 @@ from plant_sim.params import VehicleParams, default_vehicle
 from plant_sim.stepper import PlantStepper
 from plant_sim.turbulence import DrydenGust, turbulence_params
 
-FloatArray = NDArray[np.float64]
 Progress = Callable[[int, int], None]
 
 METHODS: tuple[str, ...] = ("pdt", "mpdt", "arbitrary", "lpv")

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from interfaces.arrays import FloatArray
 from interfaces.artifact_schema import (
     CLOSED_LOOP_STATE_NAMES,
     METHODS,
@@ -81,7 +81,7 @@ class _Reader:
             raise self.fail(f"{where}.{key}" if where else key, "must be a string")
         return val
 
-    def array(self, tab: dict[str, Any], key: str, where: str, shape: tuple[int, ...]) -> NDArray[np.float64]:
+    def array(self, tab: dict[str, Any], key: str, where: str, shape: tuple[int, ...]) -> FloatArray:
         val = self.get(tab, key, where)
         name = f"{where}.{key}" if where else key
         try:

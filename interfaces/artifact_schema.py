@@ -117,8 +117,8 @@ from dataclasses import dataclass, field
 from typing import Any, Final
 
 import numpy as np
-from numpy.typing import NDArray
 
+from interfaces.arrays import FloatArray
 from interfaces.paper_form import NormalisedBasis
 from interfaces.partitions import PartitionSet
 from interfaces.schedule import REGION_BOX_KEYS, GainSchedule, SectorRegion
@@ -166,7 +166,7 @@ TRIM_OUTPUTS: Final[tuple[str, ...]] = ("alpha_rad", "phi", "delta_e_rad", "eta1
 TRIM_FORM: Final[str] = "c0 + c1 v + c2 v^2 + c3 h + c4 v h"
 
 
-def as_json_list(a: NDArray[np.float64]) -> Any:
+def as_json_list(a: FloatArray) -> Any:
     """An array as nested lists of floats (row major), the artifact's form of a matrix."""
     return np.asarray(a, dtype=float).tolist()
 
@@ -201,9 +201,9 @@ class ActuatorFilter:
 
     omega_n_rad_per_s: float
     zeta: float
-    a_u: NDArray[np.float64]
-    b_u: NDArray[np.float64]
-    c_u: NDArray[np.float64]
+    a_u: FloatArray
+    b_u: FloatArray
+    c_u: FloatArray
 
 
 @dataclass(frozen=True)
@@ -220,12 +220,12 @@ class TrimTable(NormalisedBasis):
         Largest |fit - trim| on the fit grid per output.
     """
 
-    coefficients: NDArray[np.float64]
-    max_abs_fit_error: NDArray[np.float64]
+    coefficients: FloatArray
+    max_abs_fit_error: FloatArray
 
-    def evaluate(self, velocity_ftps: float, altitude_ft: float) -> NDArray[np.float64]:
+    def evaluate(self, velocity_ftps: float, altitude_ft: float) -> FloatArray:
         """[alpha_rad, phi, delta_e_rad, eta1, eta2] at (V, H) (no clipping)."""
-        out: NDArray[np.float64] = self.coefficients @ self.basis(velocity_ftps, altitude_ft)
+        out: FloatArray = self.coefficients @ self.basis(velocity_ftps, altitude_ft)
         return out
 
 
@@ -250,16 +250,16 @@ class Certificate:
         Largest eigenvalue over all checked LMI blocks (negative: certified).
     """
 
-    x: NDArray[np.float64]
-    w: NDArray[np.float64]
-    a: NDArray[np.float64]
-    b: NDArray[np.float64]
-    c: NDArray[np.float64]
-    b1: NDArray[np.float64]
+    x: FloatArray
+    w: FloatArray
+    a: FloatArray
+    b: FloatArray
+    c: FloatArray
+    b1: FloatArray
     alpha: tuple[float, ...]
     mu: tuple[float, ...]
     gamma0: float
-    scaling: NDArray[np.float64]
+    scaling: FloatArray
     common_x: bool
     min_margin: float
 
@@ -309,7 +309,7 @@ class CertifiedRegion:
     level: float
     box_level: tuple[float, ...]
     growth: float
-    input_bound: NDArray[np.float64]
+    input_bound: FloatArray
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready form (the ``certified_region`` of the artifact and of ``--json`` outputs)."""
@@ -335,7 +335,7 @@ class GainsArtifact:
     gamma: float
     partitions: PartitionSet
     domains: tuple[PolytopeDomain, ...]
-    gains_physical: NDArray[np.float64]
+    gains_physical: FloatArray
     input_limits: InputLimits
     actuator_filter: ActuatorFilter
     trim_table: TrimTable
@@ -351,10 +351,10 @@ class GainsArtifact:
         """Number of modes (1 for ``"lpv"``)."""
         return int(self.gains_physical.shape[0])
 
-    def gains(self, mode: int) -> NDArray[np.float64]:
+    def gains(self, mode: int) -> FloatArray:
         """Vertex gains K_ik of one mode, physical coordinates, shape (6, 2, 15)."""
         self._check_mode(mode)
-        out: NDArray[np.float64] = self.gains_physical[mode]
+        out: FloatArray = self.gains_physical[mode]
         return out
 
     def domain(self, mode: int) -> PolytopeDomain:
@@ -362,17 +362,17 @@ class GainsArtifact:
         self._check_mode(mode)
         return self.domains[mode]
 
-    def weights(self, mode: int, velocity_ftps: float, altitude_ft: float) -> NDArray[np.float64]:
+    def weights(self, mode: int, velocity_ftps: float, altitude_ft: float) -> FloatArray:
         """lambda_k(V, H) of one mode (eq. 4), shape (6,)."""
         return polytope_weights(self.domain(mode), velocity_ftps, altitude_ft)
 
-    def gain_at(self, mode: int, velocity_ftps: float, altitude_ft: float) -> NDArray[np.float64]:
+    def gain_at(self, mode: int, velocity_ftps: float, altitude_ft: float) -> FloatArray:
         """K_i(rho) = sum_k lambda_k K_ik (eq. 14), shape (2, 15), physical coordinates."""
         lam = self.weights(mode, velocity_ftps, altitude_ft)
-        out: NDArray[np.float64] = np.tensordot(lam, self.gains(mode), axes=1)
+        out: FloatArray = np.tensordot(lam, self.gains(mode), axes=1)
         return out
 
-    def trim_at(self, velocity_ftps: float, altitude_ft: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def trim_at(self, velocity_ftps: float, altitude_ft: float) -> tuple[FloatArray, FloatArray]:
         """Equilibrium (x_eq (9,), u_eq (2,)) at (V, H) from the trim table.
 
         Level flight: theta = alpha, Q = 0, eta_i' = 0; H and V of x_eq are the given

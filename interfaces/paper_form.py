@@ -13,7 +13,9 @@ from dataclasses import dataclass
 from typing import Final
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
+
+from interfaces.arrays import FloatArray
 
 N_TERMS: Final[int] = 5
 """Terms of the form."""
@@ -21,7 +23,7 @@ TERM_NAMES: Final[tuple[str, ...]] = ("1", "V", "V^2", "H", "VH")
 """The terms in the paper's raw form, in the order of the coefficients."""
 
 
-def paper_basis(v: ArrayLike, h: ArrayLike) -> NDArray[np.float64]:
+def paper_basis(v: ArrayLike, h: ArrayLike) -> FloatArray:
     """Regressors [1, v, v^2, h, v h] of normalised coordinates, stacked on the last axis.
 
     Parameters
@@ -36,7 +38,7 @@ def paper_basis(v: ArrayLike, h: ArrayLike) -> NDArray[np.float64]:
     """
     v = np.asarray(v, float)
     h = np.asarray(h, float)
-    out: NDArray[np.float64] = np.stack([np.ones_like(v), v, v * v, h, v * h], axis=-1)
+    out: FloatArray = np.stack([np.ones_like(v), v, v * v, h, v * h], axis=-1)
     return out
 
 
@@ -55,7 +57,7 @@ class NormalisedBasis:
     h_center_ft: float
     h_scale_ft: float
 
-    def basis(self, velocity_ftps: ArrayLike, altitude_ft: ArrayLike) -> NDArray[np.float64]:
+    def basis(self, velocity_ftps: ArrayLike, altitude_ft: ArrayLike) -> FloatArray:
         """Regressor vector(s) [1, v, v^2, h, v h] at (V, H), scalars or arrays of the same shape."""
         v = (np.asarray(velocity_ftps, float) - self.v_center_ftps) / self.v_scale_ftps
         h = (np.asarray(altitude_ft, float) - self.h_center_ft) / self.h_scale_ft

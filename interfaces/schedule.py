@@ -26,11 +26,9 @@ from dataclasses import dataclass
 from typing import Any, Final, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
+from interfaces.arrays import FloatArray, IntArray
 from interfaces.state import IDX_ALPHA, IDX_H, IDX_Q, IDX_THETA, IDX_V
-
-FloatArray = NDArray[np.float64]
 
 SCHEDULE_STATES: Final[tuple[int, ...]] = (0, 1, 2, 3, 4, 9, 10, 11, 12, 13, 14)
 """Closed-loop state indices of the sector certificates: H, V, alpha, theta, q, the two
@@ -204,7 +202,7 @@ def select_level(values: Sequence[float] | FloatArray, current: int, entry_value
     return level
 
 
-def select_levels(values: FloatArray, current: NDArray[np.int64], entry_value: float) -> NDArray[np.int64]:
+def select_levels(values: FloatArray, current: IntArray, entry_value: float) -> IntArray:
     """:func:`select_level` for N states at once: ``values`` (n_levels, N), ``current`` (N,)."""
     n_levels, n = values.shape
     cols = np.arange(n)
@@ -216,7 +214,7 @@ def select_levels(values: FloatArray, current: NDArray[np.int64], entry_value: f
         innermost = np.max(np.where(inside, index, 0), axis=0)
         level = np.where(left, innermost, level)
     inward = (values <= entry_value) & (index > level[None, :])
-    out: NDArray[np.int64] = np.maximum(level, np.max(np.where(inward, index, 0), axis=0))
+    out: IntArray = np.maximum(level, np.max(np.where(inward, index, 0), axis=0))
     return out
 
 

@@ -19,7 +19,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+
+from interfaces.arrays import FloatArray
 
 N_VERTICES = 6
 """Vertices per partition polytope: 3 (velocity, degree 2) x 2 (altitude, degree 1)."""
@@ -58,7 +59,7 @@ class PolytopeDomain:
         )
 
 
-def bernstein_weights(t: float, s: float) -> NDArray[np.float64]:
+def bernstein_weights(t: float, s: float) -> FloatArray:
     """Tensor-product Bernstein weights at normalised (t, s) in [0, 1]^2.
 
     Returns
@@ -72,7 +73,7 @@ def bernstein_weights(t: float, s: float) -> NDArray[np.float64]:
     return np.array([b0 * r, b0 * s, b1 * r, b1 * s, b2 * r, b2 * s])
 
 
-def polytope_weights(domain: PolytopeDomain, velocity_ftps: float, altitude_ft: float) -> NDArray[np.float64]:
+def polytope_weights(domain: PolytopeDomain, velocity_ftps: float, altitude_ft: float) -> FloatArray:
     """lambda_k(V, H) >= 0, sum 1, of eq. (4) for one partition (clipped outside its box)."""
     t, s = domain.normalised(velocity_ftps, altitude_ft)
     return bernstein_weights(t, s)

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from interfaces.arrays import FloatArray
 from plant_sim import equations
 from plant_sim.equations import VehicleRunner, derivatives, held_terms, paper_disturbance, rk4_point, vehicle_constants
 from plant_sim.jit import compile_functions
@@ -132,7 +133,7 @@ class HeldRK4(VehicleRunner):
         self._kernel(self.constants, x, 0.3, 0.2, np.zeros((1, 2)), 1e-3, 0.0, 0.0)
         self._kernel_paper(self.constants, x, 0.3, 0.2, 0, 1, 1e-3, 0.0, 0.0)
 
-    def advance(self, x: NDArray[np.float64], phi: float, delta_e_rad: float, w: NDArray[np.float64],
+    def advance(self, x: FloatArray, phi: float, delta_e_rad: float, w: FloatArray,
                 dt_s: float, gust: tuple[float, float] = (0.0, 0.0)) -> None:
         """Advance ``x`` (float64, shape (9,), C order) in place by ``len(w)`` steps of ``dt_s``.
 
@@ -143,7 +144,7 @@ class HeldRK4(VehicleRunner):
             raise ValueError(f"step must be positive, got {dt_s}")
         self._kernel(self.constants, x, float(phi), float(delta_e_rad), w, dt_s, float(gust[0]), float(gust[1]))
 
-    def advance_paper_disturbance(self, x: NDArray[np.float64], phi: float, delta_e_rad: float, first_step: int,
+    def advance_paper_disturbance(self, x: FloatArray, phi: float, delta_e_rad: float, first_step: int,
                                   n_steps: int, dt_s: float, gust: tuple[float, float] = (0.0, 0.0)) -> None:
         """As :meth:`advance`, step i holding :func:`paper_disturbance` at t = (first_step + i) dt_s.
 
@@ -177,9 +178,9 @@ class BatchRK4(VehicleRunner):
         return np.ascontiguousarray(np.broadcast_to(_columns(a), (2, n)), dtype=dtype)
 
     def step(
-        self, x: NDArray[np.float64], u: NDArray[np.float64], dt_s: float,
-        w: NDArray[np.float64] | None = None, gust: NDArray[np.float64] | None = None,
-    ) -> NDArray[np.float64]:
+        self, x: FloatArray, u: FloatArray, dt_s: float,
+        w: FloatArray | None = None, gust: FloatArray | None = None,
+    ) -> FloatArray:
         """Advance every column of ``x`` by one RK4 step of ``dt_s`` at held inputs ``u``.
 
         ``gust`` (2, N) or (2,): airspeed (ft/s) and angle-of-attack (rad) perturbations.
@@ -202,8 +203,8 @@ class BatchRK4(VehicleRunner):
         return out
 
     def integrate(
-        self, x0: NDArray[np.float64], u: NDArray[np.float64], dt_s: float, n_steps: int,
-    ) -> NDArray[np.float64]:
+        self, x0: FloatArray, u: FloatArray, dt_s: float, n_steps: int,
+    ) -> FloatArray:
         """Integrate ``n_steps`` steps at constant inputs; ``x0`` has shape (9, N)."""
         if not dt_s > 0.0:
             raise ValueError(f"step must be positive, got {dt_s}")

@@ -28,8 +28,8 @@ import math
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from interfaces.arrays import FloatArray
 from plant_sim.jit import cos, exp, sin, sqrt
 from plant_sim.params import VehicleParams
 
@@ -44,7 +44,7 @@ State = tuple[Any, Any, Any, Any, Any, Any, Any, Any, Any]
 Held = tuple[Any, Any, Any, Any, Any, Any, Any, Any]
 
 
-def vehicle_constants(p: VehicleParams) -> NDArray[np.float64]:
+def vehicle_constants(p: VehicleParams) -> FloatArray:
     """The constants of eq. (1) for one vehicle, in the order :func:`stage` and :func:`held_terms` read them.
 
     0-3: h0, 1/hs, mu, R_E; 4: S rho0 / 2; 5: 1/m; 6: z_T / I_yy; 7: cbar / I_yy; 8-12: C_L^alpha,

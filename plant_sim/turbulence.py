@@ -34,11 +34,9 @@ from typing import Any, Final
 
 import numpy as np
 import scipy.linalg
-from numpy.typing import NDArray
 
+from interfaces.arrays import FloatArray
 from interfaces.config_checks import check_choice, check_nonnegative, check_positive
-
-FloatArray = NDArray[np.float64]
 
 HIGH_ALTITUDE_LENGTH_U_FT: Final[float] = 1750.0
 """L_u above 2,000 ft (MIL-F-8785C 3.7.2.1); L_w = L_u / 2."""

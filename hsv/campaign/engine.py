@@ -29,12 +29,11 @@ from hsv.campaign.dispersions import Dispersions, RunDraws, draw_run, run_seeds
 from hsv.metrics import TOLERANCE_ALTITUDE_FT, TOLERANCE_VELOCITY_FTPS, within_tolerance
 from hsv.roa.flight import RecoveryRule
 from hsv.scenario import Scenario, initial_state
+from interfaces.arrays import BoolArray, FloatArray, IntArray
 from interfaces.artifact import GainsArtifact
 from plant_sim.equations import N_CONSTANTS, vehicle_constants
 from plant_sim.params import VehicleParams, default_vehicle
 from plant_sim.turbulence import DrydenGust, DrydenParams, discretised_filters, turbulence_params
-
-FloatArray = NDArray[np.float64]
 
 __all__ = ["DEPART_ALPHA_DEG", "TOLERANCE_ALTITUDE_FT", "TOLERANCE_VELOCITY_FTPS", "CampaignSpec", "ChunkResult",
            "controller_config", "fly_runs", "reference_table", "shared_data"]
@@ -101,13 +100,13 @@ class ChunkResult:
         The per-step record of the first run (``hsv sim --case``).
     """
 
-    runs: NDArray[np.int64]
+    runs: IntArray
     draws: FloatArray
-    departed: NDArray[np.bool_]
+    departed: BoolArray
     depart_time_s: FloatArray
-    clipped_steps: NDArray[np.int64]
-    switches: NDArray[np.int64]
-    admissible: NDArray[np.bool_]
+    clipped_steps: IntArray
+    switches: IntArray
+    admissible: BoolArray
     max_error_altitude_ft: FloatArray
     max_error_velocity_ftps: FloatArray
     final_error_altitude_ft: FloatArray
@@ -117,16 +116,16 @@ class ChunkResult:
     record: FloatArray | None = None
 
     @property
-    def tracks(self) -> NDArray[np.bool_]:
+    def tracks(self) -> BoolArray:
         """Not departed and both final errors within :data:`TOLERANCE_VELOCITY_FTPS`, :data:`TOLERANCE_ALTITUDE_FT`."""
-        out: NDArray[np.bool_] = ~self.departed & within_tolerance(self.final_error_velocity_ftps,
+        out: BoolArray = ~self.departed & within_tolerance(self.final_error_velocity_ftps,
                                                                    self.final_error_altitude_ft)
         return out
 
     @property
-    def success(self) -> NDArray[np.bool_]:
+    def success(self) -> BoolArray:
         """Tracks and the realised switching is admissible for the design's class."""
-        out: NDArray[np.bool_] = self.tracks & self.admissible
+        out: BoolArray = self.tracks & self.admissible
         return out
 
     @staticmethod
@@ -247,7 +246,7 @@ def _disturbance_table(scenario: Scenario, n_steps: int) -> FloatArray:
     return np.array([fn(i * dt) for i in range(n_steps)], dtype=np.float64).reshape(n_steps, 2)
 
 
-def _admissible(rule_kind: str, rule: Any, t0_mode: int, times: FloatArray, modes: NDArray[np.int64],
+def _admissible(rule_kind: str, rule: Any, t0_mode: int, times: FloatArray, modes: IntArray,
                 n_switches: int, end_s: float) -> bool:
     """The realised switching checked against the design's class (independently of the supervisor)."""
     if rule_kind == "arbitrary":
@@ -261,7 +260,7 @@ def _admissible(rule_kind: str, rule: Any, t0_mode: int, times: FloatArray, mode
     return bool(verdicts.pdt.admissible if rule_kind == "pdt" else verdicts.mpdt.admissible)
 
 
-def fly_runs(spec: CampaignSpec, runs: list[int] | NDArray[np.int64], *, record: bool = False,
+def fly_runs(spec: CampaignSpec, runs: list[int] | IntArray, *, record: bool = False,
              draws: list[RunDraws] | None = None) -> ChunkResult:
     """Fly the runs ``runs`` of ``spec`` (module docstring).
 

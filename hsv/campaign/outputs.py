@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from hsv.campaign.engine import (
     DEPART_ALPHA_DEG,
@@ -34,9 +33,9 @@ from hsv.campaign.engine import (
 from hsv.campaign.execute import CampaignRun
 from hsv.metrics import json_default
 from hsv.scenario import scenario_to_dict
+from interfaces.arrays import FloatArray
 from interfaces.state import STATE_NAMES
 
-FloatArray = NDArray[np.float64]
 CASE_KIND = "hsv-campaign-case"
 SUCCESS_RULE = (f"no departure (|alpha - alpha_trim(reference)| <= {DEPART_ALPHA_DEG} deg, finite state), final "
                 f"|V - V_c| < {TOLERANCE_VELOCITY_FTPS} ft/s and |H - H_c| < {TOLERANCE_ALTITUDE_FT} ft against "
@@ -53,7 +52,7 @@ def wilson_interval(successes: int, n: int) -> tuple[float, float]:
     return float(ci.low), float(ci.high)
 
 
-def _worst(a: NDArray[np.float64]) -> float | None:
+def _worst(a: FloatArray) -> float | None:
     """Largest |value| over the runs that have one (None when none has)."""
     finite = np.abs(a[np.isfinite(a)])
     return float(finite.max()) if finite.size else None

@@ -13,7 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hsv.roa.flight import FloatArray, TrimCase
+from hsv.roa.flight import TrimCase
+from interfaces.arrays import FloatArray
 
 if TYPE_CHECKING:
     from interfaces.artifact import GainsArtifact

@@ -38,8 +38,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Final
 
 import numpy as np
-from numpy.typing import NDArray
 
+from interfaces.arrays import BoolArray, FloatArray, IntArray
 from interfaces.config_checks import CheckedFields, positive
 from interfaces.schedule import REGION_BOX_AXES, REGION_BOX_KEYS
 from interfaces.state import IDX_ALPHA, IDX_H, IDX_V, N_STATES
@@ -48,9 +48,6 @@ if TYPE_CHECKING:
     from interfaces.artifact import GainsArtifact
     from plant_sim.params import VehicleParams
 
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
-IntArray = NDArray[np.int64]
 Progress = Callable[[str], None]
 
 DEG: Final[float] = math.pi / 180.0
