@@ -24,27 +24,36 @@ from hsv.roa.flight import (
     AXES,
     DEFAULT_MAX_OFFSETS,
     STATUS_NAMES,
-    BoolArray,
     FlightOutcome,
-    FloatArray,
-    IntArray,
     Progress,
     RecoveryRule,
     TrimCase,
     default_cases,
     fly,
 )
+from interfaces.arrays import BoolArray, FloatArray, IntArray
 from interfaces.config_checks import check_positive
 
 
 @dataclass(frozen=True)
-class PointRegion:
-    """The measured region along the axes at one trim.
+class AtTrim:
+    """A result about one trim: the region along the axes, the boundary's flights or the map.
 
     Attributes
     ----------
     case : TrimCase
-        The trim.
+        The trim the flights start from, offset, and are judged against.
+    """
+
+    case: TrimCase
+
+
+@dataclass(frozen=True)
+class PointRegion(AtTrim):
+    """The measured region along the axes at one trim.
+
+    Attributes
+    ----------
     trim_recovers : bool
         The flight from the trim itself (zero offset) recovers; if not, every interval is [0, 0].
     axes : dict of str to (float, float)
@@ -54,7 +63,6 @@ class PointRegion:
         search maximum recovers (the interval reaches the search bound).
     """
 
-    case: TrimCase
     trim_recovers: bool
     axes: dict[str, tuple[float, float]]
     failing: dict[str, tuple[float | None, float | None]]
@@ -269,20 +277,17 @@ def box_boundary_samples(box: Mapping[str, float]) -> FloatArray:
 
 
 @dataclass(frozen=True)
-class BoundaryFlight:
+class BoundaryFlight(AtTrim):
     """The certified box's boundary flown about one trim.
 
     Attributes
     ----------
-    case : TrimCase
-        The trim.
     offsets : ndarray (5, M)
         The sampled boundary points (:func:`box_boundary_samples`).
     outcome : FlightOutcome
         What each flight did (``clipped``: an input reached a limit).
     """
 
-    case: TrimCase
     offsets: FloatArray
     outcome: FlightOutcome
 
@@ -300,16 +305,10 @@ def fly_certified_boundary(
 
     Parameters
     ----------
-    artifact : GainsArtifact
-        The design.
-    params : VehicleParams
-        The vehicle.
-    cases : sequence of TrimCase, optional
-        The trims (default :func:`default_cases`).
+    artifact, params, cases, rule
+        As in :func:`measure_roa`.
     box : mapping of str to float, optional
         Half-widths per axis (default: the artifact's certified box, :func:`certified_box`).
-    rule : RecoveryRule, optional
-        Horizon and recovery rule.
 
     Raises
     ------
@@ -330,13 +329,11 @@ def fly_certified_boundary(
 
 
 @dataclass(frozen=True)
-class RegionMap:
+class RegionMap(AtTrim):
     """Recovers / does not settle / departs over a grid of (alpha, altitude) offsets at one trim.
 
     Attributes
     ----------
-    case : TrimCase
-        The trim.
     alpha_offsets_deg : ndarray (n_alpha,)
     altitude_offsets_ft : ndarray (n_altitude,)
     status : ndarray of int (n_altitude, n_alpha)
@@ -344,7 +341,6 @@ class RegionMap:
     rule : RecoveryRule
     """
 
-    case: TrimCase
     alpha_offsets_deg: FloatArray
     altitude_offsets_ft: FloatArray
     status: IntArray
