@@ -24,8 +24,8 @@ from interfaces.state import N_OUTPUTS
 from plant_sim.params import VehicleParams
 
 
-def certificate_record(full: LMIData, x: FloatArray, w: FloatArray, gamma0: float, scale: FloatArray,
-                       s: DesignSettings, min_margin: float) -> Certificate:
+def certificate_record(full: LMIData, x: FloatArray, w: FloatArray, scale: FloatArray,
+                       min_margin: float) -> Certificate:
     """The artifact's :class:`interfaces.artifact.Certificate`: X_i, W_ik and the vertex systems, solver coordinates.
 
     Parameters
@@ -34,11 +34,8 @@ def certificate_record(full: LMIData, x: FloatArray, w: FloatArray, gamma0: floa
         The 15-state vertex data the certificate was checked on (B and C are stored per vertex).
     x, w : ndarray
         X_i (n_modes, n, n) and W_ik (n_modes, n_vertices, m, n).
-    gamma0 : float
     scale : ndarray (n,)
         The diagonal of T, x_phys = T x_solver.
-    s : DesignSettings
-        Its alpha and mu.
     min_margin : float
         The largest eigenvalue over the checked blocks.
     """
@@ -46,8 +43,7 @@ def certificate_record(full: LMIData, x: FloatArray, w: FloatArray, gamma0: floa
     return Certificate(
         x=x, w=w, a=full.a, b=np.broadcast_to(full.b, (n, nv, *full.b.shape)).copy(),
         c=np.broadcast_to(full.c[:N_OUTPUTS], (n, nv, N_OUTPUTS, full.c.shape[1])).copy(), b1=full.b1,
-        alpha=tuple(s.alpha), mu=tuple(s.mu), gamma0=gamma0, scaling=np.diag(scale),
-        common_x=full.common_x, min_margin=min_margin,
+        scaling=np.diag(scale), common_x=full.common_x, min_margin=min_margin,
     )
 
 

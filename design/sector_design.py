@@ -170,7 +170,7 @@ def _artifact(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, au
     failures = verify_schedule(schedule, sector_region, gains, np.array([ap.a for ap in augs]), augs[0].b)
     if failures:
         raise SynthesisError(f"{s.method}: the schedule's re-check fails: " + "; ".join(failures))
-    cert = certificate_record(full, inner.x, inner.w, inner.gamma0, inner.scale, s, inner.report.min_margin)
+    cert = certificate_record(full, inner.x, inner.w, inner.scale, inner.report.min_margin)
     moduli = [max_pole_modulus(augs, lv.gains) for lv in schedule.levels]
     total = time.perf_counter() - started[0]
     art = design_artifact(

@@ -192,7 +192,7 @@ def synthesize(
     g2 = step2.g
     gamma0 = math.sqrt(g2)
     n = full.n_modes
-    cert = certificate_record(full, x, w, gamma0, scale, s, report.min_margin)
+    cert = certificate_record(full, x, w, scale, report.min_margin)
     total = time.perf_counter() - t0
     diag_settings = s.to_json() | {
         "dwell_time_used_s": list(tau_used), "kappa": step2.kappa, "gamma0_opt": step1.gamma0,

@@ -211,6 +211,11 @@ def artifact_from_dict(
     common = r.get(ct, "common_x", "certificate")
     if not isinstance(common, bool):
         raise r.fail("certificate.common_x", "must be true or false")
+    for key, value in (("alpha", alpha), ("mu", mu)):
+        if r.vector(ct, key, "certificate", n) != value:
+            raise r.fail(f"certificate.{key}", f"differs from switching.{key} (the LMIs checked are not those flown)")
+    if r.num(ct, "gamma0", "certificate") != gamma0:
+        raise r.fail("certificate.gamma0", "differs from performance.gamma0")
     ns, nv = N_CL_STATES, N_VERTICES
     cert = Certificate(
         x=r.array(ct, "X", "certificate", (n, ns, ns)),
@@ -219,9 +224,6 @@ def artifact_from_dict(
         b=r.array(ct, "B", "certificate", (n, nv, ns, N_INPUTS)),
         c=r.array(ct, "C", "certificate", (n, nv, N_OUTPUTS, ns)),
         b1=r.array(ct, "B1", "certificate", (ns, N_EXOGENOUS)),
-        alpha=r.vector(ct, "alpha", "certificate", n),
-        mu=r.vector(ct, "mu", "certificate", n),
-        gamma0=r.num(ct, "gamma0", "certificate"),
         scaling=r.array(ct, "scaling", "certificate", (ns, ns)),
         common_x=common,
         min_margin=r.num(ct, "min_margin", "certificate"),

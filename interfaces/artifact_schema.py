@@ -76,7 +76,9 @@ JSON layout (``schema_version`` 1)
     "mu": [n], "gamma0": float, "scaling": T (15, 15), "common_x": bool,
     "min_margin": float}``, so that anyone can re-check eq. (15)/(17) with
     ``K_solver = W X^-1`` and ``K_phys = K_solver T^-1``. ``min_margin`` is the largest
-    eigenvalue over all checked blocks (negative: certified).
+    eigenvalue over all checked blocks (negative: certified). ``alpha``, ``mu`` and ``gamma0``
+    repeat ``switching`` and ``performance`` so that the object stands alone; a file whose copies
+    differ is refused (it would certify one problem and fly another).
 ``solver``
     ``{"name": str, "status": str, "solve_time_s": float}``.
 ``diagnostics``
@@ -233,6 +235,10 @@ class TrimTable(NormalisedBasis):
 class Certificate:
     """The LMI solution in solver coordinates (x_phys = scaling @ x_solver).
 
+    The LMIs' alpha, mu and gamma0 are the artifact's own (:attr:`GainsArtifact.alpha`, ``mu``,
+    ``gamma0``), held there once; the JSON repeats them in its ``certificate`` object, and reading
+    refuses a file whose two copies differ.
+
     Attributes
     ----------
     x : ndarray (n_modes, 15, 15)
@@ -241,8 +247,6 @@ class Certificate:
     b : ndarray (n_modes, 6, 15, 2)
     c : ndarray (n_modes, 6, 2, 15)
     b1 : ndarray (15, 4)
-    alpha, mu : tuple of float
-    gamma0 : float
     scaling : ndarray (15, 15)
     common_x : bool
         True when one X serves every mode (arbitrary switching).
@@ -256,9 +260,6 @@ class Certificate:
     b: FloatArray
     c: FloatArray
     b1: FloatArray
-    alpha: tuple[float, ...]
-    mu: tuple[float, ...]
-    gamma0: float
     scaling: FloatArray
     common_x: bool
     min_margin: float

@@ -82,7 +82,7 @@ def to_json(art: GainsArtifact) -> dict[str, Any]:
         "certificate": {
             "X": as_json_list(cert.x), "W": as_json_list(cert.w), "A": as_json_list(cert.a),
             "B": as_json_list(cert.b), "C": as_json_list(cert.c),
-            "B1": as_json_list(cert.b1), "alpha": list(cert.alpha), "mu": list(cert.mu), "gamma0": cert.gamma0,
+            "B1": as_json_list(cert.b1), "alpha": list(art.alpha), "mu": list(art.mu), "gamma0": art.gamma0,
             "scaling": as_json_list(cert.scaling), "common_x": cert.common_x, "min_margin": cert.min_margin,
         },
         "solver": {"name": art.solver.name, "status": art.solver.status, "solve_time_s": art.solver.solve_time_s},

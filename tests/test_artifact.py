@@ -48,7 +48,7 @@ def _synthetic(seed: int = 0) -> GainsArtifact:
     cert = Certificate(
         x=np.stack([np.eye(15)] * n), w=rng.normal(size=(n, 6, 2, 15)), a=rng.normal(size=(n, 6, 15, 15)),
         b=rng.normal(size=(n, 6, 15, 2)), c=rng.normal(size=(n, 6, 2, 15)), b1=rng.normal(size=(15, 4)),
-        alpha=(0.005,) * n, mu=(1.65,) * n, gamma0=1.2, scaling=np.eye(15), common_x=False, min_margin=-1e-6,
+        scaling=np.eye(15), common_x=False, min_margin=-1e-6,
     )
     return GainsArtifact(
         method="pdt", created_utc="2026-01-01T00:00:00Z", vehicle_name="test", vehicle_sha256="ab" * 32,
@@ -147,3 +147,16 @@ def test_loader_does_not_import_cvxpy_or_design() -> None:
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stdout + res.stderr
+
+
+@pytest.mark.parametrize(("key", "where", "match"), [
+    ("alpha", "switching", r"field 'certificate\.alpha': differs from switching\.alpha"),
+    ("mu", "switching", r"field 'certificate\.mu': differs from switching\.mu"),
+    ("gamma0", "performance", r"field 'certificate\.gamma0': differs from performance\.gamma0"),
+])
+def test_certificate_copies_must_match_what_is_flown(tmp_path: Path, key: str, where: str, match: str) -> None:
+    doc = to_json(_synthetic())
+    assert doc["certificate"][key] == doc[where][key]  # the JSON repeats them; the record holds them once
+    doc["certificate"][key] = [v * 1.01 for v in doc[where][key]] if key != "gamma0" else doc[where][key] * 1.01
+    with pytest.raises(ArtifactError, match=match):
+        load_artifact(_write(tmp_path, doc))

@@ -15,7 +15,7 @@ from interfaces.artifact import GainsArtifact, load_artifact
 
 def _data(art: GainsArtifact) -> tuple[LMIData, PoleRegion]:
     c = art.certificate
-    data = LMIData(a=c.a, b=c.b[0, 0], b1=c.b1, c=c.c[0, 0], alpha=c.alpha, mu=c.mu, common_x=c.common_x)
+    data = LMIData(a=c.a, b=c.b[0, 0], b1=c.b1, c=c.c[0, 0], alpha=art.alpha, mu=art.mu, common_x=c.common_x)
     return data, PoleRegion(**art.diagnostics.settings["pole_region"])
 
 
@@ -24,7 +24,7 @@ def test_stored_certificate_rechecks_and_matches_the_gains(gains_artifacts: dict
     art = load_artifact(gains_artifacts[method])
     data, region = _data(art)
     cert = art.certificate
-    rep = check_certificate(data, cert.x, cert.w, cert.gamma0**2, pole_region=region, interior_samples=50, seed=7)
+    rep = check_certificate(data, cert.x, cert.w, art.gamma0**2, pole_region=region, interior_samples=50, seed=7)
     assert rep.passed, rep.failures
     assert rep.min_margin < 0 and cert.min_margin < 0
     assert rep.interior_max_eig is not None and rep.interior_max_eig < 0
@@ -51,7 +51,7 @@ def test_stored_certificate_rechecks_and_matches_the_gains(gains_artifacts: dict
 def test_check_rejects_a_solution_just_past_feasibility(gains_artifacts: dict[str, Path]) -> None:
     art = load_artifact(gains_artifacts["lpv"])
     data, region = _data(art)
-    x, w, g = art.certificate.x, art.certificate.w, art.certificate.gamma0**2
+    x, w, g = art.certificate.x, art.certificate.w, art.gamma0**2
 
     def lmi_worst(gg: float) -> float:
         return float(check_certificate(data, x, w, gg, pole_region=region).lmi_max_eig.max())
@@ -73,7 +73,7 @@ def test_check_rejects_a_broken_coupling(gains_artifacts: dict[str, Path]) -> No
     art = load_artifact(gains_artifacts["pdt"])
     data, region = _data(art)
     x = art.certificate.x.copy()
-    g = art.certificate.gamma0**2
+    g = art.gamma0**2
     # X_1 <= mu X_0 with mu = 1.65: scale X_1 up until the coupling just breaks
     eig = np.linalg.eigvals(np.linalg.solve(x[0], x[1])).real.max()
     t_crit = 1.65 / eig

@@ -47,7 +47,7 @@ def synthetic_artifact(partitions: PartitionSet, seed: int = 1, method: str = "p
     x = np.array([np.eye(15) * (1.0 + i) for i in range(n)])
     cert = art_mod.Certificate(
         x=x, w=np.einsum("ikab,ibc->ikac", gains, x), a=np.zeros((n, 6, 15, 15)), b=np.zeros((n, 6, 15, 2)),
-        c=np.zeros((n, 6, 2, 15)), b1=np.zeros((15, 4)), alpha=(0.005,) * n, mu=(1.65,) * n, gamma0=1.2,
+        c=np.zeros((n, 6, 2, 15)), b1=np.zeros((15, 4)),
         scaling=np.diag(np.linspace(1.0, 3.0, 15)), common_x=False, min_margin=-1e-6)
     return art_mod.GainsArtifact(
         method=method, created_utc="2026-01-01T00:00:00Z", vehicle_name="test", vehicle_sha256="0" * 64,

@@ -105,7 +105,7 @@ def test_certificate_refuses_a_level_the_box_does_not_fit(region_design: Synthes
     tt = fit_trim_table(lpv_model)
     head = np.array([input_headroom(tt, p.domain, art.input_limits) for p in partitions.partitions])
     data = two_step_data([augment_polytope(p) for p in build_polytopes(lpv_model, partitions)], scale, s, head)
-    x, w, g = art.certificate.x, art.certificate.w, art.certificate.gamma0**2
+    x, w, g = art.certificate.x, art.certificate.w, art.gamma0**2
     ok = check_certificate(data, x, w, g, region_sigma=1.0 / reg.level)
     assert ok.passed and ok.box_min_eig > 0 and ok.input_use < 1
     # the levels between which the certificate holds, from the physical P alone: the box needs
