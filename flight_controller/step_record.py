@@ -86,9 +86,9 @@ class StepRecord:
         self.last = held
 
     def flush_every(self, now_s: float) -> None:
-        """Flush the flight log at least every second."""
+        """Flush the flight log at least every :data:`interfaces.csv_log.FLUSH_PERIOD_S`."""
         if self.log is not None:
-            self.log.flush_every(now_s, 1.0)
+            self.log.flush_due(now_s)
 
     def close(self) -> None:
         """Close the flight log."""

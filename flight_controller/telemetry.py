@@ -11,9 +11,7 @@ The flight log (:class:`FlightLogWriter`) has one row per control step.
 
 from __future__ import annotations
 
-import csv
 import json
-import time
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +21,7 @@ from flight_controller.fc_config import (
     FlightControllerConfig,
     FlightControllerSummary,
 )
+from interfaces.csv_log import CsvLog
 from interfaces.fc_zenoh import FlightControllerZenoh, TelemetryPublisher, ZenohEndpoints
 from interfaces.topics import FLAG_INTEGRATOR_FROZEN, TELEMETRY_FIELDS, TelemetrySample
 
@@ -81,37 +80,15 @@ class ZenohTelemetry(FlightControllerZenoh):
         self.end(self.summary.steps, self.summary.end_reason, self.summary.to_json())
 
 
-class FlightLogWriter:
-    """The flight log, written as the flight goes (constant memory over a long flight).
-
-    One row per control step, :data:`TELEMETRY_FIELDS` columns, floats in ``repr`` (exact); the
-    file is flushed at least every second and closed on any exit of the process loop (including
-    SIGTERM and Ctrl-C), so at most the last second is lost on SIGKILL.
-    """
+class FlightLogWriter(CsvLog):
+    """The flight log: one row per control step, :data:`TELEMETRY_FIELDS` columns, floats in ``repr`` (exact)."""
 
     def __init__(self, path: Path) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = path.open("w", newline="")
-        self._w = csv.writer(self._fh)
-        self._w.writerow(TELEMETRY_FIELDS)
-        self._flushed_s = time.monotonic()
-        self.rows = 0
+        super().__init__(path, TELEMETRY_FIELDS)
 
     def write(self, sample: TelemetrySample) -> None:
         """Append one row."""
-        self._w.writerow([repr(v) for v in sample])
-        self.rows += 1
-
-    def flush_every(self, now_s: float, period_s: float) -> None:
-        """Flush when the last flush is ``period_s`` old."""
-        if now_s - self._flushed_s >= period_s:
-            self._fh.flush()
-            self._flushed_s = now_s
-
-    def close(self) -> None:
-        """Flush and close."""
-        if not self._fh.closed:
-            self._fh.close()
+        self.write_row([repr(v) for v in sample])
 
 
 def write_flight_log(path: Path, rows: list[TelemetrySample]) -> None:

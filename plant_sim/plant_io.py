@@ -5,7 +5,6 @@ Kept apart from the process loop (:mod:`plant_sim.process`) so that the loop rea
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
 import time
@@ -15,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from interfaces.csv_log import CsvLog
 from interfaces.percentiles import percentiles
 from interfaces.topics import DEFAULT_PLANT_PORT
 
@@ -207,27 +207,16 @@ class StopRequest:
             self.interruptible = False
 
 
-class PlantLog:
-    """The plant log, written as the flight goes (constant memory), flushed every second and on exit."""
+class PlantLog(CsvLog):
+    """The plant log (:class:`interfaces.csv_log.CsvLog`): one row per control step."""
 
     def __init__(self, path: Path) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = path.open("w", newline="")
-        self._w = csv.writer(self._fh)
-        self._w.writerow(["step", "t_s", "latency_us", "deadline_missed", "phi_held", "delta_e_rad_held",
-                          "controller_gap_s", "u_gust_ftps", "w_gust_ftps", "injection"])
-        self._flushed_s = time.monotonic()
+        super().__init__(path, ["step", "t_s", "latency_us", "deadline_missed", "phi_held", "delta_e_rad_held",
+                                "controller_gap_s", "u_gust_ftps", "w_gust_ftps", "injection"])
 
     def write(self, k: int, t_s: float, lat: float, miss: int, phi: float, de: float, gap: str,
               gust: tuple[float, ...], injection: int = 0) -> None:
         """One control step: the command held over it (after injected faults), the gust, the injection bits."""
-        self._w.writerow([k, repr(t_s), "" if math.isnan(lat) else f"{lat:.1f}", miss, repr(phi), repr(de), gap,
-                          repr(gust[0]), repr(gust[1]), injection])
-        now = time.monotonic()
-        if now - self._flushed_s >= 1.0:
-            self._fh.flush()
-            self._flushed_s = now
-
-    def close(self) -> None:
-        if not self._fh.closed:
-            self._fh.close()
+        self.write_row([k, repr(t_s), "" if math.isnan(lat) else f"{lat:.1f}", miss, repr(phi), repr(de), gap,
+                        repr(gust[0]), repr(gust[1]), injection])
+        self.flush_due(time.monotonic())
