@@ -19,6 +19,7 @@ from interfaces.envelope import Envelope
 from interfaces.fc_zenoh import TELEMETRY_CLOSE_S as TELEMETRY_CLOSE_S
 from interfaces.fc_zenoh import TELEMETRY_QUEUE_BATCHES as TELEMETRY_QUEUE_BATCHES
 from interfaces.fc_zenoh import PublisherCounters
+from interfaces.frames import LinkReport
 from interfaces.mavlink import MAV_CMD_SET_MESSAGE_INTERVAL as MAV_CMD_SET_MESSAGE_INTERVAL
 from interfaces.percentiles import percentiles
 from interfaces.topics import DEFAULT_GS_PORT, DEFAULT_PLANT_PORT, DEFAULT_VEHICLE
@@ -209,8 +210,8 @@ class FlightControllerSummary(PublisherCounters):
     gs_telemetry_dropped: int = 0
     """``HSV_TELEMETRY`` frames not queued because the station's backlog was full (:data:`TELEMETRY_BACKLOG_BYTES`)."""
     failsafe_events: list[dict[str, Any]] = field(default_factory=list)
-    gs_link: dict[str, dict[str, int]] = field(default_factory=dict)
-    plant_link: dict[str, dict[str, int]] = field(default_factory=dict)
+    gs_link: LinkReport = field(default_factory=dict)
+    plant_link: LinkReport = field(default_factory=dict)
     compute_us: array[float] = field(default_factory=lambda: array("d"))
     final_state: list[float] = field(default_factory=list)
     end_reason: str = ""

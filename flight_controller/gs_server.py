@@ -60,6 +60,7 @@ from flight_controller.link import receive
 from flight_controller.navigation import DeadReckoning
 from flight_controller.parameters import START_PARAMETERS, ParameterProtocol, controller_parameters, start_point
 from flight_controller.telemetry import ZenohTelemetry
+from interfaces.frames import link_report
 from interfaces.injection import Injection
 from interfaces.signing import is_authenticated, setup_controller_command_signing
 from interfaces.topics import TELEMETRY_BATCH_PERIOD_S, TelemetrySample
@@ -347,9 +348,7 @@ class GroundStationServer(StationPort):
 
     def link_report(self) -> None:
         """Copy the ground-station port's rejection counts into the summary."""
-        self.summary.gs_link = {"frames": self.counters.as_dict()}
-        if self.guard is not None:
-            self.summary.gs_link["signing"] = self.guard.counters.as_dict()
+        self.summary.gs_link = link_report(self.counters, self.guard)
 
     def track(self, s: TelemetrySample) -> None:
         """Take a step into the ground track (every step the loop shows: the track is the flown one)."""

@@ -19,7 +19,7 @@ from typing import Any
 from flight_controller.fc_config import FlightControllerConfig, FlightControllerSummary
 from flight_controller.injector import InjectionRelay
 from flight_controller.link import receive, spin_receive
-from interfaces.frames import FrameIntake
+from interfaces.frames import FrameIntake, LinkReport
 from interfaces.mavlink import COMPONENT_ID_AUTOPILOT, SYSTEM_ID_VEHICLE, MavlinkStream
 from interfaces.serial_link import open_serial
 from interfaces.signing import PLANT_LINK_ID, STRICT_POLICY, install_signing
@@ -97,7 +97,7 @@ class PlantLink:
         return self.send(mav.hsv_actuator_command_encode(msg.time_usec, msg.step, phi, delta_e_rad, compute_us,
                                                          mode, flags))
 
-    def report(self) -> dict[str, dict[str, int]] | None:
+    def report(self) -> LinkReport | None:
         """The intake's rejection report (None before a connection)."""
         return self.intake.report() if self.intake is not None else None
 

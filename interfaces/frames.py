@@ -16,7 +16,7 @@ A candidate whose CRC passed but whose signature or payload is refused is droppe
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeAlias
 
 MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD
@@ -27,6 +27,18 @@ SIGNATURE_BLOCK_LEN = 13
 IFLAG_SIGNED = 0x01
 MAX_FRAME_LEN = HEADER_LEN_V2 + 255 + CRC_LEN + SIGNATURE_BLOCK_LEN
 """Longest possible MAVLink 2 frame (280 bytes): the most a partial frame ever holds back."""
+
+
+LinkReport: TypeAlias = dict[str, dict[str, int]]
+"""A link's counts in ``summary.json`` and status: ``frames`` and, with signing installed, ``signing``."""
+
+
+def link_report(frames: RejectionCounts, guard: Any | None) -> LinkReport:
+    """The :data:`LinkReport` of a link's frame counters and its signature guard (None: no signing)."""
+    out = {"frames": frames.as_dict()}
+    if guard is not None:
+        out["signing"] = guard.counters.as_dict()
+    return out
 
 
 class RejectionCounts:
@@ -115,13 +127,9 @@ class FrameIntake:
         self._buf = bytearray()
         self._in_garbage = False
 
-    def report(self) -> dict[str, dict[str, int]]:
-        """Counts for ``summary.json`` / status: ``frames`` and, when signing is installed, ``signing``."""
-        out = {"frames": self.counters.as_dict()}
-        guard = getattr(self.mav, "hsv_guard", None)
-        if guard is not None:
-            out["signing"] = guard.counters.as_dict()
-        return out
+    def report(self) -> LinkReport:
+        """This link's counts (:func:`link_report`, with the guard that signing installed on ``mav``)."""
+        return link_report(self.counters, getattr(self.mav, "hsv_guard", None))
 
     @property
     def pending_bytes(self) -> int:

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from interfaces.csv_log import CsvLog
+from interfaces.frames import LinkReport
 from interfaces.percentiles import percentiles
 from interfaces.topics import DEFAULT_PLANT_PORT
 
@@ -155,7 +156,7 @@ class PlantSummary:
     rejoins: int = 0
     clock_slips: int = 0
     gaps: list[dict[str, Any]] = field(default_factory=list)
-    link: dict[str, dict[str, int]] = field(default_factory=dict)
+    link: LinkReport = field(default_factory=dict)
     interrupted: bool = False
     end_reason: str = ""
     injections: dict[str, int] = field(default_factory=dict)
