@@ -14,7 +14,6 @@ from typing import Any
 
 import numpy as np
 
-from design.augment import FilterMatrices
 from design.lmi_problem import LMIData
 from design.settings import DesignSettings
 from interfaces.arrays import FloatArray
@@ -47,7 +46,7 @@ def certificate_record(full: LMIData, x: FloatArray, w: FloatArray, scale: Float
     )
 
 
-def design_artifact(*, vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, filt: FilterMatrices,
+def design_artifact(*, vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, filt: ActuatorFilter,
                     trim_table: TrimTable, limits: InputLimits, dwell_bounds: tuple[float, ...], gamma0: float,
                     beta: float, gains: FloatArray, **specific: Any) -> GainsArtifact:
     """The :class:`interfaces.artifact.GainsArtifact` of a design, stamped now.
@@ -60,6 +59,6 @@ def design_artifact(*, vehicle: VehicleParams, parts: PartitionSet, s: DesignSet
         vehicle_name=vehicle.name, vehicle_sha256=vehicle.sha256(), alpha=tuple(s.alpha), mu=tuple(s.mu),
         q_max=s.q_max, dwell_time_s=dwell_bounds, gamma0=gamma0, beta=beta, gamma=beta * gamma0, partitions=parts,
         domains=tuple(p.domain for p in parts.partitions), gains_physical=gains, input_limits=limits,
-        actuator_filter=ActuatorFilter(filt.omega_n_rad_per_s, filt.zeta, filt.a_u, filt.b_u, filt.c_u),
+        actuator_filter=filt,
         trim_table=trim_table, **specific,
     )

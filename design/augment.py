@@ -25,7 +25,7 @@ import numpy as np
 from design.linearize import output_matrix
 from design.polytope import PartitionPolytope
 from interfaces.arrays import FloatArray
-from interfaces.artifact import IDX_XE, IDX_XU, N_CL_STATES, N_EXOGENOUS
+from interfaces.artifact import IDX_XE, IDX_XU, N_CL_STATES, N_EXOGENOUS, ActuatorFilter
 from interfaces.state import IDX_H, IDX_V, N_INPUTS, N_OUTPUTS, N_STATES
 
 DEFAULT_FILTER_OMEGA_RAD_PER_S = 12.0
@@ -34,20 +34,9 @@ DEFAULT_FILTER_ZETA = 0.8
 """Actuator-filter damping: 2 zeta omega_n = 19.2."""
 
 
-@dataclass(frozen=True)
-class FilterMatrices:
-    """x_u' = a_u x_u + b_u v, u_delta = c_u x_u; both channels, unity DC gain."""
-
-    omega_n_rad_per_s: float
-    zeta: float
-    a_u: FloatArray
-    b_u: FloatArray
-    c_u: FloatArray
-
-
 def actuator_filter(
     omega_n_rad_per_s: float = DEFAULT_FILTER_OMEGA_RAD_PER_S, zeta: float = DEFAULT_FILTER_ZETA,
-) -> FilterMatrices:
+) -> ActuatorFilter:
     """Second-order filter f'' = -omega_n^2 f - 2 zeta omega_n f' + omega_n^2 v per channel.
 
     State order per channel ``[f, f']``; channels ``[phi, delta_e]``.
@@ -63,7 +52,7 @@ def actuator_filter(
         a_u[2 * ch:2 * ch + 2, 2 * ch:2 * ch + 2] = blk
         b_u[2 * ch + 1, ch] = w2
         c_u[ch, 2 * ch] = 1.0
-    return FilterMatrices(omega_n_rad_per_s, zeta, a_u, b_u, c_u)
+    return ActuatorFilter(omega_n_rad_per_s, zeta, a_u, b_u, c_u)
 
 
 @dataclass(frozen=True)
@@ -103,14 +92,14 @@ def performance_matrix() -> FloatArray:
     return c
 
 
-def augment(a: FloatArray, b: FloatArray, filt: FilterMatrices) -> AugmentedVertex:
+def augment(a: FloatArray, b: FloatArray, filt: ActuatorFilter) -> AugmentedVertex:
     """Augmented plant (eq. 14) of one linear model x' = A x + B u.
 
     Parameters
     ----------
     a : ndarray (9, 9)
     b : ndarray (9, 2)
-    filt : FilterMatrices
+    filt : ActuatorFilter
     """
     ab = np.zeros((N_CL_STATES, N_CL_STATES))
     ab[:N_STATES, :N_STATES] = a
@@ -144,7 +133,7 @@ class AugmentedPolytope:
     polytope: PartitionPolytope
 
 
-def augment_polytope(poly: PartitionPolytope, filt: FilterMatrices | None = None) -> AugmentedPolytope:
+def augment_polytope(poly: PartitionPolytope, filt: ActuatorFilter | None = None) -> AugmentedPolytope:
     """Augment every vertex of one partition polytope."""
     f = filt if filt is not None else actuator_filter()
     verts = [augment(poly.a[k], poly.b[k], f) for k in range(poly.a.shape[0])]

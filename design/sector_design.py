@@ -32,7 +32,7 @@ from collections.abc import Callable
 import numpy as np
 
 from design.assemble import certificate_record, design_artifact
-from design.augment import AugmentedPolytope, FilterMatrices
+from design.augment import AugmentedPolytope
 from design.performance import PerformanceCertificate, certify_gains
 from design.problem import FLEX, RIGID, Progress, SynthesisError
 from design.schedule import RegionReport, SectorBudget, SectorSchedule, certify_trims, design_sector_schedule
@@ -41,6 +41,7 @@ from design.settings import DesignSettings, SynthesisResult
 from interfaces.arrays import FloatArray
 from interfaces.artifact import (
     N_CL_STATES,
+    ActuatorFilter,
     Diagnostics,
     InputLimits,
     SolverInfo,
@@ -95,7 +96,7 @@ def sector_schedule(vehicle: VehicleParams, partitions: PartitionSet, parts: Par
 
 def synthesize_sector(
     *, vehicle: VehicleParams, partitions: PartitionSet, parts: PartitionSet, settings: DesignSettings,
-    augs: list[AugmentedPolytope], filt: FilterMatrices, trim_table: TrimTable, limits: InputLimits,
+    augs: list[AugmentedPolytope], filt: ActuatorFilter, trim_table: TrimTable, limits: InputLimits,
     headroom: FloatArray, scale: FloatArray, dwell: tuple[tuple[float, ...], tuple[float, ...], float],
     say: Progress, started: tuple[float, float], schedule: SectorSchedule | None = None,
     performance: dict[int, PerformanceCertificate] | None = None,
@@ -148,7 +149,7 @@ def certify_level(augs: list[AugmentedPolytope], scale: FloatArray, s: DesignSet
 
 
 def _artifact(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, augs: list[AugmentedPolytope],
-              filt: FilterMatrices, trim_table: TrimTable, limits: InputLimits,
+              filt: ActuatorFilter, trim_table: TrimTable, limits: InputLimits,
               dwell: tuple[tuple[float, ...], tuple[float, ...], float], levels: list[Level],
               perfs: dict[int, PerformanceCertificate], region: RegionReport, started: tuple[float, float],
               solve_time: float) -> SynthesisResult:

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from design.assemble import certificate_record, design_artifact
-from design.augment import AugmentedPolytope, FilterMatrices, actuator_filter, augment_polytope
+from design.augment import AugmentedPolytope, actuator_filter, augment_polytope
 from design.dwell import default_dwell_times, dwell_time_bounds, gamma_bound
 from design.lmi_problem import LMIInfeasible, PoleRegion
 from design.lpv import LPVModel, fit_lpv
@@ -65,6 +65,7 @@ from interfaces.arrays import FloatArray
 from interfaces.artifact import (
     METHODS,
     N_CL_STATES,
+    ActuatorFilter,
     CertifiedRegion,
     Diagnostics,
     InputLimits,
@@ -75,7 +76,7 @@ from plant_sim.params import VehicleParams
 
 
 def design_problem(vehicle: VehicleParams, parts: PartitionSet, s: DesignSettings, lpv: LPVModel,
-             filt: FilterMatrices | None) -> tuple[list[AugmentedPolytope], FilterMatrices, Any, InputLimits,
+             filt: ActuatorFilter | None) -> tuple[list[AugmentedPolytope], ActuatorFilter, Any, InputLimits,
                                                    FloatArray]:
     """The augmented polytopes, the filter, the trim table, the input limits and each mode's headroom."""
     f = filt if filt is not None else actuator_filter()
@@ -117,7 +118,7 @@ def synthesize(
     partitions: PartitionSet,
     settings: DesignSettings,
     lpv: LPVModel | None = None,
-    filt: FilterMatrices | None = None,
+    filt: ActuatorFilter | None = None,
     progress: Progress | None = None,
     levels: SectorSchedule | None = None,
     performance: dict[int, PerformanceCertificate] | None = None,
@@ -133,7 +134,7 @@ def synthesize(
         See :func:`default_settings`.
     lpv : LPVModel, optional
         A fitted model (fitted here when omitted).
-    filt : FilterMatrices, optional
+    filt : ActuatorFilter, optional
         The actuator filter (default omega_n 12 rad/s, zeta 0.8).
     progress : callable, optional
         Receives one line per stage.
