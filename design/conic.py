@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -65,6 +66,54 @@ def with_border(top: FloatArray, d: int) -> FloatArray:
     out[..., :n, :n] = top
     return out
 
+class ConicError(RuntimeError):
+    """Clarabel did not return an accepted solution (infeasible, or a numerical stop)."""
+
+
+def solve_clarabel(data: ConicData, matrices: tuple[Any, FloatArray], q_vec: FloatArray,
+                   settings: Mapping[str, Any]) -> tuple[Any, str]:
+    """Minimise q^T x subject to the cones of ``data`` with Clarabel (no quadratic term).
+
+    Parameters
+    ----------
+    data : ConicData
+        The cones (its nonnegative row first, then the PSD cones in order).
+    matrices : (A, b)
+        ``data.matrices()``, assembled by the caller (so that its build time includes them).
+    q_vec : ndarray (n_var,)
+        The linear objective.
+    settings : mapping of str to object
+        Clarabel ``DefaultSettings`` attributes (``tol_gap_abs``, ``max_threads``, ...); not verbose.
+
+    Returns
+    -------
+    solution, status
+        Clarabel's solution and its status in cvxpy's names (:data:`CLARABEL_STATUS`).
+
+    Raises
+    ------
+    ConicError
+        Clarabel failed, or its status is not :data:`ACCEPTED`.
+    """
+    import clarabel
+
+    cones: list[Any] = [clarabel.NonnegativeConeT(1)] if data.nonneg else []
+    cones += [clarabel.PSDTriangleConeT(d) for d in data.psd_dims]
+    s = clarabel.DefaultSettings()
+    s.verbose = False
+    for key, value in settings.items():
+        setattr(s, key, value)
+    a_mat, b_vec = matrices
+    try:
+        sol = clarabel.DefaultSolver(sp.csc_matrix((data.n_var, data.n_var)), q_vec, a_mat, b_vec, cones, s).solve()
+    except (ValueError, RuntimeError) as exc:
+        raise ConicError(f"Clarabel failed: {exc}") from exc
+    status = CLARABEL_STATUS.get(str(sol.status), "solver_error")
+    if status not in ACCEPTED:
+        raise ConicError(f"Clarabel reports '{status}'")
+    return sol, status
+
+
 class ConicData:
     """Clarabel's ``A x + s = b, s in K`` assembled cone by cone.
 
@@ -109,10 +158,6 @@ class ConicData:
         return a, np.concatenate(self.b)
 
 
-class ConicError(RuntimeError):
-    """Clarabel did not return an accepted solution (infeasible, or a numerical stop)."""
-
-
 @dataclass(frozen=True)
 class Variable:
     """A block of decision variables: the columns of its free entries and their coefficient matrices.
@@ -140,6 +185,15 @@ class ConicSettings:
     direct_solve_method: str | None = "faer"
     iterative_refinement: bool = True
     extra: dict[str, Any] = field(default_factory=dict)
+
+    def clarabel(self) -> dict[str, Any]:
+        """The settings in Clarabel's names (one thread; ``extra`` last, over the others)."""
+        out: dict[str, Any] = {"tol_gap_abs": self.tol_gap, "tol_gap_rel": self.tol_gap, "tol_feas": self.tol_feas,
+                               "max_iter": self.max_iter, "max_threads": 1,
+                               "iterative_refinement_enable": self.iterative_refinement}
+        if self.direct_solve_method is not None:
+            out["direct_solve_method"] = self.direct_solve_method
+        return {**out, **self.extra}
 
 
 @dataclass(frozen=True)
@@ -202,38 +256,17 @@ class ConicProblem:
 
     def solve(self, objective: list[tuple[Variable, FloatArray]],
               settings: ConicSettings | None = None) -> ConicSolution:
-        """Minimise sum_v c_v^T x_v subject to the cones; raises :class:`ConicError` unless accepted."""
-        import clarabel
-
+        """Minimise sum_v c_v^T x_v subject to the cones (:func:`solve_clarabel`); raises :class:`ConicError`."""
         opts = settings if settings is not None else ConicSettings()
         data = ConicData(self.n_var, None)
         for const, terms in self._cones:
             data.psd(const, [(var.cols, coef) for var, coef in terms])
-        a_mat, b_vec = data.matrices()
+        matrices = data.matrices()
         q_vec = np.zeros(self.n_var)
         for var, c in objective:
             q_vec[var.cols] += c
-        s = clarabel.DefaultSettings()
-        s.verbose = False
-        s.tol_gap_abs = s.tol_gap_rel = opts.tol_gap
-        s.tol_feas = opts.tol_feas
-        s.max_iter = opts.max_iter
-        s.max_threads = 1
-        s.iterative_refinement_enable = opts.iterative_refinement
-        if opts.direct_solve_method is not None:
-            s.direct_solve_method = opts.direct_solve_method
-        for key, value in opts.extra.items():
-            setattr(s, key, value)
-        cones = [clarabel.PSDTriangleConeT(d) for d in data.psd_dims]
         build = time.perf_counter() - self._t0
-        try:
-            sol = clarabel.DefaultSolver(sp.csc_matrix((self.n_var, self.n_var)), q_vec, a_mat, b_vec, cones,
-                                         s).solve()
-        except (ValueError, RuntimeError) as exc:
-            raise ConicError(f"Clarabel failed: {exc}") from exc
-        status = CLARABEL_STATUS.get(str(sol.status), "solver_error")
-        if status not in ACCEPTED:
-            raise ConicError(f"Clarabel reports '{status}'")
+        sol, status = solve_clarabel(data, matrices, q_vec, opts.clarabel())
         return ConicSolution(np.asarray(sol.x, dtype=float), status, float(sol.solve_time), build,
                              int(sol.iterations))
 

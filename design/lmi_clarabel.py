@@ -13,19 +13,15 @@ cone order, without its canonicalisation (about 0.2 to 1 s per solve here, and 1
 from __future__ import annotations
 
 import time
-from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
-from design.conic import ACCEPTED, CLARABEL_STATUS, ConicData, sym_basis, with_border
+from design.conic import ConicData, ConicError, solve_clarabel, sym_basis, with_border
 from design.lmi_problem import LMIInfeasible, LMIRequest, LMISolution
 
 
 def solve_clarabel_direct(req: LMIRequest) -> LMISolution:
     """The structured problem (Schur-folded blocks) written as conic data and solved by Clarabel."""
-    import clarabel
-
     data, objective, g_fixed, opts = req.data, req.objective, req.g_fixed, req.options
     region, bound, fixed = req.region, req.bound, req.fixed
     t0 = time.perf_counter()
@@ -163,26 +159,16 @@ def solve_clarabel_direct(req: LMIRequest) -> LMISolution:
                 const[0, 1:] = const[1:, 0] = v
                 cone.psd(const, [(x_cols[li], bx), (scalar, t_coef)])
 
-    a_mat, b_vec = cone.matrices()
+    matrices = cone.matrices()
     q_vec = np.zeros(n_var)
     if has_scalar:
         q_vec[scalar_col] = -1.0 if objective == "gamma" else 1.0             # maximise h, or minimise kappa / t
-    cones: list[Any] = [clarabel.NonnegativeConeT(1)] if cone.nonneg else []
-    cones += [clarabel.PSDTriangleConeT(d) for d in cone.psd_dims]
-    settings = clarabel.DefaultSettings()
-    settings.verbose = False
-    for key, value in opts.solver_kwargs().items():
-        setattr(settings, key, value)
     build = time.perf_counter() - t0
     try:
-        solver = clarabel.DefaultSolver(sp.csc_matrix((n_var, n_var)), q_vec, a_mat, b_vec, cones, settings)
-        sol = solver.solve()
-    except (ValueError, RuntimeError) as exc:
-        raise LMIInfeasible(f"{opts.name} failed: {exc}") from exc
+        sol, status = solve_clarabel(cone, matrices, q_vec, opts.solver_kwargs())
+    except ConicError as exc:
+        raise LMIInfeasible(str(exc)) from exc
     wall = time.perf_counter() - t0
-    status = CLARABEL_STATUS.get(str(sol.status), "solver_error")
-    if status not in ACCEPTED:
-        raise LMIInfeasible(f"{opts.name} reports '{status}'")
     xs = np.asarray(sol.x, dtype=float)
     x_lyap = [np.tensordot(xs[cols], x_basis, axes=1) for cols in x_cols]
     x_val = np.array([x_lyap[0 if data.common_x else i] for i in range(nm)])
