@@ -25,8 +25,16 @@ EARTH_RADIUS_M = 6_371_008.8
 
 
 @dataclass(frozen=True)
-class StartPoint:
-    """Where and in which direction the flight starts (degrees; heading true, clockwise from north)."""
+class TrackPoint:
+    """A point of a ground track and the track's direction there.
+
+    Attributes
+    ----------
+    latitude_deg, longitude_deg : float
+        Position on the sphere (degrees; longitude in [-180, 180]).
+    heading_deg : float
+        True heading of the track at that point (degrees, clockwise from north).
+    """
 
     latitude_deg: float
     longitude_deg: float
@@ -34,15 +42,16 @@ class StartPoint:
 
 
 @dataclass(frozen=True)
-class GroundFix:
-    """The vehicle over the Earth at one control step.
+class StartPoint(TrackPoint):
+    """Where and in which direction the flight starts: the great circle the track follows."""
+
+
+@dataclass(frozen=True)
+class GroundFix(TrackPoint):
+    """The vehicle over the Earth at one control step (its heading in [0, 360)).
 
     Attributes
     ----------
-    latitude_deg, longitude_deg : float
-        Position on the sphere (degrees; longitude in [-180, 180]).
-    heading_deg : float
-        True heading of the track at that point, [0, 360).
     ground_speed_mps : float
         ``V cos(gamma)`` at that step, m/s.
     climb_mps : float
@@ -51,9 +60,6 @@ class GroundFix:
         Ground distance flown since the start, m.
     """
 
-    latitude_deg: float
-    longitude_deg: float
-    heading_deg: float
     ground_speed_mps: float
     climb_mps: float
     distance_m: float
