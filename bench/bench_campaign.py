@@ -45,7 +45,7 @@ from interfaces.artifact import load_artifact
 def _rate(spec: CampaignSpec, runs: int, workers: int, scheduler: str | None = None) -> float:
     res = run_chunks([spec], runs, workers=workers, scheduler=scheduler)
     assert res.results[spec.method].runs.size == runs
-    return runs / res.wall_s
+    return float(runs / res.wall_s)
 
 
 def main() -> int:

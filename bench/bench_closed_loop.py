@@ -110,7 +110,7 @@ def naive_single(params: VehicleParams, art: GainsArtifact, x0: list[float],
     n = round(horizon_s / PERIOD_S)
 
     def rhs(xx: np.ndarray, uu: np.ndarray, w: np.ndarray) -> np.ndarray:
-        return derivatives_batch(params, xx[:, None], uu[:, None], w[:, None])[:, 0]
+        return np.asarray(derivatives_batch(params, xx[:, None], uu[:, None], w[:, None])[:, 0])
 
     t0 = time.perf_counter()
     for k in range(n):

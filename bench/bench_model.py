@@ -31,6 +31,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from _common import ONE_BLAS_THREAD, machine, pin_one_cpu
 
@@ -147,7 +148,7 @@ def bench_scalar(p: VehicleParams, x0: list[float], phi: float, de: float, w1: f
     baselines: dict[str, object] = {"naive_numpy_rk4": naive}
     final = np.array(trajectory())
     for method in ("RK45", "DOP853"):
-        def ivp(method: str = method) -> object:
+        def ivp(method: str = method) -> Any:  # scipy's OdeResult (untyped)
             return solve_ivp(lambda _t, x: rhs(x, phi, de, w1, w2), (0.0, HORIZON_S), x0, method=method,
                              rtol=1e-9, atol=1e-12)
         sol = solve_ivp(lambda _t, x: rhs(x, phi, de, w1, w2), (0.0, HORIZON_S), x0, method=method,
@@ -222,7 +223,7 @@ def bench_batch(p: VehicleParams, x0: FloatArray, u: FloatArray,
         return np.asarray(derivatives_batch(p, y.reshape(flat_shape), u, w), dtype=np.float64).ravel()
 
     for method in ("RK45", "DOP853"):
-        def ivp(method: str = method) -> object:
+        def ivp(method: str = method) -> Any:  # scipy's OdeResult (untyped)
             return solve_ivp(batch_rhs, (0.0, HORIZON_S), x0.ravel(), method=method, rtol=1e-9, atol=1e-12)
         t0 = time.perf_counter()
         sol = ivp()
